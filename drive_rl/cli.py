@@ -1,0 +1,188 @@
+"""The ``drive-rl`` command line. It only composes: every command's work lives in its layer.
+
+Importing this module must stay fast: no torch, highway_env, libsumo or rerun at import time
+(``tests/test_cli.py`` checks ``sys.modules``). Each handler imports what it needs when it runs.
+A :class:`UserError` becomes one line on stderr and exit code 2, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Callable, Sequence
+
+from drive_rl.errors import UserError
+
+EXIT_USER_ERROR = 2
+EXIT_INTERRUPTED = 130
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, but a bad flag is one line and exit 2 (argparse prints usage and a paragraph)."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        raise UserError(f"{self.prog}: {message}")
+
+
+Handler = Callable[[argparse.Namespace], int | None]
+
+
+# --- scenario ----------------------------------------------------------------------------------
+def _scenario_list(args: argparse.Namespace) -> int:
+    from drive_rl.traffic.scenario import load_scenario_file, scenario_paths
+
+    for name, path in scenario_paths().items():
+        try:
+            scenario = load_scenario_file(path)
+            print(f"{name:<18} {scenario.backend:<8} {scenario.description}")
+        except UserError as error:
+            print(f"{name:<18} {'invalid':<8} {error}")
+    return 0
+
+
+def _scenario_check(args: argparse.Namespace) -> int:
+    from drive_rl.traffic.checks import check_scenario
+
+    return check_scenario(args.path)
+
+
+def _scenario_new(args: argparse.Namespace) -> int:
+    from drive_rl.traffic.scaffold import new_scenario
+
+    return new_scenario(args)
+
+
+def _add_scenario(sub: argparse._SubParsersAction) -> None:
+    scenario = sub.add_parser("scenario", help="list, check and create scenarios")
+    actions = scenario.add_subparsers(dest="scenario_command", required=True,
+                                      parser_class=_Parser)
+    listing = actions.add_parser("list", help="the shipped scenarios")
+    listing.set_defaults(handler=_scenario_list)
+    check = actions.add_parser("check", help="validate a scenario with SUMO's own tools")
+    check.add_argument("path", help="scenario name, folder or scenario.toml")
+    check.set_defaults(handler=_scenario_check)
+    new = actions.add_parser("new", help="write a straight SUMO highway scenario")
+    new.add_argument("name")
+    new.add_argument("--dir", default=None, help="parent folder (default: ./scenarios)")
+    new.add_argument("--lanes", type=int, default=3)
+    new.add_argument("--length-m", type=float, default=2000.0)
+    new.add_argument("--speed-limit-mps", type=float, default=33.3)
+    new.add_argument("--traffic-vph-per-lane", type=float, default=1200.0)
+    new.add_argument("--force", action="store_true", help="overwrite an existing folder")
+    new.set_defaults(handler=_scenario_new)
+
+
+# --- train / eval ------------------------------------------------------------------------------
+def _train(args: argparse.Namespace) -> int | None:
+    from drive_rl.training.commands import train_command
+
+    return train_command(args)
+
+
+def _eval(args: argparse.Namespace) -> int | None:
+    from drive_rl.training.commands import eval_command
+
+    return eval_command(args)
+
+
+def _quickstart(args: argparse.Namespace) -> int | None:
+    from drive_rl.training.commands import quickstart_command
+
+    return quickstart_command(args)
+
+
+def _add_train(sub: argparse._SubParsersAction) -> None:
+    train = sub.add_parser("train", help="train a policy")
+    train.add_argument("--scenario", default="highway")
+    train.add_argument("--agent", default="dqn", choices=["dqn", "a2c", "ppo", "reinforce"])
+    train.add_argument("--steps", type=int, default=20_000, help="decisions to train for")
+    train.add_argument("--seed", type=int, default=0)
+    train.add_argument("--envs", type=int, default=1, help="environments in parallel")
+    train.add_argument("--out", default=None, help="run directory (default: runs/<name>)")
+    train.add_argument("--resume", default=None, metavar="RUN_DIR")
+    train.add_argument("--preset", default=None, help="hyperparameter TOML file")
+    train.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                       help="override one hyperparameter (repeatable)")
+    train.add_argument("--checkpoint-every", type=int, default=None, metavar="STEPS")
+    train.add_argument("--eval-every", type=int, default=None, metavar="STEPS")
+    train.add_argument("--eval-episodes", type=int, default=None)
+    train.add_argument("--record-every", type=int, default=None, metavar="EPISODES",
+                       help="record every Kth training episode as .rrd (0: none)")
+    train.add_argument("--no-progress", action="store_true")
+    train.set_defaults(handler=_train)
+
+    evaluate = sub.add_parser("eval", help="evaluate policies or baselines")
+    evaluate.add_argument("target", nargs="*", help="checkpoint files or run directories")
+    evaluate.add_argument("--policy", action="append", default=[],
+                          choices=["random", "idle", "rule", "slower"],
+                          help="a baseline policy (repeatable)")
+    evaluate.add_argument("--scenario", default=None)
+    evaluate.add_argument("--episodes", type=int, default=20)
+    evaluate.add_argument("--seed", type=int, default=10_000,
+                          help="first evaluation seed (disjoint from training seeds)")
+    evaluate.add_argument("--envs", type=int, default=1)
+    evaluate.add_argument("--json", default=None, help="write the results here")
+    evaluate.add_argument("--record", default=None, metavar="DIR",
+                          help="record each episode as .rrd in DIR")
+    evaluate.set_defaults(handler=_eval)
+
+    quick = sub.add_parser("quickstart", help="the main job: train, evaluate, record")
+    quick.add_argument("--scenario", default="highway")
+    quick.add_argument("--steps", type=int, default=None)
+    quick.add_argument("--seed", type=int, default=0)
+    quick.add_argument("--out", default=None)
+    quick.set_defaults(handler=_quickstart)
+
+
+# --- replay ------------------------------------------------------------------------------------
+def _replay(args: argparse.Namespace) -> int | None:
+    from drive_rl.viz.replay import replay_command
+
+    return replay_command(args)
+
+
+def _add_replay(sub: argparse._SubParsersAction) -> None:
+    replay = sub.add_parser("replay", help="replay episodes in the Rerun viewer")
+    replay.add_argument("source", nargs="?", help="a run directory or an .rrd file")
+    replay.add_argument("--episode", type=int, default=None)
+    replay.add_argument("--checkpoint", default=None)
+    replay.add_argument("--scenario", default=None)
+    replay.add_argument("--episodes", type=int, default=1)
+    replay.add_argument("--seed", type=int, default=20_000)
+    replay.add_argument("--save", default=None, metavar="OUT.rrd")
+    replay.add_argument("--web", action="store_true", help="serve Rerun's web viewer")
+    replay.add_argument("--screenshot", default=None, metavar="OUT.png")
+    replay.add_argument("--at", type=int, default=None, metavar="STEP")
+    replay.set_defaults(handler=_replay)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(
+        prog="drive-rl",
+        description="Train, evaluate and replay lane-change policies on highway-env and SUMO.",
+    )
+    from drive_rl import __version__
+
+    parser.add_argument("--version", action="version", version=f"drive-rl {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    _add_scenario(sub)
+    _add_train(sub)
+    _add_replay(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    try:
+        args = build_parser().parse_args(argv)
+        code = args.handler(args)
+    except UserError as error:
+        print(f"drive-rl: error: {error}", file=sys.stderr)
+        return EXIT_USER_ERROR
+    except KeyboardInterrupt:
+        print("drive-rl: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    return int(code or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

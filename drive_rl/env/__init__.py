@@ -1,0 +1,1 @@
+"""The driving environment: observation, reward and metrics computed from snapshots."""

@@ -1,0 +1,96 @@
+"""DrivingEnv: a gymnasium environment over any :class:`TrafficBackend`.
+
+The backend only simulates; observation, reward and termination are computed here from its
+snapshots, the same way for highway-env and SUMO.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from drive_rl.env.metrics import time_to_collision_s
+from drive_rl.env.observation import observation_size, observe
+from drive_rl.env.reward import reward_terms, total_reward
+from drive_rl.traffic.scenario import Scenario, load_scenario
+from drive_rl.types import N_MANEUVERS, Maneuver, RoadGeometry, TrafficBackend, TrafficSnapshot
+
+
+class DrivingEnv(gym.Env[np.ndarray, np.int64]):
+    """Pick one :class:`Maneuver` per decision period; see ``env/observation.py`` for the layout."""
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, scenario: str | Scenario = "highway",
+                 backend: TrafficBackend | None = None, ego_driver: str = "policy") -> None:
+        """``ego_driver="simulator"``: the simulator's own driver model drives the ego and actions
+        are ignored (the ``rule`` baseline); ``backend`` injects a ready backend (tests)."""
+        self.scenario = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+        if backend is None:
+            from drive_rl.traffic.factory import make_backend
+
+            backend = make_backend(self.scenario, ego_driver)
+        self.backend = backend
+        self.observation_space = gym.spaces.Box(
+            -1.0, 1.0, (observation_size(self.scenario.observation),), dtype=np.float32
+        )
+        self.action_space = gym.spaces.Discrete(N_MANEUVERS)
+        self._snapshot: TrafficSnapshot | None = None
+        self._decisions = 0
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        super().reset(seed=seed)
+        # The backend's seed comes from the env's generator: reset(seed=s) pins the episode,
+        # and later resets without a seed continue deterministically from it.
+        backend_seed = int(self.np_random.integers(2**31 - 1))
+        self._snapshot = self.backend.reset(backend_seed)
+        self._decisions = 0
+        terms = dict.fromkeys(("collision", "high_speed", "right_lane", "lane_change",
+                               "progress"), 0.0)
+        return self._observe(), self._info(self._snapshot, terms)
+
+    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        if self._snapshot is None:
+            raise RuntimeError("call reset() before step()")
+        previous = self._snapshot
+        snapshot = self.backend.step(Maneuver(int(action)))
+        self._snapshot = snapshot
+        self._decisions += 1
+        config = self.scenario.reward
+        terms = reward_terms(snapshot, previous, self.scenario.episode.decision_period_s, config)
+        reward = total_reward(terms, config, on_road=not snapshot.off_road)
+        terminated = snapshot.crashed or snapshot.off_road or snapshot.route_finished
+        truncated = not terminated and self._decisions >= self.scenario.episode.max_decisions
+        return self._observe(), reward, terminated, truncated, self._info(snapshot, terms)
+
+    def close(self) -> None:
+        self.backend.close()
+
+    def road(self) -> RoadGeometry:
+        """Static lane polylines for drawing (valid after the first reset)."""
+        return self.backend.road()
+
+    def _observe(self) -> np.ndarray:
+        assert self._snapshot is not None
+        return observe(self._snapshot, self.scenario.observation)
+
+    def _info(self, snapshot: TrafficSnapshot, terms: dict[str, float]) -> dict[str, Any]:
+        return {
+            "speed_mps": snapshot.ego.speed_mps,
+            "lane_index": snapshot.ego.lane_index,
+            "crashed": snapshot.crashed,
+            "off_road": snapshot.off_road,
+            "route_finished": snapshot.route_finished,
+            "lane_changed": snapshot.lane_changed,
+            "distance_m": snapshot.distance_m,
+            "acceleration_mps2": snapshot.ego.acceleration_mps2,
+            "time_to_collision_s": time_to_collision_s(snapshot),
+            "time_s": snapshot.time_s,
+            "action_mask": snapshot.action_mask(),
+            "rewards": terms,
+            "snapshot": snapshot,
+        }

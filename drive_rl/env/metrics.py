@@ -1,0 +1,97 @@
+"""Driving metrics: pure functions of snapshots, and their per-episode summary.
+
+``time_to_collision_s`` is measured to the nearest vehicle ahead in the ego's lane: the gap
+between bumpers over the closing speed, ``inf`` when nothing closes in.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from drive_rl.types import TrafficSnapshot
+
+METRIC_KEYS = (
+    "return", "length", "collision", "success", "mean_speed_mps", "distance_m",
+    "lane_changes_per_km", "min_ttc_s", "rms_accel_mps2", "rms_jerk_mps3",
+)
+
+
+def time_to_collision_s(snapshot: TrafficSnapshot, half_lane_m: float = 2.0) -> float:
+    ego = snapshot.ego
+    cos_e, sin_e = math.cos(ego.heading_rad), math.sin(ego.heading_rad)
+    best = math.inf
+    for other in snapshot.others:
+        rx, ry = other.x_m - ego.x_m, other.y_m - ego.y_m
+        dx = rx * cos_e + ry * sin_e
+        dy = -rx * sin_e + ry * cos_e
+        if dx <= 0.0 or abs(dy) > half_lane_m:
+            continue
+        gap = dx - (ego.length_m + other.length_m) / 2.0
+        closing = ego.speed_mps - other.speed_mps * math.cos(other.heading_rad - ego.heading_rad)
+        if closing > 1e-6:
+            best = min(best, max(gap, 0.0) / closing)
+    return best
+
+
+@dataclass
+class EpisodeMetrics:
+    """Accumulates one episode, step by step, from the env's ``info``."""
+
+    decision_period_s: float
+    rewards: list[float] = field(default_factory=list)
+    speeds: list[float] = field(default_factory=list)
+    accelerations: list[float] = field(default_factory=list)
+    ttcs: list[float] = field(default_factory=list)
+    lane_changes: int = 0
+    distance_m: float = 0.0
+    crashed: bool = False
+    finished: bool = False
+
+    def add(self, reward: float, info: dict, *, terminated: bool, truncated: bool) -> None:
+        self.rewards.append(float(reward))
+        self.speeds.append(float(info["speed_mps"]))
+        self.accelerations.append(float(info["acceleration_mps2"]))
+        self.ttcs.append(float(info["time_to_collision_s"]))
+        self.lane_changes += int(info["lane_changed"])
+        self.distance_m = float(info["distance_m"])
+        self.crashed = bool(info["crashed"])
+        self.finished = bool(truncated or info.get("route_finished", False)) and not self.crashed
+
+    def summary(self) -> dict[str, float]:
+        accel = np.asarray(self.accelerations)
+        jerk = np.diff(accel) / self.decision_period_s if accel.size > 1 else np.zeros(1)
+        km = self.distance_m / 1000.0
+        return {
+            "return": float(sum(self.rewards)),
+            "length": float(len(self.rewards)),
+            "collision": float(self.crashed),
+            "success": float(self.finished),
+            "mean_speed_mps": float(np.mean(self.speeds)) if self.speeds else 0.0,
+            "distance_m": self.distance_m,
+            "lane_changes_per_km": self.lane_changes / km if km > 0 else 0.0,
+            "min_ttc_s": float(min(self.ttcs, default=math.inf)),
+            "rms_accel_mps2": float(np.sqrt(np.mean(accel**2))) if accel.size else 0.0,
+            "rms_jerk_mps3": float(np.sqrt(np.mean(jerk**2))),
+        }
+
+
+def aggregate(episodes: list[dict[str, float]]) -> dict[str, dict[str, float]]:
+    """Mean and std of every metric over episodes (``min_ttc_s`` over finite values only)."""
+    out: dict[str, dict[str, float]] = {}
+    for key in METRIC_KEYS:
+        values = np.array([e[key] for e in episodes], dtype=float)
+        if key == "min_ttc_s":
+            values = values[np.isfinite(values)]
+        out[key] = {
+            "mean": float(values.mean()) if values.size else math.nan,
+            "std": float(values.std()) if values.size else math.nan,
+        }
+    out["episodes"] = {"mean": float(len(episodes)), "std": 0.0}
+    return out
+
+
+def as_dict(metrics: EpisodeMetrics) -> dict:
+    return asdict(metrics)

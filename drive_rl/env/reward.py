@@ -1,0 +1,46 @@
+"""Reward as named terms of a snapshot, weighted from the scenario file.
+
+The terms and their combination follow highway-env's ``HighwayEnv._reward`` so returns are
+comparable with the literature (always-SLOWER scores about 21 of 30 on highway-fast-v0):
+``reward = lmap(sum_i w_i * term_i, [worst, best], [0, 1]) * on_road`` when normalised.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from drive_rl.traffic.scenario import RewardConfig
+from drive_rl.types import TrafficSnapshot
+
+TERMS = ("collision", "high_speed", "right_lane", "lane_change", "progress")
+
+
+def reward_terms(
+    snapshot: TrafficSnapshot, previous: TrafficSnapshot, decision_period_s: float,
+    config: RewardConfig,
+) -> dict[str, float]:
+    """Each term in [0, 1] (before weighting)."""
+    ego = snapshot.ego
+    lo, hi = config.speed_range_mps
+    forward_speed = ego.speed_mps * np.cos(ego.heading_rad - snapshot.lane_heading_rad)
+    progress = (snapshot.distance_m - previous.distance_m) / max(hi * decision_period_s, 1e-9)
+    return {
+        "collision": float(snapshot.crashed),
+        "high_speed": float(np.clip((forward_speed - lo) / (hi - lo), 0.0, 1.0)),
+        "right_lane": ego.lane_index / max(snapshot.lane_count - 1, 1),
+        "lane_change": float(snapshot.lane_changed),
+        "progress": float(np.clip(progress, 0.0, 1.0)),
+    }
+
+
+def total_reward(terms: dict[str, float], config: RewardConfig, *, on_road: bool) -> float:
+    weights = {name: getattr(config, name) for name in TERMS}
+    reward = sum(weights[name] * terms[name] for name in TERMS)
+    if config.normalize:
+        best = sum(max(w, 0.0) for n, w in weights.items() if n != "collision")
+        worst = min(weights["collision"], 0.0) + sum(
+            min(w, 0.0) for n, w in weights.items() if n != "collision"
+        )
+        if best > worst:
+            reward = (reward - worst) / (best - worst)
+    return float(reward) * float(on_road)

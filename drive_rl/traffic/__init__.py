@@ -1,0 +1,1 @@
+"""Traffic backends (highway-env, SUMO) and scenario loading; backends return snapshots only."""

@@ -1,0 +1,1 @@
+"""The one episode loop, training, evaluation, checkpoints and the run directory."""

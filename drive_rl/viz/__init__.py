@@ -1,0 +1,1 @@
+"""Rerun recordings and replay: the only package that imports rerun."""
