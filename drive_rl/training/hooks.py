@@ -1,0 +1,57 @@
+"""The two small interfaces through which the one loop talks to recorders and logs.
+
+The episode loop (``training/loop.py``) calls an :class:`EpisodeHook` for every env of a vector
+step; the recording side (``drive_rl.viz``) implements it as ``EpisodeRecorder``. Training curves
+go to :class:`MetricsSink` objects: the run directory's ``metrics.jsonl`` and the run-level
+recording (``viz.RunRecording``). Hooks decide themselves which episodes they keep.
+
+``metrics.jsonl`` holds one JSON object per line, appended and flushed:
+``{"kind": "episode", "step": <decisions so far>, "episode": n, <METRIC_KEYS...>}``,
+``{"kind": "update", "step": s, "loss": ..., "epsilon": ... or "entropy": ...}``,
+``{"kind": "eval", "step": s, "return": mean, "return_std": std, "collision": mean,
+"success": mean, "mean_speed_mps": mean}``.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import numpy as np
+
+from drive_rl.types import RoadGeometry
+
+
+class EpisodeHook(Protocol):
+    """Called by the ONE episode loop (training/loop.py) for every env of a vector step."""
+
+    def episode_start(self, env_index: int, episode: int, road: RoadGeometry, info: dict) -> None:
+        """``episode``: global episode counter of this loop; ``road``: that env's static lanes
+        (fetched once per env); ``info``: the reset info (has ``"snapshot"``)."""
+        ...
+
+    def step(
+        self,
+        env_index: int,
+        action: int,
+        reward: float,
+        info: dict,
+        extras: dict[str, np.ndarray],
+    ) -> None:
+        """``info``: the step's info of THAT episode (the final info at an episode's end, not the
+        reset one); ``extras``: that env's row of ``ActOutput.extras``, e.g. ``{"q_values": (5,)}``
+        or ``{"probs": (5,)}``."""
+        ...
+
+    def episode_end(self, env_index: int, episode: int, summary: dict[str, float]) -> None:
+        """``summary``: ``EpisodeMetrics.summary()`` (keys ``METRIC_KEYS``)."""
+        ...
+
+    def close(self) -> None: ...
+
+
+class MetricsSink(Protocol):
+    """Training curves: the run directory's metrics.jsonl and the run-level recording take these."""
+
+    def write(self, kind: str, step: int, values: dict[str, float]) -> None: ...
+
+    def close(self) -> None: ...
