@@ -54,8 +54,7 @@ def _scenario_new(args: argparse.Namespace) -> int:
 
 def _add_scenario(sub: argparse._SubParsersAction) -> None:
     scenario = sub.add_parser("scenario", help="list, check and create scenarios")
-    actions = scenario.add_subparsers(dest="scenario_command", required=True,
-                                      parser_class=_Parser)
+    actions = scenario.add_subparsers(dest="scenario_command", required=True, parser_class=_Parser)
     listing = actions.add_parser("list", help="the shipped scenarios")
     listing.set_defaults(handler=_scenario_list)
     check = actions.add_parser("check", help="validate a scenario with SUMO's own tools")
@@ -101,29 +100,48 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     train.add_argument("--out", default=None, help="run directory (default: runs/<name>)")
     train.add_argument("--resume", default=None, metavar="RUN_DIR")
     train.add_argument("--preset", default=None, help="hyperparameter TOML file")
-    train.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                       help="override one hyperparameter (repeatable)")
+    train.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override one hyperparameter (repeatable)",
+    )
     train.add_argument("--checkpoint-every", type=int, default=None, metavar="STEPS")
     train.add_argument("--eval-every", type=int, default=None, metavar="STEPS")
     train.add_argument("--eval-episodes", type=int, default=None)
-    train.add_argument("--record-every", type=int, default=None, metavar="EPISODES",
-                       help="record every Kth training episode as .rrd (0: none)")
+    train.add_argument(
+        "--record-every",
+        type=int,
+        default=None,
+        metavar="EPISODES",
+        help="record every Kth training episode as .rrd (0: none)",
+    )
     train.add_argument("--no-progress", action="store_true")
     train.set_defaults(handler=_train)
 
     evaluate = sub.add_parser("eval", help="evaluate policies or baselines")
     evaluate.add_argument("target", nargs="*", help="checkpoint files or run directories")
-    evaluate.add_argument("--policy", action="append", default=[],
-                          choices=["random", "idle", "rule", "slower"],
-                          help="a baseline policy (repeatable)")
+    evaluate.add_argument(
+        "--policy",
+        action="append",
+        default=[],
+        choices=["random", "idle", "rule", "slower"],
+        help="a baseline policy (repeatable)",
+    )
     evaluate.add_argument("--scenario", default=None)
     evaluate.add_argument("--episodes", type=int, default=20)
-    evaluate.add_argument("--seed", type=int, default=10_000,
-                          help="first evaluation seed (disjoint from training seeds)")
+    evaluate.add_argument(
+        "--seed",
+        type=int,
+        default=10_000,
+        help="first evaluation seed (disjoint from training seeds)",
+    )
     evaluate.add_argument("--envs", type=int, default=1)
     evaluate.add_argument("--json", default=None, help="write the results here")
-    evaluate.add_argument("--record", default=None, metavar="DIR",
-                          help="record each episode as .rrd in DIR")
+    evaluate.add_argument(
+        "--record", default=None, metavar="DIR", help="record each episode as .rrd in DIR"
+    )
     evaluate.set_defaults(handler=_eval)
 
     quick = sub.add_parser("quickstart", help="the main job: train, evaluate, record")

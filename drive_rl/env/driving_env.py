@@ -6,7 +6,7 @@ snapshots, the same way for highway-env and SUMO.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
@@ -21,10 +21,14 @@ from drive_rl.types import N_MANEUVERS, Maneuver, RoadGeometry, TrafficBackend, 
 class DrivingEnv(gym.Env[np.ndarray, np.int64]):
     """Pick one :class:`Maneuver` per decision period; see ``env/observation.py`` for the layout."""
 
-    metadata = {"render_modes": []}
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": []}
 
-    def __init__(self, scenario: str | Scenario = "highway",
-                 backend: TrafficBackend | None = None, ego_driver: str = "policy") -> None:
+    def __init__(
+        self,
+        scenario: str | Scenario = "highway",
+        backend: TrafficBackend | None = None,
+        ego_driver: str = "policy",
+    ) -> None:
         """``ego_driver="simulator"``: the simulator's own driver model drives the ego and actions
         are ignored (the ``rule`` baseline); ``backend`` injects a ready backend (tests)."""
         self.scenario = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
@@ -49,8 +53,9 @@ class DrivingEnv(gym.Env[np.ndarray, np.int64]):
         backend_seed = int(self.np_random.integers(2**31 - 1))
         self._snapshot = self.backend.reset(backend_seed)
         self._decisions = 0
-        terms = dict.fromkeys(("collision", "high_speed", "right_lane", "lane_change",
-                               "progress"), 0.0)
+        terms = dict.fromkeys(
+            ("collision", "high_speed", "right_lane", "lane_change", "progress"), 0.0
+        )
         return self._observe(), self._info(self._snapshot, terms)
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:

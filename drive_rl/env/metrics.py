@@ -14,8 +14,16 @@ import numpy as np
 from drive_rl.types import TrafficSnapshot
 
 METRIC_KEYS = (
-    "return", "length", "collision", "success", "mean_speed_mps", "distance_m",
-    "lane_changes_per_km", "min_ttc_s", "rms_accel_mps2", "rms_jerk_mps3",
+    "return",
+    "length",
+    "collision",
+    "success",
+    "mean_speed_mps",
+    "distance_m",
+    "lane_changes_per_km",
+    "min_ttc_s",
+    "rms_accel_mps2",
+    "rms_jerk_mps3",
 )
 
 

@@ -50,12 +50,18 @@ def observe(snapshot: TrafficSnapshot, config: ObservationConfig) -> np.ndarray:
         vx = speed[nearest] * np.cos(dh) - ego.speed_mps  # relative, ego frame
         vy = speed[nearest] * np.sin(dh)
         rows = np.stack(
-            [np.ones(len(nearest)), dx[nearest] / config.range_m,
-             dy[nearest] / config.lateral_range_m, vx / v_max, vy / v_max,
-             np.cos(dh), np.sin(dh)],
+            [
+                np.ones(len(nearest)),
+                dx[nearest] / config.range_m,
+                dy[nearest] / config.lateral_range_m,
+                vx / v_max,
+                vy / v_max,
+                np.cos(dh),
+                np.sin(dh),
+            ],
             axis=1,
         )  # (K, 7)
-        obs[EGO_FEATURES: EGO_FEATURES + rows.size] = rows.ravel()
+        obs[EGO_FEATURES : EGO_FEATURES + rows.size] = rows.ravel()
     # Never let a simulator's sentinel or a NaN reach the policy.
     np.nan_to_num(obs, copy=False, nan=0.0, posinf=1.0, neginf=-1.0)
     return np.clip(obs, -1.0, 1.0).astype(np.float32)

@@ -16,7 +16,9 @@ TERMS = ("collision", "high_speed", "right_lane", "lane_change", "progress")
 
 
 def reward_terms(
-    snapshot: TrafficSnapshot, previous: TrafficSnapshot, decision_period_s: float,
+    snapshot: TrafficSnapshot,
+    previous: TrafficSnapshot,
+    decision_period_s: float,
     config: RewardConfig,
 ) -> dict[str, float]:
     """Each term in [0, 1] (before weighting)."""

@@ -42,8 +42,10 @@ def validate_highway_config(section: HighwaySection, scenario: Scenario) -> dict
     """Check ``[highway.config]`` against the env's ``default_config()``; the merged config."""
     where = scenario.path
     if section.env_id not in HIGHWAY_ENV_IDS:
-        raise ScenarioError(f"{where}: highway.env_id: {section.env_id!r} is not one of "
-                            + ", ".join(HIGHWAY_ENV_IDS))
+        raise ScenarioError(
+            f"{where}: highway.env_id: {section.env_id!r} is not one of "
+            + ", ".join(HIGHWAY_ENV_IDS)
+        )
     gym = _import_highway_env()
     env_cls = gym.spec(section.env_id).entry_point
     module_name, cls_name = str(env_cls).split(":")
@@ -52,25 +54,34 @@ def validate_highway_config(section: HighwaySection, scenario: Scenario) -> dict
     defaults = getattr(importlib.import_module(module_name), cls_name).default_config()
     for key, value in section.config.items():
         if key not in defaults:
-            raise ScenarioError(f"{where}: unknown key highway.config.{key!r} for "
-                                f"{section.env_id} (see its default_config())")
+            raise ScenarioError(
+                f"{where}: unknown key highway.config.{key!r} for "
+                f"{section.env_id} (see its default_config())"
+            )
         if key in _OWNED_KEYS:
-            raise ScenarioError(f"{where}: highway.config.{key} is set by drive-rl "
-                                "(use [episode] decision_period_s and duration_s)")
+            raise ScenarioError(
+                f"{where}: highway.config.{key} is set by drive-rl "
+                "(use [episode] decision_period_s and duration_s)"
+            )
         default = defaults[key]
-        if isinstance(default, bool) != isinstance(value, bool) or (
-            isinstance(default, int | float) and not isinstance(value, int | float)
-        ) or (isinstance(default, str) and not isinstance(value, str)):
-            raise ScenarioError(f"{where}: highway.config.{key}: expected a value like "
-                                f"{default!r}, got {value!r}")
+        if (
+            isinstance(default, bool) != isinstance(value, bool)
+            or (isinstance(default, int | float) and not isinstance(value, int | float))
+            or (isinstance(default, str) and not isinstance(value, str))
+        ):
+            raise ScenarioError(
+                f"{where}: highway.config.{key}: expected a value like {default!r}, got {value!r}"
+            )
     config = dict(section.config)
     frequency = 1.0 / scenario.episode.decision_period_s
     sim_frequency = config.get("simulation_frequency", defaults["simulation_frequency"])
     if abs(round(frequency) - frequency) > 1e-9 or sim_frequency % round(frequency) != 0:
-        raise ScenarioError(f"{where}: episode.decision_period_s: "
-                            f"{scenario.episode.decision_period_s} must divide 1 s into a whole "
-                            f"number of decisions that divides simulation_frequency "
-                            f"({sim_frequency} Hz)")
+        raise ScenarioError(
+            f"{where}: episode.decision_period_s: "
+            f"{scenario.episode.decision_period_s} must divide 1 s into a whole "
+            f"number of decisions that divides simulation_frequency "
+            f"({sim_frequency} Hz)"
+        )
     config.update(
         policy_frequency=round(frequency),
         action={"type": "DiscreteMetaAction"},
@@ -97,8 +108,9 @@ class HighwayBackend:
         self._last_position = np.zeros(2)
         self._last_lane = 0
         self._last_speed = 0.0
-        self._frames = int(self._core.config["simulation_frequency"]
-                           // self._core.config["policy_frequency"])
+        self._frames = int(
+            self._core.config["simulation_frequency"] // self._core.config["policy_frequency"]
+        )
 
     # --- the TrafficBackend contract ---------------------------------------------------------
     def reset(self, seed: int) -> TrafficSnapshot:
@@ -140,8 +152,7 @@ class HighwayBackend:
             else:
                 longitudinal = np.linspace(0.0, lane.length, max(2, math.ceil(lane.length / 2.0)))
             points = tuple(
-                (float(p[0]), -float(p[1]))
-                for p in (lane.position(s, 0.0) for s in longitudinal)
+                (float(p[0]), -float(p[1])) for p in (lane.position(s, 0.0) for s in longitudinal)
             )
             lanes.append(Lane(f"{start}->{end}:{index}", points, float(lane.width_at(0.0))))
         return RoadGeometry(tuple(lanes))
@@ -172,10 +183,12 @@ class HighwayBackend:
         dt = self._frames / core.config["simulation_frequency"]
         acceleration = (float(ego.speed) - self._last_speed) / dt if core.time > 0 else 0.0
         self._last_speed = float(ego.speed)
-        others = tuple(_vehicle_state(v, self._vehicle_id(v)) for v in core.road.vehicles
-                       if v is not ego)
+        others = tuple(
+            _vehicle_state(v, self._vehicle_id(v)) for v in core.road.vehicles if v is not ego
+        )
         available = (
-            (Maneuver.IDLE,) if self.ego_driver == "simulator"
+            (Maneuver.IDLE,)
+            if self.ego_driver == "simulator"
             else tuple(Maneuver(a) for a in core.action_type.get_available_actions())
         )
         return TrafficSnapshot(
@@ -190,16 +203,20 @@ class HighwayBackend:
             distance_m=self._distance_m,
             target_speed_mps=float(ego.target_speed),
             speed_limit_mps=float(ego.lane.speed_limit or ego.target_speeds[-1]),
-            lane_heading_rad=-float(ego.lane.heading_at(ego.lane.local_coordinates(ego.position)[0])),
+            lane_heading_rad=-float(
+                ego.lane.heading_at(ego.lane.local_coordinates(ego.position)[0])
+            ),
             lane_changed=lane_changed,
         )
 
 
 def _network_lanes(network: Any) -> list[tuple[tuple[str, str, int], Any]]:
-    return [((start, end, i), lane)
-            for start, ends in network.graph.items()
-            for end, lanes in ends.items()
-            for i, lane in enumerate(lanes)]
+    return [
+        ((start, end, i), lane)
+        for start, ends in network.graph.items()
+        for end, lanes in ends.items()
+        for i, lane in enumerate(lanes)
+    ]
 
 
 def _vehicle_state(vehicle: Any, vehicle_id: str, acceleration_mps2: float = 0.0) -> VehicleState:

@@ -11,6 +11,7 @@ This module imports no simulator: ``drive-rl scenario list`` stays fast.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 import os
 import tomllib
@@ -198,7 +199,8 @@ def _coerce(value: Any, tp: Any, where: str) -> Any:
             return tuple(_coerce(v, args[0], f"{where}[{i}]") for i, v in enumerate(value))
         if len(value) != len(args):
             raise ScenarioError(f"{where}: expected a list of {len(args)}, got {value!r}")
-        return tuple(_coerce(v, a, f"{where}[{i}]") for i, (v, a) in enumerate(zip(value, args)))
+        pairs = enumerate(zip(value, args, strict=True))
+        return tuple(_coerce(v, a, f"{where}[{i}]") for i, (v, a) in pairs)
     if origin is dict:
         if not isinstance(value, dict):
             raise ScenarioError(f"{where}: expected a table, got {value!r}")
@@ -225,8 +227,9 @@ def build_dataclass(cls: type, data: Any, source: Path, prefix: str) -> Any:
     for key in data:
         if key not in fields:
             known = ", ".join(sorted(fields))
-            raise ScenarioError(f"{source}: unknown key {prefix}{'.' if prefix else ''}{key!r} "
-                                f"(known: {known})")
+            raise ScenarioError(
+                f"{source}: unknown key {prefix}{'.' if prefix else ''}{key!r} (known: {known})"
+            )
     kwargs = {}
     for name, value in data.items():
         key = f"{prefix}.{name}" if prefix else name
@@ -243,7 +246,8 @@ def parse_scenario(data: dict[str, Any], path: Path) -> Scenario:
         if key not in ("name", "backend", "description"):
             raise ScenarioError(
                 f"{path}: unknown key {key!r} (known: backend, description, name, "
-                + ", ".join(f"[{s}]" for s in _SECTIONS) + ")"
+                + ", ".join(f"[{s}]" for s in _SECTIONS)
+                + ")"
             )
     for key in ("name", "backend"):
         if key not in top:
@@ -252,8 +256,9 @@ def parse_scenario(data: dict[str, Any], path: Path) -> Scenario:
     backend = _coerce(top["backend"], str, f"{path}: backend")
     if backend not in BACKENDS:
         raise ScenarioError(f"{path}: backend: {backend!r} is not one of {', '.join(BACKENDS)}")
-    sections = {s: build_dataclass(cls, data[s], path, s) for s, cls in _SECTIONS.items()
-                if s in data}
+    sections = {
+        s: build_dataclass(cls, data[s], path, s) for s, cls in _SECTIONS.items() if s in data
+    }
     other = "sumo" if backend == "highway" else "highway"
     if other in sections:
         raise ScenarioError(f"{path}: section [{other}] does not belong to backend {backend!r}")
@@ -261,8 +266,9 @@ def parse_scenario(data: dict[str, Any], path: Path) -> Scenario:
     reward = sections.get("reward", RewardConfig())
     lo, hi = reward.speed_range_mps
     if not lo < hi:
-        raise ScenarioError(f"{path}: reward.speed_range_mps: {list(reward.speed_range_mps)} "
-                            "must be increasing")
+        raise ScenarioError(
+            f"{path}: reward.speed_range_mps: {list(reward.speed_range_mps)} must be increasing"
+        )
     if backend == "sumo":
         _check_sumo(sections["sumo"], path)
     return Scenario(
@@ -275,8 +281,11 @@ def parse_scenario(data: dict[str, Any], path: Path) -> Scenario:
 
 
 def _check_sumo(sumo: SumoSection, path: Path) -> None:
-    forms = [sumo.sumocfg is not None, sumo.net is not None,
-             sumo.nodes is not None or sumo.edges is not None]
+    forms = [
+        sumo.sumocfg is not None,
+        sumo.net is not None,
+        sumo.nodes is not None or sumo.edges is not None,
+    ]
     if sum(forms) != 1:
         raise ScenarioError(f"{path}: [sumo] needs exactly one of sumocfg, net, or nodes + edges")
     if (sumo.nodes is None) != (sumo.edges is None):
@@ -287,9 +296,11 @@ def _check_sumo(sumo: SumoSection, path: Path) -> None:
             f"{path}: [sumo] needs exactly one of ego_route, ego_edges or ego_start_edge"
         )
     speeds = sumo.target_speeds_mps
-    if not speeds or any(b <= a for a, b in zip(speeds, speeds[1:])) or speeds[0] < 0:
-        raise ScenarioError(f"{path}: sumo.target_speeds_mps: {list(speeds)} must be "
-                            "non-empty, non-negative and increasing")
+    if not speeds or any(b <= a for a, b in itertools.pairwise(speeds)) or speeds[0] < 0:
+        raise ScenarioError(
+            f"{path}: sumo.target_speeds_mps: {list(speeds)} must be "
+            "non-empty, non-negative and increasing"
+        )
     for name in ("sumocfg", "net", "nodes", "edges", "connections", "types"):
         value = getattr(sumo, name)
         if value is not None:

@@ -1,0 +1,75 @@
+"""The CLI skeleton: fast imports, help, scenario list, one-line errors with exit code 2."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+HEAVY = ("torch", "highway_env", "libsumo", "rerun", "traci", "sumolib", "matplotlib")
+
+
+def test_importing_the_cli_imports_no_heavy_dependency() -> None:
+    code = (
+        "import sys, drive_rl.cli\n"
+        "p = drive_rl.cli.build_parser()\n"
+        f"print([m for m in {HEAVY!r} if m in sys.modules])\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
+
+
+def test_help_lists_the_commands(cli) -> None:
+    result = cli("--help")
+    assert result.returncode == 0
+    for command in ("scenario", "train", "eval", "replay", "quickstart"):
+        assert command in result.stdout
+
+
+def test_help_does_not_import_heavy_dependencies() -> None:
+    code = (
+        "import sys, runpy\n"
+        "sys.argv = ['drive-rl', '--help']\n"
+        "try:\n    runpy.run_module('drive_rl', run_name='__main__')\n"
+        "except SystemExit:\n    pass\n"
+        f"print('HEAVY', [m for m in {HEAVY!r} if m in sys.modules])\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert "HEAVY []" in out.stdout
+
+
+def test_scenario_list_shows_shipped_scenarios(cli) -> None:
+    result = cli("scenario", "list")
+    assert result.returncode == 0, result.stderr
+    names = [line.split()[0] for line in result.stdout.splitlines()]
+    assert {"highway", "merge", "roundabout"} <= set(names)
+
+
+def test_unknown_flag_is_one_line_exit_2(cli) -> None:
+    result = cli("train", "--stepz", "3")
+    assert result.returncode == 2
+    assert result.stderr.count("\n") == 1 and "--stepz" in result.stderr
+
+
+@pytest.mark.parametrize(
+    ("extra", "needle"),
+    [
+        ("colour = 'red'\n", "unknown key 'colour'"),
+        ("[episode]\nduration_s = 'ten'\n", "episode.duration_s"),
+    ],
+)
+def test_bad_scenario_key_is_one_line_exit_2(cli, tmp_path: Path, extra: str, needle: str) -> None:
+    path = tmp_path / "bad.toml"
+    path.write_text('name = "bad"\nbackend = "highway"\n' + extra)
+    for command in (
+        ["scenario", "check", str(path)],
+        ["train", "--scenario", str(path), "--steps", "10", "--out", str(tmp_path / "run")],
+    ):
+        result = cli(*command)
+        assert result.returncode == 2, (command, result.stderr)
+        assert "Traceback" not in result.stderr
+        lines = result.stderr.strip().splitlines()
+        assert len(lines) == 1 and str(path) in lines[0] and needle in lines[0], lines
+        assert not (tmp_path / "run").exists()

@@ -1,0 +1,191 @@
+"""DrivingEnv on the real highway-env: gymnasium's checker, determinism, spaces, maneuvers."""
+
+from __future__ import annotations
+
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import drive_rl  # noqa: F401  (registers drive_rl/Driving-v0)
+from drive_rl.env.driving_env import DrivingEnv
+from drive_rl.traffic.scenario import load_scenario, scenario_paths
+from drive_rl.types import Maneuver
+
+HIGHWAY_SCENARIOS = [
+    name
+    for name in scenario_paths()
+    if load_scenario(name).backend == "highway" and name != "highway-dense"
+]
+
+
+@pytest.fixture
+def env():
+    env = gym.make("drive_rl/Driving-v0", scenario="highway")
+    yield env
+    env.close()
+
+
+@pytest.mark.parametrize("name", HIGHWAY_SCENARIOS)
+def test_check_env_passes_with_warnings_as_errors(name: str) -> None:
+    env = DrivingEnv(name)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        check_env(env, skip_render_check=True)
+    env.close()
+
+
+def rollout(env: gym.Env, seed: int, steps: int = 50) -> list:
+    """50 decisions with a seeded random policy, resetting (unseeded) when an episode ends."""
+    actions = np.random.default_rng(seed)
+    obs, info = env.reset(seed=seed)
+    trace = [(obs, info)]
+    for _ in range(steps):
+        obs, reward, terminated, truncated, info = env.step(int(actions.integers(5)))
+        trace.append((obs, reward, terminated, truncated, info))
+        if terminated or truncated:
+            obs, info = env.reset()
+            trace.append((obs, info))
+    return trace
+
+
+def assert_same(a: object, b: object) -> None:
+    if isinstance(a, np.ndarray):
+        np.testing.assert_array_equal(a, b)
+    elif isinstance(a, dict):
+        assert isinstance(b, dict) and a.keys() == b.keys()
+        for key in a:
+            assert_same(a[key], b[key])
+    elif isinstance(a, tuple):
+        assert isinstance(b, tuple) and len(a) == len(b)
+        for x, y in zip(a, b, strict=False):
+            assert_same(x, y)
+    else:
+        assert a == b
+
+
+def test_same_seed_gives_identical_rollouts(env: gym.Env) -> None:
+    first = rollout(env, seed=3)
+    again = rollout(env, seed=3)
+    assert len(first) == len(again)
+    for a, b in zip(first, again, strict=False):
+        assert_same(a, b)
+
+
+def test_other_seed_differs(env: gym.Env) -> None:
+    a = rollout(env, seed=3, steps=5)
+    b = rollout(env, seed=4, steps=5)
+    assert not np.array_equal(a[0][0], b[0][0])
+
+
+def test_separate_envs_with_one_seed_agree() -> None:
+    a, b = (gym.make("drive_rl/Driving-v0", scenario="highway") for _ in range(2))
+    for x, y in zip(rollout(a, seed=9, steps=10), rollout(b, seed=9, steps=10), strict=False):
+        assert_same(x, y)
+
+
+@pytest.mark.parametrize("name", HIGHWAY_SCENARIOS)
+def test_observation_stays_in_space_for_whole_episodes(name: str) -> None:
+    env = gym.make("drive_rl/Driving-v0", scenario=name)
+    env.action_space.seed(0)
+    for episode in range(2):
+        obs, info = env.reset(seed=episode)
+        done = False
+        while not done:
+            assert env.observation_space.contains(obs)
+            assert np.all(np.isfinite(obs))
+            obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+            assert set(info["rewards"]) == {
+                "collision",
+                "high_speed",
+                "right_lane",
+                "lane_change",
+                "progress",
+            }
+            assert np.isfinite(reward)
+            done = terminated or truncated
+        assert env.observation_space.contains(obs)
+    env.close()
+
+
+def _reset_in_lane(env: gym.Env, lane: int) -> dict:
+    for seed in range(50):
+        _, info = env.reset(seed=seed)
+        if info["lane_index"] == lane:
+            return info
+    raise AssertionError(f"no seed put the ego in lane {lane}")
+
+
+def test_lane_left_and_right_move_one_lane_in_a_decision_period(env: gym.Env) -> None:
+    info = _reset_in_lane(env, 1)
+    _, _, _, _, info = env.step(Maneuver.LANE_LEFT)
+    assert info["lane_index"] == 0
+    assert info["lane_changed"]
+    # World frame is right-handed: lane 0 (leftmost) has the largest y.
+    info = _reset_in_lane(env, 1)
+    y_before = info["snapshot"].ego.y_m
+    _, _, _, _, info = env.step(Maneuver.LANE_RIGHT)
+    assert info["lane_index"] == 2
+    assert info["snapshot"].ego.y_m < y_before
+
+
+def test_faster_raises_speed_and_slower_lowers_it(env: gym.Env) -> None:
+    info = _reset_in_lane(env, 0)
+    speed = info["speed_mps"]
+    _, _, _, _, info = env.step(Maneuver.FASTER)
+    assert info["speed_mps"] > speed
+    assert info["snapshot"].target_speed_mps > speed
+    faster = info["speed_mps"]
+    env.step(Maneuver.SLOWER)
+    _, _, _, _, info = env.step(Maneuver.SLOWER)
+    assert info["speed_mps"] < faster
+
+
+def test_unavailable_maneuvers_are_masked(env: gym.Env) -> None:
+    info = _reset_in_lane(env, 0)
+    mask = info["action_mask"]
+    assert mask.dtype == bool and mask.shape == (5,)
+    assert not mask[Maneuver.LANE_LEFT] and mask[Maneuver.LANE_RIGHT] and mask[Maneuver.IDLE]
+    info = _reset_in_lane(env, 2)
+    assert not info["action_mask"][Maneuver.LANE_RIGHT] and info["action_mask"][Maneuver.LANE_LEFT]
+    # At the top target speed (30 m/s) FASTER is unavailable.
+    for _ in range(3):
+        _, _, terminated, _, info = env.step(Maneuver.FASTER)
+        if terminated:
+            pytest.skip("crashed before reaching the top speed")
+    assert not info["action_mask"][Maneuver.FASTER]
+
+
+def test_reward_matches_highway_env_rule(env: gym.Env) -> None:
+    """Same terms and normalisation as highway-env, so returns compare with its literature."""
+    env.reset(seed=0)
+    _, reward, _, _, info = env.step(Maneuver.IDLE)
+    terms = info["rewards"]
+    expected = (
+        0.4 * terms["high_speed"] + 0.1 * terms["right_lane"] - 1.0 * terms["collision"] + 1.0
+    ) / 1.5
+    assert reward == pytest.approx(expected)
+
+
+def test_rule_driver_lets_idm_mobil_drive() -> None:
+    env = gym.make("drive_rl/Driving-v0", scenario="highway", ego_driver="simulator")
+    _, info = env.reset(seed=1)
+    assert info["action_mask"].tolist() == [False, True, False, False, False]
+    speeds = []
+    for _ in range(10):
+        # The maneuver is ignored: IDM + MOBIL drive the ego.
+        _, _, terminated, _, info = env.step(Maneuver.LANE_LEFT)
+        speeds.append(info["speed_mps"])
+        if terminated:
+            break
+    assert not info["crashed"]
+    assert env.unwrapped.road().lanes
+
+
+def test_road_geometry_is_lane_polylines(env: gym.Env) -> None:
+    env.reset(seed=0)
+    road = env.unwrapped.road()
+    assert len(road.lanes) == 3
+    assert all(len(lane.points_m) >= 2 for lane in road.lanes)

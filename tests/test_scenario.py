@@ -1,0 +1,102 @@
+"""Scenario files: shipped ones load; unknown keys, wrong types and bad ranges are refused."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from drive_rl.errors import ScenarioError
+from drive_rl.traffic.scenario import load_scenario, load_scenario_file, scenario_paths
+
+GOOD = """
+name = "t"
+backend = "highway"
+[episode]
+decision_period_s = 1.0
+duration_s = 5.0
+[highway]
+env_id = "highway-fast-v0"
+"""
+
+
+def write(tmp_path: Path, text: str) -> Path:
+    path = tmp_path / "scenario.toml"
+    path.write_text(text)
+    return path
+
+
+def test_every_shipped_scenario_loads() -> None:
+    shipped = scenario_paths()
+    assert {"highway", "merge", "roundabout"} <= set(shipped)
+    for name in shipped:
+        scenario = load_scenario(name)
+        assert scenario.name and scenario.backend in ("highway", "sumo")
+
+
+def test_default_is_highway_fast() -> None:
+    scenario = load_scenario("highway")
+    assert scenario.highway is not None and scenario.highway.env_id == "highway-fast-v0"
+    assert scenario.episode.max_decisions == 30
+
+
+def test_folder_and_file_forms(tmp_path: Path) -> None:
+    write(tmp_path, GOOD)
+    assert load_scenario(tmp_path).episode.duration_s == 5.0
+    assert load_scenario(tmp_path / "scenario.toml").name == "t"
+
+
+@pytest.mark.parametrize(
+    ("text", "needle"),
+    [
+        (GOOD + "bogus = 1\n", "'bogus'"),
+        (GOOD.replace("duration_s = 5.0", "duration_s = 5.0\nlength = 2"), "episode.'length'"),
+        (GOOD.replace("duration_s = 5.0", 'duration_s = "long"'), "episode.duration_s"),
+        (GOOD.replace("duration_s = 5.0", "duration_s = -5.0"), "episode.duration_s"),
+        (GOOD.replace("duration_s = 5.0", "duration_s = true"), "episode.duration_s"),
+        (GOOD.replace('backend = "highway"', 'backend = "carla"'), "backend"),
+        (GOOD + "[reward]\nspeed_range_mps = [30.0, 20.0]\n", "reward.speed_range_mps"),
+        (GOOD + "[observation]\nvehicles = 0\n", "observation.vehicles"),
+        (GOOD + "[sumo]\nnet = 'x.net.xml'\n", "[sumo]"),
+        ("name = 't'\n", "'backend'"),
+        ("name = \n", "invalid TOML"),
+    ],
+)
+def test_bad_keys_name_file_and_key(tmp_path: Path, text: str, needle: str) -> None:
+    path = write(tmp_path, text)
+    with pytest.raises(ScenarioError) as error:
+        load_scenario_file(path)
+    message = str(error.value)
+    assert str(path) in message and needle in message
+    assert "\n" not in message
+
+
+def test_unknown_highway_config_key_is_refused(tmp_path: Path) -> None:
+    from drive_rl.env.driving_env import DrivingEnv
+
+    path = write(tmp_path, GOOD + "[highway.config]\nlanes_cont = 3\n")
+    expected = r"scenario.toml: unknown key highway\.config\.'lanes_cont'"
+    with pytest.raises(ScenarioError, match=expected):
+        DrivingEnv(load_scenario_file(path))
+
+
+def test_mistyped_highway_config_value_is_refused(tmp_path: Path) -> None:
+    from drive_rl.env.driving_env import DrivingEnv
+
+    path = write(tmp_path, GOOD + "[highway.config]\nlanes_count = 'three'\n")
+    with pytest.raises(ScenarioError, match=r"highway\.config\.lanes_count"):
+        DrivingEnv(load_scenario_file(path))
+
+
+def test_path_leaving_the_folder_is_refused(tmp_path: Path) -> None:
+    text = (
+        'name = "s"\nbackend = "sumo"\n[sumo]\nnet = "../outside.net.xml"\n'
+        'routes = ["r.rou.xml"]\nego_route = "r0"\n'
+    )
+    with pytest.raises(ScenarioError, match="leaves the scenario folder"):
+        load_scenario_file(write(tmp_path, text))
+
+
+def test_unknown_scenario_name_lists_the_shipped_ones() -> None:
+    with pytest.raises(ScenarioError, match=r"shipped: .*highway"):
+        load_scenario("no-such-scenario")
