@@ -1,0 +1,646 @@
+"""Actor-critic agents: A2C, PPO-Clip and REINFORCE with a learned baseline.
+
+All three share one policy-and-value network over the observation and one way of acting:
+logits of unavailable maneuvers are set to -inf, so their probability is exactly 0, and the
+inverse-CDF sampler below can never pick them. The one training loop feeds every vector step
+through :meth:`observe`; an agent learns when its batch is complete::
+
+    A2C (Mnih et al. 2016, synchronous):     PPO-Clip (Schulman et al. 2017):
+      collect n_steps x B transitions           collect n_steps x B transitions
+      A_t = n-step return - V(s_t)              A_t = GAE(gamma, lambda)
+      one gradient step on                      n_epochs x minibatches of
+        -log pi(a|s) A + c_v (V - R)^2            -min(r A, clip(r, 1-eps, 1+eps) A)
+        - c_e H[pi]                               + c_v (V - R)^2 - c_e H[pi]
+
+    REINFORCE with baseline (Williams 1992; Sutton & Barto 13.4):
+      per env, run whole episodes; G_t = sum_k gamma^k r_{t+k} (no bootstrapping)
+      when episodes_per_update are complete: one step on -log pi(a|s) (G - V(s)) + c_v (V - G)^2
+
+Returns bootstrap from ``V(next_obs)`` where an episode is truncated (time limit) and not where it
+terminated (crash, off-road, route end); the loop passes the true final observation for that.
+Old log-probabilities and values are recomputed at update time from the stored observations:
+the parameters do not change during a rollout, so they equal what acting saw, and ``act`` stays
+free of bookkeeping (evaluation may call it too).
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import asdict, dataclass
+from typing import Any, ClassVar
+
+import numpy as np
+import torch
+from gymnasium import spaces
+from torch import nn
+
+from drive_rl.agents.base import ActOutput, Transition
+
+
+# --- configuration -------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class _PolicyGradientConfig:
+    hidden_sizes: tuple[int, ...] = (256, 256)
+    """Hidden layer widths of the policy MLP and, separately, of the value MLP."""
+    learning_rate: float = 5e-4
+    """Adam step size."""
+    gamma: float = 0.8
+    """Discount per decision (highway-env's choice: about 5 decisions of look-ahead)."""
+    value_coef: float = 0.5
+    """Weight of the value (baseline) loss in the total loss."""
+    entropy_coef: float = 0.01
+    """Weight of the entropy bonus; keeps the policy from collapsing to one maneuver early."""
+    max_grad_norm: float = 0.5
+    """Gradients are clipped to this global L2 norm before each step."""
+    normalize_advantages: bool = True
+    """Scale advantages to zero mean and unit std within each (mini)batch."""
+
+    def __post_init__(self) -> None:
+        # TOML gives arrays as lists; a frozen config keeps tuples so it stays hashable.
+        object.__setattr__(self, "hidden_sizes", tuple(int(h) for h in self.hidden_sizes))
+        if not self.hidden_sizes or min(self.hidden_sizes) < 1:
+            raise ValueError(f"hidden_sizes must be positive widths, got {self.hidden_sizes}")
+        for key in ("learning_rate", "max_grad_norm"):
+            if not getattr(self, key) > 0:
+                raise ValueError(f"{key} must be > 0, got {getattr(self, key)}")
+        if not 0.0 <= self.gamma <= 1.0:
+            raise ValueError(f"gamma must be in [0, 1], got {self.gamma}")
+        for key in ("value_coef", "entropy_coef"):
+            if getattr(self, key) < 0:
+                raise ValueError(f"{key} must be >= 0, got {getattr(self, key)}")
+
+
+@dataclass(frozen=True)
+class A2CConfig(_PolicyGradientConfig):
+    n_steps: int = 5
+    """Decisions per env in one rollout: the n of the n-step return (A3C used 5)."""
+    gae_lambda: float = 1.0
+    """1.0 gives the plain n-step return; below 1 blends in shorter returns (GAE)."""
+    learning_rate: float = 7e-4
+    """Adam step size."""
+    normalize_advantages: bool = False
+    """Scale advantages to zero mean and unit std within each rollout (off in A2C's paper)."""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.n_steps < 1:
+            raise ValueError(f"n_steps must be >= 1, got {self.n_steps}")
+        if not 0.0 <= self.gae_lambda <= 1.0:
+            raise ValueError(f"gae_lambda must be in [0, 1], got {self.gae_lambda}")
+
+
+@dataclass(frozen=True)
+class PPOConfig(_PolicyGradientConfig):
+    n_steps: int = 128
+    """Decisions per env in one rollout; the batch is n_steps x number of envs."""
+    gae_lambda: float = 0.95
+    """GAE's lambda: bias (0, one-step TD) against variance (1, Monte Carlo)."""
+    n_epochs: int = 10
+    """Passes over each rollout."""
+    minibatch_size: int = 64
+    """Transitions per gradient step (the last minibatch of an epoch may be smaller)."""
+    clip_range: float = 0.2
+    """epsilon of the clipped ratio: the policy may move this far per rollout."""
+    value_clip: float = 0.0
+    """Clip the value change per rollout to +- this much, as in PPO2; 0 turns it off."""
+    target_kl: float = 0.0
+    """Stop a rollout's epochs early once the approximate KL exceeds this; 0 turns it off."""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        for key in ("n_steps", "n_epochs", "minibatch_size"):
+            if getattr(self, key) < 1:
+                raise ValueError(f"{key} must be >= 1, got {getattr(self, key)}")
+        if not 0.0 <= self.gae_lambda <= 1.0:
+            raise ValueError(f"gae_lambda must be in [0, 1], got {self.gae_lambda}")
+        if not self.clip_range > 0:
+            raise ValueError(f"clip_range must be > 0, got {self.clip_range}")
+        for key in ("value_clip", "target_kl"):
+            if getattr(self, key) < 0:
+                raise ValueError(f"{key} must be >= 0, got {getattr(self, key)}")
+
+
+@dataclass(frozen=True)
+class ReinforceConfig(_PolicyGradientConfig):
+    episodes_per_update: int = 8
+    """Complete episodes (over all envs) in one gradient step."""
+    learning_rate: float = 1e-3
+    """Adam step size."""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.episodes_per_update < 1:
+            raise ValueError(f"episodes_per_update must be >= 1, got {self.episodes_per_update}")
+
+
+# --- the policy and value networks -------------------------------------------------------------
+def _mlp(sizes: list[int], out_gain: float, generator: torch.Generator) -> nn.Sequential:
+    """tanh MLP, orthogonal init (sqrt 2 hidden, ``out_gain`` last) as in the PPO implementations
+    that work; the generator makes init depend on the agent's seed only, not on global RNG."""
+    layers: list[nn.Module] = []
+    for i, (n_in, n_out) in enumerate(itertools.pairwise(sizes)):
+        linear = nn.Linear(n_in, n_out)
+        last = i == len(sizes) - 2
+        nn.init.orthogonal_(
+            linear.weight, out_gain if last else float(np.sqrt(2)), generator=generator
+        )
+        nn.init.zeros_(linear.bias)
+        layers.append(linear)
+        if not last:
+            layers.append(nn.Tanh())
+    return nn.Sequential(*layers)
+
+
+class PolicyValueNet(nn.Module):
+    """Separate policy and value MLPs over the same observation (no shared trunk: the value loss
+    cannot disturb the policy's features)."""
+
+    def __init__(
+        self, obs_size: int, n_actions: int, hidden: tuple[int, ...], generator: torch.Generator
+    ) -> None:
+        super().__init__()
+        # small policy gain: near-uniform initial probabilities; unit value gain
+        self.policy = _mlp([obs_size, *hidden, n_actions], 0.01, generator)
+        self.value = _mlp([obs_size, *hidden, 1], 1.0, generator)
+
+    def forward(self, obs: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B, D), (B, A) bool -> masked log-probs (B, A), -inf where unavailable; V (B,)."""
+        logits = self.policy(obs).masked_fill(~mask, float("-inf"))  # (B, A)
+        return torch.log_softmax(logits, dim=-1), self.value(obs).squeeze(-1)
+
+
+def masked_entropy(log_probs: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """H[pi] per row (B,); the masked entries are zeroed before the product so 0 * -inf never
+    produces a NaN, in the value or in its gradient."""
+    safe = log_probs.masked_fill(~mask, 0.0)
+    return -(safe.exp() * safe).masked_fill(~mask, 0.0).sum(-1)
+
+
+def sample_masked(probs: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
+    """Inverse-CDF sampling: the first action whose cumulative probability exceeds u. The CDF only
+    rises at actions with positive probability, so a masked action can never be chosen (unlike a
+    sampler that could land on a zero-width interval). (B, A) -> (B,) int64."""
+    cdf = probs.cumsum(-1)  # (B, A)
+    u = torch.rand(probs.shape[0], 1, generator=generator) * cdf[:, -1:]  # (B, 1), [0, total)
+    actions = (cdf <= u).sum(-1)  # (B,)
+    # rounding can put u on the total; then take the last available action
+    last_available = (probs > 0).long().cumsum(-1).argmax(-1)  # (B,)
+    return torch.minimum(actions, last_available)
+
+
+# --- the shared rollout buffer (A2C, PPO) ------------------------------------------------------
+class RolloutBuffer:
+    """n_steps vector steps of B envs, preallocated at the first step (B is known then)."""
+
+    FIELDS: ClassVar[dict[str, type]] = {
+        "obs": np.float32,
+        "mask": np.bool_,
+        "actions": np.int64,
+        "rewards": np.float32,
+        "next_obs": np.float32,
+        "terminated": np.bool_,
+        "truncated": np.bool_,
+    }
+
+    def __init__(self, n_steps: int) -> None:
+        self.n_steps = n_steps
+        self.size = 0
+        self.data: dict[str, np.ndarray] = {}
+
+    def add(self, t: Transition) -> None:
+        if not self.data:
+            self.data = {
+                name: np.zeros((self.n_steps, *np.shape(getattr(t, name))), dtype)
+                for name, dtype in self.FIELDS.items()
+            }
+        for name in self.FIELDS:
+            self.data[name][self.size] = getattr(t, name)
+        self.size += 1
+
+    @property
+    def full(self) -> bool:
+        return self.size == self.n_steps
+
+    def tensors(self) -> dict[str, torch.Tensor]:
+        """Each field as (T, B, ...) tensors."""
+        return {name: torch.from_numpy(a[: self.size].copy()) for name, a in self.data.items()}
+
+    def clear(self) -> None:
+        self.size = 0
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"size": self.size, **self.tensors()} if self.data else {"size": 0}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.size = 0
+        self.data = {}
+        if "obs" in state:
+            for name in self.FIELDS:
+                saved = state[name].numpy()
+                self.data[name] = np.zeros((self.n_steps, *saved.shape[1:]), dtype=saved.dtype)
+                self.data[name][: len(saved)] = saved
+            self.size = int(state["size"])
+
+
+def generalized_advantages(
+    rewards: torch.Tensor,
+    values: torch.Tensor,
+    next_values: torch.Tensor,
+    terminated: torch.Tensor,
+    truncated: torch.Tensor,
+    gamma: float,
+    lam: float,
+) -> torch.Tensor:
+    """GAE over a (T, B) rollout. ``next_values`` are V(next_obs) of each step, so a truncated step
+    bootstraps from its own final observation, a terminated one from nothing, and the rollout's
+    last step from the observation after it. lam = 1 gives the n-step return minus V."""
+    delta = rewards + gamma * next_values * (~terminated) - values  # (T, B)
+    not_done = (~(terminated | truncated)).float()  # (T, B): the advantage chain is cut at ends
+    advantages = torch.zeros_like(delta)
+    running = torch.zeros_like(delta[0])  # (B,)
+    for t in reversed(range(delta.shape[0])):
+        running = delta[t] + gamma * lam * not_done[t] * running
+        advantages[t] = running
+    return advantages
+
+
+def _normalize(x: torch.Tensor) -> torch.Tensor:
+    return (x - x.mean()) / (x.std() + 1e-8) if x.numel() > 1 else x
+
+
+# --- the agents ---------------------------------------------------------------------------------
+class _ActorCriticAgent:
+    """Acting, the optimisation step and checkpoints, common to the three algorithms."""
+
+    name = "actor-critic"
+    config: _PolicyGradientConfig
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        config: _PolicyGradientConfig,
+        seed: int,
+    ) -> None:
+        if not isinstance(action_space, spaces.Discrete):
+            raise ValueError(f"{self.name} needs a Discrete action space, got {action_space}")
+        if observation_space.shape is None:
+            raise ValueError(f"{self.name} needs a shaped observation space")
+        torch.set_num_threads(1)  # small networks: one thread is as fast and deterministic
+        self.config = config
+        self.obs_size = int(np.prod(observation_space.shape))
+        self.n_actions = int(action_space.n)
+        # one generator for init, sampling and minibatch order: the seed fixes everything
+        self.generator = torch.Generator().manual_seed(seed)
+        self.net = PolicyValueNet(
+            self.obs_size, self.n_actions, config.hidden_sizes, self.generator
+        )
+        self.optimizer = torch.optim.Adam(self.net.parameters(), lr=config.learning_rate, eps=1e-5)
+        self.decisions = 0  # transitions observed
+        self.updates = 0  # gradient updates done (rollouts or episode batches)
+
+    @staticmethod
+    def _inputs(obs: np.ndarray, mask: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+        mask_t = torch.as_tensor(np.asarray(mask, dtype=bool))
+        if not bool(mask_t.any(-1).all()):
+            raise ValueError("every row of the action mask needs at least one available maneuver")
+        return torch.as_tensor(np.asarray(obs, dtype=np.float32)), mask_t
+
+    def act(self, obs: np.ndarray, mask: np.ndarray, *, explore: bool) -> ActOutput:
+        """Sample from the masked policy (explore) or take its most probable maneuver."""
+        obs_t, mask_t = self._inputs(obs, mask)
+        with torch.no_grad():
+            log_probs, _ = self.net(obs_t, mask_t)  # (B, A)
+        probs = log_probs.exp()
+        actions = sample_masked(probs, self.generator) if explore else log_probs.argmax(-1)
+        return ActOutput(actions=actions.numpy().astype(np.int64), extras={"probs": probs.numpy()})
+
+    def _check(self, t: Transition) -> None:
+        taken = np.asarray(t.mask)[np.arange(len(t.actions)), np.asarray(t.actions)]
+        if not taken.all():
+            raise ValueError(f"{self.name}: a transition's action was masked as unavailable")
+
+    def _step(self, loss: torch.Tensor) -> float:
+        self.optimizer.zero_grad()
+        loss.backward()
+        return float(nn.utils.clip_grad_norm_(self.net.parameters(), self.config.max_grad_norm))
+
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "algorithm": self.name,
+            "config": asdict(self.config),
+            "net": self.net.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "generator": self.generator.get_state(),
+            "decisions": self.decisions,
+            "updates": self.updates,
+            "buffer": self._buffer_state(),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        if state.get("algorithm") != self.name:
+            held = state.get("algorithm")
+            raise ValueError(f"checkpoint holds a {held!r} agent, not {self.name}")
+        self.net.load_state_dict(state["net"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.generator.set_state(state["generator"])
+        self.decisions = int(state["decisions"])
+        self.updates = int(state["updates"])
+        self._load_buffer_state(state["buffer"])
+
+    def _buffer_state(self) -> dict[str, Any]:
+        raise NotImplementedError
+
+    def _load_buffer_state(self, state: dict[str, Any]) -> None:
+        raise NotImplementedError
+
+
+class _RolloutAgent(_ActorCriticAgent):
+    """A2C and PPO: fixed-length rollouts of all envs, advantages by GAE with bootstrapping."""
+
+    config: A2CConfig | PPOConfig
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        config: A2CConfig | PPOConfig,
+        seed: int,
+    ) -> None:
+        super().__init__(observation_space, action_space, config, seed)
+        self.buffer = RolloutBuffer(config.n_steps)
+
+    def observe(self, transition: Transition) -> dict[str, float]:
+        self._check(transition)
+        self.buffer.add(transition)
+        self.decisions += len(transition.actions)
+        if not self.buffer.full:
+            return {}
+        stats = self._update(self._prepare(self.buffer.tensors()))
+        self.buffer.clear()
+        self.updates += 1
+        return stats
+
+    def _prepare(self, b: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """Flatten the (T, B) rollout and add old log-probs, values, advantages and returns."""
+        T, B = b["actions"].shape
+        with torch.no_grad():
+            log_probs, values = self.net(b["obs"].flatten(0, 1), b["mask"].flatten(0, 1))
+            next_values = self.net.value(b["next_obs"].flatten(0, 1)).view(T, B)
+        values = values.view(T, B)
+        advantages = generalized_advantages(
+            b["rewards"],
+            values,
+            next_values,
+            b["terminated"],
+            b["truncated"],
+            self.config.gamma,
+            self.config.gae_lambda,
+        )
+        actions = b["actions"].flatten()
+        return {
+            "obs": b["obs"].flatten(0, 1),  # (N, D), N = T * B
+            "mask": b["mask"].flatten(0, 1),  # (N, A)
+            "actions": actions,  # (N,)
+            "old_log_probs": log_probs.gather(1, actions[:, None]).squeeze(1),  # (N,)
+            "old_values": values.flatten(),  # (N,)
+            "advantages": advantages.flatten(),  # (N,)
+            "returns": (advantages + values).flatten(),  # (N,)
+        }
+
+    def _update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
+        raise NotImplementedError
+
+    def _buffer_state(self) -> dict[str, Any]:
+        return self.buffer.state_dict()
+
+    def _load_buffer_state(self, state: dict[str, Any]) -> None:
+        self.buffer.load_state_dict(state)
+
+
+def _explained_variance(values: torch.Tensor, returns: torch.Tensor) -> float:
+    var = float(returns.var()) if returns.numel() > 1 else 0.0
+    return float("nan") if var == 0 else 1.0 - float((returns - values).var()) / var
+
+
+class A2C(_RolloutAgent):
+    """Advantage actor-critic, synchronous: one gradient step per n-step rollout of all envs."""
+
+    name = "a2c"
+    config: A2CConfig
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        config: A2CConfig,
+        seed: int,
+    ) -> None:
+        super().__init__(observation_space, action_space, config, seed)
+
+    def _update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
+        c = self.config
+        log_probs, values = self.net(batch["obs"], batch["mask"])  # (N, A), (N,)
+        log_prob = log_probs.gather(1, batch["actions"][:, None]).squeeze(1)  # (N,)
+        advantages = batch["advantages"]
+        if c.normalize_advantages:
+            advantages = _normalize(advantages)
+        policy_loss = -(log_prob * advantages).mean()
+        value_loss = 0.5 * (values - batch["returns"]).pow(2).mean()
+        entropy = masked_entropy(log_probs, batch["mask"]).mean()
+        loss = policy_loss + c.value_coef * value_loss - c.entropy_coef * entropy
+        grad_norm = self._step(loss)
+        self.optimizer.step()
+        return {
+            "loss": loss.item(),
+            "policy_loss": policy_loss.item(),
+            "value_loss": value_loss.item(),
+            "entropy": entropy.item(),
+            "grad_norm": grad_norm,
+            "explained_variance": _explained_variance(batch["old_values"], batch["returns"]),
+        }
+
+
+class PPO(_RolloutAgent):
+    """PPO-Clip with GAE: several epochs of minibatch steps on each rollout."""
+
+    name = "ppo"
+    config: PPOConfig
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        config: PPOConfig,
+        seed: int,
+    ) -> None:
+        super().__init__(observation_space, action_space, config, seed)
+
+    def _update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
+        c = self.config
+        n = batch["actions"].shape[0]
+        totals = dict.fromkeys(
+            ("loss", "policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction"), 0.0
+        )
+        minibatches = 0
+        for _ in range(c.n_epochs):
+            order = torch.randperm(n, generator=self.generator)
+            for start in range(0, n, c.minibatch_size):
+                idx = order[start : start + c.minibatch_size]
+                log_probs, values = self.net(batch["obs"][idx], batch["mask"][idx])
+                log_prob = log_probs.gather(1, batch["actions"][idx, None]).squeeze(1)
+                log_ratio = log_prob - batch["old_log_probs"][idx]
+                ratio = log_ratio.exp()
+                advantages = batch["advantages"][idx]
+                if c.normalize_advantages:
+                    advantages = _normalize(advantages)
+                policy_loss = torch.max(
+                    -advantages * ratio,
+                    -advantages * ratio.clamp(1 - c.clip_range, 1 + c.clip_range),
+                ).mean()
+                returns = batch["returns"][idx]
+                value_error = (values - returns).pow(2)
+                if c.value_clip > 0:
+                    old = batch["old_values"][idx]
+                    clipped = old + (values - old).clamp(-c.value_clip, c.value_clip)
+                    value_error = torch.max(value_error, (clipped - returns).pow(2))
+                value_loss = 0.5 * value_error.mean()
+                entropy = masked_entropy(log_probs, batch["mask"][idx]).mean()
+                loss = policy_loss + c.value_coef * value_loss - c.entropy_coef * entropy
+                self._step(loss)
+                self.optimizer.step()
+                with torch.no_grad():
+                    # the low-variance KL estimator (ratio - 1) - log ratio, always >= 0
+                    approx_kl = float(((ratio - 1) - log_ratio).mean())
+                    clip_fraction = float(((ratio - 1).abs() > c.clip_range).float().mean())
+                for key, value in (
+                    ("loss", loss),
+                    ("policy_loss", policy_loss),
+                    ("value_loss", value_loss),
+                    ("entropy", entropy),
+                ):
+                    totals[key] += value.item()
+                totals["approx_kl"] += approx_kl
+                totals["clip_fraction"] += clip_fraction
+                minibatches += 1
+            if c.target_kl > 0 and approx_kl > c.target_kl:
+                break
+        stats = {key: value / minibatches for key, value in totals.items()}
+        stats["explained_variance"] = _explained_variance(batch["old_values"], batch["returns"])
+        return stats
+
+
+class Reinforce(_ActorCriticAgent):
+    """REINFORCE with a learned baseline: whole-episode Monte-Carlo returns, no bootstrapping,
+    not even at a time limit (that is what makes it Monte Carlo). Each env collects its own
+    episode; once ``episodes_per_update`` are complete they make one gradient step. An episode
+    still running in another env at that moment keeps its earlier steps (slightly off-policy)."""
+
+    name = "reinforce"
+    config: ReinforceConfig
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        config: ReinforceConfig,
+        seed: int,
+    ) -> None:
+        super().__init__(observation_space, action_space, config, seed)
+        self.running: list[list[tuple[np.ndarray, np.ndarray, int, float]]] = []  # per env
+        self.complete: list[dict[str, torch.Tensor]] = []  # finished episodes, oldest first
+
+    def observe(self, transition: Transition) -> dict[str, float]:
+        self._check(transition)
+        n_envs = len(transition.actions)
+        if not self.running:
+            self.running = [[] for _ in range(n_envs)]
+        self.decisions += n_envs
+        done = np.asarray(transition.terminated) | np.asarray(transition.truncated)
+        for i in range(n_envs):
+            self.running[i].append(
+                (
+                    np.array(transition.obs[i], dtype=np.float32),
+                    np.array(transition.mask[i], dtype=bool),
+                    int(transition.actions[i]),
+                    float(transition.rewards[i]),
+                )
+            )
+            if done[i]:
+                self.complete.append(self._episode(self.running[i]))
+                self.running[i] = []
+        if len(self.complete) < self.config.episodes_per_update:
+            return {}
+        stats = self._update()
+        self.complete = []
+        self.updates += 1
+        return stats
+
+    def _episode(self, steps: list[tuple[np.ndarray, np.ndarray, int, float]]) -> dict[str, Any]:
+        """Stack one finished episode and compute G_t = r_t + gamma G_{t+1}, G_T = 0."""
+        rewards = [r for _, _, _, r in steps]
+        returns = np.zeros(len(steps), dtype=np.float32)
+        g = 0.0
+        for t in reversed(range(len(steps))):
+            g = rewards[t] + self.config.gamma * g
+            returns[t] = g
+        return {
+            "obs": torch.from_numpy(np.stack([o for o, _, _, _ in steps])),  # (T, D)
+            "mask": torch.from_numpy(np.stack([m for _, m, _, _ in steps])),  # (T, A)
+            "actions": torch.tensor([a for _, _, a, _ in steps], dtype=torch.int64),  # (T,)
+            "rewards": torch.tensor(rewards, dtype=torch.float64),  # (T,) exact through a resume
+            "returns": torch.from_numpy(returns),  # (T,)
+        }
+
+    def _update(self) -> dict[str, float]:
+        c = self.config
+        batch = {key: torch.cat([e[key] for e in self.complete]) for key in self.complete[0]}
+        log_probs, values = self.net(batch["obs"], batch["mask"])  # (N, A), (N,)
+        log_prob = log_probs.gather(1, batch["actions"][:, None]).squeeze(1)  # (N,)
+        advantages = batch["returns"] - values.detach()  # the baseline only reduces variance
+        if c.normalize_advantages:
+            advantages = _normalize(advantages)
+        policy_loss = -(log_prob * advantages).mean()
+        value_loss = 0.5 * (values - batch["returns"]).pow(2).mean()
+        entropy = masked_entropy(log_probs, batch["mask"]).mean()
+        loss = policy_loss + c.value_coef * value_loss - c.entropy_coef * entropy
+        grad_norm = self._step(loss)
+        self.optimizer.step()
+        return {
+            "loss": loss.item(),
+            "policy_loss": policy_loss.item(),
+            "value_loss": value_loss.item(),
+            "entropy": entropy.item(),
+            "grad_norm": grad_norm,
+            "episodes": float(len(self.complete)),
+            "episode_return": float(np.mean([float(e["rewards"].sum()) for e in self.complete])),
+        }
+
+    def _buffer_state(self) -> dict[str, Any]:
+        running = []
+        for steps in self.running:
+            if steps:
+                episode = self._episode(steps)
+                running.append({k: episode[k] for k in ("obs", "mask", "actions", "rewards")})
+            else:
+                running.append({})
+        return {"running": running, "complete": list(self.complete)}
+
+    def _load_buffer_state(self, state: dict[str, Any]) -> None:
+        self.complete = [dict(e) for e in state["complete"]]
+        self.running = []
+        for saved in state["running"]:
+            if not saved:
+                self.running.append([])
+                continue
+            self.running.append(
+                [
+                    (
+                        saved["obs"][t].numpy().copy(),
+                        saved["mask"][t].numpy().copy(),
+                        int(saved["actions"][t]),
+                        float(saved["rewards"][t]),
+                    )
+                    for t in range(len(saved["actions"]))
+                ]
+            )
