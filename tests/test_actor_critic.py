@@ -23,6 +23,7 @@ from drive_rl.agents.actor_critic import (
     sample_masked,
 )
 from drive_rl.agents.base import Transition
+from drive_rl.errors import UserError
 
 N_ACTIONS = 5
 OBS_SIZE = 4
@@ -113,22 +114,22 @@ def greedy_probs(agent) -> np.ndarray:
 # small networks, a high step size: each learns the task in 1,500 decisions, in about a second
 SMALL = (32, 32)
 AGENTS: dict[str, tuple[type, Any, int]] = {
-    "a2c": (A2C, A2CConfig(hidden_sizes=SMALL, n_steps=5, learning_rate=3e-3), 1500),
+    "a2c": (A2C, A2CConfig(hidden=SMALL, n_steps=5, lr=3e-3), 1500),
     "ppo": (
         PPO,
         PPOConfig(
-            hidden_sizes=SMALL,
+            hidden=SMALL,
             n_steps=16,
             n_epochs=4,
             minibatch_size=32,
-            learning_rate=3e-3,
+            lr=3e-3,
             value_clip=0.2,
         ),
         1500,
     ),
     "reinforce": (
         Reinforce,
-        ReinforceConfig(hidden_sizes=SMALL, episodes_per_update=8, learning_rate=3e-3),
+        ReinforceConfig(hidden=SMALL, episodes_per_update=8, lr=3e-3),
         1500,
     ),
 }
@@ -246,10 +247,10 @@ def test_advantages_bootstrap_on_truncation_not_on_termination() -> None:
 
 
 def test_config_validation() -> None:
-    assert PPOConfig(hidden_sizes=[8]).hidden_sizes == (8,)  # type: ignore[arg-type]
-    with pytest.raises(ValueError, match="clip_range"):
+    assert PPOConfig(hidden=[8]).hidden == (8,)  # type: ignore[arg-type]
+    with pytest.raises(UserError, match="ppo: clip_range"):
         PPOConfig(clip_range=0.0)
-    with pytest.raises(ValueError, match="n_steps"):
+    with pytest.raises(UserError, match="a2c: n_steps"):
         A2CConfig(n_steps=0)
     with pytest.raises(TypeError):
         ReinforceConfig(n_steps=5)  # type: ignore[call-arg]

@@ -35,14 +35,17 @@ from gymnasium import spaces
 from torch import nn
 
 from drive_rl.agents.base import ActOutput, Transition
+from drive_rl.errors import UserError
 
 
 # --- configuration -------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class _PolicyGradientConfig:
-    hidden_sizes: tuple[int, ...] = (256, 256)
-    """Hidden layer widths of the policy MLP and, separately, of the value MLP."""
-    learning_rate: float = 5e-4
+    agent: ClassVar[str] = "actor-critic"
+
+    hidden: tuple[int, ...] = (256, 256)
+    """Hidden layer widths of the policy MLP and, separately, of the value MLP (tanh)."""
+    lr: float = 5e-4
     """Adam step size."""
     gamma: float = 0.8
     """Discount per decision (highway-env's choice: about 5 decisions of look-ahead)."""
@@ -56,41 +59,48 @@ class _PolicyGradientConfig:
     """Scale advantages to zero mean and unit std within each (mini)batch."""
 
     def __post_init__(self) -> None:
-        # TOML gives arrays as lists; a frozen config keeps tuples so it stays hashable.
-        object.__setattr__(self, "hidden_sizes", tuple(int(h) for h in self.hidden_sizes))
-        if not self.hidden_sizes or min(self.hidden_sizes) < 1:
-            raise ValueError(f"hidden_sizes must be positive widths, got {self.hidden_sizes}")
-        for key in ("learning_rate", "max_grad_norm"):
-            if not getattr(self, key) > 0:
-                raise ValueError(f"{key} must be > 0, got {getattr(self, key)}")
-        if not 0.0 <= self.gamma <= 1.0:
-            raise ValueError(f"gamma must be in [0, 1], got {self.gamma}")
-        for key in ("value_coef", "entropy_coef"):
-            if getattr(self, key) < 0:
-                raise ValueError(f"{key} must be >= 0, got {getattr(self, key)}")
+        # TOML gives arrays as lists; the frozen config keeps a tuple so it stays hashable
+        object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
+        for key, ok in self._checks().items():
+            if not ok:
+                raise UserError(f"{self.agent}: {key} = {getattr(self, key)!r} is out of range")
+
+    def _checks(self) -> dict[str, bool]:
+        return {
+            "hidden": len(self.hidden) > 0 and min(self.hidden) > 0,
+            "lr": self.lr > 0,
+            "gamma": 0.0 <= self.gamma <= 1.0,
+            "value_coef": self.value_coef >= 0,
+            "entropy_coef": self.entropy_coef >= 0,
+            "max_grad_norm": self.max_grad_norm > 0,
+        }
 
 
 @dataclass(frozen=True)
 class A2CConfig(_PolicyGradientConfig):
+    agent: ClassVar[str] = "a2c"
+
     n_steps: int = 5
     """Decisions per env in one rollout: the n of the n-step return (A3C used 5)."""
     gae_lambda: float = 1.0
     """1.0 gives the plain n-step return; below 1 blends in shorter returns (GAE)."""
-    learning_rate: float = 7e-4
+    lr: float = 7e-4
     """Adam step size."""
     normalize_advantages: bool = False
     """Scale advantages to zero mean and unit std within each rollout (off in A2C's paper)."""
 
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        if self.n_steps < 1:
-            raise ValueError(f"n_steps must be >= 1, got {self.n_steps}")
-        if not 0.0 <= self.gae_lambda <= 1.0:
-            raise ValueError(f"gae_lambda must be in [0, 1], got {self.gae_lambda}")
+    def _checks(self) -> dict[str, bool]:
+        return {
+            **super()._checks(),
+            "n_steps": self.n_steps >= 1,
+            "gae_lambda": 0.0 <= self.gae_lambda <= 1.0,
+        }
 
 
 @dataclass(frozen=True)
 class PPOConfig(_PolicyGradientConfig):
+    agent: ClassVar[str] = "ppo"
+
     n_steps: int = 128
     """Decisions per env in one rollout; the batch is n_steps x number of envs."""
     gae_lambda: float = 0.95
@@ -100,37 +110,36 @@ class PPOConfig(_PolicyGradientConfig):
     minibatch_size: int = 64
     """Transitions per gradient step (the last minibatch of an epoch may be smaller)."""
     clip_range: float = 0.2
-    """epsilon of the clipped ratio: the policy may move this far per rollout."""
+    """epsilon of the clipped ratio: how far the policy may move per rollout."""
     value_clip: float = 0.0
     """Clip the value change per rollout to +- this much, as in PPO2; 0 turns it off."""
     target_kl: float = 0.0
     """Stop a rollout's epochs early once the approximate KL exceeds this; 0 turns it off."""
 
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        for key in ("n_steps", "n_epochs", "minibatch_size"):
-            if getattr(self, key) < 1:
-                raise ValueError(f"{key} must be >= 1, got {getattr(self, key)}")
-        if not 0.0 <= self.gae_lambda <= 1.0:
-            raise ValueError(f"gae_lambda must be in [0, 1], got {self.gae_lambda}")
-        if not self.clip_range > 0:
-            raise ValueError(f"clip_range must be > 0, got {self.clip_range}")
-        for key in ("value_clip", "target_kl"):
-            if getattr(self, key) < 0:
-                raise ValueError(f"{key} must be >= 0, got {getattr(self, key)}")
+    def _checks(self) -> dict[str, bool]:
+        return {
+            **super()._checks(),
+            "n_steps": self.n_steps >= 1,
+            "gae_lambda": 0.0 <= self.gae_lambda <= 1.0,
+            "n_epochs": self.n_epochs >= 1,
+            "minibatch_size": self.minibatch_size >= 1,
+            "clip_range": self.clip_range > 0,
+            "value_clip": self.value_clip >= 0,
+            "target_kl": self.target_kl >= 0,
+        }
 
 
 @dataclass(frozen=True)
 class ReinforceConfig(_PolicyGradientConfig):
+    agent: ClassVar[str] = "reinforce"
+
     episodes_per_update: int = 8
     """Complete episodes (over all envs) in one gradient step."""
-    learning_rate: float = 1e-3
+    lr: float = 1e-3
     """Adam step size."""
 
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        if self.episodes_per_update < 1:
-            raise ValueError(f"episodes_per_update must be >= 1, got {self.episodes_per_update}")
+    def _checks(self) -> dict[str, bool]:
+        return {**super()._checks(), "episodes_per_update": self.episodes_per_update >= 1}
 
 
 # --- the policy and value networks -------------------------------------------------------------
@@ -292,10 +301,8 @@ class _ActorCriticAgent:
         self.n_actions = int(action_space.n)
         # one generator for init, sampling and minibatch order: the seed fixes everything
         self.generator = torch.Generator().manual_seed(seed)
-        self.net = PolicyValueNet(
-            self.obs_size, self.n_actions, config.hidden_sizes, self.generator
-        )
-        self.optimizer = torch.optim.Adam(self.net.parameters(), lr=config.learning_rate, eps=1e-5)
+        self.net = PolicyValueNet(self.obs_size, self.n_actions, config.hidden, self.generator)
+        self.optimizer = torch.optim.Adam(self.net.parameters(), lr=config.lr, eps=1e-5)
         self.decisions = 0  # transitions observed
         self.updates = 0  # gradient updates done (rollouts or episode batches)
 
