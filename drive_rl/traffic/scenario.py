@@ -97,18 +97,25 @@ class SumoSection:
     ego_start_edge: str | None = None
     """A start edge; with ``ego_end_edge`` SUMO's router finds the route."""
     ego_end_edge: str | None = None
-    ego_depart_lane: int = field(default=0, metadata=_range(0, 16))
+    """With ``ego_start_edge``: the route's last edge (without it: straight on to the road's end)."""
+    ego_depart_lane: int | None = field(default=None, metadata=_range(0, 16))
+    """The ego's start lane, 0 = leftmost (drive-rl's convention); unset: SUMO's "best" lane."""
     ego_depart_speed_mps: float = field(default=20.0, metadata=_range(0.0, 100.0))
+    """The ego's speed when inserted; its first target speed is the nearest target speed [m/s]."""
     warmup_s: float = field(default=60.0, metadata=_range(0.0, 3600.0))
     """Simulated time before the ego is inserted, so that traffic is present [s]."""
     step_length_s: float = field(default=0.1, metadata=_range(0.0, 10.0, open_lo=True))
+    """SUMO's simulation step; a decision period is a whole number of them [s]."""
     target_speeds_mps: tuple[float, ...] = (20.0, 25.0, 30.0)
     """The ego's target speeds, stepped by FASTER and SLOWER [m/s]."""
     max_accel_mps2: float = field(default=2.6, metadata=_range(0.0, 20.0, open_lo=True))
+    """The ego's acceleration towards a higher target speed [m/s^2]."""
     max_decel_mps2: float = field(default=4.5, metadata=_range(0.0, 20.0, open_lo=True))
+    """The ego's deceleration towards a lower target speed [m/s^2]."""
     traffic_vph_per_lane: float = field(default=0.0, metadata=_range(0.0, 10000.0))
     """Traffic made as flows when the scenario has no route files [vehicles/h/lane]."""
     neighbour_radius_m: float = field(default=150.0, metadata=_range(0.0, 2000.0, open_lo=True))
+    """Vehicles within this distance of the ego are in the snapshot [m]."""
     extra_args: tuple[str, ...] = ()
     """More ``sumo`` command-line options (output options are refused)."""
 
@@ -295,6 +302,8 @@ def _check_sumo(sumo: SumoSection, path: Path) -> None:
         raise ScenarioError(
             f"{path}: [sumo] needs exactly one of ego_route, ego_edges or ego_start_edge"
         )
+    if sumo.ego_end_edge is not None and sumo.ego_start_edge is None:
+        raise ScenarioError(f"{path}: sumo.ego_end_edge needs sumo.ego_start_edge")
     speeds = sumo.target_speeds_mps
     if not speeds or any(b <= a for a, b in itertools.pairwise(speeds)) or speeds[0] < 0:
         raise ScenarioError(

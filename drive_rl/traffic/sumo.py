@@ -1,0 +1,459 @@
+"""SUMO through libsumo as a :class:`TrafficBackend`: a scenario folder's SUMO files, as snapshots.
+
+One decision period is several SUMO steps. After ``sumo.warmup_s`` of traffic the ego is inserted
+on its route. Who drives it:
+
+- ``ego_driver="policy"``: SUMO's lane-change model is off for the ego (lane change mode 0, which
+  also drops the safety checks of requested changes) and its speed mode keeps only the
+  acceleration bounds (mode 6: no safe speed to the leader, no right of way). LANE_LEFT/RIGHT
+  request a change to the adjacent lane; FASTER/SLOWER step through ``target_speeds_mps``, which
+  SUMO reaches within ``max_accel_mps2`` / ``max_decel_mps2``. So the policy can crash the ego.
+- ``ego_driver="simulator"``: SUMO's own car-following and lane-change models drive the ego
+  (default modes); maneuvers are ignored and only IDLE is available (the ``rule`` baseline).
+
+How an episode ends, as the snapshot says it:
+
+- ``crashed``: the ego is in ``simulation.getCollidingVehiclesIDList()`` after any SUMO step
+  (``--collision.action warn`` so SUMO does not teleport the crash away).
+- ``route_finished``: the ego arrived at the end of its route.
+- ``off_road``: the ego left the road without driving there, which is never progress: it was
+  teleported (SUMO's jam teleport), removed, or it stopped at the end of a lane that does not
+  continue along its route (a lane drop it did not leave). ``events`` says which.
+
+Conventions (the snapshot contract): SUMO's x, y as is (right-handed); heading =
+radians(90 - SUMO angle) (SUMO's angle is degrees clockwise from north); ``lane_index`` 0 is the
+leftmost lane (SUMO's lane 0 is the rightmost); ``distance_m`` is SUMO's odometer of the ego.
+SUMO's sentinel values (-1073741824.0 for "no value") are filtered out here.
+
+libsumo runs one simulation per process and a second ``start()`` silently replaces the first, so a
+second live :class:`SumoBackend` in one process raises :class:`RuntimeError`; parallel SUMO envs
+go in worker processes (gymnasium ``AsyncVectorEnv``).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import itertools
+import math
+import weakref
+from typing import Any
+
+from drive_rl.errors import ScenarioError
+from drive_rl.traffic.scenario import Scenario
+from drive_rl.traffic.sumo_files import (
+    EGO_ID,
+    EGO_ROUTE_ID,
+    EGO_TYPE_ID,
+    SumoInputs,
+    prepare,
+    read_net,
+    run_tool,
+)
+from drive_rl.types import Lane, Maneuver, RoadGeometry, TrafficSnapshot, VehicleState
+
+EGO_DRIVERS = ("policy", "simulator")
+INSERT_TIMEOUT_S = 60.0
+"""How long the ego may wait for a gap to be inserted after the warm-up [s]."""
+_SPEED_MODE_POLICY = 0b00110  # regard max acceleration and deceleration, nothing else
+_LANE_CHANGE_MODE_POLICY = 0  # no own lane changes, no safety checks on requested ones
+_LANE_END_M = 1.0  # this close to the end of a dead-end lane, the ego has "run out of road"
+_SENTINEL = 1e9  # libsumo's INVALID_DOUBLE_VALUE is -2**30; anything this large is "no value"
+
+_live: weakref.ReferenceType[SumoBackend] | None = None
+"""The process's live backend: libsumo has exactly one simulation per process."""
+
+
+def _libsumo() -> Any:
+    import libsumo
+
+    return libsumo
+
+
+class SumoBackend:
+    """One SUMO simulation through libsumo, stepped one decision period at a time."""
+
+    def __init__(self, scenario: Scenario, ego_driver: str = "policy") -> None:
+        global _live
+        if scenario.sumo is None:
+            raise ValueError(f"{scenario.path}: not a SUMO scenario")
+        if ego_driver not in EGO_DRIVERS:
+            raise ValueError(f"ego_driver must be one of {EGO_DRIVERS}, not {ego_driver!r}")
+        other = _live() if _live is not None else None
+        if other is not None and not other._closed:
+            raise RuntimeError(
+                f"a SUMO simulation ({other.scenario.name}) is already live in this process; "
+                "libsumo runs one per process: close() it first, or put each SUMO env in its "
+                "own worker process (gymnasium AsyncVectorEnv)"
+            )
+        self.scenario = scenario
+        self.section = scenario.sumo
+        self.ego_driver = ego_driver
+        step_s = self.section.step_length_s
+        period_s = scenario.episode.decision_period_s
+        self.steps_per_decision = round(period_s / step_s)
+        if self.steps_per_decision < 1 or abs(self.steps_per_decision * step_s - period_s) > 1e-9:
+            raise ScenarioError(
+                f"{scenario.path}: episode.decision_period_s: {period_s} is not "
+                f"a whole number of sumo.step_length_s ({step_s})"
+            )
+        self.inputs: SumoInputs = prepare(scenario)
+        self._closed = False
+        self._started = False
+        self._net: Any = None
+        self._road: RoadGeometry | None = None
+        # Static facts of the network, looked up once through libsumo and kept.
+        self._lane_counts: dict[str, int] = {}
+        self._lanes: dict[str, tuple[float, list[tuple[float, float]], float]] = {}
+        self._dead_end: dict[tuple[str, str], bool] = {}
+        self._reset_episode_state()
+        _live = weakref.ref(self)
+
+    def _reset_episode_state(self) -> None:
+        self._target_index = 0
+        self._depart_time_s = 0.0
+        self._last: TrafficSnapshot | None = None
+        self._ego_gone = False
+
+    # --- the TrafficBackend contract ---------------------------------------------------------
+    def reset(self, seed: int) -> TrafficSnapshot:
+        if self._closed:
+            raise RuntimeError("this SumoBackend is closed")
+        ls = _libsumo()
+        args = self.inputs.sumo_args(seed, self.section.step_length_s)
+        try:
+            if self._started:
+                ls.simulation.load(args[1:])
+            else:
+                ls.start(args)
+                self._started = True
+        except ls.TraCIException:
+            # libsumo says only "Process Error"; SUMO itself names the file and line.
+            run_tool([*args, "--end", "0"], str(self.scenario.path))
+            raise ScenarioError(
+                f"{self.scenario.path}: SUMO could not load the scenario "
+                "(run `drive-rl scenario check` on it)"
+            ) from None
+        self._reset_episode_state()
+        if self.section.warmup_s > 0:
+            ls.simulation.step(self.section.warmup_s)
+        self._insert_ego(ls)
+        ls.vehicle.subscribe(EGO_ID, [ls.constants.VAR_ROAD_ID, ls.constants.VAR_LANE_INDEX])
+        snapshot = self._snapshot(ls, lane_changed=False, events=())
+        self._last = snapshot
+        return snapshot
+
+    def step(self, maneuver: Maneuver) -> TrafficSnapshot:
+        if self._last is None:
+            raise RuntimeError("call reset() before step()")
+        if self._ego_gone:
+            return self._last  # the episode is over; the env asks for a reset
+        ls = _libsumo()
+        if self.ego_driver == "policy":
+            self._apply(ls, Maneuver(maneuver), self._last)
+        crashed, events, lane_changed = self._advance(ls)
+        if self._ego_gone:
+            last = self._last
+            snapshot = TrafficSnapshot(
+                time_s=ls.simulation.getTime() - self._depart_time_s,
+                ego=last.ego,
+                others=last.others,
+                available=last.available,
+                crashed=crashed,
+                off_road="arrived" not in events,
+                route_finished="arrived" in events,
+                lane_count=last.lane_count,
+                distance_m=last.distance_m,
+                target_speed_mps=last.target_speed_mps,
+                speed_limit_mps=last.speed_limit_mps,
+                lane_heading_rad=last.lane_heading_rad,
+                lane_changed=lane_changed,
+                events=events,
+            )
+        else:
+            snapshot = self._snapshot(ls, lane_changed=lane_changed, events=events, crashed=crashed)
+        self._last = snapshot
+        return snapshot
+
+    def close(self) -> None:
+        global _live
+        if self._closed:
+            return
+        self._closed = True
+        if self._started:
+            self._started = False
+            # Closing a simulation that already failed may raise again; it is gone either way.
+            with contextlib.suppress(Exception):
+                _libsumo().close()
+        if _live is not None and _live() is self:
+            _live = None
+
+    def __del__(self) -> None:
+        if getattr(self, "_closed", True) is False:
+            self.close()
+
+    def road(self) -> RoadGeometry:
+        """Every lane of the network as its centre polyline (read with sumolib, once)."""
+        if self._road is None:
+            if self._net is None:
+                self._net = read_net(self.inputs.net)
+            lanes = []
+            for edge in self._net.getEdges(withInternal=True):
+                for lane in edge.getLanes():
+                    points = tuple((float(x), float(y)) for x, y in lane.getShape())
+                    lanes.append(Lane(lane.getID(), points, float(lane.getWidth())))
+            self._road = RoadGeometry(tuple(lanes))
+        return self._road
+
+    # --- driving -----------------------------------------------------------------------------
+    def _insert_ego(self, ls: Any) -> None:
+        section = self.section
+        edges = self.inputs.ego_edges
+        top_speed = section.target_speeds_mps[-1]
+        ls.vehicletype.copy("DEFAULT_VEHTYPE", EGO_TYPE_ID)
+        ls.vehicletype.setAccel(EGO_TYPE_ID, section.max_accel_mps2)
+        ls.vehicletype.setDecel(EGO_TYPE_ID, section.max_decel_mps2)
+        ls.vehicletype.setMaxSpeed(EGO_TYPE_ID, top_speed)
+        ls.vehicletype.setSpeedFactor(EGO_TYPE_ID, 1.0)
+        ls.vehicletype.setSpeedDeviation(EGO_TYPE_ID, 0.0)
+        ls.vehicletype.setColor(EGO_TYPE_ID, (230, 30, 30, 255))
+        ls.route.add(EGO_ROUTE_ID, list(edges))
+        if section.ego_depart_lane is None:
+            depart_lane = "best"
+        else:
+            count = self._lane_count(ls, edges[0])
+            if section.ego_depart_lane >= count:
+                raise ScenarioError(
+                    f"{self.scenario.path}: sumo.ego_depart_lane: "
+                    f"{section.ego_depart_lane} but edge {edges[0]!r} has "
+                    f"{count} lanes"
+                )
+            depart_lane = str(count - 1 - section.ego_depart_lane)
+        speeds = section.target_speeds_mps
+        self._target_index = min(
+            range(len(speeds)), key=lambda i: abs(speeds[i] - section.ego_depart_speed_mps)
+        )
+        ls.vehicle.add(
+            EGO_ID,
+            EGO_ROUTE_ID,
+            typeID=EGO_TYPE_ID,
+            depart="now",
+            departLane=depart_lane,
+            departPos="base",
+            departSpeed=repr(section.ego_depart_speed_mps),
+        )
+        deadline_s = ls.simulation.getTime() + INSERT_TIMEOUT_S
+        while EGO_ID not in ls.simulation.getDepartedIDList():
+            if ls.simulation.getTime() >= deadline_s:
+                raise ScenarioError(
+                    f"{self.scenario.path}: the ego found no gap to enter edge {edges[0]!r} "
+                    f"within {INSERT_TIMEOUT_S:.0f} s after the warm-up (too much traffic "
+                    "there, or try another sumo.ego_depart_lane)"
+                )
+            ls.simulation.step()
+        self._depart_time_s = ls.simulation.getTime()
+        if self.ego_driver == "policy":
+            ls.vehicle.setLaneChangeMode(EGO_ID, _LANE_CHANGE_MODE_POLICY)
+            ls.vehicle.setSpeedMode(EGO_ID, _SPEED_MODE_POLICY)
+            ls.vehicle.setSpeed(EGO_ID, speeds[self._target_index])
+
+    def _apply(self, ls: Any, maneuver: Maneuver, last: TrafficSnapshot) -> None:
+        """Issue one maneuver; an unavailable one is IDLE (as in highway-env)."""
+        if maneuver not in last.available or maneuver == Maneuver.IDLE:
+            return
+        if maneuver in (Maneuver.LANE_LEFT, Maneuver.LANE_RIGHT):
+            sumo_lane = last.lane_count - 1 - last.ego.lane_index
+            target = sumo_lane + (1 if maneuver == Maneuver.LANE_LEFT else -1)
+            ls.vehicle.changeLane(EGO_ID, target, self.scenario.episode.decision_period_s)
+            return
+        step = 1 if maneuver == Maneuver.FASTER else -1
+        self._target_index = max(
+            0, min(len(self.section.target_speeds_mps) - 1, self._target_index + step)
+        )
+        ls.vehicle.setSpeed(EGO_ID, self.section.target_speeds_mps[self._target_index])
+
+    def _advance(self, ls: Any) -> tuple[bool, tuple[str, ...], bool]:
+        """Step SUMO for one decision period, stopping at a crash or when the ego leaves.
+
+        Returns (crashed, events, lane_changed)."""
+        simulation = ls.simulation
+        vehicle = ls.vehicle
+        road_var, lane_var = ls.constants.VAR_ROAD_ID, ls.constants.VAR_LANE_INDEX
+        events: list[str] = []
+        crashed = False
+        lane_changed = False
+        ego = vehicle.getSubscriptionResults(EGO_ID)
+        road, lane = ego.get(road_var), ego.get(lane_var)
+        for _ in range(self.steps_per_decision):
+            simulation.step()
+            if EGO_ID in simulation.getCollidingVehiclesIDList():
+                crashed = True
+                others = [
+                    c.victim if c.collider == EGO_ID else c.collider
+                    for c in simulation.getCollisions()
+                    if EGO_ID in (c.collider, c.victim)
+                ]
+                events.append("collision" + (f" with {others[0]}" if others else ""))
+                break
+            if EGO_ID in simulation.getStartingTeleportIDList():
+                events.append("teleported")
+                self._ego_gone = True
+                break
+            if EGO_ID in simulation.getArrivedIDList():
+                events.append("arrived")
+                self._ego_gone = True
+                break
+            ego = vehicle.getSubscriptionResults(EGO_ID)
+            if not ego:
+                events.append("removed")
+                self._ego_gone = True
+                break
+            new_road, new_lane = ego[road_var], ego[lane_var]
+            if new_road == road and new_lane != lane:
+                lane_changed = True
+            road, lane = new_road, new_lane
+        return crashed, tuple(events), lane_changed
+
+    # --- snapshots -------------------------------------------------------------------------
+    def _lane_count(self, ls: Any, edge: str) -> int:
+        count = self._lane_counts.get(edge)
+        if count is None:
+            count = self._lane_counts[edge] = int(ls.edge.getLaneNumber(edge))
+        return count
+
+    def _lane(self, ls: Any, lane_id: str) -> tuple[float, list[tuple[float, float]], float]:
+        """(length, shape, speed limit) of a lane, looked up once."""
+        found = self._lanes.get(lane_id)
+        if found is None:
+            shape = [(float(x), float(y)) for x, y in ls.lane.getShape(lane_id)]
+            found = (float(ls.lane.getLength(lane_id)), shape, float(ls.lane.getMaxSpeed(lane_id)))
+            self._lanes[lane_id] = found
+        return found
+
+    def _lane_heading_rad(
+        self, length_m: float, shape: list[tuple[float, float]], position_m: float
+    ) -> float:
+        if len(shape) < 2:
+            return 0.0
+        segments = list(itertools.pairwise(shape))
+        total = sum(math.dist(a, b) for a, b in segments) or 1.0
+        along = position_m * total / max(length_m, 1e-9)  # SUMO lengths may differ from shapes
+        for a, b in segments:
+            piece = math.dist(a, b)
+            if along <= piece:
+                return math.atan2(b[1] - a[1], b[0] - a[0])
+            along -= piece
+        a, b = segments[-1]
+        return math.atan2(b[1] - a[1], b[0] - a[0])
+
+    def _is_dead_end(self, ls: Any, lane_id: str, next_edge: str) -> bool:
+        key = (lane_id, next_edge)
+        dead = self._dead_end.get(key)
+        if dead is None:
+            targets = {link[0].rsplit("_", 1)[0] for link in ls.lane.getLinks(lane_id)}
+            dead = self._dead_end[key] = next_edge not in targets
+        return dead
+
+    def _snapshot(
+        self, ls: Any, *, lane_changed: bool, events: tuple[str, ...], crashed: bool = False
+    ) -> TrafficSnapshot:
+        c = ls.constants
+        vehicle = ls.vehicle
+        variables = [
+            c.VAR_POSITION,
+            c.VAR_ANGLE,
+            c.VAR_SPEED,
+            c.VAR_LANE_INDEX,
+            c.VAR_ROAD_ID,
+            c.VAR_LENGTH,
+            c.VAR_WIDTH,
+        ]
+        radius = self.section.neighbour_radius_m
+        # One batched query for the ego and its neighbours, computed now and dropped again, so
+        # SUMO does not recompute it on every step in between.
+        vehicle.subscribeContext(EGO_ID, c.CMD_GET_VEHICLE_VARIABLE, radius, variables)
+        found = vehicle.getContextSubscriptionResults(EGO_ID)
+        vehicle.unsubscribeContext(EGO_ID, c.CMD_GET_VEHICLE_VARIABLE, radius)
+        others = []
+        ego_state: VehicleState | None = None
+        ego_values: dict[int, Any] | None = None
+        for vehicle_id, values in found.items():
+            x, y = values[c.VAR_POSITION]
+            speed = values[c.VAR_SPEED]
+            if not (abs(x) < _SENTINEL and abs(y) < _SENTINEL and abs(speed) < _SENTINEL):
+                continue
+            road = values[c.VAR_ROAD_ID]
+            count = self._lane_count(ls, road)
+            state = VehicleState(
+                vehicle_id=vehicle_id,
+                x_m=x,
+                y_m=y,
+                heading_rad=math.radians(90.0 - values[c.VAR_ANGLE]),
+                speed_mps=speed,
+                lane_index=max(0, count - 1 - values[c.VAR_LANE_INDEX]),
+                length_m=values[c.VAR_LENGTH],
+                width_m=values[c.VAR_WIDTH],
+            )
+            if vehicle_id == EGO_ID:
+                ego_state, ego_values = state, values
+            else:
+                others.append(state)
+        if ego_state is None or ego_values is None:
+            raise RuntimeError("the ego is missing from its own context subscription")
+        road = ego_values[c.VAR_ROAD_ID]
+        lane_id = f"{road}_{ego_values[c.VAR_LANE_INDEX]}"
+        lane_count = self._lane_count(ls, road)
+        position_m = vehicle.getLanePosition(EGO_ID)
+        length_m, shape, speed_limit_mps = self._lane(ls, lane_id)
+        acceleration = vehicle.getAcceleration(EGO_ID)
+        ego_state = VehicleState(
+            vehicle_id="ego",
+            x_m=ego_state.x_m,
+            y_m=ego_state.y_m,
+            heading_rad=ego_state.heading_rad,
+            speed_mps=ego_state.speed_mps,
+            lane_index=ego_state.lane_index,
+            length_m=ego_state.length_m,
+            width_m=ego_state.width_m,
+            acceleration_mps2=acceleration if abs(acceleration) < _SENTINEL else 0.0,
+        )
+        off_road = False
+        if not road.startswith(":") and length_m - position_m < _LANE_END_M:
+            edges = self.inputs.ego_edges
+            index = vehicle.getRouteIndex(EGO_ID)
+            if 0 <= index < len(edges) - 1 and self._is_dead_end(ls, lane_id, edges[index + 1]):
+                off_road = True
+                events = (*events, "lane_ended")
+        speeds = self.section.target_speeds_mps
+        if self.ego_driver == "simulator":
+            available: tuple[Maneuver, ...] = (Maneuver.IDLE,)
+            target_speed = min(speeds[-1], speed_limit_mps)
+        else:
+            available = tuple(
+                m
+                for m, ok in (
+                    (Maneuver.LANE_LEFT, ego_state.lane_index > 0),
+                    (Maneuver.IDLE, True),
+                    (Maneuver.LANE_RIGHT, ego_state.lane_index < lane_count - 1),
+                    (Maneuver.FASTER, self._target_index < len(speeds) - 1),
+                    (Maneuver.SLOWER, self._target_index > 0),
+                )
+                if ok
+            )
+            target_speed = speeds[self._target_index]
+        distance = vehicle.getDistance(EGO_ID)
+        return TrafficSnapshot(
+            time_s=ls.simulation.getTime() - self._depart_time_s,
+            ego=ego_state,
+            others=tuple(others),
+            available=available,
+            crashed=crashed,
+            off_road=off_road,
+            route_finished=False,
+            lane_count=lane_count,
+            distance_m=distance if abs(distance) < _SENTINEL else 0.0,
+            target_speed_mps=target_speed,
+            speed_limit_mps=speed_limit_mps,
+            lane_heading_rad=self._lane_heading_rad(length_m, shape, position_m),
+            lane_changed=lane_changed,
+            events=events,
+        )

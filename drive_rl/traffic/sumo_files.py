@@ -1,0 +1,533 @@
+"""A SUMO scenario folder turned into checked inputs for ``sumo``: files, options, ego route.
+
+Shared by the backend (``sumo.py``) and ``drive-rl scenario check`` (``checks.py``); it imports
+no libsumo. Everything a user wrote is read here and only here, with these guarantees:
+
+- Every path stays inside the scenario folder (also the ones named inside a ``.sumocfg``).
+- Every XML file is parsed with expat before SUMO sees it: a ``<!DOCTYPE`` (the only way to declare
+  an entity, so the only way to an entity bomb or an external entity) is refused, and broken XML is
+  reported with file, line and column. SUMO's own parser (xerces) would expand the entities.
+- Output options (in a ``.sumocfg`` or in ``extra_args``) never reach SUMO: a ``.sumocfg`` can
+  name output files anywhere, and SUMO writes them with exit code 0.
+- ``netconvert`` output and generated flows go to a cache folder keyed by a hash of their inputs
+  (``$DRIVE_RL_CACHE``, else ``$XDG_CACHE_HOME/drive-rl`` or ``~/.cache/drive-rl``), never into
+  the scenario folder.
+- libsumo only says "Process Error" about a bad input; so ``sumo``/``netconvert`` run as
+  subprocesses first and their first ``Error:`` (with file, line and column) becomes the message.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import os
+import re
+import subprocess
+import tempfile
+import xml.parsers.expat
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from drive_rl.errors import ScenarioError
+from drive_rl.traffic.scenario import Scenario, SumoSection
+
+EGO_ID = "drive_rl_ego"
+EGO_ROUTE_ID = "drive_rl_ego_route"
+EGO_TYPE_ID = "drive_rl_ego_type"
+_MAX_XML_BYTES = 512 * 1024 * 1024  # a real city network is tens of MB; beyond this, refuse
+
+# Options drive-rl sets itself (or that would bypass the path checks): refused in extra_args,
+# dropped from a .sumocfg.
+_OWNED_OPTIONS = {
+    "net-file",
+    "n",
+    "route-files",
+    "r",
+    "additional-files",
+    "a",
+    "configuration-file",
+    "c",
+    "step-length",
+    "seed",
+    "random",
+    "collision.action",
+    "begin",
+    "b",
+    "end",
+    "e",
+    "remote-port",
+    "num-clients",
+    "start",
+    "quit-on-end",
+    "step-method.ballistic",
+}
+# Options that write files (or open a port): any "*output*", the log files, "save-*" (state,
+# configuration), the output prefix, TraCI's port, GUI settings.
+_OUTPUT_OPTION = re.compile(r"output|(^|-)log($|-|\.)|^save|prefix|^remote-port$|^gui|^write|dump")
+
+
+def cache_dir() -> Path:
+    """Where generated networks and flows are kept (content-addressed, safe to delete)."""
+    env = os.environ.get("DRIVE_RL_CACHE")
+    if env:
+        return Path(env)
+    xdg = os.environ.get("XDG_CACHE_HOME")
+    return (Path(xdg) if xdg else Path.home() / ".cache") / "drive-rl"
+
+
+def sumo_binary(name: str) -> str:
+    import sumolib
+
+    return str(sumolib.checkBinary(name))
+
+
+# --- safe XML ----------------------------------------------------------------------------------
+def iter_xml(path: Path, where: str) -> Iterator[tuple[str, dict[str, str], int]]:
+    """(tag, attributes, line) of every element of ``path``, refusing DOCTYPE/entity XML.
+
+    ``where`` names the scenario key that led here, for the message."""
+    if not path.is_file():
+        raise ScenarioError(f"{where}: no such file {path}")
+    size = path.stat().st_size
+    if size > _MAX_XML_BYTES:
+        raise ScenarioError(f"{path}: {size} bytes is too large for a SUMO file")
+    if path.suffix == ".gz":
+        raise ScenarioError(f"{path}: compressed SUMO files are not supported; unpack it")
+    data = path.read_bytes()
+    found: list[tuple[str, dict[str, str], int]] = []
+    parser = xml.parsers.expat.ParserCreate()
+    parser.SetParamEntityParsing(xml.parsers.expat.XML_PARAM_ENTITY_PARSING_NEVER)
+
+    def refuse(*_: Any) -> None:
+        raise ScenarioError(
+            f"{path} line {parser.CurrentLineNumber}: a <!DOCTYPE> or entity declaration is "
+            "refused (entities can expand without bound or read other files)"
+        )
+
+    parser.StartDoctypeDeclHandler = refuse
+    parser.EntityDeclHandler = refuse
+    parser.ExternalEntityRefHandler = refuse  # type: ignore[assignment]
+
+    def start(tag: str, attributes: dict[str, str]) -> None:
+        found.append((tag, attributes, parser.CurrentLineNumber))
+
+    parser.StartElementHandler = start
+    try:
+        parser.Parse(data, True)
+    except xml.parsers.expat.ExpatError as error:
+        message = xml.parsers.expat.ErrorString(error.code)
+        raise ScenarioError(
+            f"{path} line {error.lineno} column {error.offset + 1}: malformed XML: {message}"
+        ) from None
+    return iter(found)
+
+
+def check_xml(path: Path, where: str) -> None:
+    for _ in iter_xml(path, where):
+        pass
+
+
+# --- options -----------------------------------------------------------------------------------
+def is_output_option(name: str) -> bool:
+    return _OUTPUT_OPTION.search(name.lstrip("-").lower()) is not None
+
+
+def _split_paths(value: str) -> list[str]:
+    return [p for p in re.split(r"[,\s]+", value.strip()) if p]
+
+
+@dataclass(frozen=True)
+class SumoConfigFile:
+    """What a user's ``.sumocfg`` contributes once its output options are dropped."""
+
+    net: Path | None
+    routes: tuple[Path, ...]
+    additional: tuple[Path, ...]
+    options: tuple[str, ...]
+    """Other options, as ``--name value`` pairs."""
+    dropped: tuple[str, ...]
+    """Options left out: outputs and the ones drive-rl sets itself."""
+
+
+def read_sumocfg(scenario: Scenario, relative: str) -> SumoConfigFile:
+    path = scenario.resolve(relative, "sumo.sumocfg")
+    net: Path | None = None
+    routes: list[Path] = []
+    additional: list[Path] = []
+    options: list[str] = []
+    dropped: list[str] = []
+    for tag, attributes, line in iter_xml(path, f"{scenario.path}: sumo.sumocfg"):
+        if "value" not in attributes:
+            continue
+        value = attributes["value"]
+        if tag.endswith("-file") or tag.endswith("-files"):
+            if is_output_option(tag):
+                dropped.append(tag)
+                continue
+            files = []
+            for item in _split_paths(value):
+                where = f"{path} line {line}: {tag}"
+                inside = (path.parent / item).resolve()
+                if not inside.is_relative_to(scenario.folder.resolve()):
+                    raise ScenarioError(f"{where}: path {item!r} leaves the scenario folder")
+                if not inside.is_file():
+                    raise ScenarioError(f"{where}: no such file {item!r}")
+                files.append(inside)
+            if tag == "net-file":
+                net = files[0] if files else None
+            elif tag == "route-files":
+                routes.extend(files)
+            elif tag == "additional-files":
+                additional.extend(files)
+            else:
+                dropped.append(tag)  # weights, states ...: not part of drive-rl's contract
+            continue
+        if tag in _OWNED_OPTIONS or is_output_option(tag):
+            dropped.append(tag)
+            continue
+        options.extend([f"--{tag}", value])
+    if net is None:
+        raise ScenarioError(f"{path}: no net-file in this .sumocfg")
+    return SumoConfigFile(net, tuple(routes), tuple(additional), tuple(options), tuple(dropped))
+
+
+def check_extra_args(sumo: SumoSection, source: Path) -> tuple[str, ...]:
+    for i, arg in enumerate(sumo.extra_args):
+        if arg.startswith("-"):
+            name = arg.lstrip("-")
+            if name in _OWNED_OPTIONS or is_output_option(name):
+                raise ScenarioError(
+                    f"{source}: sumo.extra_args[{i}]: {arg!r} is refused "
+                    "(drive-rl sets it, or it writes files)"
+                )
+    return sumo.extra_args
+
+
+# --- SUMO's tools as subprocesses --------------------------------------------------------------
+def first_sumo_error(output: str) -> str:
+    """SUMO's first ``Error:`` with its ``In file`` / ``At line/column`` lines, as one line."""
+    lines = output.splitlines()
+    for i, line in enumerate(lines):
+        if line.startswith("Error:"):
+            message = line[len("Error:") :].strip()
+            file = position = ""
+            for extra in lines[i + 1 :]:
+                if not extra.startswith(" "):
+                    break
+                extra = extra.strip()
+                if extra.startswith("In file"):
+                    file = extra[len("In file") :].strip().strip("'")
+                elif extra.startswith("At line/column"):
+                    where = extra[len("At line/column") :].strip().rstrip(".")
+                    line_no, _, column = where.partition("/")
+                    position = f" line {line_no} column {column}"
+                else:
+                    message += " " + extra
+            return f"{file}{position}: {message}" if file else message
+    tail = " ".join(line.strip() for line in lines[-3:] if line.strip())
+    return tail or "failed without a message"
+
+
+def run_tool(args: Sequence[str], what: str, timeout_s: float = 600.0) -> str:
+    """Run ``sumo`` or ``netconvert``; a failure becomes a one-line :class:`ScenarioError`.
+
+    The working directory is a fresh temporary folder: a relative output that slipped through
+    would land there and vanish, never in the user's folder."""
+    env = dict(os.environ)
+    env.setdefault("SUMO_HOME", str(Path(sumo_binary("sumo")).resolve().parents[1]))
+    with tempfile.TemporaryDirectory(prefix="drive-rl-sumo-") as scratch:
+        try:
+            done = subprocess.run(
+                list(args),
+                cwd=scratch,
+                env=env,
+                capture_output=True,
+                text=True,
+                timeout=timeout_s,
+                check=False,
+            )
+        except subprocess.TimeoutExpired:
+            raise ScenarioError(
+                f"{what}: {Path(args[0]).name} took more than {timeout_s:.0f} s"
+            ) from None
+    output = done.stdout + "\n" + done.stderr
+    if done.returncode != 0:
+        raise ScenarioError(f"{what}: {Path(args[0]).name}: {first_sumo_error(output)}")
+    return output
+
+
+def _sumo_version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("eclipse-sumo")
+    except PackageNotFoundError:
+        return sumo_binary("netconvert")
+
+
+def _digest(parts: Sequence[bytes]) -> str:
+    sha = hashlib.sha256()
+    for part in parts:
+        sha.update(len(part).to_bytes(8, "little"))
+        sha.update(part)
+    return sha.hexdigest()[:24]
+
+
+def _write_cached(target: Path, produce: Any) -> Path:
+    """Create ``target`` once via ``produce(tmp_path)``, atomically (temp file + os.replace)."""
+    if target.is_file():
+        return target
+    target.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=".tmp-", suffix=target.suffix)
+    os.close(fd)
+    try:
+        produce(Path(tmp))
+        os.replace(tmp, target)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return target
+
+
+def compile_network(scenario: Scenario) -> Path:
+    """``netconvert`` the plain node/edge(/connection/type) files; cached by content hash."""
+    sumo = scenario.sumo
+    assert sumo is not None and sumo.nodes is not None and sumo.edges is not None
+    inputs = [
+        ("--node-files", "nodes", sumo.nodes),
+        ("--edge-files", "edges", sumo.edges),
+        ("--connection-files", "connections", sumo.connections),
+        ("--type-files", "types", sumo.types),
+    ]
+    args: list[str] = []
+    contents = [b"netconvert-1"]
+    for flag, key, relative in inputs:
+        if relative is None:
+            continue
+        path = scenario.resolve(relative, f"sumo.{key}")
+        check_xml(path, f"{scenario.path}: sumo.{key}")
+        args += [flag, str(path)]
+        contents += [flag.encode(), path.read_bytes()]
+    binary = sumo_binary("netconvert")
+    contents.append(_sumo_version().encode())  # a new netconvert may write another network
+    target = cache_dir() / "net" / f"{_digest(contents)}.net.xml"
+
+    def produce(tmp: Path) -> None:
+        run_tool(
+            [binary, *args, "--output-file", str(tmp), "--no-warnings", "true"],
+            f"{scenario.path}: netconvert",
+        )
+
+    return _write_cached(target, produce)
+
+
+# --- the network and the ego's route -----------------------------------------------------------
+def read_net(path: Path) -> Any:
+    import sumolib
+
+    check_xml(path, str(path))
+    return sumolib.net.readNet(str(path), withInternal=True)
+
+
+def route_ids(route_files: Sequence[Path]) -> dict[str, tuple[Path, int, tuple[str, ...]]]:
+    """Named routes of the route files: id -> (file, line, edges)."""
+    found: dict[str, tuple[Path, int, tuple[str, ...]]] = {}
+    for path in route_files:
+        for tag, attributes, line in iter_xml(path, str(path)):
+            if tag == "route" and "id" in attributes:
+                found[attributes["id"]] = (path, line, tuple(attributes.get("edges", "").split()))
+    return found
+
+
+def check_route_edges(route_files: Sequence[Path], net: Any) -> None:
+    """Every edge a route, trip or flow names exists (SUMO's message names no file)."""
+    for path in route_files:
+        for tag, attributes, line in iter_xml(path, str(path)):
+            names: list[str] = []
+            if tag == "route":
+                names = attributes.get("edges", "").split()
+            elif tag in ("trip", "flow", "vehicle"):
+                names = [attributes[k] for k in ("from", "to") if k in attributes]
+                names += attributes.get("via", "").split()
+            for name in names:
+                if not net.hasEdge(name):
+                    owner = attributes.get("id", "?")
+                    raise ScenarioError(
+                        f"{path} line {line}: {tag} {owner!r} uses unknown edge {name!r}"
+                    )
+
+
+def _straight_on(net: Any, start: Any, limit: int = 200) -> list[Any]:
+    """From ``start``, follow the straight-on connection (else the widest) until the road ends."""
+    edges = [start]
+    seen = {start.getID()}
+    while len(edges) < limit:
+        outgoing = edges[-1].getOutgoing()  # {edge: [connections]}
+        candidates = [e for e in outgoing if e.getID() not in seen and not e.isSpecial()]
+        if not candidates:
+            break
+        straight = [e for e in candidates if any(c.getDirection() == "s" for c in outgoing[e])]
+        nxt = max(straight or candidates, key=lambda e: (e.getLaneNumber(), e.getID()))
+        edges.append(nxt)
+        seen.add(nxt.getID())
+    return edges
+
+
+def ego_route(scenario: Scenario, net: Any, route_files: Sequence[Path]) -> tuple[str, ...]:
+    """The ego's edges, checked: known edges, each connected to the next."""
+    sumo = scenario.sumo
+    assert sumo is not None
+    source = scenario.path
+    if sumo.ego_route is not None:
+        routes = route_ids(route_files)
+        if sumo.ego_route not in routes:
+            known = ", ".join(sorted(routes)) or "none"
+            raise ScenarioError(
+                f"{source}: sumo.ego_route: no route {sumo.ego_route!r} in the "
+                f"route files (routes: {known})"
+            )
+        edges = routes[sumo.ego_route][2]
+        key = "sumo.ego_route"
+    elif sumo.ego_edges:
+        edges = sumo.ego_edges
+        key = "sumo.ego_edges"
+    else:
+        key = "sumo.ego_start_edge"
+        assert sumo.ego_start_edge is not None
+        for name, value in (
+            ("ego_start_edge", sumo.ego_start_edge),
+            ("ego_end_edge", sumo.ego_end_edge),
+        ):
+            if value is not None and not net.hasEdge(value):
+                raise ScenarioError(f"{source}: sumo.{name}: unknown edge {value!r}")
+        start = net.getEdge(sumo.ego_start_edge)
+        if sumo.ego_end_edge is None:
+            edges = tuple(e.getID() for e in _straight_on(net, start))
+        else:
+            path, _cost = net.getShortestPath(
+                start, net.getEdge(sumo.ego_end_edge), vClass="passenger"
+            )
+            if not path:
+                raise ScenarioError(
+                    f"{source}: sumo.ego_end_edge: no route from edge "
+                    f"{sumo.ego_start_edge!r} to {sumo.ego_end_edge!r}"
+                )
+            edges = tuple(e.getID() for e in path)
+    if not edges:
+        raise ScenarioError(f"{source}: {key}: the ego's route has no edges")
+    for name in edges:
+        if not net.hasEdge(name):
+            raise ScenarioError(f"{source}: {key}: unknown edge {name!r}")
+    for a, b in itertools.pairwise(edges):
+        if net.getEdge(b) not in net.getEdge(a).getOutgoing():
+            raise ScenarioError(
+                f"{source}: {key}: the ego's route is not connected: no "
+                f"connection from edge {a!r} to {b!r}"
+            )
+    return tuple(edges)
+
+
+def traffic_flows(scenario: Scenario, net: Any, edges: Sequence[str]) -> Path:
+    """Flows along the ego's route from ``traffic_vph_per_lane`` (no route files given)."""
+    sumo = scenario.sumo
+    assert sumo is not None
+    lanes = net.getEdge(edges[0]).getLaneNumber()
+    rate_vps = sumo.traffic_vph_per_lane * lanes / 3600.0
+    text = (
+        '<?xml version="1.0" encoding="UTF-8"?>\n<routes>\n'
+        '    <vType id="car" vClass="passenger" speedFactor="normc(1.0,0.1,0.7,1.3)"'
+        ' sigma="0.5" probability="0.8"/>\n'
+        '    <vType id="truck" vClass="truck" length="12.0" accel="1.0" maxSpeed="25.0"'
+        ' probability="0.2"/>\n'
+        '    <vTypeDistribution id="mix" vTypes="car truck"/>\n'
+        f'    <route id="drive_rl_traffic" edges="{" ".join(edges)}"/>\n'
+        '    <flow id="traffic" type="mix" route="drive_rl_traffic" begin="0" end="86400"'
+        f' period="exp({rate_vps:.6f})" departLane="random" departSpeed="desired"/>\n'
+        "</routes>\n"
+    )
+    target = cache_dir() / "flows" / f"{_digest([b'flows-1', text.encode()])}.rou.xml"
+    return _write_cached(target, lambda tmp: tmp.write_text(text))
+
+
+# --- all of it together ------------------------------------------------------------------------
+@dataclass(frozen=True)
+class SumoInputs:
+    """Checked, absolute inputs of one SUMO scenario."""
+
+    net: Path
+    routes: tuple[Path, ...]
+    additional: tuple[Path, ...]
+    options: tuple[str, ...]
+    """Options from the .sumocfg and ``extra_args``."""
+    ego_edges: tuple[str, ...]
+    dropped: tuple[str, ...] = ()
+    """Options of a .sumocfg that were left out (outputs, and the ones drive-rl sets)."""
+
+    def sumo_args(self, seed: int, step_length_s: float) -> list[str]:
+        """The ``sumo`` command line, binary first; the same for the checks and libsumo."""
+        args = [sumo_binary("sumo"), "--net-file", str(self.net)]
+        if self.routes:
+            args += ["--route-files", ",".join(str(p) for p in self.routes)]
+        if self.additional:
+            args += ["--additional-files", ",".join(str(p) for p in self.additional)]
+        args += list(self.options)
+        args += [
+            "--step-length",
+            repr(step_length_s),
+            "--seed",
+            str(seed),
+            # SUMO's default teleports crashed vehicles away: the crash would look like progress.
+            "--collision.action",
+            "warn",
+            "--collision.check-junctions",
+            "true",
+            "--no-step-log",
+            "true",
+            "--no-warnings",
+            "true",
+            "--begin",
+            "0",
+        ]
+        return args
+
+
+def prepare(scenario: Scenario) -> SumoInputs:
+    """Check every file of a SUMO scenario and work out its ``sumo`` inputs; raises
+    :class:`ScenarioError` naming the file (and line) at the first problem."""
+    sumo = scenario.sumo
+    assert sumo is not None, "not a SUMO scenario"
+    source = scenario.path
+    dropped: tuple[str, ...] = ()
+    options: tuple[str, ...] = ()
+    routes: list[Path] = []
+    additional: list[Path] = []
+    if sumo.sumocfg is not None:
+        config = read_sumocfg(scenario, sumo.sumocfg)
+        assert config.net is not None
+        net_path = config.net
+        routes += config.routes
+        additional += config.additional
+        options, dropped = config.options, config.dropped
+    elif sumo.net is not None:
+        net_path = scenario.resolve(sumo.net, "sumo.net")
+    else:
+        net_path = compile_network(scenario)
+    for i, relative in enumerate(sumo.routes):
+        routes.append(scenario.resolve(relative, f"sumo.routes[{i}]"))
+    for i, relative in enumerate(sumo.additional):
+        additional.append(scenario.resolve(relative, f"sumo.additional[{i}]"))
+    if not net_path.is_file():
+        raise ScenarioError(f"{source}: sumo.net: no such file {net_path}")
+    for i, path in enumerate(routes):
+        check_xml(path, f"{source}: sumo.routes[{i}]")
+    for i, path in enumerate(additional):
+        check_xml(path, f"{source}: sumo.additional[{i}]")
+    options = options + check_extra_args(sumo, source)
+    net = read_net(net_path)
+    check_route_edges(routes, net)
+    edges = ego_route(scenario, net, routes)
+    if not routes and sumo.traffic_vph_per_lane > 0.0:
+        routes.append(traffic_flows(scenario, net, edges))
+    return SumoInputs(net_path, tuple(routes), tuple(additional), options, edges, dropped)
