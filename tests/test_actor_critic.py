@@ -254,3 +254,17 @@ def test_config_validation() -> None:
         A2CConfig(n_steps=0)
     with pytest.raises(TypeError):
         ReinforceConfig(n_steps=5)  # type: ignore[call-arg]
+
+
+@pytest.mark.parametrize(
+    ("agent", "config_cls"),
+    [("a2c", A2CConfig), ("ppo", PPOConfig), ("reinforce", ReinforceConfig)],
+)
+def test_shipped_presets_resolve_for_every_shipped_scenario(agent: str, config_cls: type) -> None:
+    from drive_rl.traffic.scenario import scenario_paths
+    from drive_rl.training.presets import resolve_config, shipped_presets
+
+    assert shipped_presets(agent, "highway")  # the agent's own preset ships with the package
+    for scenario in scenario_paths():
+        config = resolve_config(config_cls, agent, scenario)
+        assert isinstance(config, config_cls)
