@@ -1,0 +1,389 @@
+"""Deep Q-learning (Mnih et al. 2015) with double-DQN targets, an optional dueling head and n-step
+returns, for a discrete set of maneuvers some of which may be unavailable.
+
+The algorithm box, as the code below follows it::
+
+    initialise Q(s, a; theta), target Q(s, a; theta^-) <- theta, replay buffer D (a ring)
+    for every decision t, in each of B environments:
+        a_t = random available maneuver with probability epsilon(t), else argmax_avail Q(s_t, a)
+        store (s_t, a_t, R_t^(n), gamma^n * (1 - terminal), s_{t+n}, avail(s_{t+n})) in D
+        every `train_every` decisions once `learning_starts` are stored, `gradient_steps` times:
+            sample a minibatch from D
+            a* = argmax_avail Q(s', a; theta)            (double DQN; theta^- without it)
+            y  = R + discount * Q(s', a*; theta^-)       (discount = 0 after a crash: no bootstrap)
+            minimise Huber(Q(s, a; theta) - y) with Adam, gradient norm clipped
+        every `target_update_every` decisions: theta^- <- theta (or Polyak averaging with tau < 1)
+
+Unavailable maneuvers are masked in the greedy choice, in the random choice and in the bootstrap
+target. A time-limit truncation bootstraps from the true final observation; termination does not.
+
+Only numpy, torch and gymnasium.spaces here: the agent sees arrays, never the env.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+import torch
+from gymnasium import spaces
+from torch import nn
+
+from drive_rl.agents.base import ActOutput, Transition
+from drive_rl.errors import UserError
+
+
+@dataclass(frozen=True)
+class DQNConfig:
+    hidden: tuple[int, ...] = (256, 256)
+    """Widths of the hidden layers of the Q-network (ReLU)."""
+    lr: float = 5e-4
+    """Adam learning rate."""
+    gamma: float = 0.8
+    """Discount factor per decision."""
+    batch_size: int = 32
+    """Transitions per gradient step."""
+    buffer_size: int = 15_000
+    """Replay capacity in transitions (preallocated; refused up front if it would not fit)."""
+    learning_starts: int = 200
+    """Decisions stored before the first gradient step."""
+    train_every: int = 1
+    """Decisions (summed over environments) between two rounds of gradient steps."""
+    gradient_steps: int = 1
+    """Gradient steps per round."""
+    target_update_every: int = 50
+    """Decisions between two target-network refreshes (hard copy when ``tau`` is 1)."""
+    tau: float = 1.0
+    """Target refresh: 1 copies the network; below 1, Polyak averaging after every gradient step."""
+    epsilon_start: float = 1.0
+    """Exploration probability at the first decision."""
+    epsilon_end: float = 0.05
+    """Exploration probability once the schedule has decayed."""
+    epsilon_decay_steps: int = 2_000
+    """Decisions over which epsilon decays linearly from start to end."""
+    double: bool = True
+    """Double DQN: pick the bootstrap maneuver with the online network, value it with the target."""
+    dueling: bool = False
+    """Dueling head: Q = V + A - mean(A)."""
+    n_step: int = 1
+    """Return horizon of each stored transition (1 is one-step Q-learning)."""
+    max_grad_norm: float = 10.0
+    """Gradient norm clip."""
+    huber_delta: float = 1.0
+    """Where the Huber loss turns from quadratic to linear."""
+
+    def __post_init__(self) -> None:
+        checks = {
+            "hidden": all(w > 0 for w in self.hidden) and len(self.hidden) > 0,
+            "lr": self.lr > 0,
+            "gamma": 0.0 <= self.gamma <= 1.0,
+            "batch_size": self.batch_size > 0,
+            "buffer_size": self.buffer_size >= self.batch_size,
+            "learning_starts": self.learning_starts >= 0,
+            "train_every": self.train_every > 0,
+            "gradient_steps": self.gradient_steps >= 0,
+            "target_update_every": self.target_update_every > 0,
+            "tau": 0.0 < self.tau <= 1.0,
+            "epsilon_start": 0.0 <= self.epsilon_start <= 1.0,
+            "epsilon_end": 0.0 <= self.epsilon_end <= 1.0,
+            "epsilon_decay_steps": self.epsilon_decay_steps >= 0,
+            "n_step": self.n_step >= 1,
+            "max_grad_norm": self.max_grad_norm > 0,
+            "huber_delta": self.huber_delta > 0,
+        }
+        for key, ok in checks.items():
+            if not ok:
+                raise UserError(f"dqn: {key} = {getattr(self, key)!r} is out of range")
+
+
+class QNetwork(nn.Module):
+    """An MLP from observations to one Q-value per maneuver, optionally with a dueling head."""
+
+    def __init__(self, obs_dim: int, n_actions: int, hidden: tuple[int, ...], dueling: bool):
+        super().__init__()
+        layers: list[nn.Module] = []
+        width = obs_dim
+        for h in hidden:
+            layers += [nn.Linear(width, h), nn.ReLU()]
+            width = h
+        self.body = nn.Sequential(*layers)
+        self.dueling = dueling
+        self.advantage = nn.Linear(width, n_actions)
+        self.value = nn.Linear(width, 1) if dueling else None
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        z = self.body(obs)  # (B, H)
+        a = self.advantage(z)  # (B, A)
+        if self.value is None:
+            return a
+        return self.value(z) + a - a.mean(dim=1, keepdim=True)  # (B, A)
+
+
+class ReplayBuffer:
+    """A preallocated ring of (n-step) transitions; ``discount`` is gamma^k, or 0 after a crash."""
+
+    def __init__(self, capacity: int, obs_dim: int, n_actions: int):
+        self.capacity = capacity
+        self.obs = np.zeros((capacity, obs_dim), np.float32)
+        self.next_obs = np.zeros((capacity, obs_dim), np.float32)
+        self.next_mask = np.zeros((capacity, n_actions), bool)
+        self.actions = np.zeros(capacity, np.int64)
+        self.returns = np.zeros(capacity, np.float32)
+        self.discount = np.zeros(capacity, np.float32)
+        self.size = 0
+        self.cursor = 0
+
+    @staticmethod
+    def bytes_needed(capacity: int, obs_dim: int, n_actions: int) -> int:
+        return capacity * (2 * 4 * obs_dim + n_actions + 8 + 4 + 4)
+
+    def add(self, obs, action, ret, discount, next_obs, next_mask) -> None:  # type: ignore[no-untyped-def]
+        i = self.cursor
+        self.obs[i], self.actions[i], self.returns[i] = obs, action, ret
+        self.discount[i], self.next_obs[i], self.next_mask[i] = discount, next_obs, next_mask
+        self.cursor = (i + 1) % self.capacity
+        self.size = min(self.size + 1, self.capacity)
+
+    def sample(self, rng: np.random.Generator, batch_size: int) -> dict[str, torch.Tensor]:
+        idx = rng.integers(0, self.size, batch_size)
+        return {
+            "obs": torch.from_numpy(self.obs[idx]),
+            "actions": torch.from_numpy(self.actions[idx]),
+            "returns": torch.from_numpy(self.returns[idx]),
+            "discount": torch.from_numpy(self.discount[idx]),
+            "next_obs": torch.from_numpy(self.next_obs[idx]),
+            "next_mask": torch.from_numpy(self.next_mask[idx]),
+        }
+
+    def state_dict(self) -> dict[str, Any]:
+        n = self.size  # only the filled part: a young buffer makes a small checkpoint
+        return {
+            "size": self.size,
+            "cursor": self.cursor,
+            **{k: torch.from_numpy(getattr(self, k)[:n].copy()) for k in self._arrays},
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.size, self.cursor = int(state["size"]), int(state["cursor"])
+        if self.size > self.capacity:
+            raise UserError(
+                f"replay buffer of {self.size} does not fit buffer_size {self.capacity}"
+            )
+        for k in self._arrays:
+            getattr(self, k)[: self.size] = state[k].numpy()
+
+    _arrays = ("obs", "next_obs", "next_mask", "actions", "returns", "discount")
+
+
+def _available_memory_bytes() -> int | None:
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def masked_argmax(q: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """argmax over available maneuvers; a row with none available falls back to all."""
+    mask = mask | ~mask.any(dim=1, keepdim=True)
+    return q.masked_fill(~mask, -torch.inf).argmax(dim=1)  # (B,)
+
+
+class DQN:
+    """Deep Q-learning agent for the one training loop (see ``agents/base.py``)."""
+
+    name = "dqn"
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        config: DQNConfig,
+        seed: int,
+    ) -> None:
+        if not isinstance(action_space, spaces.Discrete):
+            raise UserError(f"dqn needs a discrete action space, got {action_space}")
+        assert observation_space.shape is not None
+        self.config = config
+        self.obs_dim = int(np.prod(observation_space.shape))
+        self.n_actions = int(action_space.n)
+        need = ReplayBuffer.bytes_needed(config.buffer_size, self.obs_dim, self.n_actions)
+        available = _available_memory_bytes()
+        if available is not None and need > 0.8 * available:
+            raise UserError(
+                f"dqn: buffer_size = {config.buffer_size} needs {need / 2**30:.1f} GiB of memory, "
+                f"only {available / 2**30:.1f} GiB available; choose a smaller buffer_size"
+            )
+        torch.set_num_threads(1)
+        self.rng = np.random.default_rng(seed)
+        with torch.random.fork_rng(devices=[]):  # networks from our seed, global RNG untouched
+            torch.manual_seed(seed)
+            self.q = QNetwork(self.obs_dim, self.n_actions, config.hidden, config.dueling)
+        self.q_target = QNetwork(self.obs_dim, self.n_actions, config.hidden, config.dueling)
+        self.q_target.load_state_dict(self.q.state_dict())
+        self.q_target.requires_grad_(False)
+        self.optimizer = torch.optim.Adam(self.q.parameters(), lr=config.lr)
+        self.buffer = ReplayBuffer(config.buffer_size, self.obs_dim, self.n_actions)
+        self.decisions = 0  # decisions observed, summed over environments
+        self.updates = 0  # gradient steps taken
+        self.rounds = 0  # training rounds done (one every `train_every` decisions)
+        self.target_refreshes = 0
+        # n-step: per environment, the last steps not yet stored: (obs, mask, action, reward)
+        self._pending: dict[int, list[tuple[np.ndarray, int, float]]] = {}
+
+    # --- acting --------------------------------------------------------------------------------
+    def epsilon(self) -> float:
+        c = self.config
+        if c.epsilon_decay_steps == 0:
+            return c.epsilon_end
+        fraction = min(1.0, self.decisions / c.epsilon_decay_steps)
+        return c.epsilon_start + fraction * (c.epsilon_end - c.epsilon_start)
+
+    def act(self, obs: np.ndarray, mask: np.ndarray, *, explore: bool) -> ActOutput:
+        with torch.no_grad():
+            q = self.q(torch.as_tensor(obs, dtype=torch.float32))  # (B, A)
+        greedy = masked_argmax(q, torch.as_tensor(mask, dtype=torch.bool)).numpy()
+        actions = greedy.astype(np.int64)
+        if explore:
+            b = len(actions)
+            explore_now = self.rng.random(b) < self.epsilon()  # (B,)
+            pick = self.rng.random(b)  # (B,) uniform choice among the available maneuvers
+            for i in np.flatnonzero(explore_now):
+                available = np.flatnonzero(mask[i]) if mask[i].any() else np.arange(self.n_actions)
+                actions[i] = available[int(pick[i] * len(available))]
+        return ActOutput(actions=actions, extras={"q_values": q.numpy().astype(np.float32)})
+
+    # --- learning ------------------------------------------------------------------------------
+    def observe(self, t: Transition) -> dict[str, float]:
+        c = self.config
+        b = len(t.actions)
+        for i in range(b):
+            self._store(
+                i,
+                t.obs[i],
+                int(t.actions[i]),
+                float(t.rewards[i]),
+                t.next_obs[i],
+                t.next_mask[i],
+                bool(t.terminated[i]),
+                bool(t.truncated[i]),
+            )
+        self.decisions += b
+        losses = []
+        if self.decisions >= c.learning_starts:
+            while self.rounds < self.decisions // c.train_every:
+                self.rounds += 1
+                for _ in range(c.gradient_steps):
+                    losses.append(self._gradient_step())
+        else:
+            self.rounds = self.decisions // c.train_every
+        if c.tau >= 1.0:
+            while self.target_refreshes < self.decisions // c.target_update_every:
+                self.target_refreshes += 1
+                self.q_target.load_state_dict(self.q.state_dict())
+        if not losses:
+            return {}
+        return {"loss": float(np.mean(losses)), "epsilon": self.epsilon()}
+
+    def _store(
+        self,
+        env: int,
+        obs: np.ndarray,
+        action: int,
+        reward: float,
+        next_obs: np.ndarray,
+        next_mask: np.ndarray,
+        terminated: bool,
+        truncated: bool,
+    ) -> None:
+        """Keep the last n steps of each env; store an n-step transition when one is complete."""
+        gamma, n = self.config.gamma, self.config.n_step
+        pending = self._pending.setdefault(env, [])
+        pending.append((np.array(obs, np.float32), action, reward))
+        if terminated or truncated:
+            while pending:  # the episode ended: every pending step gets a (shorter) return
+                self._store_first(pending, next_obs, next_mask, gamma, bootstrap=not terminated)
+            return
+        if len(pending) == n:
+            self._store_first(pending, next_obs, next_mask, gamma, bootstrap=True)
+
+    def _store_first(
+        self,
+        pending: list,
+        next_obs: np.ndarray,
+        next_mask: np.ndarray,
+        gamma: float,
+        *,
+        bootstrap: bool,
+    ) -> None:
+        ret = sum(gamma**k * r for k, (_, _, r) in enumerate(pending))
+        discount = gamma ** len(pending) if bootstrap else 0.0
+        obs, action, _ = pending.pop(0)
+        self.buffer.add(obs, action, ret, discount, next_obs, next_mask)
+
+    def _gradient_step(self) -> float:
+        c = self.config
+        batch = self.buffer.sample(self.rng, c.batch_size)
+        with torch.no_grad():
+            q_next_target = self.q_target(batch["next_obs"])  # (N, A)
+            chooser = self.q(batch["next_obs"]) if c.double else q_next_target
+            a_star = masked_argmax(chooser, batch["next_mask"])  # (N,)
+            q_next = q_next_target.gather(1, a_star[:, None]).squeeze(1)  # (N,)
+            y = batch["returns"] + batch["discount"] * q_next  # (N,)
+        q = self.q(batch["obs"]).gather(1, batch["actions"][:, None]).squeeze(1)  # (N,)
+        loss = nn.functional.huber_loss(q, y, delta=c.huber_delta)
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        nn.utils.clip_grad_norm_(self.q.parameters(), c.max_grad_norm)
+        self.optimizer.step()
+        self.updates += 1
+        if c.tau < 1.0:
+            with torch.no_grad():
+                for p_t, p in zip(self.q_target.parameters(), self.q.parameters(), strict=True):
+                    p_t.lerp_(p, c.tau)
+        return float(loss.item())
+
+    # --- checkpoints ---------------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "config": asdict(self.config),
+            "q": self.q.state_dict(),
+            "q_target": self.q_target.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "buffer": self.buffer.state_dict(),
+            "rng": self.rng.bit_generator.state,
+            "counters": {
+                "decisions": self.decisions,
+                "updates": self.updates,
+                "rounds": self.rounds,
+                "target_refreshes": self.target_refreshes,
+            },
+            "pending": {
+                str(env): [(torch.from_numpy(o.copy()), a, r) for o, a, r in steps]
+                for env, steps in self._pending.items()
+            },
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.q.load_state_dict(state["q"])
+        self.q_target.load_state_dict(state["q_target"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.buffer.load_state_dict(state["buffer"])
+        self.rng.bit_generator.state = state["rng"]
+        counters = state["counters"]
+        self.decisions = int(counters["decisions"])
+        self.updates = int(counters["updates"])
+        self.rounds = int(counters["rounds"])
+        self.target_refreshes = int(counters["target_refreshes"])
+        self._pending = {
+            int(env): [(o.numpy().copy(), int(a), float(r)) for o, a, r in steps]
+            for env, steps in state["pending"].items()
+        }

@@ -1,0 +1,37 @@
+"""Agent names to (config dataclass, agent class); the actor-critic family is imported lazily.
+
+Every agent class is built as ``Agent(observation_space, action_space, config, seed)``.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+from drive_rl.errors import UserError
+
+# name -> (module, config class, agent class)
+_AGENTS: dict[str, tuple[str, str, str]] = {
+    "dqn": ("drive_rl.agents.dqn", "DQNConfig", "DQN"),
+    "a2c": ("drive_rl.agents.actor_critic", "A2CConfig", "A2C"),
+    "ppo": ("drive_rl.agents.actor_critic", "PPOConfig", "PPO"),
+    "reinforce": ("drive_rl.agents.actor_critic", "ReinforceConfig", "Reinforce"),
+}
+
+AGENT_NAMES = tuple(_AGENTS)
+
+
+def get_agent(name: str) -> tuple[type, Any]:
+    """``(ConfigDataclass, AgentClass)`` for an agent name; an unknown name is a UserError."""
+    if name not in _AGENTS:
+        raise UserError(f"unknown agent {name!r} (known: {', '.join(_AGENTS)})")
+    module_name, config_name, class_name = _AGENTS[name]
+    try:
+        module = importlib.import_module(module_name)
+    except ModuleNotFoundError as error:
+        if error.name != module_name:
+            raise
+        raise UserError(
+            f"agent {name!r} is not available in this install ({module_name} is missing)"
+        ) from None
+    return getattr(module, config_name), getattr(module, class_name)

@@ -1,0 +1,86 @@
+"""Agent hyperparameters: dataclass defaults, then TOML presets, then ``--set KEY=VALUE``.
+
+Layers, later ones win: ``presets/<agent>.toml``, ``presets/<agent>-<scenario>.toml`` (shipped in
+the package), a user's ``--preset FILE``, and ``--set`` flags. Every layer is validated against the
+agent's config dataclass: an unknown key or a wrong type names the file (or flag) and the key.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+from typing import Any
+
+from drive_rl.errors import UserError
+from drive_rl.traffic.scenario import build_dataclass
+
+PRESETS_DIR = Path(__file__).resolve().parents[1] / "presets"
+
+
+def _read_toml(path: Path) -> dict[str, Any]:
+    try:
+        return tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise UserError(f"{path}: no such preset file") from None
+    except (OSError, UnicodeDecodeError) as error:
+        raise UserError(f"{path}: cannot read: {error}") from None
+    except tomllib.TOMLDecodeError as error:
+        raise UserError(f"{path}: invalid TOML: {error}") from None
+
+
+def parse_set(item: str) -> tuple[str, Any]:
+    """``KEY=VALUE``, VALUE in TOML syntax (``0.5``, ``true``, ``[256, 256]``) or a bare word."""
+    key, sep, text = item.partition("=")
+    key = key.strip()
+    if not sep or not key:
+        raise UserError(f"--set {item!r}: expected KEY=VALUE")
+    try:
+        value = tomllib.loads(f"v = {text.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = text.strip()
+    return key, value
+
+
+def _layer(cls: type, data: dict[str, Any], source: Path) -> dict[str, Any]:
+    """Validate one layer against ``cls``; its keys with values coerced to the field types."""
+    built = build_dataclass(cls, data, source, "")
+    return {key: getattr(built, key) for key in data}
+
+
+def shipped_presets(agent: str, scenario_name: str) -> list[Path]:
+    return [
+        p
+        for p in (PRESETS_DIR / f"{agent}.toml", PRESETS_DIR / f"{agent}-{scenario_name}.toml")
+        if p.is_file()
+    ]
+
+
+def resolve_config(
+    cls: type,
+    agent: str,
+    scenario_name: str,
+    preset: str | None = None,
+    sets: list[str] | tuple[str, ...] = (),
+) -> Any:
+    """The agent's config dataclass with every layer applied."""
+    values: dict[str, Any] = {}
+    for path in shipped_presets(agent, scenario_name):
+        values.update(_layer(cls, _read_toml(path), path))
+    if preset is not None:
+        path = Path(preset)
+        values.update(_layer(cls, _read_toml(path), path))
+    if sets:
+        data: dict[str, Any] = {}
+        for item in sets:
+            key, value = parse_set(item)
+            data[key] = value
+        values.update(_layer(cls, data, Path("--set")))
+    try:
+        return cls(**values)
+    except TypeError as error:
+        raise UserError(f"{agent} config: {error}") from None
+
+
+def config_from_dict(cls: type, data: dict[str, Any], source: str) -> Any:
+    """Rebuild a config from a checkpoint's or a run directory's saved values."""
+    return build_dataclass(cls, dict(data), Path(source), "agent")

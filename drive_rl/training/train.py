@@ -1,0 +1,339 @@
+"""Training: the one loop driven for N decisions, with evaluation, checkpoints, logs and recordings.
+
+A checkpoint keeps everything needed to continue as if never stopped: the agent's state (networks,
+target, optimizer, replay buffer, schedule position, its generators), the loop's counters and, per
+env, the running episode's reset seed and the actions taken since; resuming replays those actions
+to rebuild each simulator exactly. Ctrl-C and SIGTERM finish the current vector step, write a
+checkpoint and stop cleanly (a second Ctrl-C aborts at once).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import signal
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from drive_rl.errors import UserError
+from drive_rl.traffic.scenario import Scenario, load_scenario
+from drive_rl.training.checkpoint import load_checkpoint, save_checkpoint
+from drive_rl.training.evaluate import DEFAULT_EVAL_SEED, check_eval_seeds, evaluate, summary_line
+from drive_rl.training.hooks import EpisodeHook, MetricsSink
+from drive_rl.training.loop import EnvPool, EpisodeLoop, training_seeds
+from drive_rl.training.progress import Progress
+from drive_rl.training.rundir import JsonlSink, truncate_metrics, write_config, write_json
+
+
+@dataclass(frozen=True)
+class TrainSettings:
+    scenario: str = "highway"
+    """Scenario name (shipped) or path to a scenario file or folder."""
+    agent: str = "dqn"
+    """Agent name (see ``agents/registry.py``)."""
+    steps: int = 20_000
+    """Decisions to train for, summed over environments."""
+    seed: int = 0
+    """Seeds the agent and every training episode."""
+    envs: int = 1
+    """Environments stepped together (each in its own worker process where more than one)."""
+    checkpoint_every: int = 5_000
+    """Decisions between periodic checkpoints (one is also written at the end and on a stop)."""
+    eval_every: int = 5_000
+    """Decisions between evaluations (0: only at the end)."""
+    eval_episodes: int = 10
+    """Episodes per evaluation, on seeds from ``eval_seed`` (held out from training)."""
+    eval_seed: int = DEFAULT_EVAL_SEED
+    """First evaluation seed."""
+    record_every: int = 50
+    """Record every Kth training episode as .rrd (0: none); every evaluation episode is recorded."""
+    log_every: int = 500
+    """Decisions per ``update`` line in metrics.jsonl (means over the window)."""
+
+    def check(self) -> None:
+        positive = {
+            "steps": self.steps,
+            "envs": self.envs,
+            "checkpoint_every": self.checkpoint_every,
+            "log_every": self.log_every,
+        }
+        for key, value in positive.items():
+            if value < 1:
+                raise UserError(f"--{key.replace('_', '-')} {value}: must be at least 1")
+        for key, value in {
+            "eval_every": self.eval_every,
+            "record_every": self.record_every,
+            "seed": self.seed,
+        }.items():
+            if value < 0:
+                raise UserError(f"--{key.replace('_', '-')} {value}: must not be negative")
+        check_eval_seeds(self.eval_seed, self.eval_episodes)
+
+
+# --- recording (drive_rl.viz, written beside this; used where present) --------------------------
+def _viz_attr(name: str) -> Any:
+    """A name from ``drive_rl.viz`` if the recording side provides it, else None."""
+    try:
+        import drive_rl.viz as viz
+    except ImportError:
+        return None
+    return getattr(viz, name, None)
+
+
+def _episode_recorder(
+    out_dir: Path, every: int, scenario: Scenario, prefix: str
+) -> EpisodeHook | None:
+    recorder_cls = _viz_attr("EpisodeRecorder") if every > 0 else None
+    if recorder_cls is None:
+        return None
+    return recorder_cls(out_dir, every=every, scenario_name=scenario.name, prefix=prefix)
+
+
+@contextmanager
+def _stop_on_signals() -> Iterator[list[str]]:
+    """SIGTERM and the first Ctrl-C set a flag the loop checks after each step."""
+    stop: list[str] = []
+    previous = {}
+
+    def handler(signum: int, frame: Any) -> None:
+        if signum == signal.SIGINT and stop:
+            raise KeyboardInterrupt  # a second Ctrl-C: abort without waiting
+        stop.append(signal.Signals(signum).name)
+
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        # outside the main thread there are no handlers and so no graceful stop
+        with contextlib.suppress(ValueError):
+            previous[sig] = signal.signal(sig, handler)
+    try:
+        yield stop
+    finally:
+        for sig, old in previous.items():
+            signal.signal(sig, old)
+
+
+class Interrupted(Exception):
+    """Training stopped by a signal after writing its checkpoint."""
+
+    def __init__(self, signal_name: str, checkpoint: Path) -> None:
+        super().__init__(f"{signal_name}: stopped; checkpoint {checkpoint}")
+        self.signal_name = signal_name
+        self.checkpoint = checkpoint
+
+
+@dataclass
+class TrainResult:
+    run_dir: Path
+    decisions: int
+    episodes: int
+    final_eval: dict[str, Any] | None
+
+
+def run_config_tables(settings: TrainSettings, agent_config: Any) -> dict[str, dict[str, Any]]:
+    return {"run": asdict(settings), "agent": asdict(agent_config)}
+
+
+def train(
+    settings: TrainSettings,
+    agent_config: Any,
+    run_dir: Path,
+    *,
+    resume: dict[str, Any] | None = None,
+    progress: bool = True,
+) -> TrainResult:
+    """Train into ``run_dir`` (fresh, or continued from the checkpoint ``resume``)."""
+    from drive_rl.agents.registry import get_agent
+
+    settings.check()
+    scenario = load_scenario(settings.scenario)
+    _, agent_cls = get_agent(settings.agent)
+    write_config(run_dir / "config.toml", run_config_tables(settings, agent_config))
+    if resume is not None:
+        truncate_metrics(run_dir / "metrics.jsonl", int(resume["loop"]["decisions"]))
+
+    pool = EnvPool(scenario, settings.envs)
+    eval_pool: EnvPool | None = None
+    hooks: list[EpisodeHook] = []
+    sinks: list[MetricsSink] = []
+    try:
+        agent = agent_cls(pool.observation_space, pool.action_space, agent_config, settings.seed)
+        if resume is not None:
+            agent.load_state_dict(resume["agent_state"])
+        recorder = _episode_recorder(
+            run_dir / "episodes", settings.record_every, scenario, prefix="train"
+        )
+        if recorder is not None:
+            hooks.append(recorder)
+        sinks.append(JsonlSink(run_dir / "metrics.jsonl"))
+        run_recording = _viz_attr("RunRecording")
+        if run_recording is not None:
+            sinks.append(run_recording(run_dir / "train.rrd"))
+        loop = EpisodeLoop(
+            pool, agent, training_seeds(settings.seed), explore=True, learn=True, hooks=hooks
+        )
+        loop.start(None if resume is None else resume["loop"])
+        counters = {
+            "next_eval": settings.eval_every or settings.steps,
+            "next_checkpoint": settings.checkpoint_every,
+            "next_log": settings.log_every,
+            "last_eval": -1,
+        }
+        window: dict[str, list[float]] = {}
+        if resume is not None:
+            counters.update({k: int(v) for k, v in resume["train"]["counters"].items()})
+            window = {k: [float(x) for x in v] for k, v in resume["train"]["window"].items()}
+        bar = Progress(settings.steps, start=loop.decisions, enabled=progress)
+        final_eval: dict[str, Any] | None = None
+
+        def write(kind: str, step: int, values: dict[str, float]) -> None:
+            for sink in sinks:
+                sink.write(kind, step, values)
+
+        def checkpoint(step_file: bool) -> Path:
+            folder = run_dir / "checkpoints"
+            latest = folder / "latest.pt"
+            paths = [folder / f"step-{loop.decisions}.pt", latest] if step_file else [latest]
+            save_checkpoint(
+                paths,
+                {
+                    "agent": settings.agent,
+                    "agent_config": asdict(agent_config),
+                    "scenario": settings.scenario,
+                    "settings": asdict(settings),
+                    "agent_state": agent.state_dict(),
+                    "loop": loop.state_dict(),
+                    "train": {"counters": dict(counters), "window": window},
+                },
+            )
+            return latest
+
+        def run_evaluation() -> dict[str, Any]:
+            nonlocal eval_pool
+            if eval_pool is None:  # its own workers: a SUMO eval needs its own process too
+                eval_pool = EnvPool(scenario, max(1, min(settings.envs, settings.eval_episodes)))
+            eval_hooks: list[EpisodeHook] = []
+            eval_recorder = _episode_recorder(
+                run_dir / "episodes", 1, scenario, prefix=f"eval-step-{loop.decisions}"
+            )
+            if eval_recorder is not None:
+                eval_hooks.append(eval_recorder)
+            try:
+                result = evaluate(
+                    agent,
+                    eval_pool,
+                    settings.eval_episodes,
+                    settings.eval_seed,
+                    eval_hooks,
+                    name=settings.agent,
+                )
+            finally:
+                for hook in eval_hooks:
+                    hook.close()
+            data = {
+                "step": loop.decisions,
+                "scenario": scenario.name,
+                "first_seed": settings.eval_seed,
+                **result.as_dict(),
+            }
+            write_json(run_dir / "eval" / f"step-{loop.decisions}.json", data)
+            line = summary_line(result.metrics)
+            write("eval", loop.decisions, line)
+            bar.evaluation(loop.decisions, line["return"], line["collision"])
+            counters["last_eval"] = loop.decisions
+            return data
+
+        with _stop_on_signals() as stop:
+            while loop.decisions < settings.steps and not stop:
+                result = loop.step()
+                for f in result.finished:
+                    write("episode", loop.decisions, {"episode": f.episode, **f.summary})
+                    bar.episode(f.summary)
+                for key, value in result.stats.items():
+                    window.setdefault(key, []).append(value)
+                if loop.decisions >= counters["next_log"]:
+                    if window:
+                        write(
+                            "update",
+                            loop.decisions,
+                            {k: float(np.mean(v)) for k, v in window.items()},
+                        )
+                    window = {}
+                    while counters["next_log"] <= loop.decisions:
+                        counters["next_log"] += settings.log_every
+                if (
+                    settings.eval_every
+                    and loop.decisions >= counters["next_eval"]
+                    and loop.decisions < settings.steps
+                ):
+                    run_evaluation()
+                    counters["next_eval"] += settings.eval_every
+                if loop.decisions >= counters["next_checkpoint"]:
+                    counters["next_checkpoint"] += settings.checkpoint_every
+                    checkpoint(step_file=True)
+                bar.update(loop.decisions)
+            if stop:
+                latest = checkpoint(step_file=False)
+                bar.close(loop.decisions)
+                _close_all(hooks, sinks)
+                _plot(run_dir)
+                raise Interrupted(stop[0], latest)
+            if counters["last_eval"] != loop.decisions:
+                final_eval = run_evaluation()
+            # a later --resume with more steps goes on with the schedule, not a catch-up
+            while settings.eval_every and counters["next_eval"] <= loop.decisions:
+                counters["next_eval"] += settings.eval_every
+            while counters["next_checkpoint"] <= loop.decisions:
+                counters["next_checkpoint"] += settings.checkpoint_every
+            checkpoint(step_file=True)
+            bar.close(loop.decisions)
+        _close_all(hooks, sinks)
+        _plot(run_dir)
+        return TrainResult(run_dir, loop.decisions, loop.episodes, final_eval)
+    finally:
+        _close_all(hooks, sinks)
+        pool.close()
+        if eval_pool is not None:
+            eval_pool.close()
+
+
+def _close_all(hooks: list[EpisodeHook], sinks: list[MetricsSink]) -> None:
+    """Close hooks and sinks once (a recording is complete only once closed)."""
+    while hooks:
+        hooks.pop().close()
+    while sinks:
+        sinks.pop().close()
+
+
+def _plot(run_dir: Path) -> None:
+    plot = _viz_attr("plot_learning_curve")
+    if plot is not None and (run_dir / "metrics.jsonl").is_file():
+        try:
+            plot(run_dir)
+        except Exception as error:  # a picture must never lose a finished run
+            print(f"drive-rl: learning curve not drawn: {error}")
+
+
+def load_run(run_or_checkpoint: str | Path) -> tuple[Path, dict[str, Any]]:
+    """A run directory (its ``checkpoints/latest.pt``) or a checkpoint file inside one."""
+    path = Path(run_or_checkpoint)
+    if path.is_dir():
+        checkpoint = path / "checkpoints" / "latest.pt"
+        if not checkpoint.is_file():
+            raise UserError(
+                f"{path}: not a run directory with a checkpoint (no checkpoints/latest.pt)"
+            )
+        return path, load_checkpoint(checkpoint)
+    state = load_checkpoint(path)
+    return path.parent.parent, state
+
+
+def settings_from_checkpoint(state: dict[str, Any], **overrides: Any) -> TrainSettings:
+    saved = dict(state["settings"])
+    known = set(TrainSettings.__dataclass_fields__)
+    unknown = set(saved) - known
+    if unknown:
+        raise UserError(f"checkpoint settings have unknown keys: {', '.join(sorted(unknown))}")
+    return replace(TrainSettings(**saved), **overrides)
