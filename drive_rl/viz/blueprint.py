@@ -1,0 +1,72 @@
+"""Default Rerun layouts: an episode (top-down view that follows the ego, plots beside it) and a
+training run (curves).
+
+The top-down view is a 3D view seen from straight above: ``Boxes3D`` carry a rotation (2D boxes
+do not), and ``EyeControls3D.tracking_entity`` makes the eye follow ``world/ego``, whose pose is a
+``Transform3D``. The eye starts ``EYE_HEIGHT_M`` above the ego's first position and keeps that
+offset while it tracks (checked with screenshots at several steps of the same episode).
+"""
+
+from __future__ import annotations
+
+import rerun.blueprint as rrb
+
+EYE_HEIGHT_M = 70.0
+"""Height of the top-down eye above the road [m]: about 110 m of road across the view."""
+
+
+def episode_blueprint(ego_xy_m: tuple[float, float], decision_extra: str | None) -> rrb.Blueprint:
+    """``ego_xy_m``: the ego's position at reset; ``decision_extra``: ``"q_values"``, ``"probs"``
+    or None (no bar chart)."""
+    x_m, y_m = ego_xy_m
+    top_down = rrb.Spatial3DView(
+        origin="world",
+        name="top-down (follows the ego)",
+        background=(18, 18, 18),
+        eye_controls=rrb.EyeControls3D(
+            position=(x_m, y_m, EYE_HEIGHT_M),
+            look_target=(x_m, y_m, 0.0),
+            eye_up=(0.0, 1.0, 0.0),  # +x (driving direction) to the right, +y (left) up
+            tracking_entity="world/ego",
+        ),
+    )
+    plots: list[rrb.View] = [
+        rrb.TimeSeriesView(origin="reward", name="reward"),
+        rrb.TimeSeriesView(origin="ego/speed_mps", name="speed [m/s]"),
+        rrb.TimeSeriesView(origin="ego/time_to_collision_s", name="time to collision [s]"),
+    ]
+    if decision_extra is not None:
+        plots.append(
+            rrb.BarChartView(
+                origin=f"agent/{decision_extra}", name=decision_extra.replace("_", "-")
+            )
+        )
+    plots.append(rrb.TextLogView(origin="agent/action", name="maneuver"))
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            top_down,
+            rrb.Vertical(*plots, row_shares=[2] + [1] * (len(plots) - 1)),
+            column_shares=[3, 2],
+        ),
+        rrb.TimePanel(state="collapsed"),
+        collapse_panels=True,
+    )
+
+
+def run_blueprint() -> rrb.Blueprint:
+    """Training curves against decisions; evaluation points next to the training ones."""
+    return rrb.Blueprint(
+        rrb.Grid(
+            rrb.TimeSeriesView(name="return", contents=["/train/return", "/eval/return"]),
+            rrb.TimeSeriesView(
+                name="collision rate", contents=["/train/collision", "/eval/collision"]
+            ),
+            rrb.TimeSeriesView(
+                name="mean speed [m/s]", contents=["/train/mean_speed_mps", "/eval/mean_speed_mps"]
+            ),
+            rrb.TimeSeriesView(name="loss", contents=["/train/loss"]),
+            rrb.TimeSeriesView(name="exploration", contents=["/train/epsilon", "/train/entropy"]),
+            rrb.TimeSeriesView(name="success", contents=["/train/success", "/eval/success"]),
+        ),
+        collapse_panels=True,
+    )

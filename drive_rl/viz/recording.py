@@ -1,0 +1,408 @@
+"""Episode and training-run recordings as Rerun ``.rrd`` files.
+
+Hot path: :class:`EpisodeRecorder.step` only appends the step's numbers to plain lists. When the
+episode ends, :func:`write_episode` turns them into arrays and sends each entity as columns
+(``send_columns``), one call per entity, into an explicit ``RecordingStream`` with an in-memory
+sink; the bytes go to disk atomically (temporary file, ``os.replace``). So every ``.rrd`` on disk
+is complete: a run killed by SIGTERM or Ctrl-C leaves whole episode files and no torn one.
+
+Entities (timelines ``step`` = decisions since reset and ``sim_time``): ``world/road`` (static
+lane centre lines), ``world/ego`` (pose as ``Transform3D``, box coloured by the maneuver that led
+to the step), ``world/ego/trajectory`` (growing line in world coordinates), ``world/vehicles``
+(boxes, colour and label from ``vehicle_id``), ``ego/speed_mps``, ``ego/time_to_collision_s``
+(capped at ``TTC_CAP_S``), ``reward/total``, ``reward/<term>``, ``agent/action`` (maneuver name),
+``agent/q_values`` or ``agent/probs`` (bar chart). Step 0 is the reset state: world and ego
+entities have ``steps + 1`` rows, the per-decision ones (reward, action, extras) ``steps`` rows.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import zlib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import rerun as rr
+
+from drive_rl.types import Maneuver, RoadGeometry, TrafficSnapshot
+from drive_rl.viz.files import write_atomic
+
+APPLICATION_ID = "drive-rl"
+TTC_CAP_S = 10.0
+"""Time-to-collision is plotted capped at this value [s]: ``inf`` (nothing closing in) is common."""
+TRAJECTORY_MAX_POINTS = 256
+"""A step's trajectory strip keeps at most this many points (older ones thinned evenly)."""
+BOX_HEIGHT_M = 1.5
+MANEUVER_COLORS = {
+    Maneuver.LANE_LEFT: (80, 160, 255),
+    Maneuver.IDLE: (230, 230, 230),
+    Maneuver.LANE_RIGHT: (255, 150, 40),
+    Maneuver.FASTER: (60, 220, 90),
+    Maneuver.SLOWER: (240, 60, 60),
+}
+RESET_COLOR = (230, 230, 230)
+ROAD_COLOR = (110, 110, 110)
+TRAJECTORY_COLOR = (255, 215, 0)
+_EXTRA_KEYS = ("q_values", "probs")
+
+
+def vehicle_color(vehicle_id: str) -> tuple[int, int, int]:
+    """A stable, muted colour per vehicle id (the same id gets the same colour in every file)."""
+    hue = (zlib.crc32(vehicle_id.encode()) % 360) / 360.0
+    # HSV with s=0.45, v=0.75: distinct from the saturated maneuver colours of the ego.
+    i = int(hue * 6.0) % 6
+    f = hue * 6.0 - int(hue * 6.0)
+    v, s = 0.75, 0.45
+    p, q, t = v * (1 - s), v * (1 - s * f), v * (1 - s * (1 - f))
+    rgb = [(v, t, p), (q, v, p), (p, v, t), (p, q, v), (t, p, v), (v, p, q)][i]
+    return (int(rgb[0] * 255), int(rgb[1] * 255), int(rgb[2] * 255))
+
+
+@dataclass
+class EpisodeBuffer:
+    """One episode's numbers, appended step by step (plain lists: the cheapest append)."""
+
+    scenario_name: str
+    episode: int
+    road: RoadGeometry
+    ego_xy_m: tuple[float, float]
+    # per recorded state (reset = step 0, then one per decision)
+    time_s: list[float] = field(default_factory=list)
+    ego: list[tuple[float, float, float, float, float]] = field(default_factory=list)
+    ego_size_m: tuple[float, float] = (5.0, 2.0)
+    speed_mps: list[float] = field(default_factory=list)
+    ttc_s: list[float] = field(default_factory=list)
+    maneuver: list[int] = field(default_factory=list)  # -1 at reset
+    vehicle_counts: list[int] = field(default_factory=list)
+    vehicles: list[tuple[str, float, float, float, float, float]] = field(default_factory=list)
+    # per decision
+    reward: list[float] = field(default_factory=list)
+    terms: dict[str, list[float]] = field(default_factory=dict)
+    extras: dict[str, list[np.ndarray]] = field(default_factory=dict)
+
+    @property
+    def steps(self) -> int:
+        return len(self.reward)
+
+    def add_state(self, info: dict[str, Any], maneuver: int) -> None:
+        snapshot: TrafficSnapshot = info["snapshot"]
+        ego = snapshot.ego
+        self.time_s.append(snapshot.time_s)
+        self.ego.append((ego.x_m, ego.y_m, ego.heading_rad, ego.length_m, ego.width_m))
+        self.speed_mps.append(float(info["speed_mps"]))
+        self.ttc_s.append(float(info["time_to_collision_s"]))
+        self.maneuver.append(maneuver)
+        others = snapshot.others
+        self.vehicle_counts.append(len(others))
+        self.vehicles.extend(
+            [(v.vehicle_id, v.x_m, v.y_m, v.heading_rad, v.length_m, v.width_m) for v in others]
+        )
+
+    def add_decision(
+        self, action: int, reward: float, info: dict[str, Any], extras: dict[str, np.ndarray]
+    ) -> None:
+        self.reward.append(float(reward))
+        for name, value in info["rewards"].items():
+            self.terms.setdefault(name, []).append(float(value))
+        for name in _EXTRA_KEYS:
+            if name in extras:
+                self.extras.setdefault(name, []).append(np.asarray(extras[name], dtype=float))
+        self.add_state(info, int(action))
+
+
+def road_strips(road: RoadGeometry) -> list[np.ndarray]:
+    """Both edges of every lane, as 3D polylines on the ground (z = 0)."""
+    strips = []
+    for lane in road.lanes:
+        centre = np.asarray(lane.points_m, dtype=float)
+        if len(centre) < 2:
+            continue
+        tangent = np.gradient(centre, axis=0)
+        norms = np.linalg.norm(tangent, axis=1, keepdims=True)
+        normal = np.c_[-tangent[:, 1], tangent[:, 0]] / np.where(norms > 0, norms, 1.0)
+        for side in (0.5, -0.5):
+            edge = centre + side * lane.width_m * normal
+            strips.append(np.c_[edge, np.zeros(len(edge))])
+    return strips
+
+
+def _quaternions(heading_rad: np.ndarray) -> np.ndarray:
+    """Rotations about +z as (x, y, z, w) quaternions, Rerun's order."""
+    half = 0.5 * heading_rad
+    zeros = np.zeros_like(half)
+    return np.stack([zeros, zeros, np.sin(half), np.cos(half)], axis=1)
+
+
+def _trajectory_strips(xy: np.ndarray) -> list[np.ndarray]:
+    """Row k is the line through the first k+1 ego positions, at most TRAJECTORY_MAX_POINTS."""
+    xyz = np.c_[xy, np.zeros(len(xy))]
+    strips = []
+    for k in range(len(xy)):
+        if k + 1 <= TRAJECTORY_MAX_POINTS:
+            strips.append(xyz[: k + 1])
+        else:
+            keep = np.unique(np.linspace(0, k, TRAJECTORY_MAX_POINTS).round().astype(int))
+            strips.append(xyz[keep])
+    return strips
+
+
+def episode_stream(buffer: EpisodeBuffer, recording_id: str) -> tuple[rr.RecordingStream, Any]:
+    """A fresh stream holding the whole episode, and its in-memory sink."""
+    from drive_rl.viz.blueprint import episode_blueprint
+
+    rec = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id)
+    sink = rr.binary_stream(recording=rec)
+    extra = next((name for name in _EXTRA_KEYS if name in buffer.extras), None)
+    rec.send_blueprint(episode_blueprint(buffer.ego_xy_m, extra))
+    send_episode(rec, buffer)
+    return rec, sink
+
+
+def send_episode(rec: rr.RecordingStream, buffer: EpisodeBuffer) -> None:
+    """Send a finished episode into ``rec`` entity by entity, as columns."""
+    rec.log(
+        "/",
+        rr.TextDocument(
+            f"{buffer.scenario_name}, episode {buffer.episode}, {buffer.steps} decisions"
+        ),
+        static=True,
+    )
+    rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+    strips = road_strips(buffer.road)
+    if strips:
+        rec.log(
+            "world/road", rr.LineStrips3D(strips, colors=[ROAD_COLOR], radii=[0.1]), static=True
+        )
+    # The trajectory hangs under world/ego by name but is drawn in world coordinates.
+    rec.log("world/ego/trajectory", rr.Transform3D(parent_frame="tf#/world"), static=True)
+
+    n_states = len(buffer.time_s)
+    steps = np.arange(n_states)
+    state_index = [
+        rr.TimeColumn("step", sequence=steps),
+        rr.TimeColumn("sim_time", duration=np.asarray(buffer.time_s)),
+    ]
+    decision_index = [
+        rr.TimeColumn("step", sequence=steps[1:]),
+        rr.TimeColumn("sim_time", duration=np.asarray(buffer.time_s[1:])),
+    ]
+
+    ego = np.asarray(buffer.ego, dtype=float).reshape(n_states, 5)
+    xyz = np.c_[ego[:, :2], np.zeros(n_states)]
+    rec.send_columns(
+        "world/ego",
+        indexes=state_index,
+        columns=rr.Transform3D.columns(translation=xyz, quaternion=_quaternions(ego[:, 2])),
+    )
+    colors = np.array(
+        [MANEUVER_COLORS[Maneuver(m)] if m >= 0 else RESET_COLOR for m in buffer.maneuver],
+        dtype=np.uint8,
+    )
+    half_sizes = np.c_[ego[:, 3] / 2, ego[:, 4] / 2, np.full(n_states, BOX_HEIGHT_M / 2)]
+    rec.send_columns(
+        "world/ego",
+        indexes=state_index,
+        columns=rr.Boxes3D.columns(half_sizes=half_sizes, colors=colors),
+    )
+    rec.log("world/ego", rr.Boxes3D.from_fields(fill_mode="solid"), static=True)
+    rec.send_columns(
+        "world/ego/trajectory",
+        indexes=state_index,
+        columns=rr.LineStrips3D.columns(strips=_trajectory_strips(ego[:, :2])),
+    )
+    rec.log(
+        "world/ego/trajectory",
+        rr.LineStrips3D.from_fields(colors=[TRAJECTORY_COLOR], radii=[0.35]),
+        static=True,
+    )
+
+    counts = np.asarray(buffer.vehicle_counts)
+    if counts.sum() > 0:
+        ids = [v[0] for v in buffer.vehicles]
+        others = np.array([v[1:] for v in buffer.vehicles], dtype=float)  # (M, 5)
+        palette = {vehicle_id: vehicle_color(vehicle_id) for vehicle_id in set(ids)}
+        vehicle_colors = np.array([palette[i] for i in ids], dtype=np.uint8)
+        rec.send_columns(
+            "world/vehicles",
+            indexes=state_index,
+            columns=rr.Boxes3D.columns(
+                centers=np.c_[others[:, :2], np.zeros(len(others))],
+                half_sizes=np.c_[
+                    others[:, 3] / 2, others[:, 4] / 2, np.full(len(others), BOX_HEIGHT_M / 2)
+                ],
+                quaternions=_quaternions(others[:, 2]),
+                colors=vehicle_colors,
+                labels=ids,
+            ).partition(counts),
+        )
+        rec.log(
+            "world/vehicles",
+            rr.Boxes3D.from_fields(fill_mode="solid", show_labels=False),
+            static=True,
+        )
+
+    rec.send_columns(
+        "ego/speed_mps",
+        indexes=state_index,
+        columns=rr.Scalars.columns(scalars=np.asarray(buffer.speed_mps)),
+    )
+    ttc = np.minimum(np.asarray(buffer.ttc_s), TTC_CAP_S)
+    rec.send_columns(
+        "ego/time_to_collision_s", indexes=state_index, columns=rr.Scalars.columns(scalars=ttc)
+    )
+    if buffer.steps == 0:
+        return
+    rec.send_columns(
+        "reward/total",
+        indexes=decision_index,
+        columns=rr.Scalars.columns(scalars=np.asarray(buffer.reward)),
+    )
+    for name, values in buffer.terms.items():
+        rec.send_columns(
+            f"reward/{name}",
+            indexes=decision_index,
+            columns=rr.Scalars.columns(scalars=np.asarray(values)),
+        )
+    names = [Maneuver(m).name for m in buffer.maneuver[1:]]
+    rec.send_columns(
+        "agent/action",
+        indexes=decision_index,
+        columns=rr.TextLog.columns(text=names, level=["INFO"] * buffer.steps),
+    )
+    for name, rows in buffer.extras.items():
+        if len(rows) == buffer.steps:  # an extra must cover every decision to be plotted
+            # BarChart has no columnar form for 2D data in 0.41: one row per decision.
+            for k, row in enumerate(rows, start=1):
+                rec.set_time("step", sequence=k)
+                rec.set_time("sim_time", duration=buffer.time_s[k])
+                rec.log(f"agent/{name}", rr.BarChart(row))
+
+
+def write_episode(path: Path, buffer: EpisodeBuffer, recording_id: str | None = None) -> Path:
+    """Write one finished episode to ``path`` (atomically); returns ``path``."""
+    rec, sink = episode_stream(buffer, recording_id or path.stem)
+    data = sink.read(flush=True)
+    rec.disconnect()
+    write_atomic(path, data or b"")
+    return path
+
+
+def _free_path(path: Path) -> Path:
+    """``path``, or ``name-1.rrd``, ``name-2.rrd`` ... if it exists (a resumed run records an
+    episode number again; the first recording stays)."""
+    candidate, k = path, 0
+    while candidate.exists():
+        k += 1
+        candidate = path.with_name(f"{path.stem}-{k}{path.suffix}")
+    return candidate
+
+
+class EpisodeRecorder:
+    """An ``EpisodeHook`` that saves every ``every``-th episode (by the loop's episode number) as
+    ``out_dir/<prefix>-<episode>.rrd``; ``every=1`` keeps all (evaluation), ``every=0`` none."""
+
+    def __init__(self, out_dir: Path, every: int, scenario_name: str, prefix: str) -> None:
+        self.out_dir = Path(out_dir)
+        self.every = every
+        self.scenario_name = scenario_name
+        self.prefix = prefix
+        self.written: list[Path] = []
+        self._buffers: dict[int, EpisodeBuffer] = {}
+
+    def keeps(self, episode: int) -> bool:
+        return self.every > 0 and episode % self.every == 0
+
+    def episode_start(self, env_index: int, episode: int, road: RoadGeometry, info: dict) -> None:
+        self._buffers.pop(env_index, None)
+        if not self.keeps(episode):
+            return
+        ego = info["snapshot"].ego
+        buffer = EpisodeBuffer(self.scenario_name, episode, road, (ego.x_m, ego.y_m))
+        buffer.add_state(info, -1)
+        self._buffers[env_index] = buffer
+
+    def step(
+        self, env_index: int, action: int, reward: float, info: dict, extras: dict[str, np.ndarray]
+    ) -> None:
+        buffer = self._buffers.get(env_index)
+        if buffer is not None:
+            buffer.add_decision(action, reward, info, extras)
+
+    def episode_end(self, env_index: int, episode: int, summary: dict[str, float]) -> None:
+        buffer = self._buffers.pop(env_index, None)
+        if buffer is not None:
+            self._write(buffer, "")
+
+    def close(self) -> None:
+        """Episodes cut short (Ctrl-C, SIGTERM handled by the loop) are saved as ``-partial``."""
+        for buffer in self._buffers.values():
+            if buffer.steps > 0:
+                self._write(buffer, "-partial")
+        self._buffers.clear()
+
+    def _write(self, buffer: EpisodeBuffer, suffix: str) -> None:
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        path = _free_path(self.out_dir / f"{self.prefix}-{buffer.episode:06d}{suffix}.rrd")
+        self.written.append(write_episode(path, buffer))
+
+
+class RunRecording:
+    """A ``MetricsSink`` for the run-level recording (``train.rrd``): ``train/*`` and ``eval/*``
+    curves against decisions. The points stay in memory and the whole file is rewritten
+    atomically at most every ``flush_interval_s`` and at :meth:`close`, so a killed run leaves
+    the curves of its last rewrite, complete (a run's curves are a few thousand points)."""
+
+    def __init__(self, path: Path, flush_interval_s: float = 5.0) -> None:
+        self.path = Path(path)
+        self.flush_interval_s = flush_interval_s
+        self.recording_id = f"run-{self.path.parent.name}"
+        self._series: dict[str, tuple[list[int], list[float]]] = {}
+        self._last_flush_s = -math.inf
+        self._dirty = False
+
+    def write(self, kind: str, step: int, values: dict[str, float]) -> None:
+        group = "eval" if kind == "eval" else "train"
+        for name, value in values.items():
+            if name in ("episode", "step") or not isinstance(value, int | float):
+                continue
+            if isinstance(value, bool):
+                value = float(value)
+            steps, points = self._series.setdefault(f"{group}/{name}", ([], []))
+            steps.append(int(step))
+            points.append(float(value))
+        self._dirty = True
+        if time.monotonic() - self._last_flush_s >= self.flush_interval_s:
+            self.flush()
+
+    def flush(self) -> None:
+        from drive_rl.viz.blueprint import run_blueprint
+
+        rec = rr.RecordingStream(APPLICATION_ID, recording_id=self.recording_id)
+        sink = rr.binary_stream(recording=rec)
+        rec.send_blueprint(run_blueprint())
+        for entity, (steps, points) in sorted(self._series.items()):
+            values = np.asarray(points, dtype=float)
+            finite = np.isfinite(values)  # inf (e.g. min_ttc_s of a lone ego) is not a point
+            rec.send_columns(
+                entity,
+                indexes=[rr.TimeColumn("step", sequence=np.asarray(steps)[finite])],
+                columns=rr.Scalars.columns(scalars=values[finite]),
+            )
+        data = sink.read(flush=True)
+        rec.disconnect()
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        write_atomic(self.path, data or b"", fsync=True)
+        self._last_flush_s = time.monotonic()
+        self._dirty = False
+
+    def close(self) -> None:
+        if self._dirty or not self.path.exists():
+            self.flush()
+
+
+def record_episodes(out_dir: Path, scenario_name: str, prefix: str) -> EpisodeRecorder:
+    """The recorder for ``replay --checkpoint``/``eval --record``: every episode kept."""
+    return EpisodeRecorder(out_dir, 1, scenario_name, prefix)
