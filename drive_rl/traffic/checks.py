@@ -51,7 +51,8 @@ def _check_sumo_scenario(scenario: Scenario) -> int:
     # reported now rather than in the middle of someone's training run.
     run_tool(
         [*inputs.sumo_args(0, step_s), "--end", repr(end_s), "--route-steps", "0"],
-        f"{scenario.path}: sumo",
+        str(scenario.path),
+        inputs=[*inputs.routes, *inputs.additional],
     )
     lanes = sorted({net.getEdge(e).getLaneNumber() for e in inputs.ego_edges})
     print(

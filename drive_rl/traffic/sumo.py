@@ -72,6 +72,9 @@ def _libsumo() -> Any:
 class SumoBackend:
     """One SUMO simulation through libsumo, stepped one decision period at a time."""
 
+    scenario: Scenario
+    _closed: bool
+
     def __init__(self, scenario: Scenario, ego_driver: str = "policy") -> None:
         global _live
         if scenario.sumo is None:
@@ -128,7 +131,8 @@ class SumoBackend:
                 self._started = True
         except ls.TraCIException:
             # libsumo says only "Process Error"; SUMO itself names the file and line.
-            run_tool([*args, "--end", "0"], str(self.scenario.path))
+            run_tool([*args, "--end", "0"], str(self.scenario.path),
+                     inputs=[*self.inputs.routes, *self.inputs.additional])
             raise ScenarioError(
                 f"{self.scenario.path}: SUMO could not load the scenario "
                 "(run `drive-rl scenario check` on it)"

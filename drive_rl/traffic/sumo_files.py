@@ -230,7 +230,8 @@ def first_sumo_error(output: str) -> str:
     return tail or "failed without a message"
 
 
-def run_tool(args: Sequence[str], what: str, timeout_s: float = 600.0) -> str:
+def run_tool(args: Sequence[str], what: str, timeout_s: float = 600.0,
+             inputs: Sequence[Path] = ()) -> str:
     """Run ``sumo`` or ``netconvert``; a failure becomes a one-line :class:`ScenarioError`.
 
     The working directory is a fresh temporary folder: a relative output that slipped through
@@ -254,7 +255,11 @@ def run_tool(args: Sequence[str], what: str, timeout_s: float = 600.0) -> str:
             ) from None
     output = done.stdout + "\n" + done.stderr
     if done.returncode != 0:
-        raise ScenarioError(f"{what}: {Path(args[0]).name}: {first_sumo_error(output)}")
+        message = first_sumo_error(output)
+        if inputs and not any(str(p) in message for p in inputs):
+            # Many of SUMO's messages name no file; say which ones it was reading.
+            message += f" (reading {', '.join(p.name for p in inputs)})"
+        raise ScenarioError(f"{what}: {Path(args[0]).name}: {message}")
     return output
 
 
@@ -317,7 +322,7 @@ def compile_network(scenario: Scenario) -> Path:
     def produce(tmp: Path) -> None:
         run_tool(
             [binary, *args, "--output-file", str(tmp), "--no-warnings", "true"],
-            f"{scenario.path}: netconvert",
+            str(scenario.path),
         )
 
     return _write_cached(target, produce)

@@ -1,0 +1,4 @@
+<routes>
+    <route id="main" edges="ab bc"/>
+    <route id="detour" edges="ab nowhere"/>
+</routes>

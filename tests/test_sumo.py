@@ -1,0 +1,230 @@
+"""The SUMO backend against real libsumo and real SUMO files.
+
+libsumo has one simulation per process, so every test closes its env before the next one starts
+(the ``sumo_env`` fixture); the "second live env" test shows what happens otherwise.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+from drive_rl.env.driving_env import DrivingEnv
+from drive_rl.types import Maneuver
+
+DATA = Path(__file__).resolve().parent / "data"
+SHIPPED = ("sumo-highway", "sumo-onramp", "sumo-workzone")
+
+
+@pytest.fixture(autouse=True)
+def _cache_in_tmp(tmp_path_factory, monkeypatch):
+    """netconvert output and generated flows go to a throwaway cache, never the user's."""
+    monkeypatch.setenv("DRIVE_RL_CACHE", str(tmp_path_factory.getbasetemp() / "drive-rl-cache"))
+
+
+@pytest.fixture
+def sumo_env():
+    """Make SUMO DrivingEnvs; each one is closed at the end of the test."""
+    made: list[DrivingEnv] = []
+
+    def make(scenario: str | Path, **kwargs) -> DrivingEnv:
+        env = DrivingEnv(str(scenario), **kwargs)
+        made.append(env)
+        return env
+
+    yield make
+    for env in made:
+        env.close()
+
+
+def _rollout(env: DrivingEnv, seed: int, actions: list[int]) -> list[tuple]:
+    obs, info = env.reset(seed=seed)
+    trace = [(obs.tobytes(), info["lane_index"], info["speed_mps"])]
+    for action in actions:
+        obs, reward, terminated, truncated, info = env.step(action)
+        trace.append((obs.tobytes(), reward, terminated, truncated, info["lane_index"],
+                      info["speed_mps"], info["crashed"]))
+        if terminated or truncated:
+            break
+    return trace
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_check_env_passes_with_warnings_as_errors(name, sumo_env):
+    env = sumo_env(name)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        check_env(env, skip_render_check=True)
+
+
+def test_same_seed_gives_the_same_rollout(sumo_env):
+    actions = [3, 0, 1, 2, 4, 1, 0, 3, 1, 1, 2, 1]
+    env = sumo_env("sumo-highway")
+    first = _rollout(env, 7, actions)
+    again = _rollout(env, 7, actions)  # libsumo's load() with the same seed
+    env.close()
+    env = sumo_env("sumo-highway")
+    fresh = _rollout(env, 7, actions)  # a fresh start() after close()
+    other = _rollout(env, 8, actions)
+    assert first == again == fresh
+    assert other != first
+
+
+def test_lane_change_changes_lane_index_within_the_period(sumo_env):
+    env = sumo_env("sumo-highway")
+    _obs, info = env.reset(seed=1)
+    snapshot = info["snapshot"]
+    assert snapshot.lane_count == 3
+    # Leftwards first (lane 0 is the leftmost), then back rightwards.
+    changes = 0
+    for maneuver, delta in ((Maneuver.LANE_LEFT, -1), (Maneuver.LANE_RIGHT, +1)):
+        before = info["lane_index"]
+        if not info["action_mask"][maneuver]:
+            continue
+        _obs, _r, terminated, _t, info = env.step(int(maneuver))
+        assert not terminated
+        assert info["lane_index"] == before + delta
+        assert info["lane_changed"]
+        changes += 1
+    assert changes == 2
+    _obs, _r, _te, _tr, info = env.step(int(Maneuver.IDLE))
+    assert not info["lane_changed"]
+
+
+def test_snapshot_conventions(sumo_env):
+    env = sumo_env("sumo-highway")
+    _obs, info = env.reset(seed=3)
+    for _ in range(5):
+        _obs, _r, _te, _tr, info = env.step(int(Maneuver.IDLE))
+    snapshot = info["snapshot"]
+    ego = snapshot.ego
+    assert abs(ego.heading_rad) < 0.05 and abs(snapshot.lane_heading_rad) < 1e-6  # along +x
+    assert snapshot.others, "a dense highway has neighbours"
+    # Lane 0 is the leftmost: with x forward, left is +y.
+    by_lane: dict[int, list[float]] = {}
+    for other in snapshot.others:
+        assert math.hypot(other.x_m - ego.x_m, other.y_m - ego.y_m) <= 150.0 + 1e-6
+        by_lane.setdefault(other.lane_index, []).append(other.y_m)
+    ys = [np.mean(by_lane[k]) for k in sorted(by_lane)]
+    assert ys == sorted(ys, reverse=True)
+    mask = info["action_mask"]
+    assert mask[Maneuver.LANE_LEFT] == (ego.lane_index > 0)
+    assert mask[Maneuver.LANE_RIGHT] == (ego.lane_index < 2)
+    assert snapshot.distance_m > 0.0 and snapshot.time_s == pytest.approx(5.0)
+
+
+def test_target_speeds_step_and_mask_at_the_ends(sumo_env):
+    env = sumo_env("sumo-highway")
+    _obs, info = env.reset(seed=2)
+    assert info["snapshot"].target_speed_mps == 25.0
+    _obs, _r, _te, _tr, info = env.step(int(Maneuver.FASTER))
+    assert info["snapshot"].target_speed_mps == 30.0
+    assert not info["action_mask"][Maneuver.FASTER]
+    _obs, _r, _te, _tr, info = env.step(int(Maneuver.SLOWER))
+    _obs, _r, _te, _tr, info = env.step(int(Maneuver.SLOWER))
+    assert info["snapshot"].target_speed_mps == 20.0
+    assert not info["action_mask"][Maneuver.SLOWER]
+
+
+def test_forced_rear_end_collision_ends_with_crashed(sumo_env):
+    env = sumo_env(DATA / "sumo_crash")
+    _obs, info = env.reset(seed=0)
+    for _ in range(30):
+        _obs, reward, terminated, truncated, info = env.step(int(Maneuver.IDLE))
+        if terminated or truncated:
+            break
+    snapshot = info["snapshot"]
+    assert terminated and info["crashed"]
+    assert "collision with blocker" in snapshot.events
+    assert "teleported" not in snapshot.events
+    assert info["rewards"]["collision"] == 1.0
+    # The ego ran into the blocker at 300 m: it did not get teleported past it.
+    assert snapshot.distance_m < 300.0
+    assert snapshot.time_s < 13.0
+
+
+def test_unfinished_lane_drop_is_off_road_not_progress(sumo_env):
+    env = sumo_env("sumo-workzone")  # the ego starts in the lane that ends
+    _obs, info = env.reset(seed=0)
+    for _ in range(60):
+        _obs, _r, terminated, truncated, info = env.step(int(Maneuver.IDLE))
+        if terminated or truncated:
+            break
+    assert terminated and info["off_road"] and not info["crashed"]
+    assert "lane_ended" in info["snapshot"].events
+
+
+def test_simulator_driver_ignores_maneuvers(sumo_env):
+    env = sumo_env("sumo-onramp", ego_driver="simulator")
+    _obs, info = env.reset(seed=0)
+    assert list(np.flatnonzero(info["action_mask"])) == [Maneuver.IDLE]
+    lanes_seen = set()
+    for _ in range(40):
+        _obs, _r, terminated, truncated, info = env.step(int(Maneuver.LANE_LEFT))
+        lanes_seen.add((info["snapshot"].lane_count, info["lane_index"]))
+        if terminated or truncated:
+            break
+    # SUMO's own lane-change model merges from the ramp; nothing ends the episode early.
+    assert truncated and not info["crashed"] and not info["off_road"]
+    assert info["distance_m"] > 500.0
+
+
+def test_road_geometry_is_read_with_sumolib(sumo_env):
+    env = sumo_env("sumo-onramp")
+    env.reset(seed=0)
+    road = env.road()
+    ids = {lane.lane_id for lane in road.lanes}
+    assert {"ramp_0", "acceleration_0", "acceleration_2", "main_out_1"} <= ids
+    curve = next(lane for lane in road.lanes if lane.lane_id == "main_out_0")
+    assert len(curve.points_m) > 2 and curve.width_m > 2.0
+
+
+def test_a_second_live_sumo_env_in_one_process_is_an_error(sumo_env):
+    first = sumo_env("sumo-highway")
+    first.reset(seed=0)
+    with pytest.raises(RuntimeError, match="already live in this process"):
+        DrivingEnv("sumo-onramp")
+    _obs, _r, _te, _tr, info = first.step(int(Maneuver.IDLE))  # the first one is untouched
+    assert info["time_s"] == pytest.approx(1.0)
+    first.close()
+    second = sumo_env("sumo-onramp")
+    second.reset(seed=0)
+
+
+def test_sumocfg_output_options_are_dropped(sumo_env, tmp_path):
+    env = sumo_env(DATA / "sumo_outputs")
+    env.reset(seed=0)
+    for _ in range(3):
+        env.step(int(Maneuver.IDLE))
+    env.close()
+    assert not (DATA.parent / "leaked-tripinfo.xml").exists()
+    assert not (DATA.parent / "leaked.log").exists()
+    assert not Path("/tmp/drive-rl-leaked-fcd.xml").exists()
+
+
+def test_scaffolded_scenario_checks_and_runs_an_episode(cli, tmp_path, sumo_env):
+    cache = {"DRIVE_RL_CACHE": str(tmp_path / "cache")}
+    made = cli("scenario", "new", "my-road", "--dir", str(tmp_path), "--lanes", "2",
+               "--length-m", "1500", "--traffic-vph-per-lane", "900", env=cache)
+    assert made.returncode == 0, made.stderr
+    folder = tmp_path / "my-road"
+    checked = cli("scenario", "check", str(folder), env=cache)
+    assert checked.returncode == 0, checked.stderr
+    assert checked.stdout.startswith("ok: my-road")
+    env = sumo_env(folder)
+    _obs, info = env.reset(seed=0)
+    assert info["snapshot"].lane_count == 2
+    steps = 0
+    terminated = truncated = False
+    while not (terminated or truncated):
+        action = int(Maneuver.SLOWER) if info["action_mask"][Maneuver.SLOWER] else 1
+        _obs, _r, terminated, truncated, info = env.step(action)
+        steps += 1
+    assert steps == env.scenario.episode.max_decisions or terminated
+    assert sorted(p.name for p in folder.iterdir()) == ["road.edg.xml", "road.nod.xml",
+                                                        "scenario.toml"]

@@ -1,0 +1,104 @@
+"""``drive-rl scenario`` for SUMO scenarios, through the real CLI in a subprocess.
+
+Every bad input of the issue gives one line on stderr naming the file (and line where there is
+one), exit code 2, no traceback, and nothing written anywhere but the cache folder.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+DATA = Path(__file__).resolve().parent / "data"
+BAD = DATA / "sumo_bad"
+
+# case folder -> what the one-line message must say
+BAD_CASES = {
+    "malformed_xml": "traffic.rou.xml line 4 column 1: malformed XML",
+    "missing_file": "sumo.routes[0]: no such file",
+    "unknown_edge": "traffic.rou.xml line 3: route 'detour' uses unknown edge 'nowhere'",
+    "disconnected_route": "the ego's route is not connected: no connection from edge 'ab' to "
+    "'island'",
+    "entity_bomb": "traffic.rou.xml line 2: a <!DOCTYPE> or entity declaration is refused",
+    "external_entity": "traffic.rou.xml line 2: a <!DOCTYPE> or entity declaration is refused",
+    "path_escape": "sumo.routes[0]: path '../outside.rou.xml' leaves the scenario folder",
+    "sumocfg_escape": "run.sumocfg line 4: route-files: path '../outside.rou.xml' leaves the "
+    "scenario folder",
+    "negative_duration": "episode.duration_s: -5.0 is out of range",
+    "sumo_rejects": "sumo: Invalid departure time for vehicle 'late'",
+}
+
+
+def _tree(root: Path) -> dict[str, tuple[int, int]]:
+    return {str(p.relative_to(root)): (p.stat().st_size, p.stat().st_mtime_ns)
+            for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_CASES))
+def test_bad_input_is_one_line_exit_2(case, cli, tmp_path):
+    before = _tree(DATA)
+    work = tmp_path / "work"
+    work.mkdir()
+    env = {"DRIVE_RL_CACHE": str(tmp_path / "cache"), "HOME": str(tmp_path / "home")}
+    done = cli("scenario", "check", str(BAD / case), cwd=work, env=env)
+    assert done.returncode == 2, (done.stdout, done.stderr)
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1, done.stderr
+    assert "Traceback" not in done.stderr
+    assert lines[0].startswith("drive-rl: error: ")
+    assert BAD_CASES[case] in lines[0]
+    if case != "negative_duration":
+        assert "/" + case + "/" in lines[0]  # names the file of that scenario
+    # Nothing written: not in the fixtures, not in the working directory, not in HOME.
+    assert _tree(DATA) == before
+    assert list(work.iterdir()) == []
+    assert not (tmp_path / "home").exists()
+
+
+def test_output_options_of_a_sumocfg_are_dropped(cli, tmp_path):
+    done = cli("scenario", "check", str(DATA / "sumo_outputs"), cwd=tmp_path,
+               env={"DRIVE_RL_CACHE": str(tmp_path / "cache")})
+    assert done.returncode == 0, done.stderr
+    assert "left out of run.sumocfg: tripinfo-output, fcd-output, log" in done.stdout
+    assert not (DATA.parent / "leaked-tripinfo.xml").exists()
+    assert not (DATA.parent / "leaked.log").exists()
+    assert not Path("/tmp/drive-rl-leaked-fcd.xml").exists()
+    assert list(tmp_path.iterdir()) == [tmp_path / "cache"] or not list(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("name", ["sumo-highway", "sumo-onramp", "sumo-workzone"])
+def test_shipped_sumo_scenarios_pass_check(name, cli, tmp_path):
+    done = cli("scenario", "check", name, env={"DRIVE_RL_CACHE": str(tmp_path / "cache")})
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.startswith(f"ok: {name} ")
+
+
+def test_scenario_list_shows_the_sumo_scenarios(cli):
+    done = cli("scenario", "list")
+    assert done.returncode == 0, done.stderr
+    for name in ("sumo-highway", "sumo-onramp", "sumo-workzone"):
+        line = next(line for line in done.stdout.splitlines() if line.startswith(name + " "))
+        assert " sumo " in line and "invalid" not in line
+
+
+def test_netconvert_output_is_cached_by_content(cli, tmp_path):
+    env = {"DRIVE_RL_CACHE": str(tmp_path / "cache")}
+    for _ in range(2):
+        done = cli("scenario", "check", "sumo-onramp", env=env)
+        assert done.returncode == 0, done.stderr
+    nets = list((tmp_path / "cache" / "net").glob("*.net.xml"))
+    assert len(nets) == 1
+
+
+def test_scenario_new_refuses_to_overwrite(cli, tmp_path):
+    first = cli("scenario", "new", "road", "--dir", str(tmp_path))
+    assert first.returncode == 0, first.stderr
+    toml = (tmp_path / "road" / "scenario.toml").read_text()
+    again = cli("scenario", "new", "road", "--dir", str(tmp_path), "--lanes", "4")
+    assert again.returncode == 2
+    assert "already has" in again.stderr and "--force" in again.stderr
+    assert (tmp_path / "road" / "scenario.toml").read_text() == toml
+    bad = cli("scenario", "new", "road2", "--dir", str(tmp_path), "--lanes", "0")
+    assert bad.returncode == 2 and "--lanes 0 is out of range" in bad.stderr
+    assert len(bad.stderr.strip().splitlines()) == 1
