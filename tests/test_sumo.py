@@ -47,8 +47,17 @@ def _rollout(env: DrivingEnv, seed: int, actions: list[int]) -> list[tuple]:
     trace = [(obs.tobytes(), info["lane_index"], info["speed_mps"])]
     for action in actions:
         obs, reward, terminated, truncated, info = env.step(action)
-        trace.append((obs.tobytes(), reward, terminated, truncated, info["lane_index"],
-                      info["speed_mps"], info["crashed"]))
+        trace.append(
+            (
+                obs.tobytes(),
+                reward,
+                terminated,
+                truncated,
+                info["lane_index"],
+                info["speed_mps"],
+                info["crashed"],
+            )
+        )
         if terminated or truncated:
             break
     return trace
@@ -135,7 +144,7 @@ def test_forced_rear_end_collision_ends_with_crashed(sumo_env):
     env = sumo_env(DATA / "sumo_crash")
     _obs, info = env.reset(seed=0)
     for _ in range(30):
-        _obs, reward, terminated, truncated, info = env.step(int(Maneuver.IDLE))
+        _obs, _reward, terminated, truncated, info = env.step(int(Maneuver.IDLE))
         if terminated or truncated:
             break
     snapshot = info["snapshot"]
@@ -209,8 +218,20 @@ def test_sumocfg_output_options_are_dropped(sumo_env, tmp_path):
 
 def test_scaffolded_scenario_checks_and_runs_an_episode(cli, tmp_path, sumo_env):
     cache = {"DRIVE_RL_CACHE": str(tmp_path / "cache")}
-    made = cli("scenario", "new", "my-road", "--dir", str(tmp_path), "--lanes", "2",
-               "--length-m", "1500", "--traffic-vph-per-lane", "900", env=cache)
+    made = cli(
+        "scenario",
+        "new",
+        "my-road",
+        "--dir",
+        str(tmp_path),
+        "--lanes",
+        "2",
+        "--length-m",
+        "1500",
+        "--traffic-vph-per-lane",
+        "900",
+        env=cache,
+    )
     assert made.returncode == 0, made.stderr
     folder = tmp_path / "my-road"
     checked = cli("scenario", "check", str(folder), env=cache)
@@ -226,5 +247,8 @@ def test_scaffolded_scenario_checks_and_runs_an_episode(cli, tmp_path, sumo_env)
         _obs, _r, terminated, truncated, info = env.step(action)
         steps += 1
     assert steps == env.scenario.episode.max_decisions or terminated
-    assert sorted(p.name for p in folder.iterdir()) == ["road.edg.xml", "road.nod.xml",
-                                                        "scenario.toml"]
+    assert sorted(p.name for p in folder.iterdir()) == [
+        "road.edg.xml",
+        "road.nod.xml",
+        "scenario.toml",
+    ]

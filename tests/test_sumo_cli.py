@@ -31,8 +31,11 @@ BAD_CASES = {
 
 
 def _tree(root: Path) -> dict[str, tuple[int, int]]:
-    return {str(p.relative_to(root)): (p.stat().st_size, p.stat().st_mtime_ns)
-            for p in sorted(root.rglob("*")) if p.is_file()}
+    return {
+        str(p.relative_to(root)): (p.stat().st_size, p.stat().st_mtime_ns)
+        for p in sorted(root.rglob("*"))
+        if p.is_file()
+    }
 
 
 @pytest.mark.parametrize("case", sorted(BAD_CASES))
@@ -57,8 +60,13 @@ def test_bad_input_is_one_line_exit_2(case, cli, tmp_path):
 
 
 def test_output_options_of_a_sumocfg_are_dropped(cli, tmp_path):
-    done = cli("scenario", "check", str(DATA / "sumo_outputs"), cwd=tmp_path,
-               env={"DRIVE_RL_CACHE": str(tmp_path / "cache")})
+    done = cli(
+        "scenario",
+        "check",
+        str(DATA / "sumo_outputs"),
+        cwd=tmp_path,
+        env={"DRIVE_RL_CACHE": str(tmp_path / "cache")},
+    )
     assert done.returncode == 0, done.stderr
     assert "left out of run.sumocfg: tripinfo-output, fcd-output, log" in done.stdout
     assert not (DATA.parent / "leaked-tripinfo.xml").exists()

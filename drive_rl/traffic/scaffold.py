@@ -23,8 +23,9 @@ def _check_range(flag: str, value: float, lo: float, hi: float) -> None:
         raise UserError(f"scenario new: {flag} {value:g} is out of range ({lo:g} to {hi:g})")
 
 
-def scenario_files(name: str, lanes: int, length_m: float, speed_limit_mps: float,
-                   traffic_vph_per_lane: float) -> dict[str, str]:
+def scenario_files(
+    name: str, lanes: int, length_m: float, speed_limit_mps: float, traffic_vph_per_lane: float
+) -> dict[str, str]:
     """The text of each file of a scaffolded scenario."""
     targets = [round(speed_limit_mps * f, 1) for f in (0.6, 0.75, 0.9)]
     travel_s = length_m / (0.8 * speed_limit_mps)
@@ -45,12 +46,15 @@ def scenario_files(name: str, lanes: int, length_m: float, speed_limit_mps: floa
         f'speed="{speed_limit_mps:g}"/>\n'
         "</edges>\n"
     )
-    toml = f"""# A straight {lanes}-lane highway, {length_m:g} m, written by `drive-rl scenario new`.
+    description = (
+        f"SUMO: straight {lanes}-lane highway, {length_m:g} m, {traffic_vph_per_lane:g} veh/h/lane"
+    )
+    toml = f"""# A straight {lanes}-lane highway, {length_m:g} m (`drive-rl scenario new`).
 # Edit road.nod.xml / road.edg.xml (plain SUMO files, compiled with netconvert), or replace the
 # traffic by route files: routes = ["my.rou.xml"]. Check with `drive-rl scenario check <folder>`.
 name = "{name}"
 backend = "sumo"
-description = "SUMO: straight {lanes}-lane highway, {length_m:g} m, {traffic_vph_per_lane:g} veh/h/lane"
+description = "{description}"
 
 [episode]
 decision_period_s = 1.0   # [s]
@@ -81,8 +85,10 @@ target_speeds_mps = [{", ".join(f"{t:g}" for t in targets)}]
 def new_scenario(args: argparse.Namespace) -> int:
     name = str(args.name)
     if not _NAME.match(name):
-        raise UserError(f"scenario new: name {name!r} must be letters, digits, '-', '_' or '.' "
-                        "(it becomes a folder name)")
+        raise UserError(
+            f"scenario new: name {name!r} must be letters, digits, '-', '_' or '.' "
+            "(it becomes a folder name)"
+        )
     _check_range("--lanes", args.lanes, 1, 8)
     _check_range("--length-m", args.length_m, 200.0, 50_000.0)
     _check_range("--speed-limit-mps", args.speed_limit_mps, 5.0, 70.0)
@@ -93,10 +99,17 @@ def new_scenario(args: argparse.Namespace) -> int:
         raise UserError(f"scenario new: {folder} exists and is not a folder")
     existing = [f for f in FILES if (folder / f).exists()]
     if existing and not args.force:
-        raise UserError(f"scenario new: {folder} already has {', '.join(existing)} "
-                        "(use --force to overwrite them)")
-    files = scenario_files(name, int(args.lanes), float(args.length_m),
-                           float(args.speed_limit_mps), float(args.traffic_vph_per_lane))
+        raise UserError(
+            f"scenario new: {folder} already has {', '.join(existing)} "
+            "(use --force to overwrite them)"
+        )
+    files = scenario_files(
+        name,
+        int(args.lanes),
+        float(args.length_m),
+        float(args.speed_limit_mps),
+        float(args.traffic_vph_per_lane),
+    )
     try:
         folder.mkdir(parents=True, exist_ok=True)
         for file_name, text in files.items():

@@ -97,7 +97,7 @@ class SumoSection:
     ego_start_edge: str | None = None
     """A start edge; with ``ego_end_edge`` SUMO's router finds the route."""
     ego_end_edge: str | None = None
-    """With ``ego_start_edge``: the route's last edge (without it: straight on to the road's end)."""
+    """With ``ego_start_edge``: the route's last edge (unset: straight on to the road's end)."""
     ego_depart_lane: int | None = field(default=None, metadata=_range(0, 16))
     """The ego's start lane, 0 = leftmost (drive-rl's convention); unset: SUMO's "best" lane."""
     ego_depart_speed_mps: float = field(default=20.0, metadata=_range(0.0, 100.0))

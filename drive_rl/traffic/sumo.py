@@ -131,8 +131,11 @@ class SumoBackend:
                 self._started = True
         except ls.TraCIException:
             # libsumo says only "Process Error"; SUMO itself names the file and line.
-            run_tool([*args, "--end", "0"], str(self.scenario.path),
-                     inputs=[*self.inputs.routes, *self.inputs.additional])
+            run_tool(
+                [*args, "--end", "0"],
+                str(self.scenario.path),
+                inputs=[*self.inputs.routes, *self.inputs.additional],
+            )
             raise ScenarioError(
                 f"{self.scenario.path}: SUMO could not load the scenario "
                 "(run `drive-rl scenario check` on it)"

@@ -230,8 +230,9 @@ def first_sumo_error(output: str) -> str:
     return tail or "failed without a message"
 
 
-def run_tool(args: Sequence[str], what: str, timeout_s: float = 600.0,
-             inputs: Sequence[Path] = ()) -> str:
+def run_tool(
+    args: Sequence[str], what: str, timeout_s: float = 600.0, inputs: Sequence[Path] = ()
+) -> str:
     """Run ``sumo`` or ``netconvert``; a failure becomes a one-line :class:`ScenarioError`.
 
     The working directory is a fresh temporary folder: a relative output that slipped through
