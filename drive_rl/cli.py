@@ -152,15 +152,44 @@ def _replay(args: argparse.Namespace) -> int | None:
 def _add_replay(sub: argparse._SubParsersAction) -> None:
     replay = sub.add_parser("replay", help="replay episodes in the Rerun viewer")
     replay.add_argument("source", nargs="?", help="a run directory or an .rrd file")
-    replay.add_argument("--episode", type=int, default=None)
-    replay.add_argument("--checkpoint", default=None)
-    replay.add_argument("--scenario", default=None)
-    replay.add_argument("--episodes", type=int, default=1)
-    replay.add_argument("--seed", type=int, default=20_000)
-    replay.add_argument("--save", default=None, metavar="OUT.rrd")
-    replay.add_argument("--web", action="store_true", help="serve Rerun's web viewer")
-    replay.add_argument("--screenshot", default=None, metavar="OUT.png")
-    replay.add_argument("--at", type=int, default=None, metavar="STEP")
+    replay.add_argument(
+        "--episode",
+        type=int,
+        default=None,
+        help="the recorded episode number to show (default: all)",
+    )
+    replay.add_argument(
+        "--checkpoint",
+        default=None,
+        help="run this checkpoint (file or run directory) fresh and record it",
+    )
+    replay.add_argument(
+        "--scenario", default=None, help="with --checkpoint: scenario (default: the checkpoint's)"
+    )
+    replay.add_argument("--episodes", type=int, default=1, help="with --checkpoint")
+    replay.add_argument(
+        "--seed", type=int, default=20_000, help="with --checkpoint: first episode seed"
+    )
+    replay.add_argument(
+        "--save",
+        default=None,
+        metavar="OUT.rrd",
+        help="write the recording(s) to a file instead of opening a viewer",
+    )
+    replay.add_argument("--web", action="store_true", help="serve Rerun's web viewer on localhost")
+    replay.add_argument(
+        "--screenshot",
+        default=None,
+        metavar="OUT.png",
+        help="render the (last) episode in the headless viewer to a PNG",
+    )
+    replay.add_argument(
+        "--at",
+        type=int,
+        default=None,
+        metavar="STEP",
+        help="with --screenshot: the decision step to show (default: the last)",
+    )
     replay.set_defaults(handler=_replay)
 
 
