@@ -5,6 +5,7 @@ sampled. The tiny vectorised task and its driver live here only: the package has
 
 from __future__ import annotations
 
+import json
 from typing import Any
 
 import numpy as np
@@ -268,3 +269,95 @@ def test_shipped_presets_resolve_for_every_shipped_scenario(agent: str, config_c
     for scenario in scenario_paths():
         config = resolve_config(config_cls, agent, scenario)
         assert isinstance(config, config_cls)
+
+
+# --- end to end: the real CLI on a short highway-env scenario -----------------------------------
+SHORT_SCENARIO = """
+name = "short-highway"
+backend = "highway"
+description = "5-decision episodes for tests"
+
+[episode]
+decision_period_s = 1.0
+duration_s = 5.0
+
+[highway]
+env_id = "highway-fast-v0"
+
+[highway.config]
+lanes_count = 3
+vehicles_count = 10
+"""
+
+# small rollouts so that 48 decisions hold three PPO updates and a partial rollout
+SMALL_PPO = [
+    "--set",
+    "n_steps=16",
+    "--set",
+    "n_epochs=2",
+    "--set",
+    "minibatch_size=8",
+    "--set",
+    "hidden=[16, 16]",
+]
+QUIET = ["--no-progress", "--eval-every", "0", "--eval-episodes", "1", "--record-every", "0"]
+
+
+def _train(cli, scenario, out, steps: int, *extra: str):
+    result = cli(
+        "train",
+        "--scenario",
+        str(scenario),
+        "--agent",
+        "ppo",
+        "--steps",
+        str(steps),
+        "--seed",
+        "3",
+        "--out",
+        str(out),
+        *QUIET,
+        *extra,
+    )
+    assert result.returncode == 0, result.stderr
+    return result
+
+
+def test_cli_trains_ppo_writes_a_checkpoint_and_evaluates_it(cli, tmp_path) -> None:
+    from drive_rl.env.metrics import METRIC_KEYS
+    from drive_rl.training.checkpoint import load_checkpoint
+
+    scenario = tmp_path / "short.toml"
+    scenario.write_text(SHORT_SCENARIO)
+    run = tmp_path / "run"
+    _train(cli, scenario, run, 40, *SMALL_PPO)
+    state = load_checkpoint(run / "checkpoints" / "latest.pt")
+    assert state["agent_state"]["algorithm"] == "ppo"
+    assert state["agent_state"]["updates"] == 2  # 40 decisions: two rollouts of 16, 8 pending
+    episodes = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    assert sum(e["kind"] == "episode" for e in episodes) >= 40 // 5
+
+    result = cli("eval", str(run), "--episodes", "2", "--json", str(tmp_path / "eval.json"))
+    assert result.returncode == 0, result.stderr
+    report = json.loads((tmp_path / "eval.json").read_text())
+    (metrics,) = [p["metrics"] for p in report["policies"].values()]
+    assert set(METRIC_KEYS) <= set(metrics)
+
+
+def test_cli_resume_mid_rollout_equals_an_unbroken_run(cli, tmp_path) -> None:
+    from drive_rl.training.checkpoint import load_checkpoint
+
+    scenario = tmp_path / "short.toml"
+    scenario.write_text(SHORT_SCENARIO)
+    _train(cli, scenario, tmp_path / "straight", 48, *SMALL_PPO)
+    _train(cli, scenario, tmp_path / "stopped", 24, *SMALL_PPO)  # 8 decisions into a rollout
+    result = cli("train", "--resume", str(tmp_path / "stopped"), "--steps", "48", *QUIET)
+    assert result.returncode == 0, result.stderr
+    a = load_checkpoint(tmp_path / "straight" / "checkpoints" / "latest.pt")["agent_state"]
+    b = load_checkpoint(tmp_path / "stopped" / "checkpoints" / "latest.pt")["agent_state"]
+    assert a["updates"] == b["updates"] == 3
+    for key in ("net", "buffer"):
+        for name, tensor in a[key].items():
+            if isinstance(tensor, torch.Tensor):
+                assert torch.equal(tensor, b[key][name]), f"{key}.{name}"
+    assert torch.equal(a["generator"], b["generator"])

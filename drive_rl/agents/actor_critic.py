@@ -425,9 +425,11 @@ class _RolloutAgent(_ActorCriticAgent):
         self.buffer.load_state_dict(state)
 
 
-def _explained_variance(values: torch.Tensor, returns: torch.Tensor) -> float:
+def _explained_variance(values: torch.Tensor, returns: torch.Tensor) -> dict[str, float]:
+    """1 - Var[R - V] / Var[R]: how much of the returns the critic predicts. Left out where the
+    returns do not vary (undefined there), so the training log never holds a NaN."""
     var = float(returns.var()) if returns.numel() > 1 else 0.0
-    return float("nan") if var == 0 else 1.0 - float((returns - values).var()) / var
+    return {} if var == 0 else {"explained_variance": 1 - float((returns - values).var()) / var}
 
 
 class A2C(_RolloutAgent):
@@ -464,7 +466,7 @@ class A2C(_RolloutAgent):
             "value_loss": value_loss.item(),
             "entropy": entropy.item(),
             "grad_norm": grad_norm,
-            "explained_variance": _explained_variance(batch["old_values"], batch["returns"]),
+            **_explained_variance(batch["old_values"], batch["returns"]),
         }
 
 
@@ -533,7 +535,7 @@ class PPO(_RolloutAgent):
             if c.target_kl > 0 and approx_kl > c.target_kl:
                 break
         stats = {key: value / minibatches for key, value in totals.items()}
-        stats["explained_variance"] = _explained_variance(batch["old_values"], batch["returns"])
+        stats.update(_explained_variance(batch["old_values"], batch["returns"]))
         return stats
 
 
