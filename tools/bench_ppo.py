@@ -253,8 +253,11 @@ def report(out: Path) -> str:
             ("PPO collision <= SB3 PPO's", ppo["collision"]["mean"] <= sb3["collision"]["mean"])
         )
         checks.append(("PPO return >= SB3 PPO's", ppo["return"]["mean"] >= sb3["return"]["mean"]))
-        speedup = sb3["train_s"] / ppo["train_s"]
-        checks.append((f"PPO >= 1.5x faster than SB3 (measured {speedup:.2f}x)", speedup >= 1.5))
+        # per decision: SB3 rounds its budget up to whole rollouts (768 decisions)
+        speedup = ppo["decisions_per_s"] / sb3["decisions_per_s"]
+        checks.append(
+            (f"PPO >= 1.5x faster than SB3 per decision (measured {speedup:.2f}x)", speedup >= 1.5)
+        )
     lines.append("")
     lines += [f"- [{'x' if ok else ' '}] {text}" for text, ok in checks]
     text = "\n".join(lines)

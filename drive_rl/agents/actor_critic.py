@@ -174,8 +174,12 @@ class PolicyValueNet(nn.Module):
 
     def forward(self, obs: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(B, D), (B, A) bool -> masked log-probs (B, A), -inf where unavailable; V (B,)."""
+        return self.log_probs(obs, mask), self.value(obs).squeeze(-1)
+
+    def log_probs(self, obs: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """The policy alone (acting needs no value): (B, D), (B, A) bool -> (B, A)."""
         logits = self.policy(obs).masked_fill(~mask, float("-inf"))  # (B, A)
-        return torch.log_softmax(logits, dim=-1), self.value(obs).squeeze(-1)
+        return torch.log_softmax(logits, dim=-1)
 
 
 def masked_entropy(log_probs: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
@@ -317,7 +321,7 @@ class _ActorCriticAgent:
         """Sample from the masked policy (explore) or take its most probable maneuver."""
         obs_t, mask_t = self._inputs(obs, mask)
         with torch.no_grad():
-            log_probs, _ = self.net(obs_t, mask_t)  # (B, A)
+            log_probs = self.net.log_probs(obs_t, mask_t)  # (B, A)
         probs = log_probs.exp()
         actions = sample_masked(probs, self.generator) if explore else log_probs.argmax(-1)
         return ActOutput(actions=actions.numpy().astype(np.int64), extras={"probs": probs.numpy()})
@@ -328,9 +332,12 @@ class _ActorCriticAgent:
             raise ValueError(f"{self.name}: a transition's action was masked as unavailable")
 
     def _step(self, loss: torch.Tensor) -> float:
+        """One Adam step on ``loss`` with the gradient clipped; the norm before clipping."""
         self.optimizer.zero_grad()
         loss.backward()
-        return float(nn.utils.clip_grad_norm_(self.net.parameters(), self.config.max_grad_norm))
+        norm = nn.utils.clip_grad_norm_(self.net.parameters(), self.config.max_grad_norm)
+        self.optimizer.step()
+        return float(norm)
 
     def state_dict(self) -> dict[str, Any]:
         return {
@@ -459,7 +466,6 @@ class A2C(_RolloutAgent):
         entropy = masked_entropy(log_probs, batch["mask"]).mean()
         loss = policy_loss + c.value_coef * value_loss - c.entropy_coef * entropy
         grad_norm = self._step(loss)
-        self.optimizer.step()
         return {
             "loss": loss.item(),
             "policy_loss": policy_loss.item(),
@@ -517,7 +523,6 @@ class PPO(_RolloutAgent):
                 entropy = masked_entropy(log_probs, batch["mask"][idx]).mean()
                 loss = policy_loss + c.value_coef * value_loss - c.entropy_coef * entropy
                 self._step(loss)
-                self.optimizer.step()
                 with torch.no_grad():
                     # the low-variance KL estimator (ratio - 1) - log ratio, always >= 0
                     approx_kl = float(((ratio - 1) - log_ratio).mean())
@@ -614,7 +619,6 @@ class Reinforce(_ActorCriticAgent):
         entropy = masked_entropy(log_probs, batch["mask"]).mean()
         loss = policy_loss + c.value_coef * value_loss - c.entropy_coef * entropy
         grad_norm = self._step(loss)
-        self.optimizer.step()
         return {
             "loss": loss.item(),
             "policy_loss": policy_loss.item(),
