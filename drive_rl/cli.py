@@ -94,43 +94,82 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     train = sub.add_parser("train", help="train a policy")
     # defaults None: with --resume the run's own values apply, and a conflicting flag is an error
     train.add_argument("--scenario", default=None, help="scenario name or path (default: highway)")
-    train.add_argument("--agent", default=None, choices=["dqn", "a2c", "ppo", "reinforce"],
-                       help="default: dqn")
-    train.add_argument("--steps", type=int, default=None,
-                       help="decisions to train for, summed over envs (default: 20000)")
+    train.add_argument(
+        "--agent", default=None, choices=["dqn", "a2c", "ppo", "reinforce"], help="default: dqn"
+    )
+    train.add_argument(
+        "--steps",
+        type=int,
+        default=None,
+        help="decisions to train for, summed over envs (default: 20000)",
+    )
     train.add_argument("--seed", type=int, default=None, help="default: 0")
-    train.add_argument("--envs", type=int, default=None,
-                       help="environments in parallel, one worker process each (default: 1)")
+    train.add_argument(
+        "--envs",
+        type=int,
+        default=None,
+        help="environments in parallel, one worker process each (default: 1)",
+    )
     train.add_argument("--out", default=None, help="run directory (default: runs/<name>)")
-    train.add_argument("--resume", default=None, metavar="RUN_DIR",
-                       help="continue a run exactly (optionally with a larger --steps)")
+    train.add_argument(
+        "--resume",
+        default=None,
+        metavar="RUN_DIR",
+        help="continue a run exactly (optionally with a larger --steps)",
+    )
     train.add_argument("--preset", default=None, help="hyperparameter TOML file")
-    train.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                       help="override one hyperparameter, TOML syntax (repeatable)")
-    train.add_argument("--checkpoint-every", type=int, default=None, metavar="STEPS",
-                       help="default: 5000")
-    train.add_argument("--eval-every", type=int, default=None, metavar="STEPS",
-                       help="default: 5000 (0: only at the end)")
+    train.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override one hyperparameter, TOML syntax (repeatable)",
+    )
+    train.add_argument(
+        "--checkpoint-every", type=int, default=None, metavar="STEPS", help="default: 5000"
+    )
+    train.add_argument(
+        "--eval-every",
+        type=int,
+        default=None,
+        metavar="STEPS",
+        help="default: 5000 (0: only at the end)",
+    )
     train.add_argument("--eval-episodes", type=int, default=None, help="default: 10")
-    train.add_argument("--record-every", type=int, default=None, metavar="EPISODES",
-                       help="record every Kth training episode as .rrd (default: 50; 0: none)")
+    train.add_argument(
+        "--record-every",
+        type=int,
+        default=None,
+        metavar="EPISODES",
+        help="record every Kth training episode as .rrd (default: 50; 0: none)",
+    )
     train.add_argument("--no-progress", action="store_true")
     train.set_defaults(handler=_train)
 
     evaluate = sub.add_parser("eval", help="evaluate policies or baselines")
     evaluate.add_argument("target", nargs="*", help="checkpoint files or run directories")
-    evaluate.add_argument("--policy", action="append", default=[],
-                          choices=["random", "idle", "slower", "rule"],
-                          help="a baseline policy (repeatable)")
-    evaluate.add_argument("--scenario", default=None,
-                          help="default: the checkpoint's scenario, else highway")
+    evaluate.add_argument(
+        "--policy",
+        action="append",
+        default=[],
+        choices=["random", "idle", "slower", "rule"],
+        help="a baseline policy (repeatable)",
+    )
+    evaluate.add_argument(
+        "--scenario", default=None, help="default: the checkpoint's scenario, else highway"
+    )
     evaluate.add_argument("--episodes", type=int, default=20)
-    evaluate.add_argument("--seed", type=int, default=10_000,
-                          help="first evaluation seed (disjoint from training seeds)")
+    evaluate.add_argument(
+        "--seed",
+        type=int,
+        default=10_000,
+        help="first evaluation seed (disjoint from training seeds)",
+    )
     evaluate.add_argument("--envs", type=int, default=1)
     evaluate.add_argument("--json", default=None, help="write the results here")
-    evaluate.add_argument("--record", default=None, metavar="DIR",
-                          help="record each episode as .rrd in DIR")
+    evaluate.add_argument(
+        "--record", default=None, metavar="DIR", help="record each episode as .rrd in DIR"
+    )
     evaluate.set_defaults(handler=_eval)
 
     quick = sub.add_parser("quickstart", help="the main job: train, evaluate, record")

@@ -46,7 +46,7 @@ class TrainSettings:
     eval_every: int = 5_000
     """Decisions between evaluations (0: only at the end)."""
     eval_episodes: int = 10
-    """Episodes per evaluation, on seeds from ``eval_seed`` (held out from training)."""
+    """Episodes per evaluation, on seeds from ``eval_seed`` (held out from training; 0: none)."""
     eval_seed: int = DEFAULT_EVAL_SEED
     """First evaluation seed."""
     record_every: int = 50
@@ -71,7 +71,10 @@ class TrainSettings:
         }.items():
             if value < 0:
                 raise UserError(f"--{key.replace('_', '-')} {value}: must not be negative")
-        check_eval_seeds(self.eval_seed, self.eval_episodes)
+        if self.eval_episodes < 0:
+            raise UserError(f"--eval-episodes {self.eval_episodes}: must not be negative")
+        if self.eval_episodes:
+            check_eval_seeds(self.eval_seed, self.eval_episodes)
 
 
 # --- recording (drive_rl.viz, written beside this; used where present) --------------------------
@@ -265,6 +268,7 @@ def train(
                         counters["next_log"] += settings.log_every
                 if (
                     settings.eval_every
+                    and settings.eval_episodes
                     and loop.decisions >= counters["next_eval"]
                     and loop.decisions < settings.steps
                 ):
@@ -280,7 +284,10 @@ def train(
                 _close_all(hooks, sinks)
                 _plot(run_dir)
                 raise Interrupted(stop[0], latest)
-            if counters["last_eval"] != loop.decisions:
+            if window:  # the last, partial update window
+                write("update", loop.decisions, {k: float(np.mean(v)) for k, v in window.items()})
+                window = {}
+            if settings.eval_episodes and counters["last_eval"] != loop.decisions:
                 final_eval = run_evaluation()
             # a later --resume with more steps goes on with the schedule, not a catch-up
             while settings.eval_every and counters["next_eval"] <= loop.decisions:

@@ -1,0 +1,198 @@
+"""DQN on its own: learns a tiny task, deterministically; masks; n-step targets; checkpoints."""
+
+from __future__ import annotations
+
+import io
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+from drive_rl.agents.base import Transition
+from drive_rl.agents.dqn import DQN, DQNConfig, masked_argmax
+from drive_rl.errors import UserError
+
+N_CONTEXTS = 4
+N_ACTIONS = 5
+MASKED = 4  # the tiny task never offers maneuver 4
+
+
+class ContextBandit(gym.Env):
+    """One-step episodes: the observation names a context; the matching action pays 1."""
+
+    def __init__(self) -> None:
+        self.observation_space = gym.spaces.Box(0.0, 1.0, (N_CONTEXTS,), np.float32)
+        self.action_space = gym.spaces.Discrete(N_ACTIONS)
+        self.context = 0
+
+    def reset(self, *, seed=None, options=None):  # type: ignore[no-untyped-def]
+        super().reset(seed=seed)
+        self.context = int(self.np_random.integers(N_CONTEXTS))
+        return self._obs(), {}
+
+    def step(self, action):  # type: ignore[no-untyped-def]
+        reward = 1.0 if int(action) == self.context else 0.0
+        return self._obs(), reward, True, False, {}
+
+    def _obs(self) -> np.ndarray:
+        obs = np.zeros(N_CONTEXTS, np.float32)
+        obs[self.context] = 1.0
+        return obs
+
+
+def _mask(b: int) -> np.ndarray:
+    mask = np.ones((b, N_ACTIONS), bool)
+    mask[:, MASKED] = False
+    return mask
+
+
+TINY = DQNConfig(
+    hidden=(32,),
+    lr=3e-3,
+    gamma=0.9,
+    batch_size=32,
+    buffer_size=500,
+    learning_starts=32,
+    target_update_every=20,
+    epsilon_decay_steps=200,
+)
+
+
+def _train_bandit(seed: int, steps: int = 400) -> tuple[DQN, list[int]]:
+    env = ContextBandit()
+    agent = DQN(env.observation_space, env.action_space, TINY, seed)
+    obs, _ = env.reset(seed=seed)
+    chosen = []
+    for _ in range(steps):
+        out = agent.act(obs[None], _mask(1), explore=True)
+        action = int(out.actions[0])
+        chosen.append(action)
+        next_obs, reward, terminated, truncated, _ = env.step(action)
+        agent.observe(
+            Transition(
+                obs[None],
+                _mask(1),
+                out.actions,
+                np.array([reward], np.float32),
+                next_obs[None],
+                _mask(1),
+                np.array([terminated]),
+                np.array([truncated]),
+            )
+        )
+        obs, _ = env.reset()
+    return agent, chosen
+
+
+def test_dqn_learns_a_tiny_task_and_never_picks_a_masked_maneuver() -> None:
+    agent, chosen = _train_bandit(seed=0)
+    assert MASKED not in chosen  # not even while exploring
+    contexts = np.eye(N_CONTEXTS, dtype=np.float32)
+    greedy = agent.act(contexts, _mask(N_CONTEXTS), explore=False).actions
+    assert list(greedy) == list(range(N_CONTEXTS))
+    assert agent.updates > 0 and agent.target_refreshes == 400 // TINY.target_update_every
+
+
+def test_dqn_is_deterministic_for_a_seed() -> None:
+    a, chosen_a = _train_bandit(seed=3, steps=150)
+    b, chosen_b = _train_bandit(seed=3, steps=150)
+    assert chosen_a == chosen_b
+    for (name, pa), (_, pb) in zip(a.q.state_dict().items(), b.q.state_dict().items(), strict=True):
+        assert torch.equal(pa, pb), name
+    c, _ = _train_bandit(seed=4, steps=150)
+    assert not torch.equal(a.q.body[0].weight, c.q.body[0].weight)
+
+
+def test_masked_argmax_ignores_unavailable_and_falls_back_when_none() -> None:
+    q = torch.tensor([[5.0, 1.0, 2.0], [5.0, 1.0, 2.0]])
+    mask = torch.tensor([[False, True, True], [False, False, False]])
+    assert masked_argmax(q, mask).tolist() == [2, 0]
+
+
+def _space(d: int = 3) -> tuple[gym.spaces.Box, gym.spaces.Discrete]:
+    return gym.spaces.Box(-1.0, 1.0, (d,), np.float32), gym.spaces.Discrete(N_ACTIONS)
+
+
+def _step(
+    agent: DQN,
+    reward: float,
+    *,
+    terminated: bool = False,
+    truncated: bool = False,
+    value: float = 0.0,
+) -> None:
+    obs = np.full((1, 3), value, np.float32)
+    agent.observe(
+        Transition(
+            obs,
+            _mask(1),
+            np.array([1]),
+            np.array([reward], np.float32),
+            obs + 0.1,
+            _mask(1),
+            np.array([terminated]),
+            np.array([truncated]),
+        )
+    )
+
+
+def test_n_step_returns_truncation_bootstraps_termination_does_not() -> None:
+    config = DQNConfig(
+        hidden=(4,), buffer_size=64, batch_size=4, learning_starts=10**6, gamma=0.5, n_step=3
+    )
+    agent = DQN(*_space(), config, seed=0)
+    for r in (1.0, 2.0, 4.0):
+        _step(agent, r)
+    assert agent.buffer.size == 1  # the first 3-step transition is complete
+    assert agent.buffer.returns[0] == pytest.approx(1 + 0.5 * 2 + 0.25 * 4)
+    assert agent.buffer.discount[0] == pytest.approx(0.125)
+    _step(agent, 8.0, truncated=True)  # time limit: the 3 pending steps bootstrap
+    assert agent.buffer.size == 4
+    assert agent.buffer.returns[1:4].tolist() == pytest.approx([2 + 2 + 2, 4 + 4, 8])
+    assert agent.buffer.discount[1:4].tolist() == pytest.approx([0.125, 0.25, 0.5])
+    _step(agent, 1.0)
+    _step(agent, 1.0, terminated=True)  # a crash: no bootstrap at all
+    assert agent.buffer.discount[4:6].tolist() == [0.0, 0.0]
+    assert agent.buffer.returns[4:6].tolist() == pytest.approx([1.5, 1.0])
+
+
+def test_a_buffer_that_cannot_fit_in_memory_is_refused_up_front() -> None:
+    with pytest.raises(UserError, match="buffer_size"):
+        DQN(*_space(), DQNConfig(buffer_size=10**12), seed=0)
+
+
+def test_out_of_range_config_is_a_user_error() -> None:
+    with pytest.raises(UserError, match="gamma"):
+        DQNConfig(gamma=1.5)
+
+
+def test_state_dict_loads_with_weights_only_and_continues_identically() -> None:
+    config = DQNConfig(
+        hidden=(8,),
+        buffer_size=64,
+        batch_size=4,
+        learning_starts=4,
+        n_step=2,
+        target_update_every=3,
+        dueling=True,
+    )
+    a = DQN(*_space(), config, seed=1)
+    for i in range(7):
+        _step(a, float(i), value=i / 10)
+    buffer = io.BytesIO()
+    torch.save(a.state_dict(), buffer)
+    buffer.seek(0)
+    b = DQN(*_space(), config, seed=99)
+    b.load_state_dict(torch.load(buffer, weights_only=True))
+    for agent in (a, b):
+        for i in range(5):
+            _step(agent, 1.0, value=0.5 + i / 10, terminated=i == 4)
+    for key, value in a.state_dict()["q"].items():
+        assert torch.equal(value, b.state_dict()["q"][key])
+    assert a.state_dict()["counters"] == b.state_dict()["counters"]
+    obs = np.zeros((3, 3), np.float32)
+    assert (
+        a.act(obs, _mask(3), explore=True).actions.tolist()
+        == b.act(obs, _mask(3), explore=True).actions.tolist()
+    )

@@ -1,0 +1,270 @@
+"""The one loop and ``drive-rl train``: exact resume, stops on signals, the run directory."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from drive_rl.agents.dqn import DQNConfig
+from drive_rl.traffic.scenario import load_scenario
+from drive_rl.training.checkpoint import load_checkpoint
+from drive_rl.training.loop import TRAIN_SEED_BASE, EnvPool, EpisodeLoop, train_seed
+from drive_rl.training.train import TrainSettings, train
+
+SHORT_SCENARIO = """
+name = "short-highway"
+backend = "highway"
+description = "5-decision episodes for tests"
+
+[episode]
+decision_period_s = 1.0
+duration_s = 5.0
+
+[highway]
+env_id = "highway-fast-v0"
+
+[highway.config]
+lanes_count = 3
+vehicles_count = 10
+"""
+
+SMALL_DQN = DQNConfig(
+    hidden=(16,),
+    buffer_size=200,
+    batch_size=8,
+    learning_starts=10,
+    target_update_every=7,
+    epsilon_decay_steps=40,
+)
+
+
+@pytest.fixture
+def short_scenario(tmp_path: Path) -> Path:
+    path = tmp_path / "short.toml"
+    path.write_text(SHORT_SCENARIO)
+    return path
+
+
+def _settings(scenario: Path, steps: int, envs: int = 1) -> TrainSettings:
+    return TrainSettings(
+        scenario=str(scenario),
+        steps=steps,
+        seed=7,
+        envs=envs,
+        checkpoint_every=10**6,
+        eval_every=0,
+        eval_episodes=1,
+        record_every=0,
+        log_every=10,
+    )
+
+
+def _assert_same_state(a: dict, b: dict, where: str = "") -> None:
+    assert type(a) is type(b), where
+    if isinstance(a, dict):
+        assert a.keys() == b.keys(), where
+        for key in a:
+            _assert_same_state(a[key], b[key], f"{where}/{key}")
+    elif isinstance(a, list | tuple):
+        assert len(a) == len(b), where
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):
+            _assert_same_state(x, y, f"{where}[{i}]")
+    elif isinstance(a, torch.Tensor):
+        assert torch.equal(a, b), where
+    else:
+        assert a == b or (a != a and b != b), where  # nan == nan here
+
+
+def _episode_lines(run_dir: Path) -> list[dict]:
+    lines = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    return [line for line in lines if line["kind"] == "episode"]
+
+
+@pytest.mark.parametrize("envs", [1, 2])
+def test_train_2k_straight_equals_k_then_resume_k(
+    short_scenario: Path, tmp_path: Path, envs: int
+) -> None:
+    total = 48
+    straight, split = tmp_path / "straight", tmp_path / "split"
+    straight.mkdir()
+    split.mkdir()
+    train(_settings(short_scenario, total, envs), SMALL_DQN, straight, progress=False)
+    # stop where no episode ended, so the resume has to rebuild running episodes
+    ends = {line["step"] for line in _episode_lines(straight)}
+    k = next(s for s in range(total // 2, total, envs) if s not in ends)
+    train(_settings(short_scenario, k, envs), SMALL_DQN, split, progress=False)
+    middle = load_checkpoint(split / "checkpoints" / "latest.pt")
+    assert middle["loop"]["decisions"] == k
+    assert all(slot["actions"] for slot in middle["loop"]["slots"])  # really mid-episode
+    train(_settings(short_scenario, total, envs), SMALL_DQN, split, resume=middle, progress=False)
+    a = load_checkpoint(straight / "checkpoints" / "latest.pt")
+    b = load_checkpoint(split / "checkpoints" / "latest.pt")
+    assert a["loop"]["decisions"] == b["loop"]["decisions"] == total
+    _assert_same_state(a["agent_state"], b["agent_state"], "agent")
+    _assert_same_state(a["loop"], b["loop"], "loop")
+    assert _episode_lines(straight) == _episode_lines(split)
+
+
+def test_training_seeds_are_disjoint_from_evaluation_seeds() -> None:
+    seeds = {train_seed(0, i, k) for i in range(4) for k in range(200)}
+    assert min(seeds) >= TRAIN_SEED_BASE and len(seeds) == 800
+
+
+def test_loop_passes_the_true_final_observation(short_scenario: Path) -> None:
+    scenario = load_scenario(short_scenario)
+
+    class Recorder:
+        name = "idle"
+
+        def __init__(self) -> None:
+            self.transitions = []
+
+        def act(self, obs, mask, *, explore):  # type: ignore[no-untyped-def]
+            from drive_rl.agents.base import ActOutput
+
+            return ActOutput(np.ones(len(obs), np.int64), {"q_values": np.zeros((len(obs), 5))})
+
+        def observe(self, t):  # type: ignore[no-untyped-def]
+            self.transitions.append(t)
+            return {}
+
+        def state_dict(self):  # type: ignore[no-untyped-def]
+            return {}
+
+        def load_state_dict(self, state):  # type: ignore[no-untyped-def]
+            pass
+
+    agent = Recorder()
+    pool = EnvPool(scenario, 1)
+    try:
+        loop = EpisodeLoop(pool, agent, lambda i, k: (100 + k, True), explore=True, learn=True)
+        loop.start()
+        finished = []
+        while not finished:
+            finished = loop.step().finished
+        last = agent.transitions[-1]
+        assert last.terminated[0] or last.truncated[0]
+        # the next step starts from the reset observation, not the final one
+        assert not np.array_equal(loop.obs[0], last.next_obs[0])
+        assert finished[0].seed == 100 and finished[0].summary["length"] == len(agent.transitions)
+    finally:
+        pool.close()
+
+
+def _cli(*args: str, **kwargs) -> subprocess.Popen:  # type: ignore[no-untyped-def]
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    return subprocess.Popen(
+        [sys.executable, "-m", "drive_rl", *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+        **kwargs,
+    )
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_signal_during_cli_train_leaves_a_checkpoint_that_resumes(
+    short_scenario: Path, tmp_path: Path, sig: signal.Signals
+) -> None:
+    run_dir = tmp_path / "run"
+    proc = _cli(
+        "train",
+        "--scenario",
+        str(short_scenario),
+        "--steps",
+        "100000",
+        "--out",
+        str(run_dir),
+        "--eval-episodes",
+        "1",
+        "--record-every",
+        "0",
+        "--no-progress",
+        "--set",
+        "hidden=[16]",
+        "--set",
+        "learning_starts=10",
+    )
+    metrics = run_dir / "metrics.jsonl"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None:
+        if metrics.is_file() and metrics.read_text().count("\n") >= 3:
+            break
+        time.sleep(0.2)
+    assert proc.poll() is None, proc.communicate()
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and "--resume" in err
+    state = load_checkpoint(run_dir / "checkpoints" / "latest.pt")
+    done = state["loop"]["decisions"]
+    assert 0 < done < 100000
+    lines = metrics.read_text().splitlines()
+    assert all(json.loads(line) for line in lines)  # every line whole
+    resumed = _cli("train", "--resume", str(run_dir), "--steps", str(done + 12), "--no-progress")
+    out, err = resumed.communicate(timeout=180)
+    assert resumed.returncode == 0, err
+    final = load_checkpoint(run_dir / "checkpoints" / "latest.pt")
+    assert final["loop"]["decisions"] >= done + 12
+    assert (run_dir / "eval" / f"step-{final['loop']['decisions']}.json").is_file()
+
+
+def test_cli_train_writes_the_run_directory(short_scenario: Path, tmp_path: Path) -> None:
+    run_dir = tmp_path / "run"
+    proc = _cli(
+        "train",
+        "--scenario",
+        str(short_scenario),
+        "--steps",
+        "30",
+        "--out",
+        str(run_dir),
+        "--eval-episodes",
+        "2",
+        "--eval-every",
+        "15",
+        "--checkpoint-every",
+        "10",
+        "--record-every",
+        "0",
+        "--no-progress",
+        "--set",
+        "hidden=[16]",
+        "--set",
+        "learning_starts=5",
+        "--seed",
+        "3",
+    )
+    out, err = proc.communicate(timeout=180)
+    assert proc.returncode == 0, err
+    assert f"run directory: {run_dir}" in out and "collision rate" in out
+    assert "[run]" in (run_dir / "config.toml").read_text()
+    assert {p.name for p in (run_dir / "checkpoints").iterdir()} >= {
+        "latest.pt",
+        "step-10.pt",
+        "step-20.pt",
+        "step-30.pt",
+    }
+    assert {p.name for p in (run_dir / "eval").iterdir()} == {"step-15.json", "step-30.json"}
+    kinds = {
+        json.loads(line)["kind"] for line in (run_dir / "metrics.jsonl").read_text().splitlines()
+    }
+    assert kinds == {"episode", "update", "eval"}
+    # an existing run directory is never overwritten
+    again = _cli("train", "--scenario", str(short_scenario), "--steps", "5", "--out", str(run_dir))
+    _, err = again.communicate(timeout=60)
+    assert again.returncode == 2 and len(err.strip().splitlines()) == 1 and "--resume" in err
+    # resuming with a different seed is refused
+    conflict = _cli("train", "--resume", str(run_dir), "--seed", "4", "--steps", "40")
+    _, err = conflict.communicate(timeout=60)
+    assert conflict.returncode == 2 and "seed" in err and len(err.strip().splitlines()) == 1

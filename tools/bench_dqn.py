@@ -1,0 +1,252 @@
+"""Benchmark: drive-rl's DQN against Stable-Baselines3's DQN and the baselines, on highway.
+
+Same env (drive-rl's ``highway`` scenario: highway-fast-v0's configuration, drive-rl's shared
+observation and normalised reward), same budget of decisions, same evaluation (the one loop,
+greedy, on held-out seeds 10000..). SB3 uses the highway-env documentation's hyperparameters:
+MlpPolicy [256, 256], lr 5e-4, buffer 15000, learning_starts 200, batch 32, gamma 0.8,
+train_freq 1, target_update_interval 50 (SB3's default exploration: 1.0 -> 0.05 over 10 %).
+
+Targets (issue 4): collision rate <= 15 %, mean speed above IDLE's, return above always-SLOWER's;
+at least as good as SB3 on collision rate and return, and at least 1.5x faster in wall-clock.
+
+    .venv/bin/python tools/bench_dqn.py                      # 20,000 decisions, seeds 0 1 2
+    .venv/bin/python tools/bench_dqn.py --steps 2000 --seeds 0 --eval-episodes 5   # a smoke run
+
+Training wall-clock excludes evaluation for both (ours: ``drive-rl train``'s own code path with
+checkpoints and metrics.jsonl, recordings off; SB3: ``model.learn``). One torch thread each.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+
+def _ours(steps: int, seed: int, envs: int, eval_episodes: int, overrides: list[str]) -> dict:
+    from drive_rl.agents.registry import get_agent
+    from drive_rl.traffic.scenario import load_scenario
+    from drive_rl.training.checkpoint import load_checkpoint
+    from drive_rl.training.evaluate import evaluate_on
+    from drive_rl.training.presets import resolve_config
+    from drive_rl.training.train import TrainSettings, train
+
+    scenario = load_scenario("highway")
+    config_cls, agent_cls = get_agent("dqn")
+    config = resolve_config(config_cls, "dqn", "highway", None, overrides)
+    settings = TrainSettings(
+        scenario="highway",
+        agent="dqn",
+        steps=steps,
+        seed=seed,
+        envs=envs,
+        checkpoint_every=max(steps // 4, 1),
+        eval_every=0,
+        eval_episodes=0,
+        record_every=0,
+    )
+    with tempfile.TemporaryDirectory() as tmp:
+        run_dir = Path(tmp) / "run"
+        run_dir.mkdir()
+        t0 = time.perf_counter()
+        train(settings, config, run_dir, progress=False)
+        train_s = time.perf_counter() - t0
+        state = load_checkpoint(run_dir / "checkpoints" / "latest.pt")
+    import gymnasium as gym
+
+    from drive_rl.env.observation import observation_size
+    from drive_rl.training.commands import _build_policy, _Candidate
+
+    spaces = (
+        gym.spaces.Box(-1.0, 1.0, (observation_size(scenario.observation),), dtype=np.float32),
+        gym.spaces.Discrete(5),
+    )
+    agent = _build_policy(_Candidate("dqn", "bench", "dqn", state, "highway"), spaces, seed)
+    del agent_cls
+    result = evaluate_on(agent, scenario, eval_episodes, first_seed=10_000, name="dqn")
+    return {"train_s": train_s, "metrics": result.metrics}
+
+
+class _SB3Policy:
+    """An SB3 model as a drive-rl agent, so it is evaluated by the very same loop."""
+
+    name = "sb3"
+
+    def __init__(self, model: Any) -> None:
+        self.model = model
+
+    def act(self, obs: np.ndarray, mask: np.ndarray, *, explore: bool):  # type: ignore[no-untyped-def]
+        from drive_rl.agents.base import ActOutput
+
+        actions, _ = self.model.predict(obs, deterministic=True)
+        return ActOutput(actions=np.asarray(actions, np.int64).reshape(-1))
+
+    def observe(self, transition: Any) -> dict[str, float]:
+        return {}
+
+    def state_dict(self) -> dict[str, Any]:
+        return {}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        pass
+
+
+def _sb3(steps: int, seed: int, eval_episodes: int) -> dict:
+    import torch
+    from stable_baselines3 import DQN as SB3DQN
+
+    from drive_rl.env.driving_env import DrivingEnv
+    from drive_rl.traffic.scenario import load_scenario
+    from drive_rl.training.evaluate import evaluate_on
+
+    torch.set_num_threads(1)
+    scenario = load_scenario("highway")
+    env = DrivingEnv(scenario)
+    model = SB3DQN(
+        "MlpPolicy",
+        env,
+        policy_kwargs={"net_arch": [256, 256]},
+        learning_rate=5e-4,
+        buffer_size=15_000,
+        learning_starts=200,
+        batch_size=32,
+        gamma=0.8,
+        train_freq=1,
+        gradient_steps=1,
+        target_update_interval=50,
+        verbose=0,
+        seed=seed,
+        device="cpu",
+    )
+    t0 = time.perf_counter()
+    model.learn(total_timesteps=steps)
+    train_s = time.perf_counter() - t0
+    env.close()
+    result = evaluate_on(_SB3Policy(model), scenario, eval_episodes, first_seed=10_000, name="sb3")
+    return {"train_s": train_s, "metrics": result.metrics}
+
+
+def _baseline(name: str, eval_episodes: int) -> dict:
+    import gymnasium as gym
+
+    from drive_rl.agents.baselines import BASELINES, ego_driver_for
+    from drive_rl.traffic.scenario import load_scenario
+    from drive_rl.training.evaluate import evaluate_on
+
+    scenario = load_scenario("highway")
+    agent = BASELINES[name](gym.spaces.Box(-1, 1, (1,)), gym.spaces.Discrete(5), None, 0)
+    result = evaluate_on(
+        agent,
+        scenario,
+        eval_episodes,
+        first_seed=10_000,
+        ego_driver=ego_driver_for(name),
+        name=name,
+    )
+    return {"metrics": result.metrics}
+
+
+def _mean(runs: list[dict], key: str) -> float:
+    return float(np.mean([r["metrics"][key]["mean"] for r in runs]))
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=20_000)
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--eval-episodes", type=int, default=50)
+    parser.add_argument("--envs", type=int, default=2, help="our DQN's parallel envs")
+    parser.add_argument("--set", action="append", default=[], help="override a DQN key")
+    parser.add_argument("--skip-sb3", action="store_true")
+    parser.add_argument("--json", default="/tmp/bench_dqn.json")
+    args = parser.parse_args()
+    import torch
+
+    torch.set_num_threads(1)
+    report: dict[str, Any] = {
+        "steps": args.steps,
+        "seeds": args.seeds,
+        "envs": args.envs,
+        "eval_episodes": args.eval_episodes,
+        "overrides": args.set,
+    }
+
+    def save() -> None:
+        Path(args.json).write_text(json.dumps(report, indent=2, default=str))
+
+    report["baselines"] = {}
+    for name in ("idle", "slower", "random"):
+        report["baselines"][name] = _baseline(name, args.eval_episodes)
+        m = report["baselines"][name]["metrics"]
+        print(
+            f"{name:>7}: return {m['return']['mean']:.2f}, collision "
+            f"{m['collision']['mean']:.0%}, speed {m['mean_speed_mps']['mean']:.1f}",
+            flush=True,
+        )
+        save()
+    report["ours"], report["sb3"] = [], []
+    for seed in args.seeds:
+        run = _ours(args.steps, seed, args.envs, args.eval_episodes, args.set)
+        report["ours"].append({"seed": seed, **run})
+        m = run["metrics"]
+        print(
+            f"ours seed {seed}: train {run['train_s']:.0f} s, return {m['return']['mean']:.2f}, "
+            f"collision {m['collision']['mean']:.0%}, speed {m['mean_speed_mps']['mean']:.1f}",
+            flush=True,
+        )
+        save()
+        if not args.skip_sb3:
+            run = _sb3(args.steps, seed, args.eval_episodes)
+            report["sb3"].append({"seed": seed, **run})
+            m = run["metrics"]
+            print(
+                f"sb3  seed {seed}: train {run['train_s']:.0f} s, return "
+                f"{m['return']['mean']:.2f}, collision {m['collision']['mean']:.0%}, speed "
+                f"{m['mean_speed_mps']['mean']:.1f}",
+                flush=True,
+            )
+            save()
+    idle, slower = report["baselines"]["idle"], report["baselines"]["slower"]
+    ours = report["ours"]
+    summary = {
+        "ours_return": _mean(ours, "return"),
+        "ours_collision": _mean(ours, "collision"),
+        "ours_speed_mps": _mean(ours, "mean_speed_mps"),
+        "ours_train_s": float(np.mean([r["train_s"] for r in ours])),
+        "idle_speed_mps": idle["metrics"]["mean_speed_mps"]["mean"],
+        "slower_return": slower["metrics"]["return"]["mean"],
+    }
+    checks = {
+        "collision <= 15%": summary["ours_collision"] <= 0.15,
+        "speed > idle": summary["ours_speed_mps"] > summary["idle_speed_mps"],
+        "return > slower": summary["ours_return"] > summary["slower_return"],
+    }
+    if report["sb3"]:
+        sb3 = report["sb3"]
+        summary.update(
+            sb3_return=_mean(sb3, "return"),
+            sb3_collision=_mean(sb3, "collision"),
+            sb3_speed_mps=_mean(sb3, "mean_speed_mps"),
+            sb3_train_s=float(np.mean([r["train_s"] for r in sb3])),
+        )
+        summary["speedup"] = summary["sb3_train_s"] / summary["ours_train_s"]
+        checks["return >= sb3"] = summary["ours_return"] >= summary["sb3_return"]
+        checks["collision <= sb3"] = summary["ours_collision"] <= summary["sb3_collision"]
+        checks["speedup >= 1.5"] = summary["speedup"] >= 1.5
+    report["summary"], report["checks"] = summary, checks
+    save()
+    print(json.dumps(summary, indent=2))
+    for name, ok in checks.items():
+        print(f"{'PASS' if ok else 'FAIL'}  {name}")
+    print(f"report: {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
