@@ -90,17 +90,16 @@ def test_lane_change_changes_lane_index_within_the_period(sumo_env):
     snapshot = info["snapshot"]
     assert snapshot.lane_count == 3
     # Leftwards first (lane 0 is the leftmost), then back rightwards.
-    changes = 0
-    for maneuver, delta in ((Maneuver.LANE_LEFT, -1), (Maneuver.LANE_RIGHT, +1)):
+    # Towards the side that has a lane (lane 0 is the leftmost), then back.
+    first = Maneuver.LANE_LEFT if info["action_mask"][Maneuver.LANE_LEFT] else Maneuver.LANE_RIGHT
+    back = Maneuver.LANE_RIGHT if first == Maneuver.LANE_LEFT else Maneuver.LANE_LEFT
+    for maneuver in (first, back):
         before = info["lane_index"]
-        if not info["action_mask"][maneuver]:
-            continue
+        assert info["action_mask"][maneuver]
         _obs, _r, terminated, _t, info = env.step(int(maneuver))
         assert not terminated
-        assert info["lane_index"] == before + delta
+        assert info["lane_index"] == before + (-1 if maneuver == Maneuver.LANE_LEFT else 1)
         assert info["lane_changed"]
-        changes += 1
-    assert changes == 2
     _obs, _r, _te, _tr, info = env.step(int(Maneuver.IDLE))
     assert not info["lane_changed"]
 

@@ -9,6 +9,9 @@
            maxSpeed="23.0" speedFactor="normc(1.0,0.05,0.9,1.1)" probability="0.2"/>
     <vTypeDistribution id="mix" vTypes="car slow_car truck"/>
     <route id="main" edges="highway"/>
+    <!-- The road starts full (random free positions), so a short warm-up is enough. -->
+    <flow id="prefill" type="mix" route="main" begin="0" end="1" number="70"
+          departPos="random_free" departLane="random" departSpeed="desired"/>
     <flow id="traffic" type="mix" route="main" begin="0" end="7200" period="exp(0.85)"
           departLane="random" departSpeed="desired"/>
 </routes>

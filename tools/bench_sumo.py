@@ -1,0 +1,266 @@
+"""Benchmark: SUMO DrivingEnv against a raw libsumo loop doing the same work, and more.
+
+    .venv/bin/python tools/bench_sumo.py [--scenario sumo-highway] [--decisions 300] [--runs 5]
+
+Prints, as medians of ``--runs`` runs (each in a fresh process, so libsumo starts clean):
+
+1. raw libsumo: the same ``sumo`` command line, warm-up and ego insertion as the backend; per
+   decision: issue the command (changeLane / setSpeed), step SUMO one decision period checking
+   collisions, teleports and arrivals every step, then read the ego's neighbours with one
+   context subscription. This is the floor a hand-written loop gets.
+2. SUMO DrivingEnv: ``env.step`` (backend, observation, reward, info), the same maneuvers.
+   Episode resets are not timed (they are SUMO warm-ups).
+3. gymnasium ``AsyncVectorEnv`` with 1 and with 2 workers on the SUMO scenario.
+4. highway-env DrivingEnv (``--highway-scenario``) decisions/s beside it.
+
+Not a test: figures depend on the machine and on what else runs on it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+
+def _actions(n: int, seed: int) -> list[int]:
+    import numpy as np
+
+    return [int(a) for a in np.random.default_rng(seed).integers(0, 5, size=n)]
+
+
+def bench_raw(scenario_name: str, decisions: int, seed: int) -> dict:
+    import libsumo as ls
+
+    from drive_rl.traffic.scenario import load_scenario
+    from drive_rl.traffic.sumo_files import EGO_ID, EGO_ROUTE_ID, EGO_TYPE_ID, prepare
+
+    scenario = load_scenario(scenario_name)
+    section = scenario.sumo
+    assert section is not None
+    inputs = prepare(scenario)
+    steps = round(scenario.episode.decision_period_s / section.step_length_s)
+    ls.start(inputs.sumo_args(seed, section.step_length_s))
+    ls.simulation.step(section.warmup_s)
+    ls.vehicletype.copy("DEFAULT_VEHTYPE", EGO_TYPE_ID)
+    ls.route.add(EGO_ROUTE_ID, list(inputs.ego_edges))
+    ls.vehicle.add(
+        EGO_ID,
+        EGO_ROUTE_ID,
+        typeID=EGO_TYPE_ID,
+        departLane="best",
+        departSpeed=repr(section.ego_depart_speed_mps),
+    )
+    while EGO_ID not in ls.simulation.getDepartedIDList():
+        ls.simulation.step()
+    ls.vehicle.setLaneChangeMode(EGO_ID, 0)
+    ls.vehicle.setSpeedMode(EGO_ID, 6)
+    c = ls.constants
+    variables = [
+        c.VAR_POSITION,
+        c.VAR_ANGLE,
+        c.VAR_SPEED,
+        c.VAR_LANE_INDEX,
+        c.VAR_ROAD_ID,
+        c.VAR_LENGTH,
+        c.VAR_WIDTH,
+    ]
+    speeds = section.target_speeds_mps
+    target = 1
+    vehicles = []
+    seen = 0
+    actions = _actions(decisions, seed)
+    start = time.perf_counter()
+    for action in actions:
+        road = ls.vehicle.getRoadID(EGO_ID)
+        lane = ls.vehicle.getLaneIndex(EGO_ID)
+        lanes = ls.edge.getLaneNumber(road) if road else 1  # "" while being inserted
+        if action == 0 and lane < lanes - 1:
+            ls.vehicle.changeLane(EGO_ID, lane + 1, 1.0)
+        elif action == 2 and lane > 0:
+            ls.vehicle.changeLane(EGO_ID, lane - 1, 1.0)
+        elif action in (3, 4):
+            target = max(0, min(len(speeds) - 1, target + (1 if action == 3 else -1)))
+            ls.vehicle.setSpeed(EGO_ID, speeds[target])
+        for _ in range(steps):
+            ls.simulation.step()
+            _ = EGO_ID in ls.simulation.getCollidingVehiclesIDList()
+            _ = EGO_ID in ls.simulation.getStartingTeleportIDList()
+            _ = EGO_ID in ls.simulation.getArrivedIDList()
+        if EGO_ID not in ls.vehicle.getIDList():  # arrived: a new ego, as an env reset would
+            ls.vehicle.add(EGO_ID, EGO_ROUTE_ID, typeID=EGO_TYPE_ID, departLane="best")
+            while EGO_ID not in ls.simulation.getDepartedIDList():
+                ls.simulation.step()
+            continue
+        ls.vehicle.subscribeContext(
+            EGO_ID, c.CMD_GET_VEHICLE_VARIABLE, section.neighbour_radius_m, variables
+        )
+        found = ls.vehicle.getContextSubscriptionResults(EGO_ID)
+        ls.vehicle.unsubscribeContext(
+            EGO_ID, c.CMD_GET_VEHICLE_VARIABLE, section.neighbour_radius_m
+        )
+        seen += len(found) - 1
+        vehicles.append(ls.vehicle.getIDCount())
+    elapsed = time.perf_counter() - start
+    ls.close()
+    return {
+        "decisions_per_s": decisions / elapsed,
+        "vehicles": statistics.mean(vehicles),
+        "neighbours": seen / max(len(vehicles), 1),
+    }
+
+
+def bench_env(scenario_name: str, decisions: int, seed: int) -> dict:
+    from drive_rl.env.driving_env import DrivingEnv
+
+    env = DrivingEnv(scenario_name)
+    t0 = time.perf_counter()
+    _obs, info = env.reset(seed=seed)
+    reset_s = [time.perf_counter() - t0]
+    actions = _actions(decisions, seed)
+    timed = 0.0
+    vehicles = []
+    for action in actions:
+        t0 = time.perf_counter()
+        _obs, _r, terminated, truncated, info = env.step(action)
+        timed += time.perf_counter() - t0
+        vehicles.append(len(info["snapshot"].others))
+        if terminated or truncated:
+            t0 = time.perf_counter()
+            _obs, info = env.reset()
+            reset_s.append(time.perf_counter() - t0)
+    env.close()
+    return {
+        "decisions_per_s": decisions / timed,
+        "neighbours": statistics.mean(vehicles),
+        "reset_s": statistics.median(reset_s),
+        "episodes": len(reset_s),
+        "with_resets_per_s": decisions / (timed + sum(reset_s[1:])),
+    }
+
+
+def _make_env(name: str):
+    def make():
+        import sys
+
+        sys.path.insert(0, str(REPO))
+        from drive_rl.env.driving_env import DrivingEnv
+
+        return DrivingEnv(name)
+
+    return make
+
+
+def bench_vector(scenario_name: str, workers: int, decisions: int, seed: int) -> dict:
+    import gymnasium as gym
+    import numpy as np
+
+    envs = gym.vector.AsyncVectorEnv([_make_env(scenario_name) for _ in range(workers)])
+    envs.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    per_env = decisions // workers
+    start = time.perf_counter()
+    for _ in range(per_env):
+        envs.step(rng.integers(0, 5, size=workers))
+    elapsed = time.perf_counter() - start
+    envs.close()
+    return {"decisions_per_s": per_env * workers / elapsed}
+
+
+def _in_subprocess(kind: str, args: argparse.Namespace, seed: int, workers: int = 1) -> dict:
+    """One measurement in a fresh interpreter: libsumo allows one simulation per process."""
+    command = [
+        sys.executable,
+        __file__,
+        "--one",
+        kind,
+        "--scenario",
+        args.scenario,
+        "--highway-scenario",
+        args.highway_scenario,
+        "--decisions",
+        str(args.decisions),
+        "--seed",
+        str(seed),
+        "--workers",
+        str(workers),
+    ]
+    done = subprocess.run(command, capture_output=True, text=True, check=True, cwd=REPO)
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scenario", default="sumo-highway")
+    parser.add_argument("--highway-scenario", default="highway")
+    parser.add_argument("--decisions", type=int, default=300)
+    parser.add_argument("--runs", type=int, default=5)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--workers", type=int, default=1)
+    parser.add_argument("--one", default=None, help=argparse.SUPPRESS)
+    args = parser.parse_args()
+
+    if args.one is not None:
+        if args.one == "raw":
+            result = bench_raw(args.scenario, args.decisions, args.seed)
+        elif args.one == "env":
+            result = bench_env(args.scenario, args.decisions, args.seed)
+        elif args.one == "vector":
+            result = bench_vector(args.scenario, args.workers, args.decisions, args.seed)
+        else:
+            result = bench_env(args.highway_scenario, args.decisions, args.seed)
+        print(json.dumps(result))
+        return
+
+    rows: dict[str, list[dict]] = {"raw": [], "env": [], "vector1": [], "vector2": []}
+    for run in range(args.runs):  # interleaved, so drift in machine load hits all alike
+        seed = args.seed + run
+        rows["raw"].append(_in_subprocess("raw", args, seed))
+        rows["env"].append(_in_subprocess("env", args, seed))
+        rows["vector1"].append(_in_subprocess("vector", args, seed, workers=1))
+        rows["vector2"].append(_in_subprocess("vector", args, seed, workers=2))
+    highway = [
+        _in_subprocess("highway", args, args.seed + run) for run in range(max(1, args.runs // 2))
+    ]
+
+    def median(kind: str, key: str = "decisions_per_s", source: list | None = None) -> float:
+        return statistics.median(r[key] for r in (source if source is not None else rows[kind]))
+
+    raw, env = median("raw"), median("env")
+    one, two = median("vector1"), median("vector2")
+    load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
+    print(
+        f"scenario {args.scenario}: {args.decisions} decisions per run, median of {args.runs}; "
+        f"{os.cpu_count()} CPUs, load average {load}"
+    )
+    print(
+        f"  raw libsumo loop      {raw:8.0f} decisions/s  "
+        f"({median('raw', 'vehicles'):.0f} vehicles in the simulation, "
+        f"{median('raw', 'neighbours'):.1f} within the radius)"
+    )
+    print(
+        f"  SUMO DrivingEnv       {env:8.0f} decisions/s  = {env / raw:.2f}x raw  "
+        f"(reset {median('env', 'reset_s') * 1000:.0f} ms, not timed)"
+    )
+    print(
+        f"    with its resets     {median('env', 'with_resets_per_s'):8.0f} decisions/s  "
+        f"({median('env', 'episodes'):.0f} episodes per run)"
+    )
+    print(f"  AsyncVectorEnv 1 env  {one:8.0f} decisions/s")
+    print(f"  AsyncVectorEnv 2 envs {two:8.0f} decisions/s  = {two / one:.2f}x one worker")
+    print(
+        f"  highway-env {args.highway_scenario}: "
+        f"{median('', source=highway):.0f} decisions/s (DrivingEnv, same loop)"
+    )
+
+
+if __name__ == "__main__":
+    main()
