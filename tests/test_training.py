@@ -212,7 +212,7 @@ def test_signal_during_cli_train_leaves_a_checkpoint_that_resumes(
     lines = metrics.read_text().splitlines()
     assert all(json.loads(line) for line in lines)  # every line whole
     resumed = _cli("train", "--resume", str(run_dir), "--steps", str(done + 12), "--no-progress")
-    out, err = resumed.communicate(timeout=180)
+    _, err = resumed.communicate(timeout=180)
     assert resumed.returncode == 0, err
     final = load_checkpoint(run_dir / "checkpoints" / "latest.pt")
     assert final["loop"]["decisions"] >= done + 12
