@@ -15,6 +15,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 from drive_rl.env.driving_env import DrivingEnv
+from drive_rl.traffic.scenario import Scenario
 from drive_rl.types import Maneuver
 
 DATA = Path(__file__).resolve().parent / "data"
@@ -32,8 +33,8 @@ def sumo_env():
     """Make SUMO DrivingEnvs; each one is closed at the end of the test."""
     made: list[DrivingEnv] = []
 
-    def make(scenario: str | Path, **kwargs) -> DrivingEnv:
-        env = DrivingEnv(str(scenario), **kwargs)
+    def make(scenario: str | Path | Scenario, **kwargs) -> DrivingEnv:
+        env = DrivingEnv(scenario if isinstance(scenario, Scenario) else str(scenario), **kwargs)
         made.append(env)
         return env
 
@@ -251,3 +252,63 @@ def test_scaffolded_scenario_checks_and_runs_an_episode(cli, tmp_path, sumo_env)
         "road.nod.xml",
         "scenario.toml",
     ]
+
+
+def _crash_road(**sumo_changes):
+    """The crash fixture's road, changed (no blocker, other speeds, extra SUMO options)."""
+    import dataclasses
+
+    from drive_rl.traffic.scenario import EpisodeConfig, load_scenario
+
+    scenario = load_scenario(DATA / "sumo_crash")
+    assert scenario.sumo is not None
+    return dataclasses.replace(
+        scenario,
+        episode=EpisodeConfig(duration_s=60.0),
+        sumo=dataclasses.replace(scenario.sumo, **sumo_changes),
+    )
+
+
+def _drive(env: DrivingEnv, maneuver: Maneuver, limit: int = 60) -> dict:
+    env.reset(seed=0)
+    for _ in range(limit):
+        _obs, _r, terminated, truncated, info = env.step(int(maneuver))
+        if terminated or truncated:
+            return {"terminated": terminated, **info}
+    raise AssertionError("the episode did not end")
+
+
+def test_reaching_the_route_end_is_route_finished(sumo_env):
+    env = sumo_env(_crash_road(routes=()))  # the empty 1 km road
+    info = _drive(env, Maneuver.FASTER)
+    assert info["terminated"] and info["route_finished"]
+    assert not info["crashed"] and not info["off_road"]
+    assert info["snapshot"].events == ("arrived",)
+    assert 950.0 < info["distance_m"] <= 1000.0
+
+
+def test_an_ego_teleport_is_off_road_never_progress(sumo_env):
+    # The ego stops (target speed 0) and SUMO's jam teleport takes it after 3 s.
+    env = sumo_env(
+        _crash_road(
+            routes=(), target_speeds_mps=(0.0, 25.0), extra_args=("--time-to-teleport", "3")
+        )
+    )
+    info = _drive(env, Maneuver.SLOWER)
+    assert info["terminated"] and info["off_road"] and not info["route_finished"]
+    assert info["snapshot"].events == ("teleported",)
+    assert info["distance_m"] < 100.0
+
+
+def test_an_ego_removed_from_outside_is_off_road(sumo_env):
+    import libsumo
+
+    from drive_rl.traffic.sumo_files import EGO_ID
+
+    env = sumo_env(_crash_road(routes=()))
+    env.reset(seed=0)
+    env.step(int(Maneuver.IDLE))
+    libsumo.vehicle.remove(EGO_ID)
+    _obs, _r, terminated, _t, info = env.step(int(Maneuver.IDLE))
+    assert terminated and info["off_road"] and not info["route_finished"]
+    assert info["snapshot"].events == ("removed",)

@@ -155,13 +155,22 @@ class SumoBackend:
         if self._ego_gone:
             return self._last  # the episode is over; the env asks for a reset
         ls = _libsumo()
-        if self.ego_driver == "policy":
-            self._apply(ls, Maneuver(maneuver), self._last)
-        crashed, events, lane_changed = self._advance(ls)
+        try:
+            if self.ego_driver == "policy":
+                self._apply(ls, Maneuver(maneuver), self._last)
+            crashed, events, lane_changed = self._advance(ls)
+        except ls.TraCIException:
+            # Something outside this backend (a TraCI call, a SUMO rerouter) removed the ego;
+            # libsumo then fails on the ego's subscription. Anything else is a real error.
+            if EGO_ID in ls.vehicle.getIDList():
+                raise
+            ls.vehicle.unsubscribe(EGO_ID)
+            crashed, events, lane_changed = False, ("removed",), False
+            self._ego_gone = True
         if self._ego_gone:
             last = self._last
             snapshot = TrafficSnapshot(
-                time_s=ls.simulation.getTime() - self._depart_time_s,
+                time_s=self._episode_time_s(ls),
                 ego=last.ego,
                 others=last.others,
                 available=last.available,
@@ -321,6 +330,10 @@ class SumoBackend:
         return crashed, tuple(events), lane_changed
 
     # --- snapshots -------------------------------------------------------------------------
+    def _episode_time_s(self, ls: Any) -> float:
+        """Time since the ego was inserted, rounded to SUMO's millisecond clock."""
+        return round(ls.simulation.getTime() - self._depart_time_s, 3)
+
     def _lane_count(self, ls: Any, edge: str) -> int:
         count = self._lane_counts.get(edge)
         if count is None:
@@ -449,7 +462,7 @@ class SumoBackend:
             target_speed = speeds[self._target_index]
         distance = vehicle.getDistance(EGO_ID)
         return TrafficSnapshot(
-            time_s=ls.simulation.getTime() - self._depart_time_s,
+            time_s=self._episode_time_s(ls),
             ego=ego_state,
             others=tuple(others),
             available=available,
