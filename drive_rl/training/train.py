@@ -82,9 +82,10 @@ def _viz_attr(name: str) -> Any:
     """A name from ``drive_rl.viz`` if the recording side provides it, else None."""
     try:
         import drive_rl.viz as viz
-    except ImportError:
+
+        return getattr(viz, name, None)
+    except ImportError:  # the recording side or rerun is missing: train without recordings
         return None
-    return getattr(viz, name, None)
 
 
 def _episode_recorder(

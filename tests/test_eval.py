@@ -1,0 +1,162 @@
+"""``drive-rl eval``: metrics of checkpoints and baselines side by side; refusals are one line."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from drive_rl.agents.dqn import DQNConfig
+from drive_rl.env.metrics import METRIC_KEYS
+from drive_rl.training.train import TrainSettings, train
+
+SHORT_SCENARIO = """
+name = "short-highway"
+backend = "highway"
+
+[episode]
+duration_s = 5.0
+
+[highway]
+env_id = "highway-fast-v0"
+
+[highway.config]
+vehicles_count = 10
+"""
+
+
+def _cli(*args: str, timeout: float = 180) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "drive_rl", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
+
+
+@pytest.fixture(scope="module")
+def trained_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    root = tmp_path_factory.mktemp("eval")
+    scenario = root / "short.toml"
+    scenario.write_text(SHORT_SCENARIO)
+    run_dir = root / "run"
+    run_dir.mkdir()
+    settings = TrainSettings(
+        scenario=str(scenario),
+        steps=20,
+        seed=1,
+        eval_every=0,
+        eval_episodes=0,
+        record_every=0,
+        checkpoint_every=10,
+    )
+    config = DQNConfig(hidden=(16,), buffer_size=100, batch_size=8, learning_starts=5)
+    train(settings, config, run_dir, progress=False)
+    return scenario, run_dir
+
+
+def test_eval_of_a_run_and_baselines_writes_every_metric(trained_run, tmp_path: Path) -> None:
+    scenario, run_dir = trained_run
+    out = tmp_path / "eval.json"
+    result = _cli(
+        "eval",
+        str(run_dir),
+        str(run_dir / "checkpoints" / "step-10.pt"),
+        "--policy",
+        "slower",
+        "--policy",
+        "rule",
+        "--scenario",
+        str(scenario),
+        "--episodes",
+        "2",
+        "--json",
+        str(out),
+    )
+    assert result.returncode == 0, result.stderr
+    report = json.loads(out.read_text())
+    assert set(report["policies"]) == {"dqn:run", "dqn:run/step-10", "slower", "rule"}
+    for name, policy in report["policies"].items():
+        assert set(METRIC_KEYS) <= set(policy["metrics"]), name
+        for key in METRIC_KEYS:
+            assert set(policy["metrics"][key]) == {"mean", "std"}
+        assert [e["seed"] for e in policy["episodes"]] == [10_000, 10_001]
+    header = result.stdout.splitlines()[0]
+    assert all(name in header for name in report["policies"])  # side by side, one table
+    # the rule baseline is the simulator's driver: it never picks a maneuver of its own
+    assert report["policies"]["rule"]["metrics"]["lane_changes_per_km"]["mean"] >= 0.0
+    # results are never overwritten
+    again = _cli(
+        "eval",
+        "--policy",
+        "idle",
+        "--episodes",
+        "1",
+        "--json",
+        str(out),
+        "--scenario",
+        str(scenario),
+    )
+    assert again.returncode == 2 and len(again.stderr.strip().splitlines()) == 1
+
+
+class _Evil:
+    def __reduce__(self):  # type: ignore[no-untyped-def]
+        return (os.system, (f"touch {self.marker}",))
+
+    marker = ""
+
+
+def test_a_checkpoint_holding_pickled_code_is_refused_with_one_line(tmp_path: Path) -> None:
+    marker = tmp_path / "pwned"
+    evil = _Evil()
+    _Evil.marker = str(marker)
+    path = tmp_path / "evil.pt"
+    torch.save({"format": "drive-rl-checkpoint", "payload": evil}, path)
+    result = _cli("eval", str(path), "--episodes", "1")
+    assert result.returncode == 2
+    assert len(result.stderr.strip().splitlines()) == 1, result.stderr
+    assert "not a drive-rl checkpoint" in result.stderr
+    assert not marker.exists()
+    other = tmp_path / "other.pt"
+    torch.save({"weights": torch.zeros(2)}, other)
+    result = _cli("train", "--resume", str(other))
+    assert result.returncode == 2 and "not a drive-rl checkpoint" in result.stderr
+
+
+@pytest.mark.parametrize(
+    "args, words",
+    [
+        (["train", "--steps", "-5"], "--steps"),
+        (["train", "--agent", "sarsa"], "sarsa"),
+        (["train", "--steps", "ten"], "--steps"),
+        (["train", "--set", "learning_rate=0.1", "--steps", "5"], "learning_rate"),
+        (["train", "--set", "gamma=2.0", "--steps", "5"], "gamma"),
+        (["train", "--set", "hidden=big", "--steps", "5"], "hidden"),
+        (["train", "--scenario", "no-such-scenario"], "no-such-scenario"),
+        (["train", "--resume", "/nonexistent/run"], "/nonexistent/run"),
+        (["train", "--preset", "/nonexistent/p.toml", "--steps", "5"], "p.toml"),
+        (["eval"], "nothing to evaluate"),
+        (["eval", "--policy", "fastest"], "fastest"),
+        (["eval", "--policy", "idle", "--episodes", "0"], "--episodes"),
+        (["eval", "--policy", "idle", "--seed", "-1"], "--seed"),
+    ],
+)
+def test_bad_arguments_are_one_line_and_exit_2(args: list[str], words: str, tmp_path: Path) -> None:
+    result = subprocess.run(
+        [sys.executable, "-m", "drive_rl", *args],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=tmp_path,
+    )
+    assert result.returncode == 2, result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and words in lines[0], result.stderr
+    assert not (tmp_path / "runs").exists()  # nothing half-made left behind
