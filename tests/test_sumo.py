@@ -312,3 +312,22 @@ def test_an_ego_removed_from_outside_is_off_road(sumo_env):
     _obs, _r, terminated, _t, info = env.step(int(Maneuver.IDLE))
     assert terminated and info["off_road"] and not info["route_finished"]
     assert info["snapshot"].events == ("removed",)
+
+
+def _make_highway_env() -> DrivingEnv:
+    return DrivingEnv("sumo-highway")
+
+
+def test_parallel_sumo_envs_live_in_worker_processes():
+    import gymnasium as gym
+
+    envs = gym.vector.AsyncVectorEnv([_make_highway_env, _make_highway_env])
+    try:
+        obs, _infos = envs.reset(seed=[1, 2])
+        assert obs.shape == (2, envs.single_observation_space.shape[0])
+        assert not np.array_equal(obs[0], obs[1])  # two simulations, two seeds
+        for _ in range(3):
+            obs, _r, _te, _tr, _infos = envs.step(np.array([1, 1]))
+        assert np.all(np.isfinite(obs))
+    finally:
+        envs.close()

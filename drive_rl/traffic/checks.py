@@ -55,9 +55,10 @@ def _check_sumo_scenario(scenario: Scenario) -> int:
         inputs=[*inputs.routes, *inputs.additional],
     )
     lanes = sorted({net.getEdge(e).getLaneNumber() for e in inputs.ego_edges})
+    normal_edges = len(net.getEdges(withInternal=False))
     print(
         f"ok: {scenario.name} ({scenario.path}): net {inputs.net.name}, "
-        f"{len(net.getEdges())} edges; ego route {len(inputs.ego_edges)} edges, "
+        f"{_count(normal_edges, 'edge')}; ego route {_count(len(inputs.ego_edges), 'edge')}, "
         f"{route_m:.0f} m, {'/'.join(map(str, lanes))} lanes; "
         f"sumo ran {end_s:.0f} s of traffic without error"
     )
@@ -67,3 +68,7 @@ def _check_sumo_scenario(scenario: Scenario) -> int:
             "(outputs and options drive-rl sets itself)"
         )
     return 0
+
+
+def _count(n: int, word: str) -> str:
+    return f"{n} {word}{'' if n == 1 else 's'}"

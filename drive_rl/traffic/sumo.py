@@ -33,6 +33,7 @@ go in worker processes (gymnasium ``AsyncVectorEnv``).
 from __future__ import annotations
 
 import contextlib
+import gc
 import itertools
 import math
 import weakref
@@ -83,6 +84,9 @@ class SumoBackend:
             raise ValueError(f"ego_driver must be one of {EGO_DRIVERS}, not {ego_driver!r}")
         other = _live() if _live is not None else None
         if other is not None and not other._closed:
+            gc.collect()  # an env dropped without close() may only wait for the collector
+            other = _live() if _live is not None else None
+        if other is not None and not other._closed:
             raise RuntimeError(
                 f"a SUMO simulation ({other.scenario.name}) is already live in this process; "
                 "libsumo runs one per process: close() it first, or put each SUMO env in its "
@@ -108,6 +112,7 @@ class SumoBackend:
         self._lane_counts: dict[str, int] = {}
         self._lanes: dict[str, tuple[float, list[tuple[float, float]], float]] = {}
         self._dead_end: dict[tuple[str, str], bool] = {}
+        self._after_junction: dict[str, str | None] = {}
         self._reset_episode_state()
         _live = weakref.ref(self)
 
@@ -365,6 +370,22 @@ class SumoBackend:
         a, b = segments[-1]
         return math.atan2(b[1] - a[1], b[0] - a[0])
 
+    def _lane_after_junction(self, ls: Any, lane_id: str) -> str | None:
+        """The first normal lane an internal (junction) lane leads to, looked up once."""
+        if lane_id not in self._after_junction:
+            found: str | None = None
+            current = lane_id
+            for _ in range(4):  # internal lanes chain through at most a few via-lanes
+                links = ls.lane.getLinks(current)
+                if not links:
+                    break
+                current = links[0][0]
+                if not current.startswith(":"):
+                    found = current
+                    break
+            self._after_junction[lane_id] = found
+        return self._after_junction[lane_id]
+
     def _is_dead_end(self, ls: Any, lane_id: str, next_edge: str) -> bool:
         key = (lane_id, next_edge)
         dead = self._dead_end.get(key)
@@ -422,6 +443,15 @@ class SumoBackend:
         road = ego_values[c.VAR_ROAD_ID]
         lane_id = f"{road}_{ego_values[c.VAR_LANE_INDEX]}"
         lane_count = self._lane_count(ls, road)
+        lane_index = ego_state.lane_index
+        if road.startswith(":"):
+            # Inside a junction the lane is a one-off connector; report the lane it leads to,
+            # so lane index and count do not flicker for the observation and the reward.
+            leads_to = self._lane_after_junction(ls, lane_id)
+            if leads_to is not None:
+                next_road, _, next_index = leads_to.rpartition("_")
+                lane_count = self._lane_count(ls, next_road)
+                lane_index = max(0, lane_count - 1 - int(next_index))
         position_m = vehicle.getLanePosition(EGO_ID)
         length_m, shape, speed_limit_mps = self._lane(ls, lane_id)
         acceleration = vehicle.getAcceleration(EGO_ID)
@@ -431,7 +461,7 @@ class SumoBackend:
             y_m=ego_state.y_m,
             heading_rad=ego_state.heading_rad,
             speed_mps=ego_state.speed_mps,
-            lane_index=ego_state.lane_index,
+            lane_index=lane_index,
             length_m=ego_state.length_m,
             width_m=ego_state.width_m,
             acceleration_mps2=acceleration if abs(acceleration) < _SENTINEL else 0.0,
