@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pyarrow as pa
 import rerun as rr
 
 from drive_rl.types import Maneuver, RoadGeometry, TrafficSnapshot
@@ -149,6 +150,60 @@ def _trajectory_strips(xy: np.ndarray) -> list[np.ndarray]:
     return strips
 
 
+class _ArrowBatch:
+    """A ready Arrow array as a component batch (``rr.ComponentColumn`` takes these)."""
+
+    def __init__(self, array: pa.Array) -> None:
+        self.array = array
+
+    def as_arrow_array(self) -> pa.Array:
+        return self.array
+
+
+def bar_chart_column(values: np.ndarray) -> rr.ComponentColumn:
+    """``BarChart:values`` for many rows at once: row k is the bar chart of ``values[k]``.
+
+    ``rr.BarChart.columns`` refuses 2D data and logging row by row costs ~0.5 ms a row (most of
+    an episode's write), so the tensor column is built directly in Arrow, in the layout rerun's
+    own converter produces for one float64 tensor (checked against it in the tests)."""
+    values = np.asarray(values, dtype=np.float64)  # (rows, bars)
+    rows, bars = values.shape
+    template = rr.components.TensorDataBatch(
+        rr.encodings.TensorData(array=np.zeros(bars))
+    ).as_arrow_array()
+    union_type = template.type.field("buffer").type
+    f64_code = int(template.field("buffer").type_codes[0].as_py())
+    children = []
+    for i in range(union_type.num_fields):
+        child_type = union_type.field(i).type
+        if union_type.type_codes[i] == f64_code:
+            offsets = pa.array(np.arange(rows + 1, dtype=np.int32) * bars)
+            children.append(
+                pa.ListArray.from_arrays(offsets, pa.array(values.ravel()), type=child_type)
+            )
+        else:
+            children.append(pa.array([], type=child_type))
+    buffer = pa.Array.from_buffers(
+        union_type,
+        rows,
+        [
+            None,
+            pa.py_buffer(np.full(rows, f64_code, dtype=np.int8).tobytes()),
+            pa.py_buffer(np.arange(rows, dtype=np.int32).tobytes()),
+        ],
+        children=children,
+    )
+    shape_type = template.type.field("shape").type
+    shape = pa.ListArray.from_arrays(
+        pa.array(np.arange(rows + 1, dtype=np.int32)),
+        pa.array(np.full(rows, bars, dtype=np.uint64)),
+        type=shape_type,
+    )
+    names = pa.nulls(rows, type=template.type.field("names").type)
+    array = pa.StructArray.from_arrays([shape, names, buffer], fields=list(template.type))
+    return rr.ComponentColumn(rr.BarChart.descriptor_values(), _ArrowBatch(array))
+
+
 def episode_stream(buffer: EpisodeBuffer, recording_id: str) -> tuple[rr.RecordingStream, Any]:
     """A fresh stream holding the whole episode, and its in-memory sink."""
     from drive_rl.viz.blueprint import episode_blueprint
@@ -192,11 +247,6 @@ def send_episode(rec: rr.RecordingStream, buffer: EpisodeBuffer) -> None:
 
     ego = np.asarray(buffer.ego, dtype=float).reshape(n_states, 5)
     xyz = np.c_[ego[:, :2], np.zeros(n_states)]
-    rec.send_columns(
-        "world/ego",
-        indexes=state_index,
-        columns=rr.Transform3D.columns(translation=xyz, quaternion=_quaternions(ego[:, 2])),
-    )
     colors = np.array(
         [MANEUVER_COLORS[Maneuver(m)] if m >= 0 else RESET_COLOR for m in buffer.maneuver],
         dtype=np.uint8,
@@ -205,7 +255,10 @@ def send_episode(rec: rr.RecordingStream, buffer: EpisodeBuffer) -> None:
     rec.send_columns(
         "world/ego",
         indexes=state_index,
-        columns=rr.Boxes3D.columns(half_sizes=half_sizes, colors=colors),
+        columns=[
+            *rr.Transform3D.columns(translation=xyz, quaternion=_quaternions(ego[:, 2])),
+            *rr.Boxes3D.columns(half_sizes=half_sizes, colors=colors),
+        ],
     )
     rec.log("world/ego", rr.Boxes3D.from_fields(fill_mode="solid"), static=True)
     rec.send_columns(
@@ -274,11 +327,9 @@ def send_episode(rec: rr.RecordingStream, buffer: EpisodeBuffer) -> None:
     )
     for name, rows in buffer.extras.items():
         if len(rows) == buffer.steps:  # an extra must cover every decision to be plotted
-            # BarChart has no columnar form for 2D data in 0.41: one row per decision.
-            for k, row in enumerate(rows, start=1):
-                rec.set_time("step", sequence=k)
-                rec.set_time("sim_time", duration=buffer.time_s[k])
-                rec.log(f"agent/{name}", rr.BarChart(row))
+            rec.send_columns(
+                f"agent/{name}", indexes=decision_index, columns=[bar_chart_column(np.stack(rows))]
+            )
 
 
 def write_episode(path: Path, buffer: EpisodeBuffer, recording_id: str | None = None) -> Path:
