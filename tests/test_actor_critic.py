@@ -337,11 +337,27 @@ def test_cli_trains_ppo_writes_a_checkpoint_and_evaluates_it(cli, tmp_path) -> N
     episodes = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
     assert sum(e["kind"] == "episode" for e in episodes) >= 40 // 5
 
-    result = cli("eval", str(run), "--episodes", "2", "--json", str(tmp_path / "eval.json"))
+    result = cli(
+        "eval",
+        str(run),
+        "--episodes",
+        "2",
+        "--json",
+        str(tmp_path / "eval.json"),
+        "--record",
+        str(tmp_path / "rec"),
+    )
     assert result.returncode == 0, result.stderr
     report = json.loads((tmp_path / "eval.json").read_text())
     (metrics,) = [p["metrics"] for p in report["policies"].values()]
     assert set(METRIC_KEYS) <= set(metrics)
+    # the recording shows the policy's maneuver probabilities
+    from rerun.chunk import RrdReader
+
+    files = sorted((tmp_path / "rec").rglob("*.rrd"))
+    assert len(files) == 2
+    entities = {c.entity_path.strip("/") for c in RrdReader(files[0]).stream().to_chunks()}
+    assert "agent/probs" in entities, sorted(entities)
 
 
 def test_cli_resume_mid_rollout_equals_an_unbroken_run(cli, tmp_path) -> None:
