@@ -196,13 +196,14 @@ def test_road_geometry_is_read_with_sumolib(sumo_env):
 def test_a_second_live_sumo_env_in_one_process_is_an_error(sumo_env):
     first = sumo_env("sumo-highway")
     first.reset(seed=0)
+    second = sumo_env("sumo-onramp")  # constructing starts nothing (AsyncVectorEnv does this)
     with pytest.raises(RuntimeError, match="already live in this process"):
-        DrivingEnv("sumo-onramp")
+        second.reset(seed=0)
     _obs, _r, _te, _tr, info = first.step(int(Maneuver.IDLE))  # the first one is untouched
     assert info["time_s"] == pytest.approx(1.0)
     first.close()
-    second = sumo_env("sumo-onramp")
-    second.reset(seed=0)
+    _obs, info = second.reset(seed=0)
+    assert info["snapshot"].lane_count == 1  # the on-ramp's own simulation now
 
 
 def test_sumocfg_output_options_are_dropped(sumo_env, tmp_path):
@@ -318,10 +319,14 @@ def _make_highway_env() -> DrivingEnv:
     return DrivingEnv("sumo-highway")
 
 
-def test_parallel_sumo_envs_live_in_worker_processes():
+def test_parallel_sumo_envs_live_in_worker_processes(sumo_env):
     import gymnasium as gym
 
-    envs = gym.vector.AsyncVectorEnv([_make_highway_env, _make_highway_env])
+    # A live env in this process (say, an evaluation env) does not stop forked workers, and
+    # their copies of it do not touch its simulation.
+    here = sumo_env("sumo-onramp")
+    here.reset(seed=0)
+    envs = gym.vector.AsyncVectorEnv([_make_highway_env, _make_highway_env], context="fork")
     try:
         obs, _infos = envs.reset(seed=[1, 2])
         assert obs.shape == (2, envs.single_observation_space.shape[0])
@@ -331,3 +336,6 @@ def test_parallel_sumo_envs_live_in_worker_processes():
         assert np.all(np.isfinite(obs))
     finally:
         envs.close()
+    _obs, _r, _te, _tr, info = here.step(int(Maneuver.IDLE))
+    assert info["time_s"] == pytest.approx(1.0)
+    assert info["snapshot"].lane_count == 1  # still the on-ramp, not a worker's highway

@@ -25,9 +25,11 @@ radians(90 - SUMO angle) (SUMO's angle is degrees clockwise from north); ``lane_
 leftmost lane (SUMO's lane 0 is the rightmost); ``distance_m`` is SUMO's odometer of the ego.
 SUMO's sentinel values (-1073741824.0 for "no value") are filtered out here.
 
-libsumo runs one simulation per process and a second ``start()`` silently replaces the first, so a
-second live :class:`SumoBackend` in one process raises :class:`RuntimeError`; parallel SUMO envs
-go in worker processes (gymnasium ``AsyncVectorEnv``).
+libsumo runs one simulation per process and a second ``start()`` silently replaces the first, so
+resetting a second :class:`SumoBackend` while another one is live (reset and not closed) in the
+same process raises :class:`RuntimeError`. Constructing one starts nothing (gymnasium's
+``AsyncVectorEnv`` builds a throwaway env in the parent to read the spaces); parallel SUMO envs go
+in worker processes. A forked worker's inherited copy of a live backend counts as closed there.
 """
 
 from __future__ import annotations
@@ -36,6 +38,7 @@ import contextlib
 import gc
 import itertools
 import math
+import os
 import weakref
 from typing import Any
 
@@ -64,6 +67,14 @@ _live: weakref.ReferenceType[SumoBackend] | None = None
 """The process's live backend: libsumo has exactly one simulation per process."""
 
 
+def _live_backend() -> SumoBackend | None:
+    """The open backend of this process, if any (a forked worker's inherited copy is not)."""
+    backend = _live() if _live is not None else None
+    if backend is None or backend._closed or backend._pid != os.getpid():
+        return None
+    return backend
+
+
 def _libsumo() -> Any:
     import libsumo
 
@@ -75,23 +86,13 @@ class SumoBackend:
 
     scenario: Scenario
     _closed: bool
+    _pid: int
 
     def __init__(self, scenario: Scenario, ego_driver: str = "policy") -> None:
-        global _live
         if scenario.sumo is None:
             raise ValueError(f"{scenario.path}: not a SUMO scenario")
         if ego_driver not in EGO_DRIVERS:
             raise ValueError(f"ego_driver must be one of {EGO_DRIVERS}, not {ego_driver!r}")
-        other = _live() if _live is not None else None
-        if other is not None and not other._closed:
-            gc.collect()  # an env dropped without close() may only wait for the collector
-            other = _live() if _live is not None else None
-        if other is not None and not other._closed:
-            raise RuntimeError(
-                f"a SUMO simulation ({other.scenario.name}) is already live in this process; "
-                "libsumo runs one per process: close() it first, or put each SUMO env in its "
-                "own worker process (gymnasium AsyncVectorEnv)"
-            )
         self.scenario = scenario
         self.section = scenario.sumo
         self.ego_driver = ego_driver
@@ -106,6 +107,7 @@ class SumoBackend:
         self.inputs: SumoInputs = prepare(scenario)
         self._closed = False
         self._started = False
+        self._pid = os.getpid()
         self._net: Any = None
         self._road: RoadGeometry | None = None
         # Static facts of the network, looked up once through libsumo and kept.
@@ -114,7 +116,6 @@ class SumoBackend:
         self._dead_end: dict[tuple[str, str], bool] = {}
         self._after_junction: dict[str, str | None] = {}
         self._reset_episode_state()
-        _live = weakref.ref(self)
 
     def _reset_episode_state(self) -> None:
         self._target_index = 0
@@ -126,6 +127,8 @@ class SumoBackend:
     def reset(self, seed: int) -> TrafficSnapshot:
         if self._closed:
             raise RuntimeError("this SumoBackend is closed")
+        if not self._started:
+            self._claim_process()
         ls = _libsumo()
         args = self.inputs.sumo_args(seed, self.section.step_length_s)
         try:
@@ -195,12 +198,28 @@ class SumoBackend:
         self._last = snapshot
         return snapshot
 
+    def _claim_process(self) -> None:
+        """Become the process's one simulation, or fail loudly if another one is live."""
+        global _live
+        other = _live_backend()
+        if other is not None and other is not self:
+            gc.collect()  # an env dropped without close() may only wait for the collector
+            other = _live_backend()
+        if other is not None and other is not self:
+            raise RuntimeError(
+                f"a SUMO simulation ({other.scenario.name}) is already live in this process; "
+                "libsumo runs one per process: close() it first, or put each SUMO env in its "
+                "own worker process (gymnasium AsyncVectorEnv)"
+            )
+        _live = weakref.ref(self)
+
     def close(self) -> None:
         global _live
         if self._closed:
             return
         self._closed = True
-        if self._started:
+        if self._started and self._pid == os.getpid():
+            # (A copy inherited by a forked worker must not close that worker's own simulation.)
             self._started = False
             # Closing a simulation that already failed may raise again; it is gone either way.
             with contextlib.suppress(Exception):
