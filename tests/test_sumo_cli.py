@@ -27,6 +27,8 @@ BAD_CASES = {
     "scenario folder",
     "negative_duration": "episode.duration_s: -5.0 is out of range",
     "sumo_rejects": "sumo: Invalid departure time for vehicle 'late'",
+    "additional_output": "detectors.add.xml line 2: <edgeData> writes the file",
+    "extra_args_output": "sumo.extra_args[2]: '--tripinfo-output' is refused",
 }
 
 

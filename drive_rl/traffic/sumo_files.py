@@ -193,6 +193,37 @@ def read_sumocfg(scenario: Scenario, relative: str) -> SumoConfigFile:
     return SumoConfigFile(net, tuple(routes), tuple(additional), tuple(options), tuple(dropped))
 
 
+# Elements of additional (and route) files that write a file: detectors, mean data, probes.
+_WRITERS = {
+    "edgeData",
+    "laneData",
+    "edgeRelation",
+    "tazRelation",
+    "meanData",
+    "inductionLoop",
+    "e1Detector",
+    "instantInductionLoop",
+    "laneAreaDetector",
+    "e2Detector",
+    "entryExitDetector",
+    "e3Detector",
+    "routeProbe",
+    "vTypeProbe",
+    "calibrator",
+}
+
+
+def refuse_output_elements(path: Path, where: str) -> None:
+    """SUMO files can write outputs themselves (``<edgeData file="../../x.xml"/>``): refused."""
+    for tag, attributes, line in iter_xml(path, where):
+        written = attributes.get("output") or (attributes.get("file") if tag in _WRITERS else None)
+        if written:
+            raise ScenarioError(
+                f"{path} line {line}: <{tag}> writes the file {written!r}; "
+                "drive-rl runs SUMO without outputs (remove it)"
+            )
+
+
 def check_extra_args(sumo: SumoSection, source: Path) -> tuple[str, ...]:
     for i, arg in enumerate(sumo.extra_args):
         if arg.startswith("-"):
@@ -527,9 +558,9 @@ def prepare(scenario: Scenario) -> SumoInputs:
     if not net_path.is_file():
         raise ScenarioError(f"{source}: sumo.net: no such file {net_path}")
     for i, path in enumerate(routes):
-        check_xml(path, f"{source}: sumo.routes[{i}]")
+        refuse_output_elements(path, f"{source}: sumo.routes[{i}]")
     for i, path in enumerate(additional):
-        check_xml(path, f"{source}: sumo.additional[{i}]")
+        refuse_output_elements(path, f"{source}: sumo.additional[{i}]")
     options = options + check_extra_args(sumo, source)
     net = read_net(net_path)
     check_route_edges(routes, net)
