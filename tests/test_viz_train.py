@@ -8,11 +8,13 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
 from test_viz_recording import ROOT, assert_real_png, read_entities, run_cli, verify
 
 
-def test_train_run_directory_has_recordings_curves_and_picture(tmp_path: Path) -> None:
-    run_dir = tmp_path / "run"
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, str]:
+    run_dir = tmp_path_factory.mktemp("train") / "run"
     done = run_cli(
         "train",
         "--scenario",
@@ -31,7 +33,12 @@ def test_train_run_directory_has_recordings_curves_and_picture(tmp_path: Path) -
         str(run_dir),
         "--no-progress",
     )
-    assert done.returncode == 0, done.stderr
+    return run_dir, done.stderr if done.returncode else ""
+
+
+def test_train_run_directory_has_recordings_curves_and_picture(trained, tmp_path: Path) -> None:
+    run_dir, error = trained
+    assert not error, error
     episodes = sorted((run_dir / "episodes").glob("*.rrd"))
     train = [p for p in episodes if p.name.startswith("train-") and "partial" not in p.name]
     evals = [p for p in episodes if p.name.startswith("eval-")]
@@ -97,3 +104,15 @@ def test_training_cut_by_sigterm_leaves_valid_recordings(tmp_path: Path) -> None
     for path in recordings:
         verify(path)
     verify(run_dir / "train.rrd")
+
+
+def test_replay_checkpoint_records_fresh_episodes(trained, tmp_path: Path) -> None:
+    run_dir, error = trained
+    assert not error, error
+    out = tmp_path / "fresh.rrd"
+    done = run_cli("replay", "--checkpoint", str(run_dir), "--episodes", "2", "--save", str(out))
+    assert done.returncode == 0, done.stderr
+    verify(out)
+    from rerun.chunk import RrdReader
+
+    assert len(RrdReader(out).recordings()) == 2  # two episodes, two recordings in one file

@@ -5,7 +5,9 @@ or ``--checkpoint X`` (a checkpoint file or run directory), which runs the polic
 ``--episodes`` episodes through the one evaluation loop and records each one as it ends.
 Outputs: the native viewer (needs a display), ``--web`` (Rerun's web viewer on localhost),
 ``--save out.rrd`` (one file; several episodes stay separate recordings in it, merged with
-``rerun rrd merge``), ``--screenshot out.png [--at STEP]`` (the headless viewer).
+``rerun rrd merge``), ``--screenshot out.png [--at STEP]`` (the headless viewer; of several
+episodes, the newest whole one). A run directory opened in a viewer brings its ``train.rrd``
+(training curves) along.
 Existing output files are never overwritten.
 """
 
@@ -59,6 +61,12 @@ def find_recordings(source: str, episode: int | None) -> list[Path]:
         shown = ", ".join(map(str, numbers[:20])) + (" ..." if len(numbers) > 20 else "")
         raise UserError(f"{source}: no recording of episode {episode} (recorded: {shown})")
     return chosen
+
+
+def newest_complete(files: list[Path]) -> Path:
+    """The most recently written recording, preferring whole episodes to ``-partial`` ones."""
+    whole = [f for f in files if "-partial" not in f.stem] or files
+    return max(whole, key=lambda f: (f.stat().st_mtime, f.name))
 
 
 def record_fresh(args: argparse.Namespace, out_dir: Path) -> list[Path]:
@@ -162,10 +170,14 @@ def replay_command(args: argparse.Namespace) -> int:
         if args.screenshot is not None:
             from drive_rl.viz.screenshot import take_screenshot
 
-            shot = take_screenshot(files[-1], Path(args.screenshot), at_step=args.at)
-            print(f"wrote {shot.path} (from {files[-1].name})")
+            chosen = newest_complete(files)
+            shot = take_screenshot(chosen, Path(args.screenshot), at_step=args.at)
+            print(f"wrote {shot.path} (from {chosen.name})")
             for warning in shot.warnings:
                 print(f"viewer: {warning}", file=sys.stderr)
         if args.save is not None or args.screenshot is not None:
             return 0
+        run_curves = Path(args.source or "") / "train.rrd"
+        if args.source is not None and args.episode is None and run_curves.is_file():
+            files.append(run_curves)  # the run's training curves beside its episodes
         return _open_viewer(files, args.web)
