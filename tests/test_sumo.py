@@ -86,23 +86,30 @@ def test_same_seed_gives_the_same_rollout(sumo_env):
 
 
 def test_lane_change_changes_lane_index_within_the_period(sumo_env):
+    env = sumo_env(_crash_road(routes=()))  # an empty 2-lane road: nothing to collide with
+    _obs, info = env.reset(seed=1)
+    assert (info["lane_index"], info["snapshot"].lane_count) == (1, 2)  # the right lane
+    assert list(np.flatnonzero(info["action_mask"])) == [0, 1, 3, 4]  # no lane to the right
+    _obs, _r, terminated, _t, info = env.step(int(Maneuver.LANE_LEFT))
+    assert not terminated and info["lane_changed"]
+    assert info["lane_index"] == 0  # lane 0 is the leftmost
+    assert not info["action_mask"][Maneuver.LANE_LEFT]
+    _obs, _r, terminated, _t, info = env.step(int(Maneuver.LANE_RIGHT))
+    assert not terminated and info["lane_changed"] and info["lane_index"] == 1
+    _obs, _r, _te, _tr, info = env.step(int(Maneuver.IDLE))
+    assert not info["lane_changed"] and info["lane_index"] == 1
+
+
+def test_lane_change_in_dense_traffic(sumo_env):
     env = sumo_env("sumo-highway")
     _obs, info = env.reset(seed=1)
-    snapshot = info["snapshot"]
-    assert snapshot.lane_count == 3
-    # Leftwards first (lane 0 is the leftmost), then back rightwards.
-    # Towards the side that has a lane (lane 0 is the leftmost), then back.
-    first = Maneuver.LANE_LEFT if info["action_mask"][Maneuver.LANE_LEFT] else Maneuver.LANE_RIGHT
-    back = Maneuver.LANE_RIGHT if first == Maneuver.LANE_LEFT else Maneuver.LANE_LEFT
-    for maneuver in (first, back):
-        before = info["lane_index"]
-        assert info["action_mask"][maneuver]
-        _obs, _r, terminated, _t, info = env.step(int(maneuver))
-        assert not terminated
-        assert info["lane_index"] == before + (-1 if maneuver == Maneuver.LANE_LEFT else 1)
-        assert info["lane_changed"]
-    _obs, _r, _te, _tr, info = env.step(int(Maneuver.IDLE))
-    assert not info["lane_changed"]
+    assert info["snapshot"].lane_count == 3
+    side = Maneuver.LANE_LEFT if info["action_mask"][Maneuver.LANE_LEFT] else Maneuver.LANE_RIGHT
+    before = info["lane_index"]
+    _obs, _r, _terminated, _t, info = env.step(int(side))
+    # The change happens even where it is unsafe (then the ego may crash: the policy's doing).
+    assert info["lane_index"] == before + (-1 if side == Maneuver.LANE_LEFT else 1)
+    assert info["lane_changed"]
 
 
 def test_snapshot_conventions(sumo_env):
