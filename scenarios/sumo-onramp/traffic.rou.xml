@@ -8,6 +8,12 @@
     <vTypeDistribution id="mix" vTypes="car truck"/>
     <route id="through" edges="main_in acceleration main_out"/>
     <route id="merging" edges="ramp acceleration main_out"/>
+    <route id="after_merge" edges="main_out"/>
+    <!-- The roads start full (random free positions), so a short warm-up is enough. -->
+    <flow id="prefill_in" type="mix" route="through" begin="0" end="1" number="20"
+          departPos="random_free" departLane="random" departSpeed="desired"/>
+    <flow id="prefill_out" type="mix" route="after_merge" begin="0" end="1" number="35"
+          departPos="random_free" departLane="random" departSpeed="desired"/>
     <flow id="motorway" type="mix" route="through" begin="0" end="7200" period="exp(0.61)"
           departLane="random" departSpeed="desired"/>
     <flow id="ramp_traffic" type="mix" route="merging" begin="0" end="7200" period="exp(0.125)"

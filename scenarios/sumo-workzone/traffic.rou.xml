@@ -7,6 +7,12 @@
            maxSpeed="23.0" probability="0.2"/>
     <vTypeDistribution id="mix" vTypes="car truck"/>
     <route id="through" edges="approach work_zone exit"/>
+    <route id="after_zone" edges="exit"/>
+    <!-- The roads start full (random free positions), so a short warm-up is enough. -->
+    <flow id="prefill_approach" type="mix" route="through" begin="0" end="1" number="30"
+          departPos="random_free" departLane="random" departSpeed="desired"/>
+    <flow id="prefill_exit" type="mix" route="after_zone" begin="0" end="1" number="30"
+          departPos="random_free" departLane="random" departSpeed="desired"/>
     <flow id="traffic" type="mix" route="through" begin="0" end="7200" period="exp(0.83)"
           departLane="random" departSpeed="desired"/>
 </routes>
