@@ -36,9 +36,11 @@ from __future__ import annotations
 
 import contextlib
 import gc
+import io
 import itertools
 import math
 import os
+import sys
 import weakref
 from typing import Any
 
@@ -76,6 +78,11 @@ def _live_backend() -> SumoBackend | None:
 
 
 def _libsumo() -> Any:
+    if "libsumo" not in sys.modules:
+        # Its first import prints a harmless pyarrow version note on *stdout* (DESIGN.md),
+        # which would corrupt machine-readable output such as JSON on stdout.
+        with contextlib.redirect_stdout(io.StringIO()):
+            import libsumo
     import libsumo
 
     return libsumo
