@@ -120,8 +120,7 @@ def main() -> None:
     args = parser.parse_args()
     rows = [bench(s, args.episodes, args.rounds, args.every) for s in args.scenarios]
     print(
-        f"{args.episodes} episodes per case, best of {args.rounds} rounds "
-        "(random available maneuvers)"
+        f"{args.episodes} episodes per case, best of {args.rounds} rounds (cautious random policy)"
     )
     header = (
         f"{'scenario':<14} {'decisions':>9} {'mode':<9} {'rollout s':>9} "

@@ -3,11 +3,14 @@ training run (curves).
 
 The top-down view is a 3D view seen from straight above: ``Boxes3D`` carry a rotation (2D boxes
 do not), and ``EyeControls3D.tracking_entity`` makes the eye follow ``world/ego``, whose pose is a
-``Transform3D``. The eye starts ``EYE_HEIGHT_M`` above the ego's first position and keeps that
-offset while it tracks (checked with screenshots at several steps of the same episode).
+``Transform3D``: the eye sits ``EYE_HEIGHT_M`` straight above the ego wherever the episode starts
+and moves with it (checked with screenshots at several steps, ego starting at x = 0 and 500 m).
+So the layout does not depend on the episode and is built once per process (``lru_cache``).
 """
 
 from __future__ import annotations
+
+import functools
 
 import rerun.blueprint as rrb
 
@@ -15,17 +18,16 @@ EYE_HEIGHT_M = 70.0
 """Height of the top-down eye above the road [m]: about 110 m of road across the view."""
 
 
-def episode_blueprint(ego_xy_m: tuple[float, float], decision_extra: str | None) -> rrb.Blueprint:
-    """``ego_xy_m``: the ego's position at reset; ``decision_extra``: ``"q_values"``, ``"probs"``
-    or None (no bar chart)."""
-    x_m, y_m = ego_xy_m
+@functools.lru_cache(maxsize=4)
+def episode_blueprint(decision_extra: str | None) -> rrb.Blueprint:
+    """``decision_extra``: ``"q_values"``, ``"probs"`` or None (no bar chart)."""
     top_down = rrb.Spatial3DView(
         origin="world",
         name="top-down (follows the ego)",
         background=(18, 18, 18),
         eye_controls=rrb.EyeControls3D(
-            position=(x_m, y_m, EYE_HEIGHT_M),
-            look_target=(x_m, y_m, 0.0),
+            position=(0.0, 0.0, EYE_HEIGHT_M),  # relative to the tracked ego
+            look_target=(0.0, 0.0, 0.0),
             eye_up=(0.0, 1.0, 0.0),  # +x (driving direction) to the right, +y (left) up
             tracking_entity="world/ego",
         ),

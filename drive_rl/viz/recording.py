@@ -69,7 +69,6 @@ class EpisodeBuffer:
     scenario_name: str
     episode: int
     road: RoadGeometry
-    ego_xy_m: tuple[float, float]
     # per recorded state (reset = step 0, then one per decision)
     time_s: list[float] = field(default_factory=list)
     ego: list[tuple[float, float, float, float, float]] = field(default_factory=list)
@@ -211,7 +210,7 @@ def episode_stream(buffer: EpisodeBuffer, recording_id: str) -> tuple[rr.Recordi
     rec = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id)
     sink = rr.binary_stream(recording=rec)
     extra = next((name for name in _EXTRA_KEYS if name in buffer.extras), None)
-    rec.send_blueprint(episode_blueprint(buffer.ego_xy_m, extra))
+    rec.send_blueprint(episode_blueprint(extra))
     send_episode(rec, buffer)
     return rec, sink
 
@@ -370,8 +369,7 @@ class EpisodeRecorder:
         self._buffers.pop(env_index, None)
         if not self.keeps(episode):
             return
-        ego = info["snapshot"].ego
-        buffer = EpisodeBuffer(self.scenario_name, episode, road, (ego.x_m, ego.y_m))
+        buffer = EpisodeBuffer(self.scenario_name, episode, road)
         buffer.add_state(info, -1)
         self._buffers[env_index] = buffer
 
