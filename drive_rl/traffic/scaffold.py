@@ -30,7 +30,7 @@ def scenario_files(
     targets = [round(speed_limit_mps * f, 1) for f in (0.6, 0.75, 0.9)]
     travel_s = length_m / (0.8 * speed_limit_mps)
     # The road fills in about one travel time; the episode must not outlast the road.
-    warmup_s = min(600.0, round(travel_s + 10.0))
+    warmup_s = min(600.0, round(travel_s + 10.0)) if traffic_vph_per_lane > 0 else 0.0
     duration_s = max(10.0, min(40.0, round(0.6 * length_m / targets[-1])))
     nodes = (
         '<?xml version="1.0" encoding="UTF-8"?>\n'
