@@ -284,6 +284,12 @@ def main() -> None:
         metavar="KEY=VALUE",
         help="override a hyperparameter of our agents (repeatable)",
     )
+    parser.add_argument(
+        "--parallel",
+        type=int,
+        default=1,
+        help="jobs at once, one process each (timings then share the cores)",
+    )
     parser.add_argument("--out", default="runs/bench-ppo")
     parser.add_argument("--report", action="store_true", help="only rebuild the report from OUT")
     parser.add_argument("--job", default=None, help=argparse.SUPPRESS)
@@ -296,6 +302,7 @@ def main() -> None:
         return
     if not args.report:
         jobs = [("baselines", 0)] + [(a, s) for s in args.seeds for a in args.algorithms]
+        running: list[tuple[str, float, subprocess.Popen]] = []
         for job, seed in jobs:
             name = "baselines.json" if job == "baselines" else f"{job}-s{seed}.json"
             if (out / name).is_file():
@@ -323,10 +330,29 @@ def main() -> None:
             ]
             for item in args.set:
                 command += ["--set", item]
-            start = time.perf_counter()
-            subprocess.run(command, check=True)
-            print(f"{name}: {time.perf_counter() - start:.0f} s", flush=True)
+            while len(running) >= args.parallel:
+                running = _reap(running)
+            running.append((name, time.perf_counter(), subprocess.Popen(command)))
+        while running:
+            running = _reap(running)
     print(report(out))
+
+
+def _reap(
+    running: list[tuple[str, float, subprocess.Popen]],
+) -> list[tuple[str, float, subprocess.Popen]]:
+    """Wait a moment; report and drop the jobs that finished (a failed one stops the run)."""
+    time.sleep(1.0)
+    still = []
+    for name, start, process in running:
+        code = process.poll()
+        if code is None:
+            still.append((name, start, process))
+        elif code != 0:
+            raise SystemExit(f"{name}: job failed with exit code {code}")
+        else:
+            print(f"{name}: {time.perf_counter() - start:.0f} s", flush=True)
+    return still
 
 
 if __name__ == "__main__":
