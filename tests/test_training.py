@@ -164,6 +164,7 @@ def _cli(*args: str, **kwargs) -> subprocess.Popen:  # type: ignore[no-untyped-d
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     return subprocess.Popen(
         [sys.executable, "-m", "drive_rl", *args],
+        start_new_session=True,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -172,13 +173,19 @@ def _cli(*args: str, **kwargs) -> subprocess.Popen:  # type: ignore[no-untyped-d
     )
 
 
-@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+@pytest.mark.parametrize(
+    "sig, envs, group",
+    [(signal.SIGTERM, 1, False), (signal.SIGINT, 1, False), (signal.SIGINT, 2, True)],
+)
 def test_signal_during_cli_train_leaves_a_checkpoint_that_resumes(
-    short_scenario: Path, tmp_path: Path, sig: signal.Signals
+    short_scenario: Path, tmp_path: Path, sig: signal.Signals, envs: int, group: bool
 ) -> None:
+    """SIGTERM; Ctrl-C; and Ctrl-C in a terminal, which reaches the workers too (group)."""
     run_dir = tmp_path / "run"
     proc = _cli(
         "train",
+        "--envs",
+        str(envs),
         "--scenario",
         str(short_scenario),
         "--steps",
@@ -202,7 +209,10 @@ def test_signal_during_cli_train_leaves_a_checkpoint_that_resumes(
             break
         time.sleep(0.2)
     assert proc.poll() is None, proc.communicate()
-    proc.send_signal(sig)
+    if group:
+        os.killpg(proc.pid, sig)
+    else:
+        proc.send_signal(sig)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err
     assert "Traceback" not in err and "--resume" in err

@@ -17,6 +17,7 @@ No torch here: the workers import this module, and they need only the env.
 from __future__ import annotations
 
 import functools
+import signal
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
@@ -90,7 +91,15 @@ class _IndexedEnv(gym.Wrapper):
 
 def make_env(scenario: Scenario, index: int, ego_driver: str = "policy") -> gym.Env:
     """One environment of a pool (module level, so worker processes can unpickle it)."""
+    import multiprocessing
+
     from drive_rl.env.driving_env import DrivingEnv
+
+    if multiprocessing.parent_process() is not None:
+        # A worker: Ctrl-C in a terminal reaches the whole process group, but only the parent
+        # may decide when to stop (it finishes the step, checkpoints, then closes us).
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
 
     return _IndexedEnv(DrivingEnv(scenario, ego_driver=ego_driver), index)
 
