@@ -278,3 +278,31 @@ def test_cli_train_writes_the_run_directory(short_scenario: Path, tmp_path: Path
     conflict = _cli("train", "--resume", str(run_dir), "--seed", "4", "--steps", "40")
     _, err = conflict.communicate(timeout=60)
     assert conflict.returncode == 2 and "seed" in err and len(err.strip().splitlines()) == 1
+
+
+def test_resume_is_exact_on_sumo_too(tmp_path: Path) -> None:
+    """SUMO runs in a worker process even with one env; its seed pins the episode."""
+    straight, split = tmp_path / "straight", tmp_path / "split"
+    straight.mkdir()
+    split.mkdir()
+
+    def settings(steps: int) -> TrainSettings:
+        return TrainSettings(
+            scenario="sumo-highway",
+            steps=steps,
+            seed=3,
+            eval_every=0,
+            eval_episodes=0,
+            record_every=0,
+            checkpoint_every=10**6,
+        )
+
+    train(settings(30), SMALL_DQN, straight, progress=False)
+    train(settings(13), SMALL_DQN, split, progress=False)
+    middle = load_checkpoint(split / "checkpoints" / "latest.pt")
+    assert all(slot["actions"] for slot in middle["loop"]["slots"])
+    train(settings(30), SMALL_DQN, split, resume=middle, progress=False)
+    a = load_checkpoint(straight / "checkpoints" / "latest.pt")
+    b = load_checkpoint(split / "checkpoints" / "latest.pt")
+    _assert_same_state(a["agent_state"], b["agent_state"], "agent")
+    _assert_same_state(a["loop"], b["loop"], "loop")

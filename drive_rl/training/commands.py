@@ -403,5 +403,6 @@ def format_table(metrics_by_policy: dict[str, dict[str, dict[str, float]]]) -> s
             + "  ".join(column[row].rjust(w) for column, w in zip(columns, widths, strict=True))
         )
     if episodes:
-        lines.append(f"({', '.join(str(e) for e in sorted(episodes))} episodes per policy)")
+        counts = ", ".join(str(e) for e in sorted(episodes))
+        lines.append(f"({counts} episode{'' if episodes == {1} else 's'} per policy)")
     return "\n".join(lines)
