@@ -7,7 +7,7 @@ sink; the bytes go to disk atomically (temporary file, ``os.replace``). So every
 is complete: a run killed by SIGTERM or Ctrl-C leaves whole episode files and no torn one.
 
 Entities (timelines ``step`` = decisions since reset and ``sim_time``): ``world/road`` (static
-lane centre lines), ``world/ego`` (pose as ``Transform3D``, box coloured by the maneuver that led
+lane edges), ``world/ego`` (pose as ``Transform3D``, box coloured by the maneuver that led
 to the step), ``world/ego/trajectory`` (growing line in world coordinates), ``world/vehicles``
 (boxes, colour and label from ``vehicle_id``), ``ego/speed_mps``, ``ego/time_to_collision_s``
 (capped at ``TTC_CAP_S``), ``reward/total``, ``reward/<term>``, ``agent/action`` (maneuver name),
@@ -450,8 +450,3 @@ class RunRecording:
     def close(self) -> None:
         if self._dirty or not self.path.exists():
             self.flush()
-
-
-def record_episodes(out_dir: Path, scenario_name: str, prefix: str) -> EpisodeRecorder:
-    """The recorder for ``replay --checkpoint``/``eval --record``: every episode kept."""
-    return EpisodeRecorder(out_dir, 1, scenario_name, prefix)
