@@ -79,6 +79,7 @@ def bench_raw(scenario_name: str, decisions: int, seed: int) -> dict:
     seen = 0
     actions = _actions(decisions, seed)
     start = time.perf_counter()
+    cpu_start = time.process_time()
     for action in actions:
         road = ls.vehicle.getRoadID(EGO_ID)
         lane = ls.vehicle.getLaneIndex(EGO_ID)
@@ -110,9 +111,11 @@ def bench_raw(scenario_name: str, decisions: int, seed: int) -> dict:
         seen += len(found) - 1
         vehicles.append(ls.vehicle.getIDCount())
     elapsed = time.perf_counter() - start
+    cpu = time.process_time() - cpu_start
     ls.close()
     return {
         "decisions_per_s": decisions / elapsed,
+        "decisions_per_cpu_s": decisions / cpu,
         "vehicles": statistics.mean(vehicles),
         "neighbours": seen / max(len(vehicles), 1),
     }
@@ -127,11 +130,13 @@ def bench_env(scenario_name: str, decisions: int, seed: int) -> dict:
     reset_s = [time.perf_counter() - t0]
     actions = _actions(decisions, seed)
     timed = 0.0
+    cpu = 0.0
     vehicles = []
     for action in actions:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         _obs, _r, terminated, truncated, info = env.step(action)
         timed += time.perf_counter() - t0
+        cpu += time.process_time() - c0
         vehicles.append(len(info["snapshot"].others))
         if terminated or truncated:
             t0 = time.perf_counter()
@@ -140,6 +145,7 @@ def bench_env(scenario_name: str, decisions: int, seed: int) -> dict:
     env.close()
     return {
         "decisions_per_s": decisions / timed,
+        "decisions_per_cpu_s": decisions / cpu,
         "neighbours": statistics.mean(vehicles),
         "reset_s": statistics.median(reset_s),
         "episodes": len(reset_s),
@@ -235,6 +241,7 @@ def main() -> None:
         return statistics.median(r[key] for r in (source if source is not None else rows[kind]))
 
     raw, env = median("raw"), median("env")
+    raw_cpu, env_cpu = median("raw", "decisions_per_cpu_s"), median("env", "decisions_per_cpu_s")
     one, two = median("vector1"), median("vector2")
     load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
     print(
@@ -253,6 +260,10 @@ def main() -> None:
     print(
         f"    with its resets     {median('env', 'with_resets_per_s'):8.0f} decisions/s  "
         f"({median('env', 'episodes'):.0f} episodes per run)"
+    )
+    print(
+        f"  per CPU-second (independent of other load): raw {raw_cpu:.0f}, "
+        f"DrivingEnv {env_cpu:.0f} decisions/s = {env_cpu / raw_cpu:.2f}x raw"
     )
     print(f"  AsyncVectorEnv 1 env  {one:8.0f} decisions/s")
     print(f"  AsyncVectorEnv 2 envs {two:8.0f} decisions/s  = {two / one:.2f}x one worker")
