@@ -112,3 +112,34 @@ def test_scenario_new_refuses_to_overwrite(cli, tmp_path):
     bad = cli("scenario", "new", "road2", "--dir", str(tmp_path), "--lanes", "0")
     assert bad.returncode == 2 and "--lanes 0 is out of range" in bad.stderr
     assert len(bad.stderr.strip().splitlines()) == 1
+
+
+def test_option_filters_and_sumo_error_parsing():
+    from drive_rl.errors import ScenarioError
+    from drive_rl.traffic.scenario import SumoSection
+    from drive_rl.traffic.sumo_files import check_extra_args, first_sumo_error, is_output_option
+
+    assert not is_output_option("time-to-teleport")  # "port" inside a word is not an output
+    for name in (
+        "tripinfo-output",
+        "fcd-output.geo",
+        "log",
+        "message-log",
+        "save-state.times",
+        "output-prefix",
+        "remote-port",
+        "netstate-dump",
+    ):
+        assert is_output_option(name), name
+    assert check_extra_args(SumoSection(extra_args=("--time-to-teleport", "5")), Path("s")) == (
+        "--time-to-teleport",
+        "5",
+    )
+    for refused in ("--tripinfo-output=x.xml", "--weight-files", "-n", "--seed=3"):
+        with pytest.raises(ScenarioError, match="refused"):
+            check_extra_args(SumoSection(extra_args=(refused,)), Path("s"))
+    output = (
+        "Warning: something\nError: unterminated start tag 'vehicle'\n In file 'a.rou.xml'\n"
+        " At line/column 5/1.\n\nQuitting (on error).\n"
+    )
+    assert first_sumo_error(output) == "a.rou.xml line 5 column 1: unterminated start tag 'vehicle'"

@@ -227,11 +227,16 @@ def refuse_output_elements(path: Path, where: str) -> None:
 def check_extra_args(sumo: SumoSection, source: Path) -> tuple[str, ...]:
     for i, arg in enumerate(sumo.extra_args):
         if arg.startswith("-"):
-            name = arg.lstrip("-")
+            name = arg.lstrip("-").split("=", 1)[0]
             if name in _OWNED_OPTIONS or is_output_option(name):
                 raise ScenarioError(
                     f"{source}: sumo.extra_args[{i}]: {arg!r} is refused "
                     "(drive-rl sets it, or it writes files)"
+                )
+            if name.endswith("-file") or name.endswith("-files"):
+                raise ScenarioError(
+                    f"{source}: sumo.extra_args[{i}]: {arg!r} is refused: name files with the "
+                    "[sumo] keys (routes, additional), whose paths are checked"
                 )
     return sumo.extra_args
 
