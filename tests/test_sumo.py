@@ -346,3 +346,20 @@ def test_parallel_sumo_envs_live_in_worker_processes(sumo_env):
     _obs, _r, _te, _tr, info = here.step(int(Maneuver.IDLE))
     assert info["time_s"] == pytest.approx(1.0)
     assert info["snapshot"].lane_count == 1  # still the on-ramp, not a worker's highway
+
+
+def test_a_file_broken_after_the_check_gives_sumos_message_at_reset(sumo_env, tmp_path):
+    import shutil
+
+    from drive_rl.errors import ScenarioError
+
+    folder = tmp_path / "crash"
+    shutil.copytree(DATA / "sumo_crash", folder)
+    env = sumo_env(folder)
+    env.reset(seed=0)
+    (folder / "blocker.rou.xml").write_text("<routes><vehicle id='x' depart='soon'/></routes>")
+    with pytest.raises(ScenarioError, match="Invalid departure time for vehicle 'x'"):
+        env.reset(seed=1)  # libsumo itself says only "Process Error"
+    other = sumo_env(DATA / "sumo_crash")  # the process is free again
+    _obs, info = other.reset(seed=0)
+    assert info["time_s"] == 0.0

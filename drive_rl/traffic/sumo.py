@@ -145,6 +145,11 @@ class SumoBackend:
                 ls.start(args)
                 self._started = True
         except ls.TraCIException:
+            # The simulation is gone: give the process back before explaining why.
+            self._started = False
+            with contextlib.suppress(Exception):
+                ls.close()
+            self._release_process()
             # libsumo says only "Process Error"; SUMO itself names the file and line.
             run_tool(
                 [*args, "--end", "0"],
@@ -220,8 +225,12 @@ class SumoBackend:
             )
         _live = weakref.ref(self)
 
-    def close(self) -> None:
+    def _release_process(self) -> None:
         global _live
+        if _live is not None and _live() is self:
+            _live = None
+
+    def close(self) -> None:
         if self._closed:
             return
         self._closed = True
@@ -231,8 +240,7 @@ class SumoBackend:
             # Closing a simulation that already failed may raise again; it is gone either way.
             with contextlib.suppress(Exception):
                 _libsumo().close()
-        if _live is not None and _live() is self:
-            _live = None
+        self._release_process()
 
     def __del__(self) -> None:
         if getattr(self, "_closed", True) is False:
