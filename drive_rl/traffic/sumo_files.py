@@ -18,6 +18,7 @@ no libsumo. Everything a user wrote is read here and only here, with these guara
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import itertools
 import os
@@ -367,10 +368,17 @@ def compile_network(scenario: Scenario) -> Path:
 
 # --- the network and the ego's route -----------------------------------------------------------
 def read_net(path: Path) -> Any:
+    """The network as a sumolib ``Net`` (read once per file version; callers do not change it)."""
+    stat = path.stat() if path.is_file() else None
+    return _read_net(str(path), stat.st_mtime_ns if stat else 0, stat.st_size if stat else 0)
+
+
+@functools.lru_cache(maxsize=4)
+def _read_net(path: str, _mtime_ns: int, _size: int) -> Any:
     import sumolib
 
-    check_xml(path, str(path))
-    return sumolib.net.readNet(str(path), withInternal=True)
+    check_xml(Path(path), path)
+    return sumolib.net.readNet(path, withInternal=True)
 
 
 def route_ids(route_files: Sequence[Path]) -> dict[str, tuple[Path, int, tuple[str, ...]]]:
