@@ -363,3 +363,30 @@ def test_a_file_broken_after_the_check_gives_sumos_message_at_reset(sumo_env, tm
     other = sumo_env(DATA / "sumo_crash")  # the process is free again
     _obs, info = other.reset(seed=0)
     assert info["time_s"] == 0.0
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_no_sentinel_reaches_the_snapshot_or_observation(name, sumo_env):
+    env = sumo_env(name)
+    rng = np.random.default_rng(0)
+    obs, info = env.reset(seed=4)
+    for _ in range(80):
+        assert np.all(np.isfinite(obs)) and np.all(np.abs(obs) <= 1.0)
+        snapshot = info["snapshot"]
+        for vehicle in (snapshot.ego, *snapshot.others):
+            values = (
+                vehicle.x_m,
+                vehicle.y_m,
+                vehicle.heading_rad,
+                vehicle.speed_mps,
+                vehicle.length_m,
+                vehicle.width_m,
+                vehicle.acceleration_mps2,
+            )
+            assert all(math.isfinite(v) and abs(v) < 1e6 for v in values), vehicle
+            assert vehicle.lane_index >= 0
+        assert 0 <= snapshot.ego.lane_index < snapshot.lane_count
+        action = rng.choice(np.flatnonzero(info["action_mask"]))
+        obs, _r, terminated, truncated, info = env.step(int(action))
+        if terminated or truncated:
+            obs, info = env.reset()
