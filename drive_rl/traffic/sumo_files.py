@@ -85,10 +85,9 @@ def sumo_binary(name: str) -> str:
 
 
 # --- safe XML ----------------------------------------------------------------------------------
-def iter_xml(path: Path, where: str) -> Iterator[tuple[str, dict[str, str], int]]:
-    """(tag, attributes, line) of every element of ``path``, refusing DOCTYPE/entity XML.
-
-    ``where`` names the scenario key that led here, for the message."""
+def _parse_xml(path: Path, where: str, on_element: Any) -> None:
+    """Parse ``path`` with expat, calling ``on_element(tag, attributes, line)``; refuse any
+    DOCTYPE/entity declaration. ``where`` names the scenario key that led here."""
     if not path.is_file():
         raise ScenarioError(f"{where}: no such file {path}")
     size = path.stat().st_size
@@ -96,8 +95,6 @@ def iter_xml(path: Path, where: str) -> Iterator[tuple[str, dict[str, str], int]
         raise ScenarioError(f"{path}: {size} bytes is too large for a SUMO file")
     if path.suffix == ".gz":
         raise ScenarioError(f"{path}: compressed SUMO files are not supported; unpack it")
-    data = path.read_bytes()
-    found: list[tuple[str, dict[str, str], int]] = []
     parser = xml.parsers.expat.ParserCreate()
     parser.SetParamEntityParsing(xml.parsers.expat.XML_PARAM_ENTITY_PARSING_NEVER)
 
@@ -110,24 +107,42 @@ def iter_xml(path: Path, where: str) -> Iterator[tuple[str, dict[str, str], int]
     parser.StartDoctypeDeclHandler = refuse
     parser.EntityDeclHandler = refuse
     parser.ExternalEntityRefHandler = refuse  # type: ignore[assignment]
-
-    def start(tag: str, attributes: dict[str, str]) -> None:
-        found.append((tag, attributes, parser.CurrentLineNumber))
-
-    parser.StartElementHandler = start
+    parser.StartElementHandler = lambda tag, attributes: on_element(
+        tag, attributes, parser.CurrentLineNumber
+    )
     try:
-        parser.Parse(data, True)
+        with path.open("rb") as stream:
+            parser.ParseFile(stream)
     except xml.parsers.expat.ExpatError as error:
         message = xml.parsers.expat.ErrorString(error.code)
         raise ScenarioError(
             f"{path} line {error.lineno} column {error.offset + 1}: malformed XML: {message}"
         ) from None
-    return iter(found)
+
+
+def iter_xml(path: Path, where: str) -> Iterator[tuple[str, dict[str, str], int]]:
+    """(tag, attributes, line) of every element of ``path``, refusing DOCTYPE/entity XML.
+
+    Parsed once per file version (route files are read by several checks)."""
+    stat = path.stat() if path.is_file() else None
+    key = (str(path), stat.st_mtime_ns, stat.st_size) if stat else None
+    if key is None or key not in _ELEMENTS:
+        found: list[tuple[str, dict[str, str], int]] = []
+        _parse_xml(path, where, lambda *element: found.append(element))
+        if key is not None:
+            while len(_ELEMENTS) >= 8:  # a few files only: route files can be large
+                del _ELEMENTS[next(iter(_ELEMENTS))]
+            _ELEMENTS[key] = tuple(found)
+        return iter(found)
+    return iter(_ELEMENTS[key])
+
+
+_ELEMENTS: dict[tuple[str, int, int], tuple[tuple[str, dict[str, str], int], ...]] = {}
 
 
 def check_xml(path: Path, where: str) -> None:
-    for _ in iter_xml(path, where):
-        pass
+    """Refuse broken or DOCTYPE/entity XML without keeping its elements (networks are large)."""
+    _parse_xml(path, where, lambda *_: None)
 
 
 # --- options -----------------------------------------------------------------------------------
