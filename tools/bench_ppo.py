@@ -145,7 +145,7 @@ def _train_sb3(args: argparse.Namespace) -> dict[str, Any]:
         verbose=0,
     )
     model.learn(total_timesteps=args.steps)
-    returns = [float(e["r"]) for e in model.ep_info_buffer]
+    returns = [float(e["r"]) for e in model.ep_info_buffer or []]
     vec.close()
     train_s = time.perf_counter() - start
     return {
