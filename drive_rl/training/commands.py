@@ -277,9 +277,20 @@ def eval_command(args: argparse.Namespace) -> int:
         Path(args.record) if args.record else None,
     )
     print(format_table({label: r["metrics"] for label, r in report["policies"].items()}))
+    if json_path is None:  # beside the first run directory evaluated, never over a file
+        run_dirs = [Path(t) for t in args.target if Path(t).is_dir()]
+        if run_dirs:
+            stamp = time.strftime("%Y%m%d-%H%M%S")
+            json_path = run_dirs[0] / "eval" / f"cli-{stamp}.json"
+            suffix = 1
+            while json_path.exists():
+                suffix += 1
+                json_path = run_dirs[0] / "eval" / f"cli-{stamp}-{suffix}.json"
     if json_path is not None:
         write_json(json_path, report)
         print(f"results: {json_path}")
+    else:
+        print("(pass --json FILE to keep these results)")
     return 0
 
 
