@@ -54,9 +54,9 @@ def _ours(steps: int, seed: int, envs: int, eval_episodes: int, overrides: list[
     with tempfile.TemporaryDirectory() as tmp:
         run_dir = Path(tmp) / "run"
         run_dir.mkdir()
-        t0 = time.perf_counter()
+        t0, cpu0 = time.perf_counter(), time.process_time()
         train(settings, config, run_dir, progress=False)
-        train_s = time.perf_counter() - t0
+        train_s, train_cpu_s = time.perf_counter() - t0, time.process_time() - cpu0
         state = load_checkpoint(run_dir / "checkpoints" / "latest.pt")
     import gymnasium as gym
 
@@ -69,8 +69,10 @@ def _ours(steps: int, seed: int, envs: int, eval_episodes: int, overrides: list[
     )
     agent = _build_policy(_Candidate("dqn", "bench", "dqn", state, "highway"), spaces, seed)
     del agent_cls
+    if eval_episodes == 0:
+        return {"train_s": train_s, "train_cpu_s": train_cpu_s}
     result = evaluate_on(agent, scenario, eval_episodes, first_seed=10_000, name="dqn")
-    return {"train_s": train_s, "metrics": result.metrics}
+    return {"train_s": train_s, "train_cpu_s": train_cpu_s, "metrics": result.metrics}
 
 
 class _SB3Policy:
@@ -124,12 +126,14 @@ def _sb3(steps: int, seed: int, eval_episodes: int) -> dict:
         seed=seed,
         device="cpu",
     )
-    t0 = time.perf_counter()
+    t0, cpu0 = time.perf_counter(), time.process_time()
     model.learn(total_timesteps=steps)
-    train_s = time.perf_counter() - t0
+    train_s, train_cpu_s = time.perf_counter() - t0, time.process_time() - cpu0
     env.close()
+    if eval_episodes == 0:
+        return {"train_s": train_s, "train_cpu_s": train_cpu_s}
     result = evaluate_on(_SB3Policy(model), scenario, eval_episodes, first_seed=10_000, name="sb3")
-    return {"train_s": train_s, "metrics": result.metrics}
+    return {"train_s": train_s, "train_cpu_s": train_cpu_s, "metrics": result.metrics}
 
 
 def _baseline(name: str, eval_episodes: int) -> dict:
@@ -165,10 +169,30 @@ def main() -> int:
     parser.add_argument("--set", action="append", default=[], help="override a DQN key")
     parser.add_argument("--skip-sb3", action="store_true")
     parser.add_argument("--json", default="/tmp/bench_dqn.json")
+    parser.add_argument(
+        "--speed-only",
+        action="store_true",
+        help="train both for --steps with one env each; wall-clock and CPU "
+        "seconds of this process (robust on a shared machine), no evaluation",
+    )
     args = parser.parse_args()
     import torch
 
     torch.set_num_threads(1)
+    if args.speed_only:
+        speed: dict[str, Any] = {"steps": args.steps, "envs": 1}
+        for seed in args.seeds:
+            ours = _ours(args.steps, seed, 1, 0, args.set)
+            sb3 = _sb3(args.steps, seed, 0)
+            speed[f"seed {seed}"] = {"ours": ours, "sb3": sb3}
+            print(
+                f"seed {seed}: ours {ours['train_s']:.1f} s wall, {ours['train_cpu_s']:.1f} s "
+                f"CPU; sb3 {sb3['train_s']:.1f} s wall, {sb3['train_cpu_s']:.1f} s CPU; CPU "
+                f"ratio sb3/ours {sb3['train_cpu_s'] / ours['train_cpu_s']:.2f}",
+                flush=True,
+            )
+        Path(args.json).write_text(json.dumps(speed, indent=2))
+        return 0
     report: dict[str, Any] = {
         "steps": args.steps,
         "seeds": args.seeds,
