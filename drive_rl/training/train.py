@@ -10,6 +10,7 @@ checkpoint and stop cleanly (a second Ctrl-C aborts at once).
 from __future__ import annotations
 
 import contextlib
+import json
 import signal
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -174,7 +175,10 @@ def train(
         sinks.append(JsonlSink(run_dir / "metrics.jsonl"))
         run_recording = _viz_attr("RunRecording")
         if run_recording is not None:
-            sinks.append(run_recording(run_dir / "train.rrd"))
+            curves = run_recording(run_dir / "train.rrd")
+            if resume is not None:  # it rewrites its file: give it the curves so far first
+                _replay_metrics(run_dir / "metrics.jsonl", curves)
+            sinks.append(curves)
         loop = EpisodeLoop(
             pool, agent, training_seeds(settings.seed), explore=True, learn=True, hooks=hooks
         )
@@ -305,6 +309,19 @@ def train(
         pool.close()
         if eval_pool is not None:
             eval_pool.close()
+
+
+def _replay_metrics(path: Path, sink: MetricsSink) -> None:
+    if not path.is_file():
+        return
+    for line in path.read_text(encoding="utf-8").splitlines():
+        try:
+            record = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        kind, step = record.pop("kind", None), record.pop("step", None)
+        if isinstance(kind, str) and isinstance(step, int):
+            sink.write(kind, step, {k: v for k, v in record.items() if v is not None})
 
 
 def _close_all(hooks: list[EpisodeHook], sinks: list[MetricsSink]) -> None:
