@@ -6,7 +6,7 @@ snapshots, the same way for highway-env and SUMO.
 
 from __future__ import annotations
 
-from typing import Any, ClassVar
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -21,7 +21,7 @@ from drive_rl.types import N_MANEUVERS, Maneuver, RoadGeometry, TrafficBackend, 
 class DrivingEnv(gym.Env[np.ndarray, np.int64]):
     """Pick one :class:`Maneuver` per decision period; see ``env/observation.py`` for the layout."""
 
-    metadata: ClassVar[dict[str, Any]] = {"render_modes": []}
+    metadata = {"render_modes": []}  # noqa: RUF012  (gymnasium declares it an instance variable)
 
     def __init__(
         self,
