@@ -160,3 +160,18 @@ def test_bad_arguments_are_one_line_and_exit_2(args: list[str], words: str, tmp_
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and words in lines[0], result.stderr
     assert not (tmp_path / "runs").exists()  # nothing half-made left behind
+
+
+def test_a_preset_with_an_unknown_key_names_the_file_and_the_key(tmp_path: Path) -> None:
+    preset = tmp_path / "mine.toml"
+    preset.write_text("gamma = 0.9\ngama = 0.95\n")
+    result = subprocess.run(
+        [sys.executable, "-m", "drive_rl", "train", "--preset", str(preset), "--steps", "5"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=tmp_path,
+    )
+    assert result.returncode == 2
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and str(preset) in lines[0] and "'gama'" in lines[0], result.stderr
