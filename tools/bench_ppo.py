@@ -65,7 +65,7 @@ def _train_ours(args: argparse.Namespace) -> dict[str, Any]:
     from drive_rl.training.loop import EnvPool, EpisodeLoop, training_seeds
     from drive_rl.training.presets import resolve_config
 
-    start = time.perf_counter()
+    start, start_cpu = time.perf_counter(), time.process_time()
     scenario = load_scenario(args.scenario)
     config_cls, agent_cls = get_agent(args.job)
     config = resolve_config(config_cls, args.job, scenario.name, sets=args.set)
@@ -78,9 +78,13 @@ def _train_ours(args: argparse.Namespace) -> dict[str, Any]:
         returns += [f.summary["return"] for f in loop.step().finished]
     pool.close()
     train_s = time.perf_counter() - start
+    # CPU seconds of this process: with one env (no workers) all the work, and less at the mercy
+    # of other processes sharing the cores than wall-clock
+    train_cpu_s = time.process_time() - start_cpu
     return {
         "decisions": loop.decisions,
         "train_s": train_s,
+        "train_cpu_s": train_cpu_s,
         "train_returns": returns,
         "config": repr(config),
         "metrics": _evaluate(agent, args),
@@ -120,7 +124,7 @@ def _train_sb3(args: argparse.Namespace) -> dict[str, Any]:
 
     from drive_rl.env.driving_env import DrivingEnv
 
-    start = time.perf_counter()
+    start, start_cpu = time.perf_counter(), time.process_time()
     subproc = args.envs > 1  # as our pool: one worker process per env where there are several
     vec = make_vec_env(
         DrivingEnv,
@@ -148,9 +152,13 @@ def _train_sb3(args: argparse.Namespace) -> dict[str, Any]:
     returns = [float(e["r"]) for e in model.ep_info_buffer or []]
     vec.close()
     train_s = time.perf_counter() - start
+    # CPU seconds of this process: with one env (no workers) all the work, and less at the mercy
+    # of other processes sharing the cores than wall-clock
+    train_cpu_s = time.process_time() - start_cpu
     return {
         "decisions": int(model.num_timesteps),
         "train_s": train_s,
+        "train_cpu_s": train_cpu_s,
         "train_returns": returns,
         "config": "highway-env docs PPO",
         "metrics": _evaluate(_SB3Policy(model), args),
@@ -205,6 +213,8 @@ def report(out: Path) -> str:
             per_seed = [r["metrics"][key]["mean"] for r in runs]
             row[key] = {"mean": _mean(per_seed), "std_over_seeds": _std(per_seed)}
         row["train_s"] = _mean([r["train_s"] for r in runs])
+        if all("train_cpu_s" in r for r in runs):
+            row["cpu_s_per_decision"] = _mean([r["train_cpu_s"] / r["decisions"] for r in runs])
         row["decisions_per_s"] = _mean([r["decisions"] / r["train_s"] for r in runs])
         rows[algorithm] = row
     baselines_path = out / "baselines.json"
@@ -258,6 +268,15 @@ def report(out: Path) -> str:
         checks.append(
             (f"PPO >= 1.5x faster than SB3 per decision (measured {speedup:.2f}x)", speedup >= 1.5)
         )
+        if "cpu_s_per_decision" in ppo and "cpu_s_per_decision" in sb3:
+            cpu = sb3["cpu_s_per_decision"] / ppo["cpu_s_per_decision"]
+            checks.append(
+                (
+                    f"PPO >= 1.5x less CPU per decision than SB3 (measured {cpu:.2f}x, "
+                    "one env only)",
+                    cpu >= 1.5,
+                )
+            )
     lines.append("")
     lines += [f"- [{'x' if ok else ' '}] {text}" for text, ok in checks]
     text = "\n".join(lines)
