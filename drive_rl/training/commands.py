@@ -20,6 +20,7 @@ EXIT_INTERRUPTED = 130
 QUICKSTART_STEPS = 4_000
 """Decisions the quickstart trains for: a few minutes on 2 cores (see the closing note)."""
 QUICKSTART_EVAL_EPISODES = 10
+QUICKSTART_PRESET = Path(__file__).resolve().parents[1] / "presets" / "dqn-quickstart.toml"
 BASELINE_NAMES = ("random", "idle", "slower", "rule")
 
 
@@ -317,7 +318,7 @@ def quickstart_command(args: argparse.Namespace) -> int:
     settings.check()
     scenario = load_scenario(settings.scenario)
     config_cls, _ = get_agent("dqn")
-    config = resolve_config(config_cls, "dqn", scenario.name)
+    config = resolve_config(config_cls, "dqn", scenario.name, str(QUICKSTART_PRESET))
     run_dir = new_run_dir(args.out, scenario.name, "dqn", settings.seed)
     print(
         f"quickstart: training DQN on {scenario.name} for {steps} decisions "
