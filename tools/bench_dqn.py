@@ -172,17 +172,17 @@ def main() -> int:
     parser.add_argument(
         "--speed-only",
         action="store_true",
-        help="train both for --steps with one env each; wall-clock and CPU "
-        "seconds of this process (robust on a shared machine), no evaluation",
+        help="train both for --steps (ours with --envs, SB3 with one env); wall-clock and "
+        "CPU seconds of this process (worker processes not counted), no evaluation",
     )
     args = parser.parse_args()
     import torch
 
     torch.set_num_threads(1)
     if args.speed_only:
-        speed: dict[str, Any] = {"steps": args.steps, "envs": 1}
+        speed: dict[str, Any] = {"steps": args.steps, "envs": args.envs}
         for seed in args.seeds:
-            ours = _ours(args.steps, seed, 1, 0, args.set)
+            ours = _ours(args.steps, seed, args.envs, 0, args.set)
             sb3 = _sb3(args.steps, seed, 0)
             speed[f"seed {seed}"] = {"ours": ours, "sb3": sb3}
             print(
