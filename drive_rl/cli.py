@@ -64,14 +64,27 @@ def _add_scenario(sub: argparse._SubParsersAction) -> None:
     new.add_argument("name", help="the scenario's name and folder name")
     new.add_argument("--dir", default=None, help="parent folder (default: ./scenarios)")
     new.add_argument("--lanes", type=int, default=3, help="lanes (1 to 8; default 3)")
-    new.add_argument("--length-m", type=float, default=2000.0,
-                     help="road length [m] (200 to 50000; default 2000)")
-    new.add_argument("--speed-limit-mps", type=float, default=33.3,
-                     help="speed limit [m/s] (default 33.3); target speeds 0.6/0.75/0.9 of it")
-    new.add_argument("--traffic-vph-per-lane", type=float, default=1200.0,
-                     help="traffic flow [vehicles/h/lane] (0 to 2500; default 1200)")
-    new.add_argument("--force", action="store_true",
-                     help="overwrite the scenario's files in an existing folder")
+    new.add_argument(
+        "--length-m",
+        type=float,
+        default=2000.0,
+        help="road length [m] (200 to 50000; default 2000)",
+    )
+    new.add_argument(
+        "--speed-limit-mps",
+        type=float,
+        default=33.3,
+        help="speed limit [m/s] (default 33.3); target speeds 0.6/0.75/0.9 of it",
+    )
+    new.add_argument(
+        "--traffic-vph-per-lane",
+        type=float,
+        default=1200.0,
+        help="traffic flow [vehicles/h/lane] (0 to 2500; default 1200)",
+    )
+    new.add_argument(
+        "--force", action="store_true", help="overwrite the scenario's files in an existing folder"
+    )
     new.set_defaults(handler=_scenario_new)
 
 
