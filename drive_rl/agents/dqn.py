@@ -201,6 +201,7 @@ class DQN:
     """Deep Q-learning agent for the one training loop (see ``agents/base.py``)."""
 
     name = "dqn"
+    overlaps_learning = True  # off-policy: the loop may learn from step t while t+1 simulates
 
     def __init__(
         self,

@@ -121,6 +121,9 @@ def _env_info(infos: dict[str, Any], i: int) -> dict[str, Any]:
     return out
 
 
+StepData = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, list[dict[str, Any]]]
+
+
 class EnvPool:
     """N environments stepped together; reset by the loop with seeds it chooses."""
 
@@ -145,6 +148,8 @@ class EnvPool:
         else:
             self.vector = gym.vector.SyncVectorEnv(fns, autoreset_mode=mode)
         self.n_envs = n_envs
+        self.workers = workers
+        self._actions = np.zeros(n_envs, np.int64)  # the step an in-process pool has to take
         self.scenario = scenario
         self.observation_space = self.vector.single_observation_space
         self.action_space = self.vector.single_action_space
@@ -161,10 +166,23 @@ class EnvPool:
             (_env_info(infos, i) if mask[i] else None) for i in range(self.n_envs)
         ]
 
-    def step(
-        self, actions: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, list[dict[str, Any]]]:
-        obs, rewards, terminated, truncated, infos = self.vector.step(actions)
+    def step(self, actions: np.ndarray) -> StepData:
+        self.step_async(actions)
+        return self.step_wait()
+
+    def step_async(self, actions: np.ndarray) -> None:
+        """Start a step; with workers the simulators run while the caller does other work."""
+        if isinstance(self.vector, gym.vector.AsyncVectorEnv):
+            self.vector.step_async(actions)
+        else:
+            self._actions = actions  # in-process envs step in step_wait
+
+    def step_wait(self) -> StepData:
+        if isinstance(self.vector, gym.vector.AsyncVectorEnv):
+            result = self.vector.step_wait()
+        else:
+            result = self.vector.step(self._actions)
+        obs, rewards, terminated, truncated, infos = result
         return (
             np.array(obs),
             np.asarray(rewards, np.float32),
@@ -241,6 +259,12 @@ class EpisodeLoop:
         self.slots: list[_Slot] = []
         self.obs = np.zeros((0,), np.float32)
         self.mask = np.zeros((0,), bool)
+        # Off-policy learners (DQN) learn from step t while the workers simulate step t+1: the
+        # gradient steps overlap the simulation instead of idling the workers. The policy acting
+        # at t+1 is then one update behind, which off-policy learning does not mind; on-policy
+        # agents (no ``overlaps_learning`` attribute) keep the strict order.
+        self.overlap = learn and pool.workers and bool(getattr(agent, "overlaps_learning", False))
+        self._pending: Transition | None = None
 
     # --- starting ---------------------------------------------------------------------------
     def start(self, state: dict[str, Any] | None = None) -> None:
@@ -256,6 +280,8 @@ class EpisodeLoop:
             return
         self.decisions = int(state["decisions"])
         self.episodes = int(state["episodes"])
+        pending = state.get("pending")
+        self._pending = None if pending is None else _transition_from_lists(pending)
         self.slots = []
         for s in state["slots"]:
             m: dict[str, Any] = {
@@ -287,6 +313,9 @@ class EpisodeLoop:
         return {
             "decisions": self.decisions,
             "episodes": self.episodes,
+            "pending": None
+            if self._pending is None
+            else {k: v.tolist() for k, v in self._pending._asdict().items()},
             "slots": [
                 {
                     "seed": s.seed,
@@ -326,22 +355,28 @@ class EpisodeLoop:
     def step(self) -> StepResult:
         out = self.agent.act(self.obs, self.mask, explore=self.explore)
         actions = np.asarray(out.actions, np.int64)
-        next_obs, rewards, terminated, truncated, infos = self.pool.step(actions)
-        next_mask = np.stack([np.asarray(info["action_mask"], bool) for info in infos])
         stats: dict[str, float] = {}
+        self.pool.step_async(actions)
+        if self.overlap and self._pending is not None:
+            stats = self.agent.observe(self._pending)  # while the workers simulate
+            self._pending = None
+        next_obs, rewards, terminated, truncated, infos = self.pool.step_wait()
+        next_mask = np.stack([np.asarray(info["action_mask"], bool) for info in infos])
         if self.learn:
-            stats = self.agent.observe(
-                Transition(
-                    obs=self.obs,
-                    mask=self.mask,
-                    actions=actions,
-                    rewards=rewards,
-                    next_obs=next_obs,
-                    next_mask=next_mask,
-                    terminated=terminated,
-                    truncated=truncated,
-                )
+            transition = Transition(
+                obs=self.obs,
+                mask=self.mask,
+                actions=actions,
+                rewards=rewards,
+                next_obs=next_obs,
+                next_mask=next_mask,
+                terminated=terminated,
+                truncated=truncated,
             )
+            if self.overlap:
+                self._pending = transition
+            else:
+                stats = self.agent.observe(transition)
         self.decisions += self.pool.n_envs
         finished: list[Finished] = []
         ended: dict[int, int] = {}
@@ -375,6 +410,20 @@ class EpisodeLoop:
     def close_hooks(self) -> None:
         for hook in self.hooks:
             hook.close()
+
+
+def _transition_from_lists(data: dict[str, Any]) -> Transition:
+    dtypes = {
+        "obs": np.float32,
+        "next_obs": np.float32,
+        "rewards": np.float32,
+        "actions": np.int64,
+        "mask": bool,
+        "next_mask": bool,
+        "terminated": bool,
+        "truncated": bool,
+    }
+    return Transition(**{k: np.asarray(data[k], dtypes[k]) for k in Transition._fields})
 
 
 def run_episodes(
