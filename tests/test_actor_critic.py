@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 import pytest
 import torch
+from conftest import write_short_scenario
 from gymnasium import spaces
 
 from drive_rl.agents.actor_critic import (
@@ -272,22 +273,6 @@ def test_shipped_presets_resolve_for_every_shipped_scenario(agent: str, config_c
 
 
 # --- end to end: the real CLI on a short highway-env scenario -----------------------------------
-SHORT_SCENARIO = """
-name = "short-highway"
-backend = "highway"
-description = "5-decision episodes for tests"
-
-[episode]
-decision_period_s = 1.0
-duration_s = 5.0
-
-[highway]
-env_id = "highway-fast-v0"
-
-[highway.config]
-lanes_count = 3
-vehicles_count = 10
-"""
 
 # small rollouts so that 48 decisions hold three PPO updates and a partial rollout
 SMALL_PPO = [
@@ -327,8 +312,7 @@ def test_cli_trains_ppo_writes_a_checkpoint_and_evaluates_it(cli, tmp_path) -> N
     from drive_rl.env.metrics import METRIC_KEYS
     from drive_rl.training.checkpoint import load_checkpoint
 
-    scenario = tmp_path / "short.toml"
-    scenario.write_text(SHORT_SCENARIO)
+    scenario = write_short_scenario(tmp_path)
     run = tmp_path / "run"
     _train(cli, scenario, run, 40, *SMALL_PPO)
     state = load_checkpoint(run / "checkpoints" / "latest.pt")
@@ -363,8 +347,7 @@ def test_cli_trains_ppo_writes_a_checkpoint_and_evaluates_it(cli, tmp_path) -> N
 def test_cli_resume_mid_rollout_equals_an_unbroken_run(cli, tmp_path) -> None:
     from drive_rl.training.checkpoint import load_checkpoint
 
-    scenario = tmp_path / "short.toml"
-    scenario.write_text(SHORT_SCENARIO)
+    scenario = write_short_scenario(tmp_path)
     _train(cli, scenario, tmp_path / "straight", 48, *SMALL_PPO)
     _train(cli, scenario, tmp_path / "stopped", 24, *SMALL_PPO)  # 8 decisions into a rollout
     result = cli("train", "--resume", str(tmp_path / "stopped"), "--steps", "48", *QUIET)

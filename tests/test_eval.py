@@ -10,24 +10,11 @@ from pathlib import Path
 
 import pytest
 import torch
+from conftest import write_short_scenario
 
 from drive_rl.agents.dqn import DQNConfig
 from drive_rl.env.metrics import METRIC_KEYS
 from drive_rl.training.train import TrainSettings, train
-
-SHORT_SCENARIO = """
-name = "short-highway"
-backend = "highway"
-
-[episode]
-duration_s = 5.0
-
-[highway]
-env_id = "highway-fast-v0"
-
-[highway.config]
-vehicles_count = 10
-"""
 
 
 def _cli(*args: str, timeout: float = 180) -> subprocess.CompletedProcess:
@@ -43,8 +30,7 @@ def _cli(*args: str, timeout: float = 180) -> subprocess.CompletedProcess:
 @pytest.fixture(scope="module")
 def trained_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     root = tmp_path_factory.mktemp("eval")
-    scenario = root / "short.toml"
-    scenario.write_text(SHORT_SCENARIO)
+    scenario = write_short_scenario(root)
     run_dir = root / "run"
     run_dir.mkdir()
     settings = TrainSettings(

@@ -20,23 +20,6 @@ from drive_rl.training.checkpoint import load_checkpoint
 from drive_rl.training.loop import TRAIN_SEED_BASE, EnvPool, EpisodeLoop, train_seed
 from drive_rl.training.train import TrainSettings, train
 
-SHORT_SCENARIO = """
-name = "short-highway"
-backend = "highway"
-description = "5-decision episodes for tests"
-
-[episode]
-decision_period_s = 1.0
-duration_s = 5.0
-
-[highway]
-env_id = "highway-fast-v0"
-
-[highway.config]
-lanes_count = 3
-vehicles_count = 10
-"""
-
 SMALL_DQN = DQNConfig(
     hidden=(16,),
     buffer_size=200,
@@ -45,13 +28,6 @@ SMALL_DQN = DQNConfig(
     target_update_every=7,
     epsilon_decay_steps=40,
 )
-
-
-@pytest.fixture
-def short_scenario(tmp_path: Path) -> Path:
-    path = tmp_path / "short.toml"
-    path.write_text(SHORT_SCENARIO)
-    return path
 
 
 def _settings(scenario: Path, steps: int, envs: int = 1) -> TrainSettings:

@@ -26,6 +26,7 @@ free of bookkeeping (evaluation may call it too).
 from __future__ import annotations
 
 import itertools
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from typing import Any, ClassVar
 
@@ -331,6 +332,33 @@ class _ActorCriticAgent:
         if not taken.all():
             raise ValueError(f"{self.name}: a transition's action was masked as unavailable")
 
+    def _vanilla_policy_gradient_step(
+        self,
+        batch: dict[str, torch.Tensor],
+        advantages_of: Callable[[torch.Tensor], torch.Tensor],
+    ) -> dict[str, float]:
+        """A2C's and REINFORCE's update: -log pi(a|s) A + c_v (V - G)^2 / 2 - c_e H, one step.
+
+        ``advantages_of(values)`` gives A (N,) from the values the network computes now."""
+        c = self.config
+        log_probs, values = self.net(batch["obs"], batch["mask"])  # (N, A), (N,)
+        log_prob = log_probs.gather(1, batch["actions"][:, None]).squeeze(1)  # (N,)
+        advantages = advantages_of(values)
+        if c.normalize_advantages:
+            advantages = _normalize(advantages)
+        policy_loss = -(log_prob * advantages).mean()
+        value_loss = 0.5 * (values - batch["returns"]).pow(2).mean()
+        entropy = masked_entropy(log_probs, batch["mask"]).mean()
+        loss = policy_loss + c.value_coef * value_loss - c.entropy_coef * entropy
+        grad_norm = self._step(loss)
+        return {
+            "loss": loss.item(),
+            "policy_loss": policy_loss.item(),
+            "value_loss": value_loss.item(),
+            "entropy": entropy.item(),
+            "grad_norm": grad_norm,
+        }
+
     def _step(self, loss: torch.Tensor) -> float:
         """One Adam step on ``loss`` with the gradient clipped; the norm before clipping."""
         self.optimizer.zero_grad()
@@ -455,25 +483,8 @@ class A2C(_RolloutAgent):
         super().__init__(observation_space, action_space, config, seed)
 
     def _update(self, batch: dict[str, torch.Tensor]) -> dict[str, float]:
-        c = self.config
-        log_probs, values = self.net(batch["obs"], batch["mask"])  # (N, A), (N,)
-        log_prob = log_probs.gather(1, batch["actions"][:, None]).squeeze(1)  # (N,)
-        advantages = batch["advantages"]
-        if c.normalize_advantages:
-            advantages = _normalize(advantages)
-        policy_loss = -(log_prob * advantages).mean()
-        value_loss = 0.5 * (values - batch["returns"]).pow(2).mean()
-        entropy = masked_entropy(log_probs, batch["mask"]).mean()
-        loss = policy_loss + c.value_coef * value_loss - c.entropy_coef * entropy
-        grad_norm = self._step(loss)
-        return {
-            "loss": loss.item(),
-            "policy_loss": policy_loss.item(),
-            "value_loss": value_loss.item(),
-            "entropy": entropy.item(),
-            "grad_norm": grad_norm,
-            **_explained_variance(batch["old_values"], batch["returns"]),
-        }
+        stats = self._vanilla_policy_gradient_step(batch, lambda values: batch["advantages"])
+        return {**stats, **_explained_variance(batch["old_values"], batch["returns"])}
 
 
 class PPO(_RolloutAgent):
@@ -607,24 +618,13 @@ class Reinforce(_ActorCriticAgent):
         }
 
     def _update(self) -> dict[str, float]:
-        c = self.config
         batch = {key: torch.cat([e[key] for e in self.complete]) for key in self.complete[0]}
-        log_probs, values = self.net(batch["obs"], batch["mask"])  # (N, A), (N,)
-        log_prob = log_probs.gather(1, batch["actions"][:, None]).squeeze(1)  # (N,)
-        advantages = batch["returns"] - values.detach()  # the baseline only reduces variance
-        if c.normalize_advantages:
-            advantages = _normalize(advantages)
-        policy_loss = -(log_prob * advantages).mean()
-        value_loss = 0.5 * (values - batch["returns"]).pow(2).mean()
-        entropy = masked_entropy(log_probs, batch["mask"]).mean()
-        loss = policy_loss + c.value_coef * value_loss - c.entropy_coef * entropy
-        grad_norm = self._step(loss)
+        # the learned baseline only reduces variance: no gradient flows through it here
+        stats = self._vanilla_policy_gradient_step(
+            batch, lambda values: batch["returns"] - values.detach()
+        )
         return {
-            "loss": loss.item(),
-            "policy_loss": policy_loss.item(),
-            "value_loss": value_loss.item(),
-            "entropy": entropy.item(),
-            "grad_norm": grad_norm,
+            **stats,
             "episodes": float(len(self.complete)),
             "episode_return": float(np.mean([float(e["rewards"].sum()) for e in self.complete])),
         }
