@@ -88,6 +88,25 @@ def test_mistyped_highway_config_value_is_refused(tmp_path: Path) -> None:
         DrivingEnv(load_scenario_file(path))
 
 
+@pytest.mark.parametrize(
+    "line, hint",
+    [
+        ("policy_frequency = 2", "use [episode]"),
+        ("observation = {type = 'Kinematics'}", "[observation]"),
+    ],
+)
+def test_highway_config_keys_drive_rl_owns_are_refused(
+    tmp_path: Path, line: str, hint: str
+) -> None:
+    from drive_rl.env.driving_env import DrivingEnv
+
+    path = write(tmp_path, GOOD + f"[highway.config]\n{line}\n")
+    key = line.split(" ")[0]
+    with pytest.raises(ScenarioError, match=rf"highway\.config\.{key} is set by drive-rl") as err:
+        DrivingEnv(load_scenario_file(path))
+    assert hint in str(err.value)
+
+
 def test_path_leaving_the_folder_is_refused(tmp_path: Path) -> None:
     text = (
         'name = "s"\nbackend = "sumo"\n[sumo]\nnet = "../outside.net.xml"\n'

@@ -136,6 +136,47 @@ def test_loop_passes_the_true_final_observation(short_scenario: Path) -> None:
         pool.close()
 
 
+def test_step_infos_carry_snapshots_only_for_episodes_a_hook_keeps(short_scenario: Path) -> None:
+    from drive_rl.agents.baselines import Idle
+
+    class KeepsEven:
+        def __init__(self) -> None:
+            self.seen: dict[int, list[bool]] = {}
+            self._episode: dict[int, int] = {}
+
+        def keeps(self, episode: int) -> bool:
+            return episode % 2 == 0
+
+        def episode_start(self, env_index, episode, road, info):  # type: ignore[no-untyped-def]
+            assert "snapshot" in info  # the reset info always has it
+            self._episode[env_index] = episode
+            self.seen[episode] = []
+
+        def step(self, env_index, action, reward, info, extras):  # type: ignore[no-untyped-def]
+            self.seen[self._episode[env_index]].append("snapshot" in info)
+
+        def episode_end(self, env_index, episode, summary):  # type: ignore[no-untyped-def]
+            pass
+
+        def close(self) -> None:
+            pass
+
+    hook = KeepsEven()
+    pool = EnvPool(load_scenario(short_scenario), 2)  # worker processes: infos cross a pipe
+    try:
+        agent = Idle(pool.observation_space, pool.action_space)
+        seeds = lambda i, k: (100 + 2 * k + i, True)  # noqa: E731
+        loop = EpisodeLoop(pool, agent, seeds, explore=False, learn=False, hooks=[hook])
+        loop.start()
+        while len([e for e, steps in hook.seen.items() if steps]) < 4:
+            loop.step()
+    finally:
+        pool.close()
+    for episode, steps in hook.seen.items():
+        if steps:
+            assert all(steps) if episode % 2 == 0 else not any(steps), episode
+
+
 def _cli(*args: str, **kwargs) -> subprocess.Popen:  # type: ignore[no-untyped-def]
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     return subprocess.Popen(

@@ -307,7 +307,7 @@ class _ActorCriticAgent:
         # one generator for init, sampling and minibatch order: the seed fixes everything
         self.generator = torch.Generator().manual_seed(seed)
         self.net = PolicyValueNet(self.obs_size, self.n_actions, config.hidden, self.generator)
-        self.optimizer = torch.optim.Adam(self.net.parameters(), lr=config.lr, eps=1e-5)
+        self.optimizer = torch.optim.Adam(self.net.parameters(), lr=config.lr, eps=1e-5, fused=True)
         self.decisions = 0  # transitions observed
         self.updates = 0  # gradient updates done (rollouts or episode batches)
 

@@ -231,7 +231,7 @@ class DQN:
         self.q_target = QNetwork(self.obs_dim, self.n_actions, config.hidden, config.dueling)
         self.q_target.load_state_dict(self.q.state_dict())
         self.q_target.requires_grad_(False)
-        self.optimizer = torch.optim.Adam(self.q.parameters(), lr=config.lr)
+        self.optimizer = torch.optim.Adam(self.q.parameters(), lr=config.lr, fused=True)
         self.buffer = ReplayBuffer(config.buffer_size, self.obs_dim, self.n_actions)
         self.decisions = 0  # decisions observed, summed over environments
         self.updates = 0  # gradient steps taken

@@ -43,11 +43,17 @@ class DrivingEnv(gym.Env[np.ndarray, np.int64]):
         self.action_space = gym.spaces.Discrete(N_MANEUVERS)
         self._snapshot: TrafficSnapshot | None = None
         self._decisions = 0
+        self._info_snapshot = True
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
+        """``options={"info_snapshot": False}``: step infos of this episode leave out the
+        ``snapshot`` (the reset info keeps it), which is what a worker process would otherwise
+        pickle for the parent on every decision; the pool asks for it only where a recorder
+        keeps the episode."""
         super().reset(seed=seed)
+        self._info_snapshot = bool((options or {}).get("info_snapshot", True))
         # The backend's seed comes from the env's generator: reset(seed=s) pins the episode,
         # and later resets without a seed continue deterministically from it.
         backend_seed = int(self.np_random.integers(2**31 - 1))
@@ -56,7 +62,7 @@ class DrivingEnv(gym.Env[np.ndarray, np.int64]):
         terms = dict.fromkeys(
             ("collision", "high_speed", "right_lane", "lane_change", "progress"), 0.0
         )
-        return self._observe(), self._info(self._snapshot, terms)
+        return self._observe(), self._info(self._snapshot, terms, with_snapshot=True)
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         if self._snapshot is None:
@@ -70,7 +76,8 @@ class DrivingEnv(gym.Env[np.ndarray, np.int64]):
         reward = total_reward(terms, config, on_road=not snapshot.off_road)
         terminated = snapshot.crashed or snapshot.off_road or snapshot.route_finished
         truncated = not terminated and self._decisions >= self.scenario.episode.max_decisions
-        return self._observe(), reward, terminated, truncated, self._info(snapshot, terms)
+        info = self._info(snapshot, terms, with_snapshot=self._info_snapshot)
+        return self._observe(), reward, terminated, truncated, info
 
     def close(self) -> None:
         self.backend.close()
@@ -83,8 +90,10 @@ class DrivingEnv(gym.Env[np.ndarray, np.int64]):
         assert self._snapshot is not None
         return observe(self._snapshot, self.scenario.observation)
 
-    def _info(self, snapshot: TrafficSnapshot, terms: dict[str, float]) -> dict[str, Any]:
-        return {
+    def _info(
+        self, snapshot: TrafficSnapshot, terms: dict[str, float], *, with_snapshot: bool
+    ) -> dict[str, Any]:
+        info = {
             "speed_mps": snapshot.ego.speed_mps,
             "lane_index": snapshot.ego.lane_index,
             "crashed": snapshot.crashed,
@@ -97,5 +106,7 @@ class DrivingEnv(gym.Env[np.ndarray, np.int64]):
             "time_s": snapshot.time_s,
             "action_mask": snapshot.action_mask(),
             "rewards": terms,
-            "snapshot": snapshot,
         }
+        if with_snapshot:
+            info["snapshot"] = snapshot
+        return info

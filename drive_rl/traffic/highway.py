@@ -26,7 +26,10 @@ HIGHWAY_ENV_IDS = ("highway-v0", "highway-fast-v0", "merge-v1", "roundabout-v1")
 # Keys drive-rl sets itself: the decision period comes from [episode], the rest is ours.
 EGO_DRIVERS = ("policy", "simulator")
 """Who drives the ego: the policy's maneuvers, or the simulator's own driver model (baseline)."""
-_OWNED_KEYS = {"policy_frequency", "action", "duration", "controlled_vehicles"}
+_OWNED_KEYS = {"policy_frequency", "action", "duration", "controlled_vehicles", "observation"}
+# highway-env computes its observation on every reset; drive-rl observes from the snapshot, so
+# the cheapest observation type (no attributes: an empty dict) saves ~11 ms of pandas per reset.
+_NO_OBSERVATION = {"type": "AttributesObservation", "attributes": []}
 
 
 def _import_highway_env() -> Any:
@@ -59,10 +62,12 @@ def validate_highway_config(section: HighwaySection, scenario: Scenario) -> dict
                 f"{section.env_id} (see its default_config())"
             )
         if key in _OWNED_KEYS:
-            raise ScenarioError(
-                f"{where}: highway.config.{key} is set by drive-rl "
-                "(use [episode] decision_period_s and duration_s)"
+            instead = (
+                "use [observation]"
+                if key == "observation"
+                else "use [episode] decision_period_s and duration_s"
             )
+            raise ScenarioError(f"{where}: highway.config.{key} is set by drive-rl ({instead})")
         default = defaults[key]
         if (
             isinstance(default, bool) != isinstance(value, bool)
@@ -85,6 +90,7 @@ def validate_highway_config(section: HighwaySection, scenario: Scenario) -> dict
     config.update(
         policy_frequency=round(frequency),
         action={"type": "DiscreteMetaAction"},
+        observation=_NO_OBSERVATION,
         duration=scenario.episode.duration_s + 1.0,  # drive-rl truncates, not highway-env
     )
     return config
@@ -101,7 +107,8 @@ class HighwayBackend:
         self.ego_driver = ego_driver
         config = validate_highway_config(scenario.highway, scenario)
         gym = _import_highway_env()
-        self._env = gym.make(scenario.highway.env_id, config=config)
+        # No env checker: it would refuse the empty observation space that drive-rl never reads.
+        self._env = gym.make(scenario.highway.env_id, config=config, disable_env_checker=True)
         self._core: Any = self._env.unwrapped
         self._ids: dict[int, str] = {}
         self._distance_m = 0.0

@@ -24,6 +24,11 @@ from drive_rl.types import RoadGeometry
 class EpisodeHook(Protocol):
     """Called by the ONE episode loop (training/loop.py) for every env of a vector step."""
 
+    def keeps(self, episode: int) -> bool:
+        """Whether this hook keeps episode ``episode``'s steps: only then do the step infos the
+        loop passes carry the full ``"snapshot"`` (shipping it costs every worker step)."""
+        ...
+
     def episode_start(self, env_index: int, episode: int, road: RoadGeometry, info: dict) -> None:
         """``episode``: global episode counter of this loop; ``road``: that env's static lanes
         (fetched once per env); ``info``: the reset info (has ``"snapshot"``)."""
@@ -38,8 +43,8 @@ class EpisodeHook(Protocol):
         extras: dict[str, np.ndarray],
     ) -> None:
         """``info``: the step's info of THAT episode (the final info at an episode's end, not the
-        reset one); ``extras``: that env's row of ``ActOutput.extras``, e.g. ``{"q_values": (5,)}``
-        or ``{"probs": (5,)}``."""
+        reset one; with ``"snapshot"`` where ``keeps``); ``extras``: that env's row of
+        ``ActOutput.extras``, e.g. ``{"q_values": (5,)}`` or ``{"probs": (5,)}``."""
         ...
 
     def episode_end(self, env_index: int, episode: int, summary: dict[str, float]) -> None:

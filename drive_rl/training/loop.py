@@ -73,12 +73,23 @@ class _IndexedEnv(gym.Wrapper):
         super().__init__(env)
         self.index = index
 
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[Any, dict]:
+        # The pool sends every env the same options; this env's entry of "info_snapshots".
+        options = dict(options or {})
+        wanted = options.pop("info_snapshots", None)
+        if wanted is not None:
+            options["info_snapshot"] = bool(wanted[self.index])
+        return self.env.reset(seed=seed, options=options)
+
     def replay_episode(self, plans: dict[int, tuple[int, list[int]]]) -> tuple[Any, dict] | None:
         """Reset with the plan's seed and step its actions; the resulting observation and info."""
         if self.index not in plans:
             return None
         seed, actions = plans[self.index]
-        obs, info = self.env.reset(seed=seed)
+        # No hook sees a resumed episode (its start was before the checkpoint): no snapshots.
+        obs, info = self.env.reset(seed=seed, options={"info_snapshot": False})
         for action in actions:
             obs, _, terminated, truncated, info = self.env.step(action)
             if terminated or truncated:
@@ -155,13 +166,20 @@ class EnvPool:
         self.action_space = self.vector.single_action_space
         self._roads: list[RoadGeometry] | None = None
 
-    def reset(self, seeds: dict[int, int]) -> tuple[np.ndarray, list[dict[str, Any] | None]]:
-        """Reset the envs named in ``seeds``; their observations (others' rows are stale)."""
+    def reset(
+        self, seeds: dict[int, int], snapshots: dict[int, bool] | None = None
+    ) -> tuple[np.ndarray, list[dict[str, Any] | None]]:
+        """Reset the envs named in ``seeds``; their observations (others' rows are stale).
+        ``snapshots[i]``: whether env i's step infos carry the full ``snapshot`` this episode
+        (default yes); recorders need it, training and evaluation without them do not."""
         mask = np.zeros(self.n_envs, bool)
         seed_list: list[int | None] = [None] * self.n_envs
+        wanted = [True] * self.n_envs
         for i, seed in seeds.items():
             mask[i], seed_list[i] = True, seed
-        obs, infos = self.vector.reset(seed=seed_list, options={"reset_mask": mask})  # type: ignore[arg-type]
+            wanted[i] = True if snapshots is None else bool(snapshots.get(i, True))
+        options = {"reset_mask": mask, "info_snapshots": wanted}
+        obs, infos = self.vector.reset(seed=seed_list, options=options)  # type: ignore[arg-type]
         return np.array(obs), [
             (_env_info(infos, i) if mask[i] else None) for i in range(self.n_envs)
         ]
@@ -332,7 +350,12 @@ class EpisodeLoop:
     def _begin_episodes(self, ks: dict[int, int]) -> None:
         """Reset the envs in ``ks`` for their k-th episode, with the seed plan's seeds."""
         plan = {i: self.seeds(i, k) for i, k in ks.items()}
-        obs, infos = self.pool.reset({i: seed for i, (seed, _) in plan.items()})
+        numbers = {i: self.episodes + n for n, i in enumerate(plan)}
+        snapshots = {
+            i: counted and any(hook.keeps(numbers[i]) for hook in self.hooks)
+            for i, (_, counted) in plan.items()
+        }
+        obs, infos = self.pool.reset({i: seed for i, (seed, _) in plan.items()}, snapshots)
         roads = self.pool.roads() if self.hooks else []
         for i, (seed, counted) in plan.items():
             info = infos[i]
