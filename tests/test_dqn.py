@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+from dataclasses import replace
 
 import gymnasium as gym
 import numpy as np
@@ -10,7 +11,7 @@ import pytest
 import torch
 
 from drive_rl.agents.base import Transition
-from drive_rl.agents.dqn import DQN, DQNConfig, masked_argmax
+from drive_rl.agents.dqn import DQN, DQNConfig, SumTree, masked_argmax
 from drive_rl.errors import UserError
 
 N_CONTEXTS = 4
@@ -59,9 +60,9 @@ TINY = DQNConfig(
 )
 
 
-def _train_bandit(seed: int, steps: int = 400) -> tuple[DQN, list[int]]:
+def _train_bandit(seed: int, steps: int = 400, config: DQNConfig = TINY) -> tuple[DQN, list[int]]:
     env = ContextBandit()
-    agent = DQN(env.observation_space, env.action_space, TINY, seed)
+    agent = DQN(env.observation_space, env.action_space, config, seed)
     obs, _ = env.reset(seed=seed)
     chosen = []
     for _ in range(steps):
@@ -85,8 +86,9 @@ def _train_bandit(seed: int, steps: int = 400) -> tuple[DQN, list[int]]:
     return agent, chosen
 
 
-def test_dqn_learns_a_tiny_task_and_never_picks_a_masked_maneuver() -> None:
-    agent, chosen = _train_bandit(seed=0)
+@pytest.mark.parametrize("prioritized", [False, True])
+def test_dqn_learns_a_tiny_task_and_never_picks_a_masked_maneuver(prioritized: bool) -> None:
+    agent, chosen = _train_bandit(seed=0, config=replace(TINY, prioritized=prioritized))
     assert MASKED not in chosen  # not even while exploring
     contexts = np.eye(N_CONTEXTS, dtype=np.float32)
     greedy = agent.act(contexts, _mask(N_CONTEXTS), explore=False).actions
@@ -167,8 +169,33 @@ def test_out_of_range_config_is_a_user_error() -> None:
         DQNConfig(gamma=1.5)
 
 
-def test_state_dict_loads_with_weights_only_and_continues_identically() -> None:
+def test_sum_tree_samples_in_proportion_to_priority() -> None:
+    tree = SumTree(10)
+    priorities = np.array([1.0, 2.0, 3.0, 4.0, 0.0, 0.0, 10.0])
+    tree.update(np.arange(7), priorities)
+    rng = np.random.default_rng(0)
+    counts = np.bincount(np.concatenate([tree.sample(rng, 32) for _ in range(2000)]), minlength=10)
+    np.testing.assert_allclose(counts[:7] / counts.sum(), priorities / 20.0, atol=0.01)
+    assert counts[7:].sum() == 0  # never an empty slot
+    tree.update(np.array([6]), np.array([0.0]))
+    assert tree.tree[1] == 10.0
+
+
+def test_prioritized_replay_weights_rare_large_errors_up() -> None:
+    config = replace(TINY, prioritized=True, learning_starts=10**6)
+    agent = DQN(*_space(), config, seed=0)
+    for i in range(20):
+        _step(agent, 1.0 if i == 7 else 0.0, value=0.1)
+    idx = np.arange(20)
+    agent.priorities.update(idx, np.where(idx == 7, 5.0, 0.1))  # type: ignore[union-attr]
+    w = agent._importance_weights(idx)
+    assert w[7] == w.min() and w.max() == 1.0  # the often-sampled one counts less per sample
+
+
+@pytest.mark.parametrize("prioritized", [False, True])
+def test_state_dict_loads_with_weights_only_and_continues_identically(prioritized: bool) -> None:
     config = DQNConfig(
+        prioritized=prioritized,
         hidden=(8,),
         buffer_size=64,
         batch_size=4,

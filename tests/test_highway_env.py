@@ -189,3 +189,29 @@ def test_road_geometry_is_lane_polylines(env: gym.Env) -> None:
     road = env.unwrapped.road()
     assert len(road.lanes) == 3
     assert all(len(lane.points_m) >= 2 for lane in road.lanes)
+
+
+def test_lane_slots_hold_leader_and_follower_of_each_lane() -> None:
+    from drive_rl.env.observation import EGO_FEATURES, VEHICLE_FEATURES, observe
+    from drive_rl.traffic.scenario import ObservationConfig
+    from drive_rl.types import TrafficSnapshot, VehicleState
+
+    config = ObservationConfig(vehicles=2)
+    ego = VehicleState("ego", 0.0, 0.0, 0.0, 25.0, lane_index=1)
+    others = (
+        VehicleState("leader", 30.0, 0.2, 0.0, 20.0, lane_index=1),  # own lane, 5 m/s slower
+        VehicleState("far", 60.0, 0.0, 0.0, 20.0, lane_index=1),  # behind the leader: not seen
+        VehicleState("left", -20.0, 4.0, 0.0, 30.0, lane_index=0),  # left lane, coming up
+        VehicleState("beyond", 150.0, -4.0, 0.0, 30.0, lane_index=2),  # right lane, out of range
+    )
+    snapshot = TrafficSnapshot(0.0, ego, others, (Maneuver.IDLE,), lane_count=3)
+    slots = observe(snapshot, config)[EGO_FEATURES + VEHICLE_FEATURES * 2 :].reshape(6, 4)
+    free = [0.0, 1.0, 0.0, 0.0]
+    np.testing.assert_allclose(slots[0], free)  # left, ahead
+    np.testing.assert_allclose(slots[1], [1.0, 15.0 / 100.0, 5.0 / 40.0, 5.0 / 15.0], rtol=1e-6)
+    np.testing.assert_allclose(slots[2], [1.0, 25.0 / 100.0, -5.0 / 40.0, 5.0 / 25.0], rtol=1e-6)
+    np.testing.assert_allclose(slots[3], free)  # own lane, behind
+    np.testing.assert_allclose(slots[4], free)  # right lane, ahead: 150 m is beyond range_m
+    np.testing.assert_allclose(slots[5], free)
+    without = ObservationConfig(vehicles=2, lane_slots=False)
+    assert observe(snapshot, without).shape == (EGO_FEATURES + VEHICLE_FEATURES * 2,)

@@ -8,10 +8,12 @@ The algorithm box, as the code below follows it::
         a_t = random available maneuver with probability epsilon(t), else argmax_avail Q(s_t, a)
         store (s_t, a_t, R_t^(n), gamma^n * (1 - terminal), s_{t+n}, avail(s_{t+n})) in D
         every `train_every` decisions once `learning_starts` are stored, `gradient_steps` times:
-            sample a minibatch from D
+            sample a minibatch from D                    (uniform; or prioritised: P(i) ~ p_i^alpha)
             a* = argmax_avail Q(s', a; theta)            (double DQN; theta^- without it)
             y  = R + discount * Q(s', a*; theta^-)       (discount = 0 after a crash: no bootstrap)
-            minimise Huber(Q(s, a; theta) - y) with Adam, gradient norm clipped
+            minimise w * Huber(Q(s, a; theta) - y) with Adam, gradient norm clipped
+                                                         (w = 1; prioritised: importance weights,
+                                                          p_i <- |TD error| + eps; Schaul 2016)
         every `target_update_every` decisions: theta^- <- theta (or Polyak averaging with tau < 1)
 
 Unavailable maneuvers are masked in the greedy choice, in the random choice and in the bootstrap
@@ -73,6 +75,17 @@ class DQNConfig:
     """Gradient norm clip."""
     huber_delta: float = 1.0
     """Where the Huber loss turns from quadratic to linear."""
+    prioritized: bool = False
+    """Prioritised replay (Schaul et al. 2016): sample transitions by their last TD error, so the
+    rare crashes are replayed more often than the many uneventful steps."""
+    priority_alpha: float = 0.6
+    """How strongly priorities shape sampling (0 is uniform)."""
+    priority_beta_start: float = 0.4
+    """Importance-weight exponent at the first decision; it rises linearly to 1."""
+    priority_beta_steps: int = 20_000
+    """Decisions over which beta reaches 1."""
+    priority_eps: float = 1e-3
+    """Added to |TD error| so no transition's probability is zero."""
 
     def __post_init__(self) -> None:
         checks = {
@@ -92,6 +105,10 @@ class DQNConfig:
             "n_step": self.n_step >= 1,
             "max_grad_norm": self.max_grad_norm > 0,
             "huber_delta": self.huber_delta > 0,
+            "priority_alpha": 0.0 <= self.priority_alpha <= 1.0,
+            "priority_beta_start": 0.0 <= self.priority_beta_start <= 1.0,
+            "priority_beta_steps": self.priority_beta_steps >= 0,
+            "priority_eps": self.priority_eps > 0,
         }
         for key, ok in checks.items():
             if not ok:
@@ -146,8 +163,7 @@ class ReplayBuffer:
         self.cursor = (i + 1) % self.capacity
         self.size = min(self.size + 1, self.capacity)
 
-    def sample(self, rng: np.random.Generator, batch_size: int) -> dict[str, torch.Tensor]:
-        idx = rng.integers(0, self.size, batch_size)
+    def batch(self, idx: np.ndarray) -> dict[str, torch.Tensor]:
         return {
             "obs": torch.from_numpy(self.obs[idx]),
             "actions": torch.from_numpy(self.actions[idx]),
@@ -175,6 +191,40 @@ class ReplayBuffer:
             getattr(self, k)[: self.size] = state[k].numpy()
 
     _arrays = ("obs", "next_obs", "next_mask", "actions", "returns", "discount")
+
+
+class SumTree:
+    """Priorities of the replay ring in a binary sum tree: sampling and updates in O(log n).
+
+    Node 1 is the root, node k has children 2k and 2k + 1, leaves start at ``leaf0``."""
+
+    def __init__(self, capacity: int) -> None:
+        self.capacity = capacity
+        self.leaf0 = max(2, 1 << (capacity - 1).bit_length())
+        self.tree = np.zeros(2 * self.leaf0, np.float64)
+        self.max_priority = 1.0
+
+    def update(self, idx: np.ndarray, priority: np.ndarray) -> None:
+        nodes = np.asarray(idx, np.int64) + self.leaf0
+        self.tree[nodes] = priority
+        while nodes[0] > 1:  # one level at a time (every leaf is equally deep)
+            nodes = np.unique(nodes // 2)
+            self.tree[nodes] = self.tree[2 * nodes] + self.tree[2 * nodes + 1]
+
+    def sample(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        """n slots, stratified: one uniform draw in each of n equal slices of the total."""
+        mass = (np.arange(n) + rng.random(n)) * (self.tree[1] / n)
+        nodes = np.ones(n, np.int64)
+        while nodes[0] < self.leaf0:
+            left = 2 * nodes
+            # rounding must never walk into the empty right part of the tree
+            go_right = (mass >= self.tree[left]) & (self.tree[left + 1] > 0)
+            mass = np.where(go_right, mass - self.tree[left], mass)
+            nodes = np.where(go_right, left + 1, left)
+        return nodes - self.leaf0
+
+    def probabilities(self, idx: np.ndarray) -> np.ndarray:
+        return self.tree[np.asarray(idx) + self.leaf0] / self.tree[1]
 
 
 def _available_memory_bytes() -> int | None:
@@ -233,6 +283,7 @@ class DQN:
         self.q_target.requires_grad_(False)
         self.optimizer = torch.optim.Adam(self.q.parameters(), lr=config.lr, fused=True)
         self.buffer = ReplayBuffer(config.buffer_size, self.obs_dim, self.n_actions)
+        self.priorities = SumTree(config.buffer_size) if config.prioritized else None
         self.decisions = 0  # decisions observed, summed over environments
         self.updates = 0  # gradient steps taken
         self.rounds = 0  # training rounds done (one every `train_every` decisions)
@@ -328,11 +379,18 @@ class DQN:
         ret = sum(gamma**k * r for k, (_, _, r) in enumerate(pending))
         discount = gamma ** len(pending) if bootstrap else 0.0
         obs, action, _ = pending.pop(0)
+        if self.priorities is not None:  # new transitions are replayed at least once, soon
+            slot = np.array([self.buffer.cursor])
+            self.priorities.update(slot, np.array([self.priorities.max_priority]))
         self.buffer.add(obs, action, ret, discount, next_obs, next_mask)
 
     def _gradient_step(self) -> float:
         c = self.config
-        batch = self.buffer.sample(self.rng, c.batch_size)
+        if self.priorities is None:
+            idx = self.rng.integers(0, self.buffer.size, c.batch_size)
+        else:
+            idx = self.priorities.sample(self.rng, c.batch_size)
+        batch = self.buffer.batch(idx)
         with torch.no_grad():
             q_next_target = self.q_target(batch["next_obs"])  # (N, A)
             chooser = self.q(batch["next_obs"]) if c.double else q_next_target
@@ -340,7 +398,16 @@ class DQN:
             q_next = q_next_target.gather(1, a_star[:, None]).squeeze(1)  # (N,)
             y = batch["returns"] + batch["discount"] * q_next  # (N,)
         q = self.q(batch["obs"]).gather(1, batch["actions"][:, None]).squeeze(1)  # (N,)
-        loss = nn.functional.huber_loss(q, y, delta=c.huber_delta)
+        if self.priorities is None:
+            loss = nn.functional.huber_loss(q, y, delta=c.huber_delta)
+        else:
+            weights = torch.from_numpy(self._importance_weights(idx))  # (N,)
+            elementwise = nn.functional.huber_loss(q, y, delta=c.huber_delta, reduction="none")
+            loss = (weights * elementwise).mean()
+            td = (q.detach() - y).abs().numpy().astype(np.float64) + c.priority_eps
+            new = td**c.priority_alpha
+            self.priorities.update(idx, new)
+            self.priorities.max_priority = max(self.priorities.max_priority, float(new.max()))
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         nn.utils.clip_grad_norm_(self.q.parameters(), c.max_grad_norm)
@@ -352,6 +419,16 @@ class DQN:
                     p_t.lerp_(p, c.tau)
         return float(loss.item())
 
+    def _importance_weights(self, idx: np.ndarray) -> np.ndarray:
+        """(N * P(i))^-beta, divided by the largest in the batch (Schaul et al. 2016)."""
+        c = self.config
+        assert self.priorities is not None
+        fraction = min(1.0, self.decisions / max(c.priority_beta_steps, 1))
+        beta = c.priority_beta_start + fraction * (1.0 - c.priority_beta_start)
+        p = np.maximum(self.priorities.probabilities(idx), 1e-12)
+        w = (self.buffer.size * p) ** -beta
+        return (w / w.max()).astype(np.float32)
+
     # --- checkpoints ---------------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
         return {
@@ -360,6 +437,12 @@ class DQN:
             "q_target": self.q_target.state_dict(),
             "optimizer": self.optimizer.state_dict(),
             "buffer": self.buffer.state_dict(),
+            "priorities": None
+            if self.priorities is None
+            else {
+                "tree": torch.from_numpy(self.priorities.tree.copy()),
+                "max": self.priorities.max_priority,
+            },
             "rng": self.rng.bit_generator.state,
             "counters": {
                 "decisions": self.decisions,
@@ -378,6 +461,12 @@ class DQN:
         self.q_target.load_state_dict(state["q_target"])
         self.optimizer.load_state_dict(state["optimizer"])
         self.buffer.load_state_dict(state["buffer"])
+        if self.priorities is not None:
+            saved = state.get("priorities")
+            if saved is None or saved["tree"].shape != self.priorities.tree.shape:
+                raise UserError("checkpoint has no replay priorities for this buffer_size")
+            self.priorities.tree[:] = saved["tree"].numpy()
+            self.priorities.max_priority = float(saved["max"])
         self.rng.bit_generator.state = state["rng"]
         counters = state["counters"]
         self.decisions = int(counters["decisions"])

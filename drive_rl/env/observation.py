@@ -5,7 +5,15 @@ Layout (flat, float32, every entry in [-1, 1]):
                        lane to the left exists, lane to the right exists
     N others (7 each): presence, dx, dy, dvx, dvy, cos dh, sin dh, in the ego's heading frame
                        (x ahead, y to the left), nearest first, absent rows all zero
+    lane slots (6 x 4, with ``lane_slots``): the nearest vehicle ahead and behind in the lane
+                       to the left, the ego's lane and the lane to the right, in that order; each
+                       presence, bumper-to-bumper gap, relative speed, closing rate (1 / time to
+                       collision, 1 at 1 s or less). An empty slot reads 0, 1, 0, 0 (free road).
 Distances are normalised by ``range_m`` / ``lateral_range_m``, speeds by ``max_speed_mps``.
+
+The nearest-vehicle rows change meaning whenever two vehicles swap places in the distance order;
+the lane slots do not: slot 1 is always "my leader". That fixed meaning is what lets a small
+network learn car following and gap acceptance within a few thousand decisions.
 """
 
 from __future__ import annotations
@@ -17,10 +25,14 @@ from drive_rl.types import Maneuver, TrafficSnapshot
 
 EGO_FEATURES = 5
 VEHICLE_FEATURES = 7
+LANE_SLOTS = 6  # (left, own, right) x (ahead, behind)
+SLOT_FEATURES = 4
+_FREE_SLOT = (0.0, 1.0, 0.0, 0.0)  # presence, gap, relative speed, closing rate
 
 
 def observation_size(config: ObservationConfig) -> int:
-    return EGO_FEATURES + VEHICLE_FEATURES * config.vehicles
+    slots = LANE_SLOTS * SLOT_FEATURES if config.lane_slots else 0
+    return EGO_FEATURES + VEHICLE_FEATURES * config.vehicles + slots
 
 
 def observe(snapshot: TrafficSnapshot, config: ObservationConfig) -> np.ndarray:
@@ -33,6 +45,10 @@ def observe(snapshot: TrafficSnapshot, config: ObservationConfig) -> np.ndarray:
     obs[2] = ego.lane_index / lanes if snapshot.lane_count > 1 else 0.0
     obs[3] = float(Maneuver.LANE_LEFT in snapshot.available)
     obs[4] = float(Maneuver.LANE_RIGHT in snapshot.available)
+
+    slots_at = EGO_FEATURES + VEHICLE_FEATURES * config.vehicles
+    if config.lane_slots:
+        obs[slots_at:] = np.tile(_FREE_SLOT, LANE_SLOTS)
 
     if snapshot.others:
         others = snapshot.others
@@ -62,6 +78,45 @@ def observe(snapshot: TrafficSnapshot, config: ObservationConfig) -> np.ndarray:
             axis=1,
         )  # (K, 7)
         obs[EGO_FEATURES : EGO_FEATURES + rows.size] = rows.ravel()
+        if config.lane_slots:
+            lengths = np.array([o.length_m for o in others])
+            forward = speed * np.cos(heading - ego.heading_rad)  # along the ego's heading
+            obs[slots_at:] = _lane_slots(
+                dx, dy, forward, lengths, ego.speed_mps, ego.length_m, config
+            )
     # Never let a simulator's sentinel or a NaN reach the policy.
     np.nan_to_num(obs, copy=False, nan=0.0, posinf=1.0, neginf=-1.0)
     return np.clip(obs, -1.0, 1.0).astype(np.float32)
+
+
+def _lane_slots(
+    dx: np.ndarray,
+    dy: np.ndarray,
+    forward_mps: np.ndarray,
+    lengths_m: np.ndarray,
+    ego_speed_mps: float,
+    ego_length_m: float,
+    config: ObservationConfig,
+) -> np.ndarray:
+    """The (6 x 4) lane-slot block, flattened; others in the ego's heading frame."""
+    out = np.tile(np.asarray(_FREE_SLOT), (LANE_SLOTS, 1))
+    lane = np.rint(-dy / config.lane_width_m)  # -1 left, 0 own lane, +1 right
+    gap = np.abs(dx) - 0.5 * (lengths_m + ego_length_m)  # bumper to bumper
+    for slot, (offset, ahead) in enumerate((o, a) for o in (-1.0, 0.0, 1.0) for a in (True, False)):
+        side = dx > 0 if ahead else dx <= 0
+        candidates = np.flatnonzero(
+            (lane == offset) & side & np.isfinite(gap) & (gap < config.range_m)
+        )
+        if candidates.size == 0:
+            continue
+        j = candidates[np.argmin(np.abs(dx[candidates]))]
+        g = max(float(gap[j]), 0.0)
+        relative = float(forward_mps[j]) - ego_speed_mps  # > 0: it pulls away / comes up
+        closing = -relative if ahead else relative
+        out[slot] = (
+            1.0,
+            g / config.range_m,
+            relative / config.max_speed_mps,
+            max(closing, 0.0) / max(g, 1.0),  # 1/s: 1 means a collision within a second
+        )
+    return out.ravel()

@@ -53,6 +53,11 @@ class ObservationConfig:
     """Lateral normalisation [m] (about three lanes)."""
     max_speed_mps: float = field(default=40.0, metadata=_range(0.0, 100.0, open_lo=True))
     """Speed normalisation [m/s]."""
+    lane_slots: bool = True
+    """Add the leader and follower in the ego's lane and in each neighbour lane (gap, relative
+    speed, closing rate): the six-vehicle state of the lane-change literature, in fixed slots."""
+    lane_width_m: float = field(default=4.0, metadata=_range(0.0, 20.0, open_lo=True))
+    """Lateral spacing that sorts other vehicles into the ego's lane and its neighbours [m]."""
 
 
 @dataclass(frozen=True)
