@@ -183,14 +183,16 @@ def main() -> int:
         speed: dict[str, Any] = {"steps": args.steps, "envs": args.envs}
         for seed in args.seeds:
             ours = _ours(args.steps, seed, args.envs, 0, args.set)
-            sb3 = _sb3(args.steps, seed, 0)
-            speed[f"seed {seed}"] = {"ours": ours, "sb3": sb3}
-            print(
-                f"seed {seed}: ours {ours['train_s']:.1f} s wall, {ours['train_cpu_s']:.1f} s "
-                f"CPU; sb3 {sb3['train_s']:.1f} s wall, {sb3['train_cpu_s']:.1f} s CPU; CPU "
-                f"ratio sb3/ours {sb3['train_cpu_s'] / ours['train_cpu_s']:.2f}",
-                flush=True,
-            )
+            line = f"seed {seed}: ours {ours['train_s']:.1f} s wall, {ours['train_cpu_s']:.1f} CPU"
+            speed[f"seed {seed}"] = {"ours": ours}
+            if not args.skip_sb3:
+                sb3 = _sb3(args.steps, seed, 0)
+                speed[f"seed {seed}"]["sb3"] = sb3
+                line += (
+                    f"; sb3 {sb3['train_s']:.1f} s wall, {sb3['train_cpu_s']:.1f} s CPU; "
+                    f"wall ratio sb3/ours {sb3['train_s'] / ours['train_s']:.2f}"
+                )
+            print(line, flush=True)
         Path(args.json).write_text(json.dumps(speed, indent=2))
         return 0
     report: dict[str, Any] = {
