@@ -46,6 +46,7 @@ def main() -> None:
     scenario = load_scenario(args.scenario)
     assert scenario.highway is not None
     config = validate_highway_config(scenario.highway, scenario)
+    config.pop("observation")  # the raw peer computes highway-env's own observation, as users do
     raw = gym.make(scenario.highway.env_id, config=config)
     ours = gym.make("drive_rl/Driving-v0", scenario=args.scenario)
     rates: dict[str, list[float]] = {"raw highway-env": [], "DrivingEnv": []}
