@@ -1,0 +1,54 @@
+"""The benchmarks in tools/ still run (not their timings: those belong in closing notes).
+
+Each runs as a user runs it, as a subprocess, with the smallest budget it accepts."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+TOOLS = Path(__file__).resolve().parents[1] / "tools"
+
+
+def _run(*args: str, timeout: float = 240.0) -> str:
+    done = subprocess.run(
+        [sys.executable, *args], capture_output=True, text=True, timeout=timeout, check=False
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    return done.stdout
+
+
+def test_bench_env_runs() -> None:
+    out = _run(str(TOOLS / "bench_env.py"), "--decisions", "5", "--runs", "1")
+    assert "ratio DrivingEnv / raw" in out
+
+
+def test_bench_dqn_speed_only_runs(tmp_path: Path) -> None:
+    out = _run(
+        str(TOOLS / "bench_dqn.py"),
+        "--speed-only",
+        "--steps", "20",
+        "--seeds", "0",
+        "--envs", "1",
+        "--skip-sb3",
+        "--set", "learning_starts=5",
+        "--json", str(tmp_path / "speed.json"),
+    )  # fmt: skip
+    assert "seed 0: ours" in out and (tmp_path / "speed.json").exists()
+
+
+@pytest.mark.slow
+def test_bench_ppo_runs_both_sides(tmp_path: Path) -> None:
+    out = _run(
+        str(TOOLS / "bench_ppo.py"),
+        "--steps", "64",
+        "--seeds", "0",
+        "--eval-episodes", "1",
+        "--algorithms", "ppo", "sb3-ppo",
+        "--set", "n_steps=32",
+        "--out", str(tmp_path / "out"),
+    )  # fmt: skip
+    assert "| ppo |" in out and "| sb3-ppo |" in out
