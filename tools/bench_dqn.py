@@ -28,6 +28,8 @@ from typing import Any
 
 import numpy as np
 
+SCENARIO = "highway"  # --scenario; the targets' baselines always run on "highway" as well
+
 
 def _ours(steps: int, seed: int, envs: int, eval_episodes: int, overrides: list[str]) -> dict:
     from drive_rl.agents.registry import get_agent
@@ -37,11 +39,11 @@ def _ours(steps: int, seed: int, envs: int, eval_episodes: int, overrides: list[
     from drive_rl.training.presets import resolve_config
     from drive_rl.training.train import TrainSettings, train
 
-    scenario = load_scenario("highway")
+    scenario = load_scenario(SCENARIO)
     config_cls, agent_cls = get_agent("dqn")
-    config = resolve_config(config_cls, "dqn", "highway", None, overrides)
+    config = resolve_config(config_cls, "dqn", scenario.name, None, overrides)
     settings = TrainSettings(
-        scenario="highway",
+        scenario=SCENARIO,
         agent="dqn",
         steps=steps,
         seed=seed,
@@ -67,7 +69,7 @@ def _ours(steps: int, seed: int, envs: int, eval_episodes: int, overrides: list[
         gym.spaces.Box(-1.0, 1.0, (observation_size(scenario.observation),), dtype=np.float32),
         gym.spaces.Discrete(5),
     )
-    agent = _build_policy(_Candidate("dqn", "bench", "dqn", state, "highway"), spaces, seed)
+    agent = _build_policy(_Candidate("dqn", "bench", "dqn", state, SCENARIO), spaces, seed)
     del agent_cls
     if eval_episodes == 0:
         return {"train_s": train_s, "train_cpu_s": train_cpu_s}
@@ -108,7 +110,7 @@ def _sb3(steps: int, seed: int, eval_episodes: int) -> dict:
     from drive_rl.training.evaluate import evaluate_on
 
     torch.set_num_threads(1)
-    scenario = load_scenario("highway")
+    scenario = load_scenario(SCENARIO)  # a shield replaces SB3's unsafe picks (it has no mask)
     env = DrivingEnv(scenario)
     model = SB3DQN(
         "MlpPolicy",
@@ -136,14 +138,14 @@ def _sb3(steps: int, seed: int, eval_episodes: int) -> dict:
     return {"train_s": train_s, "train_cpu_s": train_cpu_s, "metrics": result.metrics}
 
 
-def _baseline(name: str, eval_episodes: int) -> dict:
+def _baseline(name: str, eval_episodes: int, scenario_name: str = "highway") -> dict:
     import gymnasium as gym
 
     from drive_rl.agents.baselines import BASELINES, ego_driver_for
     from drive_rl.traffic.scenario import load_scenario
     from drive_rl.training.evaluate import evaluate_on
 
-    scenario = load_scenario("highway")
+    scenario = load_scenario(scenario_name)
     agent = BASELINES[name](gym.spaces.Box(-1, 1, (1,)), gym.spaces.Discrete(5), None, 0)
     result = evaluate_on(
         agent,
@@ -168,6 +170,12 @@ def main() -> int:
     parser.add_argument("--envs", type=int, default=2, help="our DQN's parallel envs")
     parser.add_argument("--set", action="append", default=[], help="override a DQN key")
     parser.add_argument("--skip-sb3", action="store_true")
+    parser.add_argument(
+        "--scenario",
+        default="highway",
+        help="train and evaluate both agents here (e.g. highway-shielded); the targets' "
+        "baselines run on highway, and here as well",
+    )
     parser.add_argument("--json", default="/tmp/bench_dqn.json")
     parser.add_argument(
         "--speed-only",
@@ -176,6 +184,8 @@ def main() -> int:
         "CPU seconds of this process (worker processes not counted), no evaluation",
     )
     args = parser.parse_args()
+    global SCENARIO
+    SCENARIO = args.scenario
     import torch
 
     torch.set_num_threads(1)
@@ -201,6 +211,7 @@ def main() -> int:
         "envs": args.envs,
         "eval_episodes": args.eval_episodes,
         "overrides": args.set,
+        "scenario": args.scenario,
     }
 
     def save() -> None:
@@ -216,6 +227,17 @@ def main() -> int:
             flush=True,
         )
         save()
+    if args.scenario != "highway":
+        for name in ("idle", "slower", "random", "rule"):
+            key = f"{name}@{args.scenario}"
+            report["baselines"][key] = _baseline(name, args.eval_episodes, args.scenario)
+            m = report["baselines"][key]["metrics"]
+            print(
+                f"{key}: return {m['return']['mean']:.2f}, collision "
+                f"{m['collision']['mean']:.0%}, speed {m['mean_speed_mps']['mean']:.1f}",
+                flush=True,
+            )
+            save()
     report["ours"], report["sb3"] = [], []
     for seed in args.seeds:
         run = _ours(args.steps, seed, args.envs, args.eval_episodes, args.set)

@@ -14,6 +14,7 @@ import numpy as np
 from drive_rl.env.metrics import time_to_collision_s
 from drive_rl.env.observation import observation_size, observe
 from drive_rl.env.reward import reward_terms, total_reward
+from drive_rl.env.safety import fallback, safe_mask
 from drive_rl.traffic.scenario import Scenario, load_scenario
 from drive_rl.types import N_MANEUVERS, Maneuver, RoadGeometry, TrafficBackend, TrafficSnapshot
 
@@ -42,6 +43,7 @@ class DrivingEnv(gym.Env[np.ndarray, np.int64]):
         )
         self.action_space = gym.spaces.Discrete(N_MANEUVERS)
         self._snapshot: TrafficSnapshot | None = None
+        self._mask = np.ones(N_MANEUVERS, dtype=bool)  # the maneuvers offered in the last info
         self._decisions = 0
         self._info_snapshot = True
 
@@ -68,7 +70,12 @@ class DrivingEnv(gym.Env[np.ndarray, np.int64]):
         if self._snapshot is None:
             raise RuntimeError("call reset() before step()")
         previous = self._snapshot
-        snapshot = self.backend.step(Maneuver(int(action)))
+        maneuver = Maneuver(int(action))
+        # The shield replaces a maneuver it took out of the mask (a policy that ignores masks).
+        shielded = self.scenario.safety.shield and not self._mask[maneuver]
+        if shielded:
+            maneuver = fallback(self._mask)
+        snapshot = self.backend.step(maneuver)
         self._snapshot = snapshot
         self._decisions += 1
         config = self.scenario.reward
@@ -77,6 +84,8 @@ class DrivingEnv(gym.Env[np.ndarray, np.int64]):
         terminated = snapshot.crashed or snapshot.off_road or snapshot.route_finished
         truncated = not terminated and self._decisions >= self.scenario.episode.max_decisions
         info = self._info(snapshot, terms, with_snapshot=self._info_snapshot)
+        info["maneuver"] = int(maneuver)  # what was carried out
+        info["shield_intervened"] = shielded
         return self._observe(), reward, terminated, truncated, info
 
     def close(self) -> None:
@@ -93,6 +102,12 @@ class DrivingEnv(gym.Env[np.ndarray, np.int64]):
     def _info(
         self, snapshot: TrafficSnapshot, terms: dict[str, float], *, with_snapshot: bool
     ) -> dict[str, Any]:
+        safety = self.scenario.safety
+        self._mask = (
+            safe_mask(snapshot, safety, self.scenario.observation)
+            if safety.shield
+            else snapshot.action_mask()
+        )
         info = {
             "speed_mps": snapshot.ego.speed_mps,
             "lane_index": snapshot.ego.lane_index,
@@ -104,7 +119,7 @@ class DrivingEnv(gym.Env[np.ndarray, np.int64]):
             "acceleration_mps2": snapshot.ego.acceleration_mps2,
             "time_to_collision_s": time_to_collision_s(snapshot),
             "time_s": snapshot.time_s,
-            "action_mask": snapshot.action_mask(),
+            "action_mask": self._mask.copy(),
             "rewards": terms,
         }
         if with_snapshot:

@@ -24,6 +24,7 @@ METRIC_KEYS = (
     "min_ttc_s",
     "rms_accel_mps2",
     "rms_jerk_mps3",
+    "shield_interventions",
 )
 
 
@@ -54,6 +55,7 @@ class EpisodeMetrics:
     accelerations: list[float] = field(default_factory=list)
     ttcs: list[float] = field(default_factory=list)
     lane_changes: int = 0
+    shield_interventions: int = 0  # maneuvers the safety shield replaced
     distance_m: float = 0.0
     crashed: bool = False
     finished: bool = False
@@ -64,6 +66,7 @@ class EpisodeMetrics:
         self.accelerations.append(float(info["acceleration_mps2"]))
         self.ttcs.append(float(info["time_to_collision_s"]))
         self.lane_changes += int(info["lane_changed"])
+        self.shield_interventions += int(info.get("shield_intervened", False))
         self.distance_m = float(info["distance_m"])
         self.crashed = bool(info["crashed"])
         self.finished = bool(truncated or info.get("route_finished", False)) and not self.crashed
@@ -83,6 +86,7 @@ class EpisodeMetrics:
             "min_ttc_s": float(min(self.ttcs, default=math.inf)),
             "rms_accel_mps2": float(np.sqrt(np.mean(accel**2))) if accel.size else 0.0,
             "rms_jerk_mps3": float(np.sqrt(np.mean(jerk**2))),
+            "shield_interventions": float(self.shield_interventions),
         }
 
 

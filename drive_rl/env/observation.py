@@ -18,6 +18,8 @@ network learn car following and gap acceptance within a few thousand decisions.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
 from drive_rl.traffic.scenario import ObservationConfig
@@ -51,20 +53,13 @@ def observe(snapshot: TrafficSnapshot, config: ObservationConfig) -> np.ndarray:
         obs[slots_at:] = np.tile(_FREE_SLOT, LANE_SLOTS)
 
     if snapshot.others:
-        others = snapshot.others
-        pos = np.array([(o.x_m, o.y_m) for o in others])  # (M, 2)
-        heading = np.array([o.heading_rad for o in others])  # (M,)
-        speed = np.array([o.speed_mps for o in others])  # (M,)
-        cos_e, sin_e = np.cos(ego.heading_rad), np.sin(ego.heading_rad)
-        rel = pos - (ego.x_m, ego.y_m)
-        dx = rel[:, 0] * cos_e + rel[:, 1] * sin_e  # ahead of the ego
-        dy = -rel[:, 0] * sin_e + rel[:, 1] * cos_e  # to its left
-        distance = np.hypot(dx, dy)
+        frame = ego_frame(snapshot)
+        dx, dy, distance = frame.dx, frame.dy, np.hypot(frame.dx, frame.dy)
         seen = np.flatnonzero(np.isfinite(distance) & (distance <= config.range_m))
         nearest = seen[np.argsort(distance[seen], kind="stable")][: config.vehicles]
-        dh = heading[nearest] - ego.heading_rad
-        vx = speed[nearest] * np.cos(dh) - ego.speed_mps  # relative, ego frame
-        vy = speed[nearest] * np.sin(dh)
+        dh = frame.heading[nearest] - ego.heading_rad
+        vx = frame.speed[nearest] * np.cos(dh) - ego.speed_mps  # relative, ego frame
+        vy = frame.speed[nearest] * np.sin(dh)
         rows = np.stack(
             [
                 np.ones(len(nearest)),
@@ -79,44 +74,91 @@ def observe(snapshot: TrafficSnapshot, config: ObservationConfig) -> np.ndarray:
         )  # (K, 7)
         obs[EGO_FEATURES : EGO_FEATURES + rows.size] = rows.ravel()
         if config.lane_slots:
-            lengths = np.array([o.length_m for o in others])
-            forward = speed * np.cos(heading - ego.heading_rad)  # along the ego's heading
-            obs[slots_at:] = _lane_slots(
-                dx, dy, forward, lengths, ego.speed_mps, ego.length_m, config
-            )
+            neighbours = _neighbours(frame, ego.length_m, config.lane_width_m, config.range_m)
+            obs[slots_at:] = _lane_slots(neighbours, ego.speed_mps, config)
     # Never let a simulator's sentinel or a NaN reach the policy.
     np.nan_to_num(obs, copy=False, nan=0.0, posinf=1.0, neginf=-1.0)
     return np.clip(obs, -1.0, 1.0).astype(np.float32)
 
 
-def _lane_slots(
-    dx: np.ndarray,
-    dy: np.ndarray,
-    forward_mps: np.ndarray,
-    lengths_m: np.ndarray,
-    ego_speed_mps: float,
-    ego_length_m: float,
-    config: ObservationConfig,
-) -> np.ndarray:
-    """The (6 x 4) lane-slot block, flattened; others in the ego's heading frame."""
-    out = np.tile(np.asarray(_FREE_SLOT), (LANE_SLOTS, 1))
-    lane = np.rint(-dy / config.lane_width_m)  # -1 left, 0 own lane, +1 right
-    gap = np.abs(dx) - 0.5 * (lengths_m + ego_length_m)  # bumper to bumper
-    for slot, (offset, ahead) in enumerate((o, a) for o in (-1.0, 0.0, 1.0) for a in (True, False)):
-        side = dx > 0 if ahead else dx <= 0
-        candidates = np.flatnonzero(
-            (lane == offset) & side & np.isfinite(gap) & (gap < config.range_m)
-        )
+class EgoFrame(NamedTuple):
+    """The other vehicles of a snapshot in the ego's heading frame, one entry each."""
+
+    dx: np.ndarray  # (M,) ahead of the ego [m], centre to centre
+    dy: np.ndarray  # (M,) to its left [m]
+    forward_mps: np.ndarray  # (M,) speed along the ego's heading
+    heading: np.ndarray  # (M,) world heading [rad]
+    speed: np.ndarray  # (M,) [m/s]
+    length_m: np.ndarray  # (M,)
+
+
+class Neighbour(NamedTuple):
+    """The nearest vehicle in one lane slot."""
+
+    gap_m: float  # bumper to bumper, >= 0
+    forward_mps: float  # its speed along the ego's heading
+
+
+def ego_frame(snapshot: TrafficSnapshot) -> EgoFrame:
+    ego, others = snapshot.ego, snapshot.others
+    pos = np.array([(o.x_m, o.y_m) for o in others]).reshape(-1, 2)  # (M, 2)
+    heading = np.array([o.heading_rad for o in others])  # (M,)
+    speed = np.array([o.speed_mps for o in others])  # (M,)
+    cos_e, sin_e = np.cos(ego.heading_rad), np.sin(ego.heading_rad)
+    rel = pos - (ego.x_m, ego.y_m)
+    return EgoFrame(
+        dx=rel[:, 0] * cos_e + rel[:, 1] * sin_e,
+        dy=-rel[:, 0] * sin_e + rel[:, 1] * cos_e,
+        forward_mps=speed * np.cos(heading - ego.heading_rad),
+        heading=heading,
+        speed=speed,
+        length_m=np.array([o.length_m for o in others]),
+    )
+
+
+def lane_neighbours(
+    snapshot: TrafficSnapshot, lane_width_m: float, range_m: float
+) -> tuple[Neighbour | None, ...]:
+    """Leader and follower in the lanes to the left, the ego's own and to the right, in that
+    order (6 slots, ``None`` where free within ``range_m``). Lanes are told apart by lateral
+    offset in the ego's heading frame, so this means the same on every backend."""
+    if not snapshot.others:
+        return (None,) * LANE_SLOTS
+    return _neighbours(ego_frame(snapshot), snapshot.ego.length_m, lane_width_m, range_m)
+
+
+def _neighbours(
+    frame: EgoFrame, ego_length_m: float, lane_width_m: float, range_m: float
+) -> tuple[Neighbour | None, ...]:
+    lane = np.rint(-frame.dy / lane_width_m)  # -1 left, 0 own lane, +1 right
+    gap = np.abs(frame.dx) - 0.5 * (frame.length_m + ego_length_m)  # bumper to bumper
+    slots: list[Neighbour | None] = []
+    for offset, ahead in ((o, a) for o in (-1.0, 0.0, 1.0) for a in (True, False)):
+        side = frame.dx > 0 if ahead else frame.dx <= 0
+        candidates = np.flatnonzero((lane == offset) & side & np.isfinite(gap) & (gap < range_m))
         if candidates.size == 0:
+            slots.append(None)
             continue
-        j = candidates[np.argmin(np.abs(dx[candidates]))]
-        g = max(float(gap[j]), 0.0)
-        relative = float(forward_mps[j]) - ego_speed_mps  # > 0: it pulls away / comes up
+        j = candidates[np.argmin(np.abs(frame.dx[candidates]))]
+        slots.append(Neighbour(max(float(gap[j]), 0.0), float(frame.forward_mps[j])))
+    return tuple(slots)
+
+
+def _lane_slots(
+    neighbours: tuple[Neighbour | None, ...], ego_speed_mps: float, config: ObservationConfig
+) -> np.ndarray:
+    """The (6 x 4) lane-slot block, flattened."""
+    out = np.tile(np.asarray(_FREE_SLOT), (LANE_SLOTS, 1))
+    for slot, neighbour in enumerate(neighbours):
+        if neighbour is None:
+            continue
+        ahead = slot % 2 == 0
+        relative = neighbour.forward_mps - ego_speed_mps  # > 0: it pulls away / comes up
         closing = -relative if ahead else relative
         out[slot] = (
             1.0,
-            g / config.range_m,
+            neighbour.gap_m / config.range_m,
             relative / config.max_speed_mps,
-            max(closing, 0.0) / max(g, 1.0),  # 1/s: 1 means a collision within a second
+            max(closing, 0.0) / max(neighbour.gap_m, 1.0),  # 1/s: 1 = a collision within 1 s
         )
     return out.ravel()

@@ -76,6 +76,27 @@ class RewardConfig:
 
 
 @dataclass(frozen=True)
+class SafetyConfig:
+    """A rule-based safety shield over the policy's maneuvers (off unless ``shield = true``).
+
+    A maneuver passes when, in the lane it keeps or moves to, the leader is at least
+    ``min_gap_m`` ahead (bumper to bumper) and ``ttc_s`` away at the current closing speed, and,
+    for a lane change, the follower there is as far behind by the same two measures; keeping
+    the lane at speed (IDLE, FASTER) also needs ``headway_s`` of time gap to the leader. Failing
+    maneuvers leave the action mask, so masking agents never pick them; an unmasked pick is
+    replaced by the fallback (SLOWER, else IDLE, else a passing lane change) and counted.
+    """
+
+    shield: bool = False
+    min_gap_m: float = field(default=5.0, metadata=_range(0.0, 200.0))
+    """Smallest bumper-to-bumper gap to the leader, and for a lane change to the follower [m]."""
+    ttc_s: float = field(default=3.0, metadata=_range(0.0, 60.0))
+    """Smallest time to collision at the current speeds to the same vehicles [s]."""
+    headway_s: float = field(default=1.0, metadata=_range(0.0, 10.0))
+    """Smallest time gap (gap / ego speed) to the own-lane leader for IDLE and FASTER [s]."""
+
+
+@dataclass(frozen=True)
 class HighwaySection:
     env_id: str = "highway-fast-v0"
     """The highway-env environment id: highway-v0, highway-fast-v0, merge-v1, roundabout-v1."""
@@ -135,6 +156,7 @@ class Scenario:
     episode: EpisodeConfig = field(default_factory=EpisodeConfig)
     observation: ObservationConfig = field(default_factory=ObservationConfig)
     reward: RewardConfig = field(default_factory=RewardConfig)
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
     highway: HighwaySection | None = None
     sumo: SumoSection | None = None
 
@@ -152,6 +174,7 @@ _SECTIONS: dict[str, type] = {
     "episode": EpisodeConfig,
     "observation": ObservationConfig,
     "reward": RewardConfig,
+    "safety": SafetyConfig,
     "highway": HighwaySection,
     "sumo": SumoSection,
 }

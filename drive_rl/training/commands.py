@@ -378,6 +378,7 @@ _ROWS = (
     ("rms_accel_mps2", "RMS accel [m/s2]", "{:.2f}"),
     ("rms_jerk_mps3", "RMS jerk [m/s3]", "{:.2f}"),
     ("length", "episode length", "{:.1f}"),
+    ("shield_interventions", "shield overrides / ep", "{:.2f}"),
 )
 
 
@@ -393,9 +394,16 @@ def _cell(stats: dict[str, float], fmt: str) -> str:
 def format_table(metrics_by_policy: dict[str, dict[str, dict[str, float]]]) -> str:
     """Policies side by side: one column each, one row per metric (mean ± std)."""
     labels = list(metrics_by_policy)
-    first = max(len(title) for _, title, _ in _ROWS)
+    # The shield's row only where a shield overrode something (older reports lack the key).
+    rows = [
+        (key, title, fmt)
+        for key, title, fmt in _ROWS
+        if key != "shield_interventions"
+        or any(m.get(key, {}).get("mean", 0.0) for m in metrics_by_policy.values())
+    ]
+    first = max(len(title) for _, title, _ in rows)
     columns = [
-        [_cell(metrics_by_policy[label][key], fmt) for key, _, fmt in _ROWS] for label in labels
+        [_cell(metrics_by_policy[label][key], fmt) for key, _, fmt in rows] for label in labels
     ]
     widths = [
         max(len(label), *(len(c) for c in column))
@@ -408,7 +416,7 @@ def format_table(metrics_by_policy: dict[str, dict[str, dict[str, float]]]) -> s
         + "  ".join(label.rjust(w) for label, w in zip(labels, widths, strict=True))
     )
     lines = [header, "-" * len(header)]
-    for row, (_, title, _) in enumerate(_ROWS):
+    for row, (_, title, _) in enumerate(rows):
         lines.append(
             title.ljust(first)
             + "  "
