@@ -215,3 +215,55 @@ def test_lane_slots_hold_leader_and_follower_of_each_lane() -> None:
     np.testing.assert_allclose(slots[5], free)
     without = ObservationConfig(vehicles=2, lane_slots=False)
     assert observe(snapshot, without).shape == (EGO_FEATURES + VEHICLE_FEATURES * 2,)
+
+
+@pytest.mark.parametrize("name", ["highway", "highway-dense"])
+def test_vectorised_neighbour_search_returns_what_highway_env_returns(name: str) -> None:
+    """The backend's numpy ``neighbour_vehicles`` against highway-env's own loop: the same
+    leader and follower for every vehicle in every lane, at every decision of a rollout."""
+    env = DrivingEnv(name)
+    rng = np.random.default_rng(0)
+    _, info = env.reset(seed=3)
+    compared = 0
+    for _ in range(6 if name == "highway-dense" else 15):
+        road = env.backend._core.road
+        ours = road.neighbour_vehicles
+        theirs = type(road).neighbour_vehicles.__get__(road)
+        assert not hasattr(ours, "__self__")  # the backend's function, not highway-env's method
+        for vehicle in road.vehicles:
+            start, end, _ = vehicle.lane_index
+            for index in range(len(road.network.graph[start][end])):
+                lane = (start, end, index)
+                assert ours(vehicle, lane) == theirs(vehicle, lane)
+                compared += 1
+        action = rng.choice(np.flatnonzero(info["action_mask"]))
+        _, _, terminated, truncated, info = env.step(action)
+        if terminated or truncated:
+            _, info = env.reset(seed=4)
+    env.close()
+    assert compared > 100
+
+
+def test_vectorised_neighbour_search_keeps_trajectories_bit_identical(monkeypatch) -> None:
+    import drive_rl.traffic.highway as highway
+
+    def observations() -> np.ndarray:
+        env = DrivingEnv("highway")
+        rng = np.random.default_rng(1)
+        out = []
+        for seed in range(3):
+            obs, info = env.reset(seed=seed)
+            for _ in range(30):
+                obs, _, terminated, truncated, info = env.step(
+                    rng.choice(np.flatnonzero(info["action_mask"]))
+                )
+                out.append(obs)
+                if terminated or truncated:
+                    break
+        env.close()
+        return np.array(out)
+
+    fast = observations()
+    monkeypatch.setattr(highway, "_vectorise_neighbour_search", lambda road: None)
+    plain = observations()
+    assert fast.shape == plain.shape and np.array_equal(fast, plain)

@@ -110,7 +110,8 @@ class EpisodeBuffer:
         for name in _EXTRA_KEYS:
             if name in extras:
                 self.extras.setdefault(name, []).append(np.asarray(extras[name], dtype=float))
-        self.add_state(info, int(action))
+        # What was carried out: a safety shield may have replaced the policy's pick.
+        self.add_state(info, int(info.get("maneuver", action)))
 
 
 def road_strips(road: RoadGeometry) -> list[np.ndarray]:

@@ -1,0 +1,178 @@
+"""The safety shield: which maneuvers pass, what replaces a failing one, on the real highway-env."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from drive_rl.env.safety import fallback, safe_mask
+from drive_rl.errors import ScenarioError
+from drive_rl.traffic.scenario import ObservationConfig, SafetyConfig, load_scenario
+from drive_rl.types import Maneuver, TrafficSnapshot, VehicleState
+
+ALL = tuple(Maneuver)
+SAFETY = SafetyConfig(shield=True, min_gap_m=5.0, ttc_s=3.0, headway_s=1.0)
+OBSERVATION = ObservationConfig()
+
+
+def snapshot(*others: VehicleState, speed: float = 25.0, available=ALL) -> TrafficSnapshot:
+    ego = VehicleState("ego", 0.0, 0.0, 0.0, speed, lane_index=1)
+    return TrafficSnapshot(0.0, ego, tuple(others), tuple(available), lane_count=3)
+
+
+def passing(s: TrafficSnapshot, config: SafetyConfig = SAFETY) -> set[Maneuver]:
+    return {Maneuver(int(i)) for i in np.flatnonzero(safe_mask(s, config, OBSERVATION))}
+
+
+def test_free_road_passes_every_available_maneuver() -> None:
+    assert passing(snapshot()) == set(ALL)
+    no_left = tuple(m for m in ALL if m != Maneuver.LANE_LEFT)
+    assert passing(snapshot(available=no_left)) == set(no_left)
+
+
+def test_close_leader_leaves_only_braking_and_free_lanes() -> None:
+    # 20 m bumper to bumper at 25 m/s: headway 0.8 s < 1 s, so IDLE and FASTER fail.
+    leader = VehicleState("lead", 25.0, 0.0, 0.0, 25.0, lane_index=1)
+    assert passing(snapshot(leader)) == {Maneuver.SLOWER, Maneuver.LANE_LEFT, Maneuver.LANE_RIGHT}
+    # 40 m ahead but closing at 15 m/s: TTC 2.7 s < 3 s.
+    slow = VehicleState("slow", 45.0, 0.0, 0.0, 10.0, lane_index=1)
+    assert Maneuver.IDLE not in passing(snapshot(slow))
+    # The same leader pulling away at the same distance passes.
+    fast = VehicleState("fast", 45.0, 0.0, 0.0, 35.0, lane_index=1)
+    assert passing(snapshot(fast)) == set(ALL)
+
+
+def test_lane_change_needs_room_ahead_and_behind_in_the_target_lane() -> None:
+    alongside_left = VehicleState("beside", -1.0, 4.0, 0.0, 25.0, lane_index=0)
+    assert passing(snapshot(alongside_left)) == set(ALL) - {Maneuver.LANE_LEFT}
+    # Right lane: a follower 30 m back coming up 12 m/s faster (TTC 2.1 s) blocks the change.
+    coming_up = VehicleState("rear", -35.0, -4.0, 0.0, 37.0, lane_index=2)
+    assert passing(snapshot(coming_up)) == set(ALL) - {Maneuver.LANE_RIGHT}
+    # The same follower at our speed, 30 m back, leaves room.
+    steady = VehicleState("rear", -35.0, -4.0, 0.0, 25.0, lane_index=2)
+    assert passing(snapshot(steady)) == set(ALL)
+
+
+def test_nothing_passing_keeps_the_longitudinal_fallback() -> None:
+    blocked = (
+        VehicleState("lead", 8.0, 0.0, 0.0, 20.0, lane_index=1),
+        VehicleState("left", 0.5, 4.0, 0.0, 25.0, lane_index=0),
+        VehicleState("right", -0.5, -4.0, 0.0, 25.0, lane_index=2),
+    )
+    assert passing(snapshot(*blocked)) == {Maneuver.SLOWER}
+    # At the lowest target speed SLOWER is not available: IDLE stays, never an empty mask.
+    low = tuple(m for m in ALL if m != Maneuver.SLOWER)
+    assert passing(snapshot(*blocked, available=low)) == {Maneuver.IDLE}
+    mask = np.zeros(5, bool)
+    mask[[Maneuver.LANE_RIGHT, Maneuver.IDLE]] = True
+    assert fallback(mask) == Maneuver.IDLE
+
+
+def test_shield_replaces_what_an_unmasked_policy_picks_on_highway_env() -> None:
+    """Always FASTER, ignoring the mask: the shield brakes instead where FASTER fails, the info
+    says what was carried out, and the episode's metrics count the overrides."""
+    from drive_rl.env.driving_env import DrivingEnv
+    from drive_rl.env.metrics import EpisodeMetrics
+
+    env = DrivingEnv("highway-shielded")
+    overrides, total = 0, 0
+    for seed in range(3):
+        _, info = env.reset(seed=seed)
+        metrics = EpisodeMetrics(1.0)
+        for _ in range(30):
+            offered = info["action_mask"]
+            assert not (offered & ~info["snapshot"].action_mask()).any()  # only narrows
+            _, reward, terminated, truncated, info = env.step(Maneuver.FASTER)
+            metrics.add(reward, info, terminated=terminated, truncated=truncated)
+            if offered[Maneuver.FASTER]:
+                assert info["maneuver"] == Maneuver.FASTER and not info["shield_intervened"]
+            else:
+                assert info["maneuver"] == int(fallback(offered)) and info["shield_intervened"]
+                overrides += 1
+            if terminated or truncated:
+                break
+        total += int(metrics.summary()["shield_interventions"])
+    env.close()
+    assert overrides > 0 and total == overrides
+
+
+def test_shield_off_changes_nothing() -> None:
+    from drive_rl.env.driving_env import DrivingEnv
+
+    plain = DrivingEnv("highway")
+    _, info = plain.reset(seed=0)
+    for _ in range(10):
+        _, _, terminated, truncated, info = plain.step(Maneuver.LANE_LEFT)
+        assert info["maneuver"] == Maneuver.LANE_LEFT and not info["shield_intervened"]
+        assert info["action_mask"].tolist() == info["snapshot"].action_mask().tolist()
+        if terminated or truncated:
+            break
+    plain.close()
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("[safety]\nshield = 1\n", "safety.shield: expected true or false"),
+        ("[safety]\nttc_s = -1.0\n", "safety.ttc_s: -1.0 is out of range"),
+        ("[safety]\nheadway = 1.0\n", "headway"),
+    ],
+)
+def test_bad_safety_keys_name_file_and_key(tmp_path: Path, text: str, message: str) -> None:
+    path = tmp_path / "s.toml"
+    path.write_text('name = "s"\nbackend = "highway"\n' + text)
+    with pytest.raises(ScenarioError) as error:
+        load_scenario(path)
+    assert str(path) in str(error.value) and message in str(error.value)
+
+
+def test_shielded_scenario_is_the_default_one_plus_the_shield() -> None:
+    plain, shielded = load_scenario("highway"), load_scenario("highway-shielded")
+    assert shielded.safety.shield and not plain.safety.shield
+    same = ("episode", "observation", "reward", "highway")
+    assert all(getattr(plain, f) == getattr(shielded, f) for f in same)
+    assert dataclasses.replace(shielded.safety, shield=False) == SafetyConfig()
+
+
+def test_eval_cli_reports_shield_overrides(cli, tmp_path: Path) -> None:
+    """IDLE ignores the shield's mask: eval counts the overrides and shows the row."""
+    import json
+
+    out = tmp_path / "eval.json"
+    result = cli(
+        "eval",
+        "--scenario",
+        "highway-shielded",
+        "--policy",
+        "idle",
+        "--episodes",
+        "2",
+        "--json",
+        str(out),
+    )
+    assert result.returncode == 0, result.stderr
+    metrics = json.loads(out.read_text())["policies"]["idle"]["metrics"]
+    assert metrics["shield_interventions"]["mean"] > 0
+    assert "shield overrides / ep" in result.stdout
+
+
+def test_shield_runs_on_sumo_from_the_same_snapshots() -> None:
+    """Backend-independent: the same checks on libsumo's snapshots narrow its mask too."""
+    from drive_rl.env.driving_env import DrivingEnv
+
+    scenario = dataclasses.replace(load_scenario("sumo-highway"), safety=SAFETY)
+    env = DrivingEnv(scenario)
+    try:
+        _, info = env.reset(seed=0)
+        for _ in range(8):
+            offered, available = info["action_mask"], info["snapshot"].action_mask()
+            assert offered.any() and not (offered & ~available).any()
+            _, _, terminated, truncated, info = env.step(Maneuver.FASTER)
+            assert info["shield_intervened"] == (not offered[Maneuver.FASTER])
+            if terminated or truncated:
+                break
+    finally:
+        env.close()
