@@ -88,11 +88,11 @@ class SafetyConfig:
     """
 
     shield: bool = False
-    min_gap_m: float = field(default=5.0, metadata=_range(0.0, 200.0))
+    min_gap_m: float = field(default=2.0, metadata=_range(0.0, 200.0))
     """Smallest bumper-to-bumper gap to the leader, and for a lane change to the follower [m]."""
     ttc_s: float = field(default=3.0, metadata=_range(0.0, 60.0))
     """Smallest time to collision at the current speeds to the same vehicles [s]."""
-    headway_s: float = field(default=1.0, metadata=_range(0.0, 10.0))
+    headway_s: float = field(default=0.8, metadata=_range(0.0, 10.0))
     """Smallest time gap (gap / ego speed) to the own-lane leader for IDLE and FASTER [s]."""
 
 
