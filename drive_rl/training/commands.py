@@ -363,6 +363,11 @@ def quickstart_command(args: argparse.Namespace) -> int:
     if curve.is_file():
         print(f"learning curve: {curve}")
     print(f"evaluate again: drive-rl eval {run_dir} --policy slower --episodes 20")
+    if not load_scenario(settings.scenario).safety.shield:
+        print(
+            f"with the safety shield: drive-rl eval {run_dir} --scenario highway-shielded, "
+            "or train there: drive-rl train --scenario highway-shielded --agent dqn"
+        )
     return 0
 
 
