@@ -40,6 +40,29 @@ def test_bench_dqn_speed_only_runs(tmp_path: Path) -> None:
     assert "seed 0: ours" in out and (tmp_path / "speed.json").exists()
 
 
+def test_bench_dqn_runs_on_the_shielded_scenario_with_both_baseline_sets(tmp_path: Path) -> None:
+    import json
+
+    report_path = tmp_path / "report.json"
+    _run(
+        str(TOOLS / "bench_dqn.py"),
+        "--steps", "30",
+        "--seeds", "0",
+        "--eval-episodes", "1",
+        "--envs", "1",
+        "--scenario", "highway-shielded",
+        "--set", "learning_starts=5",
+        "--json", str(report_path),
+    )  # fmt: skip
+    report = json.loads(report_path.read_text())
+    assert report["scenario"] == "highway-shielded"
+    assert {"idle", "slower", "idle@highway-shielded", "rule@highway-shielded"} <= set(
+        report["baselines"]
+    )
+    assert "shield_interventions" in report["ours"][0]["metrics"]
+    assert "shield_interventions" in report["sb3"][0]["metrics"]
+
+
 @pytest.mark.slow
 def test_bench_ppo_runs_both_sides(tmp_path: Path) -> None:
     out = _run(
