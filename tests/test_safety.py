@@ -176,3 +176,11 @@ def test_shield_runs_on_sumo_from_the_same_snapshots() -> None:
                 break
     finally:
         env.close()
+
+
+def test_faster_is_checked_at_the_speed_it_leads_to() -> None:
+    # 25 m/s behind a 10 m/s leader 50 m ahead: TTC 3.3 s passes now, 2.5 s at 30 m/s does not.
+    leader = VehicleState("lead", 55.0, 0.0, 0.0, 10.0, lane_index=1)
+    assert Maneuver.FASTER in passing(snapshot(leader))
+    ahead_of_time = dataclasses.replace(SAFETY, faster_gain_mps=5.0)
+    assert passing(snapshot(leader), ahead_of_time) == set(ALL) - {Maneuver.FASTER}

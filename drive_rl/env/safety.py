@@ -7,6 +7,7 @@ reasonable autonomous lane changing using reinforcement learning"; Alshiekh et a
 gap and time-to-collision check per maneuver, on the lane slots of ``env/observation.py``.
 
     keep lane (IDLE, FASTER):  own-lane leader  gap >= min_gap + headway_s * speed,  TTC >= ttc_s
+                               (FASTER at speed + faster_gain_mps)
     SLOWER:                    always passes (the longitudinal fallback)
     change lane to the side:   that lane's leader and follower, both checks each
 
@@ -58,11 +59,15 @@ def safe_mask(
     slots = lane_neighbours(snapshot, observation.lane_width_m, observation.range_m)
     speed = snapshot.ego.speed_mps
     own = slots[_OWN]
-    keep = _clear_ahead(own, speed, config) and (
-        own is None or own.gap_m >= config.min_gap_m + config.headway_s * speed
-    )
+
+    def keep_lane_at(v: float) -> bool:
+        return _clear_ahead(own, v, config) and (
+            own is None or own.gap_m >= config.min_gap_m + config.headway_s * v
+        )
+
     passes = np.zeros(N_MANEUVERS, dtype=bool)
-    passes[Maneuver.IDLE] = passes[Maneuver.FASTER] = keep
+    passes[Maneuver.IDLE] = keep_lane_at(speed)
+    passes[Maneuver.FASTER] = keep_lane_at(speed + config.faster_gain_mps)
     passes[Maneuver.SLOWER] = True
     for maneuver, lead in ((Maneuver.LANE_LEFT, _LEFT), (Maneuver.LANE_RIGHT, _RIGHT)):
         passes[maneuver] = _clear_ahead(slots[lead], speed, config) and _clear_behind(

@@ -94,6 +94,9 @@ class SafetyConfig:
     """Smallest time to collision at the current speeds to the same vehicles [s]."""
     headway_s: float = field(default=0.8, metadata=_range(0.0, 10.0))
     """Smallest time gap (gap / ego speed) to the own-lane leader for IDLE and FASTER [s]."""
+    faster_gain_mps: float = field(default=0.0, metadata=_range(0.0, 50.0))
+    """FASTER is checked as if the ego already drove this much faster (0: at its speed now;
+    a target-speed step, 5 m/s on highway-env, checks where FASTER leads) [m/s]."""
 
 
 @dataclass(frozen=True)
