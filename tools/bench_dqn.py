@@ -218,26 +218,21 @@ def main() -> int:
         Path(args.json).write_text(json.dumps(report, indent=2, default=str))
 
     report["baselines"] = {}
-    for name in ("idle", "slower", "random"):
-        report["baselines"][name] = _baseline(name, args.eval_episodes)
-        m = report["baselines"][name]["metrics"]
+    runs = [(name, name, "highway") for name in ("idle", "slower", "random")]
+    if args.scenario != "highway":  # the targets' baselines above, and the same where we train
+        runs += [
+            (f"{name}@{args.scenario}", name, args.scenario)
+            for name in ("idle", "slower", "random", "rule")
+        ]
+    for key, name, scenario_name in runs:
+        report["baselines"][key] = _baseline(name, args.eval_episodes, scenario_name)
+        m = report["baselines"][key]["metrics"]
         print(
-            f"{name:>7}: return {m['return']['mean']:.2f}, collision "
+            f"{key:>7}: return {m['return']['mean']:.2f}, collision "
             f"{m['collision']['mean']:.0%}, speed {m['mean_speed_mps']['mean']:.1f}",
             flush=True,
         )
         save()
-    if args.scenario != "highway":
-        for name in ("idle", "slower", "random", "rule"):
-            key = f"{name}@{args.scenario}"
-            report["baselines"][key] = _baseline(name, args.eval_episodes, args.scenario)
-            m = report["baselines"][key]["metrics"]
-            print(
-                f"{key}: return {m['return']['mean']:.2f}, collision "
-                f"{m['collision']['mean']:.0%}, speed {m['mean_speed_mps']['mean']:.1f}",
-                flush=True,
-            )
-            save()
     report["ours"], report["sb3"] = [], []
     for seed in args.seeds:
         run = _ours(args.steps, seed, args.envs, args.eval_episodes, args.set)

@@ -387,6 +387,9 @@ _ROWS = (
 )
 
 
+_MISSING = {"mean": math.nan, "std": math.nan}  # a metric an older report does not have: "n/a"
+
+
 def _cell(stats: dict[str, float], fmt: str) -> str:
     mean, std = stats["mean"], stats["std"]
     if mean is None or (isinstance(mean, float) and math.isnan(mean)):
@@ -408,7 +411,8 @@ def format_table(metrics_by_policy: dict[str, dict[str, dict[str, float]]]) -> s
     ]
     first = max(len(title) for _, title, _ in rows)
     columns = [
-        [_cell(metrics_by_policy[label][key], fmt) for key, _, fmt in rows] for label in labels
+        [_cell(metrics_by_policy[label].get(key, _MISSING), fmt) for key, _, fmt in rows]
+        for label in labels
     ]
     widths = [
         max(len(label), *(len(c) for c in column))
