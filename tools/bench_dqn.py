@@ -12,8 +12,9 @@ at least as good as SB3 on collision rate and return, and at least 1.5x faster i
     .venv/bin/python tools/bench_dqn.py                      # 20,000 decisions, seeds 0 1 2
     .venv/bin/python tools/bench_dqn.py --steps 2000 --seeds 0 --eval-episodes 5   # a smoke run
 
-Training wall-clock excludes evaluation for both (ours: ``drive-rl train``'s own code path with
-checkpoints and metrics.jsonl, recordings off; SB3: ``model.learn``). One torch thread each.
+Training wall-clock excludes evaluation and one-off imports for both (ours: ``drive-rl train``'s
+own code path from building the env pool and agent to the last checkpoint, with metrics.jsonl,
+recordings off; SB3: building its env and model, then ``model.learn``). One torch thread each.
 """
 
 from __future__ import annotations
@@ -65,7 +66,7 @@ def _ours(steps: int, seed: int, envs: int, eval_episodes: int, overrides: list[
     from drive_rl.env.observation import observation_size
     from drive_rl.training.commands import _build_policy, _Candidate
 
-    spaces = (
+    spaces: tuple[Any, Any] = (
         gym.spaces.Box(-1.0, 1.0, (observation_size(scenario.observation),), dtype=np.float32),
         gym.spaces.Discrete(5),
     )
@@ -104,6 +105,7 @@ class _SB3Policy:
 def _sb3(steps: int, seed: int, eval_episodes: int) -> dict:
     import torch
     from stable_baselines3 import DQN as SB3DQN
+    from stable_baselines3.common.logger import Logger
 
     from drive_rl.env.driving_env import DrivingEnv
     from drive_rl.traffic.scenario import load_scenario
@@ -111,6 +113,7 @@ def _sb3(steps: int, seed: int, eval_episodes: int) -> dict:
 
     torch.set_num_threads(1)
     scenario = load_scenario(SCENARIO)  # a shield replaces SB3's unsafe picks (it has no mask)
+    t0, cpu0 = time.perf_counter(), time.process_time()  # as ours: env and agent built, trained
     env = DrivingEnv(scenario)
     model = SB3DQN(
         "MlpPolicy",
@@ -128,7 +131,7 @@ def _sb3(steps: int, seed: int, eval_episodes: int) -> dict:
         seed=seed,
         device="cpu",
     )
-    t0, cpu0 = time.perf_counter(), time.process_time()
+    model.set_logger(Logger(folder=None, output_formats=[]))  # no SB3-* folder left in /tmp
     model.learn(total_timesteps=steps)
     train_s, train_cpu_s = time.perf_counter() - t0, time.process_time() - cpu0
     env.close()
@@ -156,6 +159,16 @@ def _baseline(name: str, eval_episodes: int, scenario_name: str = "highway") -> 
         name=name,
     )
     return {"metrics": result.metrics}
+
+
+def _warm_imports() -> None:
+    """Pay the one-off imports before either side is timed: the first torch optimizer built in
+    a process imports torch._dynamo (about 0.9 s), the first highway env highway-env (0.5 s);
+    whichever side ran first would otherwise pay them."""
+    import highway_env  # noqa: F401
+    import torch
+
+    torch.optim.Adam([torch.zeros(1, requires_grad=True)])
 
 
 def _mean(runs: list[dict], key: str) -> float:
@@ -189,6 +202,7 @@ def main() -> int:
     import torch
 
     torch.set_num_threads(1)
+    _warm_imports()
     if args.speed_only:
         speed: dict[str, Any] = {"steps": args.steps, "envs": args.envs}
         for seed in args.seeds:

@@ -120,6 +120,7 @@ class _SB3Policy:
 def _train_sb3(args: argparse.Namespace) -> dict[str, Any]:
     from stable_baselines3 import PPO
     from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.logger import Logger
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
     from drive_rl.env.driving_env import DrivingEnv
@@ -148,6 +149,7 @@ def _train_sb3(args: argparse.Namespace) -> dict[str, Any]:
         device="cpu",
         verbose=0,
     )
+    model.set_logger(Logger(folder=None, output_formats=[]))  # no SB3-* folder left in /tmp
     model.learn(total_timesteps=args.steps)
     returns = [float(e["r"]) for e in model.ep_info_buffer or []]
     vec.close()

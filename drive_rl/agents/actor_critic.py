@@ -412,6 +412,12 @@ class _RolloutAgent(_ActorCriticAgent):
         super().__init__(observation_space, action_space, config, seed)
         self.buffer = RolloutBuffer(config.n_steps)
 
+    @property
+    def rollout_length(self) -> int:
+        """Vector steps per update: the loop may stagger the envs within a rollout, never
+        across one (see ``training/loop.py``)."""
+        return self.config.n_steps
+
     def observe(self, transition: Transition) -> dict[str, float]:
         self._check(transition)
         self.buffer.add(transition)

@@ -30,6 +30,9 @@ class Transition(NamedTuple):
     next_mask: np.ndarray  # (B, A) bool: maneuvers available at next_obs
     terminated: np.ndarray  # (B,) bool: crash / off-road / route end: no bootstrap
     truncated: np.ndarray  # (B,) bool: time limit: bootstrap from next_obs
+    envs: np.ndarray | None = None
+    """(B,) int64: the pool index of each row's env, where a step holds only some of the envs
+    (the loop's staggered schedule); None: rows are envs 0..B-1."""
 
 
 @dataclass

@@ -317,9 +317,10 @@ class DQN:
     def observe(self, t: Transition) -> dict[str, float]:
         c = self.config
         b = len(t.actions)
-        for i in range(b):
+        envs = range(b) if t.envs is None else [int(e) for e in t.envs]
+        for i, env in enumerate(envs):
             self._store(
-                i,
+                env,
                 t.obs[i],
                 int(t.actions[i]),
                 float(t.rewards[i]),

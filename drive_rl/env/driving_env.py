@@ -19,6 +19,12 @@ from drive_rl.traffic.scenario import Scenario, load_scenario
 from drive_rl.types import N_MANEUVERS, Maneuver, RoadGeometry, TrafficBackend, TrafficSnapshot
 
 
+def env_spaces(scenario: Scenario) -> tuple[gym.spaces.Box, gym.spaces.Discrete]:
+    """The observation and action spaces of a ``DrivingEnv`` on ``scenario``."""
+    size = observation_size(scenario.observation)
+    return gym.spaces.Box(-1.0, 1.0, (size,), dtype=np.float32), gym.spaces.Discrete(N_MANEUVERS)
+
+
 class DrivingEnv(gym.Env[np.ndarray, np.int64]):
     """Pick one :class:`Maneuver` per decision period; see ``env/observation.py`` for the layout."""
 
@@ -38,10 +44,7 @@ class DrivingEnv(gym.Env[np.ndarray, np.int64]):
 
             backend = make_backend(self.scenario, ego_driver)
         self.backend = backend
-        self.observation_space = gym.spaces.Box(
-            -1.0, 1.0, (observation_size(self.scenario.observation),), dtype=np.float32
-        )
-        self.action_space = gym.spaces.Discrete(N_MANEUVERS)
+        self.observation_space, self.action_space = env_spaces(self.scenario)
         self._snapshot: TrafficSnapshot | None = None
         self._mask = np.ones(N_MANEUVERS, dtype=bool)  # the maneuvers offered in the last info
         self._decisions = 0

@@ -16,7 +16,9 @@ No torch here: the workers import this module, and they need only the env.
 
 from __future__ import annotations
 
+import contextlib
 import functools
+import os
 import signal
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
@@ -100,9 +102,28 @@ class _IndexedEnv(gym.Wrapper):
         return self.env.unwrapped.road()  # type: ignore[attr-defined]
 
 
-def make_env(scenario: Scenario, index: int, ego_driver: str = "policy") -> gym.Env:
-    """One environment of a pool (module level, so worker processes can unpickle it)."""
+class _SpacesOnly(gym.Env):
+    """What gymnasium's AsyncVectorEnv builds in the parent only to read the spaces from; the
+    workers then check that their envs' spaces equal these."""
+
+    metadata: dict[str, Any] = {"render_modes": []}  # noqa: RUF012
+
+    def __init__(self, scenario: Scenario) -> None:
+        from drive_rl.env.driving_env import env_spaces
+
+        self.observation_space, self.action_space = env_spaces(scenario)
+
+
+def make_env(
+    scenario: Scenario, index: int, ego_driver: str = "policy", pool_pid: int | None = None
+) -> gym.Env:
+    """One environment of a pool (module level, so worker processes can unpickle it).
+    ``pool_pid``: the process creating a worker pool; called there, only the spaces are built
+    (no simulator in the parent, no highway-env or libsumo import there)."""
     import multiprocessing
+
+    if pool_pid == os.getpid():
+        return _SpacesOnly(scenario)
 
     from drive_rl.env.driving_env import DrivingEnv
 
@@ -132,11 +153,35 @@ def _env_info(infos: dict[str, Any], i: int) -> dict[str, Any]:
     return out
 
 
+_FORKSERVER_PRELOAD = [
+    "__main__",  # a worker that finds the main module loaded does not import it again
+    "drive_rl.training.loop",
+    "drive_rl.env.driving_env",
+    "drive_rl.traffic.highway",
+    "highway_env",
+]
+
+
+def _preload_in_forkserver() -> None:
+    """Import the env's modules once in the forkserver, so every worker forked from it starts in
+    milliseconds instead of importing highway-env itself (about a second each, and the pool's
+    groups start one after another). No effect once the forkserver runs; libsumo is not
+    preloaded (SUMO workers keep importing it themselves)."""
+    import multiprocessing
+
+    multiprocessing.get_context("forkserver").set_forkserver_preload(_FORKSERVER_PRELOAD)
+
+
 StepData = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, list[dict[str, Any]]]
 
 
 class EnvPool:
-    """N environments stepped together; reset by the loop with seeds it chooses."""
+    """N environments stepped together; reset by the loop with seeds it chooses.
+
+    ``groups`` > 1 splits the envs (in worker processes) into that many vector envs of
+    consecutive indices that step independently: the loop can then act for one group while
+    the others simulate (see ``EpisodeLoop``). Methods taking ``group`` address one of them;
+    ``None`` means every env."""
 
     def __init__(
         self,
@@ -145,81 +190,130 @@ class EnvPool:
         *,
         ego_driver: str = "policy",
         workers: bool | None = None,
+        groups: int = 1,
     ) -> None:
         if n_envs < 1:
             raise ValueError("n_envs must be at least 1")
-        fns = [functools.partial(make_env, scenario, i, ego_driver) for i in range(n_envs)]
         if workers is None:
             workers = n_envs > 1 or scenario.backend == "sumo"
+        pid = os.getpid() if workers else None
+        fns = [functools.partial(make_env, scenario, i, ego_driver, pid) for i in range(n_envs)]
+        if groups < 1 or groups > n_envs or (groups > 1 and not workers):
+            raise ValueError(f"{groups} groups need at least as many envs in worker processes")
         mode = gym.vector.AutoresetMode.DISABLED
-        self.vector: gym.vector.VectorEnv
-        if workers:
-            # forkserver: workers do not inherit the parent's torch threads or simulator state
-            self.vector = gym.vector.AsyncVectorEnv(fns, context="forkserver", autoreset_mode=mode)
-        else:
-            self.vector = gym.vector.SyncVectorEnv(fns, autoreset_mode=mode)
+        if workers and scenario.backend == "highway":
+            _preload_in_forkserver()
+        bounds = np.linspace(0, n_envs, groups + 1).round().astype(int)
+        self.group_envs: list[list[int]] = [
+            list(range(bounds[g], bounds[g + 1])) for g in range(groups)
+        ]
+        self.vectors: list[gym.vector.VectorEnv] = []
+        for members in self.group_envs:
+            group_fns = [fns[i] for i in members]
+            if workers:
+                # forkserver: workers do not inherit the parent's torch threads or simulator state
+                self.vectors.append(
+                    gym.vector.AsyncVectorEnv(group_fns, context="forkserver", autoreset_mode=mode)
+                )
+            else:
+                self.vectors.append(gym.vector.SyncVectorEnv(group_fns, autoreset_mode=mode))
         self.n_envs = n_envs
         self.workers = workers
-        self._actions = np.zeros(n_envs, np.int64)  # the step an in-process pool has to take
+        self._actions: list[np.ndarray] = [np.zeros(len(m), np.int64) for m in self.group_envs]
+        self._in_flight: set[int] = set()  # groups with a step started and not yet collected
         self.scenario = scenario
-        self.observation_space = self.vector.single_observation_space
-        self.action_space = self.vector.single_action_space
+        self.observation_space = self.vectors[0].single_observation_space
+        self.action_space = self.vectors[0].single_action_space
         self._roads: list[RoadGeometry] | None = None
+
+    def _groups(self, group: int | None) -> list[int]:
+        return list(range(len(self.vectors))) if group is None else [group]
 
     def reset(
         self, seeds: dict[int, int], snapshots: dict[int, bool] | None = None
     ) -> tuple[np.ndarray, list[dict[str, Any] | None]]:
         """Reset the envs named in ``seeds``; their observations (others' rows are stale).
         ``snapshots[i]``: whether env i's step infos carry the full ``snapshot`` this episode
-        (default yes); recorders need it, training and evaluation without them do not."""
-        mask = np.zeros(self.n_envs, bool)
-        seed_list: list[int | None] = [None] * self.n_envs
-        wanted = [True] * self.n_envs
-        for i, seed in seeds.items():
-            mask[i], seed_list[i] = True, seed
+        (default yes); recorders need it, training and evaluation without them do not.
+        Only groups without a step in flight may be named."""
+        wanted = [True] * self.n_envs  # indexed by the global env index (``_IndexedEnv``)
+        for i in seeds:
             wanted[i] = True if snapshots is None else bool(snapshots.get(i, True))
-        options = {"reset_mask": mask, "info_snapshots": wanted}
-        obs, infos = self.vector.reset(seed=seed_list, options=options)  # type: ignore[arg-type]
-        return np.array(obs), [
-            (_env_info(infos, i) if mask[i] else None) for i in range(self.n_envs)
-        ]
+        d = int(np.prod(self.observation_space.shape or (1,)))
+        all_obs = np.zeros((self.n_envs, d), np.float32)
+        all_infos: list[dict[str, Any] | None] = [None] * self.n_envs
+        for vector, members in zip(self.vectors, self.group_envs, strict=True):
+            mask = np.array([i in seeds for i in members], bool)
+            if not mask.any():
+                continue
+            seed_list: list[int | None] = [seeds.get(i) for i in members]
+            options = {"reset_mask": mask, "info_snapshots": wanted}
+            obs, infos = vector.reset(seed=seed_list, options=options)  # type: ignore[arg-type]
+            obs = np.asarray(obs).reshape(len(members), d)
+            for local, i in enumerate(members):
+                if mask[local]:
+                    all_obs[i] = obs[local]
+                    all_infos[i] = _env_info(infos, local)
+        return all_obs, all_infos
 
     def step(self, actions: np.ndarray) -> StepData:
         self.step_async(actions)
         return self.step_wait()
 
-    def step_async(self, actions: np.ndarray) -> None:
-        """Start a step; with workers the simulators run while the caller does other work."""
-        if isinstance(self.vector, gym.vector.AsyncVectorEnv):
-            self.vector.step_async(actions)
-        else:
-            self._actions = actions  # in-process envs step in step_wait
+    def step_async(self, actions: np.ndarray, group: int | None = None) -> None:
+        """Start a step of ``group`` (default all envs; ``actions`` for its envs, in order);
+        with workers the simulators run while the caller does other work."""
+        start = 0
+        for g in self._groups(group):
+            vector, k = self.vectors[g], len(self.group_envs[g])
+            part = np.asarray(actions[start : start + k], np.int64)
+            start += k
+            self._in_flight.add(g)
+            if isinstance(vector, gym.vector.AsyncVectorEnv):
+                vector.step_async(part)
+            else:
+                self._actions[g] = part  # in-process envs step in step_wait
 
-    def step_wait(self) -> StepData:
-        if isinstance(self.vector, gym.vector.AsyncVectorEnv):
-            result = self.vector.step_wait()
-        else:
-            result = self.vector.step(self._actions)
-        obs, rewards, terminated, truncated, infos = result
-        return (
-            np.array(obs),
-            np.asarray(rewards, np.float32),
-            np.asarray(terminated, bool),
-            np.asarray(truncated, bool),
-            [_env_info(infos, i) for i in range(self.n_envs)],
-        )
+    def step_wait(self, group: int | None = None) -> StepData:
+        """The results of the step started by ``step_async`` with the same ``group``."""
+        parts = []
+        for g in self._groups(group):
+            vector = self.vectors[g]
+            self._in_flight.discard(g)
+            if isinstance(vector, gym.vector.AsyncVectorEnv):
+                parts.append(vector.step_wait())
+            else:
+                parts.append(vector.step(self._actions[g]))
+        obs = np.concatenate([np.asarray(p[0]) for p in parts])
+        rewards = np.concatenate([np.asarray(p[1], np.float32) for p in parts])
+        terminated = np.concatenate([np.asarray(p[2], bool) for p in parts])
+        truncated = np.concatenate([np.asarray(p[3], bool) for p in parts])
+        infos = [_env_info(p[4], i) for p in parts for i in range(len(p[1]))]
+        return obs, rewards, terminated, truncated, infos
+
+    def _call(self, name: str, *args: Any) -> list[Any]:
+        """``name`` called on every env, results in env order."""
+        out: list[Any] = []
+        for vector in self.vectors:
+            out.extend(vector.call(name, *args))  # type: ignore[attr-defined]
+        return out
 
     def replay(self, plans: dict[int, tuple[int, list[int]]]) -> list[tuple[Any, dict] | None]:
-        return list(self.vector.call("replay_episode", plans))  # type: ignore[attr-defined]
+        return self._call("replay_episode", plans)
 
     def roads(self) -> list[RoadGeometry]:
         """Each env's static lanes, fetched once (valid after the first reset)."""
         if self._roads is None:
-            self._roads = list(self.vector.call("road_geometry"))  # type: ignore[attr-defined]
+            self._roads = self._call("road_geometry")
         return self._roads
 
     def close(self) -> None:
-        self.vector.close()
+        for g, vector in enumerate(self.vectors):
+            if g in self._in_flight and isinstance(vector, gym.vector.AsyncVectorEnv):
+                # a step the loop no longer wants (the end of training): let it finish first
+                with contextlib.suppress(Exception):
+                    vector.step_wait()
+            vector.close()
 
 
 # --- the loop ---------------------------------------------------------------------------------
@@ -253,7 +347,26 @@ class StepResult:
 
 
 class EpisodeLoop:
-    """Steps a pool of envs with one agent; learns when ``learn`` is true."""
+    """Steps a pool of envs with one agent; learns when ``learn`` is true.
+
+    Three schedules, all deterministic for a seed:
+
+    * lockstep: act for every env, step them all, learn from the step; the default, and what
+      on-policy agents (PPO, A2C, REINFORCE) and evaluation use.
+    * overlapped (an off-policy learner, workers, one group): learn from step t while the
+      workers simulate step t+1, so gradient steps do not idle the simulators.
+    * staggered (training on a pool of two or more groups): one ``step`` serves one group, in
+      turn: collect its results, act for it and send it off, so that no simulator waits for
+      another env, and the parent's own work (acting, bookkeeping, resets, learning) hides behind
+      the simulation. An off-policy learner then learns from the group's step while every group
+      simulates. A rollout agent (``rollout_length``: A2C, PPO) gets the very same full-width
+      transitions as in lockstep: the loop joins the groups' steps of one time index before
+      ``observe``, and a group that has played its part of the rollout waits for the update, so
+      every action of a rollout comes from the policy of that rollout (still on-policy).
+
+    Off-policy learning does not mind acting with a network one or two updates behind; agents
+    with neither attribute (REINFORCE) keep lockstep.
+    """
 
     def __init__(
         self,
@@ -277,12 +390,24 @@ class EpisodeLoop:
         self.slots: list[_Slot] = []
         self.obs = np.zeros((0,), np.float32)
         self.mask = np.zeros((0,), bool)
-        # Off-policy learners (DQN) learn from step t while the workers simulate step t+1: the
-        # gradient steps overlap the simulation instead of idling the workers. The policy acting
-        # at t+1 is then one update behind, which off-policy learning does not mind; on-policy
-        # agents (no ``overlaps_learning`` attribute) keep the strict order.
-        self.overlap = learn and pool.workers and bool(getattr(agent, "overlaps_learning", False))
+        off_policy = learn and bool(getattr(agent, "overlaps_learning", False))
+        rollout = getattr(agent, "rollout_length", None) if learn and not off_policy else None
+        self.staggered = len(pool.group_envs) > 1
+        if self.staggered and not (off_policy or rollout):
+            raise ValueError(
+                "a pool of several groups is for training an off-policy or a rollout agent"
+            )
+        self.overlap = off_policy and pool.workers and not self.staggered
         self._pending: Transition | None = None
+        # staggered: the group whose results come next, each group's step in flight (None: the
+        # group waits for a rollout's update), and for a rollout agent: each group's steps in
+        # this rollout and its latest step, held until every group has taken that step
+        n_groups = len(pool.group_envs)
+        self._rollout_length: int | None = int(rollout) if rollout else None
+        self._next_group = 0
+        self._in_flight: list[ActOutput | None] = [None] * n_groups
+        self._rollout_steps = [0] * n_groups
+        self._joining: list[Transition | None] = [None] * n_groups
 
     # --- starting ---------------------------------------------------------------------------
     def start(self, state: dict[str, Any] | None = None) -> None:
@@ -295,6 +420,9 @@ class EpisodeLoop:
         if state is None:
             self.slots = [None] * n  # type: ignore[list-item]
             self._begin_episodes({i: 0 for i in range(n)})
+            if self.staggered:
+                for g in range(len(self.pool.group_envs)):
+                    self._send(g, self._act(g))
             return
         self.decisions = int(state["decisions"])
         self.episodes = int(state["episodes"])
@@ -319,21 +447,34 @@ class EpisodeLoop:
             )
         if len(self.slots) != n:
             raise ValueError(f"checkpoint has {len(self.slots)} envs, this pool {n}")
+        in_flight = state.get("in_flight")
+        if self.staggered != (in_flight is not None):
+            raise ValueError("checkpoint and loop disagree on staggered stepping")
         results = self.pool.replay({i: (s.seed, s.actions) for i, s in enumerate(self.slots)})
         for i, result in enumerate(results):
             assert result is not None
             obs, info = result
             self.obs[i] = obs
             self.mask[i] = info["action_mask"]
+        if in_flight is not None:
+            # the steps in flight at the checkpoint, sent again: the simulators are deterministic
+            self._next_group = int(state["next_group"])
+            self._rollout_steps = [int(k) for k in state["rollout_steps"]]
+            self._joining = [
+                None if t is None else _transition_from_lists(t) for t in state["joining"]
+            ]
+            for g, members in enumerate(self.pool.group_envs):
+                if in_flight[members[0]] is None:
+                    continue  # this group waits for the rollout's update
+                actions = np.array([in_flight[i] for i in members], np.int64)
+                self._send(g, ActOutput(actions=actions))
 
     def state_dict(self) -> dict[str, Any]:
         """Plain data (ints, floats, lists) for a checkpoint: enough to rebuild every env."""
-        return {
+        state: dict[str, Any] = {
             "decisions": self.decisions,
             "episodes": self.episodes,
-            "pending": None
-            if self._pending is None
-            else {k: v.tolist() for k, v in self._pending._asdict().items()},
+            "pending": None if self._pending is None else _transition_lists(self._pending),
             "slots": [
                 {
                     "seed": s.seed,
@@ -346,6 +487,16 @@ class EpisodeLoop:
                 for s in self.slots
             ],
         }
+        if self.staggered:
+            in_flight: list[int | None] = [None] * self.pool.n_envs
+            for members, out in zip(self.pool.group_envs, self._in_flight, strict=True):
+                for row, i in enumerate(members):
+                    in_flight[i] = None if out is None else int(out.actions[row])
+            state["in_flight"] = in_flight
+            state["next_group"] = self._next_group
+            state["rollout_steps"] = list(self._rollout_steps)
+            state["joining"] = [None if t is None else _transition_lists(t) for t in self._joining]
+        return state
 
     def _begin_episodes(self, ks: dict[int, int]) -> None:
         """Reset the envs in ``ks`` for their k-th episode, with the seed plan's seeds."""
@@ -376,6 +527,8 @@ class EpisodeLoop:
 
     # --- one vector step --------------------------------------------------------------------
     def step(self) -> StepResult:
+        if self.staggered:
+            return self._step_group()
         out = self.agent.act(self.obs, self.mask, explore=self.explore)
         actions = np.asarray(out.actions, np.int64)
         stats: dict[str, float] = {}
@@ -385,54 +538,126 @@ class EpisodeLoop:
             self._pending = None
         next_obs, rewards, terminated, truncated, infos = self.pool.step_wait()
         next_mask = np.stack([np.asarray(info["action_mask"], bool) for info in infos])
+        envs = list(range(self.pool.n_envs))
+        transition = Transition(
+            obs=self.obs,
+            mask=self.mask,
+            actions=actions,
+            rewards=rewards,
+            next_obs=next_obs,
+            next_mask=next_mask,
+            terminated=terminated,
+            truncated=truncated,
+        )
+        finished = self._book(envs, out, transition, infos)
         if self.learn:
-            transition = Transition(
-                obs=self.obs,
-                mask=self.mask,
-                actions=actions,
-                rewards=rewards,
-                next_obs=next_obs,
-                next_mask=next_mask,
-                terminated=terminated,
-                truncated=truncated,
-            )
             if self.overlap:
                 self._pending = transition
             else:
                 stats = self.agent.observe(transition)
-        self.decisions += self.pool.n_envs
+        return StepResult(finished, stats, out)
+
+    def _step_group(self) -> StepResult:
+        """Staggered: collect one group's step, act for it and send it, then learn from it."""
+        g = self._next_group
+        n_groups = len(self.pool.group_envs)
+        self._next_group = (g + 1) % n_groups
+        envs = self.pool.group_envs[g]
+        out = self._in_flight[g]
+        assert out is not None
+        next_obs, rewards, terminated, truncated, infos = self.pool.step_wait(g)
+        transition = Transition(
+            obs=self.obs[envs],
+            mask=self.mask[envs],
+            actions=np.asarray(out.actions, np.int64),
+            rewards=rewards,
+            next_obs=next_obs,
+            next_mask=np.stack([np.asarray(info["action_mask"], bool) for info in infos]),
+            terminated=terminated,
+            truncated=truncated,
+            envs=np.asarray(envs, np.int64),
+        )
+        finished = self._book(envs, out, transition, infos)
+        if self._rollout_length is None:  # off-policy
+            self._send(g, self._act(g))
+            stats = self.agent.observe(transition)  # while every group simulates
+            return StepResult(finished, stats, out)
+        # a rollout agent: join the groups' steps of this time index; the last group completes it
+        self._joining[g] = transition._replace(envs=None)
+        self._rollout_steps[g] += 1
+        stats = {}
+        if g == n_groups - 1:
+            parts = [t for t in self._joining if t is not None]
+            assert len(parts) == n_groups
+            stats = self.agent.observe(_join(parts))  # the update, where the rollout is full
+            self._joining = [None] * n_groups
+        if self._rollout_steps[g] < self._rollout_length:
+            self._send(g, self._act(g))
+        else:
+            self._in_flight[g] = None  # its part of the rollout is done: wait for the update
+        if all(k == self._rollout_length for k in self._rollout_steps):
+            self._rollout_steps = [0] * n_groups  # updated: every group acts with the new policy
+            for h in range(n_groups):
+                self._send(h, self._act(h))
+        return StepResult(finished, stats, out)
+
+    def _act(self, g: int) -> ActOutput:
+        envs = self.pool.group_envs[g]
+        return self.agent.act(self.obs[envs], self.mask[envs], explore=self.explore)
+
+    def _send(self, g: int, out: ActOutput) -> None:
+        self._in_flight[g] = out
+        self.pool.step_async(np.asarray(out.actions, np.int64), g)
+
+    def _book(
+        self, envs: list[int], out: ActOutput, t: Transition, infos: list[dict[str, Any]]
+    ) -> list[Finished]:
+        """Metrics, hooks and the next observations of ``envs`` after their step ``t``; ended
+        episodes are summarised and their envs reset."""
+        self.decisions += len(envs)
         finished: list[Finished] = []
         ended: dict[int, int] = {}
-        for i, info in enumerate(infos):
+        for row, i in enumerate(envs):
             slot = self.slots[i]
-            slot.actions.append(int(actions[i]))
-            slot.metrics.add(
-                float(rewards[i]),
-                info,
-                terminated=bool(terminated[i]),
-                truncated=bool(truncated[i]),
-            )
+            action, reward = int(t.actions[row]), float(t.rewards[row])
+            terminated, truncated = bool(t.terminated[row]), bool(t.truncated[row])
+            slot.actions.append(action)
+            slot.metrics.add(reward, infos[row], terminated=terminated, truncated=truncated)
             hooked = slot.counted and slot.hooked
             if hooked:
-                extras = {key: value[i] for key, value in out.extras.items()}
+                extras = {key: value[row] for key, value in out.extras.items()}
                 for hook in self.hooks:
-                    hook.step(i, int(actions[i]), float(rewards[i]), info, extras)
-            if terminated[i] or truncated[i]:
+                    hook.step(i, action, reward, infos[row], extras)
+            if terminated or truncated:
                 summary = slot.metrics.summary()
                 if hooked:
                     for hook in self.hooks:
                         hook.episode_end(i, slot.episode, summary)
                 finished.append(Finished(i, slot.episode, slot.seed, slot.counted, summary))
                 ended[i] = slot.k + 1
-        self.obs = next_obs.astype(np.float32, copy=True)
-        self.mask = next_mask
+        if len(envs) == self.pool.n_envs:
+            self.obs = t.next_obs.astype(np.float32, copy=True)
+            self.mask = t.next_mask.copy()
+        else:
+            self.obs[envs] = t.next_obs
+            self.mask[envs] = t.next_mask
         if ended:
             self._begin_episodes(ended)
-        return StepResult(finished, stats, out)
+        return finished
 
     def close_hooks(self) -> None:
         for hook in self.hooks:
             hook.close()
+
+
+def _join(parts: list[Transition]) -> Transition:
+    """The groups' steps of one time index as one step of every env (groups in env order)."""
+    fields = [k for k in Transition._fields if k != "envs"]
+    return Transition(**{k: np.concatenate([getattr(t, k) for t in parts]) for k in fields})
+
+
+def _transition_lists(t: Transition) -> dict[str, Any]:
+    return {k: v.tolist() for k, v in t._asdict().items() if v is not None}
 
 
 def _transition_from_lists(data: dict[str, Any]) -> Transition:
@@ -445,8 +670,9 @@ def _transition_from_lists(data: dict[str, Any]) -> Transition:
         "next_mask": bool,
         "terminated": bool,
         "truncated": bool,
+        "envs": np.int64,
     }
-    return Transition(**{k: np.asarray(data[k], dtypes[k]) for k in Transition._fields})
+    return Transition(**{k: np.asarray(v, dtypes[k]) for k, v in data.items()})
 
 
 def run_episodes(

@@ -159,7 +159,14 @@ def train(
     if resume is not None:
         truncate_metrics(run_dir / "metrics.jsonl", int(resume["loop"]["decisions"]))
 
-    pool = EnvPool(scenario, settings.envs)
+    # An off-policy or a rollout agent on several envs steps them in two staggered groups (see
+    # EpisodeLoop); a checkpoint written before that schedule existed resumes in lockstep.
+    staggered = settings.envs > 1 and (
+        bool(getattr(agent_cls, "overlaps_learning", False)) or hasattr(agent_cls, "rollout_length")
+    )
+    if resume is not None and "in_flight" not in resume["loop"]:
+        staggered = False
+    pool = EnvPool(scenario, settings.envs, groups=2 if staggered else 1)
     eval_pool: EnvPool | None = None
     hooks: list[EpisodeHook] = []
     sinks: list[MetricsSink] = []
