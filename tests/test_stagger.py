@@ -111,6 +111,27 @@ def test_staggered_ppo_sees_full_width_steps_of_one_policy(short_scenario: Path)
     assert (acted[48:] == 3).all()
 
 
+def test_staggered_ppo_learns_exactly_what_lockstep_does(short_scenario: Path) -> None:
+    """The groups act in the order lockstep acts (env 0, env 1, env 0, ...) and the update comes
+    between the same two actions, so the sampling generator, and everything, is bit-identical."""
+    scenario = load_scenario(short_scenario)
+    states = []
+    for groups in (1, 2):
+        pool = EnvPool(scenario, 2, groups=groups)
+        try:
+            agent = PPO(pool.observation_space, pool.action_space, SMALL["ppo"], 3)
+            loop = EpisodeLoop(pool, agent, training_seeds(3), explore=True, learn=True)
+            loop.start()
+            while loop.decisions < 40:
+                loop.step()
+            state = agent.state_dict()
+            del state["generator"]  # staggered has already sampled the actions now in flight
+            states.append(json.dumps(_plain(state)))
+        finally:
+            pool.close()
+    assert states[0] == states[1]
+
+
 @pytest.mark.parametrize(
     "agent, stop",
     [

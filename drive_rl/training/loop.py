@@ -316,6 +316,18 @@ class EnvPool:
             vector.close()
 
 
+def training_pool(
+    scenario: Scenario, n_envs: int, agent_cls: type, *, stagger: bool = True
+) -> EnvPool:
+    """The pool training uses: an off-policy or a rollout agent on several envs gets two groups,
+    so the loop can stagger them (see ``EpisodeLoop``); others, or ``stagger=False``, lockstep."""
+    staggers = bool(getattr(agent_cls, "overlaps_learning", False)) or hasattr(
+        agent_cls, "rollout_length"
+    )
+    groups = 2 if stagger and staggers and n_envs > 1 else 1
+    return EnvPool(scenario, n_envs, groups=groups)
+
+
 # --- the loop ---------------------------------------------------------------------------------
 @dataclass
 class _Slot:

@@ -25,7 +25,7 @@ from drive_rl.traffic.scenario import Scenario, load_scenario
 from drive_rl.training.checkpoint import load_checkpoint, save_checkpoint
 from drive_rl.training.evaluate import DEFAULT_EVAL_SEED, check_eval_seeds, evaluate, summary_line
 from drive_rl.training.hooks import EpisodeHook, MetricsSink
-from drive_rl.training.loop import EnvPool, EpisodeLoop, training_seeds
+from drive_rl.training.loop import EnvPool, EpisodeLoop, training_pool, training_seeds
 from drive_rl.training.progress import Progress
 from drive_rl.training.rundir import JsonlSink, truncate_metrics, write_config, write_json
 
@@ -159,14 +159,9 @@ def train(
     if resume is not None:
         truncate_metrics(run_dir / "metrics.jsonl", int(resume["loop"]["decisions"]))
 
-    # An off-policy or a rollout agent on several envs steps them in two staggered groups (see
-    # EpisodeLoop); a checkpoint written before that schedule existed resumes in lockstep.
-    staggered = settings.envs > 1 and (
-        bool(getattr(agent_cls, "overlaps_learning", False)) or hasattr(agent_cls, "rollout_length")
-    )
-    if resume is not None and "in_flight" not in resume["loop"]:
-        staggered = False
-    pool = EnvPool(scenario, settings.envs, groups=2 if staggered else 1)
+    # a checkpoint written before the staggered schedule existed resumes in lockstep
+    stagger = resume is None or "in_flight" in resume["loop"]
+    pool = training_pool(scenario, settings.envs, agent_cls, stagger=stagger)
     eval_pool: EnvPool | None = None
     hooks: list[EpisodeHook] = []
     sinks: list[MetricsSink] = []
