@@ -195,3 +195,31 @@ def test_a_worker_pool_builds_no_simulator_in_the_parent() -> None:
     )
     assert result.returncode == 0, result.stderr
     assert result.stdout.strip() == "False"
+
+
+def test_a_lockstep_checkpoint_resumes_in_lockstep(
+    short_scenario: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A run checkpointed before the staggered schedule existed (no steps in flight in its
+    checkpoint) goes on in lockstep, exactly as an unbroken lockstep run."""
+    import drive_rl.training.train as train_module
+    from drive_rl.training.loop import training_pool
+
+    def lockstep_pool(*args, **kwargs):  # type: ignore[no-untyped-def]
+        return training_pool(*args, **{**kwargs, "stagger": False})
+
+    straight, split = tmp_path / "straight", tmp_path / "split"
+    straight.mkdir()
+    split.mkdir()
+    config = SMALL["dqn"]
+    with monkeypatch.context() as patch:
+        patch.setattr(train_module, "training_pool", lockstep_pool)
+        train(_settings(short_scenario, "dqn", 40), config, straight, progress=False)
+        train(_settings(short_scenario, "dqn", 22), config, split, progress=False)
+    middle = load_checkpoint(split / "checkpoints" / "latest.pt")
+    assert "in_flight" not in middle["loop"]
+    train(_settings(short_scenario, "dqn", 40), config, split, resume=middle, progress=False)
+    a = load_checkpoint(straight / "checkpoints" / "latest.pt")
+    b = load_checkpoint(split / "checkpoints" / "latest.pt")
+    for key in ("agent_state", "loop"):
+        assert json.dumps(_plain(a[key])) == json.dumps(_plain(b[key])), key
