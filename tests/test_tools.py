@@ -26,6 +26,16 @@ def test_bench_env_runs() -> None:
     assert "ratio DrivingEnv / raw" in out
 
 
+def test_bench_recording_runs() -> None:
+    out = _run(str(TOOLS / "bench_recording.py"), "--episodes", "1", "--rounds", "1")
+    assert "every=1" in out and "sumo-highway" in out
+
+
+def test_bench_sumo_runs() -> None:
+    out = _run(str(TOOLS / "bench_sumo.py"), "--decisions", "10", "--runs", "1")
+    assert "DrivingEnv" in out and "AsyncVectorEnv 2 envs" in out
+
+
 def test_bench_dqn_speed_only_runs(tmp_path: Path) -> None:
     out = _run(
         str(TOOLS / "bench_dqn.py"),
