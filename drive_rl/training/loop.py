@@ -10,6 +10,8 @@ stepping them again (both simulators are deterministic for a seed). Where N > 1,
 ``EpisodeLoop.step`` is one vector step: act, step the envs, hand the agent the transition with
 the TRUE next observation (the final one at an episode's end), feed the hooks, reset ended envs.
 Truncation (time limit) and termination (crash, off-road, route end) are kept apart for the agent.
+Training on several envs staggers two groups of them instead (one step serves one group while the
+other simulates; see ``EpisodeLoop``), and the checkpoint then also keeps the actions in flight.
 
 No torch here: the workers import this module, and they need only the env.
 """
