@@ -61,15 +61,10 @@ def _ours(steps: int, seed: int, envs: int, eval_episodes: int, overrides: list[
         train(settings, config, run_dir, progress=False)
         train_s, train_cpu_s = time.perf_counter() - t0, time.process_time() - cpu0
         state = load_checkpoint(run_dir / "checkpoints" / "latest.pt")
-    import gymnasium as gym
-
-    from drive_rl.env.observation import observation_size
+    from drive_rl.env.driving_env import env_spaces
     from drive_rl.training.commands import _build_policy, _Candidate
 
-    spaces: tuple[Any, Any] = (
-        gym.spaces.Box(-1.0, 1.0, (observation_size(scenario.observation),), dtype=np.float32),
-        gym.spaces.Discrete(5),
-    )
+    spaces: tuple[Any, Any] = env_spaces(scenario)
     agent = _build_policy(_Candidate("dqn", "bench", "dqn", state, SCENARIO), spaces, seed)
     del agent_cls
     if eval_episodes == 0:

@@ -6,6 +6,15 @@ from drive_rl.traffic.scenario import Scenario
 from drive_rl.types import TrafficBackend
 
 
+def worker_preload(backend: str) -> list[str]:
+    """Modules a worker of this backend imports, safe to import once in a process that then
+    forks workers (no simulation starts at import). libsumo is left out: whether a forked
+    libsumo is sound is untested, so SUMO workers import it themselves."""
+    if backend == "highway":
+        return ["drive_rl.traffic.highway", "highway_env"]
+    return []
+
+
 def make_backend(scenario: Scenario, ego_driver: str = "policy") -> TrafficBackend:
     """``ego_driver="simulator"`` lets the simulator's own driver model drive the ego: IDM + MOBIL
     in highway-env, SUMO's car-following and lane-change models in SUMO (the ``rule`` baseline);

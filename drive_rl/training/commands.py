@@ -191,23 +191,17 @@ def evaluate_policies(
     record_dir: Path | None,
     progress: bool = True,
 ) -> dict[str, Any]:
-    import gymnasium as gym
-    import numpy as np
 
     from drive_rl.agents.baselines import ego_driver_for
-    from drive_rl.env.observation import observation_size
+    from drive_rl.env.driving_env import env_spaces
     from drive_rl.traffic.scenario import load_scenario
     from drive_rl.training.evaluate import check_eval_seeds, evaluate_on
     from drive_rl.training.train import _episode_recorder
-    from drive_rl.types import N_MANEUVERS
 
     check_eval_seeds(first_seed, episodes)
     scenario = load_scenario(scenario_text)
     # the spaces DrivingEnv declares, without starting a simulator in this process
-    spaces: tuple[Any, Any] = (
-        gym.spaces.Box(-1.0, 1.0, (observation_size(scenario.observation),), dtype=np.float32),
-        gym.spaces.Discrete(N_MANEUVERS),
-    )
+    spaces: tuple[Any, Any] = env_spaces(scenario)
     results: dict[str, Any] = {}
     for candidate in candidates:
         agent = _build_policy(candidate, spaces, first_seed)

@@ -155,23 +155,24 @@ def _env_info(infos: dict[str, Any], i: int) -> dict[str, Any]:
     return out
 
 
-_FORKSERVER_PRELOAD = [
-    "__main__",  # a worker that finds the main module loaded does not import it again
-    "drive_rl.training.loop",
-    "drive_rl.env.driving_env",
-    "drive_rl.traffic.highway",
-    "highway_env",
-]
-
-
-def _preload_in_forkserver() -> None:
+def _preload_in_forkserver(backend: str) -> None:
     """Import the env's modules once in the forkserver, so every worker forked from it starts in
-    milliseconds instead of importing highway-env itself (about a second each, and the pool's
-    groups start one after another). No effect once the forkserver runs; libsumo is not
-    preloaded (SUMO workers keep importing it themselves)."""
+    milliseconds instead of importing the simulator itself (highway-env: about a second each,
+    and the pool's groups start one after another). No effect once the forkserver runs."""
     import multiprocessing
 
-    multiprocessing.get_context("forkserver").set_forkserver_preload(_FORKSERVER_PRELOAD)
+    from drive_rl.traffic.factory import worker_preload
+
+    simulator = worker_preload(backend)
+    if not simulator:
+        return
+    modules = [
+        "__main__",  # a worker that finds the main module loaded does not import it again
+        "drive_rl.training.loop",
+        "drive_rl.env.driving_env",
+        *simulator,
+    ]
+    multiprocessing.get_context("forkserver").set_forkserver_preload(modules)
 
 
 StepData = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, list[dict[str, Any]]]
@@ -203,8 +204,8 @@ class EnvPool:
         if groups < 1 or groups > n_envs or (groups > 1 and not workers):
             raise ValueError(f"{groups} groups need at least as many envs in worker processes")
         mode = gym.vector.AutoresetMode.DISABLED
-        if workers and scenario.backend == "highway":
-            _preload_in_forkserver()
+        if workers:
+            _preload_in_forkserver(scenario.backend)
         bounds = np.linspace(0, n_envs, groups + 1).round().astype(int)
         self.group_envs: list[list[int]] = [
             list(range(bounds[g], bounds[g + 1])) for g in range(groups)
