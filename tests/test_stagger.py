@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -162,6 +163,19 @@ def test_staggered_resume_equals_an_unbroken_run(
     lines = [(straight / "metrics.jsonl").read_text(), (split / "metrics.jsonl").read_text()]
     episodes = [[x for x in t.splitlines() if '"episode"' in x] for t in lines]
     assert episodes[0] == episodes[1]
+
+
+def test_staggered_resume_with_recordings(short_scenario: Path, tmp_path: Path) -> None:
+    """Recorders need each env's lanes, fetched from every worker at once: a resumed staggered
+    run must fetch them before it sends a step again (it failed with gymnasium's
+    AlreadyPendingCallError at the first episode end after the resume)."""
+    settings = replace(_settings(short_scenario, "ppo", 9), record_every=1)
+    train(settings, SMALL["ppo"], tmp_path, progress=False)
+    middle = load_checkpoint(tmp_path / "checkpoints" / "latest.pt")
+    before = sorted(p.name for p in (tmp_path / "episodes").glob("*.rrd"))
+    train(replace(settings, steps=40), SMALL["ppo"], tmp_path, resume=middle, progress=False)
+    after = sorted(p.name for p in (tmp_path / "episodes").glob("*.rrd"))
+    assert set(before) < set(after)  # the episodes after the resume are recorded, none lost
 
 
 def _plain(x):  # type: ignore[no-untyped-def]

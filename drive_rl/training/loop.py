@@ -466,6 +466,10 @@ class EpisodeLoop:
         if self.staggered != (in_flight is not None):
             raise ValueError("checkpoint and loop disagree on staggered stepping")
         results = self.pool.replay({i: (s.seed, s.actions) for i, s in enumerate(self.slots)})
+        if self.hooks:
+            # fetched now, while no group has a step in flight (a call to every env needs them
+            # all idle); a fresh start fetches them in its first ``_begin_episodes``
+            self.pool.roads()
         for i, result in enumerate(results):
             assert result is not None
             obs, info = result
