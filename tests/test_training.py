@@ -246,6 +246,40 @@ def test_signal_during_cli_train_leaves_a_checkpoint_that_resumes(
     assert (run_dir / "eval" / f"step-{final['loop']['decisions']}.json").is_file()
 
 
+def test_sigterm_while_the_workers_start_still_leaves_a_checkpoint(
+    short_scenario: Path, tmp_path: Path
+) -> None:
+    """A SIGTERM to the whole job (as a batch scheduler sends it) right after the run directory
+    appears, while the worker processes start: a clean stop with a checkpoint, not a dead parent
+    and a run directory that cannot be resumed."""
+    run_dir = tmp_path / "run"
+    proc = _cli(
+        "train",
+        "--envs",
+        "2",
+        "--scenario",
+        str(short_scenario),
+        "--steps",
+        "100000",
+        "--out",
+        str(run_dir),
+        "--no-progress",
+        "--set",
+        "hidden=[16]",
+    )
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and not (run_dir / "config.toml").is_file():
+        time.sleep(0.01)
+    os.killpg(proc.pid, signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and "--resume" in err
+    done = load_checkpoint(run_dir / "checkpoints" / "latest.pt")["loop"]["decisions"]
+    resumed = _cli("train", "--resume", str(run_dir), "--steps", str(done + 12), "--no-progress")
+    _, err = resumed.communicate(timeout=180)
+    assert resumed.returncode == 0, err
+
+
 def test_cli_train_writes_the_run_directory(short_scenario: Path, tmp_path: Path) -> None:
     run_dir = tmp_path / "run"
     proc = _cli(

@@ -150,6 +150,20 @@ def train(
     progress: bool = True,
 ) -> TrainResult:
     """Train into ``run_dir`` (fresh, or continued from the checkpoint ``resume``)."""
+    # the handlers go in before anything starts: a SIGTERM while the workers start up still
+    # ends in a checkpoint and a clean exit
+    with _stop_on_signals() as stop:
+        return _train(settings, agent_config, run_dir, resume, progress, stop)
+
+
+def _train(
+    settings: TrainSettings,
+    agent_config: Any,
+    run_dir: Path,
+    resume: dict[str, Any] | None,
+    progress: bool,
+    stop: list[str],
+) -> TrainResult:
     from drive_rl.agents.registry import get_agent
 
     settings.check()
@@ -255,54 +269,53 @@ def train(
             counters["last_eval"] = loop.decisions
             return data
 
-        with _stop_on_signals() as stop:
-            while loop.decisions < settings.steps and not stop:
-                result = loop.step()
-                for f in result.finished:
-                    write("episode", loop.decisions, {"episode": f.episode, **f.summary})
-                    bar.episode(f.summary)
-                for key, value in result.stats.items():
-                    window.setdefault(key, []).append(value)
-                if loop.decisions >= counters["next_log"]:
-                    if window:
-                        write(
-                            "update",
-                            loop.decisions,
-                            {k: float(np.mean(v)) for k, v in window.items()},
-                        )
-                    window = {}
-                    while counters["next_log"] <= loop.decisions:
-                        counters["next_log"] += settings.log_every
-                if (
-                    settings.eval_every
-                    and settings.eval_episodes
-                    and loop.decisions >= counters["next_eval"]
-                    and loop.decisions < settings.steps
-                ):
-                    run_evaluation()
-                    counters["next_eval"] += settings.eval_every
-                if loop.decisions >= counters["next_checkpoint"]:
-                    counters["next_checkpoint"] += settings.checkpoint_every
-                    checkpoint(step_file=True)
-                bar.update(loop.decisions)
-            if stop:
-                latest = checkpoint(step_file=False)
-                bar.close(loop.decisions)
-                _close_all(hooks, sinks)
-                _plot(run_dir)
-                raise Interrupted(stop[0], latest)
-            if window:  # the last, partial update window
-                write("update", loop.decisions, {k: float(np.mean(v)) for k, v in window.items()})
+        while loop.decisions < settings.steps and not stop:
+            result = loop.step()
+            for f in result.finished:
+                write("episode", loop.decisions, {"episode": f.episode, **f.summary})
+                bar.episode(f.summary)
+            for key, value in result.stats.items():
+                window.setdefault(key, []).append(value)
+            if loop.decisions >= counters["next_log"]:
+                if window:
+                    write(
+                        "update",
+                        loop.decisions,
+                        {k: float(np.mean(v)) for k, v in window.items()},
+                    )
                 window = {}
-            if settings.eval_episodes and counters["last_eval"] != loop.decisions:
-                final_eval = run_evaluation()
-            # a later --resume with more steps goes on with the schedule, not a catch-up
-            while settings.eval_every and counters["next_eval"] <= loop.decisions:
+                while counters["next_log"] <= loop.decisions:
+                    counters["next_log"] += settings.log_every
+            if (
+                settings.eval_every
+                and settings.eval_episodes
+                and loop.decisions >= counters["next_eval"]
+                and loop.decisions < settings.steps
+            ):
+                run_evaluation()
                 counters["next_eval"] += settings.eval_every
-            while counters["next_checkpoint"] <= loop.decisions:
+            if loop.decisions >= counters["next_checkpoint"]:
                 counters["next_checkpoint"] += settings.checkpoint_every
-            checkpoint(step_file=True)
+                checkpoint(step_file=True)
+            bar.update(loop.decisions)
+        if stop:
+            latest = checkpoint(step_file=False)
             bar.close(loop.decisions)
+            _close_all(hooks, sinks)
+            _plot(run_dir)
+            raise Interrupted(stop[0], latest)
+        if window:  # the last, partial update window
+            write("update", loop.decisions, {k: float(np.mean(v)) for k, v in window.items()})
+            window = {}
+        if settings.eval_episodes and counters["last_eval"] != loop.decisions:
+            final_eval = run_evaluation()
+        # a later --resume with more steps goes on with the schedule, not a catch-up
+        while settings.eval_every and counters["next_eval"] <= loop.decisions:
+            counters["next_eval"] += settings.eval_every
+        while counters["next_checkpoint"] <= loop.decisions:
+            counters["next_checkpoint"] += settings.checkpoint_every
+        checkpoint(step_file=True)
+        bar.close(loop.decisions)
         _close_all(hooks, sinks)
         _plot(run_dir)
         return TrainResult(run_dir, loop.decisions, loop.episodes, final_eval)
