@@ -190,6 +190,27 @@ def _cli(*args: str, **kwargs) -> subprocess.Popen:  # type: ignore[no-untyped-d
     )
 
 
+def _train_for_long(scenario: Path, run_dir: Path, envs: int, *extra: str) -> subprocess.Popen:
+    """`drive-rl train` with a budget no test waits for: it is meant to be stopped."""
+    return _cli(
+        "train",
+        "--envs",
+        str(envs),
+        "--scenario",
+        str(scenario),
+        "--steps",
+        "100000",
+        "--out",
+        str(run_dir),
+        "--no-progress",
+        "--set",
+        "hidden=[16]",
+        "--set",
+        "learning_starts=10",
+        *extra,
+    )
+
+
 @pytest.mark.parametrize(
     "sig, envs, group",
     [(signal.SIGTERM, 1, False), (signal.SIGINT, 1, False), (signal.SIGINT, 2, True)],
@@ -199,25 +220,8 @@ def test_signal_during_cli_train_leaves_a_checkpoint_that_resumes(
 ) -> None:
     """SIGTERM; Ctrl-C; and Ctrl-C in a terminal, which reaches the workers too (group)."""
     run_dir = tmp_path / "run"
-    proc = _cli(
-        "train",
-        "--envs",
-        str(envs),
-        "--scenario",
-        str(short_scenario),
-        "--steps",
-        "100000",
-        "--out",
-        str(run_dir),
-        "--eval-episodes",
-        "1",
-        "--record-every",
-        "0",
-        "--no-progress",
-        "--set",
-        "hidden=[16]",
-        "--set",
-        "learning_starts=10",
+    proc = _train_for_long(
+        short_scenario, run_dir, envs, "--eval-episodes", "1", "--record-every", "0"
     )
     metrics = run_dir / "metrics.jsonl"
     deadline = time.monotonic() + 120
@@ -253,20 +257,7 @@ def test_sigterm_while_the_workers_start_still_leaves_a_checkpoint(
     appears, while the worker processes start: a clean stop with a checkpoint, not a dead parent
     and a run directory that cannot be resumed."""
     run_dir = tmp_path / "run"
-    proc = _cli(
-        "train",
-        "--envs",
-        "2",
-        "--scenario",
-        str(short_scenario),
-        "--steps",
-        "100000",
-        "--out",
-        str(run_dir),
-        "--no-progress",
-        "--set",
-        "hidden=[16]",
-    )
+    proc = _train_for_long(short_scenario, run_dir, 2)
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and not (run_dir / "config.toml").is_file():
         time.sleep(0.01)
