@@ -244,26 +244,54 @@ def test_vectorised_neighbour_search_returns_what_highway_env_returns(name: str)
     assert compared > 100
 
 
-def test_vectorised_neighbour_search_keeps_trajectories_bit_identical(monkeypatch) -> None:
+@pytest.mark.parametrize(
+    "name, driver", [("highway", "policy"), ("highway-dense", "policy"), ("highway", "simulator")]
+)
+def test_speedups_keep_every_vehicle_bit_identical(monkeypatch, name: str, driver: str) -> None:
+    """The backend's speed-ups (numpy neighbour search, scalar np.clip in the controllers)
+    against highway-env as it is: every vehicle's position, heading, speed, lanes and crash flag
+    after every decision of whole episodes, compared as float64, for the policy's ego and for
+    the ``rule`` baseline's IDM + MOBIL ego."""
     import drive_rl.traffic.highway as highway
+    from drive_rl.traffic.highway import HighwayBackend
 
-    def observations() -> np.ndarray:
-        env = DrivingEnv("highway")
-        rng = np.random.default_rng(1)
+    scenario = load_scenario(name)
+    episodes = 2 if name == "highway-dense" else 6
+
+    def states() -> list:
+        backend = HighwayBackend(scenario, ego_driver=driver)
+        rng = np.random.default_rng(7)
         out = []
-        for seed in range(3):
-            obs, info = env.reset(seed=seed)
+        for seed in range(episodes):
+            snapshot = backend.reset(seed=seed)
             for _ in range(30):
-                obs, _, terminated, truncated, info = env.step(
-                    rng.choice(np.flatnonzero(info["action_mask"]))
+                snapshot = backend.step(Maneuver(int(rng.integers(len(Maneuver)))))
+                vehicles = backend._core.road.vehicles
+                out.append(
+                    [(*v.position, v.heading, v.speed, v.lane_index, v.crashed) for v in vehicles]
                 )
-                out.append(obs)
-                if terminated or truncated:
+                out.append([v.target_lane_index for v in vehicles])
+                if snapshot.crashed:
                     break
-        env.close()
-        return np.array(out)
+        backend.close()
+        return out
 
-    fast = observations()
-    monkeypatch.setattr(highway, "_vectorise_neighbour_search", lambda road: None)
-    plain = observations()
-    assert fast.shape == plain.shape and np.array_equal(fast, plain)
+    fast = states()
+    monkeypatch.setattr(highway, "speed_up", lambda road: None)
+    plain = states()
+    assert len(fast) == len(plain) > 50
+    assert fast == plain
+
+
+def test_speedups_touch_only_their_own_road() -> None:
+    """A raw highway-env env in the same process keeps highway-env's own methods."""
+    env = DrivingEnv("highway")
+    env.reset(seed=0)
+    ours = env.unwrapped.backend._core.road
+    raw = gym.make("highway-fast-v0").unwrapped
+    raw.reset(seed=0)
+    assert "neighbour_vehicles" in vars(ours) and "act" in vars(ours.vehicles[1])
+    assert "neighbour_vehicles" not in vars(raw.road)
+    assert all("act" not in vars(v) for v in raw.road.vehicles)
+    env.close()
+    raw.close()

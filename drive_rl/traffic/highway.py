@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from drive_rl.errors import ScenarioError
+from drive_rl.traffic.highway_speedups import speed_up
 from drive_rl.traffic.scenario import HighwaySection, Scenario
 from drive_rl.types import Lane, Maneuver, RoadGeometry, TrafficSnapshot, VehicleState
 
@@ -122,10 +123,10 @@ class HighwayBackend:
     # --- the TrafficBackend contract ---------------------------------------------------------
     def reset(self, seed: int) -> TrafficSnapshot:
         self._env.reset(seed=seed)
-        _vectorise_neighbour_search(self._core.road)  # a new road every reset
         self._ids = {}
         if self.ego_driver == "simulator":
             self._hand_ego_to_idm_mobil()
+        speed_up(self._core.road)  # a new road and new vehicles every reset
         ego = self._core.vehicle
         self._distance_m = 0.0
         self._last_position = np.array(ego.position, dtype=float)
@@ -216,69 +217,6 @@ class HighwayBackend:
             ),
             lane_changed=lane_changed,
         )
-
-
-def _vectorise_neighbour_search(road: Any) -> None:
-    """Give this road (only this one) a numpy ``neighbour_vehicles`` with the same result.
-
-    Every other vehicle's IDM + MOBIL asks the road for its leader and follower in up to three
-    lanes at every simulation frame; highway-env answers by projecting every vehicle onto the
-    lane in a Python loop (O(N) calls of ``local_coordinates`` per query, O(N^2) per frame, ~40 %
-    of a highway-fast-v0 decision). This projects all of them at once for the common case
-    (straight lanes, no obstacles, no connected-lane search) and defers to highway-env's own
-    method otherwise. Same vehicles returned, same tie-breaking (the front one is the last of
-    equals in road order, the rear one the first); ``tests/test_highway_env.py`` compares
-    same-seed trajectories with and without it.
-    """
-    from highway_env.road.lane import StraightLane
-
-    original = road.neighbour_vehicles  # the bound method of highway-env's Road
-    if road.neighbour_vehicles_connected_lanes or road.objects:
-        return
-
-    step = road.step
-    frames = [0]  # road.step calls so far: positions change only there
-    cache: dict[tuple[int, int], np.ndarray] = {}
-
-    def counted_step(dt: float) -> None:
-        step(dt)
-        frames[0] += 1
-
-    def positions() -> np.ndarray:
-        key = (frames[0], len(road.vehicles))
-        if key not in cache:
-            cache.clear()
-            cache[key] = np.array([v.position for v in road.vehicles])
-        return cache[key]  # (N, 2), road order
-
-    def neighbour_vehicles(vehicle: Any, lane_index: Any = None) -> tuple[Any, Any]:
-        lane_index = lane_index or vehicle.lane_index
-        if not lane_index:
-            return None, None
-        lane = road.network.get_lane(lane_index)
-        vehicles = road.vehicles
-        if type(lane) is not StraightLane or road.objects or len(vehicles) < 2:
-            return original(vehicle, lane_index)
-        delta = positions() - lane.start  # (N, 2)
-        s_v = delta @ lane.direction  # (N,) longitudinal
-        on = (np.abs(delta @ lane.direction_lateral) <= lane.width / 2 + 1) & (
-            (s_v >= -lane.VEHICLE_LENGTH) & (s_v < lane.length + lane.VEHICLE_LENGTH)
-        )
-        for i, v in enumerate(vehicles):  # identity, not equality: ``vehicles.index`` compares
-            if v is vehicle:
-                on[i] = False
-                break
-        s = float(np.dot(vehicle.position - lane.start, lane.direction))
-        ahead = np.where(on & (s_v >= s), s_v, np.inf)
-        behind = np.where(on & (s_v < s), s_v, -np.inf)
-        j = len(ahead) - 1 - int(np.argmin(ahead[::-1]))  # the last of equals, as highway-env
-        k = int(np.argmax(behind))  # the first of equals
-        front = vehicles[j] if np.isfinite(ahead[j]) else None
-        rear = vehicles[k] if np.isfinite(behind[k]) else None
-        return front, rear
-
-    road.step = counted_step
-    road.neighbour_vehicles = neighbour_vehicles
 
 
 def _network_lanes(network: Any) -> list[tuple[tuple[str, str, int], Any]]:

@@ -1,0 +1,193 @@
+"""Faster highway-env frames with bit-identical results, installed on one road at a time.
+
+A highway-fast-v0 decision is five frames of IDM + MOBIL for about twenty vehicles, ~10 ms of
+Python. Three costs in it do not need to be paid, and removing them changes no number:
+
+* ``neighbour_vehicles``: every vehicle asks the road for its leader and follower in up to three
+  lanes at every frame; highway-env answers by projecting every vehicle onto the lane in a Python
+  loop (O(N) ``local_coordinates`` calls per query, O(N^2) per frame). Here all vehicles are
+  projected at once, once per lane and frame, for the common case (straight lanes, no obstacles,
+  no connected-lane search); anything else goes to highway-env's own method.
+* ``StraightLane.local_coordinates``: asked ~900 times per decision, often several times for
+  the same lane and position within a frame; each lane remembers its answers by exact position.
+* ``np.clip`` on one number: numpy's dispatch costs ~5 us for what is two comparisons, and the
+  controllers call it ~800 times per decision. The vehicles of the road get copies of
+  highway-env's own ``act``, ``acceleration`` and ``steering_control`` (the same code objects)
+  whose ``np.clip`` compares in Python and returns the np.float64 numpy would have returned.
+
+Nothing is patched globally: a raw highway-env env in the same process is untouched. The
+float arithmetic is highway-env's own (no np.dot rewritten as products: numpy's dot uses fused
+multiply-adds and would round differently). ``tests/test_highway_env.py`` compares vehicle
+states of whole rollouts with and without these.
+"""
+
+from __future__ import annotations
+
+import types
+from typing import Any
+
+import numpy as np
+
+
+def speed_up(road: Any) -> None:
+    """Install the speed-ups on this road, its lanes and its vehicles (after every reset)."""
+    _vectorise_neighbour_search(road)
+    _remember_lane_coordinates(road.network)
+    for vehicle in road.vehicles:
+        _scalar_clip(vehicle)
+
+
+# --- lane coordinates -------------------------------------------------------------------------
+_REMEMBERED = 4096  # positions per lane before the memory starts again
+
+
+def _remember_lane_coordinates(network: Any) -> None:
+    """Each straight lane of this network remembers ``local_coordinates`` by exact position.
+
+    One frame asks a lane for the same position's coordinates several times (following the
+    road, steering, the lane search after moving, gaps to other vehicles): ~900 calls per
+    decision, each two np.dot. The function is pure (a straight lane never changes), and the
+    key is the position's bytes, so -0.0 and 0.0 stay apart: the answer is the one computed."""
+    from highway_env.road.lane import StraightLane
+
+    for ends in network.graph.values():
+        for lanes in ends.values():
+            for lane in lanes:
+                if type(lane) is StraightLane:
+                    lane.local_coordinates = _remembering(lane.local_coordinates)
+
+
+def _remembering(local_coordinates: Any) -> Any:
+    memory: dict[bytes, tuple[float, float]] = {}
+
+    def remembered(position: Any) -> tuple[float, float]:
+        if type(position) is not np.ndarray or position.dtype != np.float64:
+            return local_coordinates(position)
+        key = position.tobytes()
+        found = memory.get(key)
+        if found is None:
+            if len(memory) >= _REMEMBERED:
+                memory.clear()
+            found = memory[key] = local_coordinates(position)
+        return found
+
+    return remembered
+
+
+# --- neighbour search -------------------------------------------------------------------------
+def _vectorise_neighbour_search(road: Any) -> None:
+    """Give this road (only this one) a numpy ``neighbour_vehicles`` with the same result: the
+    same vehicles, the same tie-breaking (the front one is the last of equals in road order, the
+    rear one the first)."""
+    from highway_env.road.lane import StraightLane
+
+    original = road.neighbour_vehicles  # the bound method of highway-env's Road
+    if road.neighbour_vehicles_connected_lanes or road.objects:
+        return
+
+    step = road.step
+    frame = [0]  # road.step calls so far: positions change only there
+    projected: dict[tuple[Any, int], Any] = {}  # this frame's positions and per-lane projections
+
+    def counted_step(dt: float) -> None:
+        step(dt)
+        frame[0] += 1
+        projected.clear()
+
+    def project(lane: Any, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """Every vehicle's longitudinal coordinate on ``lane`` (N,), and whether it is on it."""
+        key = (id(lane), n)  # the road's lanes live as long as the road
+        if key not in projected:
+            if ("positions", n) not in projected:
+                projected["positions", n] = np.array([v.position for v in road.vehicles])
+            delta = projected["positions", n] - lane.start  # (N, 2), road order
+            s_v = delta @ lane.direction  # (N,)
+            on = (np.abs(delta @ lane.direction_lateral) <= lane.width / 2 + 1) & (
+                (s_v >= -lane.VEHICLE_LENGTH) & (s_v < lane.length + lane.VEHICLE_LENGTH)
+            )
+            projected[key] = (s_v, on)
+        return projected[key]
+
+    def neighbour_vehicles(vehicle: Any, lane_index: Any = None) -> tuple[Any, Any]:
+        lane_index = lane_index or vehicle.lane_index
+        if not lane_index:
+            return None, None
+        lane = road.network.get_lane(lane_index)
+        vehicles = road.vehicles
+        if type(lane) is not StraightLane or road.objects or len(vehicles) < 2:
+            return original(vehicle, lane_index)
+        s_v, on_lane = project(lane, len(vehicles))
+        on = on_lane.copy()
+        for i, v in enumerate(vehicles):  # identity, not equality: ``vehicles.index`` compares
+            if v is vehicle:
+                on[i] = False
+                break
+        # the querying vehicle's own coordinate as highway-env computes it (one np.dot)
+        s = float(np.dot(vehicle.position - lane.start, lane.direction))
+        ahead = np.where(on & (s_v >= s), s_v, np.inf)
+        behind = np.where(on & (s_v < s), s_v, -np.inf)
+        j = len(ahead) - 1 - int(np.argmin(ahead[::-1]))  # the last of equals, as highway-env
+        k = int(np.argmax(behind))  # the first of equals
+        front = vehicles[j] if np.isfinite(ahead[j]) else None
+        rear = vehicles[k] if np.isfinite(behind[k]) else None
+        return front, rear
+
+    road.step = counted_step
+    road.neighbour_vehicles = neighbour_vehicles
+
+
+# --- scalar clip --------------------------------------------------------------------------------
+_REAL = (float, int, np.float64)
+
+
+def _clip(x: Any, low: Any, high: Any) -> Any:
+    """``np.clip`` for a float between two plain bounds, without numpy's dispatch; anything
+    else (arrays, integers, other dtypes) goes to ``np.clip``."""
+    if (type(x) is float or type(x) is np.float64) and type(low) in _REAL and type(high) in _REAL:
+        # NaN compares false both ways and comes back as NaN, as from np.clip
+        return np.float64(low if x < low else high if x > high else x)
+    return np.clip(x, low, high)
+
+
+class _NumpyWithScalarClip:
+    """The numpy module as highway-env's controllers see it, with ``clip`` replaced."""
+
+    clip = staticmethod(_clip)
+
+    def __getattr__(self, name: str) -> Any:
+        value = getattr(np, name)
+        setattr(self, name, value)  # found in the instance from now on
+        return value
+
+
+_CLONES: dict[Any, types.FunctionType] = {}
+
+
+def _clone(function: types.FunctionType) -> types.FunctionType:
+    """``function`` with its module's globals, except ``np``."""
+    if function not in _CLONES:
+        module_globals = dict(function.__globals__)
+        module_globals["np"] = _NumpyWithScalarClip()
+        clone = types.FunctionType(
+            function.__code__,
+            module_globals,
+            function.__name__,
+            function.__defaults__,
+            function.__closure__,
+        )
+        clone.__kwdefaults__ = function.__kwdefaults__
+        _CLONES[function] = clone
+    return _CLONES[function]
+
+
+_METHODS = ("act", "acceleration", "steering_control")
+
+
+def _scalar_clip(vehicle: Any) -> None:
+    """Bind clones of the vehicle's own methods to it (only this vehicle: instance attributes)."""
+    for name in _METHODS:
+        function = getattr(type(vehicle), name, None)
+        if isinstance(function, types.FunctionType) and function.__module__.startswith(
+            "highway_env."
+        ):
+            setattr(vehicle, name, types.MethodType(_clone(function), vehicle))
