@@ -245,13 +245,20 @@ def test_vectorised_neighbour_search_returns_what_highway_env_returns(name: str)
 
 
 @pytest.mark.parametrize(
-    "name, driver", [("highway", "policy"), ("highway-dense", "policy"), ("highway", "simulator")]
+    "name, driver",
+    [
+        ("highway", "policy"),
+        ("highway-dense", "policy"),
+        ("highway", "simulator"),
+        ("merge", "policy"),
+        ("roundabout", "policy"),
+    ],
 )
 def test_speedups_keep_every_vehicle_bit_identical(monkeypatch, name: str, driver: str) -> None:
-    """The backend's speed-ups (numpy neighbour search, scalar np.clip in the controllers)
-    against highway-env as it is: every vehicle's position, heading, speed, lanes and crash flag
-    after every decision of whole episodes, compared as float64, for the policy's ego and for
-    the ``rule`` baseline's IDM + MOBIL ego."""
+    """The backend's speed-ups (numpy neighbour search, remembered lane coordinates, scalar
+    np.clip in the controllers) against highway-env as it is: every vehicle's position, heading,
+    speed, lanes and crash flag after every decision of whole episodes, compared as float64, on
+    each highway-env scenario, for the policy's ego and for the ``rule`` baseline's ego."""
     import drive_rl.traffic.highway as highway
     from drive_rl.traffic.highway import HighwayBackend
 
