@@ -75,6 +75,7 @@ def test_eval_of_a_run_and_baselines_writes_every_metric(trained_run, tmp_path: 
         assert [e["seed"] for e in policy["episodes"]] == [10_000, 10_001]
     header = result.stdout.splitlines()[0]
     assert all(name in header for name in report["policies"])  # side by side, one table
+    assert "trained on" not in result.stderr  # evaluated where it was trained
     # the rule baseline is the simulator's driver: it never picks a maneuver of its own
     assert report["policies"]["rule"]["metrics"]["lane_changes_per_km"]["mean"] >= 0.0
     # results are never overwritten
@@ -90,6 +91,13 @@ def test_eval_of_a_run_and_baselines_writes_every_metric(trained_run, tmp_path: 
         str(scenario),
     )
     assert again.returncode == 2 and len(again.stderr.strip().splitlines()) == 1
+
+
+def test_eval_elsewhere_says_where_the_policy_was_trained(trained_run) -> None:
+    scenario, run_dir = trained_run
+    result = _cli("eval", str(run_dir), "--scenario", "highway", "--episodes", "1")
+    assert result.returncode == 0, result.stderr
+    assert f"dqn:run (trained on {scenario}) on highway" in result.stderr
 
 
 class _Evil:

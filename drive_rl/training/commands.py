@@ -218,8 +218,11 @@ def evaluate_policies(
             hooks.append(recorder)
         t0 = time.perf_counter()
         if progress:
+            trained = candidate.scenario
+            elsewhere = f" (trained on {trained})" if trained and trained != scenario_text else ""
             print(
-                f"evaluating {candidate.label} on {scenario.name}: {episodes} episodes ...",
+                f"evaluating {candidate.label}{elsewhere} on {scenario.name}: "
+                f"{episodes} episodes ...",
                 file=sys.stderr,
             )
         try:
