@@ -53,7 +53,8 @@ def _remember_lane_coordinates(network: Any) -> None:
     for ends in network.graph.values():
         for lanes in ends.values():
             for lane in lanes:
-                if type(lane) is StraightLane:
+                # (a network kept across resets would otherwise be wrapped again each time)
+                if type(lane) is StraightLane and "local_coordinates" not in vars(lane):
                     lane.local_coordinates = _remembering(lane.local_coordinates)
 
 
@@ -82,7 +83,8 @@ def _vectorise_neighbour_search(road: Any) -> None:
     from highway_env.road.lane import StraightLane
 
     original = road.neighbour_vehicles  # the bound method of highway-env's Road
-    if road.neighbour_vehicles_connected_lanes or road.objects:
+    installed = "neighbour_vehicles" in vars(road)
+    if road.neighbour_vehicles_connected_lanes or road.objects or installed:
         return
 
     step = road.step
