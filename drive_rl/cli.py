@@ -29,9 +29,17 @@ Handler = Callable[[argparse.Namespace], int | None]
 
 # --- scenario ----------------------------------------------------------------------------------
 def _scenario_list(args: argparse.Namespace) -> int:
-    from drive_rl.traffic.scenario import load_scenario_file, scenario_paths
+    from drive_rl.traffic.scenario import (
+        LOCAL_SCENARIOS,
+        load_scenario_file,
+        local_scenario,
+        scenario_paths,
+    )
 
-    for name, path in scenario_paths().items():
+    listed = list(scenario_paths().items())
+    # the working directory's own (``drive-rl scenario new`` writes there), by the same names
+    listed += [(n, p) for n in scenario_paths(LOCAL_SCENARIOS) if (p := local_scenario(n))]
+    for name, path in listed:
         try:
             scenario = load_scenario_file(path)
             print(f"{name:<18} {scenario.backend:<8} {scenario.description}")

@@ -143,3 +143,28 @@ def test_option_filters_and_sumo_error_parsing():
         " At line/column 5/1.\n\nQuitting (on error).\n"
     )
     assert first_sumo_error(output) == "a.rou.xml line 5 column 1: unterminated start tag 'vehicle'"
+
+
+def test_a_new_scenario_is_found_by_its_name(cli, tmp_path):
+    """`scenario new NAME` writes ./scenarios/NAME; check, list and train then take NAME, and the
+    run keeps the absolute path, so it resumes from another directory."""
+    done = cli("scenario", "new", "my-road", "--length-m", "600", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert "drive-rl scenario check my-road" in done.stdout
+    check = cli("scenario", "check", "my-road", cwd=tmp_path)
+    assert check.returncode == 0, check.stderr
+    listed = cli("scenario", "list", cwd=tmp_path)
+    lines = listed.stdout.splitlines()
+    assert any(line.startswith("my-road ") and " sumo " in line for line in lines)
+    run = tmp_path / "run"
+    train = cli(
+        "train", "--scenario", "my-road", "--steps", "12", "--out", str(run), "--no-progress",
+        "--eval-episodes", "1", "--set", "hidden=[16]", "--set", "learning_starts=4", cwd=tmp_path,
+    )  # fmt: skip
+    assert train.returncode == 0, train.stderr
+    scenario_file = str((tmp_path / "scenarios" / "my-road" / "scenario.toml").resolve())
+    assert scenario_file in (run / "config.toml").read_text()
+    resumed = cli("train", "--resume", str(run), "--steps", "16", "--no-progress")  # repo cwd
+    assert resumed.returncode == 0, resumed.stderr
+    unknown = cli("scenario", "check", "no-such-road", cwd=tmp_path)
+    assert unknown.returncode == 2 and "none by that name in ./scenarios/" in unknown.stderr

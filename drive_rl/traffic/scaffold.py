@@ -13,6 +13,7 @@ import re
 from pathlib import Path
 
 from drive_rl.errors import UserError
+from drive_rl.traffic.scenario import scenario_paths
 
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 FILES = ("road.nod.xml", "road.edg.xml", "scenario.toml")
@@ -116,5 +117,10 @@ def new_scenario(args: argparse.Namespace) -> int:
             (folder / file_name).write_text(text, encoding="utf-8")
     except OSError as error:
         raise UserError(f"scenario new: cannot write {folder}: {error}") from None
-    print(f"wrote {folder}/ ({', '.join(files)}); check it with: drive-rl scenario check {folder}")
+    # in ./scenarios a name is enough (load_scenario looks there, after the shipped names)
+    by = name if args.dir is None and name not in scenario_paths() else str(folder)
+    print(
+        f"wrote {folder}/ ({', '.join(files)}); check it with: drive-rl scenario check {by}; "
+        f"train on it with: drive-rl train --scenario {by}"
+    )
     return 0

@@ -371,9 +371,14 @@ def scenarios_dir() -> Path:
     return Path(env) if env else Path(__file__).resolve().parents[2] / "scenarios"
 
 
-def scenario_paths() -> dict[str, Path]:
-    """Shipped scenarios by name: ``NAME.toml`` files and ``NAME/scenario.toml`` folders."""
-    root = scenarios_dir()
+LOCAL_SCENARIOS = Path("scenarios")
+"""The working directory's scenario folder, where ``drive-rl scenario new`` writes by default."""
+
+
+def scenario_paths(root: Path | None = None) -> dict[str, Path]:
+    """Scenarios by name in ``root`` (default: the shipped ones): ``NAME.toml`` files and
+    ``NAME/scenario.toml`` folders."""
+    root = scenarios_dir() if root is None else root
     found: dict[str, Path] = {}
     if root.is_dir():
         for entry in sorted(root.iterdir()):
@@ -395,8 +400,23 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     shipped = scenario_paths()
     if text in shipped:
         return load_scenario_file(shipped[text])
+    local = local_scenario(text)
+    if local is not None:
+        return load_scenario_file(local)
     known = ", ".join(shipped) or "none"
-    raise ScenarioError(f"unknown scenario {text!r} (shipped: {known}; or give a folder or file)")
+    raise ScenarioError(
+        f"unknown scenario {text!r} (shipped: {known}; none by that name in "
+        f"./{LOCAL_SCENARIOS}/; or give a folder or file)"
+    )
+
+
+def local_scenario(name: str) -> Path | None:
+    """The scenario file of ``./scenarios/NAME/`` or ``./scenarios/NAME.toml`` (absolute), for a
+    bare name that is not shipped: what ``drive-rl scenario new NAME`` wrote is found by name."""
+    if name in scenario_paths() or Path(name).name != name or name in ("", ".", ".."):
+        return None
+    path = scenario_paths(LOCAL_SCENARIOS).get(name)
+    return None if path is None else path.resolve()
 
 
 DEFAULT_SCENARIO = "highway"

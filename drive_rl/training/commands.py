@@ -25,12 +25,16 @@ BASELINE_NAMES = ("random", "idle", "slower", "rule")
 
 
 def _scenario_argument(text: str) -> str:
-    """A shipped name stays a name; a path becomes absolute, so a run resumes from anywhere."""
-    from drive_rl.traffic.scenario import scenario_paths
+    """A shipped name stays a name; a path, or the name of one in ./scenarios, becomes an
+    absolute path, so a run resumes from anywhere."""
+    from drive_rl.traffic.scenario import local_scenario, scenario_paths
 
-    if text in scenario_paths() and not Path(text).exists():
+    if Path(text).exists():
+        return str(Path(text).resolve())
+    if text in scenario_paths():
         return text
-    return str(Path(text).resolve())
+    local = local_scenario(text)  # ./scenarios/NAME, as `drive-rl scenario new` writes it
+    return str(local if local is not None else Path(text).resolve())
 
 
 # --- train ------------------------------------------------------------------------------------
