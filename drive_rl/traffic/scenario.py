@@ -391,18 +391,24 @@ def scenario_paths(root: Path | None = None) -> dict[str, Path]:
 
 def load_scenario(name_or_path: str | Path) -> Scenario:
     """A shipped scenario by name, or a scenario file, or a folder holding ``scenario.toml``."""
+    return load_scenario_file(scenario_file(name_or_path))
+
+
+def scenario_file(name_or_path: str | Path) -> Path:
+    """The file ``load_scenario`` reads: a folder's ``scenario.toml``, a file, a shipped name,
+    or the name of one in ./scenarios, in that order."""
     text = str(name_or_path)
     candidate = Path(text)
     if candidate.is_dir():
-        return load_scenario_file(candidate / SCENARIO_FILE)
+        return candidate / SCENARIO_FILE
     if candidate.suffix == ".toml" or candidate.is_file():
-        return load_scenario_file(candidate)
+        return candidate
     shipped = scenario_paths()
     if text in shipped:
-        return load_scenario_file(shipped[text])
+        return shipped[text]
     local = local_scenario(text)
     if local is not None:
-        return load_scenario_file(local)
+        return local
     known = ", ".join(shipped) or "none"
     raise ScenarioError(
         f"unknown scenario {text!r} (shipped: {known}; none by that name in "

@@ -186,6 +186,16 @@ def _build_policy(candidate: _Candidate, pool_spaces: tuple[Any, Any], seed: int
     return agent
 
 
+def _same_scenario(a: str, b: str) -> bool:
+    """Whether two scenario arguments (names or paths) name the same scenario file."""
+    from drive_rl.traffic.scenario import scenario_file
+
+    try:
+        return scenario_file(a).resolve() == scenario_file(b).resolve()
+    except UserError:  # one of them no longer exists (a checkpoint from another machine)
+        return a == b
+
+
 def evaluate_policies(
     candidates: list[_Candidate],
     scenario_text: str,
@@ -223,7 +233,11 @@ def evaluate_policies(
         t0 = time.perf_counter()
         if progress:
             trained = candidate.scenario
-            elsewhere = f" (trained on {trained})" if trained and trained != scenario_text else ""
+            elsewhere = (
+                f" (trained on {trained})"
+                if trained and not _same_scenario(trained, scenario_text)
+                else ""
+            )
             print(
                 f"evaluating {candidate.label}{elsewhere} on {scenario.name}: "
                 f"{episodes} episodes ...",
