@@ -98,6 +98,9 @@ def test_eval_elsewhere_says_where_the_policy_was_trained(trained_run) -> None:
     result = _cli("eval", str(run_dir), "--scenario", "highway", "--episodes", "1")
     assert result.returncode == 0, result.stderr
     assert f"dqn:run (trained on {scenario}) on highway" in result.stderr
+    respelled = scenario.parent / ".." / scenario.parent.name / scenario.name  # the same file
+    same = _cli("eval", str(run_dir), "--scenario", str(respelled), "--episodes", "1")
+    assert same.returncode == 0 and "trained on" not in same.stderr, same.stderr
 
 
 class _Evil:
