@@ -21,7 +21,9 @@ class _Parser(argparse.ArgumentParser):
     """argparse, but a bad flag is one line and exit 2 (argparse prints usage and a paragraph)."""
 
     def error(self, message: str) -> None:  # type: ignore[override]
-        raise UserError(f"{self.prog}: {message}")
+        # main() prints "drive-rl: error: "; a subcommand's parser adds its own name
+        command = self.prog.removeprefix("drive-rl").strip()
+        raise UserError(f"{command}: {message}" if command else message)
 
 
 Handler = Callable[[argparse.Namespace], int | None]

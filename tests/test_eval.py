@@ -143,6 +143,7 @@ def test_a_checkpoint_holding_pickled_code_is_refused_with_one_line(tmp_path: Pa
         (["eval", "--policy", "fastest"], "fastest"),
         (["eval", "--policy", "idle", "--episodes", "0"], "--episodes"),
         (["eval", "--policy", "idle", "--seed", "-1"], "--seed"),
+        (["train", "--bogus"], "unrecognized arguments: --bogus"),
     ],
 )
 def test_bad_arguments_are_one_line_and_exit_2(args: list[str], words: str, tmp_path: Path) -> None:
@@ -156,6 +157,7 @@ def test_bad_arguments_are_one_line_and_exit_2(args: list[str], words: str, tmp_
     assert result.returncode == 2, result.stderr
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and words in lines[0], result.stderr
+    assert lines[0].startswith("drive-rl: error: ") and lines[0].count("drive-rl") == 1
     assert not (tmp_path / "runs").exists()  # nothing half-made left behind
 
 
