@@ -18,7 +18,7 @@ from drive_rl.errors import UserError
 
 EXIT_INTERRUPTED = 130
 QUICKSTART_STEPS = 4_000
-"""Decisions the quickstart trains for: a few minutes on 2 cores (see the closing note)."""
+"""Decisions the quickstart trains for: about 40 s on 2 cores (training, evaluation, recordings)."""
 QUICKSTART_EVAL_EPISODES = 10
 QUICKSTART_PRESET = Path(__file__).resolve().parents[1] / "presets" / "dqn-quickstart.toml"
 BASELINE_NAMES = ("random", "idle", "slower", "rule")
@@ -337,7 +337,7 @@ def quickstart_command(args: argparse.Namespace) -> int:
     run_dir = new_run_dir(args.out, scenario.name, "dqn", settings.seed)
     print(
         f"quickstart: training DQN on {scenario.name} for {steps} decisions "
-        f"(a few minutes on 2 cores); run directory {run_dir}",
+        f"(under a minute on 2 cores); run directory {run_dir}",
         file=sys.stderr,
     )
     try:
