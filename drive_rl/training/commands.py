@@ -324,7 +324,8 @@ def quickstart_command(args: argparse.Namespace) -> int:
         agent="dqn",
         steps=steps,
         seed=args.seed,
-        envs=2,  # two worker envs, staggered: 48 s instead of 72 s on 2 cores
+        envs=2,  # two worker envs, staggered: 48 s instead of 72 s on 2 cores (37 s since the
+        # highway speed-ups)
         eval_every=0,
         checkpoint_every=max(steps // 2, 1),
         eval_episodes=QUICKSTART_EVAL_EPISODES,
