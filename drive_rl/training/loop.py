@@ -302,11 +302,18 @@ class EnvPool:
         return out
 
     def replay(self, plans: dict[int, tuple[int, list[int]]]) -> list[tuple[Any, dict] | None]:
-        return self._call("replay_episode", plans)
+        results = self._call("replay_episode", plans)
+        if self._roads is None:
+            # a resume's first call, made with every group idle: the lanes now, while a call to
+            # every env is possible (once a group has a step in flight it is not)
+            self._roads = self._call("road_geometry")
+        return results
 
     def roads(self) -> list[RoadGeometry]:
-        """Each env's static lanes, fetched once (valid after the first reset)."""
+        """Each env's static lanes, fetched once (valid after the first reset or replay)."""
         if self._roads is None:
+            if self._in_flight:
+                raise RuntimeError("roads() first called with a step in flight: call it earlier")
             self._roads = self._call("road_geometry")
         return self._roads
 
@@ -466,10 +473,6 @@ class EpisodeLoop:
         if self.staggered != (in_flight is not None):
             raise ValueError("checkpoint and loop disagree on staggered stepping")
         results = self.pool.replay({i: (s.seed, s.actions) for i, s in enumerate(self.slots)})
-        if self.hooks:
-            # fetched now, while no group has a step in flight (a call to every env needs them
-            # all idle); a fresh start fetches them in its first ``_begin_episodes``
-            self.pool.roads()
         for i, result in enumerate(results):
             assert result is not None
             obs, info = result
