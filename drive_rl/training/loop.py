@@ -522,6 +522,11 @@ class EpisodeLoop:
 
     def _begin_episodes(self, ks: dict[int, int]) -> None:
         """Reset the envs in ``ks`` for their k-th episode, with the seed plan's seeds."""
+        self._announce(self._reset_envs(ks))
+
+    def _reset_envs(self, ks: dict[int, int]) -> list[tuple[int, dict[str, Any]]]:
+        """The simulator side of starting episodes: reset the envs in ``ks`` and give them new
+        slots; the (env, reset info) pairs for :meth:`_announce`, which tells the hooks."""
         plan = {i: self.seeds(i, k) for i, k in ks.items()}
         numbers = {i: self.episodes + n for n, i in enumerate(plan)}
         snapshots = {
@@ -529,7 +534,7 @@ class EpisodeLoop:
             for i, (_, counted) in plan.items()
         }
         obs, infos = self.pool.reset({i: seed for i, (seed, _) in plan.items()}, snapshots)
-        roads = self.pool.roads() if self.hooks else []
+        started = []
         for i, (seed, counted) in plan.items():
             info = infos[i]
             assert info is not None
@@ -543,7 +548,14 @@ class EpisodeLoop:
                 metrics=EpisodeMetrics(self.decision_period_s),
             )
             self.episodes += 1
-            if counted:
+            started.append((i, info))
+        return started
+
+    def _announce(self, started: list[tuple[int, dict[str, Any]]]) -> None:
+        """The hooks hear of the episodes ``started`` (counted ones) with their reset infos."""
+        roads = self.pool.roads() if self.hooks and started else []
+        for i, info in started:
+            if self.slots[i].counted:
                 for hook in self.hooks:
                     hook.episode_start(i, self.slots[i].episode, roads[i], info)
 
@@ -580,7 +592,12 @@ class EpisodeLoop:
         return StepResult(finished, stats, out)
 
     def _step_group(self) -> StepResult:
-        """Staggered: collect one group's step, act for it and send it, then learn from it."""
+        """Staggered: collect one group's step, act for it and send it, then learn from it.
+
+        Only what the group's simulators wait for comes before the send: the next observations,
+        resets of ended episodes and acting. The step's bookkeeping (metrics, hooks) and
+        learning follow while they simulate. Nothing here draws on the agent's random numbers
+        but ``act`` and ``observe``, whose order is unchanged, so results are the same."""
         g = self._next_group
         n_groups = len(self.pool.group_envs)
         self._next_group = (g + 1) % n_groups
@@ -599,24 +616,28 @@ class EpisodeLoop:
             truncated=truncated,
             envs=np.asarray(envs, np.int64),
         )
-        finished = self._book(envs, out, transition, infos)
+        played_in = [self.slots[i] for i in envs]
+        started = self._advance(envs, transition)
         if self._rollout_length is None:  # off-policy
             self._send(g, self._act(g))
+            finished = self._record(envs, played_in, out, transition, infos, started)
             stats = self.agent.observe(transition)  # while every group simulates
             return StepResult(finished, stats, out)
         # a rollout agent: join the groups' steps of this time index; the last group completes it
         self._joining[g] = transition._replace(envs=None)
         self._rollout_steps[g] += 1
+        if self._rollout_steps[g] < self._rollout_length:
+            # the rollout goes on, so the observe below cannot change the policy: act first
+            self._send(g, self._act(g))
+        else:
+            self._in_flight[g] = None  # its part of the rollout is done: wait for the update
+        finished = self._record(envs, played_in, out, transition, infos, started)
         stats = {}
         if g == n_groups - 1:
             parts = [t for t in self._joining if t is not None]
             assert len(parts) == n_groups
             stats = self.agent.observe(_join(parts))  # the update, where the rollout is full
             self._joining = [None] * n_groups
-        if self._rollout_steps[g] < self._rollout_length:
-            self._send(g, self._act(g))
-        else:
-            self._in_flight[g] = None  # its part of the rollout is done: wait for the update
         if all(k == self._rollout_length for k in self._rollout_steps):
             self._rollout_steps = [0] * n_groups  # updated: every group acts with the new policy
             for h in range(n_groups):
@@ -634,13 +655,42 @@ class EpisodeLoop:
     def _book(
         self, envs: list[int], out: ActOutput, t: Transition, infos: list[dict[str, Any]]
     ) -> list[Finished]:
-        """Metrics, hooks and the next observations of ``envs`` after their step ``t``; ended
-        episodes are summarised and their envs reset."""
+        """Everything that follows the step ``t`` of ``envs``: next observations, resets of
+        ended episodes, metrics and hooks."""
+        played_in = [self.slots[i] for i in envs]
+        started = self._advance(envs, t)
+        return self._record(envs, played_in, out, t, infos, started)
+
+    def _advance(self, envs: list[int], t: Transition) -> list[tuple[int, dict[str, Any]]]:
+        """What the next ``act`` for ``envs`` needs after their step ``t``: the next
+        observations, and ended episodes reset. The new episodes' reset infos, for
+        :meth:`_record`."""
         self.decisions += len(envs)
+        if len(envs) == self.pool.n_envs:
+            self.obs = t.next_obs.astype(np.float32, copy=True)
+            self.mask = t.next_mask.copy()
+        else:
+            self.obs[envs] = t.next_obs
+            self.mask[envs] = t.next_mask
+        done = np.asarray(t.terminated) | np.asarray(t.truncated)
+        ended = {i: self.slots[i].k + 1 for row, i in enumerate(envs) if done[row]}
+        return self._reset_envs(ended) if ended else []
+
+    def _record(
+        self,
+        envs: list[int],
+        played_in: list[_Slot],
+        out: ActOutput,
+        t: Transition,
+        infos: list[dict[str, Any]],
+        started: list[tuple[int, dict[str, Any]]],
+    ) -> list[Finished]:
+        """Metrics and hooks of the step ``t`` of ``envs``, played in the episodes
+        ``played_in`` (which :meth:`_advance` may have replaced since); then the hooks hear
+        of the episodes ``started``. Ended episodes are summarised."""
         finished: list[Finished] = []
-        ended: dict[int, int] = {}
         for row, i in enumerate(envs):
-            slot = self.slots[i]
+            slot = played_in[row]
             action, reward = int(t.actions[row]), float(t.rewards[row])
             terminated, truncated = bool(t.terminated[row]), bool(t.truncated[row])
             slot.actions.append(action)
@@ -656,15 +706,7 @@ class EpisodeLoop:
                     for hook in self.hooks:
                         hook.episode_end(i, slot.episode, summary)
                 finished.append(Finished(i, slot.episode, slot.seed, slot.counted, summary))
-                ended[i] = slot.k + 1
-        if len(envs) == self.pool.n_envs:
-            self.obs = t.next_obs.astype(np.float32, copy=True)
-            self.mask = t.next_mask.copy()
-        else:
-            self.obs[envs] = t.next_obs
-            self.mask[envs] = t.next_mask
-        if ended:
-            self._begin_episodes(ended)
+        self._announce(started)
         return finished
 
     def close_hooks(self) -> None:
