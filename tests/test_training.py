@@ -272,6 +272,66 @@ def test_sigterm_while_the_workers_start_still_leaves_a_checkpoint(
     assert resumed.returncode == 0, err
 
 
+@pytest.mark.parametrize("delay_s", [0.0, 0.03, 0.08, 0.15, 0.3])
+def test_group_sigterm_while_the_workers_start_stops_cleanly_and_resumes(
+    short_scenario: Path, tmp_path: Path, delay_s: float
+) -> None:
+    """A batch scheduler's SIGTERM reaches the whole job: the training process, the forkserver
+    and the workers while they start. Whenever it lands, a clean stop with a checkpoint (exit
+    130, one line, no traceback) that ``--resume`` continues. (Before the forkserver started
+    with the signals blocked, delays of 10 to 200 ms killed it, and the run had nothing to
+    resume from.)"""
+    run_dir = tmp_path / "run"
+    proc = _train_for_long(short_scenario, run_dir, 2, "--eval-episodes", "1")
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and not (run_dir / "config.toml").is_file():
+        time.sleep(0.005)
+    time.sleep(delay_s)
+    os.killpg(proc.pid, signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and "--resume" in err, err
+    assert "stopped at a clean point" in err, err
+    latest = run_dir / "checkpoints" / "latest.pt"
+    done = load_checkpoint(latest)["loop"]["decisions"]
+    resumed = _cli("train", "--resume", str(run_dir), "--steps", str(done + 12), "--no-progress")
+    _, err = resumed.communicate(timeout=180)
+    assert resumed.returncode == 0, err
+    assert load_checkpoint(latest)["loop"]["decisions"] >= done + 12
+
+
+def test_resume_of_a_run_that_never_wrote_a_checkpoint_trains_it_from_the_start(
+    short_scenario: Path, tmp_path: Path
+) -> None:
+    """A run killed before its first checkpoint (SIGKILL, power loss) left its config.toml and
+    some metrics lines: ``--resume`` trains it from decision 0 with the saved configuration, and
+    ends where an unbroken run ends; the lost attempt's lines do not stay."""
+    run_dir = tmp_path / "run"
+    args = ["--scenario", str(short_scenario), "--out", str(run_dir), "--seed", "5"]
+    args += ["--steps", "24", "--eval-episodes", "1", "--record-every", "0", "--no-progress"]
+    first = _cli("train", *args, "--set", "hidden=[16]", "--set", "learning_starts=5")
+    _, err = first.communicate(timeout=180)
+    assert first.returncode == 0, err
+    unbroken = (run_dir / "metrics.jsonl").read_text()
+    unbroken_loop = load_checkpoint(run_dir / "checkpoints" / "latest.pt")["loop"]
+    for path in (run_dir / "checkpoints").iterdir():
+        path.unlink()  # as if killed before the first checkpoint was written
+    resumed = _cli("train", "--resume", str(run_dir), "--no-progress")
+    _, err = resumed.communicate(timeout=180)
+    assert resumed.returncode == 0, err
+    assert "no checkpoint yet" in err and "decision 0" in err
+    assert (run_dir / "metrics.jsonl").read_text() == unbroken
+    _assert_same_state(
+        load_checkpoint(run_dir / "checkpoints" / "latest.pt")["loop"], unbroken_loop
+    )
+    # a folder that is not a run at all is still refused in one line
+    other = tmp_path / "other"
+    other.mkdir()
+    refused = _cli("train", "--resume", str(other))
+    _, err = refused.communicate(timeout=60)
+    assert refused.returncode == 2 and len(err.strip().splitlines()) == 1, err
+
+
 def test_cli_train_writes_the_run_directory(short_scenario: Path, tmp_path: Path) -> None:
     run_dir = tmp_path / "run"
     proc = _cli(

@@ -45,18 +45,20 @@ def train_command(args: argparse.Namespace) -> int:
     from drive_rl.agents.registry import get_agent
     from drive_rl.traffic.scenario import load_scenario
     from drive_rl.training.presets import config_from_dict, resolve_config
-    from drive_rl.training.rundir import new_run_dir
+    from drive_rl.training.rundir import new_run_dir, truncate_metrics
     from drive_rl.training.train import (
         Interrupted,
         TrainSettings,
         load_run,
         settings_from_checkpoint,
         train,
+        unstarted_run,
     )
 
     overrides = {k: getattr(args, k) for k in _TRAIN_OVERRIDES if getattr(args, k) is not None}
     if args.resume is not None:
-        run_dir, state = load_run(args.resume)
+        unstarted = unstarted_run(args.resume)
+        run_dir, state = unstarted if unstarted is not None else load_run(args.resume)
         saved = state["settings"]
         for key in ("scenario", "agent", "seed", "envs"):
             given = getattr(args, key)
@@ -77,14 +79,23 @@ def train_command(args: argparse.Namespace) -> int:
         settings = settings_from_checkpoint(state, **overrides)
         config_cls, _ = get_agent(settings.agent)
         config = config_from_dict(config_cls, state["agent_config"], str(args.resume))
-        done = int(state["loop"]["decisions"])
-        if settings.steps <= done:
-            print(
-                f"{run_dir}: already trained {done} decisions; pass --steps above {done} "
-                "to train further"
-            )
-            return 0
         resume: dict[str, Any] | None = state
+        if unstarted is not None:
+            print(
+                f"{run_dir}: no checkpoint yet (stopped before its first): training from "
+                "decision 0 with its saved configuration",
+                file=sys.stderr,
+            )
+            truncate_metrics(run_dir / "metrics.jsonl", 0)  # lines of the lost attempt
+            resume = None
+        else:
+            done = int(state["loop"]["decisions"])
+            if settings.steps <= done:
+                print(
+                    f"{run_dir}: already trained {done} decisions; pass --steps above {done} "
+                    "to train further"
+                )
+                return 0
     else:
         settings = TrainSettings(
             scenario=_scenario_argument(args.scenario or "highway"),
@@ -109,16 +120,26 @@ def train_command(args: argparse.Namespace) -> int:
     try:
         result = train(settings, config, run_dir, resume=resume, progress=not args.no_progress)
     except Interrupted as stopped:
-        print(
-            f"drive-rl: {stopped.signal_name}: stopped at a clean point; checkpoint "
-            f"{stopped.checkpoint}; continue with: drive-rl train --resume {run_dir}",
-            file=sys.stderr,
-        )
+        print(_stopped_line(stopped, run_dir), file=sys.stderr)
         return EXIT_INTERRUPTED
     if result.final_eval is not None:
         print(format_table({settings.agent: result.final_eval["metrics"]}))
     print(f"run directory: {run_dir}")
     return 0
+
+
+def _stopped_line(stopped: Any, run_dir: Path) -> str:
+    """What a stopped ``train`` or ``quickstart`` says: where it stands and how to go on."""
+    again = f"drive-rl train --resume {run_dir}"
+    if stopped.checkpoint is None:
+        return (
+            f"drive-rl: {stopped.signal_name}: stopped while starting, before the first "
+            f"decision (nothing new to save); continue with: {again}"
+        )
+    return (
+        f"drive-rl: {stopped.signal_name}: stopped at a clean point; checkpoint "
+        f"{stopped.checkpoint}; continue with: {again}"
+    )
 
 
 # --- eval -------------------------------------------------------------------------------------
@@ -344,11 +365,7 @@ def quickstart_command(args: argparse.Namespace) -> int:
     try:
         result = train(settings, config, run_dir, progress=not getattr(args, "no_progress", False))
     except Interrupted as stopped:
-        print(
-            f"drive-rl: {stopped.signal_name}: stopped; continue with: drive-rl train "
-            f"--resume {run_dir}",
-            file=sys.stderr,
-        )
+        print(_stopped_line(stopped, run_dir), file=sys.stderr)
         return EXIT_INTERRUPTED
     assert result.final_eval is not None
     baselines = [_Candidate(name, f"baseline {name}", name, None, None) for name in BASELINE_NAMES]

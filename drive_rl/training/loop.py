@@ -156,23 +156,42 @@ def _env_info(infos: dict[str, Any], i: int) -> dict[str, Any]:
 
 
 def _preload_in_forkserver(backend: str) -> None:
-    """Import the env's modules once in the forkserver, so every worker forked from it starts in
-    milliseconds instead of importing the simulator itself (highway-env: about a second each,
-    and the pool's groups start one after another). No effect once the forkserver runs."""
+    """What the forkserver imports before it forks any worker (no effect once it runs): first
+    ``forkserver_signals``, so that every worker ignores SIGINT and SIGTERM from birth; then the
+    env's modules, so that a worker starts in milliseconds instead of importing the simulator
+    itself (highway-env: about a second each, and the pool's groups start one after another)."""
     import multiprocessing
 
     from drive_rl.traffic.factory import worker_preload
 
+    modules = ["drive_rl.training.forkserver_signals"]
     simulator = worker_preload(backend)
-    if not simulator:
-        return
-    modules = [
-        "__main__",  # a worker that finds the main module loaded does not import it again
-        "drive_rl.training.loop",
-        "drive_rl.env.driving_env",
-        *simulator,
-    ]
+    if simulator:
+        modules += [
+            "__main__",  # a worker that finds the main module loaded does not import it again
+            "drive_rl.training.loop",
+            "drive_rl.env.driving_env",
+            *simulator,
+        ]
     multiprocessing.get_context("forkserver").set_forkserver_preload(modules)
+    _start_forkserver()
+
+
+def _start_forkserver() -> None:
+    """Start the forkserver now (if it is not running) with SIGINT and SIGTERM blocked in it
+    from its first instruction until ``forkserver_signals`` ignores them. Here they are blocked
+    only for the moment of the spawn: one that arrives then waits and is handled right after."""
+    from multiprocessing import forkserver, resource_tracker
+
+    # the forkserver starts the resource tracker first, unblocking both signals when it has:
+    # started already, it leaves the mask alone
+    resource_tracker.ensure_running()
+    stop_signals = {signal.SIGINT, signal.SIGTERM}
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, stop_signals)
+    try:
+        forkserver.ensure_running()
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
 
 
 StepData = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, list[dict[str, Any]]]

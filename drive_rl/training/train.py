@@ -12,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import json
 import signal
+import tomllib
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, replace
@@ -121,9 +122,11 @@ def _stop_on_signals() -> Iterator[list[str]]:
 
 
 class Interrupted(Exception):
-    """Training stopped by a signal after writing its checkpoint."""
+    """Training stopped by a signal after writing its checkpoint; ``checkpoint`` None: stopped
+    while starting, when there was nothing new to save (a run that never wrote a checkpoint
+    starts again from its ``config.toml`` with ``--resume``; see :func:`unstarted_run`)."""
 
-    def __init__(self, signal_name: str, checkpoint: Path) -> None:
+    def __init__(self, signal_name: str, checkpoint: Path | None) -> None:
         super().__init__(f"{signal_name}: stopped; checkpoint {checkpoint}")
         self.signal_name = signal_name
         self.checkpoint = checkpoint
@@ -175,7 +178,8 @@ def _train(
 
     # a checkpoint written before the staggered schedule existed resumes in lockstep
     stagger = resume is None or "in_flight" in resume["loop"]
-    pool = training_pool(scenario, settings.envs, agent_cls, stagger=stagger)
+    with _stopped_if_signalled(stop):
+        pool = training_pool(scenario, settings.envs, agent_cls, stagger=stagger)
     eval_pool: EnvPool | None = None
     hooks: list[EpisodeHook] = []
     sinks: list[MetricsSink] = []
@@ -198,7 +202,8 @@ def _train(
         loop = EpisodeLoop(
             pool, agent, training_seeds(settings.seed), explore=True, learn=True, hooks=hooks
         )
-        loop.start(None if resume is None else resume["loop"])
+        with _stopped_if_signalled(stop):
+            loop.start(None if resume is None else resume["loop"])
         counters = {
             "next_eval": settings.eval_every or settings.steps,
             "next_checkpoint": settings.checkpoint_every,
@@ -324,6 +329,39 @@ def _train(
         pool.close()
         if eval_pool is not None:
             eval_pool.close()
+
+
+@contextmanager
+def _stopped_if_signalled(stop: list[str]) -> Iterator[None]:
+    """Starting failed after a stop signal arrived: taken for the signal's doing (one that
+    reached a process the pool starts), so a stop, not an error; nothing was trained since the
+    last checkpoint, if any. (The pool's own processes ignore the signals from birth, see
+    ``forkserver_signals``: this is the net under that.)"""
+    try:
+        yield
+    except Exception:
+        if stop:
+            raise Interrupted(stop[0], None) from None
+        raise
+
+
+def unstarted_run(path: str | Path) -> tuple[Path, dict[str, Any]] | None:
+    """A run directory that never wrote a checkpoint (stopped or killed before its first) but
+    has its ``config.toml``: its saved settings and agent configuration, to train it from
+    decision 0. None for anything else."""
+    run_dir = Path(path)
+    config = run_dir / "config.toml"
+    if not run_dir.is_dir() or (run_dir / "checkpoints" / "latest.pt").exists():
+        return None
+    if not config.is_file():
+        return None
+    try:
+        tables = tomllib.loads(config.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as error:
+        raise UserError(f"{config}: not readable as the run's configuration: {error}") from None
+    if not isinstance(tables.get("run"), dict) or not isinstance(tables.get("agent"), dict):
+        raise UserError(f"{config}: needs the [run] and [agent] tables drive-rl train writes")
+    return run_dir, {"settings": tables["run"], "agent_config": tables["agent"]}
 
 
 def _replay_metrics(path: Path, sink: MetricsSink) -> None:
