@@ -61,16 +61,23 @@ def _evaluate(agent: Any, args: argparse.Namespace) -> dict[str, dict[str, float
 
 def _train_ours(args: argparse.Namespace) -> dict[str, Any]:
     from drive_rl.agents.registry import get_agent
+    from drive_rl.env.driving_env import env_spaces
     from drive_rl.traffic.scenario import load_scenario
-    from drive_rl.training.loop import EpisodeLoop, training_pool, training_seeds
+    from drive_rl.training.loop import (
+        EpisodeLoop,
+        start_workers_early,
+        training_pool,
+        training_seeds,
+    )
     from drive_rl.training.presets import resolve_config
 
     start, start_cpu = time.perf_counter(), time.process_time()
     scenario = load_scenario(args.scenario)
     config_cls, agent_cls = get_agent(args.job)
     config = resolve_config(config_cls, args.job, scenario.name, sets=args.set)
+    start_workers_early(scenario, args.envs)  # as drive-rl train: they start while the agent
+    agent = agent_cls(*env_spaces(scenario), config, args.seed)  # is built
     pool = training_pool(scenario, args.envs, agent_cls)  # as drive-rl train: staggered groups
-    agent = agent_cls(pool.observation_space, pool.action_space, config, args.seed)
     loop = EpisodeLoop(pool, agent, training_seeds(args.seed), explore=True, learn=True)
     loop.start()
     returns: list[float] = []

@@ -177,6 +177,20 @@ def _preload_in_forkserver(backend: str) -> None:
     _start_forkserver()
 
 
+def uses_workers(scenario: Scenario, n_envs: int) -> bool:
+    """Whether a pool of ``n_envs`` puts its envs in worker processes: several envs, and SUMO
+    always (libsumo runs one simulation per process)."""
+    return n_envs > 1 or scenario.backend == "sumo"
+
+
+def start_workers_early(scenario: Scenario, n_envs: int) -> None:
+    """Start the forkserver now where a pool of ``n_envs`` will need it: it imports the
+    simulator (about a second for highway-env) on another core while the caller builds its
+    agent (torch's first optimizer imports for about as long), instead of after."""
+    if uses_workers(scenario, n_envs):
+        _preload_in_forkserver(scenario.backend)
+
+
 def _start_forkserver() -> None:
     """Start the forkserver now (if it is not running) with SIGINT and SIGTERM blocked in it
     from its first instruction until ``forkserver_signals`` ignores them. Here they are blocked
@@ -217,7 +231,7 @@ class EnvPool:
         if n_envs < 1:
             raise ValueError("n_envs must be at least 1")
         if workers is None:
-            workers = n_envs > 1 or scenario.backend == "sumo"
+            workers = uses_workers(scenario, n_envs)
         pid = os.getpid() if workers else None
         fns = [functools.partial(make_env, scenario, i, ego_driver, pid) for i in range(n_envs)]
         if groups < 1 or groups > n_envs or (groups > 1 and not workers):

@@ -21,12 +21,19 @@ from typing import Any
 
 import numpy as np
 
+from drive_rl.env.driving_env import env_spaces
 from drive_rl.errors import UserError
 from drive_rl.traffic.scenario import Scenario, load_scenario
 from drive_rl.training.checkpoint import load_checkpoint, save_checkpoint
 from drive_rl.training.evaluate import DEFAULT_EVAL_SEED, check_eval_seeds, evaluate, summary_line
 from drive_rl.training.hooks import EpisodeHook, MetricsSink
-from drive_rl.training.loop import EnvPool, EpisodeLoop, training_pool, training_seeds
+from drive_rl.training.loop import (
+    EnvPool,
+    EpisodeLoop,
+    start_workers_early,
+    training_pool,
+    training_seeds,
+)
 from drive_rl.training.progress import Progress
 from drive_rl.training.rundir import JsonlSink, truncate_metrics, write_config, write_json
 
@@ -179,14 +186,16 @@ def _train(
     # a checkpoint written before the staggered schedule existed resumes in lockstep
     stagger = resume is None or "in_flight" in resume["loop"]
     with _stopped_if_signalled(stop):
+        start_workers_early(scenario, settings.envs)  # they start while the agent is built
+    agent = agent_cls(*env_spaces(scenario), agent_config, settings.seed)
+    if resume is not None:
+        agent.load_state_dict(resume["agent_state"])
+    with _stopped_if_signalled(stop):
         pool = training_pool(scenario, settings.envs, agent_cls, stagger=stagger)
     eval_pool: EnvPool | None = None
     hooks: list[EpisodeHook] = []
     sinks: list[MetricsSink] = []
     try:
-        agent = agent_cls(pool.observation_space, pool.action_space, agent_config, settings.seed)
-        if resume is not None:
-            agent.load_state_dict(resume["agent_state"])
         recorder = _episode_recorder(
             run_dir / "episodes", settings.record_every, scenario, prefix="train"
         )
