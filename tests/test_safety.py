@@ -99,6 +99,45 @@ def test_shield_replaces_what_an_unmasked_policy_picks_on_highway_env() -> None:
     assert overrides > 0 and total == overrides
 
 
+def test_an_intervening_shield_offers_everything_and_charges_for_what_it_replaces() -> None:
+    """``mask = false``: the offered mask is the simulator's; a pick the masking shield would
+    have left out is replaced all the same, and its reward is the fallback's minus the penalty
+    (the same seed played with the masking shield gives the unpenalised reward)."""
+    from drive_rl.env.driving_env import DrivingEnv
+
+    masking, intervening = DrivingEnv("highway-shielded"), DrivingEnv("highway-intervene")
+    assert not intervening.scenario.safety.mask
+    penalty = intervening.scenario.safety.intervention_penalty
+    assert penalty > 0
+    charged = 0
+    for seed in range(3):
+        _, safe_info = masking.reset(seed=seed)
+        _, info = intervening.reset(seed=seed)
+        for _ in range(30):
+            assert info["action_mask"].tolist() == info["snapshot"].action_mask().tolist()
+            _, safe_reward, safe_end, safe_cut, safe_info = masking.step(Maneuver.FASTER)
+            _, reward, terminated, truncated, info = intervening.step(Maneuver.FASTER)
+            assert info["maneuver"] == safe_info["maneuver"]  # the same maneuver carried out
+            assert info["shield_intervened"] == safe_info["shield_intervened"]
+            expected = safe_reward - penalty if info["shield_intervened"] else safe_reward
+            assert reward == expected
+            charged += info["shield_intervened"]
+            assert (terminated, truncated) == (safe_end, safe_cut)
+            if terminated or truncated:
+                break
+    masking.close()
+    intervening.close()
+    assert charged > 0
+
+
+def test_intervening_scenario_is_the_shielded_one_without_the_mask() -> None:
+    shielded, intervening = load_scenario("highway-shielded"), load_scenario("highway-intervene")
+    same = ("episode", "observation", "reward", "highway")
+    assert all(getattr(shielded, f) == getattr(intervening, f) for f in same)
+    unmasked = dataclasses.replace(shielded.safety, mask=False, intervention_penalty=1.0)
+    assert intervening.safety == unmasked
+
+
 def test_shield_off_changes_nothing() -> None:
     from drive_rl.env.driving_env import DrivingEnv
 

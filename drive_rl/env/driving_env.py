@@ -47,6 +47,7 @@ class DrivingEnv(gym.Env[np.ndarray, np.int64]):
         self.observation_space, self.action_space = env_spaces(self.scenario)
         self._snapshot: TrafficSnapshot | None = None
         self._mask = np.ones(N_MANEUVERS, dtype=bool)  # the maneuvers offered in the last info
+        self._safe = self._mask  # those of them that pass the shield (all, without one)
         self._decisions = 0
         self._info_snapshot = True
 
@@ -74,16 +75,20 @@ class DrivingEnv(gym.Env[np.ndarray, np.int64]):
             raise RuntimeError("call reset() before step()")
         previous = self._snapshot
         maneuver = Maneuver(int(action))
-        # The shield replaces a maneuver it took out of the mask (a policy that ignores masks).
-        shielded = self.scenario.safety.shield and not self._mask[maneuver]
+        # The shield replaces a maneuver that fails its checks (picked by a policy that ignores
+        # masks, or offered in the mask when the shield only intervenes: ``safety.mask`` off).
+        safety = self.scenario.safety
+        shielded = safety.shield and not self._safe[maneuver]
         if shielded:
-            maneuver = fallback(self._mask)
+            maneuver = fallback(self._safe)
         snapshot = self.backend.step(maneuver)
         self._snapshot = snapshot
         self._decisions += 1
         config = self.scenario.reward
         terms = reward_terms(snapshot, previous, self.scenario.episode.decision_period_s, config)
         reward = total_reward(terms, config, on_road=not snapshot.off_road)
+        if shielded:
+            reward -= safety.intervention_penalty
         terminated = snapshot.crashed or snapshot.off_road or snapshot.route_finished
         truncated = not terminated and self._decisions >= self.scenario.episode.max_decisions
         info = self._info(snapshot, terms, with_snapshot=self._info_snapshot)
@@ -106,11 +111,11 @@ class DrivingEnv(gym.Env[np.ndarray, np.int64]):
         self, snapshot: TrafficSnapshot, terms: dict[str, float], *, with_snapshot: bool
     ) -> dict[str, Any]:
         safety = self.scenario.safety
-        self._mask = (
-            safe_mask(snapshot, safety, self.scenario.observation)
-            if safety.shield
-            else snapshot.action_mask()
+        available = snapshot.action_mask()
+        self._safe = (
+            safe_mask(snapshot, safety, self.scenario.observation) if safety.shield else available
         )
+        self._mask = self._safe if safety.mask else available
         info = {
             "speed_mps": snapshot.ego.speed_mps,
             "lane_index": snapshot.ego.lane_index,

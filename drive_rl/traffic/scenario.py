@@ -97,6 +97,13 @@ class SafetyConfig:
     faster_gain_mps: float = field(default=0.0, metadata=_range(0.0, 50.0))
     """FASTER is checked as if the ego already drove this much faster (0: at its speed now;
     a target-speed step, 5 m/s on highway-env, checks where FASTER leads) [m/s]."""
+    mask: bool = True
+    """true: failing maneuvers leave the action mask, so masking agents never pick them.
+    false: the mask stays the simulator's; a failing pick is still replaced by the fallback,
+    and costs ``intervention_penalty``: the agent learns what the shield forbids, to train a
+    policy that then drives without it (Saunders et al. 2018, "Trial without error")."""
+    intervention_penalty: float = field(default=0.0, metadata=_range(0.0, 10.0))
+    """Subtracted from the reward of a step where the shield replaced the maneuver."""
 
 
 @dataclass(frozen=True)
