@@ -134,7 +134,7 @@ def test_intervening_scenario_is_the_shielded_one_without_the_mask() -> None:
     shielded, intervening = load_scenario("highway-shielded"), load_scenario("highway-intervene")
     same = ("episode", "observation", "reward", "highway")
     assert all(getattr(shielded, f) == getattr(intervening, f) for f in same)
-    unmasked = dataclasses.replace(shielded.safety, mask=False, intervention_penalty=1.0)
+    unmasked = dataclasses.replace(shielded.safety, mask=False, intervention_penalty=3.0)
     assert intervening.safety == unmasked
 
 

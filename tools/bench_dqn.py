@@ -11,6 +11,7 @@ at least as good as SB3 on collision rate and return, and at least 1.5x faster i
 
     .venv/bin/python tools/bench_dqn.py                      # 20,000 decisions, seeds 0 1 2
     .venv/bin/python tools/bench_dqn.py --steps 2000 --seeds 0 --eval-episodes 5   # a smoke run
+    .venv/bin/python tools/bench_dqn.py --scenario highway-intervene --eval-scenario highway
 
 Training wall-clock excludes evaluation and one-off imports for both (ours: ``drive-rl train``'s
 own code path from building the env pool and agent to the last checkpoint, with metrics.jsonl,
@@ -30,6 +31,7 @@ from typing import Any
 import numpy as np
 
 SCENARIO = "highway"  # --scenario; the targets' baselines always run on "highway" as well
+EVAL_SCENARIO = "highway"  # --eval-scenario: where both trained agents are evaluated
 
 
 def _ours(steps: int, seed: int, envs: int, eval_episodes: int, overrides: list[str]) -> dict:
@@ -69,7 +71,8 @@ def _ours(steps: int, seed: int, envs: int, eval_episodes: int, overrides: list[
     del agent_cls
     if eval_episodes == 0:
         return {"train_s": train_s, "train_cpu_s": train_cpu_s}
-    result = evaluate_on(agent, scenario, eval_episodes, first_seed=10_000, name="dqn")
+    evaluation = load_scenario(EVAL_SCENARIO)
+    result = evaluate_on(agent, evaluation, eval_episodes, first_seed=10_000, name="dqn")
     return {"train_s": train_s, "train_cpu_s": train_cpu_s, "metrics": result.metrics}
 
 
@@ -132,7 +135,10 @@ def _sb3(steps: int, seed: int, eval_episodes: int) -> dict:
     env.close()
     if eval_episodes == 0:
         return {"train_s": train_s, "train_cpu_s": train_cpu_s}
-    result = evaluate_on(_SB3Policy(model), scenario, eval_episodes, first_seed=10_000, name="sb3")
+    evaluation = load_scenario(EVAL_SCENARIO)
+    result = evaluate_on(
+        _SB3Policy(model), evaluation, eval_episodes, first_seed=10_000, name="sb3"
+    )
     return {"train_s": train_s, "train_cpu_s": train_cpu_s, "metrics": result.metrics}
 
 
@@ -184,6 +190,12 @@ def main() -> int:
         help="train and evaluate both agents here (e.g. highway-shielded); the targets' "
         "baselines run on highway, and here as well",
     )
+    parser.add_argument(
+        "--eval-scenario",
+        default=None,
+        help="evaluate both trained agents here instead (default: --scenario); e.g. train on "
+        "highway-intervene, evaluate on highway",
+    )
     parser.add_argument("--json", default="/tmp/bench_dqn.json")
     parser.add_argument(
         "--speed-only",
@@ -192,8 +204,9 @@ def main() -> int:
         "CPU seconds of this process (worker processes not counted), no evaluation",
     )
     args = parser.parse_args()
-    global SCENARIO
+    global SCENARIO, EVAL_SCENARIO
     SCENARIO = args.scenario
+    EVAL_SCENARIO = args.eval_scenario or args.scenario
     import torch
 
     torch.set_num_threads(1)
@@ -221,6 +234,7 @@ def main() -> int:
         "eval_episodes": args.eval_episodes,
         "overrides": args.set,
         "scenario": args.scenario,
+        "eval_scenario": EVAL_SCENARIO,
     }
 
     def save() -> None:
@@ -228,9 +242,9 @@ def main() -> int:
 
     report["baselines"] = {}
     runs = [(name, name, "highway") for name in ("idle", "slower", "random")]
-    if args.scenario != "highway":  # the targets' baselines above, and the same where we train
+    if EVAL_SCENARIO != "highway":  # the targets' baselines above, and where we evaluate
         runs += [
-            (f"{name}@{args.scenario}", name, args.scenario)
+            (f"{name}@{EVAL_SCENARIO}", name, EVAL_SCENARIO)
             for name in ("idle", "slower", "random", "rule")
         ]
     for key, name, scenario_name in runs:
