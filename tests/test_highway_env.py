@@ -255,10 +255,12 @@ def test_vectorised_neighbour_search_returns_what_highway_env_returns(name: str)
     ],
 )
 def test_speedups_keep_every_vehicle_bit_identical(monkeypatch, name: str, driver: str) -> None:
-    """The backend's speed-ups (numpy neighbour search, remembered lane coordinates, scalar
-    np.clip in the controllers) against highway-env as it is: every vehicle's position, heading,
-    speed, lanes and crash flag after every decision of whole episodes, compared as float64, on
-    each highway-env scenario, for the policy's ego and for the ``rule`` baseline's ego."""
+    """The backend's speed-ups (numpy neighbour search, remembered lane coordinates, inlined
+    closest-lane search, scalar np.clip in the controllers) against highway-env as it is: every
+    vehicle's position, heading, speed, lanes and crash flag after every decision of whole
+    episodes, compared as float64, on each highway-env scenario (merge and roundabout have curved
+    lanes, where the lane search stays highway-env's), for the policy's ego and for the ``rule``
+    baseline's ego."""
     import drive_rl.traffic.highway as highway
     from drive_rl.traffic.highway import HighwayBackend
 
@@ -298,7 +300,138 @@ def test_speedups_touch_only_their_own_road() -> None:
     raw = gym.make("highway-fast-v0").unwrapped
     raw.reset(seed=0)
     assert "neighbour_vehicles" in vars(ours) and "act" in vars(ours.vehicles[1])
+    assert "get_closest_lane_index" in vars(ours.network)
     assert "neighbour_vehicles" not in vars(raw.road)
+    assert "get_closest_lane_index" not in vars(raw.road.network)
     assert all("act" not in vars(v) for v in raw.road.vehicles)
     env.close()
     raw.close()
+
+
+def _two_segment_network() -> object:
+    """Three straight lanes from "a" to "b", three more from "b" to "c", tilted by 0.3 rad (so
+    the coordinates are rounded floats), as highway-env builds them."""
+    from highway_env.road.road import RoadNetwork
+
+    net = RoadNetwork.straight_road_network(3, length=100.0, angle=0.3, nodes_str=("a", "b"))
+    return RoadNetwork.straight_road_network(
+        3, start=100.0, length=100.0, angle=0.3, nodes_str=("b", "c"), net=net
+    )
+
+
+def _lane_search_cases(network: object) -> list:
+    """Positions and headings for the closest-lane search: random ones (on the lanes, beside
+    them, before and beyond their ends, any heading), points exactly between two lanes and
+    exactly at a lane's ends (ties), and headings at the edges of ``wrap_to_pi``."""
+    rng = np.random.default_rng(0)
+    lanes = [lane for ends in network.graph.values() for row in ends.values() for lane in row]
+    cases = []
+    for _ in range(2000):
+        lane = lanes[rng.integers(len(lanes))]
+        s = rng.uniform(-60.0, lane.length + 60.0)
+        r = rng.uniform(-8.0, 8.0)
+        cases.append((lane.position(s, r), float(rng.uniform(-7.0, 7.0))))
+    for lane in lanes:
+        for s in (-30.0, 0.0, lane.length / 2, lane.length, lane.length + 30.0):
+            for r in (-lane.width / 2, 0.0, lane.width / 2):  # ±width/2: halfway to a neighbour
+                for heading in (0.0, -0.0, lane.heading_at(s), np.pi, -np.pi, 3 * np.pi, 1e9):
+                    cases.append((lane.position(s, r), heading))
+    cases += [(lanes[0].position(5.0, 0.0), np.float64(0.25)), (lanes[1].start, 1)]
+    return cases
+
+
+def _highway_network() -> object:
+    env = DrivingEnv("highway")
+    env.reset(seed=0)
+    network = env.backend._core.road.network
+    env.close()
+    return network
+
+
+@pytest.mark.parametrize("make", [_highway_network, _two_segment_network])
+def test_inlined_closest_lane_search_returns_what_highway_env_returns(make) -> None:
+    """The inlined ``get_closest_lane_index`` against highway-env's own (a distance per lane,
+    ``np.argmin``): the same lane for every position and heading, ties included (the first of
+    equal distances), and highway-env's answer where its distances are NaN."""
+    from highway_env.road.road import Road, RoadNetwork
+
+    from drive_rl.traffic.highway_speedups import speed_up
+
+    network = make()
+    if "get_closest_lane_index" not in vars(network):  # the network built here
+        speed_up(Road(network))
+    ours = vars(network)["get_closest_lane_index"]
+    theirs = RoadNetwork.get_closest_lane_index.__get__(network)
+    cases = _lane_search_cases(network)
+    cases += [(np.array([np.nan, 1.0]), 0.5), (np.array([3.0, 1.0]), np.nan), (cases[0][0], None)]
+    ties = 0
+    for position, heading in cases:
+        assert ours(position, heading) == theirs(position, heading), (position, heading)
+        if heading is not None:
+            distances = [
+                lane.distance_with_heading(position, heading)
+                for ends in network.graph.values()
+                for row in ends.values()
+                for lane in row
+            ]
+            ties += distances.count(min(distances)) > 1
+    assert ties > 20  # the exact ties were ties, and were broken as np.argmin breaks them
+
+
+def test_inlined_closest_lane_search_only_on_straight_lanes() -> None:
+    """A network with a curved lane (``SineLane`` is a subclass of ``StraightLane``) keeps
+    highway-env's search, and a curved lane added after the install sends it there too."""
+    from highway_env.road.lane import CircularLane, SineLane, StraightLane
+    from highway_env.road.road import Road
+
+    from drive_rl.traffic.highway_speedups import speed_up
+
+    curved = _two_segment_network()
+    curved.add_lane("c", "d", SineLane([200.0, 0.0], [300.0, 0.0], 2.0, 0.1, 0.0))
+    speed_up(Road(curved))
+    assert "get_closest_lane_index" not in vars(curved)
+    for name in ("merge", "roundabout"):
+        env = DrivingEnv(name)
+        env.reset(seed=0)
+        assert "get_closest_lane_index" not in vars(env.backend._core.road.network)
+        env.close()
+
+    network = _two_segment_network()
+    speed_up(Road(network))
+    search = vars(network)["get_closest_lane_index"]
+    position = np.array([250.0, 30.0])
+    network.add_lane("c", "d", StraightLane([200.0, 30.0], [300.0, 30.0]))
+    assert search(position, 0.0) == ("c", "d", 0)  # the graph is read at every call
+    # np.argmin's NaN rule: the first NaN wins, here the horizontal lane's (inf * -0.0 in its
+    # lateral coordinate) after the tilted lanes' infinite distances
+    with np.errstate(invalid="ignore"):
+        assert search(np.array([np.inf, 30.0]), 0.0) == ("c", "d", 0)
+    network.add_lane("c", "e", CircularLane([250.0, 60.0], 30.0, np.pi / 2, np.pi))
+    plain = type(network).get_closest_lane_index
+    cases = _lane_search_cases(network)[:300]
+    assert [search(p, h) for p, h in cases] == [plain(network, p, h) for p, h in cases]
+
+
+def test_speedups_install_once() -> None:
+    """A second ``speed_up`` on the same road (or network) wraps nothing twice."""
+    from drive_rl.traffic.highway_speedups import speed_up
+
+    env = DrivingEnv("highway")
+    env.reset(seed=0)
+    road = env.backend._core.road
+    lane = road.network.graph["0"]["1"][0]
+    before = (
+        road.neighbour_vehicles,
+        road.step,
+        road.network.get_closest_lane_index,
+        lane.local_coordinates,
+    )
+    speed_up(road)
+    after = (
+        road.neighbour_vehicles,
+        road.step,
+        road.network.get_closest_lane_index,
+        lane.local_coordinates,
+    )
+    assert all(a is b for a, b in zip(before, after, strict=True))
+    env.close()

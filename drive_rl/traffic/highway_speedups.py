@@ -1,7 +1,7 @@
 """Faster highway-env frames with bit-identical results, installed on one road at a time.
 
 A highway-fast-v0 decision is five frames of IDM + MOBIL for about twenty vehicles, ~10 ms of
-Python. Three costs in it do not need to be paid, and removing them changes no number:
+Python. Four costs in it do not need to be paid, and removing them changes no number:
 
 * ``neighbour_vehicles``: every vehicle asks the road for its leader and follower in up to three
   lanes at every frame; highway-env answers by projecting every vehicle onto the lane in a Python
@@ -10,6 +10,11 @@ Python. Three costs in it do not need to be paid, and removing them changes no n
   no connected-lane search); anything else goes to highway-env's own method.
 * ``StraightLane.local_coordinates``: asked ~900 times per decision, often several times for
   the same lane and position within a frame; each lane remembers its answers by exact position.
+* ``RoadNetwork.get_closest_lane_index``: every vehicle looks for its lane after every frame
+  (~110 searches per decision), and highway-env's search goes through four method calls per lane
+  and an ``np.argmin`` over a list. On a network of straight lanes only, the same sums are done
+  inline, the heading difference once per lane heading, and the first minimum is kept as
+  ``np.argmin`` keeps it; a NaN distance, a missing heading or a curved lane go to highway-env.
 * ``np.clip`` on one number: numpy's dispatch costs ~5 us for what is two comparisons, and the
   controllers call it ~800 times per decision. The vehicles of the road get copies of
   highway-env's own ``act``, ``acceleration`` and ``steering_control`` (the same code objects)
@@ -33,6 +38,7 @@ def speed_up(road: Any) -> None:
     """Install the speed-ups on this road, its lanes and its vehicles (after every reset)."""
     _vectorise_neighbour_search(road)
     _remember_lane_coordinates(road.network)
+    _inline_closest_lane_search(road.network)  # after: it calls the lanes' remembering wrapper
     for vehicle in road.vehicles:
         _scalar_clip(vehicle)
 
@@ -73,6 +79,62 @@ def _remembering(local_coordinates: Any) -> Any:
         return found
 
     return remembered
+
+
+# --- closest lane search ---------------------------------------------------------------------
+_LANE_METHODS = ("distance_with_heading", "local_angle", "heading_at")  # what the search inlines
+_HEADINGS = (float, np.float64, int)  # plain numbers; None, arrays and others: highway-env's
+
+
+def _inline_closest_lane_search(network: Any) -> None:
+    """Give this network (only this one) a ``get_closest_lane_index`` that computes highway-env's
+    ``distance_with_heading`` inline for straight lanes: the same operations on the same operands
+    (``lane.local_coordinates``, ``wrap_to_pi``, the sum in its order), hence the same floats.
+
+    Installed only where every lane is a plain ``StraightLane`` (no curved lane, no lane with its
+    own methods). The graph is read at every call, as highway-env reads it, so a lane added later
+    is searched too, and one that is not straight sends the search to highway-env's method."""
+    from highway_env.road.lane import StraightLane
+    from highway_env.road.road import RoadNetwork
+    from highway_env.utils import wrap_to_pi
+
+    if "get_closest_lane_index" in vars(network) or (
+        type(network).get_closest_lane_index is not RoadNetwork.get_closest_lane_index
+    ):
+        return
+    lanes = [lane for ends in network.graph.values() for row in ends.values() for lane in row]
+    if not lanes or any(
+        type(lane) is not StraightLane or any(name in vars(lane) for name in _LANE_METHODS)
+        for lane in lanes
+    ):
+        return
+    original = network.get_closest_lane_index  # the bound method of highway-env's RoadNetwork
+
+    def get_closest_lane_index(position: Any, heading: Any = None) -> Any:
+        if type(heading) not in _HEADINGS:
+            return original(position, heading)  # None: the distance without heading
+        best = best_index = None
+        # per lane heading: equal headings give equal angles (0.0 and -0.0 are one key, and
+        # ``heading - h`` then differs at most in a zero's sign, which ``x + np.pi`` loses)
+        angles: dict[Any, Any] = {}
+        for _from, ends in network.graph.items():
+            for _to, row in ends.items():
+                for _id, lane in enumerate(row):
+                    if type(lane) is not StraightLane:
+                        return original(position, heading)
+                    s, r = lane.local_coordinates(position)
+                    h = lane.heading  # StraightLane.heading_at(s)
+                    angle = angles.get(h)
+                    if angle is None:  # abs() of a numpy float is np.abs
+                        angle = angles[h] = abs(wrap_to_pi(heading - h))
+                    d = abs(r) + max(s - lane.length, 0) + max(0 - s, 0) + 1.0 * angle
+                    if d != d:
+                        return original(position, heading)  # np.argmin's NaN rule, by itself
+                    if best is None or d < best:  # strict: the first minimum, as np.argmin
+                        best, best_index = d, (_from, _to, _id)
+        return best_index if best_index is not None else original(position, heading)
+
+    network.get_closest_lane_index = get_closest_lane_index
 
 
 # --- neighbour search -------------------------------------------------------------------------
