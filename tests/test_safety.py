@@ -198,6 +198,34 @@ def test_eval_cli_reports_shield_overrides(cli, tmp_path: Path) -> None:
     assert "shield overrides / ep" in result.stdout
 
 
+def test_eval_says_when_a_masking_shield_trained_policy_drives_without_it(
+    cli, tmp_path: Path
+) -> None:
+    """A policy trained behind the masking shield never learned the maneuvers it took away
+    (on highway: 76 % collisions against 24 % with the shield; see the README): eval says so
+    when the scenario has no shield, and not where the training had no mask."""
+    run = tmp_path / "run"
+    common = ("--steps", "6", "--eval-episodes", "0", "--record-every", "0", "--no-progress")
+    trained = cli(
+        "train",
+        "--scenario",
+        "highway-shielded",
+        "--out",
+        str(run),
+        *common,
+        "--set",
+        "hidden=[8]",
+        "--set",
+        "learning_starts=2",
+    )
+    assert trained.returncode == 0, trained.stderr
+    plain = cli("eval", str(run), "--scenario", "highway", "--episodes", "1")
+    assert plain.returncode == 0, plain.stderr
+    assert "trained behind a masking shield" in plain.stderr and "mask = false" in plain.stderr
+    shielded = cli("eval", str(run), "--scenario", "highway-intervene", "--episodes", "1")
+    assert shielded.returncode == 0 and "masking shield" not in shielded.stderr
+
+
 def test_shield_runs_on_sumo_from_the_same_snapshots() -> None:
     """Backend-independent: the same checks on libsumo's snapshots narrow its mask too."""
     from drive_rl.env.driving_env import DrivingEnv

@@ -217,6 +217,17 @@ def _same_scenario(a: str, b: str) -> bool:
         return a == b
 
 
+def _masked_in_training(scenario_text: str) -> bool:
+    """Whether the scenario a checkpoint was trained on had a shield that narrowed the mask."""
+    from drive_rl.traffic.scenario import load_scenario
+
+    try:
+        safety = load_scenario(scenario_text).safety
+    except UserError:  # no longer there (a checkpoint from another machine): nothing to say
+        return False
+    return safety.shield and safety.mask
+
+
 def evaluate_policies(
     candidates: list[_Candidate],
     scenario_text: str,
@@ -264,6 +275,19 @@ def evaluate_policies(
                 f"{episodes} episodes ...",
                 file=sys.stderr,
             )
+            if (
+                trained
+                and elsewhere
+                and _masked_in_training(trained)
+                and not scenario.safety.shield
+            ):
+                print(
+                    f"note: {candidate.label} was trained behind a masking shield, so it never "
+                    "learned the maneuvers the shield took away and crashes far more without "
+                    "it; to drive without one, train with [safety] mask = false "
+                    "(highway-intervene)",
+                    file=sys.stderr,
+                )
         try:
             result = evaluate_on(
                 agent,
