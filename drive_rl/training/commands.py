@@ -265,22 +265,15 @@ def evaluate_policies(
         t0 = time.perf_counter()
         if progress:
             trained = candidate.scenario
-            elsewhere = (
-                f" (trained on {trained})"
-                if trained and not _same_scenario(trained, scenario_text)
-                else ""
-            )
+            if trained and _same_scenario(trained, scenario_text):
+                trained = None  # evaluated where it was trained: nothing to say
+            elsewhere = f" (trained on {trained})" if trained else ""
             print(
                 f"evaluating {candidate.label}{elsewhere} on {scenario.name}: "
                 f"{episodes} episodes ...",
                 file=sys.stderr,
             )
-            if (
-                trained
-                and elsewhere
-                and _masked_in_training(trained)
-                and not scenario.safety.shield
-            ):
+            if trained and _masked_in_training(trained) and not scenario.safety.shield:
                 print(
                     f"note: {candidate.label} was trained behind a masking shield, so it never "
                     "learned the maneuvers the shield took away and crashes far more without "

@@ -17,11 +17,12 @@ from drive_rl.traffic.scenario import build_dataclass
 PRESETS_DIR = Path(__file__).resolve().parents[1] / "presets"
 
 
-def _read_toml(path: Path) -> dict[str, Any]:
+def read_toml(path: Path, kind: str = "preset file") -> dict[str, Any]:
+    """A TOML file's tables; a missing or bad file is one line naming it."""
     try:
         return tomllib.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
-        raise UserError(f"{path}: no such preset file") from None
+        raise UserError(f"{path}: no such {kind}") from None
     except (OSError, UnicodeDecodeError) as error:
         raise UserError(f"{path}: cannot read: {error}") from None
     except tomllib.TOMLDecodeError as error:
@@ -65,10 +66,10 @@ def resolve_config(
     """The agent's config dataclass with every layer applied."""
     values: dict[str, Any] = {}
     for path in shipped_presets(agent, scenario_name):
-        values.update(_layer(cls, _read_toml(path), path))
+        values.update(_layer(cls, read_toml(path), path))
     if preset is not None:
         path = Path(preset)
-        values.update(_layer(cls, _read_toml(path), path))
+        values.update(_layer(cls, read_toml(path), path))
     if sets:
         data: dict[str, Any] = {}
         for item in sets:

@@ -12,7 +12,6 @@ from __future__ import annotations
 import contextlib
 import json
 import signal
-import tomllib
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, replace
@@ -364,10 +363,9 @@ def unstarted_run(path: str | Path) -> tuple[Path, dict[str, Any]] | None:
         return None
     if not config.is_file():
         return None
-    try:
-        tables = tomllib.loads(config.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as error:
-        raise UserError(f"{config}: not readable as the run's configuration: {error}") from None
+    from drive_rl.training.presets import read_toml
+
+    tables = read_toml(config, "run configuration")
     if not isinstance(tables.get("run"), dict) or not isinstance(tables.get("agent"), dict):
         raise UserError(f"{config}: needs the [run] and [agent] tables drive-rl train writes")
     return run_dir, {"settings": tables["run"], "agent_config": tables["agent"]}
