@@ -62,3 +62,32 @@ def cli():
 def short_scenario(tmp_path: Path) -> Path:
     """A 5-decision highway-env scenario file in the test's folder."""
     return write_short_scenario(tmp_path)
+
+
+def plain(x):  # type: ignore[no-untyped-def]
+    """Checkpoint state as JSON-able lists and dicts, to compare two runs' states exactly."""
+    import numpy as np
+    import torch
+
+    if isinstance(x, dict):
+        return {str(k): plain(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [plain(v) for v in x]
+    if isinstance(x, torch.Tensor | np.ndarray):
+        return x.tolist()
+    return x
+
+
+def assert_same_run(straight: Path, split: Path) -> None:
+    """Two run directories hold the same final agent, loop state and episode lines."""
+    import json
+
+    from drive_rl.training.checkpoint import load_checkpoint
+
+    a = load_checkpoint(straight / "checkpoints" / "latest.pt")
+    b = load_checkpoint(split / "checkpoints" / "latest.pt")
+    for key in ("agent_state", "loop"):
+        assert json.dumps(plain(a[key])) == json.dumps(plain(b[key])), key
+    lines = [(straight / "metrics.jsonl").read_text(), (split / "metrics.jsonl").read_text()]
+    episodes = [[x for x in t.splitlines() if '"episode"' in x] for t in lines]
+    assert episodes[0] == episodes[1]

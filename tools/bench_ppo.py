@@ -77,8 +77,10 @@ def _train_ours(args: argparse.Namespace) -> dict[str, Any]:
     config = resolve_config(config_cls, args.job, scenario.name, sets=args.set)
     start_workers_early(scenario, args.envs)  # as drive-rl train: they start while the agent
     agent = agent_cls(*env_spaces(scenario), config, args.seed)  # is built
-    pool = training_pool(scenario, args.envs, agent_cls)  # as drive-rl train: staggered groups
-    loop = EpisodeLoop(pool, agent, training_seeds(args.seed), explore=True, learn=True)
+    pool = training_pool(scenario, args.envs, agent_cls)  # as drive-rl train
+    loop = EpisodeLoop(
+        pool, agent, training_seeds(args.seed), explore=True, learn=True, max_decisions=args.steps
+    )
     loop.start()
     returns: list[float] = []
     while loop.decisions < args.steps:

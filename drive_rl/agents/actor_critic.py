@@ -35,6 +35,7 @@ import torch
 from gymnasium import spaces
 from torch import nn
 
+from drive_rl.agents.actor import NumpyActor
 from drive_rl.agents.base import ActOutput, Transition
 from drive_rl.errors import UserError
 
@@ -417,6 +418,22 @@ class _RolloutAgent(_ActorCriticAgent):
         """Vector steps per update: the loop may stagger the envs within a rollout, never
         across one (see ``training/loop.py``)."""
         return self.config.n_steps
+
+    def actor(self) -> NumpyActor:
+        """The policy now, as numpy arrays for the env workers to act with during a rollout
+        (see ``agents/actor.py``); the value network stays here."""
+        linears = [m for m in self.net.policy if isinstance(m, nn.Linear)]
+        return NumpyActor(
+            weights=tuple(m.weight.detach().numpy().T.copy() for m in linears),
+            biases=tuple(m.bias.detach().numpy().copy() for m in linears),
+        )
+
+    def rollout_noise(self, n_envs: int) -> np.ndarray:
+        """One rollout's sampling uniforms, (n_steps, n_envs) in [0, 1), drawn from the
+        agent's generator when the rollout starts: where the workers act, step t of env i takes
+        ``[t, i]``, so the maneuvers depend on the seed alone, not on which process acts."""
+        shape = (self.config.n_steps, n_envs)
+        return torch.rand(shape, generator=self.generator, dtype=torch.float64).numpy()
 
     def observe(self, transition: Transition) -> dict[str, float]:
         self._check(transition)

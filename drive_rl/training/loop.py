@@ -29,8 +29,10 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from drive_rl.agents.actor import NumpyActor, sample_inverse_cdf
 from drive_rl.agents.base import ActOutput, Agent, Transition
 from drive_rl.env.metrics import EpisodeMetrics
+from drive_rl.errors import UserError
 from drive_rl.traffic.scenario import Scenario
 from drive_rl.training.hooks import EpisodeHook
 from drive_rl.types import RoadGeometry
@@ -76,6 +78,7 @@ class _IndexedEnv(gym.Wrapper):
     def __init__(self, env: gym.Env, index: int) -> None:
         super().__init__(env)
         self.index = index
+        self._now: tuple[Any, np.ndarray] = (None, np.zeros(0, bool))  # after the last call
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
@@ -85,7 +88,14 @@ class _IndexedEnv(gym.Wrapper):
         wanted = options.pop("info_snapshots", None)
         if wanted is not None:
             options["info_snapshot"] = bool(wanted[self.index])
-        return self.env.reset(seed=seed, options=options)
+        obs, info = self.env.reset(seed=seed, options=options)
+        self._now = (obs, info["action_mask"])
+        return obs, info
+
+    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict]:
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self._now = (obs, info["action_mask"])
+        return obs, float(reward), terminated, truncated, info
 
     def replay_episode(self, plans: dict[int, tuple[int, list[int]]]) -> tuple[Any, dict] | None:
         """Reset with the plan's seed and step its actions; the resulting observation and info."""
@@ -93,12 +103,53 @@ class _IndexedEnv(gym.Wrapper):
             return None
         seed, actions = plans[self.index]
         # No hook sees a resumed episode (its start was before the checkpoint): no snapshots.
-        obs, info = self.env.reset(seed=seed, options={"info_snapshot": False})
+        obs, info = self.reset(seed=seed, options={"info_snapshot": False})
         for action in actions:
-            obs, _, terminated, truncated, info = self.env.step(action)
+            obs, _, terminated, truncated, info = self.step(action)
             if terminated or truncated:
                 raise RuntimeError("replayed actions ended the episode early: not deterministic")
         return obs, info
+
+    def rollout_chunk(
+        self, actor: NumpyActor, seeds: SeedPlan, plans: dict[int, tuple[int, np.ndarray, bool]]
+    ) -> Chunk | None:
+        """Play ``len(uniforms)`` decisions of a rollout here, acting with ``actor`` (the
+        worker side of the loop's rollout schedule): step t samples with ``uniforms[t]``; an
+        ended episode is reset at once with the seed plan's seed for this env's next episode.
+        ``plans[index]``: (the running episode's k, uniforms, whether infos carry snapshots)."""
+        if self.index not in plans:
+            return None
+        k, uniforms, snapshots = plans[self.index]
+        steps = len(uniforms)
+        obs, mask = self._now
+        d, a = int(np.size(obs)), len(mask)
+        c = Chunk(
+            obs=np.zeros((steps, d), np.float32),
+            mask=np.zeros((steps, a), bool),
+            actions=np.zeros(steps, np.int64),
+            probs=np.zeros((steps, a), np.float32),
+            rewards=np.zeros(steps, np.float32),
+            next_obs=np.zeros((steps, d), np.float32),
+            next_mask=np.zeros((steps, a), bool),
+            terminated=np.zeros(steps, bool),
+            truncated=np.zeros(steps, bool),
+        )
+        for t in range(steps):
+            c.obs[t], c.mask[t] = np.reshape(obs, -1), mask
+            c.probs[t] = actor.probs(c.obs[t], c.mask[t])
+            c.actions[t] = sample_inverse_cdf(c.probs[t], float(uniforms[t]))
+            obs, reward, terminated, truncated, info = self.step(int(c.actions[t]))
+            c.rewards[t], c.terminated[t], c.truncated[t] = reward, terminated, truncated
+            c.next_obs[t], c.next_mask[t] = np.reshape(obs, -1), info["action_mask"]
+            c.infos.append(info)
+            if terminated or truncated:
+                k += 1
+                seed, counted = seeds(self.index, k)
+                _, reset_info = self.reset(seed=seed, options={"info_snapshot": snapshots})
+                c.resets[t] = (seed, counted, reset_info)
+            obs, mask = self._now
+        c.k, c.end_obs, c.end_mask = k, np.reshape(obs, -1), np.asarray(mask, bool)
+        return c
 
     def road_geometry(self) -> RoadGeometry:
         return self.env.unwrapped.road()  # type: ignore[attr-defined]
@@ -136,6 +187,29 @@ def make_env(
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
 
     return _IndexedEnv(DrivingEnv(scenario, ego_driver=ego_driver), index)
+
+
+@dataclass
+class Chunk:
+    """One env's part of a rollout played in its worker (``_IndexedEnv.rollout_chunk``): per
+    decision t the arrays of a ``Transition`` row, the acting probabilities and the step info;
+    ``resets[t]``: (seed, counted, reset info) where the episode ended at t and the next began.
+    ``k``, ``end_obs``, ``end_mask``: the running episode and where it stands after the chunk."""
+
+    obs: np.ndarray  # (T, D)
+    mask: np.ndarray  # (T, A)
+    actions: np.ndarray  # (T,)
+    probs: np.ndarray  # (T, A)
+    rewards: np.ndarray  # (T,)
+    next_obs: np.ndarray  # (T, D)
+    next_mask: np.ndarray  # (T, A)
+    terminated: np.ndarray  # (T,)
+    truncated: np.ndarray  # (T,)
+    infos: list[dict[str, Any]] = field(default_factory=list)
+    resets: dict[int, tuple[int, bool, dict[str, Any]]] = field(default_factory=dict)
+    k: int = 0
+    end_obs: np.ndarray | None = None
+    end_mask: np.ndarray | None = None
 
 
 def _env_info(infos: dict[str, Any], i: int) -> dict[str, Any]:
@@ -257,6 +331,7 @@ class EnvPool:
         self.workers = workers
         self._actions: list[np.ndarray] = [np.zeros(len(m), np.int64) for m in self.group_envs]
         self._in_flight: set[int] = set()  # groups with a step started and not yet collected
+        self._calling: dict[int, tuple[str, tuple]] = {}  # groups with a call not yet collected
         self.scenario = scenario
         self.observation_space = self.vectors[0].single_observation_space
         self.action_space = self.vectors[0].single_action_space
@@ -327,6 +402,22 @@ class EnvPool:
         infos = [_env_info(p[4], i) for p in parts for i in range(len(p[1]))]
         return obs, rewards, terminated, truncated, infos
 
+    def call_async(self, group: int, name: str, *args: Any) -> None:
+        """Start ``name(*args)`` on every env of ``group``; with workers they run while the
+        caller does other work. :meth:`call_wait` collects the results."""
+        vector = self.vectors[group]
+        self._calling[group] = (name, args)
+        if isinstance(vector, gym.vector.AsyncVectorEnv):
+            vector.call_async(name, *args)
+
+    def call_wait(self, group: int) -> list[Any]:
+        """The results of the call started by ``call_async`` on ``group``, in env order."""
+        vector = self.vectors[group]
+        name, args = self._calling.pop(group)
+        if isinstance(vector, gym.vector.AsyncVectorEnv):
+            return list(vector.call_wait())
+        return list(vector.call(name, *args))  # type: ignore[attr-defined]  # runs in-process now
+
     def _call(self, name: str, *args: Any) -> list[Any]:
         """``name`` called on every env, results in env order."""
         out: list[Any] = []
@@ -345,29 +436,35 @@ class EnvPool:
     def roads(self) -> list[RoadGeometry]:
         """Each env's static lanes, fetched once (valid after the first reset or replay)."""
         if self._roads is None:
-            if self._in_flight:
+            if self._in_flight or self._calling:
                 raise RuntimeError("roads() first called with a step in flight: call it earlier")
             self._roads = self._call("road_geometry")
         return self._roads
 
     def close(self) -> None:
         for g, vector in enumerate(self.vectors):
-            if g in self._in_flight and isinstance(vector, gym.vector.AsyncVectorEnv):
-                # a step the loop no longer wants (the end of training): let it finish first
+            if isinstance(vector, gym.vector.AsyncVectorEnv):
+                # a step or chunk the loop no longer wants (the end of training): let it finish
                 with contextlib.suppress(Exception):
-                    vector.step_wait()
+                    if g in self._in_flight:
+                        vector.step_wait()
+                    elif g in self._calling:
+                        vector.call_wait()
             vector.close()
 
 
 def training_pool(
     scenario: Scenario, n_envs: int, agent_cls: type, *, stagger: bool = True
 ) -> EnvPool:
-    """The pool training uses: an off-policy or a rollout agent on several envs gets two groups,
-    so the loop can stagger them (see ``EpisodeLoop``); others, or ``stagger=False``, lockstep."""
-    staggers = bool(getattr(agent_cls, "overlaps_learning", False)) or hasattr(
-        agent_cls, "rollout_length"
-    )
-    groups = 2 if stagger and staggers and n_envs > 1 else 1
+    """The pool training uses. An off-policy agent on several envs gets two groups, so the loop
+    can stagger them; a rollout agent that acts in the workers (``actor``) gets a group per env
+    where they are worker processes, so no worker waits for another between chunks (see
+    ``EpisodeLoop``); others, or ``stagger=False``, lockstep."""
+    workers = uses_workers(scenario, n_envs)
+    if hasattr(agent_cls, "actor") and hasattr(agent_cls, "rollout_length"):
+        return EnvPool(scenario, n_envs, groups=n_envs if workers else 1)
+    off_policy = bool(getattr(agent_cls, "overlaps_learning", False))
+    groups = 2 if stagger and off_policy and n_envs > 1 else 1
     return EnvPool(scenario, n_envs, groups=groups)
 
 
@@ -392,6 +489,8 @@ class Finished:
     seed: int
     counted: bool
     summary: dict[str, float]
+    decisions: int = 0
+    """The loop's decisions (summed over envs) once the episode's last step was taken."""
 
 
 @dataclass
@@ -401,26 +500,35 @@ class StepResult:
     act: ActOutput
 
 
+CHUNK_STEPS = 128
+"""Decisions per env in one chunk of a rollout played in the workers: a stop signal, the
+progress bar and periodic checkpoints wait for at most this many (about a second on highway)."""
+
+
 class EpisodeLoop:
     """Steps a pool of envs with one agent; learns when ``learn`` is true.
 
-    Three schedules, all deterministic for a seed:
+    Four schedules, all deterministic for a seed:
 
     * lockstep: act for every env, step them all, learn from the step; the default, and what
-      on-policy agents (PPO, A2C, REINFORCE) and evaluation use.
+      REINFORCE and evaluation use.
     * overlapped (an off-policy learner, workers, one group): learn from step t while the
       workers simulate step t+1, so gradient steps do not idle the simulators.
-    * staggered (training on a pool of two or more groups): one ``step`` serves one group, in
-      turn: collect its results, act for it and send it off, so that no simulator waits for
-      another env, and the parent's own work (acting, bookkeeping, resets, learning) hides behind
-      the simulation. An off-policy learner then learns from the group's step while every group
-      simulates. A rollout agent (``rollout_length``: A2C, PPO) gets the very same full-width
-      transitions as in lockstep: the loop joins the groups' steps of one time index before
-      ``observe``, and a group that has played its part of the rollout waits for the update, so
-      every action of a rollout comes from the policy of that rollout (still on-policy).
-
-    Off-policy learning does not mind acting with a network one or two updates behind; agents
-    with neither attribute (REINFORCE) keep lockstep.
+    * staggered (an off-policy learner on a pool of two or more groups): one ``step`` serves one
+      group, in turn: collect its results, act for it and send it off, so that no simulator
+      waits for another env, and the parent's own work (acting, bookkeeping, resets, learning)
+      hides behind the simulation; the learner learns from the group's step while every group
+      simulates. Off-policy learning does not mind acting with a network one or two updates
+      behind.
+    * rollouts (training a rollout agent with ``actor``: A2C, PPO): the policy does not change
+      during a rollout, so every env plays its part of it where it lives, acting with a numpy
+      copy of the policy (``agents/actor.py``) and the rollout's uniforms, which the agent drew
+      from its generator up front. One ``step`` collects a chunk of up to ``CHUNK_STEPS``
+      decisions of every env, sends each group its next chunk of the same rollout at once, then
+      does the bookkeeping and hands the agent the full-width steps in order while the workers
+      play on; after the rollout's last chunk the agent updates, and the next rollout starts
+      with the new policy. No simulator waits for the parent's acting, and the chunking (or
+      where the envs live) changes nothing: in-process envs give the same run.
     """
 
     def __init__(
@@ -432,6 +540,7 @@ class EpisodeLoop:
         explore: bool,
         learn: bool,
         hooks: Sequence[EpisodeHook] = (),
+        max_decisions: int | None = None,
     ) -> None:
         self.pool = pool
         self.agent = agent
@@ -447,22 +556,30 @@ class EpisodeLoop:
         self.mask = np.zeros((0,), bool)
         off_policy = learn and bool(getattr(agent, "overlaps_learning", False))
         rollout = getattr(agent, "rollout_length", None) if learn and not off_policy else None
-        self.staggered = len(pool.group_envs) > 1
-        if self.staggered and not (off_policy or rollout):
+        self.rollouts = bool(rollout) and hasattr(agent, "actor")
+        self.staggered = off_policy and len(pool.group_envs) > 1
+        if len(pool.group_envs) > 1 and not (self.staggered or self.rollouts):
             raise ValueError(
                 "a pool of several groups is for training an off-policy or a rollout agent"
             )
         self.overlap = off_policy and pool.workers and not self.staggered
+        self.max_decisions = max_decisions
         self._pending: Transition | None = None
-        # staggered: the group whose results come next, each group's step in flight (None: the
-        # group waits for a rollout's update), and for a rollout agent: each group's steps in
-        # this rollout and its latest step, held until every group has taken that step
+        # staggered: the group whose results come next, each group's step in flight
         n_groups = len(pool.group_envs)
-        self._rollout_length: int | None = int(rollout) if rollout else None
         self._next_group = 0
         self._in_flight: list[ActOutput | None] = [None] * n_groups
-        self._rollout_steps = [0] * n_groups
-        self._joining: list[Transition | None] = [None] * n_groups
+        # rollouts: the rollout's length, its sampling uniforms (n_steps, N), the decisions of it
+        # done (t) and sent (chunks in flight end there), each env's episode k the next chunk
+        # starts in, the policy the workers act with, and the decisions that the chunks sent
+        # will have made
+        self._rollout_length = int(rollout) if rollout else 0
+        self._noise: np.ndarray | None = None
+        self._t = 0
+        self._sent_t = 0
+        self._chunk_k: list[int] = []
+        self._actor: NumpyActor | None = None
+        self._sent_decisions = 0
 
     # --- starting ---------------------------------------------------------------------------
     def start(self, state: dict[str, Any] | None = None) -> None:
@@ -478,6 +595,9 @@ class EpisodeLoop:
             if self.staggered:
                 for g in range(len(self.pool.group_envs)):
                     self._send(g, self._act(g))
+            if self.rollouts:
+                self._chunk_k = [0] * n
+                self._new_rollout()
             return
         self.decisions = int(state["decisions"])
         self.episodes = int(state["episodes"])
@@ -502,7 +622,12 @@ class EpisodeLoop:
             )
         if len(self.slots) != n:
             raise ValueError(f"checkpoint has {len(self.slots)} envs, this pool {n}")
-        in_flight = state.get("in_flight")
+        in_flight, rollout = state.get("in_flight"), state.get("rollout")
+        if self.rollouts != (rollout is not None):
+            raise UserError(
+                "the checkpoint was written with another schedule of rollouts (an earlier "
+                "drive-rl): it evaluates, but resumes only with the drive-rl that wrote it"
+            )
         if self.staggered != (in_flight is not None):
             raise ValueError("checkpoint and loop disagree on staggered stepping")
         results = self.pool.replay({i: (s.seed, s.actions) for i, s in enumerate(self.slots)})
@@ -514,15 +639,18 @@ class EpisodeLoop:
         if in_flight is not None:
             # the steps in flight at the checkpoint, sent again: the simulators are deterministic
             self._next_group = int(state["next_group"])
-            self._rollout_steps = [int(k) for k in state["rollout_steps"]]
-            self._joining = [
-                None if t is None else _transition_from_lists(t) for t in state["joining"]
-            ]
             for g, members in enumerate(self.pool.group_envs):
-                if in_flight[members[0]] is None:
-                    continue  # this group waits for the rollout's update
                 actions = np.array([in_flight[i] for i in members], np.int64)
                 self._send(g, ActOutput(actions=actions))
+        if rollout is not None:
+            # the rollout goes on where the checkpoint's bookkeeping ended: its chunks then in
+            # flight are played again (the simulators are deterministic)
+            self._noise = np.asarray(rollout["noise"], np.float64)
+            self._t = self._sent_t = int(rollout["t"])
+            self._chunk_k = [s.k for s in self.slots]
+            self._actor = self.agent.actor()  # type: ignore[attr-defined]
+            self._sent_decisions = self.decisions
+            self._send_chunks()
 
     def state_dict(self) -> dict[str, Any]:
         """Plain data (ints, floats, lists) for a checkpoint: enough to rebuild every env."""
@@ -549,8 +677,9 @@ class EpisodeLoop:
                     in_flight[i] = None if out is None else int(out.actions[row])
             state["in_flight"] = in_flight
             state["next_group"] = self._next_group
-            state["rollout_steps"] = list(self._rollout_steps)
-            state["joining"] = [None if t is None else _transition_lists(t) for t in self._joining]
+        if self.rollouts:
+            assert self._noise is not None
+            state["rollout"] = {"t": self._t, "noise": self._noise.tolist()}
         return state
 
     def _begin_episodes(self, ks: dict[int, int]) -> None:
@@ -573,16 +702,20 @@ class EpisodeLoop:
             assert info is not None
             self.obs[i] = obs[i]
             self.mask[i] = info["action_mask"]
-            self.slots[i] = _Slot(
-                seed=seed,
-                k=ks[i],
-                episode=self.episodes,
-                counted=counted,
-                metrics=EpisodeMetrics(self.decision_period_s),
-            )
-            self.episodes += 1
+            self._new_slot(i, ks[i], seed, counted)
             started.append((i, info))
         return started
+
+    def _new_slot(self, i: int, k: int, seed: int, counted: bool) -> None:
+        """Env i began its k-th episode (reset with ``seed``): the next global episode number."""
+        self.slots[i] = _Slot(
+            seed=seed,
+            k=k,
+            episode=self.episodes,
+            counted=counted,
+            metrics=EpisodeMetrics(self.decision_period_s),
+        )
+        self.episodes += 1
 
     def _announce(self, started: list[tuple[int, dict[str, Any]]]) -> None:
         """The hooks hear of the episodes ``started`` (counted ones) with their reset infos."""
@@ -594,6 +727,8 @@ class EpisodeLoop:
 
     # --- one vector step --------------------------------------------------------------------
     def step(self) -> StepResult:
+        if self.rollouts:
+            return self._step_rollout()
         if self.staggered:
             return self._step_group()
         out = self.agent.act(self.obs, self.mask, explore=self.explore)
@@ -632,8 +767,7 @@ class EpisodeLoop:
         learning follow while they simulate. Nothing here draws on the agent's random numbers
         but ``act`` and ``observe``, whose order is unchanged, so results are the same."""
         g = self._next_group
-        n_groups = len(self.pool.group_envs)
-        self._next_group = (g + 1) % n_groups
+        self._next_group = (g + 1) % len(self.pool.group_envs)
         envs = self.pool.group_envs[g]
         out = self._in_flight[g]
         assert out is not None
@@ -651,30 +785,111 @@ class EpisodeLoop:
         )
         played_in = [self.slots[i] for i in envs]
         started = self._advance(envs, transition)
-        if self._rollout_length is None:  # off-policy
-            self._send(g, self._act(g))
-            finished = self._record(envs, played_in, out, transition, infos, started)
-            stats = self.agent.observe(transition)  # while every group simulates
-            return StepResult(finished, stats, out)
-        # a rollout agent: join the groups' steps of this time index; the last group completes it
-        self._joining[g] = transition._replace(envs=None)
-        self._rollout_steps[g] += 1
-        if self._rollout_steps[g] < self._rollout_length:
-            # the rollout goes on, so the observe below cannot change the policy: act first
-            self._send(g, self._act(g))
-        else:
-            self._in_flight[g] = None  # its part of the rollout is done: wait for the update
+        self._send(g, self._act(g))
         finished = self._record(envs, played_in, out, transition, infos, started)
-        stats = {}
-        if g == n_groups - 1:
-            parts = [t for t in self._joining if t is not None]
-            assert len(parts) == n_groups
-            stats = self.agent.observe(_join(parts))  # the update, where the rollout is full
-            self._joining = [None] * n_groups
-        if all(k == self._rollout_length for k in self._rollout_steps):
-            self._rollout_steps = [0] * n_groups  # updated: every group acts with the new policy
-            for h in range(n_groups):
-                self._send(h, self._act(h))
+        stats = self.agent.observe(transition)  # while every group simulates
+        return StepResult(finished, stats, out)
+
+    # --- rollouts played in the workers -----------------------------------------------------
+    def _new_rollout(self) -> None:
+        """The policy is new (or the run is): draw the rollout's uniforms, send its first chunks."""
+        self._noise = self.agent.rollout_noise(self.pool.n_envs)  # type: ignore[attr-defined]
+        self._t = self._sent_t = 0
+        self._actor = self.agent.actor()  # type: ignore[attr-defined]
+        self._sent_decisions = self.decisions
+        self._send_chunks()
+
+    def _next_chunk(self) -> tuple[int, int] | None:
+        """The rollout's steps [a, b) that the next chunk plays: after those sent, up to
+        ``CHUNK_STEPS``, within the rollout and the decision budget (whole steps of every env:
+        a budget that is no multiple of the envs ends up to N - 1 decisions beyond it)."""
+        a = self._sent_t
+        steps = min(CHUNK_STEPS, self._rollout_length - a)
+        if self.max_decisions is not None:
+            left = self.max_decisions - self._sent_decisions
+            steps = min(steps, -(-left // self.pool.n_envs))
+        return (a, a + steps) if steps > 0 else None
+
+    def _send_chunks(self, groups: Sequence[int] | None = None) -> tuple[int, int] | None:
+        span = self._next_chunk()
+        if span is not None:
+            for g in range(len(self.pool.group_envs)) if groups is None else groups:
+                self._send_chunk(g, span)
+            self._mark_sent(span)
+        return span
+
+    def _send_chunk(self, g: int, span: tuple[int, int]) -> None:
+        assert self._noise is not None
+        a, b = span
+        snapshots = bool(self.hooks)  # which episodes a hook keeps is known only here
+        plans = {
+            i: (self._chunk_k[i], self._noise[a:b, i], snapshots) for i in self.pool.group_envs[g]
+        }
+        self.pool.call_async(g, "rollout_chunk", self._actor, self.seeds, plans)
+
+    def _mark_sent(self, span: tuple[int, int]) -> None:
+        self._sent_t = span[1]
+        self._sent_decisions += (span[1] - span[0]) * self.pool.n_envs
+
+    def _step_rollout(self) -> StepResult:
+        """Collect every env's chunk; each group gets its next chunk of the rollout as soon as
+        its own is in; then the bookkeeping and ``observe``, in the order lockstep would have
+        them. After the rollout's last chunk (the agent has updated) the next rollout starts."""
+        if not self.pool._calling:
+            raise RuntimeError("no chunk in flight: the decision budget is spent")
+        span = self._next_chunk()
+        chunks: list[Chunk] = []
+        for g, members in enumerate(self.pool.group_envs):
+            got = self.pool.call_wait(g)
+            for i, chunk in zip(members, got, strict=True):
+                self._chunk_k[i] = chunk.k
+            chunks.extend(got)
+            if span is not None:
+                self._send_chunk(g, span)
+        if span is not None:
+            self._mark_sent(span)
+        result = self._take_chunks(chunks)
+        if self._t == self._rollout_length:
+            self._new_rollout()
+        return result
+
+    def _take_chunks(self, chunks: list[Chunk]) -> StepResult:
+        """The chunks of every env (env order) as the full-width steps they are: hooks,
+        metrics, new episodes and the agent's ``observe``, step by step."""
+        n = len(chunks)
+        envs = list(range(n))
+        names = ["obs", "mask", "actions", "probs", "rewards", "next_obs", "next_mask"]
+        names += ["terminated", "truncated"]
+        data = {k: np.stack([getattr(c, k) for c in chunks], axis=1) for k in names}  # (T, N..)
+        finished: list[Finished] = []
+        stats: dict[str, float] = {}
+        out = ActOutput(actions=np.zeros(n, np.int64))
+        for t in range(len(chunks[0].actions)):
+            transition = Transition(
+                obs=data["obs"][t],
+                mask=data["mask"][t],
+                actions=data["actions"][t],
+                rewards=data["rewards"][t],
+                next_obs=data["next_obs"][t],
+                next_mask=data["next_mask"][t],
+                terminated=data["terminated"][t],
+                truncated=data["truncated"][t],
+            )
+            out = ActOutput(actions=data["actions"][t], extras={"probs": data["probs"][t]})
+            played_in = list(self.slots)
+            self.decisions += n
+            started = []
+            for i, chunk in enumerate(chunks):
+                if t in chunk.resets:
+                    seed, counted, info = chunk.resets[t]
+                    self._new_slot(i, self.slots[i].k + 1, seed, counted)
+                    started.append((i, info))
+            infos = [chunk.infos[t] for chunk in chunks]
+            finished += self._record(envs, played_in, out, transition, infos, started)
+            stats = self.agent.observe(transition) or stats
+            self._t += 1
+        for i, chunk in enumerate(chunks):
+            self.obs[i], self.mask[i] = chunk.end_obs, chunk.end_mask
         return StepResult(finished, stats, out)
 
     def _act(self, g: int) -> ActOutput:
@@ -738,7 +953,9 @@ class EpisodeLoop:
                 if hooked:
                     for hook in self.hooks:
                         hook.episode_end(i, slot.episode, summary)
-                finished.append(Finished(i, slot.episode, slot.seed, slot.counted, summary))
+                finished.append(
+                    Finished(i, slot.episode, slot.seed, slot.counted, summary, self.decisions)
+                )
         self._announce(started)
         return finished
 

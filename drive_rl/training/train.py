@@ -178,11 +178,16 @@ def _train(
     settings.check()
     scenario = load_scenario(settings.scenario)
     _, agent_cls = get_agent(settings.agent)
+    if resume is not None and hasattr(agent_cls, "actor") and "rollout" not in resume["loop"]:
+        raise UserError(  # before anything is written: the run directory stays as it is
+            f"{run_dir}: the checkpoint was written with another schedule of rollouts (an "
+            "earlier drive-rl): it evaluates, but resumes only with the drive-rl that wrote it"
+        )
     write_config(run_dir / "config.toml", run_config_tables(settings, agent_config))
     if resume is not None:
         truncate_metrics(run_dir / "metrics.jsonl", int(resume["loop"]["decisions"]))
 
-    # a checkpoint written before the staggered schedule existed resumes in lockstep
+    # an off-policy checkpoint written before the staggered schedule existed resumes in lockstep
     stagger = resume is None or "in_flight" in resume["loop"]
     with _stopped_if_signalled(stop):
         start_workers_early(scenario, settings.envs)  # they start while the agent is built
@@ -208,7 +213,13 @@ def _train(
                 _replay_metrics(run_dir / "metrics.jsonl", curves)
             sinks.append(curves)
         loop = EpisodeLoop(
-            pool, agent, training_seeds(settings.seed), explore=True, learn=True, hooks=hooks
+            pool,
+            agent,
+            training_seeds(settings.seed),
+            explore=True,
+            learn=True,
+            hooks=hooks,
+            max_decisions=settings.steps,
         )
         with _stopped_if_signalled(stop):
             loop.start(None if resume is None else resume["loop"])
@@ -285,7 +296,7 @@ def _train(
         while loop.decisions < settings.steps and not stop:
             result = loop.step()
             for f in result.finished:
-                write("episode", loop.decisions, {"episode": f.episode, **f.summary})
+                write("episode", f.decisions, {"episode": f.episode, **f.summary})
                 bar.episode(f.summary)
             for key, value in result.stats.items():
                 window.setdefault(key, []).append(value)
