@@ -223,3 +223,40 @@ def test_state_dict_loads_with_weights_only_and_continues_identically(prioritize
         a.act(obs, _mask(3), explore=True).actions.tolist()
         == b.act(obs, _mask(3), explore=True).actions.tolist()
     )
+
+
+@pytest.mark.parametrize("margin", [0.0, 3.0])
+def test_the_shield_margin_keeps_what_the_shield_judged_unsafe_below_the_safe(
+    margin: float,
+) -> None:
+    """Maneuver 3 pays most in every context, and the shield judges it unsafe at every state
+    (``next_unsafe``). Plain DQN learns to prefer it; with the margin, the greedy policy never
+    picks it: it keeps to the shield where no shield is."""
+    unsafe_action, config = 3, replace(TINY, shield_margin=margin, gamma=0.5)
+    agent = DQN(
+        gym.spaces.Box(0.0, 1.0, (N_CONTEXTS,), np.float32), gym.spaces.Discrete(5), config, 0
+    )
+    unsafe = np.zeros((1, N_ACTIONS), bool)
+    unsafe[0, unsafe_action] = True
+    rng = np.random.default_rng(0)
+    contexts = np.eye(N_CONTEXTS, dtype=np.float32)
+    for _ in range(600):
+        c = int(rng.integers(N_CONTEXTS - 1))  # contexts 0..2: their own maneuver pays 1
+        out = agent.act(contexts[c][None], _mask(1), explore=True)
+        action = int(out.actions[0])
+        reward = 2.0 if action == unsafe_action else float(action == c)
+        agent.observe(
+            Transition(
+                contexts[c][None],
+                _mask(1),
+                out.actions,
+                np.array([reward], np.float32),
+                contexts[c][None],
+                _mask(1),
+                np.array([False]),
+                np.array([True]),  # truncated: the state is acted in (bootstrapped)
+                next_unsafe=unsafe,
+            )
+        )
+    greedy = agent.act(contexts[:3], _mask(3), explore=False).actions.tolist()
+    assert greedy == ([0, 1, 2] if margin else [unsafe_action] * 3)

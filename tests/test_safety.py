@@ -118,6 +118,10 @@ def test_an_intervening_shield_offers_everything_and_charges_for_what_it_replace
             _, safe_reward, safe_end, safe_cut, safe_info = masking.step(Maneuver.FASTER)
             _, reward, terminated, truncated, info = intervening.step(Maneuver.FASTER)
             assert info["maneuver"] == safe_info["maneuver"]  # the same maneuver carried out
+            # what it judged unsafe reaches the learner: available and outside the safe mask
+            unsafe = info["action_mask"] & ~safe_info["action_mask"]
+            assert info["unsafe_mask"].tolist() == safe_info["unsafe_mask"].tolist()
+            assert info["unsafe_mask"].tolist() == unsafe.tolist()
             assert info["shield_intervened"] == safe_info["shield_intervened"]
             expected = safe_reward - penalty if info["shield_intervened"] else safe_reward
             assert reward == expected
@@ -147,6 +151,7 @@ def test_shield_off_changes_nothing() -> None:
         _, _, terminated, truncated, info = plain.step(Maneuver.LANE_LEFT)
         assert info["maneuver"] == Maneuver.LANE_LEFT and not info["shield_intervened"]
         assert info["action_mask"].tolist() == info["snapshot"].action_mask().tolist()
+        assert "unsafe_mask" not in info
         if terminated or truncated:
             break
     plain.close()

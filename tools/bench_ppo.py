@@ -51,7 +51,7 @@ def _evaluate(agent: Any, args: argparse.Namespace) -> dict[str, dict[str, float
 
     result = evaluate_on(
         agent,
-        load_scenario(args.scenario),
+        load_scenario(args.eval_scenario or args.scenario),
         args.eval_episodes,
         first_seed=args.eval_seed,
         n_envs=args.envs,
@@ -301,6 +301,12 @@ def report(out: Path) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenario", default="highway")
+    parser.add_argument(
+        "--eval-scenario",
+        default=None,
+        help="evaluate the trained agents and the baselines here (default: --scenario); e.g. "
+        "train on highway-intervene, evaluate on highway",
+    )
     parser.add_argument("--steps", type=int, default=50_000, help="training decisions per run")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--envs", type=int, default=1, help="envs per run, both sides")
@@ -347,6 +353,8 @@ def main() -> None:
                 str(seed),
                 "--scenario",
                 args.scenario,
+                "--eval-scenario",
+                args.eval_scenario or args.scenario,
                 "--steps",
                 str(args.steps),
                 "--envs",

@@ -33,6 +33,9 @@ class Transition(NamedTuple):
     envs: np.ndarray | None = None
     """(B,) int64: the pool index of each row's env, where a step holds only some of the envs
     (the loop's staggered schedule); None: rows are envs 0..B-1."""
+    next_unsafe: np.ndarray | None = None
+    """(B, A) bool: the available maneuvers at next_obs that a safety shield judged unsafe
+    (whether or not it masks them); None: the scenario has no shield."""
 
 
 @dataclass

@@ -86,6 +86,13 @@ class DQNConfig:
     """Decisions over which beta reaches 1."""
     priority_eps: float = 1e-3
     """Added to |TD error| so no transition's probability is zero."""
+    shield_margin: float = 0.0
+    """Where the scenario has a safety shield (its judgement arrives as ``next_unsafe``): a
+    large-margin loss, as DQfD's for demonstrations (Hester et al. 2018), that keeps the best
+    maneuver the shield judged unsafe at least this far below the best safe one,
+    max(0, max_unsafe Q + margin - max_safe Q), on every replayed state. The policy then keeps
+    to what the shield allows where no shield is (train on ``highway-intervene``, drive
+    ``highway``). 0: off."""
 
     def __post_init__(self) -> None:
         checks = {
@@ -109,6 +116,7 @@ class DQNConfig:
             "priority_beta_start": 0.0 <= self.priority_beta_start <= 1.0,
             "priority_beta_steps": self.priority_beta_steps >= 0,
             "priority_eps": self.priority_eps > 0,
+            "shield_margin": self.shield_margin >= 0,
         }
         for key, ok in checks.items():
             if not ok:
@@ -146,6 +154,7 @@ class ReplayBuffer:
         self.obs = np.zeros((capacity, obs_dim), np.float32)
         self.next_obs = np.zeros((capacity, obs_dim), np.float32)
         self.next_mask = np.zeros((capacity, n_actions), bool)
+        self.next_unsafe = np.zeros((capacity, n_actions), bool)  # no shield: none unsafe
         self.actions = np.zeros(capacity, np.int64)
         self.returns = np.zeros(capacity, np.float32)
         self.discount = np.zeros(capacity, np.float32)
@@ -154,12 +163,13 @@ class ReplayBuffer:
 
     @staticmethod
     def bytes_needed(capacity: int, obs_dim: int, n_actions: int) -> int:
-        return capacity * (2 * 4 * obs_dim + n_actions + 8 + 4 + 4)
+        return capacity * (2 * 4 * obs_dim + 2 * n_actions + 8 + 4 + 4)
 
-    def add(self, obs, action, ret, discount, next_obs, next_mask) -> None:  # type: ignore[no-untyped-def]
+    def add(self, obs, action, ret, discount, next_obs, next_mask, next_unsafe) -> None:  # type: ignore[no-untyped-def]
         i = self.cursor
         self.obs[i], self.actions[i], self.returns[i] = obs, action, ret
         self.discount[i], self.next_obs[i], self.next_mask[i] = discount, next_obs, next_mask
+        self.next_unsafe[i] = False if next_unsafe is None else next_unsafe
         self.cursor = (i + 1) % self.capacity
         self.size = min(self.size + 1, self.capacity)
 
@@ -171,6 +181,7 @@ class ReplayBuffer:
             "discount": torch.from_numpy(self.discount[idx]),
             "next_obs": torch.from_numpy(self.next_obs[idx]),
             "next_mask": torch.from_numpy(self.next_mask[idx]),
+            "next_unsafe": torch.from_numpy(self.next_unsafe[idx]),
         }
 
     def state_dict(self) -> dict[str, Any]:
@@ -188,9 +199,10 @@ class ReplayBuffer:
                 f"replay buffer of {self.size} does not fit buffer_size {self.capacity}"
             )
         for k in self._arrays:
-            getattr(self, k)[: self.size] = state[k].numpy()
+            if k in state:  # a checkpoint from before ``next_unsafe``: none unsafe
+                getattr(self, k)[: self.size] = state[k].numpy()
 
-    _arrays = ("obs", "next_obs", "next_mask", "actions", "returns", "discount")
+    _arrays = ("obs", "next_obs", "next_mask", "next_unsafe", "actions", "returns", "discount")
 
 
 class SumTree:
@@ -245,6 +257,21 @@ def masked_argmax(q: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     """argmax over available maneuvers; a row with none available falls back to all."""
     mask = mask | ~mask.any(dim=1, keepdim=True)
     return q.masked_fill(~mask, -torch.inf).argmax(dim=1)  # (B,)
+
+
+def shield_margin_loss(
+    q: torch.Tensor, mask: torch.Tensor, unsafe: torch.Tensor, rows: torch.Tensor, margin: float
+) -> torch.Tensor:
+    """mean over the batch of max(0, max_unsafe Q + margin - max_safe Q), on the ``rows`` that
+    have both an unsafe and a safe available maneuver (others add 0). (N, A) x3, (N,) -> ()."""
+    safe = mask & ~unsafe
+    rows = rows & unsafe.any(1) & safe.any(1)
+    if not bool(rows.any()):
+        return q.sum() * 0.0
+    q, safe, unsafe = q[rows], safe[rows], unsafe[rows]
+    best_safe = q.masked_fill(~safe, -torch.inf).amax(1)
+    best_unsafe = q.masked_fill(~unsafe, -torch.inf).amax(1)
+    return torch.relu(best_unsafe + margin - best_safe).sum() / len(rows)
 
 
 class DQN:
@@ -326,6 +353,7 @@ class DQN:
                 float(t.rewards[i]),
                 t.next_obs[i],
                 t.next_mask[i],
+                None if t.next_unsafe is None else t.next_unsafe[i],
                 bool(t.terminated[i]),
                 bool(t.truncated[i]),
             )
@@ -354,36 +382,39 @@ class DQN:
         reward: float,
         next_obs: np.ndarray,
         next_mask: np.ndarray,
+        next_unsafe: np.ndarray | None,
         terminated: bool,
         truncated: bool,
     ) -> None:
         """Keep the last n steps of each env; store an n-step transition when one is complete."""
-        gamma, n = self.config.gamma, self.config.n_step
+        n = self.config.n_step
         pending = self._pending.setdefault(env, [])
         pending.append((np.array(obs, np.float32), action, reward))
         if terminated or truncated:
             while pending:  # the episode ended: every pending step gets a (shorter) return
-                self._store_first(pending, next_obs, next_mask, gamma, bootstrap=not terminated)
+                bootstrap = not terminated
+                self._store_first(pending, next_obs, next_mask, next_unsafe, bootstrap=bootstrap)
             return
         if len(pending) == n:
-            self._store_first(pending, next_obs, next_mask, gamma, bootstrap=True)
+            self._store_first(pending, next_obs, next_mask, next_unsafe, bootstrap=True)
 
     def _store_first(
         self,
         pending: list,
         next_obs: np.ndarray,
         next_mask: np.ndarray,
-        gamma: float,
+        next_unsafe: np.ndarray | None,
         *,
         bootstrap: bool,
     ) -> None:
+        gamma = self.config.gamma
         ret = sum(gamma**k * r for k, (_, _, r) in enumerate(pending))
         discount = gamma ** len(pending) if bootstrap else 0.0
         obs, action, _ = pending.pop(0)
         if self.priorities is not None:  # new transitions are replayed at least once, soon
             slot = np.array([self.buffer.cursor])
             self.priorities.update(slot, np.array([self.priorities.max_priority]))
-        self.buffer.add(obs, action, ret, discount, next_obs, next_mask)
+        self.buffer.add(obs, action, ret, discount, next_obs, next_mask, next_unsafe)
 
     def _gradient_step(self) -> float:
         c = self.config
@@ -392,9 +423,14 @@ class DQN:
         else:
             idx = self.priorities.sample(self.rng, c.batch_size)
         batch = self.buffer.batch(idx)
+        # with the shield margin, the online network's Q(s') also learns (see shield_margin_loss)
+        q_next_online = self.q(batch["next_obs"]) if c.shield_margin > 0 else None  # (N, A)
         with torch.no_grad():
             q_next_target = self.q_target(batch["next_obs"])  # (N, A)
-            chooser = self.q(batch["next_obs"]) if c.double else q_next_target
+            if q_next_online is not None:
+                chooser = q_next_online.detach() if c.double else q_next_target
+            else:
+                chooser = self.q(batch["next_obs"]) if c.double else q_next_target
             a_star = masked_argmax(chooser, batch["next_mask"])  # (N,)
             q_next = q_next_target.gather(1, a_star[:, None]).squeeze(1)  # (N,)
             y = batch["returns"] + batch["discount"] * q_next  # (N,)
@@ -409,6 +445,10 @@ class DQN:
             new = td**c.priority_alpha
             self.priorities.update(idx, new)
             self.priorities.max_priority = max(self.priorities.max_priority, float(new.max()))
+        if q_next_online is not None:
+            acted_in = batch["discount"] > 0  # a crash's final state is never acted in
+            mask, unsafe = batch["next_mask"], batch["next_unsafe"]
+            loss = loss + shield_margin_loss(q_next_online, mask, unsafe, acted_in, c.shield_margin)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         nn.utils.clip_grad_norm_(self.q.parameters(), c.max_grad_norm)

@@ -130,6 +130,10 @@ class DrivingEnv(gym.Env[np.ndarray, np.int64]):
             "action_mask": self._mask.copy(),
             "rewards": terms,
         }
+        if safety.shield:
+            # what the shield judged unsafe, for a learner that is to respect it where no shield
+            # is (DQN's ``shield_margin``): available maneuvers that fail its checks
+            info["unsafe_mask"] = available & ~self._safe
         if with_snapshot:
             info["snapshot"] = snapshot
         return info

@@ -750,6 +750,7 @@ class EpisodeLoop:
             next_mask=next_mask,
             terminated=terminated,
             truncated=truncated,
+            next_unsafe=_unsafe_rows(infos),
         )
         finished = self._book(envs, out, transition, infos)
         if self.learn:
@@ -782,6 +783,7 @@ class EpisodeLoop:
             terminated=terminated,
             truncated=truncated,
             envs=np.asarray(envs, np.int64),
+            next_unsafe=_unsafe_rows(infos),
         )
         played_in = [self.slots[i] for i in envs]
         started = self._advance(envs, transition)
@@ -964,10 +966,11 @@ class EpisodeLoop:
             hook.close()
 
 
-def _join(parts: list[Transition]) -> Transition:
-    """The groups' steps of one time index as one step of every env (groups in env order)."""
-    fields = [k for k in Transition._fields if k != "envs"]
-    return Transition(**{k: np.concatenate([getattr(t, k) for t in parts]) for k in fields})
+def _unsafe_rows(infos: list[dict[str, Any]]) -> np.ndarray | None:
+    """The shield's ``unsafe_mask`` of each env's step info as (B, A); None without a shield."""
+    if "unsafe_mask" not in infos[0]:
+        return None
+    return np.stack([np.asarray(info["unsafe_mask"], bool) for info in infos])
 
 
 def _transition_lists(t: Transition) -> dict[str, Any]:
@@ -985,6 +988,7 @@ def _transition_from_lists(data: dict[str, Any]) -> Transition:
         "terminated": bool,
         "truncated": bool,
         "envs": np.int64,
+        "next_unsafe": bool,
     }
     return Transition(**{k: np.asarray(v, dtypes[k]) for k, v in data.items()})
 
