@@ -360,3 +360,29 @@ def test_cli_resume_mid_rollout_equals_an_unbroken_run(cli, tmp_path) -> None:
             if isinstance(tensor, torch.Tensor):
                 assert torch.equal(tensor, b[key][name]), f"{key}.{name}"
     assert torch.equal(a["generator"], b["generator"])
+
+
+@pytest.mark.parametrize("coef", [0.0, 1.0])
+def test_the_shield_term_moves_the_policy_off_what_the_shield_masked(coef: float) -> None:
+    """A masking shield takes maneuver 3 away everywhere (``unsafe``): PPO never samples it, so
+    without the shield term its probability over the available maneuvers stays where the
+    initialisation left it; with the term the policy puts (almost) none there, and drives
+    without the shield as with it."""
+    config = PPOConfig(hidden=(32,), n_steps=16, n_epochs=4, minibatch_size=16, shield_coef=coef)
+    agent = PPO(OBSERVATION_SPACE, ACTION_SPACE, config, seed=0)
+    env = ContextChain(4, seed=1)
+    available = env.mask()
+    available[:, 3] = True  # the ego could, the shield says no
+    unsafe = np.zeros_like(available)
+    unsafe[:, 3] = True
+    for _ in range(40 * config.n_steps):
+        shielded = env.mask() & ~unsafe
+        obs = env.observation()
+        out = agent.act(obs, shielded, explore=True)
+        t = env.step(out.actions)
+        agent.observe(t._replace(mask=shielded, unsafe=unsafe))
+    everywhere = agent.act(env.observation(), env.mask() | unsafe, explore=False).extras["probs"]
+    if coef:
+        assert everywhere[:, 3].max() < 0.02
+    else:  # never trained: where the other logits have not grown, it keeps a good share
+        assert everywhere[:, 3].max() > 0.1

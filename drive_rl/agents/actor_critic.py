@@ -117,6 +117,11 @@ class PPOConfig(_PolicyGradientConfig):
     """Clip the value change per rollout to +- this much, as in PPO2; 0 turns it off."""
     target_kl: float = 0.0
     """Stop a rollout's epochs early once the approximate KL exceeds this; 0 turns it off."""
+    shield_coef: float = 0.0
+    """Where the scenario has a safety shield (its judgement arrives as ``Transition.unsafe``):
+    weight of -log pi(safe | s), with pi over every available maneuver, masked by the shield or
+    not. Driving it to 0 puts the policy's mass on what the shield allows even where no shield
+    is (train on ``highway-shielded``, drive ``highway``). 0: off."""
 
     def _checks(self) -> dict[str, bool]:
         return {
@@ -128,6 +133,7 @@ class PPOConfig(_PolicyGradientConfig):
             "clip_range": self.clip_range > 0,
             "value_clip": self.value_clip >= 0,
             "target_kl": self.target_kl >= 0,
+            "shield_coef": self.shield_coef >= 0,
         }
 
 
@@ -210,6 +216,7 @@ class RolloutBuffer:
     FIELDS: ClassVar[dict[str, type]] = {
         "obs": np.float32,
         "mask": np.bool_,
+        "unsafe": np.bool_,  # what a shield judged unsafe at obs; none without one
         "actions": np.int64,
         "rewards": np.float32,
         "next_obs": np.float32,
@@ -224,12 +231,15 @@ class RolloutBuffer:
 
     def add(self, t: Transition) -> None:
         if not self.data:
+            shapes = {name: np.shape(getattr(t, name)) for name in self.FIELDS}
+            shapes["unsafe"] = shapes["mask"]  # also where the transition has none
             self.data = {
-                name: np.zeros((self.n_steps, *np.shape(getattr(t, name))), dtype)
+                name: np.zeros((self.n_steps, *shapes[name]), dtype)
                 for name, dtype in self.FIELDS.items()
             }
         for name in self.FIELDS:
-            self.data[name][self.size] = getattr(t, name)
+            value = getattr(t, name)
+            self.data[name][self.size] = False if value is None else value
         self.size += 1
 
     @property
@@ -250,6 +260,8 @@ class RolloutBuffer:
         self.size = 0
         self.data = {}
         if "obs" in state:
+            if "unsafe" not in state:  # a checkpoint from before the shield's judgement: none
+                state = {**state, "unsafe": torch.zeros_like(state["mask"])}
             for name in self.FIELDS:
                 saved = state[name].numpy()
                 self.data[name] = np.zeros((self.n_steps, *saved.shape[1:]), dtype=saved.dtype)
@@ -277,6 +289,24 @@ def generalized_advantages(
         running = delta[t] + gamma * lam * not_done[t] * running
         advantages[t] = running
     return advantages
+
+
+def unsafe_mass_loss(
+    logits: torch.Tensor, mask: torch.Tensor, unsafe: torch.Tensor
+) -> torch.Tensor:
+    """Mean over the batch of -log pi(safe | s) = logsumexp(available) - logsumexp(safe): the
+    policy over every available maneuver (``mask`` | ``unsafe``: the acting mask, which a
+    masking shield narrowed to the safe ones, and those it took away), and its mass on those
+    the shield judged safe. Rows without an unsafe maneuver add 0. (N, A) x3 -> ()."""
+    available = mask | unsafe
+    safe = available & ~unsafe
+    rows = unsafe.any(1) & safe.any(1)
+    if not bool(rows.any()):
+        return logits.sum() * 0.0
+    logits, available, safe = logits[rows], available[rows], safe[rows]
+    every = torch.logsumexp(logits.masked_fill(~available, -torch.inf), dim=1)
+    allowed = torch.logsumexp(logits.masked_fill(~safe, -torch.inf), dim=1)
+    return (every - allowed).sum() / len(rows)
 
 
 def _normalize(x: torch.Tensor) -> torch.Tensor:
@@ -466,6 +496,7 @@ class _RolloutAgent(_ActorCriticAgent):
         return {
             "obs": b["obs"].flatten(0, 1),  # (N, D), N = T * B
             "mask": b["mask"].flatten(0, 1),  # (N, A)
+            "unsafe": b["unsafe"].flatten(0, 1),  # (N, A)
             "actions": actions,  # (N,)
             "old_log_probs": log_probs.gather(1, actions[:, None]).squeeze(1),  # (N,)
             "old_values": values.flatten(),  # (N,)
@@ -556,6 +587,11 @@ class PPO(_RolloutAgent):
                 value_loss = 0.5 * value_error.mean()
                 entropy = masked_entropy(log_probs, batch["mask"][idx]).mean()
                 loss = policy_loss + c.value_coef * value_loss - c.entropy_coef * entropy
+                if c.shield_coef > 0:
+                    obs, mask, unsafe = (batch[k][idx] for k in ("obs", "mask", "unsafe"))
+                    loss = loss + c.shield_coef * unsafe_mass_loss(
+                        self.net.policy(obs), mask, unsafe
+                    )
                 self._step(loss)
                 with torch.no_grad():
                     # the low-variance KL estimator (ratio - 1) - log ratio, always >= 0

@@ -36,6 +36,9 @@ class Transition(NamedTuple):
     next_unsafe: np.ndarray | None = None
     """(B, A) bool: the available maneuvers at next_obs that a safety shield judged unsafe
     (whether or not it masks them); None: the scenario has no shield."""
+    unsafe: np.ndarray | None = None
+    """(B, A) bool: the same at obs, where the loop knows it (rollouts played in the workers;
+    all False without a shield); None: not given."""
 
 
 @dataclass

@@ -78,7 +78,8 @@ class _IndexedEnv(gym.Wrapper):
     def __init__(self, env: gym.Env, index: int) -> None:
         super().__init__(env)
         self.index = index
-        self._now: tuple[Any, np.ndarray] = (None, np.zeros(0, bool))  # after the last call
+        # after the last reset or step: the observation, the action mask, the shield's unsafe mask
+        self._now: tuple[Any, np.ndarray, np.ndarray | None] = (None, np.zeros(0, bool), None)
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
@@ -89,12 +90,12 @@ class _IndexedEnv(gym.Wrapper):
         if wanted is not None:
             options["info_snapshot"] = bool(wanted[self.index])
         obs, info = self.env.reset(seed=seed, options=options)
-        self._now = (obs, info["action_mask"])
+        self._now = (obs, info["action_mask"], info.get("unsafe_mask"))
         return obs, info
 
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict]:
         obs, reward, terminated, truncated, info = self.env.step(action)
-        self._now = (obs, info["action_mask"])
+        self._now = (obs, info["action_mask"], info.get("unsafe_mask"))
         return obs, float(reward), terminated, truncated, info
 
     def replay_episode(self, plans: dict[int, tuple[int, list[int]]]) -> tuple[Any, dict] | None:
@@ -121,11 +122,12 @@ class _IndexedEnv(gym.Wrapper):
             return None
         k, uniforms, snapshots = plans[self.index]
         steps = len(uniforms)
-        obs, mask = self._now
+        obs, mask, unsafe = self._now
         d, a = int(np.size(obs)), len(mask)
         c = Chunk(
             obs=np.zeros((steps, d), np.float32),
             mask=np.zeros((steps, a), bool),
+            unsafe=np.zeros((steps, a), bool),
             actions=np.zeros(steps, np.int64),
             probs=np.zeros((steps, a), np.float32),
             rewards=np.zeros(steps, np.float32),
@@ -136,6 +138,8 @@ class _IndexedEnv(gym.Wrapper):
         )
         for t in range(steps):
             c.obs[t], c.mask[t] = np.reshape(obs, -1), mask
+            if unsafe is not None:
+                c.unsafe[t] = unsafe
             c.probs[t] = actor.probs(c.obs[t], c.mask[t])
             c.actions[t] = sample_inverse_cdf(c.probs[t], float(uniforms[t]))
             obs, reward, terminated, truncated, info = self.step(int(c.actions[t]))
@@ -147,7 +151,7 @@ class _IndexedEnv(gym.Wrapper):
                 seed, counted = seeds(self.index, k)
                 _, reset_info = self.reset(seed=seed, options={"info_snapshot": snapshots})
                 c.resets[t] = (seed, counted, reset_info)
-            obs, mask = self._now
+            obs, mask, unsafe = self._now
         c.k, c.end_obs, c.end_mask = k, np.reshape(obs, -1), np.asarray(mask, bool)
         return c
 
@@ -198,6 +202,7 @@ class Chunk:
 
     obs: np.ndarray  # (T, D)
     mask: np.ndarray  # (T, A)
+    unsafe: np.ndarray  # (T, A): what a shield judged unsafe at obs (none without one)
     actions: np.ndarray  # (T,)
     probs: np.ndarray  # (T, A)
     rewards: np.ndarray  # (T,)
@@ -860,7 +865,7 @@ class EpisodeLoop:
         metrics, new episodes and the agent's ``observe``, step by step."""
         n = len(chunks)
         envs = list(range(n))
-        names = ["obs", "mask", "actions", "probs", "rewards", "next_obs", "next_mask"]
+        names = ["obs", "mask", "unsafe", "actions", "probs", "rewards", "next_obs", "next_mask"]
         names += ["terminated", "truncated"]
         data = {k: np.stack([getattr(c, k) for c in chunks], axis=1) for k in names}  # (T, N..)
         finished: list[Finished] = []
@@ -876,6 +881,7 @@ class EpisodeLoop:
                 next_mask=data["next_mask"][t],
                 terminated=data["terminated"][t],
                 truncated=data["truncated"][t],
+                unsafe=data["unsafe"][t],
             )
             out = ActOutput(actions=data["actions"][t], extras={"probs": data["probs"][t]})
             played_in = list(self.slots)
@@ -989,6 +995,7 @@ def _transition_from_lists(data: dict[str, Any]) -> Transition:
         "truncated": bool,
         "envs": np.int64,
         "next_unsafe": bool,
+        "unsafe": bool,
     }
     return Transition(**{k: np.asarray(v, dtypes[k]) for k, v in data.items()})
 
