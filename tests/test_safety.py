@@ -229,6 +229,13 @@ def test_eval_says_when_a_masking_shield_trained_policy_drives_without_it(
     assert "trained behind a masking shield" in plain.stderr and "mask = false" in plain.stderr
     shielded = cli("eval", str(run), "--scenario", "highway-intervene", "--episodes", "1")
     assert shielded.returncode == 0 and "masking shield" not in shielded.stderr
+    # one that learned to keep to the shield (shield_margin) drives without it as with it
+    margin = tmp_path / "margin"
+    args = ("--scenario", "highway-shielded", "--out", str(margin), *common)
+    trained = cli("train", *args, "--set", "hidden=[8]", "--set", "shield_margin=1.0")
+    assert trained.returncode == 0, trained.stderr
+    plain = cli("eval", str(margin), "--scenario", "highway", "--episodes", "1")
+    assert plain.returncode == 0 and "masking shield" not in plain.stderr
 
 
 def test_shield_runs_on_sumo_from_the_same_snapshots() -> None:

@@ -228,6 +228,13 @@ def _masked_in_training(scenario_text: str) -> bool:
     return safety.shield and safety.mask
 
 
+def _learned_the_shield(state: dict[str, Any] | None) -> bool:
+    """Whether a checkpoint's agent learned to keep to its shield (DQN's ``shield_margin``,
+    PPO's ``shield_coef``), so that it drives without one as with it."""
+    config = (state or {}).get("agent_config") or {}
+    return bool(config.get("shield_margin") or config.get("shield_coef"))
+
+
 def evaluate_policies(
     candidates: list[_Candidate],
     scenario_text: str,
@@ -273,12 +280,18 @@ def evaluate_policies(
                 f"{episodes} episodes ...",
                 file=sys.stderr,
             )
-            if trained and _masked_in_training(trained) and not scenario.safety.shield:
+            learned_the_shield = _learned_the_shield(candidate.state)
+            if (
+                trained
+                and _masked_in_training(trained)
+                and not scenario.safety.shield
+                and not learned_the_shield
+            ):
                 print(
                     f"note: {candidate.label} was trained behind a masking shield, so it never "
                     "learned the maneuvers the shield took away and crashes far more without "
-                    "it; to drive without one, train with [safety] mask = false "
-                    "(highway-intervene)",
+                    "it; to drive without one, train with shield_margin (dqn) or shield_coef "
+                    "(ppo) set, or with [safety] mask = false (highway-intervene)",
                     file=sys.stderr,
                 )
         try:
