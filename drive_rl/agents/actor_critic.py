@@ -297,18 +297,15 @@ def unsafe_mass_loss(
     """Mean over the batch of -log pi(safe | s) = logsumexp(available) - logsumexp(safe): the
     policy over every available maneuver (``mask`` | ``unsafe``: the acting mask, which a
     masking shield narrowed to the safe ones, and those it took away), and its mass on those
-    the shield judged safe. Rows without an unsafe maneuver add 0; its gradient lowers the
-    unsafe logits only. (N, A) x3 -> ()."""
+    the shield judged safe. Rows without an unsafe maneuver add 0. (N, A) x3 -> ()."""
     available = mask | unsafe
     safe = available & ~unsafe
     rows = unsafe.any(1) & safe.any(1)
     if not bool(rows.any()):
         return logits.sum() * 0.0
-    logits, available, safe, unsafe = logits[rows], available[rows], safe[rows], unsafe[rows]
-    # only the unsafe logits move: the policy among the safe maneuvers is PPO's to learn
-    logits = torch.where(unsafe, logits, logits.detach())
+    logits, available, safe = logits[rows], available[rows], safe[rows]
     every = torch.logsumexp(logits.masked_fill(~available, -torch.inf), dim=1)
-    allowed = torch.logsumexp(logits.detach().masked_fill(~safe, -torch.inf), dim=1)
+    allowed = torch.logsumexp(logits.masked_fill(~safe, -torch.inf), dim=1)
     return (every - allowed).sum() / len(rows)
 
 

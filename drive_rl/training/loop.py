@@ -415,6 +415,11 @@ class EnvPool:
         if isinstance(vector, gym.vector.AsyncVectorEnv):
             vector.call_async(name, *args)
 
+    @property
+    def calling(self) -> bool:
+        """Whether some group has a call started and not yet collected."""
+        return bool(self._calling)
+
     def call_wait(self, group: int) -> list[Any]:
         """The results of the call started by ``call_async`` on ``group``, in env order."""
         vector = self.vectors[group]
@@ -842,7 +847,7 @@ class EpisodeLoop:
         """Collect every env's chunk; each group gets its next chunk of the rollout as soon as
         its own is in; then the bookkeeping and ``observe``, in the order lockstep would have
         them. After the rollout's last chunk (the agent has updated) the next rollout starts."""
-        if not self.pool._calling:
+        if not self.pool.calling:
             raise RuntimeError("no chunk in flight: the decision budget is spent")
         span = self._next_chunk()
         chunks: list[Chunk] = []
