@@ -10,10 +10,12 @@ stepping them again (both simulators are deterministic for a seed). Where N > 1,
 ``EpisodeLoop.step`` is one vector step: act, step the envs, hand the agent the transition with
 the TRUE next observation (the final one at an episode's end), feed the hooks, reset ended envs.
 Truncation (time limit) and termination (crash, off-road, route end) are kept apart for the agent.
-Training on several envs staggers two groups of them instead (one step serves one group while the
-other simulates; see ``EpisodeLoop``), and the checkpoint then also keeps the actions in flight.
+Training DQN on several envs staggers two groups of them instead (one step serves one group while
+the other simulates), and the checkpoint then also keeps the actions in flight. Training A2C or
+PPO, every env plays its part of each rollout where it lives, acting with a numpy copy of the
+policy, in chunks; the checkpoint then keeps the rollout's sampling uniforms (see ``EpisodeLoop``).
 
-No torch here: the workers import this module, and they need only the env.
+No torch here: the workers import this module, and they need only the env (and the numpy actor).
 """
 
 from __future__ import annotations
