@@ -41,12 +41,13 @@ def _scenario_list(args: argparse.Namespace) -> int:
     listed = list(scenario_paths().items())
     # the working directory's own (``drive-rl scenario new`` writes there), by the same names
     listed += [(n, p) for n in scenario_paths(LOCAL_SCENARIOS) if (p := local_scenario(n))]
+    width = max([18, *(len(name) for name, _ in listed)])
     for name, path in listed:
         try:
             scenario = load_scenario_file(path)
-            print(f"{name:<18} {scenario.backend:<8} {scenario.description}")
+            print(f"{name:<{width}} {scenario.backend:<8} {scenario.description}")
         except UserError as error:
-            print(f"{name:<18} {'invalid':<8} {error}")
+            print(f"{name:<{width}} {'invalid':<8} {error}")
     return 0
 
 

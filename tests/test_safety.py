@@ -142,6 +142,13 @@ def test_intervening_scenario_is_the_shielded_one_without_the_mask() -> None:
     assert intervening.safety == unmasked
 
 
+def test_loose_scenario_is_the_shielded_one_with_looser_thresholds() -> None:
+    shielded, loose = load_scenario("highway-shielded"), load_scenario("highway-shielded-loose")
+    same = ("episode", "observation", "reward", "highway")
+    assert all(getattr(shielded, f) == getattr(loose, f) for f in same)
+    assert loose.safety == dataclasses.replace(shielded.safety, ttc_s=2.0, headway_s=0.5)
+
+
 def test_shield_off_changes_nothing() -> None:
     from drive_rl.env.driving_env import DrivingEnv
 
