@@ -91,7 +91,7 @@ class DQNConfig:
     large-margin loss, as DQfD's for demonstrations (Hester et al. 2018), that keeps the best
     maneuver the shield judged unsafe at least this far below the best safe one,
     max(0, max_unsafe Q + margin - max_safe Q), on every replayed state. The policy then keeps
-    to what the shield allows where no shield is (train on ``highway-intervene``, drive
+    to what the shield allows where no shield is (train on ``highway-shielded-loose``, drive
     ``highway``). 0: off."""
 
     def __post_init__(self) -> None:
@@ -430,10 +430,12 @@ class DQN:
         q_next_online = self.q(batch["next_obs"]) if c.shield_margin > 0 else None  # (N, A)
         with torch.no_grad():
             q_next_target = self.q_target(batch["next_obs"])  # (N, A)
-            if q_next_online is not None:
-                chooser = q_next_online.detach() if c.double else q_next_target
+            if not c.double:
+                chooser = q_next_target
+            elif q_next_online is not None:
+                chooser = q_next_online.detach()
             else:
-                chooser = self.q(batch["next_obs"]) if c.double else q_next_target
+                chooser = self.q(batch["next_obs"])
             a_star = masked_argmax(chooser, batch["next_mask"])  # (N,)
             q_next = q_next_target.gather(1, a_star[:, None]).squeeze(1)  # (N,)
             y = batch["returns"] + batch["discount"] * q_next  # (N,)

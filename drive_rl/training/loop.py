@@ -34,7 +34,6 @@ import numpy as np
 from drive_rl.agents.actor import NumpyActor, sample_inverse_cdf
 from drive_rl.agents.base import ActOutput, Agent, Transition
 from drive_rl.env.metrics import EpisodeMetrics
-from drive_rl.errors import UserError
 from drive_rl.traffic.scenario import Scenario
 from drive_rl.training.hooks import EpisodeHook
 from drive_rl.types import RoadGeometry
@@ -465,6 +464,12 @@ class EnvPool:
             vector.close()
 
 
+def plays_rollouts(agent: Any) -> bool:
+    """Whether training ``agent`` (an instance or its class) plays its rollouts in the envs'
+    workers: a rollout agent that hands out its policy as numpy (``actor``: A2C, PPO)."""
+    return hasattr(agent, "rollout_length") and hasattr(agent, "actor")
+
+
 def training_pool(
     scenario: Scenario, n_envs: int, agent_cls: type, *, stagger: bool = True
 ) -> EnvPool:
@@ -473,7 +478,7 @@ def training_pool(
     where they are worker processes, so no worker waits for another between chunks (see
     ``EpisodeLoop``); others, or ``stagger=False``, lockstep."""
     workers = uses_workers(scenario, n_envs)
-    if hasattr(agent_cls, "actor") and hasattr(agent_cls, "rollout_length"):
+    if plays_rollouts(agent_cls):
         return EnvPool(scenario, n_envs, groups=n_envs if workers else 1)
     off_policy = bool(getattr(agent_cls, "overlaps_learning", False))
     groups = 2 if stagger and off_policy and n_envs > 1 else 1
@@ -568,7 +573,7 @@ class EpisodeLoop:
         self.mask = np.zeros((0,), bool)
         off_policy = learn and bool(getattr(agent, "overlaps_learning", False))
         rollout = getattr(agent, "rollout_length", None) if learn and not off_policy else None
-        self.rollouts = bool(rollout) and hasattr(agent, "actor")
+        self.rollouts = bool(rollout) and plays_rollouts(agent)
         self.staggered = off_policy and len(pool.group_envs) > 1
         if len(pool.group_envs) > 1 and not (self.staggered or self.rollouts):
             raise ValueError(
@@ -635,11 +640,8 @@ class EpisodeLoop:
         if len(self.slots) != n:
             raise ValueError(f"checkpoint has {len(self.slots)} envs, this pool {n}")
         in_flight, rollout = state.get("in_flight"), state.get("rollout")
-        if self.rollouts != (rollout is not None):
-            raise UserError(
-                "the checkpoint was written with another schedule of rollouts (an earlier "
-                "drive-rl): it evaluates, but resumes only with the drive-rl that wrote it"
-            )
+        if self.rollouts != (rollout is not None):  # train() refuses such a resume up front
+            raise ValueError("checkpoint and loop disagree on rollouts played in the workers")
         if self.staggered != (in_flight is not None):
             raise ValueError("checkpoint and loop disagree on staggered stepping")
         results = self.pool.replay({i: (s.seed, s.actions) for i, s in enumerate(self.slots)})

@@ -29,6 +29,7 @@ from drive_rl.training.hooks import EpisodeHook, MetricsSink
 from drive_rl.training.loop import (
     EnvPool,
     EpisodeLoop,
+    plays_rollouts,
     start_workers_early,
     training_pool,
     training_seeds,
@@ -178,7 +179,7 @@ def _train(
     settings.check()
     scenario = load_scenario(settings.scenario)
     _, agent_cls = get_agent(settings.agent)
-    if resume is not None and hasattr(agent_cls, "actor") and "rollout" not in resume["loop"]:
+    if resume is not None and plays_rollouts(agent_cls) and "rollout" not in resume["loop"]:
         raise UserError(  # before anything is written: the run directory stays as it is
             f"{run_dir}: the checkpoint was written with another schedule of rollouts (an "
             "earlier drive-rl): it evaluates, but resumes only with the drive-rl that wrote it"
