@@ -149,6 +149,51 @@ def test_loose_scenario_is_the_shielded_one_with_looser_thresholds() -> None:
     assert loose.safety == dataclasses.replace(shielded.safety, ttc_s=2.0, headway_s=0.5)
 
 
+def test_judging_scenario_is_the_default_one_with_the_shields_checks() -> None:
+    plain, shielded = load_scenario("highway"), load_scenario("highway-shielded")
+    judged = load_scenario("highway-judged")
+    same = ("episode", "observation", "reward", "highway")
+    assert all(getattr(plain, f) == getattr(judged, f) for f in same)
+    assert judged.safety == dataclasses.replace(shielded.safety, intervene=False)
+
+
+def test_a_judging_shield_changes_nothing_and_reports_what_fails_its_checks() -> None:
+    """highway-judged drives exactly as plain highway (same observations, rewards, masks and
+    ends for the same seed and picks, unsafe ones carried out), and every step reports the
+    available maneuvers that fail highway-shielded's checks on that step's snapshot."""
+    from drive_rl.env.driving_env import DrivingEnv
+
+    plain, judged = DrivingEnv("highway"), DrivingEnv("highway-judged")
+    safety = load_scenario("highway-shielded").safety
+    rng = np.random.default_rng(0)
+    unsafe_steps = carried_out_unsafe = 0
+    for seed in (0, 1):
+        obs, info = plain.reset(seed=seed)
+        judged_obs, judged_info = judged.reset(seed=seed)
+        for _ in range(30):
+            assert np.array_equal(obs, judged_obs)
+            snapshot = judged_info["snapshot"]
+            expected = snapshot.action_mask() & ~safe_mask(
+                snapshot, safety, judged.scenario.observation
+            )
+            assert judged_info["unsafe_mask"].tolist() == expected.tolist()
+            assert judged_info["action_mask"].tolist() == info["action_mask"].tolist()
+            unsafe_steps += bool(expected.any())
+            # mostly FASTER, so that it tailgates and the checks fail
+            pick = Maneuver.FASTER if rng.random() < 0.7 else Maneuver(int(rng.integers(5)))
+            carried_out_unsafe += bool(expected[pick])
+            obs, reward, terminated, truncated, info = plain.step(pick)
+            judged_obs, judged_reward, judged_end, judged_cut, judged_info = judged.step(pick)
+            assert judged_reward == reward and (judged_end, judged_cut) == (terminated, truncated)
+            assert judged_info["maneuver"] == info["maneuver"]
+            assert not judged_info["shield_intervened"]
+            if terminated or truncated:
+                break
+    plain.close()
+    judged.close()
+    assert unsafe_steps > 0 and carried_out_unsafe > 0
+
+
 def test_shield_off_changes_nothing() -> None:
     from drive_rl.env.driving_env import DrivingEnv
 

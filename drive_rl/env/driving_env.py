@@ -76,9 +76,10 @@ class DrivingEnv(gym.Env[np.ndarray, np.int64]):
         previous = self._snapshot
         maneuver = Maneuver(int(action))
         # The shield replaces a maneuver that fails its checks (picked by a policy that ignores
-        # masks, or offered in the mask when the shield only intervenes: ``safety.mask`` off).
+        # masks, or offered in the mask when the shield only intervenes: ``safety.mask`` off);
+        # a shield that only judges (``safety.intervene`` off) replaces nothing.
         safety = self.scenario.safety
-        shielded = safety.shield and not self._safe[maneuver]
+        shielded = safety.shield and safety.intervene and not self._safe[maneuver]
         if shielded:
             maneuver = fallback(self._safe)
         snapshot = self.backend.step(maneuver)
@@ -115,7 +116,7 @@ class DrivingEnv(gym.Env[np.ndarray, np.int64]):
         self._safe = (
             safe_mask(snapshot, safety, self.scenario.observation) if safety.shield else available
         )
-        self._mask = self._safe if safety.mask else available
+        self._mask = self._safe if safety.mask and safety.intervene else available
         info = {
             "speed_mps": snapshot.ego.speed_mps,
             "lane_index": snapshot.ego.lane_index,
@@ -132,7 +133,8 @@ class DrivingEnv(gym.Env[np.ndarray, np.int64]):
         }
         if safety.shield:
             # what the shield judged unsafe, for a learner that is to respect it where no shield
-            # is (DQN's ``shield_margin``): available maneuvers that fail its checks
+            # is (DQN's ``shield_margin``, PPO's ``shield_coef``): available maneuvers that
+            # fail its checks, whether the shield masks or replaces them or only judges
             info["unsafe_mask"] = available & ~self._safe
         if with_snapshot:
             info["snapshot"] = snapshot

@@ -104,6 +104,14 @@ class SafetyConfig:
     policy that then drives without it (Saunders et al. 2018, "Trial without error")."""
     intervention_penalty: float = field(default=0.0, metadata=_range(0.0, 10.0))
     """Subtracted from the reward of a step where the shield replaced the maneuver."""
+    intervene: bool = True
+    """false: the shield only judges. It masks nothing and replaces nothing (``mask`` and
+    ``intervention_penalty`` then do nothing), so the traffic is the scenario's as if no shield
+    were there, and each step still reports which available maneuvers fail the checks
+    (``info["unsafe_mask"]``). A learner that keeps to that judgement (dqn ``shield_margin``,
+    ppo ``shield_coef``) is then taught on the states its own policy reaches, not only on those
+    a shield lets it reach: the expert labels the learner's states, as in DAgger (Ross et al.
+    2011)."""
 
 
 @dataclass(frozen=True)
