@@ -187,6 +187,7 @@ def test_a_judging_shield_changes_nothing_and_reports_what_fails_its_checks() ->
             assert judged_reward == reward and (judged_end, judged_cut) == (terminated, truncated)
             assert judged_info["maneuver"] == info["maneuver"]
             assert not judged_info["shield_intervened"]
+            assert judged_info["unsafe_pick"] == bool(expected[pick])
             if terminated or truncated:
                 break
     plain.close()
@@ -253,6 +254,24 @@ def test_eval_cli_reports_shield_overrides(cli, tmp_path: Path) -> None:
     metrics = json.loads(out.read_text())["policies"]["idle"]["metrics"]
     assert metrics["shield_interventions"]["mean"] > 0
     assert "shield overrides / ep" in result.stdout
+    # with a masking shield an unmasked policy's unsafe picks are exactly the overrides
+    assert metrics["unsafe_picks"] == metrics["shield_interventions"]
+
+
+def test_eval_cli_counts_unsafe_picks_where_the_shield_only_judges(cli, tmp_path: Path) -> None:
+    """On highway-judged IDLE drives as on plain highway, and eval counts its picks that fail
+    the checks, without a single override."""
+    import json
+
+    out = tmp_path / "eval.json"
+    result = cli(
+        "eval", "--scenario", "highway-judged", "--policy", "idle", "--episodes", "2",
+        "--json", str(out),
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    metrics = json.loads(out.read_text())["policies"]["idle"]["metrics"]
+    assert metrics["unsafe_picks"]["mean"] > 0 and metrics["shield_interventions"]["mean"] == 0
+    assert "unsafe picks / ep" in result.stdout and "shield overrides" not in result.stdout
 
 
 def test_eval_says_when_a_masking_shield_trained_policy_drives_without_it(

@@ -48,6 +48,7 @@ class DrivingEnv(gym.Env[np.ndarray, np.int64]):
         self._snapshot: TrafficSnapshot | None = None
         self._mask = np.ones(N_MANEUVERS, dtype=bool)  # the maneuvers offered in the last info
         self._safe = self._mask  # those of them that pass the shield (all, without one)
+        self._unsafe = ~self._mask  # those available that fail it (none, without one)
         self._decisions = 0
         self._info_snapshot = True
 
@@ -80,6 +81,7 @@ class DrivingEnv(gym.Env[np.ndarray, np.int64]):
         # a shield that only judges (``safety.intervene`` off) replaces nothing.
         safety = self.scenario.safety
         shielded = safety.shield and safety.intervene and not self._safe[maneuver]
+        unsafe_pick = bool(self._unsafe[maneuver])  # available, and fails the checks
         if shielded:
             maneuver = fallback(self._safe)
         snapshot = self.backend.step(maneuver)
@@ -95,6 +97,7 @@ class DrivingEnv(gym.Env[np.ndarray, np.int64]):
         info = self._info(snapshot, terms, with_snapshot=self._info_snapshot)
         info["maneuver"] = int(maneuver)  # what was carried out
         info["shield_intervened"] = shielded
+        info["unsafe_pick"] = unsafe_pick  # the pick failed the checks, replaced or not
         return self._observe(), reward, terminated, truncated, info
 
     def close(self) -> None:
@@ -117,6 +120,7 @@ class DrivingEnv(gym.Env[np.ndarray, np.int64]):
             safe_mask(snapshot, safety, self.scenario.observation) if safety.shield else available
         )
         self._mask = self._safe if safety.mask and safety.intervene else available
+        self._unsafe = available & ~self._safe
         info = {
             "speed_mps": snapshot.ego.speed_mps,
             "lane_index": snapshot.ego.lane_index,
@@ -135,7 +139,7 @@ class DrivingEnv(gym.Env[np.ndarray, np.int64]):
             # what the shield judged unsafe, for a learner that is to respect it where no shield
             # is (DQN's ``shield_margin``, PPO's ``shield_coef``): available maneuvers that
             # fail its checks, whether the shield masks or replaces them or only judges
-            info["unsafe_mask"] = available & ~self._safe
+            info["unsafe_mask"] = self._unsafe.copy()
         if with_snapshot:
             info["snapshot"] = snapshot
         return info

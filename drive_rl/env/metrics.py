@@ -25,6 +25,7 @@ METRIC_KEYS = (
     "rms_accel_mps2",
     "rms_jerk_mps3",
     "shield_interventions",
+    "unsafe_picks",
 )
 
 
@@ -56,6 +57,7 @@ class EpisodeMetrics:
     ttcs: list[float] = field(default_factory=list)
     lane_changes: int = 0
     shield_interventions: int = 0  # maneuvers the safety shield replaced
+    unsafe_picks: int = 0  # picks that failed the shield's checks, replaced or (judging) not
     distance_m: float = 0.0
     crashed: bool = False
     finished: bool = False
@@ -67,6 +69,7 @@ class EpisodeMetrics:
         self.ttcs.append(float(info["time_to_collision_s"]))
         self.lane_changes += int(info["lane_changed"])
         self.shield_interventions += int(info.get("shield_intervened", False))
+        self.unsafe_picks += int(info.get("unsafe_pick", False))
         self.distance_m = float(info["distance_m"])
         self.crashed = bool(info["crashed"])
         self.finished = bool(truncated or info.get("route_finished", False)) and not self.crashed
@@ -87,6 +90,7 @@ class EpisodeMetrics:
             "rms_accel_mps2": float(np.sqrt(np.mean(accel**2))) if accel.size else 0.0,
             "rms_jerk_mps3": float(np.sqrt(np.mean(jerk**2))),
             "shield_interventions": float(self.shield_interventions),
+            "unsafe_picks": float(self.unsafe_picks),
         }
 
 

@@ -448,7 +448,9 @@ _ROWS = (
     ("rms_jerk_mps3", "RMS jerk [m/s3]", "{:.2f}"),
     ("length", "episode length", "{:.1f}"),
     ("shield_interventions", "shield overrides / ep", "{:.2f}"),
+    ("unsafe_picks", "unsafe picks / ep", "{:.2f}"),
 )
+_SHIELD_ROWS = ("shield_interventions", "unsafe_picks")  # shown only where one is not 0
 
 
 _MISSING = {"mean": math.nan, "std": math.nan}  # a metric an older report does not have: "n/a"
@@ -466,11 +468,12 @@ def _cell(stats: dict[str, float], fmt: str) -> str:
 def format_table(metrics_by_policy: dict[str, dict[str, dict[str, float]]]) -> str:
     """Policies side by side: one column each, one row per metric (mean ± std)."""
     labels = list(metrics_by_policy)
-    # The shield's row only where a shield overrode something (older reports lack the key).
+    # The shield's rows only where a shield overrode or judged a pick unsafe (older reports
+    # lack the keys).
     rows = [
         (key, title, fmt)
         for key, title, fmt in _ROWS
-        if key != "shield_interventions"
+        if key not in _SHIELD_ROWS
         or any(m.get(key, {}).get("mean", 0.0) for m in metrics_by_policy.values())
     ]
     first = max(len(title) for _, title, _ in rows)
