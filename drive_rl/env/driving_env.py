@@ -80,7 +80,7 @@ class DrivingEnv(gym.Env[np.ndarray, np.int64]):
         # masks, or offered in the mask when the shield only intervenes: ``safety.mask`` off);
         # a shield that only judges (``safety.intervene`` off) replaces nothing.
         safety = self.scenario.safety
-        shielded = safety.shield and safety.intervene and not self._safe[maneuver]
+        shielded = safety.intervenes and not self._safe[maneuver]
         unsafe_pick = bool(self._unsafe[maneuver])  # available, and fails the checks
         if shielded:
             maneuver = fallback(self._safe)

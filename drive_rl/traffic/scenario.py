@@ -113,6 +113,11 @@ class SafetyConfig:
     a shield lets it reach: the expert labels the learner's states, as in DAgger (Ross et al.
     2011)."""
 
+    @property
+    def intervenes(self) -> bool:
+        """Whether a shield is on that masks or replaces maneuvers (not only judges them)."""
+        return self.shield and self.intervene
+
 
 @dataclass(frozen=True)
 class HighwaySection:

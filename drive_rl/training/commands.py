@@ -225,7 +225,7 @@ def _masked_in_training(scenario_text: str) -> bool:
         safety = load_scenario(scenario_text).safety
     except UserError:  # no longer there (a checkpoint from another machine): nothing to say
         return False
-    return safety.shield and safety.mask and safety.intervene
+    return safety.intervenes and safety.mask
 
 
 def _learned_the_shield(state: dict[str, Any] | None) -> bool:
@@ -284,7 +284,7 @@ def evaluate_policies(
             if (
                 trained
                 and _masked_in_training(trained)
-                and not (scenario.safety.shield and scenario.safety.intervene)
+                and not scenario.safety.intervenes
                 and not learned_the_shield
             ):
                 print(
@@ -426,8 +426,7 @@ def quickstart_command(args: argparse.Namespace) -> int:
     if curve.is_file():
         print(f"learning curve: {curve}")
     print(f"evaluate again: drive-rl eval {run_dir} --policy slower --episodes 20")
-    safety = load_scenario(settings.scenario).safety
-    if not (safety.shield and safety.intervene):
+    if not load_scenario(settings.scenario).safety.intervenes:
         print(
             f"with the safety shield: drive-rl eval {run_dir} --scenario highway-shielded, "
             "or train there: drive-rl train --scenario highway-shielded --agent dqn"
