@@ -12,7 +12,9 @@ return, and at least 1.5x faster in wall-clock training time.
 Our agents train through the one training loop (``EnvPool`` + ``EpisodeLoop``, what
 ``drive-rl train`` runs, without its checkpoints and logs) with the shipped presets. SB3's PPO
 trains on the same ``DrivingEnv`` with highway-env's documented PPO settings ([256, 256], lr 5e-4,
-gamma 0.8, batch 64, 10 epochs, rollout 768 decisions over all envs). Every policy is then
+batch 64, 10 epochs, rollout 768 decisions over all envs) and our PPO's discount for the scenario
+(the shipped presets and ``--set``: gamma 0.9 on ``highway``, the docs' 0.8 elsewhere), so the
+two differ in their implementations, not in the task's horizon. Every policy is then
 evaluated greedily through the same loop on the same held-out seeds. Training time counts
 building the envs and the agent as well as learning, for both.
 
@@ -126,6 +128,15 @@ class _SB3Policy:
         pass
 
 
+def _our_ppo_config(args: argparse.Namespace) -> Any:
+    from drive_rl.agents.registry import get_agent
+    from drive_rl.traffic.scenario import load_scenario
+    from drive_rl.training.presets import resolve_config
+
+    name = load_scenario(args.scenario).name
+    return resolve_config(get_agent("ppo")[0], "ppo", name, sets=args.set)
+
+
 def _train_sb3(args: argparse.Namespace) -> dict[str, Any]:
     from stable_baselines3 import PPO
     from stable_baselines3.common.env_util import make_vec_env
@@ -145,6 +156,7 @@ def _train_sb3(args: argparse.Namespace) -> dict[str, Any]:
         vec_env_kwargs={"start_method": "forkserver"} if subproc else None,
     )
     batch_size = 64  # highway-env's documented PPO example
+    gamma = _our_ppo_config(args).gamma  # the same horizon as ours, whatever the preset says
     model = PPO(
         "MlpPolicy",
         vec,
@@ -153,7 +165,7 @@ def _train_sb3(args: argparse.Namespace) -> dict[str, Any]:
         batch_size=batch_size,
         n_epochs=10,
         learning_rate=5e-4,
-        gamma=0.8,
+        gamma=gamma,
         seed=args.seed,
         device="cpu",
         verbose=0,
@@ -171,7 +183,7 @@ def _train_sb3(args: argparse.Namespace) -> dict[str, Any]:
         "train_s": train_s,
         "train_cpu_s": train_cpu_s,
         "train_returns": returns,
-        "config": "highway-env docs PPO",
+        "config": f"highway-env docs PPO, gamma {gamma}",
         "metrics": _evaluate(_SB3Policy(model), args),
     }
 
