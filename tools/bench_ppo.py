@@ -61,6 +61,16 @@ def _evaluate(agent: Any, args: argparse.Namespace) -> dict[str, dict[str, float
     return result.metrics
 
 
+def _our_config(agent: str, args: argparse.Namespace) -> Any:
+    """Our agent's configuration for the scenario: the shipped presets, then ``--set``."""
+    from drive_rl.agents.registry import get_agent
+    from drive_rl.traffic.scenario import load_scenario
+    from drive_rl.training.presets import resolve_config
+
+    name = load_scenario(args.scenario).name
+    return resolve_config(get_agent(agent)[0], agent, name, sets=args.set)
+
+
 def _train_ours(args: argparse.Namespace) -> dict[str, Any]:
     from drive_rl.agents.registry import get_agent
     from drive_rl.env.driving_env import env_spaces
@@ -71,12 +81,11 @@ def _train_ours(args: argparse.Namespace) -> dict[str, Any]:
         training_pool,
         training_seeds,
     )
-    from drive_rl.training.presets import resolve_config
 
     start, start_cpu = time.perf_counter(), time.process_time()
     scenario = load_scenario(args.scenario)
-    config_cls, agent_cls = get_agent(args.job)
-    config = resolve_config(config_cls, args.job, scenario.name, sets=args.set)
+    _, agent_cls = get_agent(args.job)
+    config = _our_config(args.job, args)
     start_workers_early(scenario, args.envs)  # as drive-rl train: they start while the agent
     agent = agent_cls(*env_spaces(scenario), config, args.seed)  # is built
     pool = training_pool(scenario, args.envs, agent_cls)  # as drive-rl train
@@ -128,15 +137,6 @@ class _SB3Policy:
         pass
 
 
-def _our_ppo_config(args: argparse.Namespace) -> Any:
-    from drive_rl.agents.registry import get_agent
-    from drive_rl.traffic.scenario import load_scenario
-    from drive_rl.training.presets import resolve_config
-
-    name = load_scenario(args.scenario).name
-    return resolve_config(get_agent("ppo")[0], "ppo", name, sets=args.set)
-
-
 def _train_sb3(args: argparse.Namespace) -> dict[str, Any]:
     from stable_baselines3 import PPO
     from stable_baselines3.common.env_util import make_vec_env
@@ -156,7 +156,7 @@ def _train_sb3(args: argparse.Namespace) -> dict[str, Any]:
         vec_env_kwargs={"start_method": "forkserver"} if subproc else None,
     )
     batch_size = 64  # highway-env's documented PPO example
-    gamma = _our_ppo_config(args).gamma  # the same horizon as ours, whatever the preset says
+    gamma = _our_config("ppo", args).gamma  # the same horizon as ours, whatever the preset says
     model = PPO(
         "MlpPolicy",
         vec,
