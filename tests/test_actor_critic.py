@@ -5,6 +5,8 @@ sampled. The tiny vectorised task and its driver live here only: the package has
 
 from __future__ import annotations
 
+import copy
+import dataclasses
 import json
 from typing import Any
 
@@ -198,6 +200,30 @@ def test_resume_mid_rollout_equals_unbroken_run(name: str, tmp_path) -> None:
     b = resumed.act(obs.observation(), obs.mask(), explore=True).actions
     assert np.array_equal(a, b)  # the sampling generator continues identically too
     assert resumed.decisions == unbroken.decisions and resumed.updates == unbroken.updates
+
+
+@pytest.mark.parametrize("name", sorted(AGENTS))
+def test_learning_rate_decays_linearly_to_zero_and_resumes_on_it(name: str, tmp_path) -> None:
+    cls, config, _ = AGENTS[name]
+    decaying = dataclasses.replace(config, lr_decay_decisions=400)
+    agent = cls(OBSERVATION_SPACE, ACTION_SPACE, decaying, 5)
+    env = ContextChain(4, seed=4)
+    stats = drive(agent, env, 200)
+    lrs = [s["lr"] for s in stats]
+    assert lrs == sorted(lrs, reverse=True) and 0 < lrs[-1] < lrs[0] < config.lr
+    assert agent.learning_rate() == pytest.approx(config.lr * (1 - 200 / 400))
+    torch.save(agent.state_dict(), tmp_path / "agent.pt")
+    resumed = cls(OBSERVATION_SPACE, ACTION_SPACE, decaying, 999)
+    resumed.load_state_dict(torch.load(tmp_path / "agent.pt", weights_only=True))
+    env_copy = copy.deepcopy(env)
+    stats += drive(agent, env, 300)  # past 400 decisions: the step size is 0
+    assert stats[-1]["lr"] == 0.0
+    frozen = _parameters(agent)
+    drive(agent, env, 100)
+    assert all(torch.equal(a, b) for a, b in zip(frozen, _parameters(agent), strict=True))
+    # the resumed agent continues on the same schedule, to the same parameters
+    drive(resumed, env_copy, 400)
+    assert all(torch.equal(a, b) for a, b in zip(frozen, _parameters(resumed), strict=True))
 
 
 def test_checkpoint_of_another_algorithm_is_refused() -> None:

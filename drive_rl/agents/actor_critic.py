@@ -49,6 +49,9 @@ class _PolicyGradientConfig:
     """Hidden layer widths of the policy MLP and, separately, of the value MLP (tanh)."""
     lr: float = 5e-4
     """Adam step size."""
+    lr_decay_decisions: int = 0
+    """Decisions over which the step size falls linearly from ``lr`` to 0 (SB3's linear schedule
+    when set to the training budget); 0 keeps it constant."""
     gamma: float = 0.8
     """Discount per decision (highway-env's choice: about 5 decisions of look-ahead)."""
     value_coef: float = 0.5
@@ -71,6 +74,7 @@ class _PolicyGradientConfig:
         return {
             "hidden": len(self.hidden) > 0 and min(self.hidden) > 0,
             "lr": self.lr > 0,
+            "lr_decay_decisions": self.lr_decay_decisions >= 0,
             "gamma": 0.0 <= self.gamma <= 1.0,
             "value_coef": self.value_coef >= 0,
             "entropy_coef": self.entropy_coef >= 0,
@@ -390,11 +394,20 @@ class _ActorCriticAgent:
             "grad_norm": grad_norm,
         }
 
+    def learning_rate(self) -> float:
+        """The step size now: ``lr``, or on the linear decay by the decisions observed."""
+        c = self.config
+        if c.lr_decay_decisions == 0:
+            return c.lr
+        return c.lr * max(0.0, 1.0 - self.decisions / c.lr_decay_decisions)
+
     def _step(self, loss: torch.Tensor) -> float:
         """One Adam step on ``loss`` with the gradient clipped; the norm before clipping."""
         self.optimizer.zero_grad()
         loss.backward()
         norm = nn.utils.clip_grad_norm_(self.net.parameters(), self.config.max_grad_norm)
+        for group in self.optimizer.param_groups:  # from decisions, so a resume continues it
+            group["lr"] = self.learning_rate()
         self.optimizer.step()
         return float(norm)
 
@@ -474,7 +487,7 @@ class _RolloutAgent(_ActorCriticAgent):
         stats = self._update(self._prepare(self.buffer.tensors()))
         self.buffer.clear()
         self.updates += 1
-        return stats
+        return {**stats, "lr": self.learning_rate()}
 
     def _prepare(self, b: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         """Flatten the (T, B) rollout and add old log-probs, values, advantages and returns."""
@@ -658,7 +671,7 @@ class Reinforce(_ActorCriticAgent):
         stats = self._update()
         self.complete = []
         self.updates += 1
-        return stats
+        return {**stats, "lr": self.learning_rate()}
 
     def _episode(self, steps: list[tuple[np.ndarray, np.ndarray, int, float]]) -> dict[str, Any]:
         """Stack one finished episode and compute G_t = r_t + gamma G_{t+1}, G_T = 0."""
