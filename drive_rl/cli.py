@@ -31,12 +31,8 @@ Handler = Callable[[argparse.Namespace], int | None]
 
 # --- scenario ----------------------------------------------------------------------------------
 def _scenario_list(args: argparse.Namespace) -> int:
-    from drive_rl.traffic.scenario import (
-        LOCAL_SCENARIOS,
-        load_scenario_file,
-        local_scenario,
-        scenario_paths,
-    )
+    from drive_rl.config import load_scenario_file
+    from drive_rl.traffic.scenario import LOCAL_SCENARIOS, local_scenario, scenario_paths
 
     listed = list(scenario_paths().items())
     # the working directory's own (``drive-rl scenario new`` writes there), by the same names

@@ -192,8 +192,8 @@ def test_road_geometry_is_lane_polylines(env: gym.Env) -> None:
 
 
 def test_lane_slots_hold_leader_and_follower_of_each_lane() -> None:
+    from drive_rl.config import ObservationConfig
     from drive_rl.env.observation import EGO_FEATURES, VEHICLE_FEATURES, observe
-    from drive_rl.traffic.scenario import ObservationConfig
     from drive_rl.types import TrafficSnapshot, VehicleState
 
     config = ObservationConfig(vehicles=2)

@@ -8,9 +8,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from drive_rl.config import ObservationConfig, SafetyConfig
 from drive_rl.env.safety import fallback, safe_mask
 from drive_rl.errors import ScenarioError
-from drive_rl.traffic.scenario import ObservationConfig, SafetyConfig, load_scenario
+from drive_rl.traffic.scenario import load_scenario
 from drive_rl.types import Maneuver, TrafficSnapshot, VehicleState
 
 ALL = tuple(Maneuver)

@@ -6,8 +6,9 @@ from pathlib import Path
 
 import pytest
 
+from drive_rl.config import load_scenario_file
 from drive_rl.errors import ScenarioError
-from drive_rl.traffic.scenario import load_scenario, load_scenario_file, scenario_paths
+from drive_rl.traffic.scenario import load_scenario, scenario_paths
 
 GOOD = """
 name = "t"

@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
+from drive_rl.config import Scenario
 from drive_rl.env.driving_env import DrivingEnv
-from drive_rl.traffic.scenario import Scenario
 from drive_rl.types import Maneuver
 
 DATA = Path(__file__).resolve().parent / "data"
@@ -266,7 +266,8 @@ def _crash_road(**sumo_changes):
     """The crash fixture's road, changed (no blocker, other speeds, extra SUMO options)."""
     import dataclasses
 
-    from drive_rl.traffic.scenario import EpisodeConfig, load_scenario
+    from drive_rl.config import EpisodeConfig
+    from drive_rl.traffic.scenario import load_scenario
 
     scenario = load_scenario(DATA / "sumo_crash")
     assert scenario.sumo is not None

@@ -115,8 +115,8 @@ def test_scenario_new_refuses_to_overwrite(cli, tmp_path):
 
 
 def test_option_filters_and_sumo_error_parsing():
+    from drive_rl.config import SumoSection
     from drive_rl.errors import ScenarioError
-    from drive_rl.traffic.scenario import SumoSection
     from drive_rl.traffic.sumo_files import check_extra_args, first_sumo_error, is_output_option
 
     assert not is_output_option("time-to-teleport")  # "port" inside a word is not an output

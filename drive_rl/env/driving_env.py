@@ -11,11 +11,12 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from drive_rl.config import Scenario
 from drive_rl.env.metrics import time_to_collision_s
 from drive_rl.env.observation import observation_size, observe
 from drive_rl.env.reward import reward_terms, total_reward
 from drive_rl.env.safety import fallback, safe_mask
-from drive_rl.traffic.scenario import Scenario, load_scenario
+from drive_rl.traffic.scenario import load_scenario
 from drive_rl.types import N_MANEUVERS, Maneuver, RoadGeometry, TrafficBackend, TrafficSnapshot
 
 

@@ -22,7 +22,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from drive_rl.traffic.scenario import ObservationConfig
+from drive_rl.config import ObservationConfig
 from drive_rl.types import Maneuver, TrafficSnapshot
 
 EGO_FEATURES = 5

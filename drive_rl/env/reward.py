@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from drive_rl.traffic.scenario import RewardConfig
+from drive_rl.config import RewardConfig
 from drive_rl.types import TrafficSnapshot
 
 TERMS = ("collision", "high_speed", "right_lane", "lane_change", "progress")

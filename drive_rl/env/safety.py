@@ -23,8 +23,8 @@ import math
 
 import numpy as np
 
+from drive_rl.config import ObservationConfig, SafetyConfig
 from drive_rl.env.observation import Neighbour, lane_neighbours
-from drive_rl.traffic.scenario import ObservationConfig, SafetyConfig
 from drive_rl.types import N_MANEUVERS, Maneuver, TrafficSnapshot
 
 _LEFT, _OWN, _RIGHT = 0, 2, 4  # slot index of each lane's leader; its follower is the next one

@@ -13,7 +13,8 @@ a short summary and returns 0.
 
 from __future__ import annotations
 
-from drive_rl.traffic.scenario import Scenario, load_scenario
+from drive_rl.config import Scenario
+from drive_rl.traffic.scenario import load_scenario
 
 
 def check_scenario(path: str) -> int:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from drive_rl.traffic.scenario import Scenario
+from drive_rl.config import Scenario
 from drive_rl.types import TrafficBackend
 
 

@@ -18,9 +18,9 @@ from typing import Any
 
 import numpy as np
 
+from drive_rl.config import HighwaySection, Scenario
 from drive_rl.errors import ScenarioError
 from drive_rl.traffic.highway_speedups import speed_up
-from drive_rl.traffic.scenario import HighwaySection, Scenario
 from drive_rl.types import Lane, Maneuver, RoadGeometry, TrafficSnapshot, VehicleState
 
 HIGHWAY_ENV_IDS = ("highway-v0", "highway-fast-v0", "merge-v1", "roundabout-v1")

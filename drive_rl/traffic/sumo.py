@@ -44,8 +44,8 @@ import sys
 import weakref
 from typing import Any
 
+from drive_rl.config import Scenario
 from drive_rl.errors import ScenarioError
-from drive_rl.traffic.scenario import Scenario
 from drive_rl.traffic.sumo_files import (
     EGO_ID,
     EGO_ROUTE_ID,

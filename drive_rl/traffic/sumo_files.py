@@ -31,8 +31,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from drive_rl.config import Scenario, SumoSection
 from drive_rl.errors import ScenarioError
-from drive_rl.traffic.scenario import Scenario, SumoSection
 
 EGO_ID = "drive_rl_ego"
 EGO_ROUTE_ID = "drive_rl_ego_route"

@@ -11,9 +11,9 @@ from dataclasses import dataclass
 from typing import Any
 
 from drive_rl.agents.base import Agent
+from drive_rl.config import Scenario
 from drive_rl.env.metrics import aggregate
 from drive_rl.errors import UserError
-from drive_rl.traffic.scenario import Scenario
 from drive_rl.training.hooks import EpisodeHook
 from drive_rl.training.loop import (
     TRAIN_SEED_BASE,

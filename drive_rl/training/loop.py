@@ -33,8 +33,8 @@ import numpy as np
 
 from drive_rl.agents.actor import NumpyActor, sample_inverse_cdf
 from drive_rl.agents.base import ActOutput, Agent, Transition
+from drive_rl.config import Scenario
 from drive_rl.env.metrics import EpisodeMetrics
-from drive_rl.traffic.scenario import Scenario
 from drive_rl.training.hooks import EpisodeHook
 from drive_rl.types import RoadGeometry
 

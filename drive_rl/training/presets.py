@@ -11,8 +11,8 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
+from drive_rl.config import build_dataclass
 from drive_rl.errors import UserError
-from drive_rl.traffic.scenario import build_dataclass
 
 PRESETS_DIR = Path(__file__).resolve().parents[1] / "presets"
 

@@ -20,9 +20,10 @@ from typing import Any
 
 import numpy as np
 
+from drive_rl.config import Scenario
 from drive_rl.env.driving_env import env_spaces
 from drive_rl.errors import UserError
-from drive_rl.traffic.scenario import Scenario, load_scenario
+from drive_rl.traffic.scenario import load_scenario
 from drive_rl.training.checkpoint import load_checkpoint, save_checkpoint
 from drive_rl.training.evaluate import DEFAULT_EVAL_SEED, check_eval_seeds, evaluate, summary_line
 from drive_rl.training.hooks import EpisodeHook, MetricsSink

@@ -1,0 +1,384 @@
+"""The ground floor: scenario files read with ``tomllib`` into frozen, validated dataclasses.
+
+Every layer imports its config from here (``traffic/scenario.py`` only finds scenario files by
+name). A scenario is ``scenarios/NAME.toml`` or a folder ``scenarios/NAME/scenario.toml`` (SUMO
+ones, beside their SUMO files). Every key is checked where the file is read: an unknown key, a wrong
+type or a value out of range raises :class:`ScenarioError` naming the file and the dotted key
+(highway-env's shallow ``config.update()`` silently dropped keys, issue 723; we refuse instead).
+
+This module imports no simulator: ``drive-rl scenario list`` stays fast.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import math
+import os
+import tomllib
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from drive_rl.errors import ScenarioError
+
+
+def _range(lo: float | None = None, hi: float | None = None, *, open_lo: bool = False) -> dict:
+    """Field metadata: the allowed range of a number (``open_lo``: strictly above ``lo``)."""
+    return {"lo": lo, "hi": hi, "open_lo": open_lo}
+
+
+@dataclass(frozen=True)
+class EpisodeConfig:
+    decision_period_s: float = field(default=1.0, metadata=_range(0.0, 60.0, open_lo=True))
+    """Time between two decisions of the policy [s]."""
+    duration_s: float = field(default=30.0, metadata=_range(0.0, 86400.0, open_lo=True))
+    """Episode time limit [s]; reaching it truncates the episode."""
+
+    @property
+    def max_decisions(self) -> int:
+        return max(1, round(self.duration_s / self.decision_period_s))
+
+
+@dataclass(frozen=True)
+class ObservationConfig:
+    vehicles: int = field(default=5, metadata=_range(1, 64))
+    """Number of nearest other vehicles in the observation."""
+    range_m: float = field(default=100.0, metadata=_range(0.0, 1000.0, open_lo=True))
+    """Longitudinal normalisation and the radius beyond which vehicles are not seen [m]."""
+    lateral_range_m: float = field(default=12.0, metadata=_range(0.0, 100.0, open_lo=True))
+    """Lateral normalisation [m] (about three lanes)."""
+    max_speed_mps: float = field(default=40.0, metadata=_range(0.0, 100.0, open_lo=True))
+    """Speed normalisation [m/s]."""
+    lane_slots: bool = True
+    """Add the leader and follower in the ego's lane and in each neighbour lane (gap, relative
+    speed, closing rate): the six-vehicle state of the lane-change literature, in fixed slots."""
+    lane_width_m: float = field(default=4.0, metadata=_range(0.0, 20.0, open_lo=True))
+    """Lateral spacing that sorts other vehicles into the ego's lane and its neighbours [m]."""
+
+
+@dataclass(frozen=True)
+class RewardConfig:
+    """Weights of the named reward terms; the terms are in ``info["rewards"]``."""
+
+    collision: float = -1.0
+    high_speed: float = 0.4
+    right_lane: float = 0.1
+    lane_change: float = 0.0
+    progress: float = 0.0
+    speed_range_mps: tuple[float, float] = (20.0, 30.0)
+    """Forward speeds mapped linearly to a high_speed term of 0 and 1 [m/s]."""
+    normalize: bool = True
+    """Map the weighted sum to [0, 1] between the worst and best step (highway-env's rule)."""
+
+
+@dataclass(frozen=True)
+class SafetyConfig:
+    """A rule-based safety shield over the policy's maneuvers (off unless ``shield = true``).
+
+    A maneuver passes when, in the lane it keeps or moves to, the leader is at least
+    ``min_gap_m`` ahead (bumper to bumper) and ``ttc_s`` away at the current closing speed, and,
+    for a lane change, the follower there is as far behind by the same two measures; keeping
+    the lane at speed (IDLE, FASTER) also needs ``headway_s`` of time gap to the leader. Failing
+    maneuvers leave the action mask, so masking agents never pick them; an unmasked pick is
+    replaced by the fallback (SLOWER, else IDLE, else a passing lane change) and counted.
+    """
+
+    shield: bool = False
+    min_gap_m: float = field(default=2.0, metadata=_range(0.0, 200.0))
+    """Smallest bumper-to-bumper gap to the leader, and for a lane change to the follower [m]."""
+    ttc_s: float = field(default=3.0, metadata=_range(0.0, 60.0))
+    """Smallest time to collision at the current speeds to the same vehicles [s]."""
+    headway_s: float = field(default=0.8, metadata=_range(0.0, 10.0))
+    """Smallest time gap (gap / ego speed) to the own-lane leader for IDLE and FASTER [s]."""
+    faster_gain_mps: float = field(default=0.0, metadata=_range(0.0, 50.0))
+    """FASTER is checked as if the ego already drove this much faster (0: at its speed now;
+    a target-speed step, 5 m/s on highway-env, checks where FASTER leads) [m/s]."""
+    mask: bool = True
+    """true: failing maneuvers leave the action mask, so masking agents never pick them.
+    false: the mask stays the simulator's; a failing pick is still replaced by the fallback,
+    and costs ``intervention_penalty``: the agent learns what the shield forbids, to train a
+    policy that then drives without it (Saunders et al. 2018, "Trial without error")."""
+    intervention_penalty: float = field(default=0.0, metadata=_range(0.0, 10.0))
+    """Subtracted from the reward of a step where the shield replaced the maneuver."""
+    intervene: bool = True
+    """false: the shield only judges. It masks nothing and replaces nothing (``mask`` and
+    ``intervention_penalty`` then do nothing), so the traffic is the scenario's as if no shield
+    were there, and each step still reports which available maneuvers fail the checks
+    (``info["unsafe_mask"]``). A learner that keeps to that judgement (dqn ``shield_margin``,
+    ppo ``shield_coef``) is then taught on the states its own policy reaches, not only on those
+    a shield lets it reach: the expert labels the learner's states, as in DAgger (Ross et al.
+    2011)."""
+
+    @property
+    def intervenes(self) -> bool:
+        """Whether a shield is on that masks or replaces maneuvers (not only judges them)."""
+        return self.shield and self.intervene
+
+
+@dataclass(frozen=True)
+class HighwaySection:
+    env_id: str = "highway-fast-v0"
+    """The highway-env environment id: highway-v0, highway-fast-v0, merge-v1, roundabout-v1."""
+    config: dict[str, Any] = field(default_factory=dict)
+    """Overrides of that environment's ``default_config()``; keys are checked against it."""
+
+
+@dataclass(frozen=True)
+class SumoSection:
+    """SUMO files (paths relative to the scenario folder) and how the ego is placed."""
+
+    sumocfg: str | None = None
+    net: str | None = None
+    routes: tuple[str, ...] = ()
+    nodes: str | None = None
+    edges: str | None = None
+    connections: str | None = None
+    types: str | None = None
+    additional: tuple[str, ...] = ()
+    ego_route: str | None = None
+    """A route id from the route files."""
+    ego_edges: tuple[str, ...] = ()
+    """The ego's route as a list of edges."""
+    ego_start_edge: str | None = None
+    """A start edge; with ``ego_end_edge`` SUMO's router finds the route."""
+    ego_end_edge: str | None = None
+    """With ``ego_start_edge``: the route's last edge (unset: straight on to the road's end)."""
+    ego_depart_lane: int | None = field(default=None, metadata=_range(0, 16))
+    """The ego's start lane, 0 = leftmost (drive-rl's convention); unset: SUMO's "best" lane."""
+    ego_depart_speed_mps: float = field(default=20.0, metadata=_range(0.0, 100.0))
+    """The ego's speed when inserted; its first target speed is the nearest target speed [m/s]."""
+    warmup_s: float = field(default=60.0, metadata=_range(0.0, 3600.0))
+    """Simulated time before the ego is inserted, so that traffic is present [s]."""
+    step_length_s: float = field(default=0.1, metadata=_range(0.0, 10.0, open_lo=True))
+    """SUMO's simulation step; a decision period is a whole number of them [s]."""
+    target_speeds_mps: tuple[float, ...] = (20.0, 25.0, 30.0)
+    """The ego's target speeds, stepped by FASTER and SLOWER [m/s]."""
+    max_accel_mps2: float = field(default=2.6, metadata=_range(0.0, 20.0, open_lo=True))
+    """The ego's acceleration towards a higher target speed [m/s^2]."""
+    max_decel_mps2: float = field(default=4.5, metadata=_range(0.0, 20.0, open_lo=True))
+    """The ego's deceleration towards a lower target speed [m/s^2]."""
+    traffic_vph_per_lane: float = field(default=0.0, metadata=_range(0.0, 10000.0))
+    """Traffic made as flows when the scenario has no route files [vehicles/h/lane]."""
+    neighbour_radius_m: float = field(default=150.0, metadata=_range(0.0, 2000.0, open_lo=True))
+    """Vehicles within this distance of the ego are in the snapshot [m]."""
+    extra_args: tuple[str, ...] = ()
+    """More ``sumo`` command-line options (output options are refused)."""
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    backend: str
+    path: Path
+    """The scenario file; SUMO paths are relative to its folder."""
+    description: str = ""
+    episode: EpisodeConfig = field(default_factory=EpisodeConfig)
+    observation: ObservationConfig = field(default_factory=ObservationConfig)
+    reward: RewardConfig = field(default_factory=RewardConfig)
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
+    highway: HighwaySection | None = None
+    sumo: SumoSection | None = None
+
+    @property
+    def folder(self) -> Path:
+        return self.path.parent
+
+    def resolve(self, relative: str, key: str) -> Path:
+        """A path of the scenario, refused where it leaves the scenario's folder."""
+        return resolve_inside(self.folder, relative, self.path, key)
+
+
+BACKENDS = ("highway", "sumo")
+_SECTIONS: dict[str, type] = {
+    "episode": EpisodeConfig,
+    "observation": ObservationConfig,
+    "reward": RewardConfig,
+    "safety": SafetyConfig,
+    "highway": HighwaySection,
+    "sumo": SumoSection,
+}
+
+
+def resolve_inside(folder: Path, relative: str, source: Path, key: str) -> Path:
+    if os.path.isabs(relative):
+        raise ScenarioError(f"{source}: {key}: absolute path {relative!r}; paths are relative")
+    root = folder.resolve()
+    target = (root / relative).resolve()
+    if not target.is_relative_to(root):
+        raise ScenarioError(f"{source}: {key}: path {relative!r} leaves the scenario folder")
+    return target
+
+
+def _type_name(tp: Any) -> str:
+    return getattr(tp, "__name__", str(tp).replace("typing.", ""))
+
+
+def _coerce(value: Any, tp: Any, where: str) -> Any:
+    """Check ``value`` against the annotation ``tp``; return it in that type (lists -> tuples)."""
+    origin = typing.get_origin(tp)
+    if origin in (typing.Union, types.UnionType):
+        options = typing.get_args(tp)
+        errors = []
+        for option in options:
+            if option is type(None):
+                continue
+            try:
+                return _coerce(value, option, where)
+            except ScenarioError as error:
+                errors.append(error)
+        raise errors[0]
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ScenarioError(f"{where}: expected a number, got {value!r}")
+        if not math.isfinite(value):
+            raise ScenarioError(f"{where}: expected a finite number, got {value!r}")
+        return float(value)
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ScenarioError(f"{where}: expected an integer, got {value!r}")
+        return value
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ScenarioError(f"{where}: expected true or false, got {value!r}")
+        return value
+    if tp is str:
+        if not isinstance(value, str):
+            raise ScenarioError(f"{where}: expected a string, got {value!r}")
+        return value
+    if origin is tuple:
+        args = typing.get_args(tp)
+        if not isinstance(value, list | tuple):
+            raise ScenarioError(f"{where}: expected a list, got {value!r}")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_coerce(v, args[0], f"{where}[{i}]") for i, v in enumerate(value))
+        if len(value) != len(args):
+            raise ScenarioError(f"{where}: expected a list of {len(args)}, got {value!r}")
+        pairs = enumerate(zip(value, args, strict=True))
+        return tuple(_coerce(v, a, f"{where}[{i}]") for i, (v, a) in pairs)
+    if origin is dict:
+        if not isinstance(value, dict):
+            raise ScenarioError(f"{where}: expected a table, got {value!r}")
+        return dict(value)
+    raise TypeError(f"unsupported annotation {tp!r} at {where}")  # a bug of ours, not the user's
+
+
+def _check_range(value: Any, meta: typing.Mapping[str, Any], where: str) -> None:
+    lo, hi, open_lo = meta.get("lo"), meta.get("hi"), meta.get("open_lo", False)
+    if lo is not None and (value <= lo if open_lo else value < lo):
+        bound = f"> {lo}" if open_lo else f">= {lo}"
+        raise ScenarioError(f"{where}: {value!r} is out of range (must be {bound})")
+    if hi is not None and value > hi:
+        raise ScenarioError(f"{where}: {value!r} is out of range (must be <= {hi})")
+
+
+def build_dataclass(cls: type, data: Any, source: Path, prefix: str) -> Any:
+    """Validate a TOML table into the frozen dataclass ``cls``; errors name file and key."""
+    where = f"{source}: {prefix}" if prefix else str(source)
+    if not isinstance(data, dict):
+        raise ScenarioError(f"{where}: expected a table, got {data!r}")
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
+    for key in data:
+        if key not in fields:
+            known = ", ".join(sorted(fields))
+            raise ScenarioError(
+                f"{source}: unknown key {prefix}{'.' if prefix else ''}{key!r} (known: {known})"
+            )
+    kwargs = {}
+    for name, value in data.items():
+        key = f"{prefix}.{name}" if prefix else name
+        coerced = _coerce(value, hints[name], f"{source}: {key}")
+        _check_range(coerced, fields[name].metadata, f"{source}: {key}")
+        kwargs[name] = coerced
+    return cls(**kwargs)
+
+
+def parse_scenario(data: dict[str, Any], path: Path) -> Scenario:
+    path = Path(path)
+    top = {k: v for k, v in data.items() if k not in _SECTIONS}
+    for key in top:
+        if key not in ("name", "backend", "description"):
+            raise ScenarioError(
+                f"{path}: unknown key {key!r} (known: backend, description, name, "
+                + ", ".join(f"[{s}]" for s in _SECTIONS)
+                + ")"
+            )
+    for key in ("name", "backend"):
+        if key not in top:
+            raise ScenarioError(f"{path}: missing key {key!r}")
+    name = _coerce(top["name"], str, f"{path}: name")
+    backend = _coerce(top["backend"], str, f"{path}: backend")
+    if backend not in BACKENDS:
+        raise ScenarioError(f"{path}: backend: {backend!r} is not one of {', '.join(BACKENDS)}")
+    sections = {
+        s: build_dataclass(cls, data[s], path, s) for s, cls in _SECTIONS.items() if s in data
+    }
+    other = "sumo" if backend == "highway" else "highway"
+    if other in sections:
+        raise ScenarioError(f"{path}: section [{other}] does not belong to backend {backend!r}")
+    sections.setdefault(backend, _SECTIONS[backend]())
+    reward = sections.get("reward", RewardConfig())
+    lo, hi = reward.speed_range_mps
+    if not lo < hi:
+        raise ScenarioError(
+            f"{path}: reward.speed_range_mps: {list(reward.speed_range_mps)} must be increasing"
+        )
+    if backend == "sumo":
+        _check_sumo(sections["sumo"], path)
+    return Scenario(
+        name=name,
+        backend=backend,
+        path=path,
+        description=_coerce(top.get("description", ""), str, f"{path}: description"),
+        **sections,
+    )
+
+
+def _check_sumo(sumo: SumoSection, path: Path) -> None:
+    forms = [
+        sumo.sumocfg is not None,
+        sumo.net is not None,
+        sumo.nodes is not None or sumo.edges is not None,
+    ]
+    if sum(forms) != 1:
+        raise ScenarioError(f"{path}: [sumo] needs exactly one of sumocfg, net, or nodes + edges")
+    if (sumo.nodes is None) != (sumo.edges is None):
+        raise ScenarioError(f"{path}: [sumo] nodes and edges go together")
+    ego_forms = [sumo.ego_route is not None, bool(sumo.ego_edges), sumo.ego_start_edge is not None]
+    if sum(ego_forms) != 1:
+        raise ScenarioError(
+            f"{path}: [sumo] needs exactly one of ego_route, ego_edges or ego_start_edge"
+        )
+    if sumo.ego_end_edge is not None and sumo.ego_start_edge is None:
+        raise ScenarioError(f"{path}: sumo.ego_end_edge needs sumo.ego_start_edge")
+    speeds = sumo.target_speeds_mps
+    if not speeds or any(b <= a for a, b in itertools.pairwise(speeds)) or speeds[0] < 0:
+        raise ScenarioError(
+            f"{path}: sumo.target_speeds_mps: {list(speeds)} must be "
+            "non-empty, non-negative and increasing"
+        )
+    for name in ("sumocfg", "net", "nodes", "edges", "connections", "types"):
+        value = getattr(sumo, name)
+        if value is not None:
+            resolve_inside(path.parent, value, path, f"sumo.{name}")
+    for name in ("routes", "additional"):
+        for i, value in enumerate(getattr(sumo, name)):
+            resolve_inside(path.parent, value, path, f"sumo.{name}[{i}]")
+
+
+def load_scenario_file(path: Path) -> Scenario:
+    path = Path(path)
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except FileNotFoundError:
+        raise ScenarioError(f"{path}: no such scenario file") from None
+    except (OSError, UnicodeDecodeError) as error:
+        raise ScenarioError(f"{path}: cannot read: {error}") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as error:
+        raise ScenarioError(f"{path}: invalid TOML: {error}") from None
+    return parse_scenario(data, path)
