@@ -28,6 +28,24 @@ METRIC_KEYS = (
     "unsafe_picks",
 )
 
+# The eval table: (metric key, title, format); a "%" format is a rate, shown without its std.
+TABLE_ROWS = (
+    ("return", "return", "{:.2f}"),
+    ("collision", "collision rate", "{:.0%}"),
+    ("success", "success rate", "{:.0%}"),
+    ("mean_speed_mps", "mean speed [m/s]", "{:.1f}"),
+    ("distance_m", "distance [m]", "{:.0f}"),
+    ("lane_changes_per_km", "lane changes / km", "{:.2f}"),
+    ("min_ttc_s", "min TTC [s]", "{:.1f}"),
+    ("rms_accel_mps2", "RMS accel [m/s2]", "{:.2f}"),
+    ("rms_jerk_mps3", "RMS jerk [m/s3]", "{:.2f}"),
+    ("length", "episode length", "{:.1f}"),
+    ("shield_interventions", "shield overrides / ep", "{:.2f}"),
+    ("unsafe_picks", "unsafe picks / ep", "{:.2f}"),
+)
+OPTIONAL_ROWS = ("shield_interventions", "unsafe_picks")
+"""Rows the eval table shows only where some policy's mean is not 0."""
+
 
 def time_to_collision_s(snapshot: TrafficSnapshot, half_lane_m: float = 2.0) -> float:
     ego = snapshot.ego

@@ -435,21 +435,6 @@ def quickstart_command(args: argparse.Namespace) -> int:
 
 
 # --- the table --------------------------------------------------------------------------------
-_ROWS = (
-    ("return", "return", "{:.2f}"),
-    ("collision", "collision rate", "{:.0%}"),
-    ("success", "success rate", "{:.0%}"),
-    ("mean_speed_mps", "mean speed [m/s]", "{:.1f}"),
-    ("distance_m", "distance [m]", "{:.0f}"),
-    ("lane_changes_per_km", "lane changes / km", "{:.2f}"),
-    ("min_ttc_s", "min TTC [s]", "{:.1f}"),
-    ("rms_accel_mps2", "RMS accel [m/s2]", "{:.2f}"),
-    ("rms_jerk_mps3", "RMS jerk [m/s3]", "{:.2f}"),
-    ("length", "episode length", "{:.1f}"),
-    ("shield_interventions", "shield overrides / ep", "{:.2f}"),
-    ("unsafe_picks", "unsafe picks / ep", "{:.2f}"),
-)
-_SHIELD_ROWS = ("shield_interventions", "unsafe_picks")  # shown only where one is not 0
 
 
 _MISSING = {"mean": math.nan, "std": math.nan}  # a metric an older report does not have: "n/a"
@@ -466,13 +451,15 @@ def _cell(stats: dict[str, float], fmt: str) -> str:
 
 def format_table(metrics_by_policy: dict[str, dict[str, dict[str, float]]]) -> str:
     """Policies side by side: one column each, one row per metric (mean ± std)."""
+    from drive_rl.env.metrics import OPTIONAL_ROWS, TABLE_ROWS
+
     labels = list(metrics_by_policy)
-    # The shield's rows only where a shield overrode or judged a pick unsafe (older reports
+    # Optional rows (the shield's, rare outcomes) only where some policy has them (older reports
     # lack the keys).
     rows = [
         (key, title, fmt)
-        for key, title, fmt in _ROWS
-        if key not in _SHIELD_ROWS
+        for key, title, fmt in TABLE_ROWS
+        if key not in OPTIONAL_ROWS
         or any(m.get(key, {}).get("mean", 0.0) for m in metrics_by_policy.values())
     ]
     first = max(len(title) for _, title, _ in rows)
