@@ -1,35 +1,74 @@
-"""``drive-rl scenario check``: validate a scenario the way it will be run, with SUMO's own tools.
+"""One validation pass for a scenario, run in the parent before a run directory or worker exists.
+
+``drive-rl scenario check`` prints its summary; ``train``, ``eval``, ``replay`` (and
+``benchmark``) call :func:`validate_scenario` first, so that every bad input they can be given is
+refused in one line before any work starts, never as a worker's traceback.
 
 For a SUMO scenario: every file is parsed safely (no DOCTYPE/entities) and stays inside the folder,
 plain node/edge files go through ``netconvert`` (cached), every route names known edges, the
-ego's route is connected, and then the ``sumo`` binary itself runs the warm-up plus one episode
-as a subprocess, so its message (file, line, column) is what the user sees. libsumo is not
-started: a check never replaces a simulation of this process. A highway-env scenario is checked
-against its environment's ``default_config()``.
+ego's route is connected, its start lane exists, and then the ``sumo`` binary itself runs the
+warm-up plus one episode as a subprocess, so its message (file, line, column) is what the user
+sees. libsumo is not started: a check never replaces a simulation of this process. A highway-env
+scenario is checked against its environment's ``default_config()`` (keys and types) and against
+the ranges of ``highway_limits.py`` (what highway-env can simulate).
 
-Any problem raises :class:`ScenarioError` (one line, exit code 2 in the CLI); success prints
-a short summary and returns 0.
+Any problem raises :class:`ScenarioError` (one line, exit code 2 in the CLI).
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from pathlib import Path
+
 from drive_rl.config import Scenario
+from drive_rl.errors import ScenarioError
 from drive_rl.traffic.scenario import load_scenario
 
 
-def check_scenario(path: str) -> int:
-    scenario = load_scenario(path)
-    if scenario.backend == "highway":
-        from drive_rl.traffic.highway import validate_highway_config
+@dataclass(frozen=True)
+class CheckedScenario:
+    """A scenario that passed every check, and what ``scenario check`` says about it."""
 
-        assert scenario.highway is not None
-        validate_highway_config(scenario.highway, scenario)
-        print(f"ok: {scenario.name} ({scenario.path}): highway-env {scenario.highway.env_id}")
-        return 0
+    scenario: Scenario
+    summary: str
+    notes: tuple[str, ...] = ()
+
+
+def validate_scenario(name_or_path: str | Path | Scenario) -> Scenario:
+    """The scenario, checked as it will be run; a :class:`ScenarioError` at the first problem."""
+    return check(name_or_path).scenario
+
+
+def check(name_or_path: str | Path | Scenario) -> CheckedScenario:
+    scenario = name_or_path if isinstance(name_or_path, Scenario) else load_scenario(name_or_path)
+    if scenario.backend == "highway":
+        return _check_highway_scenario(scenario)
     return _check_sumo_scenario(scenario)
 
 
-def _check_sumo_scenario(scenario: Scenario) -> int:
+def check_scenario(path: str) -> int:
+    """``drive-rl scenario check``: the validation pass, then its summary on stdout."""
+    checked = check(path)
+    print(checked.summary)
+    for note in checked.notes:
+        print(note)
+    return 0
+
+
+def _check_highway_scenario(scenario: Scenario) -> CheckedScenario:
+    from drive_rl.traffic.highway import validate_highway_config
+    from drive_rl.traffic.highway_limits import check_highway_limits
+
+    section = scenario.highway
+    assert section is not None
+    validate_highway_config(section, scenario)
+    check_highway_limits(section.config, section.env_id, scenario.path)
+    return CheckedScenario(
+        scenario, f"ok: {scenario.name} ({scenario.path}): highway-env {section.env_id}"
+    )
+
+
+def _check_sumo_scenario(scenario: Scenario) -> CheckedScenario:
     from drive_rl.traffic.sumo_files import prepare, read_net, run_tool
 
     sumo = scenario.sumo
@@ -37,8 +76,6 @@ def _check_sumo_scenario(scenario: Scenario) -> int:
     step_s = sumo.step_length_s
     steps = round(scenario.episode.decision_period_s / step_s)
     if steps < 1 or abs(steps * step_s - scenario.episode.decision_period_s) > 1e-9:
-        from drive_rl.errors import ScenarioError
-
         raise ScenarioError(
             f"{scenario.path}: episode.decision_period_s: "
             f"{scenario.episode.decision_period_s} is not a whole number of "
@@ -46,6 +83,14 @@ def _check_sumo_scenario(scenario: Scenario) -> int:
         )
     inputs = prepare(scenario)
     net = read_net(inputs.net)
+    first = net.getEdge(inputs.ego_edges[0])
+    if sumo.ego_depart_lane is not None and sumo.ego_depart_lane >= first.getLaneNumber():
+        lanes = first.getLaneNumber()
+        raise ScenarioError(
+            f"{scenario.path}: sumo.ego_depart_lane: {sumo.ego_depart_lane} but the ego's first "
+            f"edge {first.getID()!r} has {lanes} lane{'s' if lanes != 1 else ''} "
+            f"(0 to {lanes - 1}, 0 = leftmost)"
+        )
     route_m = sum(net.getEdge(e).getLength() for e in inputs.ego_edges)
     end_s = sumo.warmup_s + scenario.episode.duration_s
     # --route-steps 0 loads every route file at once, so a broken vehicle late in a file is
@@ -57,18 +102,19 @@ def _check_sumo_scenario(scenario: Scenario) -> int:
     )
     lanes = sorted({net.getEdge(e).getLaneNumber() for e in inputs.ego_edges})
     normal_edges = len(net.getEdges(withInternal=False))
-    print(
+    summary = (
         f"ok: {scenario.name} ({scenario.path}): net {inputs.net.name}, "
         f"{_count(normal_edges, 'edge')}; ego route {_count(len(inputs.ego_edges), 'edge')}, "
         f"{route_m:.0f} m, {'/'.join(map(str, lanes))} lanes; "
         f"sumo ran {end_s:.0f} s of traffic without error"
     )
+    notes: tuple[str, ...] = ()
     if inputs.dropped:
-        print(
+        notes = (
             f"note: left out of {sumo.sumocfg}: {', '.join(inputs.dropped)} "
-            "(outputs and options drive-rl sets itself)"
+            "(outputs and options drive-rl sets itself)",
         )
-    return 0
+    return CheckedScenario(scenario, summary, notes)
 
 
 def _count(n: int, word: str) -> str:
