@@ -11,10 +11,12 @@ import argparse
 import sys
 from collections.abc import Callable, Sequence
 
+from drive_rl import arguments as bounds
 from drive_rl.errors import UserError
 
 EXIT_USER_ERROR = 2
 EXIT_INTERRUPTED = 130
+DEFAULT_TRAIN_STEPS = 20_000
 
 
 class _Parser(argparse.ArgumentParser):
@@ -69,7 +71,9 @@ def _add_scenario(sub: argparse._SubParsersAction) -> None:
     check.set_defaults(handler=_scenario_check)
     new = actions.add_parser("new", help="write a straight SUMO highway scenario")
     new.add_argument("name", help="the scenario's name and folder name")
-    new.add_argument("--dir", default=None, help="parent folder (default: ./scenarios)")
+    new.add_argument(
+        "--dir", type=bounds.output_dir, default=None, help="parent folder (default: ./scenarios)"
+    )
     new.add_argument("--lanes", type=int, default=3, help="lanes (1 to 8; default 3)")
     new.add_argument(
         "--length-m",
@@ -123,20 +127,25 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     )
     train.add_argument(
         "--steps",
-        type=int,
+        type=bounds.count,
         default=None,
-        help="decisions to train for, summed over envs (default: 20000)",
+        help=f"decisions to train for, summed over envs (default: {DEFAULT_TRAIN_STEPS})",
     )
-    train.add_argument("--seed", type=int, default=None, help="default: 0")
+    train.add_argument("--seed", type=bounds.seed, default=None, help="default: 0")
     train.add_argument(
         "--envs",
-        type=int,
+        type=bounds.envs,
         default=None,
-        help="environments in parallel, one worker process each (default: 1)",
+        help="environments in parallel, one worker process each (default: 1; at most "
+        f"{bounds.ENVS_PER_CORE} per core without --force-envs)",
     )
-    train.add_argument("--out", default=None, help="run directory (default: runs/<name>)")
+    train.add_argument("--force-envs", action="store_true", help="allow --envs above that")
+    train.add_argument(
+        "--out", type=bounds.output_dir, default=None, help="run directory (default: runs/<name>)"
+    )
     train.add_argument(
         "--resume",
+        type=bounds.existing_dir_or_file,
         default=None,
         metavar="RUN_DIR",
         help="continue a run exactly (optionally with a larger --steps)",
@@ -150,19 +159,25 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         help="override one hyperparameter, TOML syntax (repeatable)",
     )
     train.add_argument(
-        "--checkpoint-every", type=int, default=None, metavar="STEPS", help="default: 5000"
+        "--checkpoint-every",
+        type=bounds.count,
+        default=None,
+        metavar="STEPS",
+        help="default: a tenth of --steps, at most 5000 (and every 5 minutes)",
     )
     train.add_argument(
         "--eval-every",
-        type=int,
+        type=bounds.count_or_zero,
         default=None,
         metavar="STEPS",
         help="default: 5000 (0: only at the end)",
     )
-    train.add_argument("--eval-episodes", type=int, default=None, help="default: 10")
+    train.add_argument(
+        "--eval-episodes", type=bounds.count_or_zero, default=None, help="default: 10"
+    )
     train.add_argument(
         "--record-every",
-        type=int,
+        type=bounds.count_or_zero,
         default=None,
         metavar="EPISODES",
         help="record every Kth training episode as .rrd (default: 50; 0: none)",
@@ -182,25 +197,32 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     evaluate.add_argument(
         "--scenario", default=None, help="default: the checkpoint's scenario, else highway"
     )
-    evaluate.add_argument("--episodes", type=int, default=20)
+    evaluate.add_argument("--episodes", type=bounds.count, default=20)
     evaluate.add_argument(
         "--seed",
-        type=int,
+        type=bounds.seed,
         default=10_000,
         help="first evaluation seed (disjoint from training seeds)",
     )
-    evaluate.add_argument("--envs", type=int, default=1)
-    evaluate.add_argument("--json", default=None, help="write the results here")
+    evaluate.add_argument("--envs", type=bounds.envs, default=1)
+    evaluate.add_argument("--force-envs", action="store_true", help="allow many --envs per core")
     evaluate.add_argument(
-        "--record", default=None, metavar="DIR", help="record each episode as .rrd in DIR"
+        "--json", type=bounds.output_file, default=None, help="write the results here"
+    )
+    evaluate.add_argument(
+        "--record",
+        type=bounds.output_dir,
+        default=None,
+        metavar="DIR",
+        help="record each episode as .rrd in DIR",
     )
     evaluate.set_defaults(handler=_eval)
 
     quick = sub.add_parser("quickstart", help="the main job: train, evaluate, record")
     quick.add_argument("--scenario", default="highway")
-    quick.add_argument("--steps", type=int, default=None, help="default: 4000")
-    quick.add_argument("--seed", type=int, default=0)
-    quick.add_argument("--out", default=None)
+    quick.add_argument("--steps", type=bounds.count, default=None, help="default: 4000")
+    quick.add_argument("--seed", type=bounds.seed, default=0)
+    quick.add_argument("--out", type=bounds.output_dir, default=None)
     quick.add_argument("--no-progress", action="store_true")
     quick.set_defaults(handler=_quickstart)
 
@@ -217,7 +239,7 @@ def _add_replay(sub: argparse._SubParsersAction) -> None:
     replay.add_argument("source", nargs="?", help="a run directory or an .rrd file")
     replay.add_argument(
         "--episode",
-        type=int,
+        type=bounds.count_or_zero,
         default=None,
         help="the recorded episode number to show (default: all)",
     )
@@ -229,12 +251,13 @@ def _add_replay(sub: argparse._SubParsersAction) -> None:
     replay.add_argument(
         "--scenario", default=None, help="with --checkpoint: scenario (default: the checkpoint's)"
     )
-    replay.add_argument("--episodes", type=int, default=1, help="with --checkpoint")
+    replay.add_argument("--episodes", type=bounds.count, default=1, help="with --checkpoint")
     replay.add_argument(
-        "--seed", type=int, default=20_000, help="with --checkpoint: first episode seed"
+        "--seed", type=bounds.seed, default=20_000, help="with --checkpoint: first episode seed"
     )
     replay.add_argument(
         "--save",
+        type=bounds.output_file,
         default=None,
         metavar="OUT.rrd",
         help="write the recording(s) to a file instead of opening a viewer",
@@ -242,13 +265,14 @@ def _add_replay(sub: argparse._SubParsersAction) -> None:
     replay.add_argument("--web", action="store_true", help="serve Rerun's web viewer on localhost")
     replay.add_argument(
         "--screenshot",
+        type=bounds.output_file,
         default=None,
         metavar="OUT.png",
         help="render the (last) episode in the headless viewer to a PNG",
     )
     replay.add_argument(
         "--at",
-        type=int,
+        type=bounds.count_or_zero,
         default=None,
         metavar="STEP",
         help="with --screenshot: the decision step to show (default: the last)",
@@ -271,9 +295,24 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _check_together(args: argparse.Namespace) -> None:
+    """Bounds that depend on two flags; then defaults that depend on others."""
+    if hasattr(args, "force_envs"):
+        try:
+            bounds.check_envs(args.envs, args.force_envs)
+        except argparse.ArgumentTypeError as error:
+            raise UserError(f"{args.command}: argument --envs: {error}") from None
+    if args.command == "train" and args.resume is None and args.checkpoint_every is None:
+        from drive_rl.training.checkpoint import default_checkpoint_every
+
+        steps = args.steps if args.steps is not None else DEFAULT_TRAIN_STEPS
+        args.checkpoint_every = default_checkpoint_every(steps)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     try:
         args = build_parser().parse_args(argv)
+        _check_together(args)
         code = args.handler(args)
     except UserError as error:
         print(f"drive-rl: error: {error}", file=sys.stderr)

@@ -3,12 +3,21 @@
 ``torch.load(weights_only=True)`` refuses anything but tensors and plain containers, so a file
 that holds pickled code cannot run it here; such a file, or any file that is not one of ours, is
 refused with one line.
+
+A run's checkpoints are ``step-<N>.pt`` and ``latest.pt`` in one folder. A kill can stop a write
+between the temp file and the rename: the old file stays whole, the temp file is removed on the
+next write (or resume), and a ``step-<N>.pt`` written just before the kill is newer than
+``latest.pt``. :func:`newest_checkpoint` therefore picks by decision count and verifies by
+loading, falling back to the previous one when the newest does not load.
 """
 
 from __future__ import annotations
 
 import io
 import os
+import re
+import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -16,6 +25,47 @@ from drive_rl.errors import UserError
 
 FORMAT = "drive-rl-checkpoint"
 VERSION = 1
+LATEST = "latest.pt"
+CHECKPOINT_EVERY_MAX = 5_000
+"""The default interval's ceiling [decisions]; a short run's default is a tenth of its budget."""
+CHECKPOINT_WALL_S = 300.0
+"""A checkpoint is also written once this much wall time passed since the last one [s]: a
+killed slow run (SUMO, many vehicles) keeps all but a few minutes of its work."""
+_STEP_FILE = re.compile(r"step-(\d+)\.pt")
+_TEMP_FILE = re.compile(r"\..+\.tmp-\d+")
+
+
+def default_checkpoint_every(steps: int) -> int:
+    """The interval when none is given: at most 5000 decisions and a tenth of the budget."""
+    return max(1, min(CHECKPOINT_EVERY_MAX, steps // 10))
+
+
+class WallClockDue:
+    """Whether ``CHECKPOINT_WALL_S`` passed since the last checkpoint (the loop asks per step)."""
+
+    def __init__(self, every_s: float = CHECKPOINT_WALL_S) -> None:
+        self.every_s = every_s
+        self.last = time.monotonic()
+
+    def due(self) -> bool:
+        return time.monotonic() - self.last >= self.every_s
+
+    def written(self) -> None:
+        self.last = time.monotonic()
+
+
+def remove_stale_temp_files(folder: Path) -> list[Path]:
+    """Remove temp files that a killed write left in ``folder`` (``.NAME.tmp-PID``)."""
+    removed = []
+    if folder.is_dir():
+        for entry in folder.iterdir():
+            if _TEMP_FILE.fullmatch(entry.name) and entry.is_file():
+                try:
+                    entry.unlink()
+                    removed.append(entry)
+                except FileNotFoundError:
+                    pass
+    return removed
 
 
 def checkpoint_bytes(payload: dict[str, Any]) -> bytes:
@@ -29,6 +79,7 @@ def checkpoint_bytes(payload: dict[str, Any]) -> bytes:
 def write_atomic(path: Path, data: bytes) -> None:
     """Temp file beside the target, fsync, ``os.replace``: a reader sees old or new, never half."""
     path.parent.mkdir(parents=True, exist_ok=True)
+    remove_stale_temp_files(path.parent)
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     with open(tmp, "wb") as f:
         f.write(data)
@@ -73,3 +124,53 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
             f"(this drive-rl reads version {VERSION})"
         )
     return state
+
+
+def _decisions(state: dict[str, Any]) -> int:
+    loop = state.get("loop")
+    return int(loop.get("decisions", -1)) if isinstance(loop, dict) else -1
+
+
+def newest_checkpoint(folder: Path) -> tuple[Path, dict[str, Any]]:
+    """The newest checkpoint in ``folder`` that loads: ``latest.pt`` unless a ``step-<N>.pt`` is
+    further on (a kill between the two writes), else the previous complete one. A newer file that
+    does not load is named on stderr; none at all is a UserError naming the first refusal."""
+    steps = sorted(
+        (
+            (int(m.group(1)), p)
+            for p in folder.glob("step-*.pt")
+            if (m := _STEP_FILE.fullmatch(p.name))
+        ),
+        reverse=True,
+    )
+    latest = folder / LATEST
+    refused: list[tuple[Path, str]] = []
+    latest_state: dict[str, Any] | None = None
+    if latest.is_file():
+        try:
+            latest_state = load_checkpoint(latest)
+        except UserError as error:
+            refused.append((latest, str(error)))
+    done = _decisions(latest_state) if latest_state is not None else -1
+    found: tuple[Path, dict[str, Any]] | None = None
+    for n, path in steps:
+        if n <= done:
+            break
+        try:
+            found = path, load_checkpoint(path)
+            break
+        except UserError as error:
+            refused.append((path, str(error)))
+    if found is None and latest_state is not None:
+        found = latest, latest_state
+    if found is None:
+        if refused:
+            raise UserError(refused[0][1])
+        raise UserError(f"{folder}: no checkpoint ({LATEST} or step-<N>.pt)")
+    for path, _reason in refused:
+        print(
+            f"drive-rl: note: {path} is not a complete checkpoint (it does not load); "
+            f"using {found[0].name}, the newest that does",
+            file=sys.stderr,
+        )
+    return found

@@ -3,6 +3,11 @@
 ``runs/<scenario>-<agent>-s<seed>-<YYYYmmdd-HHMMSS>/`` holds ``config.toml``, ``metrics.jsonl``
 (one JSON object per line, appended and flushed), ``checkpoints/step-<N>.pt`` and ``latest.pt``,
 ``eval/step-<N>.json``, ``episodes/*.rrd``, ``train.rrd`` and ``learning_curve.png``.
+
+``config.toml`` is what a user reads and may edit; the checkpoint holds the configuration that
+training actually continues with. On ``--resume`` and ``eval`` the two must agree: an edit, a
+broken or a missing file is refused in one line naming the key (:func:`check_run_config`), and
+drive-rl never rewrites the user's file to make them agree.
 """
 
 from __future__ import annotations
@@ -10,10 +15,18 @@ from __future__ import annotations
 import json
 import math
 import time
+import tomllib
+from collections.abc import Collection
 from pathlib import Path
 from typing import Any
 
 from drive_rl.errors import UserError
+
+CONFIG = "config.toml"
+RESUME_FLAGS = ("steps", "checkpoint_every", "eval_every", "eval_episodes", "record_every")
+"""[run] keys that ``--resume`` may change with a flag (``--steps`` ...)."""
+NOT_FOR_EVAL = (*RESUME_FLAGS, "log_every")
+"""[run] keys that do not change what ``eval`` runs: they may differ from the checkpoint's."""
 
 
 def new_run_dir(out: str | None, scenario: str, agent: str, seed: int) -> Path:
@@ -114,3 +127,109 @@ def truncate_metrics(path: Path, step: int) -> None:
             continue  # a line cut by a kill
     if len(kept) != len(lines):
         path.write_text("".join(kept), encoding="utf-8")
+
+
+# --- a run's config.toml against its checkpoint -------------------------------------------------
+def run_checkpoint(
+    target: str | Path, may_differ: Collection[str] = ()
+) -> tuple[Path, Path, dict[str, Any]]:
+    """``(run directory, checkpoint file, checkpoint)`` for a run directory (its newest complete
+    checkpoint) or a checkpoint file in one's ``checkpoints/``, with the run's ``config.toml``
+    checked against it (``may_differ``: [run] keys it may hold other values for). A file's
+    run directory without a ``config.toml`` is accepted: the checkpoint alone decides."""
+    from drive_rl.training.checkpoint import load_checkpoint, newest_checkpoint
+
+    path = Path(target)
+    if path.is_dir():
+        folder = path / "checkpoints"
+        if not folder.is_dir():
+            raise UserError(f"{path}: not a run directory with a checkpoint (no checkpoints/)")
+        checkpoint, state = newest_checkpoint(folder)
+        check_run_config(path, state, checkpoint, may_differ, required=True)
+        return path, checkpoint, state
+    state = load_checkpoint(path)
+    run_dir = path.parent.parent
+    if path.parent.name == "checkpoints":
+        check_run_config(run_dir, state, path, may_differ, required=False)
+    return run_dir, path, state
+
+
+def _same(a: Any, b: Any) -> bool:
+    if isinstance(a, list | tuple) and isinstance(b, list | tuple):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b, strict=True))
+    if isinstance(a, bool) or isinstance(b, bool):
+        return a is b
+    if isinstance(a, int | float) and isinstance(b, int | float):
+        return a == b or (math.isnan(a) and math.isnan(b))
+    return bool(a == b)
+
+
+def check_run_config(
+    run_dir: Path,
+    state: dict[str, Any],
+    checkpoint: Path,
+    may_differ: Collection[str] = (),
+    *,
+    required: bool = True,
+) -> None:
+    """``run_dir/config.toml`` holds the checkpoint's [run] settings and [agent] configuration;
+    otherwise a UserError naming the key, the two values and how to go on."""
+    config = run_dir / CONFIG
+    restore = (
+        f"restore it, or remove it and give the checkpoint file itself ({checkpoint}), "
+        "which holds the run's configuration"
+    )
+    if not config.is_file():
+        if required:
+            raise UserError(
+                f"{config}: missing; give the checkpoint file itself ({checkpoint}) to go on "
+                "with the configuration it holds"
+            )
+        return
+    try:
+        tables = tomllib.loads(config.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError) as error:
+        raise UserError(f"{config}: cannot read ({error}); {restore}") from None
+    except tomllib.TOMLDecodeError as error:
+        raise UserError(f"{config}: invalid TOML ({error}); {restore}") from None
+    expected = {"run": state.get("settings") or {}, "agent": state.get("agent_config") or {}}
+    for table in tables:
+        if table not in expected:
+            raise UserError(f"{config}: unknown table [{table}] (known: [run], [agent]); {restore}")
+    for table, values in expected.items():
+        given = tables.get(table)
+        if not isinstance(given, dict):
+            raise UserError(f"{config}: no [{table}] table; {restore}")
+        for key in given:
+            if key not in values:
+                raise UserError(f"{config}: unknown key {table}.{key}; {restore}")
+        for key, value in values.items():
+            if table == "run" and key in may_differ:
+                continue
+            if value is None and key not in given:
+                continue  # TOML has no null: written as an absent key
+            if key not in given:
+                raise UserError(
+                    f"{config}: {table}.{key} is missing (the checkpoint {checkpoint.name} has "
+                    f"{_shown(value)}); put it back"
+                )
+            if value is None or not _same(given[key], value):
+                if table == "run" and key in RESUME_FLAGS:
+                    flag = "--" + key.replace("_", "-")
+                    how = f"pass {flag} {_shown(given[key])} to use it, or put back {_shown(value)}"
+                else:
+                    how = (
+                        f"put back {key} = {_shown(value)}; a change of it needs a new run "
+                        "(drive-rl does not rewrite config.toml)"
+                    )
+                raise UserError(
+                    f"{config}: {table}.{key} = {_shown(given[key])} differs from the "
+                    f"checkpoint {checkpoint.name} ({_shown(value)}); {how}"
+                )
+
+
+def _shown(value: Any) -> str:
+    try:
+        return _toml_value(value)
+    except (TypeError, ValueError):
+        return repr(value)
