@@ -12,6 +12,7 @@ import sys
 from collections.abc import Callable, Sequence
 
 from drive_rl import arguments as bounds
+from drive_rl.agents.registry import AGENT_NAMES
 from drive_rl.errors import UserError
 
 EXIT_USER_ERROR = 2
@@ -122,9 +123,7 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     train = sub.add_parser("train", help="train a policy")
     # defaults None: with --resume the run's own values apply, and a conflicting flag is an error
     train.add_argument("--scenario", default=None, help="scenario name or path (default: highway)")
-    train.add_argument(
-        "--agent", default=None, choices=["dqn", "a2c", "ppo", "reinforce"], help="default: dqn"
-    )
+    train.add_argument("--agent", default=None, choices=AGENT_NAMES, help="default: dqn")
     train.add_argument(
         "--steps",
         type=bounds.count,

@@ -57,6 +57,16 @@ class ObservationConfig:
     speed, closing rate): the six-vehicle state of the lane-change literature, in fixed slots."""
     lane_width_m: float = field(default=4.0, metadata=_range(0.0, 20.0, open_lo=True))
     """Lateral spacing that sorts other vehicles into the ego's lane and its neighbours [m]."""
+    kind: str = "kinematics"
+    """``kinematics``: the vector above (env/observation.py). ``ttc_grid``: a finite state for
+    tabular agents (env/ttc_grid.py), one-hot: the time-to-collision bin of the lane to the left,
+    the ego's and the one to the right, times the ego's speed index."""
+    ttc_horizon_s: float = field(default=8.0, metadata=_range(0.0, 60.0, open_lo=True))
+    """ttc_grid: times to collision beyond this read as a free lane [s]."""
+    ttc_bins: int = field(default=4, metadata=_range(1, 16))
+    """ttc_grid: equal bins of time to collision over the horizon, per lane (plus one: free)."""
+    ttc_speeds_mps: tuple[float, ...] = (20.0, 25.0, 30.0)
+    """ttc_grid: the ego's target speeds; its speed index is that of the nearest [m/s]."""
 
 
 @dataclass(frozen=True)

@@ -16,6 +16,10 @@ _AGENTS: dict[str, tuple[str, str, str]] = {
     "a2c": ("drive_rl.agents.actor_critic", "A2CConfig", "A2C"),
     "ppo": ("drive_rl.agents.actor_critic", "PPOConfig", "PPO"),
     "reinforce": ("drive_rl.agents.actor_critic", "ReinforceConfig", "Reinforce"),
+    "q-learning": ("drive_rl.agents.tabular", "QLearningConfig", "QLearning"),
+    "sarsa": ("drive_rl.agents.tabular", "SarsaConfig", "Sarsa"),
+    "value-iteration": ("drive_rl.agents.value_iteration", "ModelBasedConfig", "ValueIteration"),
+    "policy-iteration": ("drive_rl.agents.value_iteration", "ModelBasedConfig", "PolicyIteration"),
 }
 
 AGENT_NAMES = tuple(_AGENTS)

@@ -23,6 +23,7 @@ from typing import NamedTuple
 import numpy as np
 
 from drive_rl.config import ObservationConfig
+from drive_rl.env import ttc_grid
 from drive_rl.types import Maneuver, TrafficSnapshot
 
 EGO_FEATURES = 5
@@ -33,11 +34,15 @@ _FREE_SLOT = (0.0, 1.0, 0.0, 0.0)  # presence, gap, relative speed, closing rate
 
 
 def observation_size(config: ObservationConfig) -> int:
+    if config.kind != "kinematics":
+        return ttc_grid.state_count(config)  # another kind: refused there
     slots = LANE_SLOTS * SLOT_FEATURES if config.lane_slots else 0
     return EGO_FEATURES + VEHICLE_FEATURES * config.vehicles + slots
 
 
 def observe(snapshot: TrafficSnapshot, config: ObservationConfig) -> np.ndarray:
+    if config.kind != "kinematics":
+        return ttc_grid.observe_ttc_grid(snapshot, config)
     ego = snapshot.ego
     obs = np.zeros(observation_size(config), dtype=np.float64)
     v_max = config.max_speed_mps
