@@ -125,7 +125,8 @@ def check_value(key: str, value: Any, where: str) -> None:
         allowed = ", ".join(
             repr(c).lower() if isinstance(c, bool) else repr(c) for c in bound.choices
         )
-        raise ScenarioError(f"{where}: {name}: {value!r} is not allowed (one of: {allowed}){why}")
+        shown = str(value).lower() if isinstance(value, bool) else repr(value)
+        raise ScenarioError(f"{where}: {name}: {shown} is not allowed (one of: {allowed}){why}")
     if bound.kind in ("int", "float"):
         _check_number(value, bound, f"{where}: {name}", value, why)
 

@@ -18,6 +18,7 @@ import os
 import re
 import sys
 import time
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -110,9 +111,16 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
     if not path.is_file():
         raise UserError(f"{path}: no such checkpoint file")
     try:
-        state = torch.load(path, map_location="cpu", weights_only=True)
+        with warnings.catch_warnings():  # a foreign pickle's protocol warning: refused anyway
+            warnings.simplefilter("ignore")
+            state = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as error:  # any failure to read it means it is not a checkpoint of ours
         reason = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+        if reason.startswith("Weights only load failed"):  # torch's paragraph, in short
+            detail = str(error).partition("WeightsUnpickler error:")[2].strip().splitlines()
+            reason = "weights_only refuses anything but tensors and plain data" + (
+                f": {detail[0][:100]}" if detail else ""
+            )
         raise UserError(
             f"{path}: not a drive-rl checkpoint (refused to load: {reason[:160]})"
         ) from None
