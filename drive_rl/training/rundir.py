@@ -45,8 +45,37 @@ def new_run_dir(out: str | None, scenario: str, agent: str, seed: int) -> Path:
                 f"{path}: already exists and is not empty (continue it with "
                 "--resume, or choose another --out)"
             )
-    path.mkdir(parents=True, exist_ok=True)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise UserError(f"{path}: cannot create the run directory ({error.strerror})") from None
     return path
+
+
+_WRITTEN_BEFORE_A_CHECKPOINT = ("config.toml", "metrics.jsonl", "train.rrd", "learning_curve.png")
+
+
+def discard_unstarted(run_dir: Path) -> bool:
+    """Remove a fresh run directory that a refused start left without any checkpoint (what
+    drive-rl wrote into it, then the folder, and ``runs/`` if that is left empty), so that a
+    mistake leaves nothing behind. A folder holding anything else is kept. Whether it went."""
+    if (run_dir / "checkpoints").exists() or not run_dir.is_dir():
+        return False
+    for name in _WRITTEN_BEFORE_A_CHECKPOINT:
+        (run_dir / name).unlink(missing_ok=True)
+    for folder in (run_dir / "episodes", run_dir / "eval"):
+        if folder.is_dir() and all(p.suffix in (".rrd", ".json") for p in folder.iterdir()):
+            for entry in folder.iterdir():
+                entry.unlink()
+            folder.rmdir()
+    try:
+        run_dir.rmdir()
+    except OSError:  # something else is in it: not ours to remove
+        return False
+    parent = run_dir.parent
+    if parent.name == "runs" and not any(parent.iterdir()):
+        parent.rmdir()
+    return True
 
 
 def _toml_value(value: Any) -> str:
