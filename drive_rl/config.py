@@ -57,6 +57,20 @@ class ObservationConfig:
     speed, closing rate): the six-vehicle state of the lane-change literature, in fixed slots."""
     lane_width_m: float = field(default=4.0, metadata=_range(0.0, 20.0, open_lo=True))
     """Lateral spacing that sorts other vehicles into the ego's lane and its neighbours [m]."""
+    route_lanes: bool = True
+    """Add, for the lane to the left, the ego's own and the one to the right: present, whether it
+    continues along the ego's route, and how far the ego can drive on in it before it must have
+    left it (a lane drop, a turn lane the route does not take)."""
+    traffic_signal: bool = True
+    """Add the next traffic signal on the route: present, distance to its stop line, red, yellow,
+    green, and time to its next switch."""
+    junction: bool = True
+    """Add the distance to the next junction on the route."""
+    speed_limit: bool = True
+    """Add the speed limit where the ego is."""
+    road_range_m: float = field(default=200.0, metadata=_range(0.0, 5000.0, open_lo=True))
+    """Normalisation of the distances to a lane's end, a stop line, a junction [m]; farther
+    reads 1."""
     kind: str = "kinematics"
     """``kinematics``: the vector above (env/observation.py). ``ttc_grid``: a finite state for
     tabular agents (env/ttc_grid.py), one-hot: the time-to-collision bin of the lane to the left,
@@ -78,6 +92,9 @@ class RewardConfig:
     right_lane: float = 0.1
     lane_change: float = 0.0
     progress: float = 0.0
+    infraction: float = -1.0
+    """Weight of a step with an infraction that does not end the episode (``[outcomes]`` set to
+    ``"penalty"``); like ``collision`` it is the worst case of the normalisation."""
     speed_range_mps: tuple[float, float] = (20.0, 30.0)
     """Forward speeds mapped linearly to a high_speed term of 0 and 1 [m/s]."""
     normalize: bool = True
@@ -128,6 +145,36 @@ class SafetyConfig:
         return self.shield and self.intervene
 
 
+INFRACTION_ACTIONS = ("terminate", "penalty")
+SUCCESS_RULES = ("distance", "route")
+
+
+@dataclass(frozen=True)
+class OutcomesConfig:
+    """How an episode ends and what counts as success (see ``env/outcomes.py``).
+
+    An infraction either ends the episode (``"terminate"``) or costs ``reward.infraction`` and
+    the episode goes on (``"penalty"``); either way it is counted and the episode is no success.
+    A collision always ends the episode.
+    """
+
+    red_light: str = "terminate"
+    """The ego's front crossed a stop line on red: "terminate" or "penalty"."""
+    lane_ended: str = "terminate"
+    """The ego reached the end of a lane that does not continue on its route."""
+    stalled: str = "terminate"
+    """The ego made no progress (``stall_distance_m``) for ``stall_s``."""
+    stall_s: float = field(default=60.0, metadata=_range(0.0, 86400.0))
+    """Time without progress that counts as stalled [s]; 0: never."""
+    stall_distance_m: float = field(default=1.0, metadata=_range(0.0, 1000.0))
+    """Progress that resets the stall clock [m]."""
+    success: str = "distance"
+    """"route": only a completed route is a success. "distance": also reaching the time limit
+    after ``success_distance_m`` without infraction (an open road)."""
+    success_distance_m: float = field(default=0.0, metadata=_range(0.0, 1e6))
+    """With ``success = "distance"``: what the ego must have driven by the time limit [m]."""
+
+
 @dataclass(frozen=True)
 class HighwaySection:
     env_id: str = "highway-fast-v0"
@@ -160,12 +207,22 @@ class SumoSection:
     """The ego's start lane, 0 = leftmost (drive-rl's convention); unset: SUMO's "best" lane."""
     ego_depart_speed_mps: float = field(default=20.0, metadata=_range(0.0, 100.0))
     """The ego's speed when inserted; its first target speed is the nearest target speed [m/s]."""
-    warmup_s: float = field(default=60.0, metadata=_range(0.0, 3600.0))
-    """Simulated time before the ego is inserted, so that traffic is present [s]."""
+    begin_s: float | None = field(default=None, metadata=_range(0.0, 1e7))
+    """SUMO's start time [s]; unset: the ``.sumocfg``'s ``<begin>``, else 0. Real-city demand often
+    starts in the morning (e.g. 25200)."""
+    warmup_s: float = field(default=60.0, metadata=_range(0.0, 86400.0))
+    """Simulated time from ``begin_s`` before the ego is inserted, so traffic is present [s]."""
+    warmup_states: int = field(default=16, metadata=_range(0, 1024))
+    """Distinct warm-ups kept as saved SUMO states: a reset loads one (episode seed modulo this)
+    instead of simulating the warm-up again, then runs 0-9 s more traffic by the seed. 0: every
+    reset simulates its own warm-up."""
     step_length_s: float = field(default=0.1, metadata=_range(0.0, 10.0, open_lo=True))
     """SUMO's simulation step; a decision period is a whole number of them [s]."""
     target_speeds_mps: tuple[float, ...] = (20.0, 25.0, 30.0)
     """The ego's target speeds, stepped by FASTER and SLOWER [m/s]."""
+    can_stop: bool = True
+    """SLOWER from the lowest target speed brings the ego to a standstill (a target of 0 below
+    the others), within ``max_decel_mps2``; FASTER pulls away again."""
     max_accel_mps2: float = field(default=2.6, metadata=_range(0.0, 20.0, open_lo=True))
     """The ego's acceleration towards a higher target speed [m/s^2]."""
     max_decel_mps2: float = field(default=4.5, metadata=_range(0.0, 20.0, open_lo=True))
@@ -189,6 +246,7 @@ class Scenario:
     observation: ObservationConfig = field(default_factory=ObservationConfig)
     reward: RewardConfig = field(default_factory=RewardConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
+    outcomes: OutcomesConfig = field(default_factory=OutcomesConfig)
     highway: HighwaySection | None = None
     sumo: SumoSection | None = None
 
@@ -207,6 +265,7 @@ _SECTIONS: dict[str, type] = {
     "observation": ObservationConfig,
     "reward": RewardConfig,
     "safety": SafetyConfig,
+    "outcomes": OutcomesConfig,
     "highway": HighwaySection,
     "sumo": SumoSection,
 }
@@ -335,6 +394,18 @@ def parse_scenario(data: dict[str, Any], path: Path) -> Scenario:
     if not lo < hi:
         raise ScenarioError(
             f"{path}: reward.speed_range_mps: {list(reward.speed_range_mps)} must be increasing"
+        )
+    outcomes = sections.get("outcomes", OutcomesConfig())
+    for key in ("red_light", "lane_ended", "stalled"):
+        value = getattr(outcomes, key)
+        if value not in INFRACTION_ACTIONS:
+            raise ScenarioError(
+                f"{path}: outcomes.{key}: {value!r} is not one of {', '.join(INFRACTION_ACTIONS)}"
+            )
+    if outcomes.success not in SUCCESS_RULES:
+        raise ScenarioError(
+            f"{path}: outcomes.success: {outcomes.success!r} is not one of "
+            + ", ".join(SUCCESS_RULES)
         )
     if backend == "sumo":
         _check_sumo(sections["sumo"], path)

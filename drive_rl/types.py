@@ -6,6 +6,7 @@ above ``traffic/`` ever touches a simulator API (SMARTS' ``Provider -> ProviderS
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from enum import IntEnum
 from typing import Protocol
@@ -24,6 +25,10 @@ class Maneuver(IntEnum):
 
 
 N_MANEUVERS = len(Maneuver)
+
+EGO_DRIVERS = ("policy", "simulator")
+"""Who drives the ego: the policy's maneuvers, or the simulator's own driver model (the ``rule``
+baseline: IDM + MOBIL in highway-env, SUMO's car-following and lane-change models)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -49,6 +54,40 @@ class VehicleState:
 
 
 @dataclass(frozen=True, slots=True)
+class LaneAhead:
+    """A lane beside the ego (or its own) as the ego's route sees it."""
+
+    present: bool = False
+    continues: bool = True
+    """It runs along the ego's route to the route's end (no lane drop, no turn it cannot make)."""
+    distance_m: float = math.inf
+    """How far the ego can drive on in it along its route before it must have left it [m]."""
+
+
+NO_LANE = LaneAhead()
+OPEN_LANE = LaneAhead(present=True)
+
+
+@dataclass(frozen=True, slots=True)
+class SignalAhead:
+    """The next traffic signal on the ego's route, as its driver sees it."""
+
+    distance_m: float  # from the ego's front bumper to the stop line
+    state: str  # "red", "yellow" or "green" for the ego's link
+    switch_in_s: float = math.inf  # until its next switch (inf: not known)
+    signal_id: str = ""
+
+
+@dataclass(frozen=True, slots=True)
+class SignalLight:
+    """One signal head (a controlled link's stop line) near the ego, for drawing."""
+
+    x_m: float
+    y_m: float
+    state: str  # "red", "yellow", "green" or "off"
+
+
+@dataclass(frozen=True, slots=True)
 class TrafficSnapshot:
     """What a backend reports after reset or after one decision period."""
 
@@ -66,6 +105,16 @@ class TrafficSnapshot:
     lane_heading_rad: float = 0.0  # heading of the ego's lane where the ego is
     lane_changed: bool = False  # the ego completed or started a lane change this period
     events: tuple[str, ...] = field(default=())  # e.g. "teleported", "removed"
+    # --- the road ahead along the ego's route (neutral values where a backend has none) ---
+    lanes_ahead: tuple[LaneAhead, LaneAhead, LaneAhead] = (NO_LANE, OPEN_LANE, NO_LANE)
+    """The lane to the ego's left, its own lane, the lane to its right."""
+    signal: SignalAhead | None = None
+    junction_distance_m: float = math.inf  # to the next junction on the route [m]
+    route_length_m: float = 0.0  # the ego's route from where it entered; 0: an open road
+    # --- what happened during the period ---
+    ran_red_light: bool = False  # the ego's front crossed a stop line on red
+    emergency_brake: bool = False  # a speed drop beyond max_decel (forced by the simulator)
+    signals: tuple[SignalLight, ...] = ()  # signal heads near the ego, for drawing
 
     def action_mask(self) -> np.ndarray:
         mask = np.zeros(N_MANEUVERS, dtype=bool)
@@ -85,6 +134,7 @@ class Lane:
 @dataclass(frozen=True, slots=True)
 class RoadGeometry:
     lanes: tuple[Lane, ...]
+    route_m: tuple[tuple[float, float], ...] = ()  # the ego's route as a polyline, if it has one
 
 
 class TrafficBackend(Protocol):

@@ -103,6 +103,7 @@ def test_observation_stays_in_space_for_whole_episodes(name: str) -> None:
                 "right_lane",
                 "lane_change",
                 "progress",
+                "infraction",
             }
             assert np.isfinite(reward)
             done = terminated or truncated
@@ -205,7 +206,7 @@ def test_lane_slots_hold_leader_and_follower_of_each_lane() -> None:
         VehicleState("beyond", 150.0, -4.0, 0.0, 30.0, lane_index=2),  # right lane, out of range
     )
     snapshot = TrafficSnapshot(0.0, ego, others, (Maneuver.IDLE,), lane_count=3)
-    slots = observe(snapshot, config)[EGO_FEATURES + VEHICLE_FEATURES * 2 :].reshape(6, 4)
+    slots = observe(snapshot, config)[EGO_FEATURES + VEHICLE_FEATURES * 2 :][:24].reshape(6, 4)
     free = [0.0, 1.0, 0.0, 0.0]
     np.testing.assert_allclose(slots[0], free)  # left, ahead
     np.testing.assert_allclose(slots[1], [1.0, 15.0 / 100.0, 5.0 / 40.0, 5.0 / 15.0], rtol=1e-6)
@@ -213,7 +214,8 @@ def test_lane_slots_hold_leader_and_follower_of_each_lane() -> None:
     np.testing.assert_allclose(slots[3], free)  # own lane, behind
     np.testing.assert_allclose(slots[4], free)  # right lane, ahead: 150 m is beyond range_m
     np.testing.assert_allclose(slots[5], free)
-    without = ObservationConfig(vehicles=2, lane_slots=False)
+    bare = {"route_lanes": False, "traffic_signal": False, "junction": False, "speed_limit": False}
+    without = ObservationConfig(vehicles=2, lane_slots=False, **bare)
     assert observe(snapshot, without).shape == (EGO_FEATURES + VEHICLE_FEATURES * 2,)
 
 

@@ -144,6 +144,9 @@ def test_target_speeds_step_and_mask_at_the_ends(sumo_env):
     _obs, _r, _te, _tr, info = env.step(int(Maneuver.SLOWER))
     _obs, _r, _te, _tr, info = env.step(int(Maneuver.SLOWER))
     assert info["snapshot"].target_speed_mps == 20.0
+    assert info["action_mask"][Maneuver.SLOWER]  # can_stop: a target of 0 below the others
+    _obs, _r, _te, _tr, info = env.step(int(Maneuver.SLOWER))
+    assert info["snapshot"].target_speed_mps == 0.0
     assert not info["action_mask"][Maneuver.SLOWER]
 
 
@@ -164,15 +167,24 @@ def test_forced_rear_end_collision_ends_with_crashed(sumo_env):
     assert snapshot.time_s < 13.0
 
 
-def test_unfinished_lane_drop_is_off_road_not_progress(sumo_env):
+def test_unfinished_lane_drop_is_reported_before_and_at_its_end(sumo_env):
     env = sumo_env("sumo-workzone")  # the ego starts in the lane that ends
     _obs, info = env.reset(seed=0)
+    own = info["snapshot"].lanes_ahead[1]
+    assert own.present and not own.continues and 0 < own.distance_m < 1000
+    assert info["snapshot"].lanes_ahead[0].continues  # the lane to the left goes on
+    distances = [own.distance_m]
     for _ in range(60):
         _obs, _r, terminated, truncated, info = env.step(int(Maneuver.IDLE))
         if terminated or truncated:
             break
-    assert terminated and info["off_road"] and not info["crashed"]
+        distances.append(info["snapshot"].lanes_ahead[1].distance_m)
+    assert terminated and info["outcome"] == "lane_ended" and not info["crashed"]
+    assert not info["success"] and "lane_ended" in info["infractions"]
     assert "lane_ended" in info["snapshot"].events
+    assert distances == sorted(distances, reverse=True) and distances[-1] < 30.0
+    # SUMO stops a vehicle at a lane's end whatever its speed: that is an emergency brake.
+    assert info["emergency_brake"] and info["speed_mps"] < 1.0
 
 
 def test_simulator_driver_ignores_maneuvers(sumo_env):

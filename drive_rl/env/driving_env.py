@@ -14,7 +14,8 @@ import numpy as np
 from drive_rl.config import Scenario
 from drive_rl.env.metrics import time_to_collision_s
 from drive_rl.env.observation import observation_size, observe
-from drive_rl.env.reward import reward_terms, total_reward
+from drive_rl.env.outcomes import Outcome, StallClock, ends_episode, episode_success, infractions
+from drive_rl.env.reward import TERMS, reward_terms, total_reward
 from drive_rl.env.safety import fallback, safe_mask
 from drive_rl.traffic.scenario import load_scenario
 from drive_rl.types import N_MANEUVERS, Maneuver, RoadGeometry, TrafficBackend, TrafficSnapshot
@@ -52,6 +53,8 @@ class DrivingEnv(gym.Env[np.ndarray, np.int64]):
         self._unsafe = ~self._mask  # those available that fail it (none, without one)
         self._decisions = 0
         self._info_snapshot = True
+        self._stall_clock = StallClock(self.scenario.outcomes)
+        self._infraction_steps = 0  # steps of this episode with an infraction (not a collision)
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
@@ -67,10 +70,12 @@ class DrivingEnv(gym.Env[np.ndarray, np.int64]):
         backend_seed = int(self.np_random.integers(2**31 - 1))
         self._snapshot = self.backend.reset(backend_seed)
         self._decisions = 0
-        terms = dict.fromkeys(
-            ("collision", "high_speed", "right_lane", "lane_change", "progress"), 0.0
-        )
-        return self._observe(), self._info(self._snapshot, terms, with_snapshot=True)
+        self._stall_clock.reset(self._snapshot)
+        self._infraction_steps = 0
+        terms = dict.fromkeys(TERMS, 0.0)
+        info = self._info(self._snapshot, terms, with_snapshot=True)
+        info["outcome"], info["infractions"] = None, []
+        return self._observe(), info
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         if self._snapshot is None:
@@ -88,14 +93,28 @@ class DrivingEnv(gym.Env[np.ndarray, np.int64]):
         snapshot = self.backend.step(maneuver)
         self._snapshot = snapshot
         self._decisions += 1
+        found = infractions(snapshot, stalled=self._stall_clock.stalled(snapshot))
         config = self.scenario.reward
         terms = reward_terms(snapshot, previous, self.scenario.episode.decision_period_s, config)
+        terms["infraction"] = float(any(o != Outcome.COLLISION for o in found))
+        self._infraction_steps += int(terms["infraction"])
         reward = total_reward(terms, config, on_road=not snapshot.off_road)
         if shielded:
             reward -= safety.intervention_penalty
-        terminated = snapshot.crashed or snapshot.off_road or snapshot.route_finished
+        outcome = next((o for o in found if ends_episode(o, self.scenario.outcomes)), None)
+        if outcome is None and snapshot.route_finished:
+            outcome = Outcome.ROUTE_COMPLETED
+        terminated = outcome is not None
         truncated = not terminated and self._decisions >= self.scenario.episode.max_decisions
+        if truncated:
+            outcome = Outcome.TIME_LIMIT
         info = self._info(snapshot, terms, with_snapshot=self._info_snapshot)
+        info["outcome"] = None if outcome is None else outcome.value  # set on the last step only
+        info["infractions"] = [o.value for o in found]  # this step's, ending it or not
+        if outcome is not None:
+            info["success"] = episode_success(
+                outcome, snapshot.distance_m, self._infraction_steps, self.scenario.outcomes
+            )
         info["maneuver"] = int(maneuver)  # what was carried out
         info["shield_intervened"] = shielded
         info["unsafe_pick"] = unsafe_pick  # the pick failed the checks, replaced or not
@@ -128,6 +147,9 @@ class DrivingEnv(gym.Env[np.ndarray, np.int64]):
             "crashed": snapshot.crashed,
             "off_road": snapshot.off_road,
             "route_finished": snapshot.route_finished,
+            "ran_red_light": snapshot.ran_red_light,
+            "emergency_brake": snapshot.emergency_brake,
+            "route_length_m": snapshot.route_length_m,
             "lane_changed": snapshot.lane_changed,
             "distance_m": snapshot.distance_m,
             "acceleration_mps2": snapshot.ego.acceleration_mps2,

@@ -1,7 +1,10 @@
 """Driving metrics: pure functions of snapshots, and their per-episode summary.
 
 ``time_to_collision_s`` is measured to the nearest vehicle ahead in the ego's lane: the gap
-between bumpers over the closing speed, ``inf`` when nothing closes in.
+between bumpers over the closing speed, ``inf`` when nothing closes in. Each episode's outcome
+(``env/outcomes.py``) is a 0/1 metric ``outcome_<name>``, so its mean over episodes is the share
+of episodes that ended that way; ``route_completion`` is the fraction of the route driven (only
+where the ego has a route).
 """
 
 from __future__ import annotations
@@ -11,8 +14,10 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from drive_rl.env.outcomes import OUTCOMES, Outcome
 from drive_rl.types import TrafficSnapshot
 
+OUTCOME_KEYS = tuple(f"outcome_{o.value}" for o in OUTCOMES)
 METRIC_KEYS = (
     "return",
     "length",
@@ -26,6 +31,11 @@ METRIC_KEYS = (
     "rms_jerk_mps3",
     "shield_interventions",
     "unsafe_picks",
+    "route_completion",
+    "infractions",
+    "red_lights",
+    "emergency_brakes",
+    *OUTCOME_KEYS,
 )
 
 # The eval table: (metric key, title, format); a "%" format is a rate, shown without its std.
@@ -42,8 +52,21 @@ TABLE_ROWS = (
     ("length", "episode length", "{:.1f}"),
     ("shield_interventions", "shield overrides / ep", "{:.2f}"),
     ("unsafe_picks", "unsafe picks / ep", "{:.2f}"),
+    ("route_completion", "route completion", "{:.0%}"),
+    ("infractions", "infractions / ep", "{:.2f}"),
+    ("red_lights", "red lights run / ep", "{:.2f}"),
+    ("emergency_brakes", "emergency brakes / ep", "{:.2f}"),
+    *((f"outcome_{o.value}", f"ended: {o.value.replace('_', ' ')}", "{:.0%}") for o in OUTCOMES),
 )
-OPTIONAL_ROWS = ("shield_interventions", "unsafe_picks")
+OPTIONAL_ROWS = (
+    "shield_interventions",
+    "unsafe_picks",
+    "route_completion",
+    "infractions",
+    "red_lights",
+    "emergency_brakes",
+    *(key for key in OUTCOME_KEYS if key != "outcome_time_limit"),
+)
 """Rows the eval table shows only where some policy's mean is not 0."""
 
 
@@ -79,6 +102,11 @@ class EpisodeMetrics:
     distance_m: float = 0.0
     crashed: bool = False
     finished: bool = False
+    outcome: str | None = None  # how the episode ended (env/outcomes.py), once it has
+    infractions: int = 0  # steps with an infraction other than a collision
+    red_lights: int = 0
+    emergency_brakes: int = 0
+    route_length_m: float = 0.0
 
     def add(self, reward: float, info: dict, *, terminated: bool, truncated: bool) -> None:
         self.rewards.append(float(reward))
@@ -90,7 +118,17 @@ class EpisodeMetrics:
         self.unsafe_picks += int(info.get("unsafe_pick", False))
         self.distance_m = float(info["distance_m"])
         self.crashed = bool(info["crashed"])
-        self.finished = bool(truncated or info.get("route_finished", False)) and not self.crashed
+        found = [o for o in info.get("infractions", ()) if o != Outcome.COLLISION]
+        self.infractions += int(bool(found))
+        self.red_lights += int(bool(info.get("ran_red_light", False)))
+        self.emergency_brakes += int(bool(info.get("emergency_brake", False)))
+        self.route_length_m = float(info.get("route_length_m", 0.0))
+        if info.get("outcome"):  # the last step: the env judged the episode
+            self.outcome = str(info["outcome"])
+            self.finished = bool(info["success"])
+        else:
+            ended_well = truncated or info.get("route_finished", False)
+            self.finished = bool(ended_well) and not self.crashed
 
     def summary(self) -> dict[str, float]:
         accel = np.asarray(self.accelerations)
@@ -109,6 +147,15 @@ class EpisodeMetrics:
             "rms_jerk_mps3": float(np.sqrt(np.mean(jerk**2))),
             "shield_interventions": float(self.shield_interventions),
             "unsafe_picks": float(self.unsafe_picks),
+            "route_completion": (
+                min(1.0, self.distance_m / self.route_length_m)
+                if self.route_length_m > 0
+                else math.nan
+            ),
+            "infractions": float(self.infractions),
+            "red_lights": float(self.red_lights),
+            "emergency_brakes": float(self.emergency_brakes),
+            **{key: float(self.outcome == key[len("outcome_") :]) for key in OUTCOME_KEYS},
         }
 
 
@@ -116,8 +163,8 @@ def aggregate(episodes: list[dict[str, float]]) -> dict[str, dict[str, float]]:
     """Mean and std of every metric over episodes (``min_ttc_s`` over finite values only)."""
     out: dict[str, dict[str, float]] = {}
     for key in METRIC_KEYS:
-        values = np.array([e[key] for e in episodes], dtype=float)
-        if key == "min_ttc_s":
+        values = np.array([e.get(key, math.nan) for e in episodes], dtype=float)
+        if key in ("min_ttc_s", "route_completion") or key not in episodes[0]:
             values = values[np.isfinite(values)]
         out[key] = {
             "mean": float(values.mean()) if values.size else math.nan,

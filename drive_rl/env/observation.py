@@ -9,7 +9,17 @@ Layout (flat, float32, every entry in [-1, 1]):
                        to the left, the ego's lane and the lane to the right, in that order; each
                        presence, bumper-to-bumper gap, relative speed, closing rate (1 / time to
                        collision, 1 at 1 s or less). An empty slot reads 0, 1, 0, 0 (free road).
-Distances are normalised by ``range_m`` / ``lateral_range_m``, speeds by ``max_speed_mps``.
+    road ahead (each part with its ``[observation]`` key, all on by default), along the ego's route:
+      route_lanes (3 x 3):  for the lane to the left, the ego's own and the one to the right:
+                            present, continues to the route's end, distance the ego can still
+                            drive in it before it must have left it (1 = far or no end)
+      traffic_signal (6):   next signal on the route: present, distance to its stop line,
+                            red, yellow, green, time to its next switch (/ 60 s; 1 = unknown)
+      junction (1):         distance to the next junction (1 = none within range)
+      speed_limit (1):      the speed limit where the ego is
+Distances are normalised by ``range_m`` / ``lateral_range_m`` (road ahead: ``road_range_m``),
+speeds by ``max_speed_mps``. highway-env fills the road ahead where it means something (a
+merge lane that ends) and reads "open road" elsewhere: lanes that continue, no signal, no junction.
 
 The nearest-vehicle rows change meaning whenever two vehicles swap places in the distance order;
 the lane slots do not: slot 1 is always "my leader". That fixed meaning is what lets a small
@@ -33,11 +43,25 @@ SLOT_FEATURES = 4
 _FREE_SLOT = (0.0, 1.0, 0.0, 0.0)  # presence, gap, relative speed, closing rate
 
 
+ROUTE_LANE_FEATURES = 9  # (left, own, right) x (present, continues, distance)
+SIGNAL_FEATURES = 6
+_SWITCH_SCALE_S = 60.0
+
+
+def _road_size(config: ObservationConfig) -> int:
+    return (
+        ROUTE_LANE_FEATURES * config.route_lanes
+        + SIGNAL_FEATURES * config.traffic_signal
+        + int(config.junction)
+        + int(config.speed_limit)
+    )
+
+
 def observation_size(config: ObservationConfig) -> int:
     if config.kind != "kinematics":
         return ttc_grid.state_count(config)  # another kind: refused there
     slots = LANE_SLOTS * SLOT_FEATURES if config.lane_slots else 0
-    return EGO_FEATURES + VEHICLE_FEATURES * config.vehicles + slots
+    return EGO_FEATURES + VEHICLE_FEATURES * config.vehicles + slots + _road_size(config)
 
 
 def observe(snapshot: TrafficSnapshot, config: ObservationConfig) -> np.ndarray:
@@ -54,8 +78,10 @@ def observe(snapshot: TrafficSnapshot, config: ObservationConfig) -> np.ndarray:
     obs[4] = float(Maneuver.LANE_RIGHT in snapshot.available)
 
     slots_at = EGO_FEATURES + VEHICLE_FEATURES * config.vehicles
+    road_at = slots_at + (LANE_SLOTS * SLOT_FEATURES if config.lane_slots else 0)
     if config.lane_slots:
-        obs[slots_at:] = np.tile(_FREE_SLOT, LANE_SLOTS)
+        obs[slots_at:road_at] = np.tile(_FREE_SLOT, LANE_SLOTS)
+    obs[road_at:] = road_ahead(snapshot, config)
 
     if snapshot.others:
         frame = ego_frame(snapshot)
@@ -80,7 +106,7 @@ def observe(snapshot: TrafficSnapshot, config: ObservationConfig) -> np.ndarray:
         obs[EGO_FEATURES : EGO_FEATURES + rows.size] = rows.ravel()
         if config.lane_slots:
             neighbours = _neighbours(frame, ego.length_m, config.lane_width_m, config.range_m)
-            obs[slots_at:] = _lane_slots(neighbours, ego.speed_mps, config)
+            obs[slots_at:road_at] = _lane_slots(neighbours, ego.speed_mps, config)
     # Never let a simulator's sentinel or a NaN reach the policy.
     np.nan_to_num(obs, copy=False, nan=0.0, posinf=1.0, neginf=-1.0)
     return np.clip(obs, -1.0, 1.0).astype(np.float32)
@@ -167,3 +193,34 @@ def _lane_slots(
             max(closing, 0.0) / max(neighbour.gap_m, 1.0),  # 1/s: 1 = a collision within 1 s
         )
     return out.ravel()
+
+
+def road_ahead(snapshot: TrafficSnapshot, config: ObservationConfig) -> np.ndarray:
+    """The road-ahead block (route lanes, signal, junction, speed limit), as configured."""
+    far = config.road_range_m
+    parts: list[float] = []
+    if config.route_lanes:
+        for lane in snapshot.lanes_ahead:
+            parts += (
+                float(lane.present),
+                float(lane.present and lane.continues),
+                min(lane.distance_m / far, 1.0) if lane.present else 0.0,
+            )
+    if config.traffic_signal:
+        signal = snapshot.signal
+        if signal is None:
+            parts += (0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
+        else:
+            parts += (
+                1.0,
+                min(max(signal.distance_m, 0.0) / far, 1.0),
+                float(signal.state == "red"),
+                float(signal.state == "yellow"),
+                float(signal.state == "green"),
+                min(max(signal.switch_in_s, 0.0) / _SWITCH_SCALE_S, 1.0),
+            )
+    if config.junction:
+        parts.append(min(max(snapshot.junction_distance_m, 0.0) / far, 1.0))
+    if config.speed_limit:
+        parts.append(snapshot.speed_limit_mps / config.max_speed_mps)
+    return np.asarray(parts, dtype=np.float64)

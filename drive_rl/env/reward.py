@@ -12,7 +12,8 @@ import numpy as np
 from drive_rl.config import RewardConfig
 from drive_rl.types import TrafficSnapshot
 
-TERMS = ("collision", "high_speed", "right_lane", "lane_change", "progress")
+TERMS = ("collision", "high_speed", "right_lane", "lane_change", "progress", "infraction")
+_WORST_CASES = ("collision", "infraction")  # each alone is the worst step, not their sum
 
 
 def reward_terms(
@@ -21,7 +22,8 @@ def reward_terms(
     decision_period_s: float,
     config: RewardConfig,
 ) -> dict[str, float]:
-    """Each term in [0, 1] (before weighting)."""
+    """Each term in [0, 1] (before weighting); ``infraction`` is the env's to set (it knows the
+    outcomes), 0 here."""
     ego = snapshot.ego
     lo, hi = config.speed_range_mps
     forward_speed = ego.speed_mps * np.cos(ego.heading_rad - snapshot.lane_heading_rad)
@@ -32,6 +34,7 @@ def reward_terms(
         "right_lane": ego.lane_index / max(snapshot.lane_count - 1, 1),
         "lane_change": float(snapshot.lane_changed),
         "progress": float(np.clip(progress, 0.0, 1.0)),
+        "infraction": 0.0,
     }
 
 
@@ -39,9 +42,9 @@ def total_reward(terms: dict[str, float], config: RewardConfig, *, on_road: bool
     weights = {name: getattr(config, name) for name in TERMS}
     reward = sum(weights[name] * terms[name] for name in TERMS)
     if config.normalize:
-        best = sum(max(w, 0.0) for n, w in weights.items() if n != "collision")
-        worst = min(weights["collision"], 0.0) + sum(
-            min(w, 0.0) for n, w in weights.items() if n != "collision"
+        best = sum(max(w, 0.0) for n, w in weights.items() if n not in _WORST_CASES)
+        worst = min(0.0, *(weights[n] for n in _WORST_CASES)) + sum(
+            min(w, 0.0) for n, w in weights.items() if n not in _WORST_CASES
         )
         if best > worst:
             reward = (reward - worst) / (best - worst)

@@ -21,11 +21,19 @@ import numpy as np
 from drive_rl.config import HighwaySection, Scenario
 from drive_rl.errors import ScenarioError
 from drive_rl.traffic.highway_speedups import speed_up
-from drive_rl.types import Lane, Maneuver, RoadGeometry, TrafficSnapshot, VehicleState
+from drive_rl.types import (
+    EGO_DRIVERS,
+    NO_LANE,
+    Lane,
+    LaneAhead,
+    Maneuver,
+    RoadGeometry,
+    TrafficSnapshot,
+    VehicleState,
+)
 
 HIGHWAY_ENV_IDS = ("highway-v0", "highway-fast-v0", "merge-v1", "roundabout-v1")
 # Keys drive-rl sets itself: the decision period comes from [episode], the rest is ours.
-EGO_DRIVERS = ("policy", "simulator")
 """Who drives the ego: the policy's maneuvers, or the simulator's own driver model (baseline)."""
 _OWNED_KEYS = {"policy_frequency", "action", "duration", "controlled_vehicles", "observation"}
 # highway-env computes its observation on every reset; drive-rl observes from the snapshot, so
@@ -216,7 +224,39 @@ class HighwayBackend:
                 ego.lane.heading_at(ego.lane.local_coordinates(ego.position)[0])
             ),
             lane_changed=lane_changed,
+            lanes_ahead=_lanes_ahead(core.road.network, ego),
         )
+
+
+_LANE_WALK_EDGES = 20  # roads that loop (roundabouts) continue at least this far
+
+
+def _lanes_ahead(network: Any, ego: Any) -> tuple[LaneAhead, LaneAhead, LaneAhead]:
+    """Left, own and right lane: does it run on to the road's end, or end first (merge-v1's
+    acceleration lane)? A lane ends where the next road has no lane of its index; the road's
+    own end (no road after it) is no lane end. highway-env's lane 0 is the leftmost."""
+    start, end, index = ego.lane_index
+    s_m = float(ego.lane.local_coordinates(ego.position)[0])
+    found = []
+    for lane_index in (index - 1, index, index + 1):
+        lanes = network.graph[start][end]
+        if not 0 <= lane_index < len(lanes):
+            found.append(NO_LANE)
+            continue
+        run_m = float(lanes[lane_index].length) - s_m
+        node, ends = end, False
+        for _ in range(_LANE_WALK_EDGES):
+            onward = network.graph.get(node, {})
+            if not onward:
+                break  # the road ends for every lane
+            nxt = next((to for to, ls in onward.items() if lane_index < len(ls)), None)
+            if nxt is None:
+                ends = True
+                break
+            run_m += float(onward[nxt][lane_index].length)
+            node = nxt
+        found.append(LaneAhead(True, not ends, max(run_m, 0.0) if ends else math.inf))
+    return found[0], found[1], found[2]
 
 
 def _network_lanes(network: Any) -> list[tuple[tuple[str, str, int], Any]]:

@@ -1,24 +1,40 @@
 """SUMO through libsumo as a :class:`TrafficBackend`: a scenario folder's SUMO files, as snapshots.
 
-One decision period is several SUMO steps. After ``sumo.warmup_s`` of traffic the ego is inserted
-on its route. Who drives it:
+One decision period is several SUMO steps. SUMO starts at ``begin_s`` (the ``.sumocfg``'s
+``<begin>`` unless the scenario sets it); after ``sumo.warmup_s`` of traffic the ego is inserted
+on its route. A reset does not simulate the warm-up again: the traffic at the end of each of
+``sumo.warmup_states`` warm-ups is saved once (``simulation.saveState``) and SUMO reloads from it
+(``--load-state``: tens of milliseconds) with the episode's seed, then 0-9 s more traffic run by
+that seed. Same seed, same episode, whatever ran before in the process.
+
+Who drives the ego:
 
 - ``ego_driver="policy"``: SUMO's lane-change model is off for the ego (lane change mode 0, which
-  also drops the safety checks of requested changes) and its speed mode keeps only the
-  acceleration bounds (mode 6: no safe speed to the leader, no right of way). LANE_LEFT/RIGHT
-  request a change to the adjacent lane; FASTER/SLOWER step through ``target_speeds_mps``, which
-  SUMO reaches within ``max_accel_mps2`` / ``max_decel_mps2``. So the policy can crash the ego.
+  also drops the safety checks of requested changes) and its speed mode keeps the acceleration
+  bounds and the right of way at junctions without signals (mode 14: no safe speed to the
+  leader, no stopping for red lights: signals are the policy's to obey). LANE_LEFT/RIGHT request
+  a change to the adjacent lane; FASTER/SLOWER step through the target speeds (with
+  ``can_stop``, 0 below ``target_speeds_mps``), which SUMO reaches within ``max_accel_mps2`` /
+  ``max_decel_mps2``. So the policy can crash the ego, and run a red light.
 - ``ego_driver="simulator"``: SUMO's own car-following and lane-change models drive the ego
-  (default modes); maneuvers are ignored and only IDLE is available (the ``rule`` baseline).
+  (default modes: it stops at red); maneuvers are ignored and only IDLE is available (the
+  ``rule`` baseline).
 
-How an episode ends, as the snapshot says it:
+What the snapshot reports (``env/outcomes.py`` turns it into an episode's outcome):
 
 - ``crashed``: the ego is in ``simulation.getCollidingVehiclesIDList()`` after any SUMO step
-  (``--collision.action warn`` so SUMO does not teleport the crash away).
+  (``--collision.action warn`` so SUMO does not teleport the crash away;
+  ``--collision.mingap-factor 0`` so only contact counts, not a gap below minGap).
+- ``ran_red_light``: the ego's front crossed the stop line of a link that was red (``r``/``u``).
+- ``emergency_brake``: in some SUMO step the ego slowed by more than ``max_decel_mps2`` allows
+  (SUMO stops a vehicle at the end of a lane whatever its speed); never hidden.
 - ``route_finished``: the ego arrived at the end of its route.
-- ``off_road``: the ego left the road without driving there, which is never progress: it was
-  teleported (SUMO's jam teleport), removed, or it stopped at the end of a lane that does not
-  continue along its route (a lane drop it did not leave). ``events`` says which.
+- ``events`` ``lane_ended``: the ego is at the end of a lane that does not continue along its
+  route (a lane drop it did not leave).
+- ``off_road`` with ``events`` ``teleported`` / ``removed``: SUMO took the ego away.
+- The road ahead along the route: per lane (left, own, right) whether it continues to the route's
+  end and how far the ego can drive in it (``vehicle.getBestLanes``); the next signal
+  (``vehicle.getNextTLS``, ``trafficlight.getNextSwitch``); the distance to the next junction.
 
 Conventions (the snapshot contract): SUMO's x, y as is (right-handed); heading =
 radians(90 - SUMO angle) (SUMO's angle is degrees clockwise from north); ``lane_index`` 0 is the
@@ -35,13 +51,17 @@ in worker processes. A forked worker's inherited copy of a live backend counts a
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import gc
 import io
 import itertools
 import math
 import os
+import shutil
 import sys
+import tempfile
 import weakref
+from pathlib import Path
 from typing import Any
 
 from drive_rl.config import Scenario
@@ -55,15 +75,32 @@ from drive_rl.traffic.sumo_files import (
     read_net,
     run_tool,
 )
-from drive_rl.types import Lane, Maneuver, RoadGeometry, TrafficSnapshot, VehicleState
+from drive_rl.types import (
+    EGO_DRIVERS,
+    NO_LANE,
+    Lane,
+    LaneAhead,
+    Maneuver,
+    RoadGeometry,
+    SignalAhead,
+    SignalLight,
+    TrafficSnapshot,
+    VehicleState,
+)
 
-EGO_DRIVERS = ("policy", "simulator")
 INSERT_TIMEOUT_S = 60.0
 """How long the ego may wait for a gap to be inserted after the warm-up [s]."""
-_SPEED_MODE_POLICY = 0b00110  # regard max acceleration and deceleration, nothing else
+EXTRA_TRAFFIC_S = 10
+"""A reset from a saved warm-up runs ``(seed // warmup_states) % EXTRA_TRAFFIC_S`` s more traffic,
+so episodes from one saved state still differ [s]."""
+_SPEED_MODE_POLICY = 0b01110  # max acceleration, max deceleration, right of way; no safe speed,
+# no braking for red lights (the policy's to obey, and a red light crossed is reported)
 _LANE_CHANGE_MODE_POLICY = 0  # no own lane changes, no safety checks on requested ones
 _LANE_END_M = 1.0  # this close to the end of a dead-end lane, the ego has "run out of road"
 _SENTINEL = 1e9  # libsumo's INVALID_DOUBLE_VALUE is -2**30; anything this large is "no value"
+_SIGNAL_STATES = {"r": "red", "u": "red", "y": "yellow", "Y": "yellow", "g": "green", "G": "green"}
+# ("s": green turn arrow after a stop, "o"/"O": signal off: the ego's link has no red to run)
+_DECEL_TOLERANCE_MPS = 1e-3  # rounding of SUMO's speeds within one step
 
 _live: weakref.ReferenceType[SumoBackend] | None = None
 """The process's live backend: libsumo has exactly one simulation per process."""
@@ -112,6 +149,11 @@ class SumoBackend:
                 f"a whole number of sumo.step_length_s ({step_s})"
             )
         self.inputs: SumoInputs = prepare(scenario)
+        speeds = self.section.target_speeds_mps
+        self.target_speeds_mps: tuple[float, ...] = (
+            (0.0, *speeds) if self.section.can_stop and speeds[0] > 0.0 else speeds
+        )
+        self._state_dir: str | None = None  # saved warm-ups, one file per slot
         self._closed = False
         self._started = False
         self._pid = os.getpid()
@@ -122,6 +164,9 @@ class SumoBackend:
         self._lanes: dict[str, tuple[float, list[tuple[float, float]], float]] = {}
         self._dead_end: dict[tuple[str, str], bool] = {}
         self._after_junction: dict[str, str | None] = {}
+        self._signal_heads: dict[str, list[tuple[int, float, float]]] | None = None
+        self._signal_centres: dict[str, tuple[float, float]] = {}
+        self._route_edge_lengths: dict[str, float] = {}
         self._reset_episode_state()
 
     def _reset_episode_state(self) -> None:
@@ -129,6 +174,8 @@ class SumoBackend:
         self._depart_time_s = 0.0
         self._last: TrafficSnapshot | None = None
         self._ego_gone = False
+        self._route_length_m = 0.0
+        self._speed_before_mps = 0.0  # the ego's speed at the start of the period
 
     # --- the TrafficBackend contract ---------------------------------------------------------
     def reset(self, seed: int) -> TrafficSnapshot:
@@ -137,7 +184,37 @@ class SumoBackend:
         if not self._started:
             self._claim_process()
         ls = _libsumo()
+        slots = self.section.warmup_states
+        self._reset_episode_state()
+        if slots == 0:
+            self._load(ls, seed)
+            self._warm_up(ls)
+        else:
+            # A saved warm-up per slot: made once (with the slot's own SUMO seed), then loaded.
+            slot, extra_s = seed % slots, (seed // slots) % EXTRA_TRAFFIC_S
+            state = self._saved_warmup(ls, slot)
+            # A reload that starts from the state (``--load-state``), not ``loadState`` into the
+            # running simulation: that keeps internal state of the vehicles it replaces (lane
+            # change and junction bookkeeping) and the same state then drives on differently.
+            # The random streams are not saved with it: libsumo counts their draws over the whole
+            # process, so a saved count would depend on what ran before. The reload seeds them
+            # from the episode's seed instead, so the traffic after the warm-up differs by seed.
+            self._load(ls, seed, state)
+            if extra_s:
+                ls.simulation.step(ls.simulation.getTime() + extra_s)
+        self._insert_ego(ls)
+        c = ls.constants
+        ls.vehicle.subscribe(EGO_ID, [c.VAR_ROAD_ID, c.VAR_LANE_INDEX, c.VAR_SPEED, c.VAR_DISTANCE])
+        snapshot = self._snapshot(ls, events=())
+        self._last = snapshot
+        return snapshot
+
+    def _load(self, ls: Any, seed: int, state: Path | None = None) -> None:
+        """Start SUMO (or reload it) on the scenario with this SUMO seed, at ``begin_s`` or from
+        a saved ``state``."""
         args = self.inputs.sumo_args(seed, self.section.step_length_s)
+        if state is not None:
+            args += ["--load-state", str(state)]
         try:
             if self._started:
                 ls.simulation.load(args[1:])
@@ -160,14 +237,21 @@ class SumoBackend:
                 f"{self.scenario.path}: SUMO could not load the scenario "
                 "(run `drive-rl scenario check` on it)"
             ) from None
-        self._reset_episode_state()
+
+    def _warm_up(self, ls: Any) -> None:
         if self.section.warmup_s > 0:
-            ls.simulation.step(self.section.warmup_s)
-        self._insert_ego(ls)
-        ls.vehicle.subscribe(EGO_ID, [ls.constants.VAR_ROAD_ID, ls.constants.VAR_LANE_INDEX])
-        snapshot = self._snapshot(ls, lane_changed=False, events=())
-        self._last = snapshot
-        return snapshot
+            ls.simulation.step(self.inputs.begin_s + self.section.warmup_s)
+
+    def _saved_warmup(self, ls: Any, slot: int) -> Path:
+        """The state file of warm-up ``slot``, simulated and saved on first use."""
+        if self._state_dir is None:
+            self._state_dir = tempfile.mkdtemp(prefix="drive-rl-warmups-")
+        path = Path(self._state_dir) / f"warmup-{slot}.xml"
+        if not path.is_file():
+            self._load(ls, slot)
+            self._warm_up(ls)
+            ls.simulation.saveState(str(path))
+        return path
 
     def step(self, maneuver: Maneuver) -> TrafficSnapshot:
         if self._last is None:
@@ -178,35 +262,32 @@ class SumoBackend:
         try:
             if self.ego_driver == "policy":
                 self._apply(ls, Maneuver(maneuver), self._last)
-            crashed, events, lane_changed = self._advance(ls)
+            period = self._advance(ls)
         except ls.TraCIException:
             # Something outside this backend (a TraCI call, a SUMO rerouter) removed the ego;
             # libsumo then fails on the ego's subscription. Anything else is a real error.
             if EGO_ID in ls.vehicle.getIDList():
                 raise
             ls.vehicle.unsubscribe(EGO_ID)
-            crashed, events, lane_changed = False, ("removed",), False
+            period = _Period(events=["removed"])
             self._ego_gone = True
+        events = tuple(period.events)
         if self._ego_gone:
-            last = self._last
-            snapshot = TrafficSnapshot(
+            arrived = "arrived" in events
+            snapshot = dataclasses.replace(
+                self._last,
                 time_s=self._episode_time_s(ls),
-                ego=last.ego,
-                others=last.others,
-                available=last.available,
-                crashed=crashed,
-                off_road="arrived" not in events,
-                route_finished="arrived" in events,
-                lane_count=last.lane_count,
-                distance_m=last.distance_m,
-                target_speed_mps=last.target_speed_mps,
-                speed_limit_mps=last.speed_limit_mps,
-                lane_heading_rad=last.lane_heading_rad,
-                lane_changed=lane_changed,
+                crashed=period.crashed,
+                off_road=not arrived,
+                route_finished=arrived,
+                distance_m=self._route_length_m if arrived else self._last.distance_m,
+                lane_changed=period.lane_changed,
                 events=events,
+                ran_red_light=period.ran_red_light,
+                emergency_brake=period.emergency_brake,
             )
         else:
-            snapshot = self._snapshot(ls, lane_changed=lane_changed, events=events, crashed=crashed)
+            snapshot = self._snapshot(ls, events=events, period=period)
         self._last = snapshot
         return snapshot
 
@@ -234,6 +315,9 @@ class SumoBackend:
         if self._closed:
             return
         self._closed = True
+        if self._state_dir is not None and self._pid == os.getpid():
+            shutil.rmtree(self._state_dir, ignore_errors=True)
+            self._state_dir = None
         if self._started and self._pid == os.getpid():
             # (A copy inherited by a forked worker must not close that worker's own simulation.)
             self._started = False
@@ -256,7 +340,12 @@ class SumoBackend:
                 for lane in edge.getLanes():
                     points = tuple((float(x), float(y)) for x, y in lane.getShape())
                     lanes.append(Lane(lane.getID(), points, float(lane.getWidth())))
-            self._road = RoadGeometry(tuple(lanes))
+            route: list[tuple[float, float]] = []
+            for edge_id in self.inputs.ego_edges:
+                edge = self._net.getEdge(edge_id)
+                middle = edge.getLanes()[edge.getLaneNumber() // 2]
+                route += [(float(x), float(y)) for x, y in middle.getShape()]
+            self._road = RoadGeometry(tuple(lanes), tuple(route))
         return self._road
 
     # --- driving -----------------------------------------------------------------------------
@@ -264,14 +353,16 @@ class SumoBackend:
         section = self.section
         edges = self.inputs.ego_edges
         top_speed = section.target_speeds_mps[-1]
-        ls.vehicletype.copy("DEFAULT_VEHTYPE", EGO_TYPE_ID)
+        if EGO_TYPE_ID not in ls.vehicletype.getIDList():
+            ls.vehicletype.copy("DEFAULT_VEHTYPE", EGO_TYPE_ID)
         ls.vehicletype.setAccel(EGO_TYPE_ID, section.max_accel_mps2)
         ls.vehicletype.setDecel(EGO_TYPE_ID, section.max_decel_mps2)
         ls.vehicletype.setMaxSpeed(EGO_TYPE_ID, top_speed)
         ls.vehicletype.setSpeedFactor(EGO_TYPE_ID, 1.0)
         ls.vehicletype.setSpeedDeviation(EGO_TYPE_ID, 0.0)
         ls.vehicletype.setColor(EGO_TYPE_ID, (230, 30, 30, 255))
-        ls.route.add(EGO_ROUTE_ID, list(edges))
+        if EGO_ROUTE_ID not in ls.route.getIDList():
+            ls.route.add(EGO_ROUTE_ID, list(edges))
         if section.ego_depart_lane is None:
             depart_lane = "best"
         else:
@@ -283,7 +374,7 @@ class SumoBackend:
                     f"{count} lanes"
                 )
             depart_lane = str(count - 1 - section.ego_depart_lane)
-        speeds = section.target_speeds_mps
+        speeds = self.target_speeds_mps
         self._target_index = min(
             range(len(speeds)), key=lambda i: abs(speeds[i] - section.ego_depart_speed_mps)
         )
@@ -306,6 +397,14 @@ class SumoBackend:
                 )
             ls.simulation.step()
         self._depart_time_s = ls.simulation.getTime()
+        last_edge = edges[-1]
+        if last_edge not in self._route_edge_lengths:
+            self._route_edge_lengths[last_edge] = float(ls.lane.getLength(f"{last_edge}_0"))
+        remaining = ls.vehicle.getDrivingDistance(
+            EGO_ID, last_edge, self._route_edge_lengths[last_edge]
+        )
+        self._route_length_m = max(0.0, remaining) if abs(remaining) < _SENTINEL else 0.0
+        self._speed_before_mps = float(ls.vehicle.getSpeed(EGO_ID))
         if self.ego_driver == "policy":
             ls.vehicle.setLaneChangeMode(EGO_ID, _LANE_CHANGE_MODE_POLICY)
             ls.vehicle.setSpeedMode(EGO_ID, _SPEED_MODE_POLICY)
@@ -321,52 +420,65 @@ class SumoBackend:
             ls.vehicle.changeLane(EGO_ID, target, self.scenario.episode.decision_period_s)
             return
         step = 1 if maneuver == Maneuver.FASTER else -1
-        self._target_index = max(
-            0, min(len(self.section.target_speeds_mps) - 1, self._target_index + step)
-        )
-        ls.vehicle.setSpeed(EGO_ID, self.section.target_speeds_mps[self._target_index])
+        speeds = self.target_speeds_mps
+        self._target_index = max(0, min(len(speeds) - 1, self._target_index + step))
+        ls.vehicle.setSpeed(EGO_ID, speeds[self._target_index])
 
-    def _advance(self, ls: Any) -> tuple[bool, tuple[str, ...], bool]:
-        """Step SUMO for one decision period, stopping at a crash or when the ego leaves.
-
-        Returns (crashed, events, lane_changed)."""
+    def _advance(self, ls: Any) -> _Period:
+        """Step SUMO for one decision period, stopping at a crash or when the ego leaves."""
         simulation = ls.simulation
         vehicle = ls.vehicle
-        road_var, lane_var = ls.constants.VAR_ROAD_ID, ls.constants.VAR_LANE_INDEX
-        events: list[str] = []
-        crashed = False
-        lane_changed = False
+        c = ls.constants
+        period = _Period()
         ego = vehicle.getSubscriptionResults(EGO_ID)
-        road, lane = ego.get(road_var), ego.get(lane_var)
+        road, lane = ego.get(c.VAR_ROAD_ID), ego.get(c.VAR_LANE_INDEX)
+        speed, odometer = ego.get(c.VAR_SPEED, 0.0), ego.get(c.VAR_DISTANCE, 0.0)
+        self._speed_before_mps = speed
+        step_s = self.section.step_length_s
+        max_drop = self.section.max_decel_mps2 * step_s + _DECEL_TOLERANCE_MPS
+        signal = _next_signal(vehicle.getNextTLS(EGO_ID))
         for _ in range(self.steps_per_decision):
             simulation.step()
             if EGO_ID in simulation.getCollidingVehiclesIDList():
-                crashed = True
+                period.crashed = True
                 others = [
-                    c.victim if c.collider == EGO_ID else c.collider
-                    for c in simulation.getCollisions()
-                    if EGO_ID in (c.collider, c.victim)
+                    hit.victim if hit.collider == EGO_ID else hit.collider
+                    for hit in simulation.getCollisions()
+                    if EGO_ID in (hit.collider, hit.victim)
                 ]
-                events.append("collision" + (f" with {others[0]}" if others else ""))
+                period.events.append("collision" + (f" with {others[0]}" if others else ""))
                 break
             if EGO_ID in simulation.getStartingTeleportIDList():
-                events.append("teleported")
+                period.events.append("teleported")
                 self._ego_gone = True
                 break
             if EGO_ID in simulation.getArrivedIDList():
-                events.append("arrived")
+                period.events.append("arrived")
                 self._ego_gone = True
                 break
             ego = vehicle.getSubscriptionResults(EGO_ID)
             if not ego:
-                events.append("removed")
+                period.events.append("removed")
                 self._ego_gone = True
                 break
-            new_road, new_lane = ego[road_var], ego[lane_var]
+            new_road, new_lane = ego[c.VAR_ROAD_ID], ego[c.VAR_LANE_INDEX]
             if new_road == road and new_lane != lane:
-                lane_changed = True
+                period.lane_changed = True
             road, lane = new_road, new_lane
-        return crashed, tuple(events), lane_changed
+            new_speed, new_odometer = ego[c.VAR_SPEED], ego[c.VAR_DISTANCE]
+            if speed - new_speed > max_drop:
+                period.emergency_brake = True
+            driven_m = new_odometer - odometer
+            speed, odometer = new_speed, new_odometer
+            # A stop line crossed: the signal ahead is another one now, and the last one was
+            # nearer than this step's travel. Its state is the one the ego drove up to.
+            upcoming = _next_signal(vehicle.getNextTLS(EGO_ID))
+            passed = signal is not None and (upcoming is None or upcoming[:2] != signal[:2])
+            if passed and signal is not None and signal[2] <= driven_m + 0.5 and signal[3] in "ru":
+                period.ran_red_light = True
+                period.events.append(f"red light {signal[0]}")
+            signal = upcoming
+        return period
 
     # --- snapshots -------------------------------------------------------------------------
     def _episode_time_s(self, ls: Any) -> float:
@@ -429,8 +541,9 @@ class SumoBackend:
         return dead
 
     def _snapshot(
-        self, ls: Any, *, lane_changed: bool, events: tuple[str, ...], crashed: bool = False
+        self, ls: Any, *, events: tuple[str, ...], period: _Period | None = None
     ) -> TrafficSnapshot:
+        period = period or _Period()
         c = ls.constants
         vehicle = ls.vehicle
         variables = [
@@ -488,7 +601,10 @@ class SumoBackend:
                 lane_index = max(0, lane_count - 1 - int(next_index))
         position_m = vehicle.getLanePosition(EGO_ID)
         length_m, shape, speed_limit_mps = self._lane(ls, lane_id)
-        acceleration = vehicle.getAcceleration(EGO_ID)
+        # The period's mean acceleration: SUMO's own value is only its last step's.
+        acceleration = (ego_state.speed_mps - self._speed_before_mps) / (
+            self.steps_per_decision * self.section.step_length_s
+        )
         ego_state = VehicleState(
             vehicle_id="ego",
             x_m=ego_state.x_m,
@@ -500,14 +616,12 @@ class SumoBackend:
             width_m=ego_state.width_m,
             acceleration_mps2=acceleration if abs(acceleration) < _SENTINEL else 0.0,
         )
-        off_road = False
         if not road.startswith(":") and length_m - position_m < _LANE_END_M:
             edges = self.inputs.ego_edges
             index = vehicle.getRouteIndex(EGO_ID)
             if 0 <= index < len(edges) - 1 and self._is_dead_end(ls, lane_id, edges[index + 1]):
-                off_road = True
                 events = (*events, "lane_ended")
-        speeds = self.section.target_speeds_mps
+        speeds = self.target_speeds_mps
         if self.ego_driver == "simulator":
             available: tuple[Maneuver, ...] = (Maneuver.IDLE,)
             target_speed = min(speeds[-1], speed_limit_mps)
@@ -525,19 +639,106 @@ class SumoBackend:
             )
             target_speed = speeds[self._target_index]
         distance = vehicle.getDistance(EGO_ID)
+        signal = _next_signal(vehicle.getNextTLS(EGO_ID))
+        now_s = ls.simulation.getTime()
         return TrafficSnapshot(
             time_s=self._episode_time_s(ls),
             ego=ego_state,
             others=tuple(others),
             available=available,
-            crashed=crashed,
-            off_road=off_road,
+            crashed=period.crashed,
+            off_road=False,
             route_finished=False,
             lane_count=lane_count,
             distance_m=distance if abs(distance) < _SENTINEL else 0.0,
             target_speed_mps=target_speed,
             speed_limit_mps=speed_limit_mps,
             lane_heading_rad=self._lane_heading_rad(length_m, shape, position_m),
-            lane_changed=lane_changed,
+            lane_changed=period.lane_changed,
             events=events,
+            lanes_ahead=self._lanes_ahead(ls, lane_id, road, position_m),
+            signal=None
+            if signal is None
+            else SignalAhead(
+                distance_m=max(0.0, signal[2]),
+                state=_SIGNAL_STATES.get(signal[3], "off"),
+                switch_in_s=max(0.0, ls.trafficlight.getNextSwitch(signal[0]) - now_s),
+                signal_id=signal[0],
+            ),
+            junction_distance_m=0.0 if road.startswith(":") else max(0.0, length_m - position_m),
+            route_length_m=self._route_length_m,
+            ran_red_light=period.ran_red_light,
+            emergency_brake=period.emergency_brake,
+            signals=self._signal_lights(ls, ego_state),
         )
+
+    def _lanes_ahead(
+        self, ls: Any, lane_id: str, road: str, position_m: float
+    ) -> tuple[LaneAhead, LaneAhead, LaneAhead]:
+        """Left, own and right lane along the route (``vehicle.getBestLanes``): how far the ego
+        can drive in each before it must have left it, and whether that reaches the route's
+        end. In a junction the lanes are those of the edge it leads to."""
+        best = {entry[0]: entry for entry in ls.vehicle.getBestLanes(EGO_ID)}
+        if road.startswith(":"):
+            lane_id = self._lane_after_junction(ls, lane_id) or lane_id
+            position_m = 0.0
+        edge, _, index_text = lane_id.rpartition("_")
+        # The lanes that reach farthest are the ones that continue (SUMO looks a few edges or
+        # about 3 km ahead; a valid route has at least one lane through).
+        farthest_m = max((float(entry[1]) for entry in best.values()), default=0.0)
+        found = []
+        for offset in (1, 0, -1):  # SUMO's lane index grows to the left
+            entry = best.get(f"{edge}_{int(index_text) + offset}")
+            if entry is None:
+                found.append(NO_LANE)
+                continue
+            continues = float(entry[1]) >= farthest_m - 1.0
+            left_m = max(0.0, float(entry[1]) - position_m)
+            found.append(LaneAhead(True, continues, math.inf if continues else left_m))
+        return found[0], found[1], found[2]
+
+    def _signal_lights(self, ls: Any, ego: VehicleState) -> tuple[SignalLight, ...]:
+        """Every signal head within the neighbour radius, at its stop line (for drawing)."""
+        if self._signal_heads is None:
+            self._signal_heads = {}
+            for tls in ls.trafficlight.getIDList():
+                heads: dict[str, tuple[int, float, float]] = {}
+                for index, links in enumerate(ls.trafficlight.getControlledLinks(tls)):
+                    for incoming, _outgoing, _via in links:
+                        if incoming not in heads:
+                            x, y = ls.lane.getShape(incoming)[-1]
+                            heads[incoming] = (index, float(x), float(y))
+                if heads:
+                    self._signal_heads[tls] = list(heads.values())
+                    xs = [h[1] for h in heads.values()]
+                    ys = [h[2] for h in heads.values()]
+                    self._signal_centres[tls] = (sum(xs) / len(xs), sum(ys) / len(ys))
+        radius = self.section.neighbour_radius_m
+        lights = []
+        for tls, (cx, cy) in self._signal_centres.items():
+            if math.hypot(cx - ego.x_m, cy - ego.y_m) > radius:
+                continue
+            state = ls.trafficlight.getRedYellowGreenState(tls)
+            for index, x, y in self._signal_heads[tls]:
+                char = state[index] if index < len(state) else "o"
+                lights.append(SignalLight(x, y, _SIGNAL_STATES.get(char, "off")))
+        return tuple(lights)
+
+
+@dataclasses.dataclass
+class _Period:
+    """What happened to the ego during one decision period."""
+
+    crashed: bool = False
+    lane_changed: bool = False
+    ran_red_light: bool = False
+    emergency_brake: bool = False
+    events: list[str] = dataclasses.field(default_factory=list)
+
+
+def _next_signal(upcoming: Any) -> tuple[str, int, float, str] | None:
+    """The first of ``vehicle.getNextTLS``: (signal id, link index, distance, state char)."""
+    if not upcoming:
+        return None
+    tls, index, distance, state = upcoming[0]
+    return str(tls), int(index), float(distance), str(state)

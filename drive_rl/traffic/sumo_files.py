@@ -63,6 +63,8 @@ _OWNED_OPTIONS = {
     "start",
     "quit-on-end",
     "step-method.ballistic",
+    "load-state",
+    "load-state.offset",
 }
 # Options that write files (or open a port): any "*output*", the log files, "save-*" (state,
 # configuration), the output prefix, TraCI's port, GUI settings.
@@ -165,6 +167,8 @@ class SumoConfigFile:
     """Other options, as ``--name value`` pairs."""
     dropped: tuple[str, ...]
     """Options left out: outputs and the ones drive-rl sets itself."""
+    begin_s: float | None = None
+    """Its ``<begin>`` (drive-rl passes it on itself, as ``--begin``)."""
 
 
 def read_sumocfg(scenario: Scenario, relative: str) -> SumoConfigFile:
@@ -174,6 +178,7 @@ def read_sumocfg(scenario: Scenario, relative: str) -> SumoConfigFile:
     additional: list[Path] = []
     options: list[str] = []
     dropped: list[str] = []
+    begin_s: float | None = None
     for tag, attributes, line in iter_xml(path, f"{scenario.path}: sumo.sumocfg"):
         if "value" not in attributes:
             continue
@@ -200,13 +205,34 @@ def read_sumocfg(scenario: Scenario, relative: str) -> SumoConfigFile:
             else:
                 dropped.append(tag)  # weights, states ...: not part of drive-rl's contract
             continue
+        if tag in ("begin", "b"):
+            try:
+                begin_s = _sumo_time_s(value)
+            except ValueError:
+                raise ScenarioError(
+                    f"{path} line {line}: begin: {value!r} is not a time in seconds"
+                ) from None
+            continue
         if tag in _OWNED_OPTIONS or is_output_option(tag):
             dropped.append(tag)
             continue
         options.extend([f"--{tag}", value])
     if net is None:
         raise ScenarioError(f"{path}: no net-file in this .sumocfg")
-    return SumoConfigFile(net, tuple(routes), tuple(additional), tuple(options), tuple(dropped))
+    return SumoConfigFile(
+        net, tuple(routes), tuple(additional), tuple(options), tuple(dropped), begin_s
+    )
+
+
+def _sumo_time_s(value: str) -> float:
+    """A SUMO time value: seconds, or ``H:M:S`` / ``D:H:M:S``."""
+    parts = [float(p) for p in value.strip().split(":")]
+    if not parts or len(parts) > 4 or any(p != p or p < 0 for p in parts):  # NaN or negative
+        raise ValueError(value)
+    seconds = 0.0
+    for part, scale in zip(reversed(parts), (1.0, 60.0, 3600.0, 86400.0), strict=False):
+        seconds += part * scale
+    return seconds
 
 
 # Elements of additional (and route) files that write a file: detectors, mean data, probes.
@@ -529,6 +555,8 @@ class SumoInputs:
     ego_edges: tuple[str, ...]
     dropped: tuple[str, ...] = ()
     """Options of a .sumocfg that were left out (outputs, and the ones drive-rl sets)."""
+    begin_s: float = 0.0
+    """SUMO's start time: ``sumo.begin_s``, else the .sumocfg's ``<begin>``, else 0 [s]."""
 
     def sumo_args(self, seed: int, step_length_s: float) -> list[str]:
         """The ``sumo`` command line, binary first; the same for the checks and libsumo."""
@@ -548,12 +576,15 @@ class SumoInputs:
             "warn",
             "--collision.check-junctions",
             "true",
+            # Only physical contact is a collision (SUMO's default counts a gap below minGap).
+            "--collision.mingap-factor",
+            "0",
             "--no-step-log",
             "true",
             "--no-warnings",
             "true",
             "--begin",
-            "0",
+            repr(self.begin_s),
         ]
         return args
 
@@ -566,6 +597,7 @@ def prepare(scenario: Scenario) -> SumoInputs:
     source = scenario.path
     dropped: tuple[str, ...] = ()
     options: tuple[str, ...] = ()
+    begin_s = sumo.begin_s
     routes: list[Path] = []
     additional: list[Path] = []
     if sumo.sumocfg is not None:
@@ -575,6 +607,8 @@ def prepare(scenario: Scenario) -> SumoInputs:
         routes += config.routes
         additional += config.additional
         options, dropped = config.options, config.dropped
+        if begin_s is None:
+            begin_s = config.begin_s
     elif sumo.net is not None:
         net_path = scenario.resolve(sumo.net, "sumo.net")
     else:
@@ -595,4 +629,6 @@ def prepare(scenario: Scenario) -> SumoInputs:
     edges = ego_route(scenario, net, routes)
     if not routes and sumo.traffic_vph_per_lane > 0.0:
         routes.append(traffic_flows(scenario, net, edges))
-    return SumoInputs(net_path, tuple(routes), tuple(additional), options, edges, dropped)
+    return SumoInputs(
+        net_path, tuple(routes), tuple(additional), options, edges, dropped, begin_s or 0.0
+    )
