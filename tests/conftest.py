@@ -1,10 +1,15 @@
-"""Shared test setup: no display, no rerun analytics prompt, one torch thread."""
+"""Shared test setup: no display, no rerun analytics prompt, one torch thread; the CLI run
+in-process (``cli``) or as a user runs it (``run_cli``, where the process boundary is what a
+test checks); one trained run shared by every eval and replay test."""
 
 from __future__ import annotations
 
+import contextlib
+import io
 import os
 import subprocess
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -53,9 +58,58 @@ def run_cli(
     )
 
 
+@contextlib.contextmanager
+def _environment(env: dict[str, str] | None) -> Iterator[None]:
+    saved = dict(os.environ)
+    os.environ.update(env or {})
+    try:
+        yield
+    finally:
+        os.environ.clear()
+        os.environ.update(saved)
+
+
+def main_cli(
+    *args: str, cwd: Path | None = None, env: dict[str, str] | None = None
+) -> subprocess.CompletedProcess[str]:
+    """``drive-rl ARGS`` in this process (``drive_rl.cli.main``), its output captured: what the
+    command prints and returns, without a process start and its imports. (Use :func:`run_cli`
+    where the process boundary is what a test checks: signals, imports, exit codes of a crash.)"""
+    from drive_rl.cli import main
+
+    out, err = io.StringIO(), io.StringIO()
+    redirected = contextlib.redirect_stdout(out), contextlib.redirect_stderr(err)
+    with contextlib.chdir(cwd or REPO), _environment(env), redirected[0], redirected[1]:
+        try:
+            code = main(list(args))
+        except SystemExit as exit_:  # argparse's --help and --version
+            code = exit_.code if isinstance(exit_.code, int) else 0
+    return subprocess.CompletedProcess(["drive-rl", *args], code, out.getvalue(), err.getvalue())
+
+
 @pytest.fixture
 def cli():
+    """The CLI in a subprocess (:func:`run_cli`)."""
     return run_cli
+
+
+@pytest.fixture(scope="session")
+def trained_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    """One small DQN run on the short scenario, shared by every eval and replay test (they
+    only add evaluations to it): checkpoints at 10 and 20 decisions, every 2nd training episode
+    recorded, one evaluation at the end (recorded too), ``train.rrd``, the learning curve."""
+    root = tmp_path_factory.mktemp("trained")
+    scenario = write_short_scenario(root)
+    run_dir = root / "run"
+    done = main_cli(
+        "train", "--scenario", str(scenario), "--agent", "dqn", "--steps", "20", "--seed", "1",
+        "--checkpoint-every", "10", "--eval-every", "0", "--eval-episodes", "1",
+        "--record-every", "2", "--out", str(run_dir), "--no-progress",
+        "--set", "hidden=[16]", "--set", "buffer_size=100", "--set", "batch_size=8",
+        "--set", "learning_starts=5",
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    return scenario, run_dir
 
 
 @pytest.fixture

@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 import pytest
 import torch
-from conftest import write_short_scenario
+from conftest import main_cli, write_short_scenario
 from gymnasium import spaces
 
 from drive_rl.agents.actor_critic import (
@@ -314,8 +314,8 @@ SMALL_PPO = [
 QUIET = ["--no-progress", "--eval-every", "0", "--eval-episodes", "1", "--record-every", "0"]
 
 
-def _train(cli, scenario, out, steps: int, *extra: str):
-    result = cli(
+def _train(scenario, out, steps: int, *extra: str):
+    result = main_cli(
         "train",
         "--scenario",
         str(scenario),
@@ -334,20 +334,20 @@ def _train(cli, scenario, out, steps: int, *extra: str):
     return result
 
 
-def test_cli_trains_ppo_writes_a_checkpoint_and_evaluates_it(cli, tmp_path) -> None:
+def test_cli_trains_ppo_writes_a_checkpoint_and_evaluates_it(tmp_path) -> None:
     from drive_rl.env.metrics import METRIC_KEYS
     from drive_rl.training.checkpoint import load_checkpoint
 
     scenario = write_short_scenario(tmp_path)
     run = tmp_path / "run"
-    _train(cli, scenario, run, 40, *SMALL_PPO)
+    _train(scenario, run, 40, *SMALL_PPO)
     state = load_checkpoint(run / "checkpoints" / "latest.pt")
     assert state["agent_state"]["algorithm"] == "ppo"
     assert state["agent_state"]["updates"] == 2  # 40 decisions: two rollouts of 16, 8 pending
     episodes = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
     assert sum(e["kind"] == "episode" for e in episodes) >= 40 // 5
 
-    result = cli(
+    result = main_cli(
         "eval",
         str(run),
         "--episodes",
@@ -370,13 +370,13 @@ def test_cli_trains_ppo_writes_a_checkpoint_and_evaluates_it(cli, tmp_path) -> N
     assert "agent/probs" in entities, sorted(entities)
 
 
-def test_cli_resume_mid_rollout_equals_an_unbroken_run(cli, tmp_path) -> None:
+def test_cli_resume_mid_rollout_equals_an_unbroken_run(tmp_path) -> None:
     from drive_rl.training.checkpoint import load_checkpoint
 
     scenario = write_short_scenario(tmp_path)
-    _train(cli, scenario, tmp_path / "straight", 48, *SMALL_PPO)
-    _train(cli, scenario, tmp_path / "stopped", 24, *SMALL_PPO)  # 8 decisions into a rollout
-    result = cli("train", "--resume", str(tmp_path / "stopped"), "--steps", "48", *QUIET)
+    _train(scenario, tmp_path / "straight", 48, *SMALL_PPO)
+    _train(scenario, tmp_path / "stopped", 24, *SMALL_PPO)  # 8 decisions into a rollout
+    result = main_cli("train", "--resume", str(tmp_path / "stopped"), "--steps", "48", *QUIET)
     assert result.returncode == 0, result.stderr
     a = load_checkpoint(tmp_path / "straight" / "checkpoints" / "latest.pt")["agent_state"]
     b = load_checkpoint(tmp_path / "stopped" / "checkpoints" / "latest.pt")["agent_state"]

@@ -1,4 +1,5 @@
-"""The CLI skeleton: fast imports, help, scenario list, one-line errors with exit code 2."""
+"""The CLI skeleton: fast imports (a process of its own each), help, scenario list, one-line
+errors with exit code 2."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from conftest import main_cli
 
 HEAVY = ("torch", "highway_env", "libsumo", "rerun", "traci", "sumolib", "matplotlib")
 
@@ -21,8 +23,8 @@ def test_importing_the_cli_imports_no_heavy_dependency() -> None:
     assert out.stdout.strip() == "[]"
 
 
-def test_help_lists_the_commands(cli) -> None:
-    result = cli("--help")
+def test_help_lists_the_commands() -> None:
+    result = main_cli("--help")
     assert result.returncode == 0
     for command in ("scenario", "train", "eval", "replay", "quickstart"):
         assert command in result.stdout
@@ -40,15 +42,15 @@ def test_help_does_not_import_heavy_dependencies() -> None:
     assert "HEAVY []" in out.stdout
 
 
-def test_scenario_list_shows_shipped_scenarios(cli) -> None:
-    result = cli("scenario", "list")
+def test_scenario_list_shows_shipped_scenarios() -> None:
+    result = main_cli("scenario", "list")
     assert result.returncode == 0, result.stderr
     names = [line.split()[0] for line in result.stdout.splitlines()]
     assert {"highway", "merge", "roundabout"} <= set(names)
 
 
-def test_unknown_flag_is_one_line_exit_2(cli) -> None:
-    result = cli("train", "--stepz", "3")
+def test_unknown_flag_is_one_line_exit_2() -> None:
+    result = main_cli("train", "--stepz", "3")
     assert result.returncode == 2
     assert result.stderr.count("\n") == 1 and "--stepz" in result.stderr
 
@@ -60,14 +62,14 @@ def test_unknown_flag_is_one_line_exit_2(cli) -> None:
         ("[episode]\nduration_s = 'ten'\n", "episode.duration_s"),
     ],
 )
-def test_bad_scenario_key_is_one_line_exit_2(cli, tmp_path: Path, extra: str, needle: str) -> None:
+def test_bad_scenario_key_is_one_line_exit_2(tmp_path: Path, extra: str, needle: str) -> None:
     path = tmp_path / "bad.toml"
     path.write_text('name = "bad"\nbackend = "highway"\n' + extra)
     for command in (
         ["scenario", "check", str(path)],
         ["train", "--scenario", str(path), "--steps", "10", "--out", str(tmp_path / "run")],
     ):
-        result = cli(*command)
+        result = main_cli(*command)
         assert result.returncode == 2, (command, result.stderr)
         assert "Traceback" not in result.stderr
         lines = result.stderr.strip().splitlines()

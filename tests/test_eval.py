@@ -4,47 +4,15 @@ from __future__ import annotations
 
 import json
 import os
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 import torch
-from conftest import write_short_scenario
+from conftest import main_cli
 
-from drive_rl.agents.dqn import DQNConfig
 from drive_rl.env.metrics import METRIC_KEYS
-from drive_rl.training.train import TrainSettings, train
 
-
-def _cli(*args: str, timeout: float = 180) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "drive_rl", *args],
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-        env={**os.environ, "PYTHONUNBUFFERED": "1"},
-    )
-
-
-@pytest.fixture(scope="module")
-def trained_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
-    root = tmp_path_factory.mktemp("eval")
-    scenario = write_short_scenario(root)
-    run_dir = root / "run"
-    run_dir.mkdir()
-    settings = TrainSettings(
-        scenario=str(scenario),
-        steps=20,
-        seed=1,
-        eval_every=0,
-        eval_episodes=0,
-        record_every=0,
-        checkpoint_every=10,
-    )
-    config = DQNConfig(hidden=(16,), buffer_size=100, batch_size=8, learning_starts=5)
-    train(settings, config, run_dir, progress=False)
-    return scenario, run_dir
+_cli = main_cli  # in-process: what is tested is what the command prints, writes and returns
 
 
 def test_eval_of_a_run_and_baselines_writes_every_metric(trained_run, tmp_path: Path) -> None:
@@ -131,7 +99,7 @@ def test_a_checkpoint_holding_pickled_code_is_refused_with_one_line(tmp_path: Pa
     "args, words",
     [
         (["train", "--steps", "-5"], "--steps"),
-        (["train", "--agent", "sarsa"], "sarsa"),
+        (["train", "--agent", "no-such-agent"], "no-such-agent"),
         (["train", "--steps", "ten"], "--steps"),
         (["train", "--set", "learning_rate=0.1", "--steps", "5"], "learning_rate"),
         (["train", "--set", "gamma=2.0", "--steps", "5"], "gamma"),
@@ -147,13 +115,7 @@ def test_a_checkpoint_holding_pickled_code_is_refused_with_one_line(tmp_path: Pa
     ],
 )
 def test_bad_arguments_are_one_line_and_exit_2(args: list[str], words: str, tmp_path: Path) -> None:
-    result = subprocess.run(
-        [sys.executable, "-m", "drive_rl", *args],
-        capture_output=True,
-        text=True,
-        timeout=120,
-        cwd=tmp_path,
-    )
+    result = main_cli(*args, cwd=tmp_path)
     assert result.returncode == 2, result.stderr
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and words in lines[0], result.stderr
@@ -164,13 +126,7 @@ def test_bad_arguments_are_one_line_and_exit_2(args: list[str], words: str, tmp_
 def test_a_preset_with_an_unknown_key_names_the_file_and_the_key(tmp_path: Path) -> None:
     preset = tmp_path / "mine.toml"
     preset.write_text("gamma = 0.9\ngama = 0.95\n")
-    result = subprocess.run(
-        [sys.executable, "-m", "drive_rl", "train", "--preset", str(preset), "--steps", "5"],
-        capture_output=True,
-        text=True,
-        timeout=120,
-        cwd=tmp_path,
-    )
+    result = main_cli("train", "--preset", str(preset), "--steps", "5", cwd=tmp_path)
     assert result.returncode == 2
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and str(preset) in lines[0] and "'gama'" in lines[0], result.stderr

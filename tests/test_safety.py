@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import main_cli
 
 from drive_rl.config import ObservationConfig, SafetyConfig
 from drive_rl.env.safety import fallback, safe_mask
@@ -235,12 +236,12 @@ def test_shielded_scenario_is_the_default_one_plus_the_shield() -> None:
     assert dataclasses.replace(shielded.safety, shield=False) == SafetyConfig()
 
 
-def test_eval_cli_reports_shield_overrides(cli, tmp_path: Path) -> None:
+def test_eval_cli_reports_shield_overrides(tmp_path: Path) -> None:
     """IDLE ignores the shield's mask: eval counts the overrides and shows the row."""
     import json
 
     out = tmp_path / "eval.json"
-    result = cli(
+    result = main_cli(
         "eval",
         "--scenario",
         "highway-shielded",
@@ -259,13 +260,13 @@ def test_eval_cli_reports_shield_overrides(cli, tmp_path: Path) -> None:
     assert metrics["unsafe_picks"] == metrics["shield_interventions"]
 
 
-def test_eval_cli_counts_unsafe_picks_where_the_shield_only_judges(cli, tmp_path: Path) -> None:
+def test_eval_cli_counts_unsafe_picks_where_the_shield_only_judges(tmp_path: Path) -> None:
     """On highway-judged IDLE drives as on plain highway, and eval counts its picks that fail
     the checks, without a single override."""
     import json
 
     out = tmp_path / "eval.json"
-    result = cli(
+    result = main_cli(
         "eval", "--scenario", "highway-judged", "--policy", "idle", "--episodes", "2",
         "--json", str(out),
     )  # fmt: skip
@@ -275,15 +276,13 @@ def test_eval_cli_counts_unsafe_picks_where_the_shield_only_judges(cli, tmp_path
     assert "unsafe picks / ep" in result.stdout and "shield overrides" not in result.stdout
 
 
-def test_eval_says_when_a_masking_shield_trained_policy_drives_without_it(
-    cli, tmp_path: Path
-) -> None:
+def test_eval_says_when_a_masking_shield_trained_policy_drives_without_it(tmp_path: Path) -> None:
     """A policy trained behind the masking shield never learned the maneuvers it took away
     (on highway: 76 % collisions against 24 % with the shield; see the README): eval says so
     when the scenario has no shield, and not where the training had no mask."""
     run = tmp_path / "run"
     common = ("--steps", "6", "--eval-episodes", "0", "--record-every", "0", "--no-progress")
-    trained = cli(
+    trained = main_cli(
         "train",
         "--scenario",
         "highway-shielded",
@@ -296,17 +295,17 @@ def test_eval_says_when_a_masking_shield_trained_policy_drives_without_it(
         "learning_starts=2",
     )
     assert trained.returncode == 0, trained.stderr
-    plain = cli("eval", str(run), "--scenario", "highway", "--episodes", "1")
+    plain = main_cli("eval", str(run), "--scenario", "highway", "--episodes", "1")
     assert plain.returncode == 0, plain.stderr
     assert "trained behind a masking shield" in plain.stderr and "mask = false" in plain.stderr
-    shielded = cli("eval", str(run), "--scenario", "highway-intervene", "--episodes", "1")
+    shielded = main_cli("eval", str(run), "--scenario", "highway-intervene", "--episodes", "1")
     assert shielded.returncode == 0 and "masking shield" not in shielded.stderr
     # one that learned to keep to the shield (shield_margin) drives without it as with it
     margin = tmp_path / "margin"
     args = ("--scenario", "highway-shielded", "--out", str(margin), *common)
-    trained = cli("train", *args, "--set", "hidden=[8]", "--set", "shield_margin=1.0")
+    trained = main_cli("train", *args, "--set", "hidden=[8]", "--set", "shield_margin=1.0")
     assert trained.returncode == 0, trained.stderr
-    plain = cli("eval", str(margin), "--scenario", "highway", "--episodes", "1")
+    plain = main_cli("eval", str(margin), "--scenario", "highway", "--episodes", "1")
     assert plain.returncode == 0 and "masking shield" not in plain.stderr
 
 

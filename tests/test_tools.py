@@ -1,9 +1,14 @@
 """The benchmarks in tools/ still run (not their timings: those belong in closing notes).
 
-Each runs as a user runs it, as a subprocess, with the smallest budget it accepts."""
+Each runs as its ``__main__`` with the command line a user gives it and the smallest budget it
+accepts, in this process (``runpy``: no process start and imports per tool); bench_sumo, which
+compares processes, as a subprocess."""
 
 from __future__ import annotations
 
+import contextlib
+import io
+import runpy
 import subprocess
 import sys
 from pathlib import Path
@@ -13,12 +18,29 @@ import pytest
 TOOLS = Path(__file__).resolve().parents[1] / "tools"
 
 
-def _run(*args: str, timeout: float = 240.0) -> str:
-    done = subprocess.run(
-        [sys.executable, *args], capture_output=True, text=True, timeout=timeout, check=False
-    )
-    assert done.returncode == 0, done.stderr[-2000:]
-    return done.stdout
+def _run(script: str, *args: str, timeout: float = 240.0) -> str:
+    """``python tools/X.py ARGS``: its standard output; a failure shows its standard error."""
+    if Path(script).name == "bench_sumo.py":
+        done = subprocess.run(
+            [sys.executable, script, *args],
+            capture_output=True,
+            text=True,
+            timeout=timeout,
+            check=False,
+        )
+        assert done.returncode == 0, done.stderr[-2000:]
+        return done.stdout
+    out, err = io.StringIO(), io.StringIO()
+    argv = sys.argv
+    sys.argv = [script, *args]
+    try:
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            runpy.run_path(script, run_name="__main__")
+    except SystemExit as exit_:
+        assert exit_.code in (0, None), err.getvalue()[-2000:]
+    finally:
+        sys.argv = argv
+    return out.getvalue()
 
 
 def test_bench_env_runs() -> None:

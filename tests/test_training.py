@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from conftest import main_cli
 
 from drive_rl.agents.dqn import DQNConfig
 from drive_rl.traffic.scenario import load_scenario
@@ -211,14 +212,23 @@ def _train_for_long(scenario: Path, run_dir: Path, envs: int, *extra: str) -> su
     )
 
 
+def _resume_in_process(run_dir: Path, steps: int) -> None:
+    """``drive-rl train --resume`` of a run a signal stopped: what is tested is the run
+    directory the stopped process left, so the resume need not be a process of its own."""
+    resumed = main_cli("train", "--resume", str(run_dir), "--steps", str(steps), "--no-progress")
+    assert resumed.returncode == 0, resumed.stderr
+
+
 @pytest.mark.parametrize(
     "sig, envs, group",
-    [(signal.SIGTERM, 1, False), (signal.SIGINT, 1, False), (signal.SIGINT, 2, True)],
+    # the cases that differ: SIGTERM to the process alone (one handler serves both signals),
+    # and Ctrl-C in a terminal, which reaches the workers too (group)
+    [(signal.SIGTERM, 1, False), (signal.SIGINT, 2, True)],
 )
 def test_signal_during_cli_train_leaves_a_checkpoint_that_resumes(
     short_scenario: Path, tmp_path: Path, sig: signal.Signals, envs: int, group: bool
 ) -> None:
-    """SIGTERM; Ctrl-C; and Ctrl-C in a terminal, which reaches the workers too (group)."""
+    """SIGTERM; and Ctrl-C in a terminal, which reaches the workers too (group)."""
     run_dir = tmp_path / "run"
     proc = _train_for_long(
         short_scenario, run_dir, envs, "--eval-episodes", "1", "--record-every", "0"
@@ -242,9 +252,7 @@ def test_signal_during_cli_train_leaves_a_checkpoint_that_resumes(
     assert 0 < done < 100000
     lines = metrics.read_text().splitlines()
     assert all(json.loads(line) for line in lines)  # every line whole
-    resumed = _cli("train", "--resume", str(run_dir), "--steps", str(done + 12), "--no-progress")
-    _, err = resumed.communicate(timeout=180)
-    assert resumed.returncode == 0, err
+    _resume_in_process(run_dir, done + 12)
     final = load_checkpoint(run_dir / "checkpoints" / "latest.pt")
     assert final["loop"]["decisions"] >= done + 12
     assert (run_dir / "eval" / f"step-{final['loop']['decisions']}.json").is_file()
@@ -267,12 +275,11 @@ def test_sigterm_while_the_workers_start_still_leaves_a_checkpoint(
     assert proc.returncode == 130, err
     assert "Traceback" not in err and "--resume" in err
     done = load_checkpoint(run_dir / "checkpoints" / "latest.pt")["loop"]["decisions"]
-    resumed = _cli("train", "--resume", str(run_dir), "--steps", str(done + 12), "--no-progress")
-    _, err = resumed.communicate(timeout=180)
-    assert resumed.returncode == 0, err
+    _resume_in_process(run_dir, done + 12)
 
 
-@pytest.mark.parametrize("delay_s", [0.0, 0.03, 0.08, 0.15, 0.3])
+# the forkserver starting, the workers starting, the first decisions
+@pytest.mark.parametrize("delay_s", [0.0, 0.08, 0.3])
 def test_group_sigterm_while_the_workers_start_stops_cleanly_and_resumes(
     short_scenario: Path, tmp_path: Path, delay_s: float
 ) -> None:
@@ -294,9 +301,7 @@ def test_group_sigterm_while_the_workers_start_stops_cleanly_and_resumes(
     assert "stopped at a clean point" in err, err
     latest = run_dir / "checkpoints" / "latest.pt"
     done = load_checkpoint(latest)["loop"]["decisions"]
-    resumed = _cli("train", "--resume", str(run_dir), "--steps", str(done + 12), "--no-progress")
-    _, err = resumed.communicate(timeout=180)
-    assert resumed.returncode == 0, err
+    _resume_in_process(run_dir, done + 12)
     assert load_checkpoint(latest)["loop"]["decisions"] >= done + 12
 
 
@@ -309,17 +314,15 @@ def test_resume_of_a_run_that_never_wrote_a_checkpoint_trains_it_from_the_start(
     run_dir = tmp_path / "run"
     args = ["--scenario", str(short_scenario), "--out", str(run_dir), "--seed", "5"]
     args += ["--steps", "24", "--eval-episodes", "1", "--record-every", "0", "--no-progress"]
-    first = _cli("train", *args, "--set", "hidden=[16]", "--set", "learning_starts=5")
-    _, err = first.communicate(timeout=180)
-    assert first.returncode == 0, err
+    first = main_cli("train", *args, "--set", "hidden=[16]", "--set", "learning_starts=5")
+    assert first.returncode == 0, first.stderr
     unbroken = (run_dir / "metrics.jsonl").read_text()
     unbroken_loop = load_checkpoint(run_dir / "checkpoints" / "latest.pt")["loop"]
     for path in (run_dir / "checkpoints").iterdir():
         path.unlink()  # as if killed before the first checkpoint was written
-    resumed = _cli("train", "--resume", str(run_dir), "--no-progress")
-    _, err = resumed.communicate(timeout=180)
-    assert resumed.returncode == 0, err
-    assert "no checkpoint yet" in err and "decision 0" in err
+    resumed = main_cli("train", "--resume", str(run_dir), "--no-progress")
+    assert resumed.returncode == 0, resumed.stderr
+    assert "no checkpoint yet" in resumed.stderr and "decision 0" in resumed.stderr
     assert (run_dir / "metrics.jsonl").read_text() == unbroken
     _assert_same_state(
         load_checkpoint(run_dir / "checkpoints" / "latest.pt")["loop"], unbroken_loop
@@ -327,14 +330,13 @@ def test_resume_of_a_run_that_never_wrote_a_checkpoint_trains_it_from_the_start(
     # a folder that is not a run at all is still refused in one line
     other = tmp_path / "other"
     other.mkdir()
-    refused = _cli("train", "--resume", str(other))
-    _, err = refused.communicate(timeout=60)
-    assert refused.returncode == 2 and len(err.strip().splitlines()) == 1, err
+    refused = main_cli("train", "--resume", str(other))
+    assert refused.returncode == 2 and len(refused.stderr.strip().splitlines()) == 1, refused
 
 
 def test_cli_train_writes_the_run_directory(short_scenario: Path, tmp_path: Path) -> None:
     run_dir = tmp_path / "run"
-    proc = _cli(
+    done = main_cli(
         "train",
         "--scenario",
         str(short_scenario),
@@ -358,9 +360,8 @@ def test_cli_train_writes_the_run_directory(short_scenario: Path, tmp_path: Path
         "--seed",
         "3",
     )
-    out, err = proc.communicate(timeout=180)
-    assert proc.returncode == 0, err
-    assert f"run directory: {run_dir}" in out and "collision rate" in out
+    assert done.returncode == 0, done.stderr
+    assert f"run directory: {run_dir}" in done.stdout and "collision rate" in done.stdout
     assert "[run]" in (run_dir / "config.toml").read_text()
     assert {p.name for p in (run_dir / "checkpoints").iterdir()} >= {
         "latest.pt",
@@ -374,12 +375,14 @@ def test_cli_train_writes_the_run_directory(short_scenario: Path, tmp_path: Path
     }
     assert kinds == {"episode", "update", "eval"}
     # an existing run directory is never overwritten
-    again = _cli("train", "--scenario", str(short_scenario), "--steps", "5", "--out", str(run_dir))
-    _, err = again.communicate(timeout=60)
+    again = main_cli(
+        "train", "--scenario", str(short_scenario), "--steps", "5", "--out", str(run_dir)
+    )
+    err = again.stderr
     assert again.returncode == 2 and len(err.strip().splitlines()) == 1 and "--resume" in err
     # resuming with a different seed is refused
-    conflict = _cli("train", "--resume", str(run_dir), "--seed", "4", "--steps", "40")
-    _, err = conflict.communicate(timeout=60)
+    conflict = main_cli("train", "--resume", str(run_dir), "--seed", "4", "--steps", "40")
+    err = conflict.stderr
     assert conflict.returncode == 2 and "seed" in err and len(err.strip().splitlines()) == 1
 
 

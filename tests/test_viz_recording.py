@@ -8,7 +8,6 @@ through ``drive-rl train`` is in ``test_viz_train.py``.
 from __future__ import annotations
 
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -19,6 +18,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from conftest import main_cli
 
 from drive_rl.env.driving_env import DrivingEnv
 from drive_rl.env.metrics import EpisodeMetrics
@@ -337,47 +337,39 @@ def assert_real_png(path: Path, min_width: int = 400, min_height: int = 300) -> 
     assert len(np.unique(pixels.reshape(-1, 3), axis=0)) > 50
 
 
-def run_cli(*args: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "drive_rl", *args],
-        capture_output=True,
-        text=True,
-        cwd=ROOT,
-        env=env,
-        check=False,
-        timeout=300,
-    )
-
-
 def test_replay_save_writes_a_valid_file_and_refuses_to_overwrite(recorded, tmp_path: Path) -> None:
+
     path, _, _ = recorded
     run_dir = tmp_path / "run"
     (run_dir / "episodes").mkdir(parents=True)
     for episode in (7, 8):
         (run_dir / "episodes" / f"train-{episode:06d}.rrd").write_bytes(path.read_bytes())
     out = tmp_path / "one.rrd"
-    done = run_cli("replay", str(run_dir), "--episode", "8", "--save", str(out))
+    done = main_cli("replay", str(run_dir), "--episode", "8", "--save", str(out))
     assert done.returncode == 0, done.stderr
     verify(out)
     assert out.read_bytes() == path.read_bytes()
     both = tmp_path / "both.rrd"
-    assert run_cli("replay", str(run_dir), "--save", str(both)).returncode == 0
+    assert main_cli("replay", str(run_dir), "--save", str(both)).returncode == 0
     verify(both)
     from rerun.chunk import RrdReader
 
     assert len(RrdReader(both).recordings()) == 1  # the same recording id twice: merged
-    again = run_cli("replay", str(run_dir), "--save", str(out))
+    again = main_cli("replay", str(run_dir), "--save", str(out))
     assert again.returncode == 2 and "exists already" in again.stderr
-    missing = run_cli("replay", str(run_dir), "--episode", "3", "--save", str(tmp_path / "x.rrd"))
+    missing = main_cli("replay", str(run_dir), "--episode", "3", "--save", str(tmp_path / "x.rrd"))
     assert missing.returncode == 2
     assert "no recording of episode 3 (recorded: 7, 8)" in missing.stderr
     assert "Traceback" not in missing.stderr
 
 
-def test_replay_without_a_display_names_the_alternatives(recorded) -> None:
+def test_replay_without_a_display_names_the_alternatives(
+    recorded, monkeypatch: pytest.MonkeyPatch
+) -> None:
     path, _, _ = recorded
-    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
-    done = run_cli("replay", str(path), env=env)
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    done = main_cli("replay", str(path))
     assert done.returncode == 2
     lines = done.stderr.strip().splitlines()
     assert len(lines) == 1 and "--save out.rrd" in lines[0] and "--web" in lines[0]

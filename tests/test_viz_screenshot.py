@@ -7,7 +7,6 @@ edges) and other vehicles, and the viewer must report no warning for any view.
 
 from __future__ import annotations
 
-import subprocess
 import sys
 from pathlib import Path
 
@@ -17,7 +16,8 @@ import pytest
 from drive_rl.env.driving_env import DrivingEnv
 
 sys.path.insert(0, str(Path(__file__).parent))
-from test_viz_recording import ROOT, assert_real_png, drive_episode, first_sumo_scenario
+from conftest import main_cli
+from test_viz_recording import assert_real_png, drive_episode, first_sumo_scenario
 
 pytestmark = pytest.mark.skipif(
     not __import__("drive_rl.viz.screenshot", fromlist=["x"]).has_vulkan_driver(),
@@ -86,38 +86,26 @@ def test_top_down_view_shows_road_ego_and_vehicles(viewer, episode, tmp_path) ->
     assert seen, "no vehicle near the ego is drawn in the top-down view"
 
 
-def test_replay_screenshot_cli(episode, tmp_path) -> None:
+def test_replay_screenshot_cli(viewer, episode, tmp_path, monkeypatch) -> None:
+    """``replay --screenshot`` end to end, in the module's viewer: starting one is what the
+    fixture already does (about 5 s a start)."""
+    import drive_rl.viz.screenshot as screenshot
+
+    class SharedViewer:
+        def __enter__(self):  # type: ignore[no-untyped-def]
+            return viewer
+
+        def __exit__(self, *exc_info: object) -> None:
+            pass  # the module's viewer stays up for the other tests
+
     path, _ = episode
     if "sumo" in path.parent.name:
-        pytest.skip("the CLI path is the same for every backend: highway only (13 s a shot)")
+        pytest.skip("the CLI path is the same for every backend: highway only")
+    monkeypatch.setattr(screenshot, "HeadlessViewer", SharedViewer)
     out = tmp_path / "cli.png"
-    done = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "drive_rl",
-            "replay",
-            str(path),
-            "--screenshot",
-            str(out),
-            "--at",
-            "3",
-        ],
-        capture_output=True,
-        text=True,
-        cwd=ROOT,
-        check=False,
-        timeout=120,
-    )
+    done = main_cli("replay", str(path), "--screenshot", str(out), "--at", "3")
     assert done.returncode == 0, done.stderr
     assert "viewer:" not in done.stderr  # no warnings
     assert_real_png(out, min_width=1000, min_height=600)
-    again = subprocess.run(
-        [sys.executable, "-m", "drive_rl", "replay", str(path), "--screenshot", str(out)],
-        capture_output=True,
-        text=True,
-        cwd=ROOT,
-        check=False,
-        timeout=120,
-    )
+    again = main_cli("replay", str(path), "--screenshot", str(out))
     assert again.returncode == 2 and "exists already" in again.stderr

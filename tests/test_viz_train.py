@@ -1,4 +1,5 @@
-"""Recording through the one training loop: a short `drive-rl train` run, one cut by SIGTERM."""
+"""Recording through the one training loop: the shared `drive-rl train` run (every 2nd episode
+recorded, conftest's ``trained_run``), and one cut by SIGTERM."""
 
 from __future__ import annotations
 
@@ -8,37 +9,12 @@ import sys
 import time
 from pathlib import Path
 
-import pytest
-from test_viz_recording import ROOT, assert_real_png, read_entities, run_cli, verify
+from conftest import main_cli, write_short_scenario
+from test_viz_recording import ROOT, assert_real_png, read_entities, verify
 
 
-@pytest.fixture(scope="module")
-def trained(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, str]:
-    run_dir = tmp_path_factory.mktemp("train") / "run"
-    done = run_cli(
-        "train",
-        "--scenario",
-        "highway",
-        "--agent",
-        "dqn",
-        "--steps",
-        "60",
-        "--record-every",
-        "2",
-        "--eval-every",
-        "0",
-        "--eval-episodes",
-        "1",
-        "--out",
-        str(run_dir),
-        "--no-progress",
-    )
-    return run_dir, done.stderr if done.returncode else ""
-
-
-def test_train_run_directory_has_recordings_curves_and_picture(trained, tmp_path: Path) -> None:
-    run_dir, error = trained
-    assert not error, error
+def test_train_run_directory_has_recordings_curves_and_picture(trained_run, tmp_path: Path) -> None:
+    _, run_dir = trained_run
     episodes = sorted((run_dir / "episodes").glob("*.rrd"))
     train = [p for p in episodes if p.name.startswith("train-") and "partial" not in p.name]
     evals = [p for p in episodes if p.name.startswith("eval-")]
@@ -54,7 +30,7 @@ def test_train_run_directory_has_recordings_curves_and_picture(trained, tmp_path
         assert entity in curves, sorted(curves)
     assert_real_png(run_dir / "learning_curve.png")
     out = tmp_path / "replayed.rrd"
-    replay = run_cli(
+    replay = main_cli(
         "replay", str(run_dir), "--episode", train[0].stem.split("-")[1], "--save", str(out)
     )
     assert replay.returncode == 0, replay.stderr
@@ -62,6 +38,8 @@ def test_train_run_directory_has_recordings_curves_and_picture(trained, tmp_path
 
 
 def test_training_cut_by_sigterm_leaves_valid_recordings(tmp_path: Path) -> None:
+    """A process of its own: the signal is what is tested (5-decision episodes, so that two
+    are recorded soon)."""
     run_dir = tmp_path / "run"
     process = subprocess.Popen(
         [
@@ -70,7 +48,7 @@ def test_training_cut_by_sigterm_leaves_valid_recordings(tmp_path: Path) -> None
             "drive_rl",
             "train",
             "--scenario",
-            "highway",
+            str(write_short_scenario(tmp_path)),
             "--agent",
             "dqn",
             "--steps",
@@ -106,11 +84,10 @@ def test_training_cut_by_sigterm_leaves_valid_recordings(tmp_path: Path) -> None
     verify(run_dir / "train.rrd")
 
 
-def test_replay_checkpoint_records_fresh_episodes(trained, tmp_path: Path) -> None:
-    run_dir, error = trained
-    assert not error, error
+def test_replay_checkpoint_records_fresh_episodes(trained_run, tmp_path: Path) -> None:
+    _, run_dir = trained_run
     out = tmp_path / "fresh.rrd"
-    done = run_cli("replay", "--checkpoint", str(run_dir), "--episodes", "2", "--save", str(out))
+    done = main_cli("replay", "--checkpoint", str(run_dir), "--episodes", "2", "--save", str(out))
     assert done.returncode == 0, done.stderr
     verify(out)
     from rerun.chunk import RrdReader
