@@ -154,6 +154,7 @@ class SumoBackend:
             (0.0, *speeds) if self.section.can_stop and speeds[0] > 0.0 else speeds
         )
         self._state_dir: str | None = None  # saved warm-ups, one file per slot
+        self.warmups_simulated = 0  # warm-ups run so far (the rest were loaded from a saved one)
         self._closed = False
         self._started = False
         self._pid = os.getpid()
@@ -239,6 +240,7 @@ class SumoBackend:
             ) from None
 
     def _warm_up(self, ls: Any) -> None:
+        self.warmups_simulated += 1
         if self.section.warmup_s > 0:
             ls.simulation.step(self.inputs.begin_s + self.section.warmup_s)
 

@@ -1,0 +1,215 @@
+"""Road rules on SUMO against real libsumo: signals, stopping, contact against minGap, outcomes,
+the begin time of a .sumocfg, and resets from saved warm-ups.
+
+The backend runs in this process, so the tests reach into libsumo to force a signal's state
+(``trafficlight.setRedYellowGreenState``) the way a test bench would.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+from pathlib import Path
+
+import pytest
+
+from drive_rl.config import OutcomesConfig
+from drive_rl.env.driving_env import DrivingEnv
+from drive_rl.env.metrics import EpisodeMetrics
+from drive_rl.traffic.scenario import load_scenario
+from drive_rl.traffic.sumo import SumoBackend, _libsumo
+from drive_rl.traffic.sumo_files import EGO_ID
+from drive_rl.types import Maneuver
+
+DATA = Path(__file__).resolve().parent / "data"
+SIGNAL = DATA / "sumo_signal"
+IDLE, FASTER, SLOWER = int(Maneuver.IDLE), int(Maneuver.FASTER), int(Maneuver.SLOWER)
+
+
+@pytest.fixture(autouse=True)
+def _cache_in_tmp(tmp_path_factory, monkeypatch):
+    monkeypatch.setenv("DRIVE_RL_CACHE", str(tmp_path_factory.getbasetemp() / "drive-rl-cache"))
+
+
+@pytest.fixture
+def make_env():
+    made: list[DrivingEnv] = []
+
+    def make(scenario, **kwargs) -> DrivingEnv:
+        env = DrivingEnv(scenario, **kwargs)
+        made.append(env)
+        return env
+
+    yield make
+    for env in made:
+        env.close()
+
+
+def _force_signal(char: str) -> None:
+    ls = _libsumo()
+    links = len(ls.trafficlight.getRedYellowGreenState("j"))
+    ls.trafficlight.setRedYellowGreenState("j", char * links)
+
+
+def _signal_scenario(**outcomes):
+    scenario = load_scenario(SIGNAL)
+    return dataclasses.replace(
+        scenario, outcomes=dataclasses.replace(scenario.outcomes, **outcomes)
+    )
+
+
+def test_running_a_forced_red_is_a_red_light_outcome(make_env):
+    env = make_env(str(SIGNAL))
+    env.reset(seed=0)
+    _force_signal("r")
+    seen = []
+    for _ in range(40):
+        _obs, _reward, terminated, truncated, info = env.step(IDLE)
+        if terminated or truncated:
+            break
+        seen.append(info["snapshot"].signal)
+    assert terminated and info["outcome"] == "red_light" and not info["success"]
+    assert info["ran_red_light"] and info["infractions"] == ["red_light"]
+    assert info["rewards"]["infraction"] == 1.0
+    # The observation showed it coming: red, and nearer every decision.
+    assert all(s is not None and s.state == "red" for s in seen)
+    assert [s.distance_m for s in seen] == sorted((s.distance_m for s in seen), reverse=True)
+
+
+def test_stopping_before_a_red_is_no_infraction_and_the_ego_pulls_away_on_green(make_env):
+    env = make_env(str(SIGNAL))
+    _obs, info = env.reset(seed=0)
+    _force_signal("r")
+    speeds = [info["speed_mps"]]
+    decel_bound = env.scenario.sumo.max_decel_mps2 * env.scenario.episode.decision_period_s
+    _obs, _r, _te, _tr, info = env.step(SLOWER)  # 10 -> 5 m/s
+    speeds.append(info["speed_mps"])
+    while info["snapshot"].signal.distance_m > 8.0:
+        _obs, _r, terminated, _tr, info = env.step(IDLE)
+        assert not terminated
+        speeds.append(info["speed_mps"])
+    for _ in range(6):  # the stop target: 0 m/s, within max_decel_mps2
+        _obs, _r, terminated, _tr, info = env.step(SLOWER)
+        assert not terminated and info["infractions"] == []
+        speeds.append(info["speed_mps"])
+    assert info["speed_mps"] == 0.0 and info["snapshot"].target_speed_mps == 0.0
+    assert 0.0 < info["snapshot"].signal.distance_m < 8.0  # before the stop line
+    drops = [a - b for a, b in itertools.pairwise(speeds)]
+    assert max(drops) <= decel_bound + 1e-6
+    _force_signal("G")
+    for _ in range(40):
+        _obs, _r, terminated, truncated, info = env.step(FASTER)
+        if terminated or truncated:
+            break
+    assert terminated and info["outcome"] == "route_completed" and info["success"]
+    assert not info["emergency_brake"]
+
+
+def test_a_red_light_set_to_penalty_is_counted_and_the_episode_goes_on(make_env):
+    env = make_env(_signal_scenario(red_light="penalty"))
+    _obs, info = env.reset(seed=0)
+    _force_signal("r")
+    metrics = EpisodeMetrics(env.scenario.episode.decision_period_s)
+    rewards = []
+    for _ in range(60):
+        _obs, reward, terminated, truncated, info = env.step(IDLE)
+        metrics.add(reward, info, terminated=terminated, truncated=truncated)
+        rewards.append((reward, info["infractions"]))
+        if terminated or truncated:
+            break
+    assert terminated and info["outcome"] == "route_completed"
+    assert not info["success"]  # a completed route with a red light run is no success
+    crossing = [r for r, found in rewards if found == ["red_light"]]
+    assert len(crossing) == 1 and crossing[0] < min(r for r, found in rewards if not found)
+    summary = metrics.summary()
+    assert summary["red_lights"] == 1.0 and summary["infractions"] == 1.0
+    assert summary["outcome_route_completed"] == 1.0 and summary["success"] == 0.0
+    assert summary["route_completion"] == pytest.approx(1.0)
+
+
+def test_waiting_longer_than_stall_s_is_stalled(make_env):
+    env = make_env(str(SIGNAL))
+    env.reset(seed=0)
+    _force_signal("r")
+    for _ in range(60):
+        _obs, _r, terminated, truncated, info = env.step(SLOWER)
+        if terminated or truncated:
+            break
+    assert terminated and info["outcome"] == "stalled" and not info["success"]
+    assert info["time_s"] == pytest.approx(env.scenario.outcomes.stall_s + 2.0, abs=2.0)
+
+
+def test_a_gap_below_min_gap_is_no_collision_but_contact_is(make_env):
+    env = make_env(str(DATA / "sumo_mingap"))
+    env.reset(seed=0)
+    ls = _libsumo()
+
+    def gap_m() -> float:  # bumper to bumper, from SUMO's own positions
+        back = ls.vehicle.getLanePosition("blocker") - ls.vehicle.getLength("blocker")
+        return back - ls.vehicle.getLanePosition(EGO_ID)
+
+    min_gap = ls.vehicle.getMinGap(EGO_ID)
+    assert min_gap == pytest.approx(2.5)
+    while gap_m() > 1.2:
+        _obs, _r, terminated, _tr, info = env.step(IDLE)
+        assert not terminated
+    for _ in range(10):  # stop, then stand 1.6 s well inside the minGap
+        _obs, _r, terminated, _tr, info = env.step(SLOWER)
+        assert not terminated and not info["crashed"]
+    assert info["speed_mps"] == 0.0 and 0.0 < gap_m() < min_gap
+    for _ in range(20):
+        _obs, _r, terminated, _tr, info = env.step(FASTER)
+        if terminated:
+            break
+    assert terminated and info["crashed"] and info["outcome"] == "collision"
+    assert gap_m() <= 0.05
+
+
+def test_the_begin_time_of_a_sumocfg_is_honoured(make_env):
+    env = make_env(str(DATA / "sumo_late_begin"))
+    _obs, info = env.reset(seed=0)
+    # SUMO started at the .sumocfg's <begin> (23,500 s) and warmed up from there, so the morning
+    # demand (from 23,512 s) is on the road when the ego enters.
+    assert _libsumo().simulation.getTime() >= 23500.0 + env.scenario.sumo.warmup_s
+    assert _libsumo().vehicle.getIDCount() >= 10 and info["snapshot"].others
+    assert info["time_s"] == 0.0  # episode time counts from the ego's entry
+
+
+def test_a_reset_loads_a_saved_warmup_and_the_same_seed_gives_the_same_episode(make_env):
+    scenario = load_scenario("sumo-arterial")
+    slots = scenario.sumo.warmup_states
+
+    def episode(backend: SumoBackend, seed: int) -> list[tuple[float, float]]:
+        first = backend.reset(seed)
+        trace = [(first.distance_m, first.ego.speed_mps)]
+        for _ in range(15):
+            snap = backend.step(Maneuver.IDLE)
+            trace.append((round(snap.distance_m, 6), round(snap.ego.speed_mps, 6)))
+        return trace
+
+    backend = SumoBackend(scenario, ego_driver="simulator")
+    try:
+        first = episode(backend, 3)
+        assert backend.warmups_simulated == 1
+        episode(backend, 3 + slots)  # the same saved warm-up, 1 s more traffic, another seed
+        assert backend.warmups_simulated == 1
+        episode(backend, 4)
+        assert backend.warmups_simulated == 2
+        assert episode(backend, 3) == first  # after other episodes in this simulation
+    finally:
+        backend.close()
+    again = SumoBackend(scenario, ego_driver="simulator")
+    try:
+        assert episode(again, 3) == first  # a new backend after another in this process
+    finally:
+        again.close()
+
+
+def test_outcome_names_are_one_enumeration_everywhere():
+    from drive_rl.env.metrics import METRIC_KEYS, OUTCOME_KEYS, TABLE_ROWS
+    from drive_rl.env.outcomes import OUTCOMES
+
+    assert {f"outcome_{o.value}" for o in OUTCOMES} == set(OUTCOME_KEYS)
+    assert set(OUTCOME_KEYS) <= set(METRIC_KEYS)
+    assert set(OUTCOME_KEYS) <= {key for key, _title, _fmt in TABLE_ROWS}
+    assert OutcomesConfig().red_light == "terminate"
