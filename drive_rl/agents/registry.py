@@ -20,6 +20,7 @@ _AGENTS: dict[str, tuple[str, str, str]] = {
     "sarsa": ("drive_rl.agents.tabular", "SarsaConfig", "Sarsa"),
     "value-iteration": ("drive_rl.agents.value_iteration", "ModelBasedConfig", "ValueIteration"),
     "policy-iteration": ("drive_rl.agents.value_iteration", "ModelBasedConfig", "PolicyIteration"),
+    "a3c": ("drive_rl.agents.a3c", "A3CConfig", "A3C"),
 }
 
 AGENT_NAMES = tuple(_AGENTS)

@@ -180,6 +180,10 @@ def _train(
     settings.check()
     scenario = load_scenario(settings.scenario)
     _, agent_cls = get_agent(settings.agent)
+    if getattr(agent_cls, "asynchronous", False):  # A3C: its own actor-learner processes
+        from drive_rl.training.a3c import train_asynchronous
+
+        return train_asynchronous(settings, agent_config, run_dir, resume, progress, stop)
     if resume is not None and plays_rollouts(agent_cls) and "rollout" not in resume["loop"]:
         raise UserError(  # before anything is written: the run directory stays as it is
             f"{run_dir}: the checkpoint was written with another schedule of rollouts (an "
