@@ -34,32 +34,21 @@ Handler = Callable[[argparse.Namespace], int | None]
 
 # --- scenario ----------------------------------------------------------------------------------
 def _scenario_list(args: argparse.Namespace) -> int:
-    from drive_rl.config import load_scenario_file
-    from drive_rl.traffic.scenario import LOCAL_SCENARIOS, local_scenario, scenario_paths
+    from drive_rl.commands.scenario import list_command
 
-    listed = list(scenario_paths().items())
-    # the working directory's own (``drive-rl scenario new`` writes there), by the same names
-    listed += [(n, p) for n in scenario_paths(LOCAL_SCENARIOS) if (p := local_scenario(n))]
-    width = max([18, *(len(name) for name, _ in listed)])
-    for name, path in listed:
-        try:
-            scenario = load_scenario_file(path)
-            print(f"{name:<{width}} {scenario.backend:<8} {scenario.description}")
-        except UserError as error:
-            print(f"{name:<{width}} {'invalid':<8} {error}")
-    return 0
+    return list_command(args)
 
 
 def _scenario_check(args: argparse.Namespace) -> int:
-    from drive_rl.traffic.checks import check_scenario
+    from drive_rl.commands.scenario import check_command
 
-    return check_scenario(args.path)
+    return check_command(args)
 
 
 def _scenario_new(args: argparse.Namespace) -> int:
-    from drive_rl.traffic.scaffold import new_scenario
+    from drive_rl.commands.scenario import new_command
 
-    return new_scenario(args)
+    return new_command(args)
 
 
 def _add_scenario(sub: argparse._SubParsersAction) -> None:
@@ -102,19 +91,19 @@ def _add_scenario(sub: argparse._SubParsersAction) -> None:
 
 # --- train / eval ------------------------------------------------------------------------------
 def _train(args: argparse.Namespace) -> int | None:
-    from drive_rl.training.commands import train_command
+    from drive_rl.commands.train import train_command
 
     return train_command(args)
 
 
 def _eval(args: argparse.Namespace) -> int | None:
-    from drive_rl.training.commands import eval_command
+    from drive_rl.commands.evaluate import eval_command
 
     return eval_command(args)
 
 
 def _quickstart(args: argparse.Namespace) -> int | None:
-    from drive_rl.training.commands import quickstart_command
+    from drive_rl.commands.train import quickstart_command
 
     return quickstart_command(args)
 
@@ -228,7 +217,7 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
 
 # --- replay ------------------------------------------------------------------------------------
 def _replay(args: argparse.Namespace) -> int | None:
-    from drive_rl.viz.replay import replay_command
+    from drive_rl.commands.replay import replay_command
 
     return replay_command(args)
 

@@ -177,12 +177,15 @@ def test_recordings_of_rollouts_in_the_workers_resume_too(
     episodes after a resume are recorded and none before is lost."""
     from rerun.chunk import RrdReader
 
+    from drive_rl.commands.recording import recording_outputs
+
     settings = _settings(short_scenario, "ppo", 10, record_every=2)
     config = SMALL["ppo"][1]
-    train(settings, config, tmp_path, progress=False)
+    train(settings, config, tmp_path, progress=False, outputs=recording_outputs())
     middle = load_checkpoint(tmp_path / "checkpoints" / "latest.pt")
     before = sorted(p.name for p in (tmp_path / "episodes").glob("*.rrd"))
-    train(replace(settings, steps=40), config, tmp_path, resume=middle, progress=False)
+    more = replace(settings, steps=40)
+    train(more, config, tmp_path, resume=middle, progress=False, outputs=recording_outputs())
     after = sorted(p.name for p in (tmp_path / "episodes").glob("*.rrd"))
     assert before and set(before) < set(after)
     # a kept episode's recording has the traffic and the policy's probabilities

@@ -63,11 +63,11 @@ def _ours(steps: int, seed: int, envs: int, eval_episodes: int, overrides: list[
         train(settings, config, run_dir, progress=False)
         train_s, train_cpu_s = time.perf_counter() - t0, time.process_time() - cpu0
         state = load_checkpoint(run_dir / "checkpoints" / "latest.pt")
+    from drive_rl.commands.evaluate import Candidate, build_policy
     from drive_rl.env.driving_env import env_spaces
-    from drive_rl.training.commands import _build_policy, _Candidate
 
     spaces: tuple[Any, Any] = env_spaces(scenario)
-    agent = _build_policy(_Candidate("dqn", "bench", "dqn", state, SCENARIO), spaces, seed)
+    agent = build_policy(Candidate("dqn", "bench", "dqn", state, SCENARIO), spaces, seed)
     del agent_cls
     if eval_episodes == 0:
         return {"train_s": train_s, "train_cpu_s": train_cpu_s}

@@ -1,7 +1,8 @@
 """The two small interfaces through which the one loop talks to recorders and logs.
 
 The episode loop (``training/loop.py``) calls an :class:`EpisodeHook` for every env of a vector
-step; the recording side (``drive_rl.viz``) implements it as ``EpisodeRecorder``. Training curves
+step; the recording side (``drive_rl.viz``) implements it as ``EpisodeRecorder``, and the command
+layer passes it in (:class:`RunOutputs`). Training curves
 go to :class:`MetricsSink` objects: the run directory's ``metrics.jsonl`` and the run-level
 recording (``viz.RunRecording``). Hooks decide themselves which episodes they keep.
 
@@ -14,6 +15,9 @@ recording (``viz.RunRecording``). Hooks decide themselves which episodes they ke
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Protocol
 
 import numpy as np
@@ -60,3 +64,20 @@ class MetricsSink(Protocol):
     def write(self, kind: str, step: int, values: dict[str, float]) -> None: ...
 
     def close(self) -> None: ...
+
+
+EpisodeRecorderFactory = Callable[[Path, int, str, str], EpisodeHook]
+"""(folder, every Kth episode, scenario name, file prefix) -> a hook recording those episodes."""
+
+
+@dataclass(frozen=True)
+class RunOutputs:
+    """What a training run writes beside its metrics and checkpoints, plugged in by the command
+    layer (``commands/recording.py``), so that training imports no viz. None: not written."""
+
+    episode_recorder: EpisodeRecorderFactory | None = None
+    """Records training episodes (``record_every``) and every evaluation episode."""
+    run_curves: Callable[[Path], MetricsSink] | None = None
+    """(file) -> a sink of the training curves (``train.rrd``)."""
+    plot_learning_curve: Callable[[Path], None] | None = None
+    """(run directory) -> draws its ``metrics.jsonl`` as a picture."""

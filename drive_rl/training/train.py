@@ -26,7 +26,7 @@ from drive_rl.errors import UserError
 from drive_rl.traffic.scenario import load_scenario
 from drive_rl.training.checkpoint import load_checkpoint, save_checkpoint
 from drive_rl.training.evaluate import DEFAULT_EVAL_SEED, check_eval_seeds, evaluate, summary_line
-from drive_rl.training.hooks import EpisodeHook, MetricsSink
+from drive_rl.training.hooks import EpisodeHook, MetricsSink, RunOutputs
 from drive_rl.training.loop import (
     EnvPool,
     EpisodeLoop,
@@ -87,24 +87,13 @@ class TrainSettings:
             check_eval_seeds(self.eval_seed, self.eval_episodes)
 
 
-# --- recording (drive_rl.viz, written beside this; used where present) --------------------------
-def _viz_attr(name: str) -> Any:
-    """A name from ``drive_rl.viz`` if the recording side provides it, else None."""
-    try:
-        import drive_rl.viz as viz
-
-        return getattr(viz, name, None)
-    except ImportError:  # the recording side or rerun is missing: train without recordings
-        return None
-
-
 def _episode_recorder(
-    out_dir: Path, every: int, scenario: Scenario, prefix: str
+    outputs: RunOutputs, out_dir: Path, every: int, scenario: Scenario, prefix: str
 ) -> EpisodeHook | None:
-    recorder_cls = _viz_attr("EpisodeRecorder") if every > 0 else None
-    if recorder_cls is None:
+    """The recorder ``outputs`` provides for every ``every``-th episode; None for none."""
+    if outputs.episode_recorder is None or every <= 0:
         return None
-    return recorder_cls(out_dir, every=every, scenario_name=scenario.name, prefix=prefix)
+    return outputs.episode_recorder(out_dir, every, scenario.name, prefix)
 
 
 @contextmanager
@@ -159,12 +148,17 @@ def train(
     *,
     resume: dict[str, Any] | None = None,
     progress: bool = True,
+    outputs: RunOutputs | None = None,
 ) -> TrainResult:
-    """Train into ``run_dir`` (fresh, or continued from the checkpoint ``resume``)."""
+    """Train into ``run_dir`` (fresh, or continued from the checkpoint ``resume``), writing
+    what ``outputs`` provides beside the metrics (recordings, curves, a picture; the command
+    layer's ``recording_outputs()``; none by default)."""
     # the handlers go in before anything starts: a SIGTERM while the workers start up still
     # ends in a checkpoint and a clean exit
     with _stop_on_signals() as stop:
-        return _train(settings, agent_config, run_dir, resume, progress, stop)
+        return _train(
+            settings, agent_config, run_dir, resume, progress, stop, outputs or RunOutputs()
+        )
 
 
 def _train(
@@ -174,6 +168,7 @@ def _train(
     resume: dict[str, Any] | None,
     progress: bool,
     stop: list[str],
+    outputs: RunOutputs,
 ) -> TrainResult:
     from drive_rl.agents.registry import get_agent
 
@@ -183,7 +178,7 @@ def _train(
     if getattr(agent_cls, "asynchronous", False):  # A3C: its own actor-learner processes
         from drive_rl.training.a3c import train_asynchronous
 
-        return train_asynchronous(settings, agent_config, run_dir, resume, progress, stop)
+        return train_asynchronous(settings, agent_config, run_dir, resume, progress, stop, outputs)
     if resume is not None and plays_rollouts(agent_cls) and "rollout" not in resume["loop"]:
         raise UserError(  # before anything is written: the run directory stays as it is
             f"{run_dir}: the checkpoint was written with another schedule of rollouts (an "
@@ -207,14 +202,13 @@ def _train(
     sinks: list[MetricsSink] = []
     try:
         recorder = _episode_recorder(
-            run_dir / "episodes", settings.record_every, scenario, prefix="train"
+            outputs, run_dir / "episodes", settings.record_every, scenario, prefix="train"
         )
         if recorder is not None:
             hooks.append(recorder)
         sinks.append(JsonlSink(run_dir / "metrics.jsonl"))
-        run_recording = _viz_attr("RunRecording")
-        if run_recording is not None:
-            curves = run_recording(run_dir / "train.rrd")
+        if outputs.run_curves is not None:
+            curves = outputs.run_curves(run_dir / "train.rrd")
             if resume is not None:  # it rewrites its file: give it the curves so far first
                 _replay_metrics(run_dir / "metrics.jsonl", curves)
             sinks.append(curves)
@@ -270,7 +264,7 @@ def _train(
                 eval_pool = EnvPool(scenario, max(1, min(settings.envs, settings.eval_episodes)))
             eval_hooks: list[EpisodeHook] = []
             eval_recorder = _episode_recorder(
-                run_dir / "episodes", 1, scenario, prefix=f"eval-step-{loop.decisions}"
+                outputs, run_dir / "episodes", 1, scenario, prefix=f"eval-step-{loop.decisions}"
             )
             if eval_recorder is not None:
                 eval_hooks.append(eval_recorder)
@@ -332,7 +326,7 @@ def _train(
             latest = checkpoint(step_file=False)
             bar.close(loop.decisions)
             _close_all(hooks, sinks)
-            _plot(run_dir)
+            _plot(outputs, run_dir)
             raise Interrupted(stop[0], latest)
         if window:  # the last, partial update window
             write("update", loop.decisions, {k: float(np.mean(v)) for k, v in window.items()})
@@ -347,7 +341,7 @@ def _train(
         checkpoint(step_file=True)
         bar.close(loop.decisions)
         _close_all(hooks, sinks)
-        _plot(run_dir)
+        _plot(outputs, run_dir)
         return TrainResult(run_dir, loop.decisions, loop.episodes, final_eval)
     finally:
         _close_all(hooks, sinks)
@@ -409,8 +403,8 @@ def _close_all(hooks: list[EpisodeHook], sinks: list[MetricsSink]) -> None:
         sinks.pop().close()
 
 
-def _plot(run_dir: Path) -> None:
-    plot = _viz_attr("plot_learning_curve")
+def _plot(outputs: RunOutputs, run_dir: Path) -> None:
+    plot = outputs.plot_learning_curve
     if plot is not None and (run_dir / "metrics.jsonl").is_file():
         try:
             plot(run_dir)
