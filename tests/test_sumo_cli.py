@@ -1,4 +1,5 @@
-"""``drive-rl scenario`` for SUMO scenarios, through the real CLI in a subprocess.
+"""``drive-rl scenario`` for SUMO scenarios, through the real CLI (in this process: what these
+tests check is what the command prints and returns, not the process boundary).
 
 Every bad input of the issue gives one line on stderr naming the file (and line where there is
 one), exit code 2, no traceback, and nothing written anywhere but the cache folder.
@@ -6,12 +7,20 @@ one), exit code 2, no traceback, and nothing written anywhere but the cache fold
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import pytest
+from conftest import main_cli
 
 DATA = Path(__file__).resolve().parent / "data"
 BAD = DATA / "sumo_bad"
+
+
+@pytest.fixture
+def cli():
+    return main_cli
+
 
 # case folder -> what the one-line message must say
 BAD_CASES = {
@@ -29,6 +38,11 @@ BAD_CASES = {
     "sumo_rejects": "sumo: Invalid departure time for vehicle 'late'",
     "additional_output": "detectors.add.xml line 2: <edgeData> writes the file",
     "extra_args_output": "sumo.extra_args[2]: '--tripinfo-output' is refused",
+    "never_green": "red.add.xml: traffic light 'j' (program 'always_red') is never green for "
+    "the ego's route from edge 'a_j' to 'j_b'",
+    "missing_ego_edge": "sumo.ego_edges: unknown edge 'j_x'",
+    "demand_after_window": "no vehicle departs between t = 0 s and 90 s (sumo.begin_s + "
+    "warmup_s + episode.duration_s); the demand in traffic.rou.xml starts at t = 23512 s",
 }
 
 
@@ -77,11 +91,36 @@ def test_output_options_of_a_sumocfg_are_dropped(cli, tmp_path):
     assert list(tmp_path.iterdir()) == [tmp_path / "cache"] or not list(tmp_path.iterdir())
 
 
-@pytest.mark.parametrize("name", ["sumo-highway", "sumo-onramp", "sumo-workzone"])
+SHIPPED_SIGNALS = {
+    "sumo-highway": 0,
+    "sumo-onramp": 0,
+    "sumo-workzone": 0,
+    "sumo-arterial": 3,
+    "sumo-grid": 4,
+}
+
+
+@pytest.mark.parametrize("name", sorted(SHIPPED_SIGNALS))
 def test_shipped_sumo_scenarios_pass_check(name, cli, tmp_path):
     done = cli("scenario", "check", name, env={"DRIVE_RL_CACHE": str(tmp_path / "cache")})
     assert done.returncode == 0, done.stderr
     assert done.stdout.startswith(f"ok: {name} ")
+    signals = SHIPPED_SIGNALS[name]
+    assert f" {signals} traffic light{'' if signals == 1 else 's'};" in done.stdout
+    entering = re.search(r"; (\d+) vehicles on the road when the ego enters", done.stdout)
+    assert entering and int(entering.group(1)) >= 20  # a warm-up that fills the road
+
+
+def test_check_reports_traffic_from_a_late_begin_time(cli, tmp_path):
+    done = cli(
+        "scenario",
+        "check",
+        str(DATA / "sumo_late_begin"),
+        env={"DRIVE_RL_CACHE": str(tmp_path / "cache")},
+    )
+    assert done.returncode == 0, done.stderr
+    assert "from t = 23500 s without error" in done.stdout
+    assert "vehicles on the road when the ego enters" in done.stdout
 
 
 def test_scenario_list_shows_the_sumo_scenarios(cli):

@@ -69,7 +69,7 @@ def _check_highway_scenario(scenario: Scenario) -> CheckedScenario:
 
 
 def _check_sumo_scenario(scenario: Scenario) -> CheckedScenario:
-    from drive_rl.traffic.sumo_files import prepare, read_net, run_tool
+    from drive_rl.traffic.sumo_files import check_signals, check_traffic, prepare, read_net
 
     sumo = scenario.sumo
     assert sumo is not None
@@ -92,21 +92,15 @@ def _check_sumo_scenario(scenario: Scenario) -> CheckedScenario:
             f"(0 to {lanes - 1}, 0 = leftmost)"
         )
     route_m = sum(net.getEdge(e).getLength() for e in inputs.ego_edges)
-    end_s = sumo.warmup_s + scenario.episode.duration_s
-    # --route-steps 0 loads every route file at once, so a broken vehicle late in a file is
-    # reported now rather than in the middle of someone's training run.
-    run_tool(
-        [*inputs.sumo_args(0, step_s), "--end", repr(end_s), "--route-steps", "0"],
-        str(scenario.path),
-        inputs=[*inputs.routes, *inputs.additional],
-    )
+    signals = check_signals(scenario, inputs, net)  # road rules: every signal can turn green
+    traffic = check_traffic(scenario, inputs)  # sumo runs warm-up + episode; demand is there
     lanes = sorted({net.getEdge(e).getLaneNumber() for e in inputs.ego_edges})
     normal_edges = len(net.getEdges(withInternal=False))
     summary = (
         f"ok: {scenario.name} ({scenario.path}): net {inputs.net.name}, "
         f"{_count(normal_edges, 'edge')}; ego route {_count(len(inputs.ego_edges), 'edge')}, "
-        f"{route_m:.0f} m, {'/'.join(map(str, lanes))} lanes; "
-        f"sumo ran {end_s:.0f} s of traffic without error"
+        f"{route_m:.0f} m, {'/'.join(map(str, lanes))} lanes, "
+        f"{_count(signals, 'traffic light')}; {traffic}"
     )
     notes: tuple[str, ...] = ()
     if inputs.dropped:

@@ -18,6 +18,7 @@ no libsumo. Everything a user wrote is read here and only here, with these guara
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
 import itertools
@@ -419,7 +420,7 @@ def _read_net(path: str, _mtime_ns: int, _size: int) -> Any:
     import sumolib
 
     check_xml(Path(path), path)
-    return sumolib.net.readNet(path, withInternal=True)
+    return sumolib.net.readNet(path, withInternal=True, withPrograms=True)
 
 
 def route_ids(route_files: Sequence[Path]) -> dict[str, tuple[Path, int, tuple[str, ...]]]:
@@ -632,3 +633,118 @@ def prepare(scenario: Scenario) -> SumoInputs:
     return SumoInputs(
         net_path, tuple(routes), tuple(additional), options, edges, dropped, begin_s or 0.0
     )
+
+
+# --- what `drive-rl scenario check` runs on top of prepare() -------------------------------------
+_GREEN = set("gGsoO")  # a signal state that lets the ego's link go (or a signal that is off)
+
+
+def check_signals(scenario: Scenario, inputs: SumoInputs, net: Any) -> int:
+    """Refuse a route through a signal that never shows it green; returns the signals on it.
+
+    Programs come from the network and then the additional files; SUMO runs the one loaded last
+    (a ``<tlLogic>`` in an additional file replaces the network's), whose phases must give the
+    ego's link between two of its edges green at least once."""
+    programs: dict[str, list[tuple[str, Path, list[str]]]] = {}
+    for tls in net.getTrafficLights():
+        for program_id, program in tls.getPrograms().items():
+            phases = [phase.state for phase in program.getPhases()]
+            programs.setdefault(tls.getID(), []).append((program_id, inputs.net, phases))
+    for path in inputs.additional:
+        current: list[str] | None = None
+        for tag, attributes, _line in iter_xml(path, str(path)):
+            if tag == "tlLogic":
+                current = []
+                entry = (attributes.get("programID", "?"), path, current)
+                programs.setdefault(attributes.get("id", "?"), []).append(entry)
+            elif tag == "phase" and current is not None:
+                current.append(attributes.get("state", ""))
+    signals = 0
+    for a, b in itertools.pairwise(inputs.ego_edges):
+        links = [
+            (c.getTLSID(), c.getTLLinkIndex())
+            for c in net.getEdge(a).getConnections(net.getEdge(b))
+            if c.getTLSID()
+        ]
+        if not links:
+            continue
+        signals += 1
+        tls_id = links[0][0]
+        found = programs.get(tls_id, [])
+        if not found:
+            continue
+        program_id, path, phases = found[-1]  # SUMO runs the program loaded last
+        if not any(
+            0 <= index < len(state) and state[index] in _GREEN
+            for _tls, index in links
+            for state in phases
+        ):
+            raise ScenarioError(
+                f"{path}: traffic light {tls_id!r} (program {program_id!r}) is never green for "
+                f"the ego's route from edge {a!r} to {b!r} (links "
+                f"{', '.join(str(i) for _t, i in links)}): the ego could never pass it"
+            )
+    return signals
+
+
+def first_departure_s(route_files: Sequence[Path]) -> float | None:
+    """The earliest departure any route file names (vehicles, trips, flows), if any."""
+    first: float | None = None
+    for path in route_files:
+        for tag, attributes, _line in iter_xml(path, str(path)):
+            value = attributes.get("begin" if tag == "flow" else "depart")
+            if tag not in ("vehicle", "trip", "flow", "person") or value is None:
+                continue
+            try:
+                depart = _sumo_time_s(value)
+            except ValueError:
+                continue  # "triggered", "now" ...: SUMO itself says whether it is valid
+            first = depart if first is None else min(first, depart)
+    return first
+
+
+def _statistics(output: str) -> dict[str, int]:
+    """``Inserted``, ``Running``, ``Waiting`` from sumo's ``--duration-log.statistics`` output."""
+    counts: dict[str, int] = {}
+    for line in output.splitlines():
+        key, _, value = line.strip().partition(":")
+        if key in ("Inserted", "Running", "Waiting") and value.strip().split()[:1]:
+            with contextlib.suppress(ValueError):
+                counts[key] = int(value.split()[0])
+    return counts
+
+
+def check_traffic(scenario: Scenario, inputs: SumoInputs) -> str:
+    """Run ``sumo`` over the warm-up and one episode from the begin time, as a subprocess; refuse
+    demand that never reaches that window. Returns what to say about the traffic."""
+    sumo = scenario.sumo
+    assert sumo is not None
+    begin_s = inputs.begin_s
+    entry_s = begin_s + sumo.warmup_s
+    end_s = entry_s + scenario.episode.duration_s
+    base = [*inputs.sumo_args(0, sumo.step_length_s), "--duration-log.statistics", "true"]
+    reading = [*inputs.routes, *inputs.additional]
+    # --route-steps 0 loads every route file at once, so a broken vehicle late in a file is
+    # reported now rather than in the middle of someone's training run.
+    whole = _statistics(
+        run_tool(
+            [*base, "--end", repr(end_s), "--route-steps", "0"],
+            str(scenario.path),
+            inputs=reading,
+        )
+    )
+    ran = f"sumo ran {end_s - begin_s:.0f} s of traffic from t = {begin_s:.0f} s without error"
+    first = first_departure_s(inputs.routes)
+    if first is None:
+        return ran + "; no traffic: the ego drives alone"
+    if whole.get("Inserted", 0) == 0:
+        files = ", ".join(p.name for p in inputs.routes)
+        raise ScenarioError(
+            f"{scenario.path}: no vehicle departs between t = {begin_s:.0f} s and {end_s:.0f} s "
+            f"(sumo.begin_s + warmup_s + episode.duration_s); the demand in {files} starts at "
+            f"t = {first:.0f} s: set sumo.begin_s (or the .sumocfg's <begin>) near it"
+        )
+    at_entry = _statistics(
+        run_tool([*base, "--end", repr(entry_s)], str(scenario.path), inputs=reading)
+    )
+    return ran + f"; {at_entry.get('Running', 0)} vehicles on the road when the ego enters"
