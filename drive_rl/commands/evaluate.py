@@ -31,15 +31,13 @@ class Candidate:
 
 def find_candidates(targets: list[str], policies: list[str]) -> list[Candidate]:
     """The policies to evaluate: checkpoint files or run directories, then baselines by name."""
-    from drive_rl.training.checkpoint import load_checkpoint
+    from drive_rl.training.rundir import NOT_FOR_EVAL, run_checkpoint
 
     found: list[Candidate] = []
     for target in targets:
         path = Path(target)
-        checkpoint = path / "checkpoints" / "latest.pt" if path.is_dir() else path
-        if path.is_dir() and not checkpoint.is_file():
-            raise UserError(f"{path}: not a run directory (no checkpoints/latest.pt)")
-        state = load_checkpoint(checkpoint)
+        # a run directory's newest complete checkpoint, its config.toml checked against it
+        _, checkpoint, state = run_checkpoint(path, may_differ=NOT_FOR_EVAL)
         name = path.name if path.is_dir() else f"{path.parent.parent.name}/{path.stem}"
         found.append(
             Candidate(
@@ -125,11 +123,11 @@ def evaluate_policies(
 
     from drive_rl.agents.baselines import ego_driver_for
     from drive_rl.env.driving_env import env_spaces
-    from drive_rl.traffic.scenario import load_scenario
+    from drive_rl.traffic.checks import validate_scenario
     from drive_rl.training.evaluate import check_eval_seeds, evaluate_on
 
     check_eval_seeds(first_seed, episodes)
-    scenario = load_scenario(scenario_text)
+    scenario = validate_scenario(scenario_text)  # every check, before a worker exists
     # the spaces DrivingEnv declares, without starting a simulator in this process
     spaces: tuple[Any, Any] = env_spaces(scenario)
     results: dict[str, Any] = {}

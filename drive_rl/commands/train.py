@@ -43,13 +43,19 @@ _TRAIN_OVERRIDES = ("checkpoint_every", "eval_every", "eval_episodes", "record_e
 
 def train_command(args: argparse.Namespace) -> int:
     from drive_rl.agents.registry import get_agent
-    from drive_rl.traffic.scenario import load_scenario
+    from drive_rl.traffic.checks import validate_scenario
+    from drive_rl.training.checkpoint import remove_stale_temp_files
     from drive_rl.training.presets import config_from_dict, resolve_config
-    from drive_rl.training.rundir import new_run_dir, truncate_metrics
+    from drive_rl.training.rundir import (
+        RESUME_FLAGS,
+        discard_unstarted,
+        new_run_dir,
+        run_checkpoint,
+        truncate_metrics,
+    )
     from drive_rl.training.train import (
         Interrupted,
         TrainSettings,
-        load_run,
         settings_from_checkpoint,
         train,
         unstarted_run,
@@ -58,7 +64,12 @@ def train_command(args: argparse.Namespace) -> int:
     overrides = {k: getattr(args, k) for k in _TRAIN_OVERRIDES if getattr(args, k) is not None}
     if args.resume is not None:
         unstarted = unstarted_run(args.resume)
-        run_dir, state = unstarted if unstarted is not None else load_run(args.resume)
+        if unstarted is not None:
+            run_dir, state = unstarted
+        else:  # the newest complete checkpoint; config.toml may differ only where a flag is given
+            flagged = [k for k in RESUME_FLAGS if getattr(args, k) is not None]
+            run_dir, _, state = run_checkpoint(args.resume, may_differ=flagged)
+            remove_stale_temp_files(run_dir / "checkpoints")
         saved = state["settings"]
         for key in ("scenario", "agent", "seed", "envs"):
             given = getattr(args, key)
@@ -77,6 +88,7 @@ def train_command(args: argparse.Namespace) -> int:
         if args.steps is not None:
             overrides["steps"] = args.steps
         settings = settings_from_checkpoint(state, **overrides)
+        validate_scenario(settings.scenario)  # it may have changed since the run began
         config_cls, _ = get_agent(settings.agent)
         config = config_from_dict(config_cls, state["agent_config"], str(args.resume))
         resume: dict[str, Any] | None = state
@@ -106,7 +118,7 @@ def train_command(args: argparse.Namespace) -> int:
             **overrides,
         )
         settings.check()
-        scenario = load_scenario(settings.scenario)
+        scenario = validate_scenario(settings.scenario)  # every check, before anything exists
         config_cls, _ = get_agent(settings.agent)
         config = resolve_config(config_cls, settings.agent, scenario.name, args.preset, args.set)
         run_dir = new_run_dir(args.out, scenario.name, settings.agent, settings.seed)
@@ -129,6 +141,10 @@ def train_command(args: argparse.Namespace) -> int:
     except Interrupted as stopped:
         print(_stopped_line(stopped, run_dir), file=sys.stderr)
         return EXIT_INTERRUPTED
+    except UserError:  # refused while starting (a worker's one line): leave nothing behind
+        if args.resume is None:
+            discard_unstarted(run_dir)
+        raise
     if result.final_eval is not None:
         print(format_table({settings.agent: result.final_eval["metrics"]}))
     print(f"run directory: {run_dir}")
@@ -154,6 +170,7 @@ def _stopped_line(stopped: Any, run_dir: Path) -> str:
 
 def quickstart_command(args: argparse.Namespace) -> int:
     from drive_rl.agents.registry import get_agent
+    from drive_rl.traffic.checks import validate_scenario
     from drive_rl.traffic.scenario import load_scenario
     from drive_rl.training.presets import resolve_config
     from drive_rl.training.rundir import new_run_dir, write_json
@@ -173,7 +190,7 @@ def quickstart_command(args: argparse.Namespace) -> int:
         record_every=50,
     )
     settings.check()
-    scenario = load_scenario(settings.scenario)
+    scenario = validate_scenario(settings.scenario)
     config_cls, _ = get_agent("dqn")
     config = resolve_config(config_cls, "dqn", scenario.name, str(QUICKSTART_PRESET))
     run_dir = new_run_dir(args.out, scenario.name, "dqn", settings.seed)

@@ -44,8 +44,8 @@ def default_checkpoint_every(steps: int) -> int:
 class WallClockDue:
     """Whether ``CHECKPOINT_WALL_S`` passed since the last checkpoint (the loop asks per step)."""
 
-    def __init__(self, every_s: float = CHECKPOINT_WALL_S) -> None:
-        self.every_s = every_s
+    def __init__(self, every_s: float | None = None) -> None:
+        self.every_s = CHECKPOINT_WALL_S if every_s is None else every_s
         self.last = time.monotonic()
 
     def due(self) -> bool:

@@ -24,17 +24,13 @@ from drive_rl.config import Scenario
 from drive_rl.env.driving_env import env_spaces
 from drive_rl.errors import UserError
 from drive_rl.traffic.scenario import load_scenario
-from drive_rl.training.checkpoint import load_checkpoint, save_checkpoint
+from drive_rl.training.checkpoint import WallClockDue, load_checkpoint, save_checkpoint
 from drive_rl.training.evaluate import DEFAULT_EVAL_SEED, check_eval_seeds, evaluate, summary_line
 from drive_rl.training.hooks import EpisodeHook, MetricsSink, RunOutputs
-from drive_rl.training.loop import (
-    EnvPool,
-    EpisodeLoop,
-    plays_rollouts,
-    start_workers_early,
-    training_pool,
-    training_seeds,
-)
+from drive_rl.training.forkserver import start_workers_early
+from drive_rl.training.loop import EpisodeLoop, plays_rollouts, training_pool
+from drive_rl.training.pool import EnvPool
+from drive_rl.training.seeds import training_seeds
 from drive_rl.training.progress import Progress
 from drive_rl.training.rundir import JsonlSink, truncate_metrics, write_config, write_json
 
@@ -240,6 +236,8 @@ def _train(
             for sink in sinks:
                 sink.write(kind, step, values)
 
+        wall_clock = WallClockDue()  # a slow run checkpoints every few minutes too
+
         def checkpoint(step_file: bool) -> Path:
             folder = run_dir / "checkpoints"
             latest = folder / "latest.pt"
@@ -256,6 +254,7 @@ def _train(
                     "train": {"counters": dict(counters), "window": window},
                 },
             )
+            wall_clock.written()
             return latest
 
         def run_evaluation() -> dict[str, Any]:
@@ -318,8 +317,9 @@ def _train(
             ):
                 run_evaluation()
                 counters["next_eval"] += settings.eval_every
-            if loop.decisions >= counters["next_checkpoint"]:
-                counters["next_checkpoint"] += settings.checkpoint_every
+            if loop.decisions >= counters["next_checkpoint"] or wall_clock.due():
+                if loop.decisions >= counters["next_checkpoint"]:
+                    counters["next_checkpoint"] += settings.checkpoint_every
                 checkpoint(step_file=True)
             bar.update(loop.decisions)
         if stop:
