@@ -20,12 +20,14 @@ import torch
 from conftest import assert_same_run, plain
 from gymnasium import spaces
 
-import drive_rl.training.loop as loop_module
+import drive_rl.training.rollouts as rollouts_module
 from drive_rl.agents.actor import sample_inverse_cdf
 from drive_rl.agents.actor_critic import A2C, PPO, A2CConfig, PPOConfig, sample_masked
 from drive_rl.traffic.scenario import load_scenario
 from drive_rl.training.checkpoint import load_checkpoint
-from drive_rl.training.loop import EnvPool, EpisodeLoop, training_pool, training_seeds
+from drive_rl.training.loop import EpisodeLoop, training_pool
+from drive_rl.training.pool import EnvPool
+from drive_rl.training.seeds import training_seeds
 from drive_rl.training.train import TrainSettings, train
 
 SMALL = {
@@ -98,7 +100,7 @@ def test_where_the_envs_live_and_the_chunking_change_nothing(
     scenario = load_scenario(short_scenario)
     states = []
     for workers, chunk in ((True, 128), (False, 128), (True, 3)):
-        monkeypatch.setattr(loop_module, "CHUNK_STEPS", chunk)
+        monkeypatch.setattr(rollouts_module, "CHUNK_STEPS", chunk)
         pool = EnvPool(scenario, 2, workers=workers, groups=2 if workers else 1)
         try:
             state, _ = _train_loop(pool, name, 48)

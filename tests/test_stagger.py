@@ -20,7 +20,7 @@ from conftest import assert_same_run, plain
 from drive_rl.agents.dqn import DQNConfig
 from drive_rl.traffic.scenario import load_scenario
 from drive_rl.training.checkpoint import load_checkpoint
-from drive_rl.training.loop import EnvPool
+from drive_rl.training.pool import EnvPool
 from drive_rl.training.train import TrainSettings, train
 
 SMALL = {
@@ -94,7 +94,7 @@ def test_a_worker_pool_builds_no_simulator_in_the_parent() -> None:
     code = (
         "import sys, numpy as np\n"
         "from drive_rl.traffic.scenario import load_scenario\n"
-        "from drive_rl.training.loop import EnvPool\n"
+        "from drive_rl.training.pool import EnvPool\n"
         "if __name__ == '__main__':\n"
         "    pool = EnvPool(load_scenario('highway'), 2, groups=2)\n"
         "    pool.reset({0: 1, 1: 2})\n"

@@ -18,7 +18,9 @@ from conftest import main_cli
 from drive_rl.agents.dqn import DQNConfig
 from drive_rl.traffic.scenario import load_scenario
 from drive_rl.training.checkpoint import load_checkpoint
-from drive_rl.training.loop import TRAIN_SEED_BASE, EnvPool, EpisodeLoop, train_seed
+from drive_rl.training.loop import EpisodeLoop
+from drive_rl.training.pool import EnvPool
+from drive_rl.training.seeds import TRAIN_SEED_BASE, train_seed
 from drive_rl.training.train import TrainSettings, train
 
 SMALL_DQN = DQNConfig(

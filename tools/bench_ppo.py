@@ -75,12 +75,9 @@ def _train_ours(args: argparse.Namespace) -> dict[str, Any]:
     from drive_rl.agents.registry import get_agent
     from drive_rl.env.driving_env import env_spaces
     from drive_rl.traffic.scenario import load_scenario
-    from drive_rl.training.loop import (
-        EpisodeLoop,
-        start_workers_early,
-        training_pool,
-        training_seeds,
-    )
+    from drive_rl.training.forkserver import start_workers_early
+    from drive_rl.training.loop import EpisodeLoop, training_pool
+    from drive_rl.training.seeds import training_seeds
 
     start, start_cpu = time.perf_counter(), time.process_time()
     scenario = load_scenario(args.scenario)

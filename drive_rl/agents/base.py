@@ -8,14 +8,23 @@ The loop calls, per vector step::
     stats = agent.observe(Transition(...))                # learning happens in here
 and ``state_dict()`` / ``load_state_dict()`` for checkpoints that resume exactly (networks,
 optimizers, counters, schedules, buffers, RNG states of the agent's own generators).
+
+Two kinds of agent change how the loop plays the envs (``training/loop.choose_schedule``), and
+say so by the protocols below, checked with ``isinstance`` (on an agent or its class: their
+members are class attributes): an :class:`OffPolicyAgent` (DQN, tabular, model-based) may be
+handed step t while it acts on step t+1; a :class:`RolloutAgent` (A2C, PPO) has its rollouts
+played in the env workers by a numpy copy of its policy.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, NamedTuple, Protocol
+from typing import TYPE_CHECKING, Any, NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from drive_rl.agents.actor import NumpyActor
 
 
 class Transition(NamedTuple):
@@ -60,3 +69,32 @@ class Agent(Protocol):
     def state_dict(self) -> dict[str, Any]: ...
 
     def load_state_dict(self, state: dict[str, Any]) -> None: ...
+
+
+@runtime_checkable
+class OffPolicyAgent(Agent, Protocol):
+    """Learns from stored steps of any earlier policy (a replay buffer, counts): acting with a
+    network one or two updates behind costs it nothing, so the loop may learn from step t while
+    the envs simulate step t+1 (overlapped) or serve groups of envs in turn (staggered)."""
+
+    overlaps_learning: bool
+    """True: the class attribute that declares the kind."""
+
+
+@runtime_checkable
+class RolloutAgent(Agent, Protocol):
+    """Learns from whole rollouts of its current policy, which it hands out as numpy arrays: the
+    env workers play each rollout with it and the rollout's uniforms (``agents/actor.py``)."""
+
+    @property
+    def rollout_length(self) -> int:
+        """Vector steps per update: the policy is the same for that many steps."""
+        ...
+
+    def actor(self) -> NumpyActor:
+        """The policy now, for the workers to act with during the next rollout."""
+        ...
+
+    def rollout_noise(self, n_envs: int) -> np.ndarray:
+        """The next rollout's sampling uniforms, (rollout_length, n_envs) in [0, 1)."""
+        ...

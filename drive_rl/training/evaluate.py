@@ -1,7 +1,7 @@
 """Evaluation: run a policy greedily on held-out seeds through the one loop, aggregate metrics.
 
 Evaluation seeds start at 10,000 by default; training episodes reset with seeds of 2^31 and above
-(``loop.TRAIN_SEED_BASE``), so the two never meet.
+(``seeds.TRAIN_SEED_BASE``), so the two never meet.
 """
 
 from __future__ import annotations
@@ -15,13 +15,9 @@ from drive_rl.config import Scenario
 from drive_rl.env.metrics import aggregate
 from drive_rl.errors import UserError
 from drive_rl.training.hooks import EpisodeHook
-from drive_rl.training.loop import (
-    TRAIN_SEED_BASE,
-    EnvPool,
-    EpisodeLoop,
-    evaluation_seeds,
-    run_episodes,
-)
+from drive_rl.training.loop import EpisodeLoop, run_episodes
+from drive_rl.training.pool import EnvPool, Pool
+from drive_rl.training.seeds import TRAIN_SEED_BASE, evaluation_seeds
 
 DEFAULT_EVAL_SEED = 10_000
 
@@ -51,7 +47,7 @@ def check_eval_seeds(first_seed: int, episodes: int) -> None:
 
 def evaluate(
     agent: Agent,
-    pool: EnvPool,
+    pool: Pool,
     episodes: int,
     first_seed: int = DEFAULT_EVAL_SEED,
     hooks: Sequence[EpisodeHook] = (),

@@ -26,13 +26,13 @@ from drive_rl.errors import UserError
 from drive_rl.traffic.scenario import load_scenario
 from drive_rl.training.checkpoint import WallClockDue, load_checkpoint, save_checkpoint
 from drive_rl.training.evaluate import DEFAULT_EVAL_SEED, check_eval_seeds, evaluate, summary_line
-from drive_rl.training.hooks import EpisodeHook, MetricsSink, RunOutputs
 from drive_rl.training.forkserver import start_workers_early
+from drive_rl.training.hooks import EpisodeHook, MetricsSink, RunOutputs
 from drive_rl.training.loop import EpisodeLoop, plays_rollouts, training_pool
 from drive_rl.training.pool import EnvPool
-from drive_rl.training.seeds import training_seeds
 from drive_rl.training.progress import Progress
 from drive_rl.training.rundir import JsonlSink, truncate_metrics, write_config, write_json
+from drive_rl.training.seeds import training_seeds
 
 
 @dataclass(frozen=True)

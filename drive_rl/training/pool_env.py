@@ -1,0 +1,117 @@
+"""One environment as it lives in a pool, in a worker process or in-process.
+
+``PoolEnv`` wraps a ``DrivingEnv`` with what the pool calls on it by name: its index (so one
+call can address one env), a replay of an episode's actions (exact resume), the worker's part
+of a rollout (``rollouts.play_chunk``), its road geometry. ``make_env`` builds one; it is what
+worker processes unpickle.
+
+No torch here: the workers import this module, and they need only the env (and the numpy actor).
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+from typing import TYPE_CHECKING, Any
+
+import gymnasium as gym
+import numpy as np
+
+from drive_rl.config import Scenario
+from drive_rl.training.rollouts import Chunk, ChunkPlan, play_chunk
+from drive_rl.types import RoadGeometry
+
+if TYPE_CHECKING:
+    from drive_rl.agents.actor import NumpyActor
+    from drive_rl.training.seeds import SeedPlan
+
+
+class PoolEnv(gym.Wrapper):
+    """A DrivingEnv that knows its index in the pool, so ``call`` can address one env."""
+
+    def __init__(self, env: gym.Env, index: int) -> None:
+        super().__init__(env)
+        self.index = index
+        # after the last reset or step: the observation, the action mask, the shield's unsafe mask
+        self.last_obs: Any = None
+        self.last_mask = np.zeros(0, bool)
+        self.last_unsafe: np.ndarray | None = None
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[Any, dict]:
+        # The pool sends every env the same options; this env's entry of "info_snapshots".
+        options = dict(options or {})
+        wanted = options.pop("info_snapshots", None)
+        if wanted is not None:
+            options["info_snapshot"] = bool(wanted[self.index])
+        obs, info = self.env.reset(seed=seed, options=options)
+        self._keep(obs, info)
+        return obs, info
+
+    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict]:
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self._keep(obs, info)
+        return obs, float(reward), terminated, truncated, info
+
+    def _keep(self, obs: Any, info: dict[str, Any]) -> None:
+        self.last_obs, self.last_mask = obs, info["action_mask"]
+        self.last_unsafe = info.get("unsafe_mask")
+
+    def replay_episode(self, plans: dict[int, tuple[int, list[int]]]) -> tuple[Any, dict] | None:
+        """Reset with the plan's seed and step its actions; the resulting observation and info."""
+        if self.index not in plans:
+            return None
+        seed, actions = plans[self.index]
+        # No hook sees a resumed episode (its start was before the checkpoint): no snapshots.
+        obs, info = self.reset(seed=seed, options={"info_snapshot": False})
+        for action in actions:
+            obs, _, terminated, truncated, info = self.step(action)
+            if terminated or truncated:
+                raise RuntimeError("replayed actions ended the episode early: not deterministic")
+        return obs, info
+
+    def rollout_chunk(
+        self, actor: NumpyActor, seeds: SeedPlan, plans: dict[int, ChunkPlan]
+    ) -> Chunk | None:
+        """This env's part of a rollout chunk, played here (``rollouts.play_chunk``)."""
+        if self.index not in plans:
+            return None
+        return play_chunk(self, actor, seeds, plans[self.index])
+
+    def road_geometry(self) -> RoadGeometry:
+        return self.env.unwrapped.road()  # type: ignore[attr-defined]
+
+
+class SpacesOnly(gym.Env):
+    """What gymnasium's AsyncVectorEnv builds in the parent only to read the spaces from; the
+    workers then check that their envs' spaces equal these."""
+
+    metadata: dict[str, Any] = {"render_modes": []}  # noqa: RUF012
+
+    def __init__(self, scenario: Scenario) -> None:
+        from drive_rl.env.driving_env import env_spaces
+
+        self.observation_space, self.action_space = env_spaces(scenario)
+
+
+def make_env(
+    scenario: Scenario, index: int, ego_driver: str = "policy", pool_pid: int | None = None
+) -> gym.Env:
+    """One environment of a pool (module level, so worker processes can unpickle it).
+    ``pool_pid``: the process creating a worker pool; called there, only the spaces are built
+    (no simulator in the parent, no highway-env or libsumo import there)."""
+    import multiprocessing
+
+    if pool_pid == os.getpid():
+        return SpacesOnly(scenario)
+
+    from drive_rl.env.driving_env import DrivingEnv
+
+    if multiprocessing.parent_process() is not None:
+        # A worker: Ctrl-C in a terminal reaches the whole process group, but only the parent
+        # may decide when to stop (it finishes the step, checkpoints, then closes us).
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+
+    return PoolEnv(DrivingEnv(scenario, ego_driver=ego_driver), index)
