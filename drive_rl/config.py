@@ -123,6 +123,19 @@ class SafetyConfig:
     faster_gain_mps: float = field(default=0.0, metadata=_range(0.0, 50.0))
     """FASTER is checked as if the ego already drove this much faster (0: at its speed now;
     a target-speed step, 5 m/s on highway-env, checks where FASTER leads) [m/s]."""
+    signal_decel_mps2: float = field(default=0.0, metadata=_range(0.0, 20.0))
+    """Stop lines: > 0 checks that the ego, keeping its speed (IDLE, a lane change) or speeding
+    up (FASTER) for ``signal_reaction_s``, can still stop before a red stop line braking at this
+    deceleration (and before a yellow one it can still stop for); 0: signals are not checked.
+    Plan below the ego's ``max_decel_mps2``: SLOWER steps down one target speed a decision
+    [m/s^2]."""
+    signal_reaction_s: float = field(default=1.0, metadata=_range(0.0, 10.0))
+    """Time the ego keeps its speed before it brakes, in the stop-line check: a decision [s]."""
+    signal_margin_m: float = field(default=2.0, metadata=_range(0.0, 50.0))
+    """Distance left before the stop line when stopped, in the stop-line check [m]."""
+    lane_end_m: float = field(default=0.0, metadata=_range(0.0, 5000.0))
+    """A lane change into a lane that does not continue on the ego's route and ends within this
+    distance fails (it leads to a lane-ended outcome); 0: not checked [m]."""
     mask: bool = True
     """true: failing maneuvers leave the action mask, so masking agents never pick them.
     false: the mask stays the simulator's; a failing pick is still replaced by the fallback,

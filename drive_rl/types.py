@@ -73,7 +73,7 @@ class SignalAhead:
     """The next traffic signal on the ego's route, as its driver sees it."""
 
     distance_m: float  # from the ego's front bumper to the stop line
-    state: str  # "red", "yellow" or "green" for the ego's link
+    state: str  # for the ego's link: "red", "yellow", "green", or "yield" (green, give way)
     switch_in_s: float = math.inf  # until its next switch (inf: not known)
     signal_id: str = ""
 
@@ -84,7 +84,7 @@ class SignalLight:
 
     x_m: float
     y_m: float
-    state: str  # "red", "yellow", "green" or "off"
+    state: str  # "red", "yellow", "green", "yield" or "off"
 
 
 @dataclass(frozen=True, slots=True)

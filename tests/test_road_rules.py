@@ -11,6 +11,7 @@ import dataclasses
 import itertools
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from drive_rl.config import OutcomesConfig
@@ -213,3 +214,42 @@ def test_outcome_names_are_one_enumeration_everywhere():
     assert set(OUTCOME_KEYS) <= set(METRIC_KEYS)
     assert set(OUTCOME_KEYS) <= {key for key, _title, _fmt in TABLE_ROWS}
     assert OutcomesConfig().red_light == "terminate"
+
+
+def test_the_shield_keeps_stop_lines_and_lanes_that_end():
+    from drive_rl.config import ObservationConfig, SafetyConfig
+    from drive_rl.env.safety import safe_mask
+    from drive_rl.types import LaneAhead, SignalAhead, TrafficSnapshot, VehicleState
+
+    config = SafetyConfig(shield=True, faster_gain_mps=5.0, signal_decel_mps2=3.5, lane_end_m=200)
+    every = tuple(Maneuver)
+
+    def mask(speed: float, state: str, distance: float, **kwargs) -> set[Maneuver]:
+        snapshot = TrafficSnapshot(
+            0.0,
+            VehicleState("ego", 0.0, 0.0, 0.0, speed, lane_index=1),
+            (),
+            every,
+            lane_count=3,
+            target_speed_mps=speed,
+            signal=SignalAhead(distance, state),
+            **kwargs,
+        )
+        return {
+            Maneuver(i) for i in np.flatnonzero(safe_mask(snapshot, config, ObservationConfig()))
+        }
+
+    # 14 m/s needs 14 (a second) + 28 (braking at 3.5) + 2 m: at 60 m it may go on, at 40 m not.
+    assert mask(14.0, "red", 60.0) >= {Maneuver.IDLE, Maneuver.LANE_LEFT}
+    assert Maneuver.FASTER not in mask(14.0, "red", 60.0)  # 19 m/s would need 90 m
+    assert mask(14.0, "red", 40.0) == {Maneuver.SLOWER}
+    assert mask(14.0, "green", 40.0) == set(every)
+    assert mask(14.0, "yield", 40.0) == {Maneuver.SLOWER}  # no view into the junction: wait
+    assert mask(14.0, "yellow", 40.0) == {Maneuver.SLOWER}  # it can still stop (28 + 2 m)
+    assert mask(14.0, "yellow", 20.0) == set(every)  # too late to stop: drive on
+    standing = {Maneuver.IDLE, Maneuver.SLOWER, Maneuver.LANE_LEFT, Maneuver.LANE_RIGHT}
+    assert mask(0.0, "red", 5.0) == standing  # it may wait, but not pull away (FASTER)
+    ends = LaneAhead(True, False, 150.0)
+    lanes = (ends, LaneAhead(True), LaneAhead(True, False, 400.0))
+    found = mask(10.0, "green", 500.0, lanes_ahead=lanes)
+    assert Maneuver.LANE_LEFT not in found and Maneuver.LANE_RIGHT in found

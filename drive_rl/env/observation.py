@@ -14,7 +14,9 @@ Layout (flat, float32, every entry in [-1, 1]):
                             present, continues to the route's end, distance the ego can still
                             drive in it before it must have left it (1 = far or no end)
       traffic_signal (6):   next signal on the route: present, distance to its stop line,
-                            red, yellow, green, time to its next switch (/ 60 s; 1 = unknown)
+                            red, yellow, green (1; 0.5: green that must give way, e.g. a left
+                            turn across oncoming traffic), time to its next switch (/ 60 s;
+                            1 = unknown)
       junction (1):         distance to the next junction (1 = none within range)
       speed_limit (1):      the speed limit where the ego is
 Distances are normalised by ``range_m`` / ``lateral_range_m`` (road ahead: ``road_range_m``),
@@ -216,7 +218,7 @@ def road_ahead(snapshot: TrafficSnapshot, config: ObservationConfig) -> np.ndarr
                 min(max(signal.distance_m, 0.0) / far, 1.0),
                 float(signal.state == "red"),
                 float(signal.state == "yellow"),
-                float(signal.state == "green"),
+                {"green": 1.0, "yield": 0.5}.get(signal.state, 0.0),
                 min(max(signal.switch_in_s, 0.0) / _SWITCH_SCALE_S, 1.0),
             )
     if config.junction:

@@ -10,6 +10,11 @@ gap and time-to-collision check per maneuver, on the lane slots of ``env/observa
                                (FASTER at speed + faster_gain_mps)
     SLOWER:                    always passes (the longitudinal fallback)
     change lane to the side:   that lane's leader and follower, both checks each
+    stop lines (``signal_decel_mps2`` > 0), for every maneuver but SLOWER: at the speed it
+                               leads to, kept for ``signal_reaction_s``, the ego can still stop
+                               before a red stop line (a yellow one: if it can stop for it now;
+                               a green that must give way counts as red)
+    lane ends (``lane_end_m`` > 0): no lane change into a lane that ends on the route within it
 
 It is a pure function of a snapshot (shared by every backend, like observation and reward).
 ``DrivingEnv`` narrows ``info["action_mask"]`` to the passing maneuvers, so masking agents
@@ -73,6 +78,19 @@ def safe_mask(
         passes[maneuver] = _clear_ahead(slots[lead], speed, config) and _clear_behind(
             slots[lead + 1], speed, config
         )
+    if config.lane_end_m > 0:
+        for maneuver, lane in ((Maneuver.LANE_LEFT, 0), (Maneuver.LANE_RIGHT, 2)):
+            target = snapshot.lanes_ahead[lane]
+            passes[maneuver] &= target.continues or target.distance_m > config.lane_end_m
+    if config.signal_decel_mps2 > 0 and _must_stop(snapshot, config):
+        # Every maneuver but SLOWER keeps the target speed (FASTER raises it): the ego gets
+        # there, so that is the speed to be able to stop from.
+        keep = max(speed, snapshot.target_speed_mps)
+        for maneuver in (Maneuver.IDLE, Maneuver.LANE_LEFT, Maneuver.LANE_RIGHT):
+            passes[maneuver] &= _stops_before_line(snapshot, keep, config)
+        passes[Maneuver.FASTER] &= _stops_before_line(
+            snapshot, keep + config.faster_gain_mps, config
+        )
     mask = available & passes
     if not mask.any():
         for maneuver in (Maneuver.SLOWER, Maneuver.IDLE):
@@ -82,6 +100,30 @@ def safe_mask(
         else:
             mask = available.copy()
     return mask
+
+
+def _stopping_m(speed_mps: float, config: SafetyConfig) -> float:
+    """Reaction distance plus braking distance from ``speed_mps``, and the margin."""
+    braking = speed_mps**2 / (2.0 * config.signal_decel_mps2)
+    return speed_mps * config.signal_reaction_s + braking + config.signal_margin_m
+
+
+def _must_stop(snapshot: TrafficSnapshot, config: SafetyConfig) -> bool:
+    """A red stop line ahead, or a yellow one the ego can still stop for at its speed now. A
+    green that must give way (a left turn across oncoming traffic) counts as red: the shield
+    sees no vehicles inside a junction, so it waits for a protected phase."""
+    signal = snapshot.signal
+    if signal is None or signal.state not in ("red", "yellow", "yield"):
+        return False
+    if signal.state in ("red", "yield"):
+        return True
+    speed = snapshot.ego.speed_mps
+    return signal.distance_m >= speed**2 / (2.0 * config.signal_decel_mps2) + config.signal_margin_m
+
+
+def _stops_before_line(snapshot: TrafficSnapshot, speed_mps: float, config: SafetyConfig) -> bool:
+    assert snapshot.signal is not None
+    return snapshot.signal.distance_m >= _stopping_m(speed_mps, config)
 
 
 def fallback(mask: np.ndarray) -> Maneuver:

@@ -98,8 +98,9 @@ _SPEED_MODE_POLICY = 0b01110  # max acceleration, max deceleration, right of way
 _LANE_CHANGE_MODE_POLICY = 0  # no own lane changes, no safety checks on requested ones
 _LANE_END_M = 1.0  # this close to the end of a dead-end lane, the ego has "run out of road"
 _SENTINEL = 1e9  # libsumo's INVALID_DOUBLE_VALUE is -2**30; anything this large is "no value"
-_SIGNAL_STATES = {"r": "red", "u": "red", "y": "yellow", "Y": "yellow", "g": "green", "G": "green"}
-# ("s": green turn arrow after a stop, "o"/"O": signal off: the ego's link has no red to run)
+_SIGNAL_STATES = {"r": "red", "u": "red", "y": "yellow", "Y": "yellow", "g": "yield", "G": "green"}
+# ("g": green that gives way to a prioritised stream, such as a left turn across oncoming traffic;
+# "s": green turn arrow after a stop, "o"/"O": signal off: the ego's link has no red to run)
 _DECEL_TOLERANCE_MPS = 1e-3  # rounding of SUMO's speeds within one step
 
 _live: weakref.ReferenceType[SumoBackend] | None = None

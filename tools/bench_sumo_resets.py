@@ -1,0 +1,192 @@
+"""Benchmark: episode resets and decisions/s on a signalised SUMO network, against raw libsumo.
+
+    .venv/bin/python tools/bench_sumo_resets.py [--scenario sumo-grid] [--resets 20]
+        [--decisions 600]
+
+Side by side, each part in a fresh process (libsumo starts clean), medians:
+
+1. raw libsumo, the usual way: ``simulation.load`` with a new seed, then the whole warm-up
+   (``sumo.warmup_s`` of traffic), per reset. What drive-rl did before saved warm-ups, and what
+   sumo-rl and hand-written loops do.
+2. drive-rl's ``SumoBackend.reset``: a reload from one of ``sumo.warmup_states`` saved warm-ups
+   (once each are made) plus 0-9 s of traffic. Reported: the median reset once the states exist,
+   and what making them cost.
+3. decisions/s of the SUMO ``DrivingEnv`` with a random policy over maneuvers, resets included
+   (episodes end as they end: crash, red light, time limit), beside a raw libsumo loop that steps
+   the same decision periods with a context subscription per decision and the same reset.
+
+Not a test: figures depend on the machine and on what else runs on it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+
+def raw_resets(scenario_name: str, resets: int) -> dict:
+    import libsumo as ls
+
+    from drive_rl.traffic.scenario import load_scenario
+    from drive_rl.traffic.sumo_files import prepare
+
+    scenario = load_scenario(scenario_name)
+    section = scenario.sumo
+    assert section is not None
+    inputs = prepare(scenario)
+    ls.start(inputs.sumo_args(0, section.step_length_s))
+    times = []
+    for seed in range(resets):
+        start = time.perf_counter()
+        ls.simulation.load(inputs.sumo_args(seed, section.step_length_s)[1:])
+        ls.simulation.step(inputs.begin_s + section.warmup_s)
+        times.append(time.perf_counter() - start)
+    ls.close()
+    return {"reset_ms": 1000 * statistics.median(times)}
+
+
+def drive_rl_resets(scenario_name: str, resets: int) -> dict:
+    from drive_rl.traffic.scenario import load_scenario
+    from drive_rl.traffic.sumo import SumoBackend
+
+    scenario = load_scenario(scenario_name)
+    assert scenario.sumo is not None
+    slots = scenario.sumo.warmup_states
+    backend = SumoBackend(scenario)
+    start = time.perf_counter()
+    for slot in range(slots):
+        backend.reset(slot)
+    making_s = time.perf_counter() - start
+    times = []
+    for seed in range(slots, slots + resets):
+        start = time.perf_counter()
+        backend.reset(seed)
+        times.append(time.perf_counter() - start)
+    backend.close()
+    return {"reset_ms": 1000 * statistics.median(times), "making_states_s": making_s}
+
+
+def env_decisions(scenario_name: str, decisions: int) -> dict:
+    import numpy as np
+
+    from drive_rl.env.driving_env import DrivingEnv
+
+    env = DrivingEnv(scenario_name)
+    assert env.scenario.sumo is not None
+    for slot in range(env.scenario.sumo.warmup_states):  # made once per worker: not timed
+        env.backend.reset(slot)
+    rng = np.random.default_rng(0)
+    env.reset(seed=0)
+    resets = 0
+    start = time.perf_counter()
+    for _ in range(decisions):
+        _obs, _r, terminated, truncated, _info = env.step(int(rng.integers(0, 5)))
+        if terminated or truncated:
+            env.reset()
+            resets += 1
+    elapsed = time.perf_counter() - start
+    env.close()
+    return {"decisions_per_s": decisions / elapsed, "resets": resets}
+
+
+def raw_decisions(scenario_name: str, decisions: int) -> dict:
+    """The floor: SUMO stepping the same decision periods, a context subscription per decision,
+    episodes of the scenario's length, each reset by a reload of one saved state."""
+    import libsumo as ls
+
+    from drive_rl.traffic.scenario import load_scenario
+    from drive_rl.traffic.sumo_files import EGO_ID, EGO_ROUTE_ID, prepare
+
+    scenario = load_scenario(scenario_name)
+    section = scenario.sumo
+    assert section is not None
+    inputs = prepare(scenario)
+    steps = round(scenario.episode.decision_period_s / section.step_length_s)
+    args = inputs.sumo_args(0, section.step_length_s)
+    ls.start(args)
+    ls.simulation.step(inputs.begin_s + section.warmup_s)
+    state = str(Path("/tmp") / "bench-raw-warmup.xml")
+    ls.simulation.saveState(state)
+    c = ls.constants
+
+    def reset() -> None:
+        ls.simulation.load([*args[1:], "--load-state", state])
+        ls.route.add(EGO_ROUTE_ID, list(inputs.ego_edges))
+        ls.vehicle.add(EGO_ID, EGO_ROUTE_ID, departLane="best", departSpeed="10")
+        while EGO_ID not in ls.simulation.getDepartedIDList():
+            ls.simulation.step()
+
+    reset()
+    in_episode = 0
+    start = time.perf_counter()
+    for _ in range(decisions):
+        for _ in range(steps):
+            ls.simulation.step()
+        gone = EGO_ID not in ls.vehicle.getIDList()
+        if not gone:
+            ls.vehicle.subscribeContext(
+                EGO_ID, c.CMD_GET_VEHICLE_VARIABLE, 120.0, [c.VAR_POSITION, c.VAR_SPEED]
+            )
+            ls.vehicle.getContextSubscriptionResults(EGO_ID)
+            ls.vehicle.unsubscribeContext(EGO_ID, c.CMD_GET_VEHICLE_VARIABLE, 120.0)
+        in_episode += 1
+        if gone or in_episode >= scenario.episode.max_decisions:
+            reset()
+            in_episode = 0
+    elapsed = time.perf_counter() - start
+    ls.close()
+    return {"decisions_per_s": decisions / elapsed}
+
+
+PARTS = {
+    "raw_resets": raw_resets,
+    "drive_rl_resets": drive_rl_resets,
+    "env_decisions": env_decisions,
+    "raw_decisions": raw_decisions,
+}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scenario", default="sumo-grid")
+    parser.add_argument("--resets", type=int, default=20)
+    parser.add_argument("--decisions", type=int, default=600)
+    parser.add_argument("--part", choices=sorted(PARTS), help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.part:  # one part, in this (fresh) process
+        count = args.resets if args.part.endswith("resets") else args.decisions
+        print(json.dumps(PARTS[args.part](args.scenario, count)))
+        return
+    results = {}
+    for part in PARTS:
+        done = subprocess.run(
+            [sys.executable, __file__, "--part", part, "--scenario", args.scenario,
+             "--resets", str(args.resets), "--decisions", str(args.decisions)],
+            capture_output=True, text=True, check=True,
+        )  # fmt: skip
+        results[part] = json.loads(done.stdout.strip().splitlines()[-1])
+    raw, ours = results["raw_resets"]["reset_ms"], results["drive_rl_resets"]["reset_ms"]
+    print(f"scenario {args.scenario}")
+    print(f"reset, raw libsumo (load + warm-up): {raw:8.1f} ms")
+    print(
+        f"reset, drive-rl (saved warm-up):     {ours:8.1f} ms  ({raw / ours:.1f}x faster; making "
+        f"the states once: {results['drive_rl_resets']['making_states_s']:.1f} s)"
+    )
+    env, floor = results["env_decisions"], results["raw_decisions"]
+    print(
+        f"decisions/s with resets: DrivingEnv {env['decisions_per_s']:.0f} "
+        f"({env['resets']} resets), raw libsumo {floor['decisions_per_s']:.0f} "
+        f"({env['decisions_per_s'] / floor['decisions_per_s']:.2f}x)"
+    )
+
+
+if __name__ == "__main__":
+    main()
