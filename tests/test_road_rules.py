@@ -253,3 +253,39 @@ def test_the_shield_keeps_stop_lines_and_lanes_that_end():
     lanes = (ends, LaneAhead(True), LaneAhead(True, False, 400.0))
     found = mask(10.0, "green", 500.0, lanes_ahead=lanes)
     assert Maneuver.LANE_LEFT not in found and Maneuver.LANE_RIGHT in found
+
+
+def test_a_recording_shows_signals_the_route_and_how_the_episode_ended(make_env, tmp_path):
+    from test_viz_recording import read_entities, verify
+
+    from drive_rl.viz.recording import EpisodeRecorder
+
+    env = make_env(str(SIGNAL))
+    recorder = EpisodeRecorder(tmp_path, every=1, scenario_name="sumo-signal", prefix="test")
+    _obs, info = env.reset(seed=0)
+    recorder.episode_start(0, 0, env.road(), info)
+    _force_signal("r")
+    metrics = EpisodeMetrics(env.scenario.episode.decision_period_s)
+    while True:
+        _obs, reward, terminated, truncated, info = env.step(IDLE)
+        recorder.step(0, IDLE, float(reward), info, {})
+        metrics.add(reward, info, terminated=terminated, truncated=truncated)
+        if terminated or truncated:
+            break
+    recorder.episode_end(0, 0, metrics.summary())
+    (path,) = recorder.written
+    verify(path)
+    entities = read_entities(path)
+    assert len(entities["/world/route"]["static LineStrips3D:strips"]) == 1
+    signals = entities["/world/signals"]
+    red = [230, 30, 30]
+    last_colors = signals["Points3D:colors"][-1]
+    assert last_colors and all(_rgb(c) == red for c in last_colors)
+    events = entities["/episode/events"]
+    assert events["step"] == [metrics.summary()["length"]]  # one line, at the last decision
+    assert events["TextLog:text"][-1] == ["red light; episode ended: red light (no success)"]
+
+
+def _rgb(packed: int) -> list[int]:
+    """Rerun stores a colour as one 0xRRGGBBAA integer."""
+    return [(packed >> 24) & 255, (packed >> 16) & 255, (packed >> 8) & 255]

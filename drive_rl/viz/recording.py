@@ -11,8 +11,11 @@ lane edges), ``world/ego`` (pose as ``Transform3D``, box coloured by the maneuve
 to the step), ``world/ego/trajectory`` (growing line in world coordinates), ``world/vehicles``
 (boxes, colour and label from ``vehicle_id``), ``ego/speed_mps``, ``ego/time_to_collision_s``
 (capped at ``TTC_CAP_S``), ``reward/total``, ``reward/<term>``, ``agent/action`` (maneuver name),
-``agent/q_values`` or ``agent/probs`` (bar chart). Step 0 is the reset state: world and ego
-entities have ``steps + 1`` rows, the per-decision ones (reward, action, extras) ``steps`` rows.
+``agent/q_values`` or ``agent/probs`` (bar chart). Where the road has them: ``world/route``
+(static: the ego's route), ``world/signals`` (a point per signal head at its stop line, coloured
+by its state), ``episode/events`` (a text line where an infraction or an emergency brake
+happened, and the outcome at the last step). Step 0 is the reset state: world and ego entities
+have ``steps + 1`` rows, the per-decision ones (reward, action, extras) ``steps`` rows.
 """
 
 from __future__ import annotations
@@ -47,6 +50,15 @@ MANEUVER_COLORS = {
 RESET_COLOR = (230, 230, 230)
 ROAD_COLOR = (110, 110, 110)
 TRAJECTORY_COLOR = (255, 215, 0)
+ROUTE_COLOR = (90, 140, 255)
+SIGNAL_COLORS = {
+    "red": (230, 30, 30),
+    "yellow": (250, 200, 0),
+    "green": (40, 200, 70),
+    "yield": (150, 230, 120),
+    "off": (120, 120, 120),
+}
+SIGNAL_RADIUS_M = 1.2
 _EXTRA_KEYS = ("q_values", "probs")
 
 
@@ -78,7 +90,10 @@ class EpisodeBuffer:
     maneuver: list[int] = field(default_factory=list)  # -1 at reset
     vehicle_counts: list[int] = field(default_factory=list)
     vehicles: list[tuple[str, float, float, float, float, float]] = field(default_factory=list)
+    signal_counts: list[int] = field(default_factory=list)
+    signals: list[tuple[float, float, str]] = field(default_factory=list)
     # per decision
+    events: list[str] = field(default_factory=list)  # what went wrong, the outcome at the end
     reward: list[float] = field(default_factory=list)
     terms: dict[str, list[float]] = field(default_factory=dict)
     extras: dict[str, list[np.ndarray]] = field(default_factory=dict)
@@ -100,6 +115,8 @@ class EpisodeBuffer:
         self.vehicles.extend(
             [(v.vehicle_id, v.x_m, v.y_m, v.heading_rad, v.length_m, v.width_m) for v in others]
         )
+        self.signal_counts.append(len(snapshot.signals))
+        self.signals.extend((s.x_m, s.y_m, s.state) for s in snapshot.signals)
 
     def add_decision(
         self, action: int, reward: float, info: dict[str, Any], extras: dict[str, np.ndarray]
@@ -112,6 +129,18 @@ class EpisodeBuffer:
                 self.extras.setdefault(name, []).append(np.asarray(extras[name], dtype=float))
         # What was carried out: a safety shield may have replaced the policy's pick.
         self.add_state(info, int(info.get("maneuver", action)))
+        self.events.append(step_events(info))
+
+
+def step_events(info: dict[str, Any]) -> str:
+    """The decision's text line: infractions, an emergency brake, the outcome at the end."""
+    parts = [name.replace("_", " ") for name in info.get("infractions", ())]
+    if info.get("emergency_brake"):
+        parts.append("emergency brake (the simulator forced more than max_decel)")
+    if info.get("outcome"):
+        verdict = "success" if info.get("success") else "no success"
+        parts.append(f"episode ended: {info['outcome'].replace('_', ' ')} ({verdict})")
+    return "; ".join(parts)
 
 
 def road_strips(road: RoadGeometry) -> list[np.ndarray]:
@@ -231,6 +260,13 @@ def send_episode(rec: rr.RecordingStream, buffer: EpisodeBuffer) -> None:
         rec.log(
             "world/road", rr.LineStrips3D(strips, colors=[ROAD_COLOR], radii=[0.1]), static=True
         )
+    if buffer.road.route_m:
+        route = np.c_[
+            np.asarray(buffer.road.route_m, dtype=float), np.zeros(len(buffer.road.route_m))
+        ]
+        rec.log(
+            "world/route", rr.LineStrips3D([route], colors=[ROUTE_COLOR], radii=[0.6]), static=True
+        )
     # The trajectory hangs under world/ego by name but is drawn in world coordinates.
     rec.log("world/ego/trajectory", rr.Transform3D(parent_frame="tf#/world"), static=True)
 
@@ -297,6 +333,20 @@ def send_episode(rec: rr.RecordingStream, buffer: EpisodeBuffer) -> None:
             static=True,
         )
 
+    signal_counts = np.asarray(buffer.signal_counts)
+    if signal_counts.sum() > 0:
+        heads = np.array([s[:2] for s in buffer.signals], dtype=float)
+        head_colors = np.array([SIGNAL_COLORS[s[2]] for s in buffer.signals], dtype=np.uint8)
+        rec.send_columns(
+            "world/signals",
+            indexes=state_index,
+            columns=rr.Points3D.columns(
+                positions=np.c_[heads, np.full(len(heads), BOX_HEIGHT_M)],
+                colors=head_colors,
+            ).partition(signal_counts),
+        )
+        rec.log("world/signals", rr.Points3D.from_fields(radii=[SIGNAL_RADIUS_M]), static=True)
+
     rec.send_columns(
         "ego/speed_mps",
         indexes=state_index,
@@ -318,6 +368,21 @@ def send_episode(rec: rr.RecordingStream, buffer: EpisodeBuffer) -> None:
             f"reward/{name}",
             indexes=decision_index,
             columns=rr.Scalars.columns(scalars=np.asarray(values)),
+        )
+    happened = [k for k, text in enumerate(buffer.events) if text]
+    if happened:
+        rec.send_columns(
+            "episode/events",
+            indexes=[
+                rr.TimeColumn("step", sequence=steps[1:][happened]),
+                rr.TimeColumn("sim_time", duration=np.asarray(buffer.time_s[1:])[happened]),
+            ],
+            columns=rr.TextLog.columns(
+                text=[buffer.events[k] for k in happened],
+                level=[
+                    "INFO" if buffer.events[k].endswith("(success)") else "WARN" for k in happened
+                ],
+            ),
         )
     names = [Maneuver(m).name for m in buffer.maneuver[1:]]
     rec.send_columns(
