@@ -88,13 +88,19 @@ class RewardConfig:
     """Weights of the named reward terms; the terms are in ``info["rewards"]``."""
 
     collision: float = -1.0
+    """Weight of the step with a collision (term 1 then)."""
     high_speed: float = 0.4
+    """Weight of the forward speed, mapped by ``speed_range_mps`` to 0..1."""
     right_lane: float = 0.1
+    """Weight of the lane position: 0 leftmost .. 1 rightmost."""
     lane_change: float = 0.0
+    """Weight of a step with a lane change (a negative weight discourages them)."""
     progress: float = 0.0
+    """Weight of the distance driven in the step over ``speed_range_mps[1]`` x the period."""
     infraction: float = -1.0
-    """Weight of a step with an infraction that does not end the episode (``[outcomes]`` set to
-    ``"penalty"``); like ``collision`` it is the worst case of the normalisation."""
+    """Weight of a step with an infraction other than a collision (a red light run, a lane run
+    out of, stalled), whether it ends the episode or only costs; like ``collision`` it is the
+    worst case of the normalisation."""
     speed_range_mps: tuple[float, float] = (20.0, 30.0)
     """Forward speeds mapped linearly to a high_speed term of 0 and 1 [m/s]."""
     normalize: bool = True
@@ -114,6 +120,7 @@ class SafetyConfig:
     """
 
     shield: bool = False
+    """Turn the shield on."""
     min_gap_m: float = field(default=2.0, metadata=_range(0.0, 200.0))
     """Smallest bumper-to-bumper gap to the leader, and for a lane change to the follower [m]."""
     ttc_s: float = field(default=3.0, metadata=_range(0.0, 60.0))
@@ -201,13 +208,22 @@ class SumoSection:
     """SUMO files (paths relative to the scenario folder) and how the ego is placed."""
 
     sumocfg: str | None = None
+    """A ``.sumocfg``: its net, route and additional files and options (outputs are dropped)."""
     net: str | None = None
+    """A ready ``.net.xml`` (instead of ``sumocfg`` or ``nodes`` + ``edges``)."""
     routes: tuple[str, ...] = ()
+    """Route files (``.rou.xml``): the traffic; with ``sumocfg``, added to its own."""
     nodes: str | None = None
+    """Plain node file (``.nod.xml``), compiled with ``edges`` by netconvert (cached)."""
     edges: str | None = None
+    """Plain edge file (``.edg.xml``), with ``nodes``."""
     connections: str | None = None
+    """Plain connection file (``.con.xml``) for netconvert, optional."""
     types: str | None = None
+    """Plain edge-type file (``.typ.xml``) for netconvert, optional."""
     additional: tuple[str, ...] = ()
+    """Additional files: signal programs (``<tlLogic>``), stops; files that write outputs are
+    refused."""
     ego_route: str | None = None
     """A route id from the route files."""
     ego_edges: tuple[str, ...] = ()
