@@ -16,6 +16,7 @@ import gymnasium as gym
 import numpy as np
 
 from drive_rl.config import Scenario
+from drive_rl.errors import quiet_user_errors
 from drive_rl.training.forkserver import preload_in_forkserver, uses_workers
 from drive_rl.training.pool_env import make_env
 from drive_rl.types import RoadGeometry
@@ -123,6 +124,7 @@ class EnvPool:
     def _groups(self, group: int | None) -> list[int]:
         return list(range(len(self.vectors))) if group is None else [group]
 
+    @quiet_user_errors  # a worker's UserError: its one line, no traceback above
     def reset(
         self, seeds: dict[int, int], snapshots: dict[int, bool] | None = None
     ) -> tuple[np.ndarray, list[dict[str, Any] | None]]:
@@ -168,6 +170,7 @@ class EnvPool:
             else:
                 self._actions[g] = part  # in-process envs step in step_wait
 
+    @quiet_user_errors  # a worker's UserError: its one line, no traceback above
     def step_wait(self, group: int | None = None) -> StepData:
         """The results of the step started by ``step_async`` with the same ``group``."""
         parts = []
@@ -198,6 +201,7 @@ class EnvPool:
         """Whether some group has a call started and not yet collected."""
         return bool(self._calling)
 
+    @quiet_user_errors  # a worker's UserError: its one line, no traceback above
     def call_wait(self, group: int) -> list[Any]:
         """The results of the call started by ``call_async`` on ``group``, in env order."""
         vector = self.vectors[group]
@@ -206,6 +210,7 @@ class EnvPool:
             return list(vector.call_wait())
         return list(vector.call(name, *args))  # type: ignore[attr-defined]  # runs in-process now
 
+    @quiet_user_errors  # a worker's UserError: its one line, no traceback above
     def _call(self, name: str, *args: Any) -> list[Any]:
         """``name`` called on every env, results in env order."""
         out: list[Any] = []

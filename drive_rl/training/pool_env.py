@@ -18,6 +18,7 @@ import gymnasium as gym
 import numpy as np
 
 from drive_rl.config import Scenario
+from drive_rl.errors import UserError
 from drive_rl.training.rollouts import Chunk, ChunkPlan, play_chunk
 from drive_rl.types import RoadGeometry
 
@@ -95,6 +96,28 @@ class SpacesOnly(gym.Env):
         self.observation_space, self.action_space = env_spaces(scenario)
 
 
+class FailedStart(SpacesOnly):
+    """A worker's env whose construction was refused with a UserError. Raised at construction,
+    outside gymnasium's worker loop, the error would kill the worker with a traceback and leave
+    the parent a broken pipe; kept here, it is raised on first use, and the pool re-raises it in
+    the parent as the one line it is (``errors.quiet_user_errors``)."""
+
+    def __init__(self, scenario: Scenario, error: UserError) -> None:
+        super().__init__(scenario)
+        self.error = error
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> Any:
+        raise self.error
+
+    def step(self, action: Any) -> Any:
+        raise self.error
+
+    def __getattr__(self, name: str) -> Any:  # a pool's call by name: replay_episode ...
+        if name.startswith("_"):
+            raise AttributeError(name)
+        raise self.error
+
+
 def make_env(
     scenario: Scenario, index: int, ego_driver: str = "policy", pool_pid: int | None = None
 ) -> gym.Env:
@@ -114,4 +137,10 @@ def make_env(
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
 
-    return PoolEnv(DrivingEnv(scenario, ego_driver=ego_driver), index)
+    try:
+        env = DrivingEnv(scenario, ego_driver=ego_driver)
+    except UserError as error:
+        if multiprocessing.parent_process() is None:
+            raise  # in-process: it reaches the CLI as it is
+        return FailedStart(scenario, error)
+    return PoolEnv(env, index)

@@ -1,0 +1,211 @@
+"""Issue 22's corpus of bad inputs, each through the real CLI: ``tests/data/bad/cases.toml``.
+
+Every case must exit with code 2 and print one line on stderr that names the file, key or value,
+with no traceback, leaving no run directory or output behind and a tampered run directory exactly
+as it was. Most run in this process (``drive_rl.cli.main``, fd 2 captured); the ones marked
+``subprocess`` run as a user runs them, where worker processes and fd 2 matter. Then the
+checkpoint behaviours a kill leaves to the next run: stale temp files, a newer step file, a
+corrupt newest file, and the default interval.
+"""
+
+from __future__ import annotations
+
+import os
+import pickle
+import re
+import shlex
+import shutil
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from drive_rl.cli import main
+
+DATA = Path(__file__).resolve().parent / "data"
+BAD = DATA / "bad"
+CASES: list[dict[str, Any]] = tomllib.loads((BAD / "cases.toml").read_text())["case"]
+TINY = "--steps 4 --eval-episodes 0 --record-every 0 --no-progress --out {tmp}/out"
+
+
+def _case_id(case: dict[str, Any]) -> str:
+    words = [w for w in case["cmd"].split() if not w.startswith("{tiny")]
+    name = "-".join(Path(w).stem if "/" in w else w.lstrip("-") for w in words)
+    tamper = case.get("tamper")
+    if tamper:
+        name += "-" + "-".join(k for k in tamper if k != "file")
+    return re.sub(r"[^A-Za-z0-9_.-]+", "", name)[:80]
+
+
+IDS = [f"{i:02d}-{_case_id(c)}" for i, c in enumerate(CASES)]
+
+
+@pytest.fixture(scope="module")
+def trained_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """One tiny real run (highway, DQN, 20 decisions, checkpoints at 10 and 20)."""
+    run = tmp_path_factory.mktemp("trained") / "run"
+    code = main(
+        [
+            "train",
+            *f"--steps 20 --checkpoint-every 10 --eval-episodes 0 --record-every 0 --no-progress "
+            f"--out {run}".split(),
+        ]
+    )
+    assert code == 0
+    return run
+
+
+def _tree(root: Path) -> dict[str, tuple[int, int]]:
+    if not root.exists():
+        return {}
+    return {
+        str(p.relative_to(root)): (p.stat().st_size, p.stat().st_mtime_ns)
+        for p in sorted(root.rglob("*"))
+        if p.is_file()
+    }
+
+
+class _Evil:
+    """A pickle that would run code when unpickled without weights_only."""
+
+    def __init__(self, marker: Path) -> None:
+        self.marker = marker
+
+    def __reduce__(self) -> tuple[Any, tuple[str]]:
+        return os.system, (f"touch {shlex.quote(str(self.marker))}",)
+
+
+def _tamper(run: Path, tamper: dict[str, Any], marker: Path) -> None:
+    for path in sorted(run.glob(tamper["file"])):
+        if "sub" in tamper:
+            pattern, replacement = tamper["sub"]
+            text, n = re.subn(pattern, replacement, path.read_text())
+            assert n == 1, (pattern, path)
+            path.write_text(text)
+        elif "append" in tamper:
+            path.write_text(path.read_text() + tamper["append"])
+        elif "write" in tamper:
+            path.write_text(tamper["write"])
+        elif tamper.get("delete"):
+            path.unlink()
+        elif "truncate" in tamper:
+            path.write_bytes(path.read_bytes()[: tamper["truncate"]])
+        elif tamper.get("pickled_code"):
+            path.write_bytes(pickle.dumps(_Evil(marker)))
+        else:
+            raise AssertionError(f"unknown tamper {tamper}")
+
+
+@pytest.mark.parametrize("case", CASES, ids=IDS)
+def test_bad_input_is_refused_in_one_line(case, trained_run, tmp_path, monkeypatch, capfd) -> None:
+    work = tmp_path / "work"
+    work.mkdir()
+    run = tmp_path / "run"
+    shutil.copytree(trained_run, run)
+    marker = tmp_path / "pwned"
+    if "tamper" in case:
+        _tamper(run, case["tamper"], marker)
+    before = _tree(run)
+    data_before = _tree(BAD)
+    places = {"bad": BAD, "sumo_bad": DATA / "sumo_bad", "tmp": work, "run": run}
+    text = case["cmd"].replace("{tiny}", TINY)
+    argv = [word.format(**places) for word in shlex.split(text)]
+    # the SUMO tools' cache and HOME (matplotlib keeps its font cache there) in the test's folder
+    cache, home = tmp_path / "cache", tmp_path / "home"
+    if case.get("subprocess"):
+        env = {**os.environ, "DRIVE_RL_CACHE": str(cache), "HOME": str(home)}
+        done = subprocess.run(
+            [sys.executable, "-m", "drive_rl", *argv],
+            cwd=work,
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=120,
+            check=False,
+        )
+        code, stderr = done.returncode, done.stderr
+    else:
+        monkeypatch.chdir(work)
+        monkeypatch.setenv("DRIVE_RL_CACHE", str(cache))
+        monkeypatch.setenv("HOME", str(home))
+        capfd.readouterr()
+        code = main(argv)
+        stderr = capfd.readouterr().err
+    lines = stderr.strip().splitlines()
+    if case.get("started"):
+        lines = [line for line in lines if not line.startswith("training ")]
+    assert code == 2, stderr
+    assert "Traceback" not in stderr
+    assert len(lines) == 1, stderr
+    assert lines[0].startswith("drive-rl: error: "), stderr
+    assert case["expect"] in lines[0], (case["expect"], lines[0])
+    # nothing left behind: no run directory, no output, the run and the corpus as they were
+    assert list(work.iterdir()) == [], list(work.iterdir())
+    assert _tree(run) == before
+    assert _tree(BAD) == data_before
+    assert not marker.exists()
+
+
+# --- what a kill leaves for the next run ----------------------------------------------------------
+def _train(*args: str) -> int:
+    return main(["train", "--eval-episodes", "0", "--record-every", "0", "--no-progress", *args])
+
+
+def test_resume_removes_stale_temp_files_and_takes_the_newest_complete_checkpoint(
+    trained_run, tmp_path
+) -> None:
+    from drive_rl.training.checkpoint import load_checkpoint
+    from drive_rl.training.rundir import run_checkpoint
+
+    run = tmp_path / "run"
+    shutil.copytree(trained_run, run)
+    folder = run / "checkpoints"
+    # a kill between writing step-20.pt and replacing latest.pt: latest.pt is still the 10 one,
+    # and a kill during another write left its temp file
+    shutil.copy(folder / "step-10.pt", folder / "latest.pt")
+    (folder / ".latest.pt.tmp-99999").write_bytes(b"half a checkpoint")
+    _, path, state = run_checkpoint(run)
+    assert (path.name, state["loop"]["decisions"]) == ("step-20.pt", 20)
+    assert _train("--resume", str(run), "--steps", "30") == 0
+    assert not list(folder.glob(".*.tmp-*"))
+    assert load_checkpoint(folder / "latest.pt")["loop"]["decisions"] == 30
+
+
+def test_a_corrupt_newest_checkpoint_falls_back_to_the_previous(trained_run, tmp_path, capfd):
+    from drive_rl.training.rundir import run_checkpoint
+
+    run = tmp_path / "run"
+    shutil.copytree(trained_run, run)
+    folder = run / "checkpoints"
+    for name in ("latest.pt", "step-20.pt"):
+        (folder / name).write_bytes((folder / name).read_bytes()[:5000])
+    capfd.readouterr()
+    _, path, state = run_checkpoint(run)
+    assert path.name == "step-10.pt"
+    assert state["loop"]["decisions"] == 10
+    assert "latest.pt is not a complete checkpoint" in capfd.readouterr().err
+
+
+def test_default_checkpoint_interval_is_a_tenth_of_a_short_budget(tmp_path) -> None:
+    from drive_rl.training.checkpoint import default_checkpoint_every
+
+    assert default_checkpoint_every(3000) == 300
+    assert default_checkpoint_every(10**6) == 5000
+    assert default_checkpoint_every(5) == 1
+    run = tmp_path / "run"
+    assert _train("--steps", "30", "--out", str(run)) == 0
+    names = {p.name for p in (run / "checkpoints").iterdir()}
+    assert {"step-3.pt", "step-15.pt", "step-30.pt", "latest.pt"} <= names
+
+
+def test_a_slow_run_checkpoints_by_wall_time_too(tmp_path, monkeypatch) -> None:
+    import drive_rl.training.checkpoint as checkpoint
+
+    monkeypatch.setattr(checkpoint, "CHECKPOINT_WALL_S", 0.0)  # every decision is "minutes later"
+    run = tmp_path / "run"
+    assert _train("--steps", "5", "--checkpoint-every", "1000", "--out", str(run)) == 0
+    names = {p.name for p in (run / "checkpoints").iterdir()}
+    assert {f"step-{n}.pt" for n in range(1, 6)} <= names
