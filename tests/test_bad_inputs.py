@@ -209,3 +209,34 @@ def test_a_slow_run_checkpoints_by_wall_time_too(tmp_path, monkeypatch) -> None:
     assert _train("--steps", "5", "--checkpoint-every", "1000", "--out", str(run)) == 0
     names = {p.name for p in (run / "checkpoints").iterdir()}
     assert {f"step-{n}.pt" for n in range(1, 6)} <= names
+
+
+_REFUSED_IN_THE_WORKER = """
+from pathlib import Path
+
+if __name__ == "__main__":
+    from drive_rl.config import parse_scenario
+    from drive_rl.errors import UserError
+    from drive_rl.training.pool import EnvPool
+
+    # past every check of the parent (built here, not read from a file): the workers refuse it
+    data = {"name": "x", "backend": "highway", "highway": {"env_id": "parking-v0"}}
+    pool = EnvPool(parse_scenario(data, Path("x.toml")), 2)
+    try:
+        pool.reset({0: 1, 1: 2})
+    except UserError as error:
+        print("refused:", error)
+    finally:
+        pool.close()
+"""
+
+
+def test_a_worker_refused_while_starting_reports_one_line_through_the_pool(tmp_path) -> None:
+    script = tmp_path / "start.py"
+    script.write_text(_REFUSED_IN_THE_WORKER)
+    done = subprocess.run(
+        [sys.executable, str(script)], capture_output=True, text=True, timeout=120, check=False
+    )
+    assert done.returncode == 0, done.stderr
+    assert "refused: x.toml: highway.env_id: 'parking-v0' is not one of" in done.stdout
+    assert done.stderr.strip() == "", done.stderr
