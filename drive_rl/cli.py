@@ -12,7 +12,7 @@ import sys
 from collections.abc import Callable, Sequence
 
 from drive_rl import arguments as bounds
-from drive_rl.agents.registry import AGENT_NAMES
+from drive_rl.agents.registry import AGENT_NAMES, BASELINE_NAMES
 from drive_rl.errors import UserError
 
 EXIT_USER_ERROR = 2
@@ -179,7 +179,7 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         "--policy",
         action="append",
         default=[],
-        choices=["random", "idle", "slower", "rule"],
+        choices=BASELINE_NAMES,
         help="a baseline policy (repeatable)",
     )
     evaluate.add_argument(

@@ -4,8 +4,9 @@ A rollout agent (A2C, PPO) does not change its policy during a rollout, so the l
 each worker process a copy of it and let the worker pick its own maneuvers for the whole
 rollout, instead of a round trip to the parent for every decision. Sampling stays the agent's:
 it draws the rollout's uniforms from its own generator up front (``rollout_noise``), and the
-worker turns uniform ``u`` of step t into a maneuver with the same inverse-CDF rule as
-``actor_critic.sample_masked``, so a masked maneuver (probability exactly 0) is never picked.
+worker turns uniform ``u`` of step t into a maneuver with :func:`sample_inverse_cdf`, the one
+masked sampler (``actor_critic.sample_masked`` calls it too), so a masked maneuver
+(probability exactly 0) is never picked.
 
 No torch here: the workers import this module.
 """

@@ -35,7 +35,7 @@ import torch
 from gymnasium import spaces
 from torch import nn
 
-from drive_rl.agents.actor import NumpyActor
+from drive_rl.agents.actor import NumpyActor, sample_inverse_cdf
 from drive_rl.agents.base import ActOutput, Transition
 from drive_rl.errors import UserError
 
@@ -202,15 +202,13 @@ def masked_entropy(log_probs: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
 
 
 def sample_masked(probs: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
-    """Inverse-CDF sampling: the first action whose cumulative probability exceeds u. The CDF only
-    rises at actions with positive probability, so a masked action can never be chosen (unlike a
-    sampler that could land on a zero-width interval). (B, A) -> (B,) int64."""
-    cdf = probs.cumsum(-1)  # (B, A)
-    u = torch.rand(probs.shape[0], 1, generator=generator) * cdf[:, -1:]  # (B, 1), [0, total)
-    actions = (cdf <= u).sum(-1)  # (B,)
-    # rounding can put u on the total; then take the last available action
-    last_available = (probs > 0).long().cumsum(-1).argmax(-1)  # (B,)
-    return torch.minimum(actions, last_available)
+    """The one masked sampler (``actor.sample_inverse_cdf``: inverse CDF, so a masked action,
+    of probability 0, is never chosen) on each row, with a uniform per row from the agent's
+    generator: the same rule as the env workers act by. (B, A) -> (B,) int64."""
+    uniforms = torch.rand(probs.shape[0], 1, generator=generator)  # (B, 1)
+    rows = probs.detach().numpy()
+    picks = [sample_inverse_cdf(p, u) for p, u in zip(rows, uniforms[:, 0].tolist(), strict=True)]
+    return torch.tensor(picks, dtype=torch.int64)
 
 
 # --- the shared rollout buffer (A2C, PPO) ------------------------------------------------------

@@ -82,6 +82,14 @@ class OffPolicyAgent(Agent, Protocol):
 
 
 @runtime_checkable
+class AsynchronousAgent(Agent, Protocol):
+    """Trained by actor-learner processes of its own (A3C, ``training/a3c.py``), not the loop."""
+
+    asynchronous: bool
+    """True: the class attribute that declares the kind."""
+
+
+@runtime_checkable
 class RolloutAgent(Agent, Protocol):
     """Learns from whole rollouts of its current policy, which it hands out as numpy arrays: the
     env workers play each rollout with it and the rollout's uniforms (``agents/actor.py``)."""

@@ -101,14 +101,10 @@ class RandomPolicy(_Fixed):
         self.rng.bit_generator.state = state["rng"]
 
 
-BASELINES: dict[str, type[_Fixed]] = {
-    "random": RandomPolicy,
-    "idle": Idle,
-    "slower": Slower,
-    "rule": Rule,
-}
-
-
 def ego_driver_for(policy: str) -> str:
     """Who drives the ego for a baseline: ``simulator`` for ``rule``, else ``policy``."""
-    return getattr(BASELINES.get(policy), "ego_driver", "policy")
+    from drive_rl.agents.registry import BASELINE_NAMES, get_baseline
+
+    if policy not in BASELINE_NAMES:
+        return "policy"
+    return str(getattr(get_baseline(policy), "ego_driver", "policy"))

@@ -1,6 +1,8 @@
-"""Agent names to (config dataclass, agent class); the actor-critic family is imported lazily.
+"""The one list of agent and baseline names; the CLI reads its choices from here.
 
-Every agent class is built as ``Agent(observation_space, action_space, config, seed)``.
+Agent names map to (config dataclass, agent class), baselines to their class; both are imported
+lazily (importing this module stays cheap). Every agent class is built as
+``Agent(observation_space, action_space, config, seed)``. A new agent is one entry below.
 """
 
 from __future__ import annotations
@@ -24,6 +26,25 @@ _AGENTS: dict[str, tuple[str, str, str]] = {
 }
 
 AGENT_NAMES = tuple(_AGENTS)
+
+# name -> class in drive_rl/agents/baselines.py (a rule-based policy: no config, nothing learned)
+_BASELINES: dict[str, str] = {
+    "random": "RandomPolicy",
+    "idle": "Idle",
+    "slower": "Slower",
+    "rule": "Rule",
+}
+
+BASELINE_NAMES = tuple(_BASELINES)
+
+
+def get_baseline(name: str) -> Any:
+    """The baseline policy class for a name; an unknown name is a UserError."""
+    if name not in _BASELINES:
+        raise UserError(f"unknown baseline {name!r} (known: {', '.join(_BASELINES)})")
+    from drive_rl.agents import baselines
+
+    return getattr(baselines, _BASELINES[name])
 
 
 def get_agent(name: str) -> tuple[type, Any]:

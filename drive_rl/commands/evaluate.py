@@ -13,11 +13,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from drive_rl.agents.registry import BASELINE_NAMES
 from drive_rl.commands.recording import episode_recorder
 from drive_rl.commands.table import format_table
 from drive_rl.errors import UserError
-
-BASELINE_NAMES = ("random", "idle", "slower", "rule")
 
 
 @dataclass
@@ -53,7 +52,7 @@ def find_candidates(targets: list[str], policies: list[str]) -> list[Candidate]:
     if not found:
         raise UserError(
             "nothing to evaluate: give checkpoint files or run directories, "
-            "or --policy random|idle|slower|rule"
+            f"or --policy {'|'.join(BASELINE_NAMES)}"
         )
     labels = [c.label for c in found]
     for c in found:
@@ -63,13 +62,12 @@ def find_candidates(targets: list[str], policies: list[str]) -> list[Candidate]:
 
 
 def build_policy(candidate: Candidate, pool_spaces: tuple[Any, Any], seed: int) -> Any:
-    from drive_rl.agents.baselines import BASELINES
-    from drive_rl.agents.registry import get_agent
+    from drive_rl.agents.registry import get_agent, get_baseline
     from drive_rl.training.presets import config_from_dict
 
     observation_space, action_space = pool_spaces
     if candidate.state is None:
-        return BASELINES[candidate.agent_name](observation_space, action_space, None, seed)
+        return get_baseline(candidate.agent_name)(observation_space, action_space, None, seed)
     config_cls, agent_cls = get_agent(candidate.agent_name)
     config = config_from_dict(config_cls, candidate.state["agent_config"], candidate.source)
     agent = agent_cls(observation_space, action_space, config, seed)

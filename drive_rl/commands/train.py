@@ -12,7 +12,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from drive_rl.commands.evaluate import BASELINE_NAMES, Candidate, evaluate_policies
+from drive_rl.agents.registry import BASELINE_NAMES
+from drive_rl.commands.evaluate import Candidate, evaluate_policies
 from drive_rl.commands.recording import recording_outputs
 from drive_rl.commands.table import format_table
 from drive_rl.errors import UserError

@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from drive_rl.agents.base import AsynchronousAgent
 from drive_rl.config import Scenario
 from drive_rl.env.driving_env import env_spaces
 from drive_rl.errors import UserError
@@ -171,7 +172,7 @@ def _train(
     settings.check()
     scenario = load_scenario(settings.scenario)
     _, agent_cls = get_agent(settings.agent)
-    if getattr(agent_cls, "asynchronous", False):  # A3C: its own actor-learner processes
+    if isinstance(agent_cls, AsynchronousAgent):  # A3C: its own actor-learner processes
         from drive_rl.training.a3c import train_asynchronous
 
         return train_asynchronous(settings, agent_config, run_dir, resume, progress, stop, outputs)
