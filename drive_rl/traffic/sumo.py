@@ -440,6 +440,11 @@ class SumoBackend:
         step_s = self.section.step_length_s
         max_drop = self.section.max_decel_mps2 * step_s + _DECEL_TOLERANCE_MPS
         signal = _next_signal(vehicle.getNextTLS(EGO_ID))
+        # A stop line farther than the ego can get this period cannot be crossed in it: then
+        # the signal is not looked up step by step (most periods, on most roads).
+        period_s = self.steps_per_decision * step_s
+        reach_m = (speed + self.section.max_accel_mps2 * period_s) * period_s + 1.0
+        watch_signal = signal is not None and signal[2] <= reach_m
         for _ in range(self.steps_per_decision):
             simulation.step()
             if EGO_ID in simulation.getCollidingVehiclesIDList():
@@ -475,6 +480,8 @@ class SumoBackend:
             speed, odometer = new_speed, new_odometer
             # A stop line crossed: the signal ahead is another one now, and the last one was
             # nearer than this step's travel. Its state is the one the ego drove up to.
+            if not watch_signal:
+                continue
             upcoming = _next_signal(vehicle.getNextTLS(EGO_ID))
             passed = signal is not None and (upcoming is None or upcoming[:2] != signal[:2])
             if passed and signal is not None and signal[2] <= driven_m + 0.5 and signal[3] in "ru":
