@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import tempfile
 from pathlib import Path
 
 SEED_MAX = 2**32 - 1
@@ -84,21 +83,11 @@ def check_envs(n_envs: int | None, forced: bool) -> None:
 
 
 def _probe_folder(path: Path, shown: str) -> None:
-    """Whether a file can be created in ``path``'s nearest existing folder (it is made later)."""
-    folder = path
-    while not folder.exists():
-        if folder.parent == folder:
-            break
-        folder = folder.parent
-    if not folder.is_dir():
-        raise argparse.ArgumentTypeError(f"{shown}: {folder} is not a folder")
-    try:
-        with tempfile.TemporaryFile(dir=folder):
-            pass
-    except OSError as error:
-        raise argparse.ArgumentTypeError(
-            f"{shown}: cannot write in {folder} ({error.strerror or error})"
-        ) from None
+    from drive_rl.training.rundir import unwritable
+
+    reason = unwritable(path)
+    if reason is not None:
+        raise argparse.ArgumentTypeError(f"{shown}: {reason}")
 
 
 def output_file(text: str) -> str:

@@ -79,6 +79,9 @@ class _Evil:
 
 
 def _tamper(run: Path, tamper: dict[str, Any], marker: Path) -> None:
+    if "create" in tamper:
+        (run / tamper["file"]).write_text(tamper["create"])
+        return
     for path in sorted(run.glob(tamper["file"])):
         if "sub" in tamper:
             pattern, replacement = tamper["sub"]

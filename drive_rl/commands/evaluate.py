@@ -190,7 +190,7 @@ def evaluate_policies(
 
 
 def eval_command(args: argparse.Namespace) -> int:
-    from drive_rl.training.rundir import write_json
+    from drive_rl.training.rundir import check_writable, write_json
 
     if args.episodes < 1:
         raise UserError(f"--episodes {args.episodes}: must be at least 1")
@@ -199,6 +199,9 @@ def eval_command(args: argparse.Namespace) -> int:
     json_path = Path(args.json) if args.json else None
     if json_path is not None and json_path.exists():
         raise UserError(f"--json {json_path}: already exists; choose another path")
+    run_dirs = [Path(t) for t in args.target if Path(t).is_dir()]
+    if json_path is None and run_dirs:  # the default place of the results, before the work
+        check_writable(run_dirs[0] / "eval", "eval results (or give --json FILE)")
     candidates = find_candidates(args.target, args.policy)
     scenario = args.scenario or next((c.scenario for c in candidates if c.scenario), "highway")
     report = evaluate_policies(
@@ -210,15 +213,13 @@ def eval_command(args: argparse.Namespace) -> int:
         Path(args.record) if args.record else None,
     )
     print(format_table({label: r["metrics"] for label, r in report["policies"].items()}))
-    if json_path is None:  # beside the first run directory evaluated, never over a file
-        run_dirs = [Path(t) for t in args.target if Path(t).is_dir()]
-        if run_dirs:
-            stamp = time.strftime("%Y%m%d-%H%M%S")
-            json_path = run_dirs[0] / "eval" / f"cli-{stamp}.json"
-            suffix = 1
-            while json_path.exists():
-                suffix += 1
-                json_path = run_dirs[0] / "eval" / f"cli-{stamp}-{suffix}.json"
+    if json_path is None and run_dirs:  # beside the first run directory, never over a file
+        stamp = time.strftime("%Y%m%d-%H%M%S")
+        json_path = run_dirs[0] / "eval" / f"cli-{stamp}.json"
+        suffix = 1
+        while json_path.exists():
+            suffix += 1
+            json_path = run_dirs[0] / "eval" / f"cli-{stamp}-{suffix}.json"
     if json_path is not None:
         write_json(json_path, report)
         print(f"results: {json_path}")

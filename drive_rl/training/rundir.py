@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import math
+import tempfile
 import time
 import tomllib
 from collections.abc import Collection
@@ -27,6 +28,30 @@ RESUME_FLAGS = ("steps", "checkpoint_every", "eval_every", "eval_episodes", "rec
 """[run] keys that ``--resume`` may change with a flag (``--steps`` ...)."""
 NOT_FOR_EVAL = (*RESUME_FLAGS, "log_every")
 """[run] keys that do not change what ``eval`` runs: they may differ from the checkpoint's."""
+
+
+def unwritable(path: Path) -> str | None:
+    """Why nothing can be written at ``path`` (a folder, made later if missing), or None: a
+    file is created and removed in its nearest existing folder, the only test that also
+    sees read-only file systems and permissions as they are."""
+    folder = path
+    while not folder.exists() and folder.parent != folder:
+        folder = folder.parent
+    if not folder.is_dir():
+        return f"{folder} is not a folder"
+    try:
+        with tempfile.TemporaryFile(dir=folder):
+            pass
+    except OSError as error:
+        return f"cannot write in {folder} ({error.strerror or error})"
+    return None
+
+
+def check_writable(path: Path, what: str) -> None:
+    """A UserError now where ``what`` could not be written at ``path`` later."""
+    reason = unwritable(path)
+    if reason is not None:
+        raise UserError(f"{what}: {reason}")
 
 
 def new_run_dir(out: str | None, scenario: str, agent: str, seed: int) -> Path:
