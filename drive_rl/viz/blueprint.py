@@ -44,6 +44,7 @@ def episode_blueprint(decision_extra: str | None) -> rrb.Blueprint:
             )
         )
     plots.append(rrb.TextLogView(origin="agent/action", name="maneuver"))
+    plots.append(rrb.TextLogView(origin="episode/events", name="events and outcome"))
     return rrb.Blueprint(
         rrb.Horizontal(
             top_down,

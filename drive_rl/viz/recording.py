@@ -265,7 +265,7 @@ def send_episode(rec: rr.RecordingStream, buffer: EpisodeBuffer) -> None:
             np.asarray(buffer.road.route_m, dtype=float), np.zeros(len(buffer.road.route_m))
         ]
         rec.log(
-            "world/route", rr.LineStrips3D([route], colors=[ROUTE_COLOR], radii=[0.6]), static=True
+            "world/route", rr.LineStrips3D([route], colors=[ROUTE_COLOR], radii=[0.25]), static=True
         )
     # The trajectory hangs under world/ego by name but is drawn in world coordinates.
     rec.log("world/ego/trajectory", rr.Transform3D(parent_frame="tf#/world"), static=True)
