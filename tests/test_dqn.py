@@ -260,3 +260,12 @@ def test_the_shield_margin_keeps_what_the_shield_judged_unsafe_below_the_safe(
         )
     greedy = agent.act(contexts[:3], _mask(3), explore=False).actions.tolist()
     assert greedy == ([0, 1, 2] if margin else [unsafe_action] * 3)
+
+
+def test_a_replay_buffer_of_an_earlier_drive_rl_is_refused_with_one_line() -> None:
+    spaces = (gym.spaces.Box(0.0, 1.0, (4,), np.float32), gym.spaces.Discrete(5))
+    agent = DQN(*spaces, DQNConfig(hidden=(8,), buffer_size=50, batch_size=8), 0)
+    state = agent.state_dict()
+    del state["buffer"]["next_unsafe"]  # an earlier drive-rl's buffer had no shield judgement
+    with pytest.raises(UserError, match=r"earlier drive-rl.*next_unsafe"):
+        agent.load_state_dict(state)

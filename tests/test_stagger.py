@@ -8,14 +8,13 @@ resumes exactly. (Rollout agents play their rollouts in the workers: tests/test_
 
 from __future__ import annotations
 
-import json
 import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import assert_same_run, plain
+from conftest import assert_same_run
 
 from drive_rl.agents.dqn import DQNConfig
 from drive_rl.traffic.scenario import load_scenario
@@ -109,29 +108,18 @@ def test_a_worker_pool_builds_no_simulator_in_the_parent() -> None:
     assert result.stdout.strip() == "False"
 
 
-def test_a_lockstep_checkpoint_resumes_in_lockstep(
-    short_scenario: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+def test_an_earlier_lockstep_checkpoint_is_refused_with_one_line(
+    short_scenario: Path, tmp_path: Path
 ) -> None:
-    """A run checkpointed before the staggered schedule existed (no steps in flight in its
-    checkpoint) goes on in lockstep, exactly as an unbroken lockstep run."""
-    import drive_rl.training.train as train_module
-    from drive_rl.training.loop import training_pool
+    """A checkpoint of DQN on several envs without steps in flight (what an earlier drive-rl's
+    lockstep schedule wrote) is refused before anything is written: no branch resumes it."""
+    from drive_rl.errors import UserError
 
-    def lockstep_pool(*args, **kwargs):  # type: ignore[no-untyped-def]
-        return training_pool(*args, **{**kwargs, "stagger": False})
-
-    straight, split = tmp_path / "straight", tmp_path / "split"
-    straight.mkdir()
-    split.mkdir()
     config = SMALL["dqn"]
-    with monkeypatch.context() as patch:
-        patch.setattr(train_module, "training_pool", lockstep_pool)
-        train(_settings(short_scenario, "dqn", 40), config, straight, progress=False)
-        train(_settings(short_scenario, "dqn", 22), config, split, progress=False)
-    middle = load_checkpoint(split / "checkpoints" / "latest.pt")
-    assert "in_flight" not in middle["loop"]
-    train(_settings(short_scenario, "dqn", 40), config, split, resume=middle, progress=False)
-    a = load_checkpoint(straight / "checkpoints" / "latest.pt")
-    b = load_checkpoint(split / "checkpoints" / "latest.pt")
-    for key in ("agent_state", "loop"):
-        assert json.dumps(plain(a[key])) == json.dumps(plain(b[key])), key
+    train(_settings(short_scenario, "dqn", 10), config, tmp_path, progress=False)
+    state = load_checkpoint(tmp_path / "checkpoints" / "latest.pt")
+    del state["loop"]["in_flight"], state["loop"]["next_group"]
+    written = {p: p.read_bytes() for p in tmp_path.rglob("*") if p.is_file()}
+    with pytest.raises(UserError, match="another schedule of staggered envs"):
+        train(_settings(short_scenario, "dqn", 20), config, tmp_path, resume=state, progress=False)
+    assert {p: p.read_bytes() for p in tmp_path.rglob("*") if p.is_file()} == written

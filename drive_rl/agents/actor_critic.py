@@ -36,7 +36,7 @@ from gymnasium import spaces
 from torch import nn
 
 from drive_rl.agents.actor import NumpyActor, sample_inverse_cdf
-from drive_rl.agents.base import ActOutput, Transition
+from drive_rl.agents.base import ActOutput, Transition, earlier_checkpoint
 from drive_rl.errors import UserError
 
 
@@ -262,8 +262,9 @@ class RolloutBuffer:
         self.size = 0
         self.data = {}
         if "obs" in state:
-            if "unsafe" not in state:  # a checkpoint from before the shield's judgement: none
-                state = {**state, "unsafe": torch.zeros_like(state["mask"])}
+            missing = [name for name in self.FIELDS if name not in state]
+            if missing:
+                raise earlier_checkpoint(f"its rollout buffer has no {', '.join(missing)}")
             for name in self.FIELDS:
                 saved = state[name].numpy()
                 self.data[name] = np.zeros((self.n_steps, *saved.shape[1:]), dtype=saved.dtype)

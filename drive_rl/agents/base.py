@@ -23,8 +23,19 @@ from typing import TYPE_CHECKING, Any, NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
 
+from drive_rl.errors import UserError
+
 if TYPE_CHECKING:
     from drive_rl.agents.actor import NumpyActor
+
+
+def earlier_checkpoint(what: str) -> UserError:
+    """The one-line refusal of a checkpoint an earlier drive-rl wrote (``what`` it lacks):
+    drive-rl keeps no branches for old checkpoint formats."""
+    return UserError(
+        f"the checkpoint was written by an earlier drive-rl ({what}): "
+        "it loads only with the drive-rl that wrote it"
+    )
 
 
 class Transition(NamedTuple):

@@ -33,7 +33,7 @@ import torch
 from gymnasium import spaces
 from torch import nn
 
-from drive_rl.agents.base import ActOutput, Transition
+from drive_rl.agents.base import ActOutput, Transition, earlier_checkpoint
 from drive_rl.errors import UserError
 
 
@@ -198,9 +198,11 @@ class ReplayBuffer:
             raise UserError(
                 f"replay buffer of {self.size} does not fit buffer_size {self.capacity}"
             )
+        missing = [k for k in self._arrays if k not in state]
+        if missing:
+            raise earlier_checkpoint(f"its replay buffer has no {', '.join(missing)}")
         for k in self._arrays:
-            if k in state:  # a checkpoint from before ``next_unsafe``: none unsafe
-                getattr(self, k)[: self.size] = state[k].numpy()
+            getattr(self, k)[: self.size] = state[k].numpy()
 
     _arrays = ("obs", "next_obs", "next_mask", "next_unsafe", "actions", "returns", "discount")
 
@@ -264,9 +266,8 @@ def shield_margin_loss(
 ) -> torch.Tensor:
     """mean over the batch of max(0, max_unsafe Q + margin - max_safe Q), on the ``rows`` that
     have both an unsafe and a safe available maneuver (others add 0): it lowers the best unsafe
-    value and raises the best safe one, as DQfD's loss does for the demonstrated action (with
-    the safe one held fixed, 2 seeds of 50 held-out episodes each were no better:
-    4 % and 4 % collisions against 2 % and 2 %). (N, A) x3, (N,) -> ()."""
+    value and raises the best safe one, as DQfD's loss does for the demonstrated action (holding
+    the safe one fixed was no better: docs/benchmarks.md). (N, A) x3, (N,) -> ()."""
     safe = mask & ~unsafe
     rows = rows & unsafe.any(1) & safe.any(1)
     if not bool(rows.any()):

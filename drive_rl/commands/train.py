@@ -183,8 +183,7 @@ def quickstart_command(args: argparse.Namespace) -> int:
         agent="dqn",
         steps=steps,
         seed=args.seed,
-        envs=2,  # two worker envs, staggered: 48 s instead of 72 s on 2 cores (37 s since the
-        # highway speed-ups)
+        envs=2,  # two worker envs, staggered: the simulators and the learner overlap
         eval_every=0,
         checkpoint_every=max(steps // 2, 1),
         eval_episodes=QUICKSTART_EVAL_EPISODES,

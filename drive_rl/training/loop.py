@@ -66,18 +66,16 @@ def plays_rollouts(agent: object) -> bool:
     return isinstance(agent, RolloutAgent) and not isinstance(agent, OffPolicyAgent)
 
 
-def training_pool(
-    scenario: Scenario, n_envs: int, agent: object, *, stagger: bool = True
-) -> EnvPool:
+def training_pool(scenario: Scenario, n_envs: int, agent: object) -> EnvPool:
     """The pool training ``agent`` (an instance or its class) uses. An off-policy agent on
     several envs gets two groups, so the loop can stagger them; a rollout agent that acts in
     the workers gets a group per env where they are worker processes, so no worker waits for
-    another between chunks; others, or ``stagger=False``, lockstep."""
+    another between chunks; others lockstep."""
     if plays_rollouts(agent):
         workers = uses_workers(scenario, n_envs)
         return EnvPool(scenario, n_envs, groups=n_envs if workers else 1)
     off_policy = isinstance(agent, OffPolicyAgent)
-    groups = 2 if stagger and off_policy and n_envs > 1 else 1
+    groups = 2 if off_policy and n_envs > 1 else 1
     return EnvPool(scenario, n_envs, groups=groups)
 
 

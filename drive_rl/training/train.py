@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from drive_rl.agents.base import AsynchronousAgent
+from drive_rl.agents.base import AsynchronousAgent, OffPolicyAgent
 from drive_rl.config import Scenario
 from drive_rl.env.driving_env import env_spaces
 from drive_rl.errors import UserError
@@ -176,24 +176,18 @@ def _train(
         from drive_rl.training.a3c import train_asynchronous
 
         return train_asynchronous(settings, agent_config, run_dir, resume, progress, stop, outputs)
-    if resume is not None and plays_rollouts(agent_cls) and "rollout" not in resume["loop"]:
-        raise UserError(  # before anything is written: the run directory stays as it is
-            f"{run_dir}: the checkpoint was written with another schedule of rollouts (an "
-            "earlier drive-rl): it evaluates, but resumes only with the drive-rl that wrote it"
-        )
+    if resume is not None:  # before anything is written: the run directory stays as it is
+        _refuse_another_schedule(run_dir, resume["loop"], agent_cls, settings.envs)
     write_config(run_dir / "config.toml", run_config_tables(settings, agent_config))
     if resume is not None:
         truncate_metrics(run_dir / "metrics.jsonl", int(resume["loop"]["decisions"]))
-
-    # an off-policy checkpoint written before the staggered schedule existed resumes in lockstep
-    stagger = resume is None or "in_flight" in resume["loop"]
     with _stopped_if_signalled(stop):
         start_workers_early(scenario, settings.envs)  # they start while the agent is built
     agent = agent_cls(*env_spaces(scenario), agent_config, settings.seed)
     if resume is not None:
         agent.load_state_dict(resume["agent_state"])
     with _stopped_if_signalled(stop):
-        pool = training_pool(scenario, settings.envs, agent_cls, stagger=stagger)
+        pool = training_pool(scenario, settings.envs, agent_cls)
     eval_pool: EnvPool | None = None
     hooks: list[EpisodeHook] = []
     sinks: list[MetricsSink] = []
@@ -349,6 +343,24 @@ def _train(
         pool.close()
         if eval_pool is not None:
             eval_pool.close()
+
+
+def _refuse_another_schedule(
+    run_dir: Path, loop_state: dict[str, Any], agent_cls: type, n_envs: int
+) -> None:
+    """One line for a checkpoint whose loop state another schedule wrote (an earlier drive-rl's
+    lockstep for rollouts, or for an off-policy agent on several envs): it evaluates, but it
+    does not resume."""
+    if plays_rollouts(agent_cls) and "rollout" not in loop_state:
+        kind = "rollouts"
+    elif isinstance(agent_cls, OffPolicyAgent) and n_envs > 1 and "in_flight" not in loop_state:
+        kind = "staggered envs"
+    else:
+        return
+    raise UserError(
+        f"{run_dir}: the checkpoint was written with another schedule of {kind} (an "
+        "earlier drive-rl): it evaluates, but resumes only with the drive-rl that wrote it"
+    )
 
 
 @contextmanager
