@@ -1,7 +1,7 @@
 """Benchmark: episode resets and decisions/s on a signalised SUMO network, against raw libsumo.
 
-    .venv/bin/python tools/bench_sumo_resets.py [--scenario sumo-grid] [--resets 20]
-        [--decisions 600]
+    .venv/bin/python tools/bench_sumo_resets.py [--scenario sumo-grid] [--warmup-s 300]
+        [--resets 20] [--decisions 600]
 
 Side by side, each part in a fresh process (libsumo starts clean), medians:
 
@@ -32,13 +32,28 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 
+WARMUP_S: float | None = None  # --warmup-s: the scenario's warm-up replaced
+
+
+def _scenario(name: str):
+    import dataclasses
+
+    from drive_rl.traffic.scenario import load_scenario
+
+    scenario = load_scenario(name)
+    if WARMUP_S is not None:
+        assert scenario.sumo is not None
+        sumo = dataclasses.replace(scenario.sumo, warmup_s=WARMUP_S)
+        scenario = dataclasses.replace(scenario, sumo=sumo)
+    return scenario
+
+
 def raw_resets(scenario_name: str, resets: int) -> dict:
     import libsumo as ls
 
-    from drive_rl.traffic.scenario import load_scenario
     from drive_rl.traffic.sumo_files import prepare
 
-    scenario = load_scenario(scenario_name)
+    scenario = _scenario(scenario_name)
     section = scenario.sumo
     assert section is not None
     inputs = prepare(scenario)
@@ -54,10 +69,9 @@ def raw_resets(scenario_name: str, resets: int) -> dict:
 
 
 def drive_rl_resets(scenario_name: str, resets: int) -> dict:
-    from drive_rl.traffic.scenario import load_scenario
     from drive_rl.traffic.sumo import SumoBackend
 
-    scenario = load_scenario(scenario_name)
+    scenario = _scenario(scenario_name)
     assert scenario.sumo is not None
     slots = scenario.sumo.warmup_states
     backend = SumoBackend(scenario)
@@ -79,7 +93,7 @@ def env_decisions(scenario_name: str, decisions: int) -> dict:
 
     from drive_rl.env.driving_env import DrivingEnv
 
-    env = DrivingEnv(scenario_name)
+    env = DrivingEnv(_scenario(scenario_name))
     assert env.scenario.sumo is not None
     for slot in range(env.scenario.sumo.warmup_states):  # made once per worker: not timed
         env.backend.reset(slot)
@@ -102,10 +116,9 @@ def raw_decisions(scenario_name: str, decisions: int) -> dict:
     episodes of the scenario's length, each reset by a reload of one saved state."""
     import libsumo as ls
 
-    from drive_rl.traffic.scenario import load_scenario
     from drive_rl.traffic.sumo_files import EGO_ID, EGO_ROUTE_ID, prepare
 
-    scenario = load_scenario(scenario_name)
+    scenario = _scenario(scenario_name)
     section = scenario.sumo
     assert section is not None
     inputs = prepare(scenario)
@@ -157,10 +170,13 @@ PARTS = {
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenario", default="sumo-grid")
+    parser.add_argument("--warmup-s", type=float, help="replace the scenario's warm-up [s]")
     parser.add_argument("--resets", type=int, default=20)
     parser.add_argument("--decisions", type=int, default=600)
     parser.add_argument("--part", choices=sorted(PARTS), help=argparse.SUPPRESS)
     args = parser.parse_args()
+    global WARMUP_S
+    WARMUP_S = args.warmup_s
     if args.part:  # one part, in this (fresh) process
         count = args.resets if args.part.endswith("resets") else args.decisions
         print(json.dumps(PARTS[args.part](args.scenario, count)))
@@ -169,12 +185,14 @@ def main() -> None:
     for part in PARTS:
         done = subprocess.run(
             [sys.executable, __file__, "--part", part, "--scenario", args.scenario,
-             "--resets", str(args.resets), "--decisions", str(args.decisions)],
+             "--resets", str(args.resets), "--decisions", str(args.decisions),
+             *(["--warmup-s", str(args.warmup_s)] if args.warmup_s is not None else [])],
             capture_output=True, text=True, check=True,
         )  # fmt: skip
         results[part] = json.loads(done.stdout.strip().splitlines()[-1])
     raw, ours = results["raw_resets"]["reset_ms"], results["drive_rl_resets"]["reset_ms"]
-    print(f"scenario {args.scenario}")
+    warmup = f", warm-up {args.warmup_s:g} s" if args.warmup_s is not None else ""
+    print(f"scenario {args.scenario}{warmup}")
     print(f"reset, raw libsumo (load + warm-up): {raw:8.1f} ms")
     print(
         f"reset, drive-rl (saved warm-up):     {ours:8.1f} ms  ({raw / ours:.1f}x faster; making "
