@@ -271,6 +271,11 @@ def check_extra_args(sumo: SumoSection, source: Path) -> tuple[str, ...]:
     for i, arg in enumerate(sumo.extra_args):
         if arg.startswith("-"):
             name = arg.lstrip("-").split("=", 1)[0]
+            if name in ("begin", "b"):
+                raise ScenarioError(
+                    f"{source}: sumo.extra_args[{i}]: {arg!r} is refused: set sumo.begin_s "
+                    "(the warm-up counts from it)"
+                )
             if name in _OWNED_OPTIONS or is_output_option(name):
                 raise ScenarioError(
                     f"{source}: sumo.extra_args[{i}]: {arg!r} is refused "
