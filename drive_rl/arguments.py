@@ -4,7 +4,8 @@ Every number has a range (a seed fits numpy's and torch's 32-bit seeding, a coun
 ``--envs`` is at most a few workers per core unless ``--force-envs``), and every output path is
 probed for writing: a read-only folder is refused now, not after an hour of evaluation. The type
 functions raise ``argparse.ArgumentTypeError``, which the CLI prints as one line naming the flag
-and the value (exit code 2). Stdlib only: ``drive-rl --help`` stays fast.
+and the value (exit code 2). Stdlib only (the probe is ``rundir.unwritable``, stdlib too):
+``drive-rl --help`` stays fast.
 """
 
 from __future__ import annotations

@@ -77,26 +77,30 @@ def new_run_dir(out: str | None, scenario: str, agent: str, seed: int) -> Path:
     return path
 
 
-_WRITTEN_BEFORE_A_CHECKPOINT = ("config.toml", "metrics.jsonl", "train.rrd", "learning_curve.png")
+_WRITTEN_AT_THE_START = ("config.toml", "metrics.jsonl", "train.rrd", "learning_curve.png")
 
 
 def discard_unstarted(run_dir: Path) -> bool:
-    """Remove a fresh run directory that a refused start left without any checkpoint (what
+    """Remove a fresh run directory whose start was refused before its first decision (what
     drive-rl wrote into it, then the folder, and ``runs/`` if that is left empty), so that a
-    mistake leaves nothing behind. A folder holding anything else is kept. Whether it went."""
-    if (run_dir / "checkpoints").exists() or not run_dir.is_dir():
+    mistake leaves nothing behind. Once anything was trained or recorded (a metrics line, an
+    episode, a checkpoint) or the folder holds anything else, it is kept. Whether it went."""
+    if not run_dir.is_dir() or (run_dir / "checkpoints").exists():
         return False
-    for name in _WRITTEN_BEFORE_A_CHECKPOINT:
-        (run_dir / name).unlink(missing_ok=True)
-    for folder in (run_dir / "episodes", run_dir / "eval"):
-        if folder.is_dir() and all(p.suffix in (".rrd", ".json") for p in folder.iterdir()):
-            for entry in folder.iterdir():
-                entry.unlink()
-            folder.rmdir()
-    try:
-        run_dir.rmdir()
-    except OSError:  # something else is in it: not ours to remove
+    metrics = run_dir / "metrics.jsonl"
+    episodes = run_dir / "episodes"
+    if (metrics.is_file() and metrics.stat().st_size > 0) or (
+        episodes.exists() and (not episodes.is_dir() or any(episodes.iterdir()))
+    ):
         return False
+    names = {entry.name for entry in run_dir.iterdir()} - {"episodes"}
+    if not names <= set(_WRITTEN_AT_THE_START):
+        return False
+    for name in names:
+        (run_dir / name).unlink()
+    if episodes.exists():
+        episodes.rmdir()
+    run_dir.rmdir()
     parent = run_dir.parent
     if parent.name == "runs" and not any(parent.iterdir()):
         parent.rmdir()
