@@ -4,7 +4,8 @@
 between bumpers over the closing speed, ``inf`` when nothing closes in. Each episode's outcome
 (``env/outcomes.py``) is a 0/1 metric ``outcome_<name>``, so its mean over episodes is the share
 of episodes that ended that way; ``route_completion`` is the fraction of the route driven (only
-where the ego has a route).
+where the ego has a route). ``score`` and its factors ``score_*`` are the driving score
+(``env/score.py``).
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from drive_rl.env.outcomes import OUTCOMES, Outcome
+from drive_rl.env.score import DEFAULT_SPEED_LIMIT_MPS, SCORE_KEYS, driving_score
 from drive_rl.types import TrafficSnapshot
 
 OUTCOME_KEYS = tuple(f"outcome_{o.value}" for o in OUTCOMES)
@@ -36,10 +38,17 @@ METRIC_KEYS = (
     "red_lights",
     "emergency_brakes",
     *OUTCOME_KEYS,
+    *SCORE_KEYS,
 )
 
 # The eval table: (metric key, title, format); a "%" format is a rate, shown without its std.
 TABLE_ROWS = (
+    ("score", "driving score", "{:.2f}"),
+    ("score_progress", "  progress", "{:.2f}"),
+    ("score_ttc", "  TTC >= 0.95 s", "{:.2f}"),
+    ("score_speed_limit", "  within speed limit", "{:.2f}"),
+    ("score_comfort", "  comfort", "{:.2f}"),
+    ("score_multiplier", "  infraction multiplier", "{:.2f}"),
     ("return", "return", "{:.2f}"),
     ("collision", "collision rate", "{:.0%}"),
     ("success", "success rate", "{:.0%}"),
@@ -107,6 +116,8 @@ class EpisodeMetrics:
     red_lights: int = 0
     emergency_brakes: int = 0
     route_length_m: float = 0.0
+    speed_limits: list[float] = field(default_factory=list)  # [m/s] where the ego was
+    infraction_counts: dict[str, int] = field(default_factory=dict)  # decisions with each
 
     def add(self, reward: float, info: dict, *, terminated: bool, truncated: bool) -> None:
         self.rewards.append(float(reward))
@@ -123,6 +134,9 @@ class EpisodeMetrics:
         self.red_lights += int(bool(info.get("ran_red_light", False)))
         self.emergency_brakes += int(bool(info.get("emergency_brake", False)))
         self.route_length_m = float(info.get("route_length_m", 0.0))
+        self.speed_limits.append(float(info.get("speed_limit_mps", DEFAULT_SPEED_LIMIT_MPS)))
+        for name in info.get("infractions", ()):
+            self.infraction_counts[str(name)] = self.infraction_counts.get(str(name), 0) + 1
         if info.get("outcome"):  # the last step: the env judged the episode
             self.outcome = str(info["outcome"])
             self.finished = bool(info["success"])
@@ -134,6 +148,24 @@ class EpisodeMetrics:
         accel = np.asarray(self.accelerations)
         jerk = np.diff(accel) / self.decision_period_s if accel.size > 1 else np.zeros(1)
         km = self.distance_m / 1000.0
+        route_completion = (
+            min(1.0, self.distance_m / self.route_length_m) if self.route_length_m > 0 else math.nan
+        )
+        counts = dict(self.infraction_counts)
+        if self.crashed:  # a crash is a collision whether or not the env named it
+            counts["collision"] = max(1, counts.get("collision", 0))
+        score = driving_score(
+            speeds_mps=self.speeds,
+            # an episode resumed from an older checkpoint has no limits for its first decisions
+            speed_limits_mps=[DEFAULT_SPEED_LIMIT_MPS] * (len(self.speeds) - len(self.speed_limits))
+            + self.speed_limits,
+            accelerations_mps2=self.accelerations,
+            ttcs_s=self.ttcs,
+            distance_m=self.distance_m,
+            route_completion=route_completion,
+            infraction_counts=counts,
+            decision_period_s=self.decision_period_s,
+        )
         return {
             "return": float(sum(self.rewards)),
             "length": float(len(self.rewards)),
@@ -147,15 +179,12 @@ class EpisodeMetrics:
             "rms_jerk_mps3": float(np.sqrt(np.mean(jerk**2))),
             "shield_interventions": float(self.shield_interventions),
             "unsafe_picks": float(self.unsafe_picks),
-            "route_completion": (
-                min(1.0, self.distance_m / self.route_length_m)
-                if self.route_length_m > 0
-                else math.nan
-            ),
+            "route_completion": route_completion,
             "infractions": float(self.infractions),
             "red_lights": float(self.red_lights),
             "emergency_brakes": float(self.emergency_brakes),
             **{key: float(self.outcome == key[len("outcome_") :]) for key in OUTCOME_KEYS},
+            **score,
         }
 
 
