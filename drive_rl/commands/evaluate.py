@@ -15,7 +15,7 @@ from typing import Any
 
 from drive_rl.agents.registry import BASELINE_NAMES
 from drive_rl.commands.recording import episode_recorder
-from drive_rl.commands.table import format_table
+from drive_rl.commands.table import format_interval_table, format_table
 from drive_rl.errors import UserError
 
 
@@ -189,6 +189,38 @@ def evaluate_policies(
     }
 
 
+def over_seeds(candidates: list[Candidate], report: dict[str, Any]) -> dict[str, Any]:
+    """Checkpoints of one setting (agent, scenario, hyperparameters, decisions trained) but
+    different seeds, two or more: each metric's mean over seeds, its 95 % bootstrap interval
+    with episodes resampled within seeds, and the per-seed values (``env/intervals.py``)."""
+    import json
+
+    from drive_rl.env.intervals import metric_intervals
+    from drive_rl.env.metrics import METRIC_KEYS
+
+    groups: dict[str, list[Candidate]] = {}
+    for c in candidates:
+        if c.state is not None:
+            setting = [c.state["agent"], c.scenario, c.state["agent_config"]]
+            setting.append(c.state.get("loop", {}).get("decisions"))
+            groups.setdefault(json.dumps(setting, sort_keys=True, default=str), []).append(c)
+    settings: dict[str, Any] = {}
+    for group in groups.values():
+        by_seed = {c.state["settings"]["seed"]: c for c in reversed(group) if c.state}
+        members = [c for c in group if by_seed.get((c.state or {})["settings"]["seed"]) is c]
+        if len(members) < 2:  # one seed (the same run given twice counts once)
+            continue
+        name = f"{members[0].agent_name} ({len(members)} seeds)"
+        name += f"#{sum(n.startswith(name) for n in settings) + 1}" if name in settings else ""
+        episodes = [report["policies"][c.label]["episodes"] for c in members]
+        settings[name] = {
+            "members": [c.label for c in members],
+            "seeds": [(c.state or {})["settings"]["seed"] for c in members],
+            "metrics": metric_intervals(episodes, METRIC_KEYS),
+        }
+    return settings
+
+
 def eval_command(args: argparse.Namespace) -> int:
     from drive_rl.training.rundir import check_writable, write_json
 
@@ -213,6 +245,11 @@ def eval_command(args: argparse.Namespace) -> int:
         Path(args.record) if args.record else None,
     )
     print(format_table({label: r["metrics"] for label, r in report["policies"].items()}))
+    report["settings"] = over_seeds(candidates, report)
+    if report["settings"]:
+        print(
+            "\n" + format_interval_table({k: v["metrics"] for k, v in report["settings"].items()})
+        )
     if json_path is None and run_dirs:  # beside the first run directory, never over a file
         stamp = time.strftime("%Y%m%d-%H%M%S")
         json_path = run_dirs[0] / "eval" / f"cli-{stamp}.json"
