@@ -268,6 +268,30 @@ def _add_replay(sub: argparse._SubParsersAction) -> None:
     replay.set_defaults(handler=_replay)
 
 
+# --- benchmark ---------------------------------------------------------------------------------
+def _benchmark(args: argparse.Namespace) -> int | None:
+    from drive_rl.commands.benchmark import benchmark_command
+
+    return benchmark_command(args)
+
+
+def _add_benchmark(sub: argparse._SubParsersAction) -> None:
+    bench = sub.add_parser("benchmark", help="train and evaluate a pinned suite; tables, plots")
+    bench.add_argument(
+        "name", nargs="?", help="suite in drive_rl/benchmarks.toml (default: highway)"
+    )
+    bench.add_argument("--quick", action="store_true", help="the small suite 'quick' (~10 min)")
+    bench.add_argument("--seeds", type=bounds.count, default=None, help="training seeds to run")
+    bench.add_argument("--seed", type=bounds.seed, default=None, help="first training seed")
+    bench.add_argument("--eval-seed", type=bounds.seed, default=None, help="first eval seed")
+    bench.add_argument(
+        "--out", type=bounds.output_dir, default=None, help="default: benchmarks/NAME"
+    )
+    bench.add_argument("--envs", type=bounds.envs, default=2, help="evaluation envs (default 2)")
+    bench.add_argument("--force-envs", action="store_true", help="allow many --envs per core")
+    bench.set_defaults(handler=_benchmark)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(
         prog="drive-rl",
@@ -280,6 +304,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_scenario(sub)
     _add_train(sub)
     _add_replay(sub)
+    _add_benchmark(sub)
     return parser
 
 

@@ -1,0 +1,98 @@
+"""``drive-rl benchmark``: a tiny suite trained, evaluated, tabulated, drawn, and resumed; and
+``drive-rl eval`` of several seeds' runs: means over seeds with intervals."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from conftest import main_cli, write_short_scenario
+
+from drive_rl.commands import benchmark
+from drive_rl.errors import UserError
+
+SUITE = """
+[tiny]
+description = "two DQN seeds and SB3's DQN on 5-decision episodes"
+scenario = "{scenario}"
+seeds = [0, 1]
+eval_episodes = 2
+eval_seed = 20000
+baselines = ["slower"]
+
+[[tiny.agents]]
+agent = "dqn"
+steps = {steps}
+set = ["hidden=[16]", "buffer_size=100", "batch_size=8", "learning_starts=5"]
+
+[[tiny.agents]]
+agent = "sb3-dqn"
+steps = 10
+"""
+
+
+def _suite(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, steps: int) -> None:
+    scenario = write_short_scenario(tmp_path)
+    path = tmp_path / "benchmarks.toml"
+    path.write_text(SUITE.format(scenario=scenario, steps=steps))
+    monkeypatch.setattr(benchmark, "BENCHMARKS", path)
+
+
+def test_benchmark_trains_evaluates_and_resumes(tmp_path: Path, monkeypatch) -> None:
+    out = tmp_path / "bench"
+    _suite(tmp_path, monkeypatch, steps=10)
+    first = main_cli("benchmark", "tiny", "--out", str(out), "--envs", "1")
+    assert first.returncode == 0, first.stderr
+    # the suite grows its budget: the same runs continue from their checkpoints
+    _suite(tmp_path, monkeypatch, steps=20)
+    done = main_cli("benchmark", "tiny", "--out", str(out), "--envs", "1")
+    assert done.returncode == 0, done.stderr
+    runs = out / "runs"
+    assert sorted(p.name for p in runs.iterdir()) == [
+        "dqn-s0",
+        "dqn-s1",
+        "sb3-dqn-s0",
+        "sb3-dqn-s1",
+    ]
+    assert (runs / "dqn-s0" / "checkpoints" / "step-10.pt").is_file()  # from the first call
+    assert (runs / "dqn-s0" / "checkpoints" / "step-20.pt").is_file()  # resumed to 20
+    assert (runs / "sb3-dqn-s1" / "model.zip").is_file()
+    results = json.loads((out / "results.json").read_text())
+    assert list(results["settings"]) == ["dqn", "sb3-dqn", "slower"]
+    score = results["settings"]["dqn"]["metrics"]["score"]
+    assert len(score["per_seed"]) == 2
+    assert score["low"] <= score["mean"] <= score["high"]
+    table = (out / "results.md").read_text()
+    for name in ("| dqn |", "| sb3-dqn |", "| slower |", "driving score", "collision rate"):
+        assert name in table
+    assert "| dqn | 20 | 2 x 2 |" in table
+    for picture in ("learning_curves.png", "scores.png"):
+        assert (out / picture).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # nothing new: a rerun trains and evaluates nothing and prints the same table
+    again = main_cli("benchmark", "tiny", "--out", str(out), "--envs", "1")
+    assert again.returncode == 0, again.stderr
+    assert again.stdout.split("\n\nresults:")[0] == done.stdout.split("\n\nresults:")[0]
+
+    # drive-rl eval of the two seeds' runs: one setting, its mean over seeds with an interval
+    report = tmp_path / "eval.json"
+    evaluated = main_cli(
+        "eval", str(runs / "dqn-s0"), str(runs / "dqn-s1"), "--episodes", "2", "--json", str(report)
+    )
+    assert evaluated.returncode == 0, evaluated.stderr
+    settings = json.loads(report.read_text())["settings"]
+    assert list(settings) == ["dqn (2 seeds)"]
+    assert settings["dqn (2 seeds)"]["seeds"] == [0, 1]
+    assert len(settings["dqn (2 seeds)"]["metrics"]["return"]["per_seed"]) == 2
+    assert "95 % bootstrap interval" in evaluated.stdout
+
+
+def test_shipped_suites_load_and_bad_keys_name_the_file(tmp_path: Path) -> None:
+    suites = benchmark.load_suites()
+    assert {"quick", "highway"} <= set(suites)
+    assert {e.agent for e in suites["quick"].agents} >= {"dqn", "sb3-dqn"}
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[x]\nscenario = "highway"\nseeds = [0]\neval_episodes = 1\neval_seed = 0\n'
+                   '[[x.agents]]\nagent = "dqn"\nsteps = 10\nstep = 3\n')  # fmt: skip
+    with pytest.raises(UserError, match=r"bad.toml: \[\[x.agents\]\] #1: unknown key 'step'"):
+        benchmark.load_suites(bad)
