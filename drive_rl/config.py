@@ -235,7 +235,8 @@ class SumoSection:
     ego_depart_lane: int | None = field(default=None, metadata=_range(0, 16))
     """The ego's start lane, 0 = leftmost (drive-rl's convention); unset: SUMO's "best" lane."""
     ego_depart_speed_mps: float = field(default=20.0, metadata=_range(0.0, 100.0))
-    """The ego's speed when inserted; its first target speed is the nearest target speed [m/s]."""
+    """The ego's speed when inserted (at most its first edge's speed limit); its first target
+    speed is the nearest target speed [m/s]."""
     begin_s: float | None = field(default=None, metadata=_range(0.0, 1e7))
     """SUMO's start time [s]; unset: the ``.sumocfg``'s ``<begin>``, else 0. Real-city demand often
     starts in the morning (e.g. 25200)."""

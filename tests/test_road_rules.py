@@ -289,3 +289,13 @@ def test_a_recording_shows_signals_the_route_and_how_the_episode_ended(make_env,
 def _rgb(packed: int) -> list[int]:
     """Rerun stores a colour as one 0xRRGGBBAA integer."""
     return [(packed >> 24) & 255, (packed >> 16) & 255, (packed >> 8) & 255]
+
+
+def test_the_ego_enters_at_most_at_the_speed_limit_of_its_first_edge(make_env):
+    # SUMO refuses a departure above the limit (seen on SUMO's own grid6 with the default 20 m/s)
+    scenario = load_scenario(SIGNAL)
+    fast = dataclasses.replace(scenario.sumo, ego_depart_speed_mps=30.0)
+    env = make_env(dataclasses.replace(scenario, sumo=fast))
+    _obs, info = env.reset(seed=0)
+    assert 0.0 < info["speed_mps"] <= 13.89  # (and at most the top target speed, 10)
+    assert info["snapshot"].target_speed_mps == 10.0  # the nearest target speed

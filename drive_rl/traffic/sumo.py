@@ -377,10 +377,11 @@ class SumoBackend:
                     f"{count} lanes"
                 )
             depart_lane = str(count - 1 - section.ego_depart_lane)
+        # SUMO refuses a departure above the first edge's limit (even at it: "max" is the limit).
+        limit = float(ls.lane.getMaxSpeed(f"{edges[0]}_0"))
+        depart_speed = min(section.ego_depart_speed_mps, limit)
         speeds = self.target_speeds_mps
-        self._target_index = min(
-            range(len(speeds)), key=lambda i: abs(speeds[i] - section.ego_depart_speed_mps)
-        )
+        self._target_index = min(range(len(speeds)), key=lambda i: abs(speeds[i] - depart_speed))
         ls.vehicle.add(
             EGO_ID,
             EGO_ROUTE_ID,
@@ -388,7 +389,7 @@ class SumoBackend:
             depart="now",
             departLane=depart_lane,
             departPos="base",
-            departSpeed=repr(section.ego_depart_speed_mps),
+            departSpeed="max" if depart_speed >= limit else repr(depart_speed),
         )
         deadline_s = ls.simulation.getTime() + INSERT_TIMEOUT_S
         while EGO_ID not in ls.simulation.getDepartedIDList():

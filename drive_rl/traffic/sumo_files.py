@@ -180,8 +180,13 @@ def read_sumocfg(scenario: Scenario, relative: str) -> SumoConfigFile:
     options: list[str] = []
     dropped: list[str] = []
     begin_s: float | None = None
-    for tag, attributes, line in iter_xml(path, f"{scenario.path}: sumo.sumocfg"):
+    elements = list(iter_xml(path, f"{scenario.path}: sumo.sumocfg"))
+    gui_only = _gui_only_lines(path)
+    for tag, attributes, line in elements:
         if "value" not in attributes:
+            continue
+        if line in gui_only:  # sumo-gui's options (osg-view, gui-settings-file ...)
+            dropped.append(tag)
             continue
         value = attributes["value"]
         if tag.endswith("-file") or tag.endswith("-files"):
@@ -223,6 +228,25 @@ def read_sumocfg(scenario: Scenario, relative: str) -> SumoConfigFile:
     return SumoConfigFile(
         net, tuple(routes), tuple(additional), tuple(options), tuple(dropped), begin_s
     )
+
+
+def _gui_only_lines(path: Path) -> set[int]:
+    """Lines of the elements inside a ``.sumocfg``'s ``<gui_only>`` section (already checked
+    to be safe XML by :func:`iter_xml`)."""
+    parser = xml.parsers.expat.ParserCreate()
+    depth: list[str] = []
+    found: set[int] = set()
+
+    def start(tag: str, _attributes: dict[str, str]) -> None:
+        if "gui_only" in depth:
+            found.add(parser.CurrentLineNumber)
+        depth.append(tag)
+
+    parser.StartElementHandler = start
+    parser.EndElementHandler = lambda _tag: depth.pop()
+    with path.open("rb") as stream:
+        parser.ParseFile(stream)
+    return found
 
 
 def _sumo_time_s(value: str) -> float:
