@@ -283,7 +283,11 @@ _WRITERS = {
 def refuse_output_elements(path: Path, where: str) -> None:
     """SUMO files can write outputs themselves (``<edgeData file="../../x.xml"/>``): refused."""
     for tag, attributes, line in iter_xml(path, where):
-        written = attributes.get("output") or (attributes.get("file") if tag in _WRITERS else None)
+        written = (
+            attributes.get("output")
+            or (attributes.get("file") if tag in _WRITERS else None)
+            or (attributes.get("dest") if tag == "timedEvent" else None)  # SaveTLSStates ...
+        )
         if written:
             raise ScenarioError(
                 f"{path} line {line}: <{tag}> writes the file {written!r}; "
