@@ -69,7 +69,7 @@ class Overlapped(Lockstep):
 
 
 def transition_lists(t: Transition) -> dict[str, Any]:
-    return {k: v.tolist() for k, v in t._asdict().items() if v is not None}
+    return {name: rows.tolist() for name, rows in t._asdict().items() if rows is not None}
 
 
 def transition_from_lists(data: dict[str, Any]) -> Transition:
@@ -86,4 +86,4 @@ def transition_from_lists(data: dict[str, Any]) -> Transition:
         "next_unsafe": bool,
         "unsafe": bool,
     }
-    return Transition(**{k: np.asarray(v, dtypes[k]) for k, v in data.items()})
+    return Transition(**{name: np.asarray(rows, dtypes[name]) for name, rows in data.items()})

@@ -195,10 +195,10 @@ class EpisodeLoop:
         """The simulator side of starting episodes: reset env i for its
         ``episode_of_env[i]``-th episode with the seed plan's seed, in a new slot; the
         (env, reset info) pairs for :meth:`announce_starts`."""
-        plan = {i: self.seeds(i, n) for i, n in episode_of_env.items()}
-        numbers = {i: self.episodes + n for n, i in enumerate(plan)}
+        plan = {i: self.seeds(i, episode) for i, episode in episode_of_env.items()}
+        episode_numbers = {i: self.episodes + order for order, i in enumerate(plan)}
         snapshots = {
-            i: counted and any(hook.keeps(numbers[i]) for hook in self.hooks)
+            i: counted and any(hook.keeps(episode_numbers[i]) for hook in self.hooks)
             for i, (_, counted) in plan.items()
         }
         obs, infos = self.pool.reset({i: seed for i, (seed, _) in plan.items()}, snapshots)
@@ -308,7 +308,8 @@ def _slot_state(slot: EpisodeSlot) -> dict[str, Any]:
 
 def _slot_from_state(state: dict[str, Any]) -> EpisodeSlot:
     metrics: dict[str, Any] = {
-        k: (list(v) if isinstance(v, list | tuple) else v) for k, v in state["metrics"].items()
+        key: (list(value) if isinstance(value, list | tuple) else value)
+        for key, value in state["metrics"].items()
     }
     return EpisodeSlot(
         seed=int(state["seed"]),
