@@ -414,3 +414,47 @@ def test_resume_is_exact_on_sumo_too(tmp_path: Path) -> None:
     b = load_checkpoint(split / "checkpoints" / "latest.pt")
     _assert_same_state(a["agent_state"], b["agent_state"], "agent")
     _assert_same_state(a["loop"], b["loop"], "loop")
+
+
+def test_the_schedule_follows_what_the_agent_declares() -> None:
+    """``choose_schedule`` reads the agent protocols (``agents/base.py``) and the pool's shape:
+    off-policy learners are staggered on groups, overlapped on workers, else lockstep; rollout
+    agents play their rollouts in the workers; REINFORCE and evaluation go in lockstep."""
+    from types import SimpleNamespace
+
+    from gymnasium import spaces
+
+    from drive_rl.agents.actor_critic import PPO, PPOConfig, Reinforce, ReinforceConfig
+    from drive_rl.agents.base import OffPolicyAgent, RolloutAgent
+    from drive_rl.agents.dqn import DQN
+    from drive_rl.training.lockstep import Lockstep, Overlapped
+    from drive_rl.training.loop import choose_schedule
+    from drive_rl.training.rollouts import WorkerRollouts
+    from drive_rl.training.staggered import Staggered
+
+    obs_space, act_space = spaces.Box(-1.0, 1.0, (4,), np.float32), spaces.Discrete(5)
+    dqn = DQN(obs_space, act_space, SMALL_DQN, 0)
+    ppo = PPO(obs_space, act_space, PPOConfig(hidden=(8,)), 0)
+    reinforce = Reinforce(obs_space, act_space, ReinforceConfig(hidden=(8,)), 0)
+    assert isinstance(dqn, OffPolicyAgent) and not isinstance(dqn, RolloutAgent)
+    assert isinstance(ppo, RolloutAgent) and not isinstance(ppo, OffPolicyAgent)
+    assert not isinstance(reinforce, OffPolicyAgent | RolloutAgent)
+    assert isinstance(DQN, OffPolicyAgent) and isinstance(PPO, RolloutAgent)  # classes too
+
+    def schedule(agent, groups: int, workers: bool, learn: bool = True) -> type:  # type: ignore[no-untyped-def]
+        pool = SimpleNamespace(
+            group_envs=[[g] for g in range(groups)], workers=workers, n_envs=groups
+        )
+        return type(choose_schedule(SimpleNamespace(agent=agent, pool=pool, learn=learn)))  # type: ignore[arg-type]
+
+    assert schedule(dqn, 2, True) is Staggered
+    assert schedule(dqn, 1, True) is Overlapped
+    assert schedule(dqn, 1, False) is Lockstep
+    assert schedule(ppo, 2, True) is WorkerRollouts and schedule(ppo, 1, False) is WorkerRollouts
+    assert schedule(reinforce, 1, True) is Lockstep
+    assert (
+        schedule(dqn, 1, True, learn=False) is Lockstep
+        and schedule(ppo, 1, True, False) is Lockstep
+    )
+    with pytest.raises(ValueError, match="several groups"):
+        schedule(reinforce, 2, True)
