@@ -35,6 +35,9 @@ from drive_rl.training.progress import Progress
 from drive_rl.training.rundir import JsonlSink, truncate_metrics, write_config, write_json
 from drive_rl.training.seeds import training_seeds
 
+SEED_MAX = 2**32 - 1
+ENVS_MAX = 512
+
 
 @dataclass(frozen=True)
 class TrainSettings:
@@ -78,6 +81,10 @@ class TrainSettings:
         }.items():
             if value < 0:
                 raise UserError(f"--{key.replace('_', '-')} {value}: must not be negative")
+        if self.seed > SEED_MAX:  # numpy's and torch's seeding take 32 bits
+            raise UserError(f"--seed {self.seed}: must be at most 2^32-1 ({SEED_MAX})")
+        if self.envs > ENVS_MAX:  # each a worker process (the CLI allows fewer per core)
+            raise UserError(f"--envs {self.envs}: must be at most {ENVS_MAX}")
         if self.eval_episodes < 0:
             raise UserError(f"--eval-episodes {self.eval_episodes}: must not be negative")
         if self.eval_episodes:
