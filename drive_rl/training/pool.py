@@ -1,28 +1,53 @@
 """The env pool: N environments stepped together, reset by the loop with seeds it chooses.
 
 :class:`Pool` is what the loop and its schedules need from one; :class:`EnvPool` is the local
-one (gymnasium vector envs, in worker processes or in-process). A pool on other machines (Ray)
-fills the same interface.
+one (gymnasium vector envs, in worker processes or in-process). A pool on other machines (Ray,
+``ray_pool.RayPool``) fills the same interface.
+
+Worker faults. An env worker that dies (a SUMO segfault, ``kill -9``, the OOM killer) or does not
+answer within ``WAIT_LIMIT_S`` is replaced, and its env is brought back to where it stood
+before the operation in flight by replaying its episode's reset seed and actions (both
+simulators are deterministic for a seed: the same mechanism makes ``--resume`` exact); then the
+operation is sent again. The episode in flight is thus rebuilt, not lost, and the learner sees
+exactly the transitions an unbroken run gives: nothing of the broken step reaches it. Each
+restart is counted (:meth:`EnvPool.take_restarts`, a ``worker_restart`` line in metrics.jsonl);
+``MAX_FAILURES`` failures of a group's workers in a row stop the run with one line
+(:class:`WorkerFailed`). Every wait on a worker is bounded.
 """
 
 from __future__ import annotations
 
 import contextlib
 import functools
+import multiprocessing.connection
 import os
-from typing import Any, Protocol
+import signal
+import sys
+import time
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any, Protocol
 
 import gymnasium as gym
 import numpy as np
 
 from drive_rl.config import Scenario
-from drive_rl.errors import quiet_user_errors
+from drive_rl.errors import UserError, quiet_user_errors
 from drive_rl.training.forkserver import preload_in_forkserver, uses_workers
 from drive_rl.training.pool_env import make_env
 from drive_rl.types import RoadGeometry
 
+if TYPE_CHECKING:
+    from drive_rl.training.rollouts import Chunk
+
 StepData = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, list[dict[str, Any]]]
 """(obs (B, D), rewards (B,), terminated (B,), truncated (B,), one info per env)."""
+
+WAIT_LIMIT_S = 300.0
+"""The longest a pool waits for one answer of a live worker before taking it for hung [s]: the
+slowest honest answer is a chunk of a rollout or a reset on a large SUMO network (seconds)."""
+MAX_FAILURES = 3
+"""Failures of one group's workers in a row (died, hung, or lost again while being rebuilt)
+after which the run stops with one line."""
 
 
 class Pool(Protocol):
@@ -30,7 +55,8 @@ class Pool(Protocol):
 
     Methods taking ``group`` address one group; ``None`` means every env. Envs are reset only by
     the loop, with seeds it chooses (autoreset off), so every episode is reproducible from its
-    seed and actions; ``replay`` rebuilds running episodes from them (exact resume)."""
+    seed and actions; ``replay`` rebuilds running episodes from them (exact resume), and a pool
+    rebuilds an env whose worker died the same way."""
 
     scenario: Scenario
     n_envs: int
@@ -66,7 +92,145 @@ class Pool(Protocol):
 
     def roads(self) -> list[RoadGeometry]: ...
 
+    def take_restarts(self) -> list[dict[str, Any]]:
+        """The worker restarts since the last call (one record each, for metrics.jsonl)."""
+        ...
+
     def close(self) -> None: ...
+
+
+# --- worker faults, shared by every pool ----------------------------------------------------------
+class WorkerLost(Exception):
+    """An env worker died or did not answer in time; the pool replaces it (never reaches the
+    loop)."""
+
+
+class WorkerFailed(UserError):
+    """A scenario's env workers failed ``MAX_FAILURES`` times in a row: the run stops with this
+    one line (the last periodic checkpoint stays resumable)."""
+
+
+@dataclass
+class EnvTrace:
+    """What rebuilds one env in a new worker: its running episode's reset seed and the actions
+    since. ``seed`` None: never reset, or the episode ended and the loop resets it next."""
+
+    seed: int | None = None
+    actions: list[int] = field(default_factory=list)
+    snapshots: bool = False
+    """Whether the episode's step infos carry the snapshot (a recorder keeps it)."""
+
+    def start(self, seed: int, snapshots: bool) -> None:
+        self.seed, self.actions, self.snapshots = seed, [], snapshots
+
+    def played(self, chunk: Chunk, snapshots: bool) -> None:
+        """A rollout chunk played in the worker (``rollouts.play_chunk``): its actions, and the
+        episodes it began in place (``chunk.resets``)."""
+        for t, action in enumerate(chunk.actions):
+            self.actions.append(int(action))
+            if t in chunk.resets:
+                self.start(int(chunk.resets[t][0]), snapshots)
+
+
+class Recovery:
+    """The fault bookkeeping of a pool: each env's trace, the failures in a row of each group,
+    the restart records not yet taken."""
+
+    def __init__(self, scenario: Scenario, n_envs: int, n_groups: int) -> None:
+        self.scenario_name = scenario.name
+        self.traces = [EnvTrace() for _ in range(n_envs)]
+        self.failures = [0] * n_groups
+        self.records: list[dict[str, Any]] = []
+
+    def reset(self, seeds: dict[int, int], wanted: list[bool]) -> None:
+        for i, seed in seeds.items():
+            self.traces[i].start(int(seed), wanted[i])
+
+    def stepped(self, envs: list[int], actions: np.ndarray, done: np.ndarray) -> None:
+        for row, i in enumerate(envs):
+            trace = self.traces[i]
+            trace.actions.append(int(actions[row]))
+            if done[row]:
+                trace.seed = None  # ended: the loop resets it before its next step
+
+    def called(self, envs: list[int], name: str, args: tuple, results: list[Any]) -> None:
+        """What a call by name did to the envs (only two calls play them)."""
+        if name == "rollout_chunk":
+            plans = args[2]
+            for i, chunk in zip(envs, results, strict=True):
+                if chunk is not None:
+                    self.traces[i].played(chunk, bool(plans[i][2]))
+        elif name == "replay_episode":
+            for i in envs:
+                if i in args[0]:
+                    seed, actions = args[0][i]
+                    self.traces[i].start(int(seed), False)
+                    self.traces[i].actions = [int(a) for a in actions]
+
+    def plans(self, envs: list[int]) -> dict[int, tuple[int, list[int]]]:
+        """The replays that rebuild ``envs`` in fresh workers (those with an episode running)."""
+        return {
+            i: (self.traces[i].seed, list(self.traces[i].actions))  # type: ignore[misc]
+            for i in envs
+            if self.traces[i].seed is not None
+        }
+
+    def failed(self, group: int, envs: list[int], reason: str) -> None:
+        """Count a failure of ``group``'s workers: a record and a line on stderr; the run stops
+        (:class:`WorkerFailed`) at ``MAX_FAILURES`` in a row."""
+        self.failures[group] += 1
+        replayed = sum(len(self.traces[i].actions) for i in envs if self.traces[i].seed is not None)
+        self.records.append(
+            {
+                "envs": list(envs),
+                "reason": reason,
+                "failures_in_a_row": self.failures[group],
+                "replayed_decisions": replayed,
+            }
+        )
+        which = f"env{'s' if len(envs) > 1 else ''} {', '.join(map(str, envs))}"
+        if self.failures[group] >= MAX_FAILURES:
+            raise WorkerFailed(
+                f"scenario {self.scenario_name}: the worker of {which} failed "
+                f"{self.failures[group]} times in a row (last: {reason}); stopping (resume from "
+                "the last checkpoint once the cause is fixed)"
+            )
+        print(
+            f"drive-rl: scenario {self.scenario_name}: the worker of {which} {reason}; "
+            f"restarting it and replaying its episode ({replayed} decisions)",
+            file=sys.stderr,
+        )
+
+    def succeeded(self, group: int) -> None:
+        self.failures[group] = 0
+
+    def take(self) -> list[dict[str, Any]]:
+        records, self.records = self.records, []
+        return records
+
+
+def exit_reason(exitcode: int | None) -> str:
+    """How a worker process ended, in words."""
+    if exitcode is None:
+        return "is running"
+    if exitcode < 0:
+        with contextlib.suppress(ValueError):
+            return f"was killed by {signal.Signals(-exitcode).name}"
+        return f"was killed by signal {-exitcode}"
+    return f"exited with code {exitcode}"
+
+
+# --- the local pool -------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class _Op:
+    """An operation sent to every worker of a group: ``reset`` (seeds, options), ``step``
+    (actions) or ``call`` (name, args)."""
+
+    kind: str
+    args: tuple
+
+
+_LOST = (EOFError, ConnectionError)  # what a dead worker's pipe raises (BrokenPipe, reset)
 
 
 class EnvPool:
@@ -75,7 +239,8 @@ class EnvPool:
     Where N > 1, and always for SUMO (libsumo runs one simulation per process), every env lives
     in its own worker process. ``groups`` > 1 splits the envs (in worker processes) into that
     many vector envs of consecutive indices that step independently: the loop can then act for
-    one group while the others simulate (see ``schedules.Staggered``)."""
+    one group while the others simulate (see ``schedules.Staggered``). A group whose worker
+    dies is replaced as a whole and its envs replayed (see the module's docstring)."""
 
     def __init__(
         self,
@@ -85,44 +250,49 @@ class EnvPool:
         ego_driver: str = "policy",
         workers: bool | None = None,
         groups: int = 1,
+        wait_limit_s: float = WAIT_LIMIT_S,
     ) -> None:
         if n_envs < 1:
             raise ValueError("n_envs must be at least 1")
         if workers is None:
             workers = uses_workers(scenario, n_envs)
         pid = os.getpid() if workers else None
-        fns = [functools.partial(make_env, scenario, i, ego_driver, pid) for i in range(n_envs)]
+        self._fns = [
+            functools.partial(make_env, scenario, i, ego_driver, pid) for i in range(n_envs)
+        ]
         if groups < 1 or groups > n_envs or (groups > 1 and not workers):
             raise ValueError(f"{groups} groups need at least as many envs in worker processes")
-        mode = gym.vector.AutoresetMode.DISABLED
         if workers:
             preload_in_forkserver(scenario.backend)
         bounds = np.linspace(0, n_envs, groups + 1).round().astype(int)
         self.group_envs: list[list[int]] = [
             list(range(bounds[g], bounds[g + 1])) for g in range(groups)
         ]
-        self.vectors: list[gym.vector.VectorEnv] = []
-        for members in self.group_envs:
-            group_fns = [fns[i] for i in members]
-            if workers:
-                # forkserver: workers do not inherit the parent's torch threads or simulator state
-                self.vectors.append(
-                    gym.vector.AsyncVectorEnv(group_fns, context="forkserver", autoreset_mode=mode)
-                )
-            else:
-                self.vectors.append(gym.vector.SyncVectorEnv(group_fns, autoreset_mode=mode))
         self.n_envs = n_envs
         self.workers = workers
-        self._actions: list[np.ndarray] = [np.zeros(len(m), np.int64) for m in self.group_envs]
-        self._in_flight: set[int] = set()  # groups with a step started and not yet collected
-        self._calling: dict[int, tuple[str, tuple]] = {}  # groups with a call not yet collected
         self.scenario = scenario
+        self.wait_limit_s = wait_limit_s
+        self.recovery = Recovery(scenario, n_envs, groups)
+        self.vectors: list[gym.vector.VectorEnv] = []
+        for g in range(groups):
+            if workers:
+                self.vectors.append(self._new_workers(g))
+            else:
+                group_fns = [self._fns[i] for i in self.group_envs[g]]
+                mode = gym.vector.AutoresetMode.DISABLED
+                self.vectors.append(gym.vector.SyncVectorEnv(group_fns, autoreset_mode=mode))
+        self._actions: list[np.ndarray] = [np.zeros(len(m), np.int64) for m in self.group_envs]
+        self._ops: dict[int, _Op] = {}  # groups with an operation sent and not yet collected
         self.observation_space = self.vectors[0].single_observation_space
         self.action_space = self.vectors[0].single_action_space
         self._roads: list[RoadGeometry] | None = None
 
     def _groups(self, group: int | None) -> list[int]:
         return list(range(len(self.vectors))) if group is None else [group]
+
+    @property
+    def _in_flight(self) -> set[int]:
+        return {g for g, op in self._ops.items() if op.kind == "step"}
 
     @quiet_user_errors  # a worker's UserError: its one line, no traceback above
     def reset(
@@ -138,18 +308,24 @@ class EnvPool:
         d = int(np.prod(self.observation_space.shape or (1,)))
         all_obs = np.zeros((self.n_envs, d), np.float32)
         all_infos: list[dict[str, Any] | None] = [None] * self.n_envs
-        for vector, members in zip(self.vectors, self.group_envs, strict=True):
+        named = []
+        for g, members in enumerate(self.group_envs):
             mask = np.array([i in seeds for i in members], bool)
             if not mask.any():
                 continue
             seed_list: list[int | None] = [seeds.get(i) for i in members]
             options = {"reset_mask": mask, "info_snapshots": wanted}
-            obs, infos = vector.reset(seed=seed_list, options=options)  # type: ignore[arg-type]
+            self._send(g, _Op("reset", (seed_list, options)))
+            named.append((g, mask))
+        for g, mask in named:
+            members = self.group_envs[g]
+            obs, infos = self._collect(g)
             obs = np.asarray(obs).reshape(len(members), d)
             for local, i in enumerate(members):
                 if mask[local]:
                     all_obs[i] = obs[local]
                     all_infos[i] = env_info(infos, local)
+        self.recovery.reset(seeds, wanted)
         return all_obs, all_infos
 
     def step(self, actions: np.ndarray) -> StepData:
@@ -161,26 +337,21 @@ class EnvPool:
         with workers the simulators run while the caller does other work."""
         start = 0
         for g in self._groups(group):
-            vector, size = self.vectors[g], len(self.group_envs[g])
+            size = len(self.group_envs[g])
             part = np.asarray(actions[start : start + size], np.int64)
             start += size
-            self._in_flight.add(g)
-            if isinstance(vector, gym.vector.AsyncVectorEnv):
-                vector.step_async(part)
-            else:
-                self._actions[g] = part  # in-process envs step in step_wait
+            self._send(g, _Op("step", (part,)))
 
     @quiet_user_errors  # a worker's UserError: its one line, no traceback above
     def step_wait(self, group: int | None = None) -> StepData:
         """The results of the step started by ``step_async`` with the same ``group``."""
         parts = []
         for g in self._groups(group):
-            vector = self.vectors[g]
-            self._in_flight.discard(g)
-            if isinstance(vector, gym.vector.AsyncVectorEnv):
-                parts.append(vector.step_wait())
-            else:
-                parts.append(vector.step(self._actions[g]))
+            (part,) = self._ops[g].args
+            data = self._collect(g)
+            done = np.asarray(data[2], bool) | np.asarray(data[3], bool)
+            self.recovery.stepped(self.group_envs[g], part, done)
+            parts.append(data)
         obs = np.concatenate([np.asarray(p[0]) for p in parts])
         rewards = np.concatenate([np.asarray(p[1], np.float32) for p in parts])
         terminated = np.concatenate([np.asarray(p[2], bool) for p in parts])
@@ -191,31 +362,27 @@ class EnvPool:
     def call_async(self, group: int, name: str, *args: Any) -> None:
         """Start ``name(*args)`` on every env of ``group``; with workers they run while the
         caller does other work. :meth:`call_wait` collects the results."""
-        vector = self.vectors[group]
-        self._calling[group] = (name, args)
-        if isinstance(vector, gym.vector.AsyncVectorEnv):
-            vector.call_async(name, *args)
+        self._send(group, _Op("call", (name, args)))
 
     @property
     def calling(self) -> bool:
         """Whether some group has a call started and not yet collected."""
-        return bool(self._calling)
+        return any(op.kind == "call" for op in self._ops.values())
 
     @quiet_user_errors  # a worker's UserError: its one line, no traceback above
     def call_wait(self, group: int) -> list[Any]:
         """The results of the call started by ``call_async`` on ``group``, in env order."""
-        vector = self.vectors[group]
-        name, args = self._calling.pop(group)
-        if isinstance(vector, gym.vector.AsyncVectorEnv):
-            return list(vector.call_wait())
-        return list(vector.call(name, *args))  # type: ignore[attr-defined]  # runs in-process now
+        name, args = self._ops[group].args
+        results = list(self._collect(group))
+        self.recovery.called(self.group_envs[group], name, args, results)
+        return results
 
-    @quiet_user_errors  # a worker's UserError: its one line, no traceback above
     def _call(self, name: str, *args: Any) -> list[Any]:
         """``name`` called on every env, results in env order."""
         out: list[Any] = []
-        for vector in self.vectors:
-            out.extend(vector.call(name, *args))  # type: ignore[attr-defined]
+        for g in range(len(self.vectors)):
+            self.call_async(g, name, *args)
+            out.extend(self.call_wait(g))
         return out
 
     def replay(self, plans: dict[int, tuple[int, list[int]]]) -> list[tuple[Any, dict] | None]:
@@ -229,21 +396,179 @@ class EnvPool:
     def roads(self) -> list[RoadGeometry]:
         """Each env's static lanes, fetched once (valid after the first reset or replay)."""
         if self._roads is None:
-            if self._in_flight or self._calling:
+            if self._ops:
                 raise RuntimeError("roads() first called with a step in flight: call it earlier")
             self._roads = self._call("road_geometry")
         return self._roads
 
+    def take_restarts(self) -> list[dict[str, Any]]:
+        """The worker restarts since the last call (one record each, for metrics.jsonl)."""
+        return self.recovery.take()
+
     def close(self) -> None:
         for g, vector in enumerate(self.vectors):
             if isinstance(vector, gym.vector.AsyncVectorEnv):
-                # a step or chunk the loop no longer wants (the end of training): let it finish
+                # a step or chunk the loop no longer wants (the end of training): let it finish,
+                # for a bounded while; a worker that does not is killed
                 with contextlib.suppress(Exception):
-                    if g in self._in_flight:
-                        vector.step_wait()
-                    elif g in self._calling:
-                        vector.call_wait()
-            vector.close()
+                    if g in self._ops:
+                        self._finish(g, self._ops[g], min(self.wait_limit_s, 30.0))
+                _shut(vector)
+            else:
+                vector.close()
+        self._ops.clear()
+
+    # --- the worker side of every operation: sent, awaited (bounded), collected, recovered --------
+    def _send(self, g: int, op: _Op) -> None:
+        self._ops[g] = op
+        if not isinstance(self.vectors[g], gym.vector.AsyncVectorEnv):
+            if op.kind == "step":
+                self._actions[g] = op.args[0]  # in-process envs step in step_wait
+            return
+        try:
+            self._start(g, op)
+        except WorkerLost as lost:
+            self._rebuild(g, str(lost))
+
+    def _collect(self, g: int) -> Any:
+        """The result of group g's operation; a worker lost meanwhile is replaced, its env
+        replayed and the operation sent again, until it answers (or ``MAX_FAILURES``)."""
+        op = self._ops[g]
+        vector = self.vectors[g]
+        if not isinstance(vector, gym.vector.AsyncVectorEnv):
+            del self._ops[g]
+            if op.kind == "reset":
+                seed_list, options = op.args
+                return vector.reset(seed=seed_list, options=options)
+            if op.kind == "step":
+                return vector.step(op.args[0])
+            name, args = op.args
+            return vector.call(name, *args)  # type: ignore[attr-defined]  # runs in-process now
+        while True:
+            try:
+                result = self._finish(g, op, self.wait_limit_s)
+            except WorkerLost as lost:
+                self._rebuild(g, str(lost))
+                continue
+            del self._ops[g]
+            self.recovery.succeeded(g)
+            return result
+
+    def _start(self, g: int, op: _Op) -> None:
+        vector = self.vectors[g]
+        assert isinstance(vector, gym.vector.AsyncVectorEnv)
+        try:
+            if op.kind == "reset":
+                seed_list, options = op.args
+                vector.reset_async(seed=seed_list, options=options)
+            elif op.kind == "step":
+                vector.step_async(op.args[0])
+            else:
+                name, args = op.args
+                vector.call_async(name, *args)
+        except _LOST as error:
+            raise WorkerLost(_lost_reason(vector, error)) from None
+
+    def _finish(self, g: int, op: _Op, limit_s: float) -> Any:
+        vector = self.vectors[g]
+        assert isinstance(vector, gym.vector.AsyncVectorEnv)
+        _await_answers(vector, limit_s)
+        try:
+            if op.kind == "reset":
+                return vector.reset_wait()
+            if op.kind == "step":
+                return vector.step_wait()
+            return vector.call_wait()
+        except _LOST as error:
+            raise WorkerLost(_lost_reason(vector, error)) from None
+
+    def _rebuild(self, g: int, reason: str) -> None:
+        """Replace group g's workers, replay its envs' episodes, send its operation again."""
+        members = self.group_envs[g]
+        while True:
+            self.recovery.failed(g, members, reason)  # raises WorkerFailed at the limit
+            _shut(self.vectors[g], limit_s=0.0)  # type: ignore[arg-type]
+            try:
+                self.vectors[g] = vector = self._new_workers(g)
+                plans = self.recovery.plans(members)
+                if plans:
+                    replay = _Op("call", ("replay_episode", (plans,)))
+                    self._start(g, replay)
+                    self._finish(g, replay, self.wait_limit_s)
+                    wanted = [self.recovery.traces[i].snapshots for i in members]
+                    if any(wanted):  # the replay leaves snapshots off; a recorder wants them
+                        vector.set_attr("_info_snapshot", wanted)
+                self._start(g, self._ops[g])
+                return
+            except WorkerLost as again:
+                reason = str(again)
+            except _LOST as error:
+                reason = _lost_reason(self.vectors[g], error)  # type: ignore[arg-type]
+
+    def _new_workers(self, g: int) -> gym.vector.AsyncVectorEnv:
+        fns = [self._fns[i] for i in self.group_envs[g]]
+        mode = gym.vector.AutoresetMode.DISABLED
+        try:
+            # forkserver: workers do not inherit the parent's torch threads or simulator state
+            return gym.vector.AsyncVectorEnv(fns, context="forkserver", autoreset_mode=mode)
+        except _LOST as error:
+            raise WorkerLost(f"died while starting ({type(error).__name__})") from None
+
+
+def _await_answers(vector: gym.vector.AsyncVectorEnv, limit_s: float) -> None:
+    """Wait until every worker of ``vector`` has answered, at most ``limit_s``; a worker that
+    exits without answering, or does not answer in time, is lost (:class:`WorkerLost`)."""
+    deadline = time.monotonic() + limit_s
+    pairs = zip(vector.parent_pipes, vector.processes, strict=True)
+    waiting = {pipe: process for pipe, process in pairs if pipe is not None}
+    while waiting:
+        left = deadline - time.monotonic()
+        if left <= 0:
+            process = next(iter(waiting.values()))
+            raise WorkerLost(f"(pid {process.pid}) did not answer within {limit_s:.0f} s")
+        sentinels = {process.sentinel: process for process in waiting.values()}
+        ready = multiprocessing.connection.wait([*waiting, *sentinels], timeout=left)
+        for item in ready:
+            waiting.pop(item, None)  # type: ignore[call-overload]  # an answer (or the EOF)
+        for item in ready:
+            process = sentinels.get(item)  # type: ignore[call-overload]
+            if process is not None and process in waiting.values():
+                process.join(timeout=1.0)
+                raise WorkerLost(f"(pid {process.pid}) {exit_reason(process.exitcode)}")
+
+
+def _lost_reason(vector: gym.vector.AsyncVectorEnv, error: BaseException) -> str:
+    for process in vector.processes:
+        process.join(timeout=0.5)  # a dead worker's exit status trails its pipe's EOF a little
+        if not process.is_alive():
+            return f"(pid {process.pid}) {exit_reason(process.exitcode)}"
+    return f"stopped answering ({type(error).__name__})"
+
+
+def _shut(vector: gym.vector.AsyncVectorEnv, limit_s: float = 10.0) -> None:
+    """Close ``vector``'s workers within ``limit_s``, killing those that do not exit; never
+    waits on a dead worker (gymnasium's ``close`` would: its pipe gives EOFError or blocks)."""
+    if getattr(vector, "closed", False):
+        return
+    if limit_s > 0:
+        for pipe in vector.parent_pipes:
+            if pipe is not None and not pipe.closed:
+                with contextlib.suppress(OSError, ValueError):
+                    pipe.send(("close", None))
+    deadline = time.monotonic() + limit_s
+    for process in vector.processes:
+        process.join(timeout=max(0.0, deadline - time.monotonic()))
+    for process in vector.processes:
+        if process.is_alive():
+            process.kill()
+            process.join(timeout=5.0)
+    for pipe in vector.parent_pipes:
+        if pipe is not None:
+            pipe.close()
+    with contextlib.suppress(Exception):
+        vector.error_queue.close()
+        vector.error_queue.join_thread()
+    vector.closed = True  # gymnasium's __del__ would close it again, waiting on the dead pipes
 
 
 def env_info(infos: dict[str, Any], i: int) -> dict[str, Any]:

@@ -204,7 +204,8 @@ def _train(
         )
         if recorder is not None:
             hooks.append(recorder)
-        sinks.append(JsonlSink(run_dir / "metrics.jsonl"))
+        metrics = JsonlSink(run_dir / "metrics.jsonl")
+        sinks.append(metrics)
         if outputs.run_curves is not None:
             curves = outputs.run_curves(run_dir / "train.rrd")
             if resume is not None:  # it rewrites its file: give it the curves so far first
@@ -281,6 +282,8 @@ def _train(
             finally:
                 for hook in eval_hooks:
                     hook.close()
+                for restart in eval_pool.take_restarts():
+                    metrics.write("worker_restart", loop.decisions, {"eval": True, **restart})
             data = {
                 "step": loop.decisions,
                 "scenario": scenario.name,
@@ -296,6 +299,8 @@ def _train(
 
         while loop.decisions < settings.steps and not stop:
             result = loop.step()
+            for restart in pool.take_restarts():  # a worker replaced, its episode replayed
+                metrics.write("worker_restart", loop.decisions, restart)
             for f in result.finished:
                 write("episode", f.decisions, {"episode": f.episode, **f.summary})
                 bar.episode(f.summary)

@@ -1,0 +1,142 @@
+"""Runs that survive faults: an env worker killed with SIGKILL mid-training, a full disk.
+
+Real workers, real highway-env and libsumo, the real DQN and PPO. A worker is killed from a
+training hook at a chosen decision (deterministic, unlike a timer); the pool replaces it and
+replays its episode, so the run must equal one that was never killed, bit for bit, and count
+the restart in metrics.jsonl. A worker that keeps dying stops the run with one line.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing
+import os
+import signal
+from pathlib import Path
+from typing import Any
+
+import pytest
+from conftest import assert_same_run
+
+from drive_rl.agents.dqn import DQNConfig
+from drive_rl.training.hooks import RunOutputs
+from drive_rl.training.train import TrainSettings, train
+
+AGENTS: dict[str, Any] = {
+    "dqn": DQNConfig(
+        hidden=(16,), buffer_size=200, batch_size=8, learning_starts=10, epsilon_decay_steps=40
+    ),
+}
+
+
+def _ppo_config() -> Any:
+    from drive_rl.agents.registry import get_agent
+
+    config_cls, _ = get_agent("ppo")
+    return config_cls(hidden=(16,), n_steps=8, n_epochs=1, minibatch_size=8)
+
+
+class KillWorker:
+    """A training hook that SIGKILLs one env worker (the last started) at its ``at``-th step
+    call; ``at`` None: kills nothing (the run to compare with)."""
+
+    def __init__(self, at: int | None) -> None:
+        self.at, self.steps, self.killed = at, 0, 0
+
+    def keeps(self, episode: int) -> bool:
+        return False
+
+    def episode_start(self, *args: Any) -> None:
+        pass
+
+    def step(self, *args: Any) -> None:
+        self.steps += 1
+        if self.steps == self.at:
+            workers = [p for p in multiprocessing.active_children() if p.name.startswith("Worker")]
+            os.kill(workers[-1].pid, signal.SIGKILL)  # type: ignore[arg-type]
+            self.killed += 1
+
+    def episode_end(self, *args: Any) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+def _train(scenario: str, agent: str, config: Any, out: Path, envs: int, kill_at: int | None):
+    settings = TrainSettings(
+        scenario=scenario,
+        agent=agent,
+        steps=40,
+        seed=3,
+        envs=envs,
+        checkpoint_every=10**6,
+        eval_every=0,
+        eval_episodes=0,
+        record_every=1,
+        log_every=10,
+    )
+    out.mkdir()
+    hook = KillWorker(kill_at)
+    outputs = RunOutputs(episode_recorder=lambda *args: hook)
+    train(settings, config, out, progress=False, outputs=outputs)
+    assert hook.killed == (kill_at is not None)
+    return [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+
+
+@pytest.mark.parametrize("agent", ["dqn", "ppo"])
+def test_a_killed_worker_is_replaced_and_the_run_is_unchanged(
+    agent: str, short_scenario: Path, tmp_path: Path, capfd: pytest.CaptureFixture[str]
+) -> None:
+    """DQN on 2 envs in staggered groups, PPO with its rollouts played in the 2 workers."""
+    config = AGENTS["dqn"] if agent == "dqn" else _ppo_config()
+    straight = _train(str(short_scenario), agent, config, tmp_path / "straight", 2, None)
+    killed = _train(str(short_scenario), agent, config, tmp_path / "killed", 2, 13)
+    restarts = [r for r in killed if r["kind"] == "worker_restart"]
+    assert len(restarts) == 1, killed
+    assert "SIGKILL" in restarts[0]["reason"]
+    assert restarts[0]["failures_in_a_row"] == 1
+    assert [r for r in killed if r["kind"] != "worker_restart"] == straight
+    assert_same_run(tmp_path / "straight", tmp_path / "killed")
+    err = capfd.readouterr().err
+    assert "short-highway" in err and "restarting it" in err and "Traceback" not in err
+
+
+def test_a_killed_sumo_worker_is_replaced(tmp_path: Path) -> None:
+    """DQN on one SUMO env (its worker process, overlapped schedule)."""
+    records = _train("sumo-highway", "dqn", AGENTS["dqn"], tmp_path / "sumo", 1, 7)
+    restarts = [r for r in records if r["kind"] == "worker_restart"]
+    assert len(restarts) == 1 and restarts[0]["envs"] == [0]
+    assert restarts[0]["replayed_decisions"] >= 1
+    assert (tmp_path / "sumo" / "checkpoints" / "step-40.pt").is_file()
+
+
+def test_a_worker_that_keeps_dying_stops_the_run_with_one_line(short_scenario: Path) -> None:
+    from drive_rl.traffic.scenario import load_scenario
+    from drive_rl.training import pool as pool_module
+    from drive_rl.training.pool import EnvPool, WorkerFailed
+
+    pool = EnvPool(load_scenario(short_scenario), 2, groups=2)
+    try:
+        pool.reset({0: 1, 1: 2})
+        start_workers = pool._new_workers
+
+        def stillborn(group: int) -> Any:  # every new worker dies at once
+            vector = start_workers(group)
+            for process in vector.processes:
+                os.kill(process.pid, signal.SIGKILL)  # type: ignore[arg-type]
+                process.join()
+            return vector
+
+        pool._new_workers = stillborn  # type: ignore[method-assign]
+        worker = pool.vectors[1].processes[0]  # type: ignore[attr-defined]
+        os.kill(worker.pid, signal.SIGKILL)
+        worker.join()
+        with pytest.raises(WorkerFailed) as failed:
+            pool.step(pool.action_space.sample() * 0 + [1, 1])
+        message = str(failed.value)
+        assert "\n" not in message and "short-highway" in message
+        assert f"{pool_module.MAX_FAILURES} times in a row" in message
+        assert len(pool.take_restarts()) == pool_module.MAX_FAILURES
+    finally:
+        pool.close()
