@@ -34,8 +34,8 @@ TINY = "--steps 4 --eval-episodes 0 --record-every 0 --no-progress --out {tmp}/o
 def _case_id(case: dict[str, Any]) -> str:
     words = [w for w in case["cmd"].split() if not w.startswith("{tiny")]
     name = "-".join(Path(w).stem if "/" in w else w.lstrip("-") for w in words)
-    tamper = case.get("tamper")
-    if tamper:
+    tampers = case.get("tamper", [])
+    for tamper in [tampers] if isinstance(tampers, dict) else tampers:
         name += "-" + "-".join(k for k in tamper if k != "file")
     return re.sub(r"[^A-Za-z0-9_.-]+", "", name)[:80]
 
@@ -78,13 +78,20 @@ class _Evil:
         return os.system, (f"touch {shlex.quote(str(self.marker))}",)
 
 
-def _tamper(run: Path, tamper: dict[str, Any], marker: Path) -> None:
+def _tamper(
+    run: Path, tamper: dict[str, Any] | list[dict[str, Any]], marker: Path, places: dict[str, Path]
+) -> None:
+    if isinstance(tamper, list):
+        for step in tamper:
+            _tamper(run, step, marker, places)
+        return
     if "create" in tamper:
         (run / tamper["file"]).write_text(tamper["create"])
         return
     for path in sorted(run.glob(tamper["file"])):
         if "sub" in tamper:
             pattern, replacement = tamper["sub"]
+            replacement = replacement.format(**places)
             text, n = re.subn(pattern, replacement, path.read_text())
             assert n == 1, (pattern, path)
             path.write_text(text)
@@ -109,11 +116,11 @@ def test_bad_input_is_refused_in_one_line(case, trained_run, tmp_path, monkeypat
     run = tmp_path / "run"
     shutil.copytree(trained_run, run)
     marker = tmp_path / "pwned"
+    places = {"bad": BAD, "sumo_bad": DATA / "sumo_bad", "tmp": work, "run": run}
     if "tamper" in case:
-        _tamper(run, case["tamper"], marker)
+        _tamper(run, case["tamper"], marker, places)
     before = _tree(run)
     data_before = _tree(BAD)
-    places = {"bad": BAD, "sumo_bad": DATA / "sumo_bad", "tmp": work, "run": run}
     text = case["cmd"].replace("{tiny}", TINY)
     argv = [word.format(**places) for word in shlex.split(text)]
     # the SUMO tools' cache and HOME (matplotlib keeps its font cache there) in the test's folder

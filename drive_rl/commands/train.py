@@ -89,6 +89,7 @@ def train_command(args: argparse.Namespace) -> int:
         if args.steps is not None:
             overrides["steps"] = args.steps
         settings = settings_from_checkpoint(state, **overrides)
+        settings.check()  # a run's config.toml is a file the user may have edited
         validate_scenario(settings.scenario)  # it may have changed since the run began
         config_cls, _ = get_agent(settings.agent)
         config = config_from_dict(config_cls, state["agent_config"], str(args.resume))
