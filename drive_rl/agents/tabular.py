@@ -247,7 +247,17 @@ class QLearning(_Tabular):
     name = "q-learning"
     overlaps_learning = True  # off-policy: the loop may learn from step t while t+1 simulates
 
-    def _learn(self, env, state, action, reward, next_state, next_mask, terminated, truncated):  # type: ignore[no-untyped-def]
+    def _learn(
+        self,
+        env: int,
+        state: int,
+        action: int,
+        reward: float,
+        next_state: int,
+        next_mask: np.ndarray,
+        terminated: bool,
+        truncated: bool,
+    ) -> list[tuple[float, float]]:
         target = (
             reward
             if terminated
@@ -274,7 +284,17 @@ class Sarsa(_Tabular):
         # per env, the last step, waiting for a': (s, a, r, s')
         self._pending: dict[int, tuple[int, int, float, int]] = {}
 
-    def _learn(self, env, state, action, reward, next_state, next_mask, terminated, truncated):  # type: ignore[no-untyped-def]
+    def _learn(
+        self,
+        env: int,
+        state: int,
+        action: int,
+        reward: float,
+        next_state: int,
+        next_mask: np.ndarray,
+        terminated: bool,
+        truncated: bool,
+    ) -> list[tuple[float, float]]:
         gamma = self.config.gamma
         done: list[tuple[float, float]] = []
         waiting = self._pending.pop(env, None)

@@ -21,6 +21,7 @@ import functools
 import queue
 import signal
 import time
+from collections.abc import Iterator
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -204,7 +205,7 @@ class _Workers:
         return not any(p.is_alive() for p in self.processes)
 
     @contextlib.contextmanager
-    def paused(self):  # type: ignore[no-untyped-def]
+    def paused(self) -> Iterator[None]:
         """Every worker waits between rollouts while the block runs."""
         self.channels.paused.set()
         deadline = time.monotonic() + PAUSE_TIMEOUT_S
