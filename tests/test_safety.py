@@ -278,7 +278,7 @@ def test_eval_cli_counts_unsafe_picks_where_the_shield_only_judges(tmp_path: Pat
 
 def test_eval_says_when_a_masking_shield_trained_policy_drives_without_it(tmp_path: Path) -> None:
     """A policy trained behind the masking shield never learned the maneuvers it took away
-    (on highway: 76 % collisions against 24 % with the shield; see the README): eval says so
+    (on highway: 76 % collisions against 24 % with the shield; docs/benchmarks.md): eval says so
     when the scenario has no shield, and not where the training had no mask."""
     run = tmp_path / "run"
     common = ("--steps", "6", "--eval-episodes", "0", "--record-every", "0", "--no-progress")
