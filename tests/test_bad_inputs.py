@@ -58,6 +58,12 @@ def trained_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return run
 
 
+@pytest.fixture(scope="module")
+def sumo_cache(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """One netconvert cache for the module (each network compiled once), outside the repo."""
+    return tmp_path_factory.mktemp("cache")
+
+
 def _tree(root: Path) -> dict[str, tuple[int, int]]:
     if not root.exists():
         return {}
@@ -110,7 +116,9 @@ def _tamper(
 
 
 @pytest.mark.parametrize("case", CASES, ids=IDS)
-def test_bad_input_is_refused_in_one_line(case, trained_run, tmp_path, monkeypatch, capfd) -> None:
+def test_bad_input_is_refused_in_one_line(
+    case, trained_run, sumo_cache, tmp_path, monkeypatch, capfd
+) -> None:
     work = tmp_path / "work"
     work.mkdir()
     run = tmp_path / "run"
@@ -123,8 +131,8 @@ def test_bad_input_is_refused_in_one_line(case, trained_run, tmp_path, monkeypat
     data_before = _tree(BAD)
     text = case["cmd"].replace("{tiny}", TINY)
     argv = [word.format(**places) for word in shlex.split(text)]
-    # the SUMO tools' cache and HOME (matplotlib keeps its font cache there) in the test's folder
-    cache, home = tmp_path / "cache", tmp_path / "home"
+    # the SUMO tools' cache and HOME (matplotlib keeps its font cache there) in tmp folders
+    cache, home = sumo_cache, tmp_path / "home"
     if case.get("subprocess"):
         env = {**os.environ, "DRIVE_RL_CACHE": str(cache), "HOME": str(home)}
         done = subprocess.run(
