@@ -14,8 +14,9 @@ import functools
 
 import rerun.blueprint as rrb
 
-EYE_HEIGHT_M = 70.0
-"""Height of the top-down eye above the road [m]: about 110 m of road across the view."""
+EYE_HEIGHT_M = 55.0
+"""Height of the top-down eye above the road [m]: about 85 m of road across the view, the
+vehicles' labels still readable."""
 
 
 @functools.lru_cache(maxsize=4)
@@ -23,8 +24,11 @@ def episode_blueprint(decision_extra: str | None) -> rrb.Blueprint:
     """``decision_extra``: ``"q_values"``, ``"probs"`` or None (no bar chart)."""
     top_down = rrb.Spatial3DView(
         origin="world",
+        # the lane outlines of world/road give way to the markings (viz/overlays.py)
+        contents=["+ $origin/**", "- /world/road"],
         name="top-down (follows the ego)",
         background=(18, 18, 18),
+        line_grid=False,  # the road is the picture, not an empty grid around it
         eye_controls=rrb.EyeControls3D(
             position=(0.0, 0.0, EYE_HEIGHT_M),  # relative to the tracked ego
             look_target=(0.0, 0.0, 0.0),
@@ -39,16 +43,19 @@ def episode_blueprint(decision_extra: str | None) -> rrb.Blueprint:
     ]
     if decision_extra is not None:
         plots.append(
-            rrb.BarChartView(
-                origin=f"agent/{decision_extra}", name=decision_extra.replace("_", "-")
+            rrb.Spatial2DView(
+                origin="agent/maneuvers",
+                name=f"{decision_extra.replace('_', '-')} (picked: yellow, masked: grey)",
             )
         )
-    plots.append(rrb.TextLogView(origin="agent/action", name="maneuver"))
+    plots.append(rrb.TextDocumentView(origin="agent/step", name="this step"))
     plots.append(rrb.TextLogView(origin="episode/events", name="events and outcome"))
+    # the step's text and the bars are what a reader looks at: give them room
+    shares = [2, 1, 1, *([2] if decision_extra is not None else []), 3, 1]
     return rrb.Blueprint(
         rrb.Horizontal(
             top_down,
-            rrb.Vertical(*plots, row_shares=[2] + [1] * (len(plots) - 1)),
+            rrb.Vertical(*plots, row_shares=shares),
             column_shares=[3, 2],
         ),
         rrb.TimePanel(state="collapsed"),

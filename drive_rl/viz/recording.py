@@ -11,7 +11,9 @@ lane edges), ``world/ego`` (pose as ``Transform3D``, box coloured by the maneuve
 to the step), ``world/ego/trajectory`` (growing line in world coordinates), ``world/vehicles``
 (boxes, colour and label from ``vehicle_id``), ``ego/speed_mps``, ``ego/time_to_collision_s``
 (capped at ``TTC_CAP_S``), ``reward/total``, ``reward/<term>``, ``agent/action`` (maneuver name),
-``agent/q_values`` or ``agent/probs`` (bar chart). Where the road has them: ``world/route``
+``agent/q_values`` or ``agent/probs`` (bar chart); lane markings, the ego's lane, velocity
+arrows with labels, labelled maneuver bars and a text panel per step (``viz/overlays.py``).
+Where the road has them: ``world/route``
 (static: the ego's route), ``world/signals`` (a point per signal head at its stop line, coloured
 by its state), ``episode/events`` (a text line where an infraction or an emergency brake
 happened, and the outcome at the last step). Step 0 is the reset state: world and ego entities
@@ -92,6 +94,9 @@ class EpisodeBuffer:
     vehicles: list[tuple[str, float, float, float, float, float]] = field(default_factory=list)
     signal_counts: list[int] = field(default_factory=list)
     signals: list[tuple[float, float, str]] = field(default_factory=list)
+    vehicle_speeds: list[float] = field(default_factory=list)  # beside ``vehicles``
+    masks: list[np.ndarray] = field(default_factory=list)  # the maneuvers offered in each state
+    picks: list[int] = field(default_factory=list)  # per decision: what the policy picked
     # per decision
     events: list[str] = field(default_factory=list)  # what went wrong, the outcome at the end
     reward: list[float] = field(default_factory=list)
@@ -115,6 +120,8 @@ class EpisodeBuffer:
         self.vehicles.extend(
             [(v.vehicle_id, v.x_m, v.y_m, v.heading_rad, v.length_m, v.width_m) for v in others]
         )
+        self.vehicle_speeds.extend(v.speed_mps for v in others)
+        self.masks.append(np.asarray(info.get("action_mask", np.ones(len(Maneuver), bool))))
         self.signal_counts.append(len(snapshot.signals))
         self.signals.extend((s.x_m, s.y_m, s.state) for s in snapshot.signals)
 
@@ -122,6 +129,7 @@ class EpisodeBuffer:
         self, action: int, reward: float, info: dict[str, Any], extras: dict[str, np.ndarray]
     ) -> None:
         self.reward.append(float(reward))
+        self.picks.append(int(action))
         for name, value in info["rewards"].items():
             self.terms.setdefault(name, []).append(float(value))
         for name in _EXTRA_KEYS:
@@ -347,6 +355,9 @@ def send_episode(rec: rr.RecordingStream, buffer: EpisodeBuffer) -> None:
         )
         rec.log("world/signals", rr.Points3D.from_fields(radii=[SIGNAL_RADIUS_M]), static=True)
 
+    from drive_rl.viz.overlays import send_annotations
+
+    send_annotations(rec, buffer, state_index, decision_index)
     rec.send_columns(
         "ego/speed_mps",
         indexes=state_index,
