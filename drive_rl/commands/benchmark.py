@@ -419,11 +419,13 @@ def _chosen_suite(args: argparse.Namespace) -> Suite:
 def benchmark_command(args: argparse.Namespace) -> int:
     from drive_rl.env.intervals import metric_intervals
     from drive_rl.env.metrics import METRIC_KEYS
+    from drive_rl.traffic.checks import validate_scenario
     from drive_rl.training.evaluate import check_eval_seeds
     from drive_rl.training.rundir import write_json
 
     suite = _chosen_suite(args)
     check_eval_seeds(suite.eval_seed, suite.eval_episodes)
+    validate_scenario(suite.scenario)  # every check, before a folder or a worker exists
     out = Path(args.out) if args.out else Path("benchmarks") / suite.name
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
