@@ -299,3 +299,19 @@ def test_the_ego_enters_at_most_at_the_speed_limit_of_its_first_edge(make_env):
     _obs, info = env.reset(seed=0)
     assert 0.0 < info["speed_mps"] <= 13.89  # (and at most the top target speed, 10)
     assert info["snapshot"].target_speed_mps == 10.0  # the nearest target speed
+
+
+def test_highway_env_fills_the_lane_that_ends_on_merge(make_env):
+    """The same fields on the other backend: merge-v1's acceleration lane ends beside the ego."""
+    env = make_env("merge")
+    _obs, info = env.reset(seed=0)
+    left, own, right = info["snapshot"].lanes_ahead
+    assert left.continues and own.continues and not right.present  # before the merge
+    for _ in range(30):
+        _obs, _r, terminated, _tr, info = env.step(SLOWER)
+        assert not terminated
+        if info["snapshot"].lanes_ahead[2].present:
+            break
+    right = info["snapshot"].lanes_ahead[2]
+    assert right.present and not right.continues and 0.0 < right.distance_m < 100.0
+    assert info["snapshot"].signal is None and info["snapshot"].route_length_m == 0.0
