@@ -41,6 +41,8 @@ def test_markings_solid_edges_and_dashed_lane_lines(recorded) -> None:
     ys = sorted(lane.points_m[0][1] for lane in road.lanes)  # 3 straight lanes, 4 m apart
     assert sorted(round(strip[0][1], 1) for strip in edges) == [ys[0] - 2.0, ys[-1] + 2.0]
     assert {round(d[0][1], 1) for d in dashes} == {ys[0] + 2.0, ys[1] + 2.0}  # between lanes
+    starts = [(round(d[0][0], 1), round(d[0][1], 1)) for d in dashes]
+    assert len(starts) == len(set(starts))  # a line two lanes share is drawn once
     lengths = [math.dist(d[0][:2], d[-1][:2]) for d in dashes]
     assert max(lengths) == pytest.approx(DASH_M)
 

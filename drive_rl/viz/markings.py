@@ -7,6 +7,8 @@ other lane shares is the road's edge, drawn solid.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from drive_rl.types import Lane, RoadGeometry
@@ -42,12 +44,14 @@ def distances_to_lanes(points: np.ndarray, lanes: list[Lane]) -> np.ndarray:
     starts, ends, owner = _segments(lanes)
     d = ends - starts  # (S, 2)
     length2 = np.maximum((d**2).sum(axis=1), 1e-12)
-    rel = points[:, None, :] - starts[None, :, :]  # (P, S, 2)
-    t = np.clip((rel * d[None]).sum(axis=2) / length2[None], 0.0, 1.0)
-    gap = np.linalg.norm(rel - t[..., None] * d[None], axis=2)  # (P, S)
-    out = np.full((len(points), len(lanes)), np.inf)
-    for i in range(len(lanes)):
-        out[:, i] = gap[:, owner == i].min(axis=1)
+    out = np.empty((len(points), len(lanes)))
+    first = np.searchsorted(owner, np.arange(len(lanes)))  # segments are grouped by lane
+    for lo in range(0, len(points), 256):  # (256, S) at a time: bounded memory
+        chunk = points[lo : lo + 256]
+        rel = chunk[:, None, :] - starts[None, :, :]  # (p, S, 2)
+        t = np.clip((rel * d[None]).sum(axis=2) / length2[None], 0.0, 1.0)
+        gap = np.linalg.norm(rel - t[..., None] * d[None], axis=2)  # (p, S)
+        out[lo : lo + 256] = np.minimum.reduceat(gap, first, axis=1)
     return out
 
 
@@ -71,30 +75,30 @@ def _dashes(line: np.ndarray) -> list[np.ndarray]:
     return out
 
 
+@functools.lru_cache(maxsize=8)
 def lane_markings(road: RoadGeometry) -> tuple[list[np.ndarray], list[np.ndarray]]:
-    """(solid road edges, dashed lane-line pieces), each a list of (N, 2) polylines."""
+    """(solid road edges, dashed lane-line pieces), each a list of (N, 2) polylines; cached per
+    road (a recorder writes many episodes of one road)."""
     # SUMO's internal lanes (ids ":...") cross inside junctions: a junction has no markings
     lanes = [lane for lane in road.lanes if len(lane.points_m) >= 2 and lane.lane_id[:1] != ":"]
     if not lanes:
         return [], []
-    solid: list[np.ndarray] = []
+    edges = [(i, edge) for i, lane in enumerate(lanes) for edge in _edges(lane)]
+    probes = np.stack([_along(edge, (0.1, 0.5, 0.9)) for _, edge in edges])  # (E, 3, 2)
+    reach = distances_to_lanes(probes.reshape(-1, 2), lanes).reshape(len(edges), 3, len(lanes))
+    reach[np.arange(len(edges)), :, [i for i, _ in edges]] = np.inf  # not its own lane
+    widths = np.array([lane.width_m for lane in lanes]) / 2.0 + SHARED_EDGE_M  # (L,)
+    shared = np.all(np.any(reach <= widths[None, None], axis=2), axis=1)  # (E,)
+    solid = [edge for (_, edge), s in zip(edges, shared, strict=True) if not s]
     dashed: list[np.ndarray] = []
-    drawn: list[np.ndarray] = []  # shared edges already drawn (each is both lanes' edge)
-    for i, lane in enumerate(lanes):
-        for edge in _edges(lane):
-            probe = _along(edge, (0.1, 0.5, 0.9))  # (3, 2)
-            reach = distances_to_lanes(probe, lanes)  # (3, L)
-            widths = np.array([other.width_m for other in lanes]) / 2.0 + SHARED_EDGE_M
-            reach[:, i] = np.inf
-            shared = bool(np.all((reach <= widths[None]).any(axis=1)))
-            if not shared:
-                solid.append(edge)
-                continue
-            mid = probe[1]
-            if any(np.min(np.linalg.norm(d - mid, axis=1)) < SHARED_EDGE_M for d in drawn):
-                continue
-            drawn.append(edge)
-            dashed.extend(_dashes(edge))
+    drawn = np.empty((0, 2))  # middles of the shared edges drawn (each is two lanes' edge)
+    for (_, edge), is_shared, probe in zip(edges, shared, probes, strict=True):
+        if not is_shared:
+            continue
+        if len(drawn) and np.min(np.linalg.norm(drawn - probe[1], axis=1)) < SHARED_EDGE_M:
+            continue
+        drawn = np.vstack([drawn, probe[1]])
+        dashed.extend(_dashes(edge))
     return solid, dashed
 
 

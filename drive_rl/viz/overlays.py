@@ -25,6 +25,8 @@ from drive_rl.viz.markings import lane_markings, nearest_lanes
 if TYPE_CHECKING:
     from drive_rl.viz.recording import EpisodeBuffer
 
+MARKINGS_MARGIN_M = 150.0
+"""Lane lines are drawn this far around where the ego went [m]."""
 ARROW_S = 1.0
 """A velocity arrow is as long as this many seconds of travel [s]."""
 EDGE_COLOR = (235, 235, 235)
@@ -97,6 +99,14 @@ def send_annotations(
 ) -> None:
     """Log the entities of the module docstring for a finished episode, as columns."""
     edges, dashes = lane_markings(buffer.road)
+    n_states = len(buffer.time_s)
+    ego = np.asarray(buffer.ego, dtype=float).reshape(n_states, 5)
+    if dashes:  # only where this episode went (highway-env's road is 10 km long)
+        low, high = (
+            ego[:, :2].min(axis=0) - MARKINGS_MARGIN_M,
+            ego[:, :2].max(axis=0) + MARKINGS_MARGIN_M,
+        )
+        dashes = [d for d in dashes if np.all((d[0] >= low) & (d[0] <= high))]
     if edges:
         rec.log(
             "world/markings/edges",
@@ -115,8 +125,6 @@ def send_annotations(
             ),
             static=True,
         )
-    n_states = len(buffer.time_s)
-    ego = np.asarray(buffer.ego, dtype=float).reshape(n_states, 5)
     lanes = nearest_lanes(ego[:, :2], buffer.road)
     if buffer.road.lanes and min(lanes) >= 0:
         strips = [
