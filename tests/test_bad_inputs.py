@@ -4,8 +4,8 @@ Every case must exit with code 2 and print one line on stderr that names the fil
 with no traceback, leaving no run directory or output behind and a tampered run directory exactly
 as it was. Most run in this process (``drive_rl.cli.main``, fd 2 captured); the ones marked
 ``subprocess`` run as a user runs them, where worker processes and fd 2 matter. Then the
-checkpoint behaviours a kill leaves to the next run: stale temp files, a newer step file, a
-corrupt newest file, and the default interval.
+checkpoint behaviours a kill leaves to the next run (stale temp files, a newer step file, a
+corrupt newest file, the default and wall-clock intervals) and a worker refused while starting.
 """
 
 from __future__ import annotations
