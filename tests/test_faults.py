@@ -140,3 +140,53 @@ def test_a_worker_that_keeps_dying_stops_the_run_with_one_line(short_scenario: P
         assert len(pool.take_restarts()) == pool_module.MAX_FAILURES
     finally:
         pool.close()
+
+
+@pytest.fixture
+def small_disk(tmp_path: Path):  # type: ignore[no-untyped-def]
+    """A 3 MB tmpfs (root only), unmounted after the test."""
+    import shutil
+    import subprocess
+
+    disk = tmp_path / "disk"
+    disk.mkdir()
+    if os.geteuid() != 0 or shutil.which("mount") is None:
+        pytest.skip("mounting a small tmpfs needs root")
+    mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=3m", "tmpfs", str(disk)])
+    if mounted.returncode != 0:
+        pytest.skip("cannot mount a tmpfs here")
+    try:
+        yield disk
+    finally:
+        subprocess.run(["umount", "-l", str(disk)], check=False)
+
+
+def test_a_full_disk_stops_with_one_line_and_the_run_resumes(
+    small_disk: Path, short_scenario: Path, tmp_path: Path
+) -> None:
+    """Checkpoints of about 1 MB every 10 decisions on 3 MB: the third write finds it full."""
+    import shutil
+
+    from conftest import main_cli
+
+    from drive_rl.training.checkpoint import load_checkpoint, newest_checkpoint
+
+    run = small_disk / "run"
+    done = main_cli(
+        "train", "--scenario", str(short_scenario), "--agent", "dqn", "--steps", "200",
+        "--checkpoint-every", "10", "--eval-every", "0", "--eval-episodes", "0",
+        "--record-every", "0", "--out", str(run), "--no-progress",
+    )  # fmt: skip
+    assert done.returncode == 2, done.stderr
+    lines = done.stderr.strip().splitlines()
+    assert lines[-1].startswith(f"drive-rl: error: {run}") and "no space left" in lines[-1]
+    assert "Traceback" not in done.stderr
+    assert not [p for p in run.rglob("*") if ".tmp-" in p.name]  # no half-written file left
+    _, state = newest_checkpoint(run / "checkpoints")  # the last good one loads
+    assert state["loop"]["decisions"] > 0
+    roomy = tmp_path / "roomy"
+    shutil.copytree(run, roomy)
+    resumed = main_cli("train", "--resume", str(roomy), "--steps", "60", "--no-progress")
+    assert resumed.returncode == 0, resumed.stderr
+    assert "no checkpoint yet" not in resumed.stderr
+    assert load_checkpoint(roomy / "checkpoints" / "latest.pt")["loop"]["decisions"] == 60

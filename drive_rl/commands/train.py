@@ -8,6 +8,7 @@ and ``training/loop.py`` (the loop); what a run records (``viz``) is plugged in 
 from __future__ import annotations
 
 import argparse
+import errno
 import sys
 from pathlib import Path
 from typing import Any
@@ -147,6 +148,13 @@ def train_command(args: argparse.Namespace) -> int:
         if args.resume is None:
             discard_unstarted(run_dir)
         raise
+    except OSError as error:
+        if error.errno not in (errno.ENOSPC, errno.EDQUOT):
+            raise
+        raise UserError(  # every write is atomic or a whole line: the run resumes as it was
+            f"{error.filename or run_dir}: no space left on device; what the run wrote before "
+            f"is whole: free space, then continue with drive-rl train --resume {run_dir}"
+        ) from None
     if result.final_eval is not None:
         print(format_table({settings.agent: result.final_eval["metrics"]}))
     print(f"run directory: {run_dir}")

@@ -351,10 +351,12 @@ def _train(
         _plot(outputs, run_dir)
         return TrainResult(run_dir, loop.decisions, loop.episodes, final_eval)
     finally:
-        _close_all(hooks, sinks)
-        pool.close()
-        if eval_pool is not None:
-            eval_pool.close()
+        try:  # a sink that cannot close (a full disk) must not leave the workers running
+            _close_all(hooks, sinks)
+        finally:
+            pool.close()
+            if eval_pool is not None:
+                eval_pool.close()
 
 
 def _refuse_another_schedule(
@@ -395,8 +397,8 @@ def unstarted_run(path: str | Path) -> tuple[Path, dict[str, Any]] | None:
     decision 0. None for anything else."""
     run_dir = Path(path)
     config = run_dir / "config.toml"
-    if not run_dir.is_dir() or (run_dir / "checkpoints" / "latest.pt").exists():
-        return None
+    if not run_dir.is_dir() or any((run_dir / "checkpoints").glob("*.pt")):
+        return None  # a step-N.pt without latest.pt: a full disk between the two writes
     if not config.is_file():
         return None
     from drive_rl.training.presets import read_toml
