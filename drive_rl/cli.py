@@ -170,6 +170,15 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         metavar="EPISODES",
         help="record every Kth training episode as .rrd (default: 50; 0: none)",
     )
+    train.add_argument(
+        "--ray",
+        nargs="?",
+        const="local",
+        default=None,
+        metavar="ADDRESS",
+        help="each env in a Ray actor: no ADDRESS starts a local Ray on 127.0.0.1; 'auto', "
+        "HOST:PORT or ray://HOST:PORT joins a cluster (pip install 'drive-rl[ray]')",
+    )
     train.add_argument("--no-progress", action="store_true")
     train.set_defaults(handler=_train)
 
@@ -280,7 +289,7 @@ def _add_benchmark(sub: argparse._SubParsersAction) -> None:
     bench.add_argument(
         "name", nargs="?", help="suite in drive_rl/benchmarks.toml (default: highway)"
     )
-    bench.add_argument("--quick", action="store_true", help="the small suite 'quick' (~10 min)")
+    bench.add_argument("--quick", action="store_true", help="the small suite 'quick'")
     bench.add_argument("--seeds", type=bounds.count, default=None, help="training seeds to run")
     bench.add_argument("--seed", type=bounds.seed, default=None, help="first training seed")
     bench.add_argument("--eval-seed", type=bounds.seed, default=None, help="first eval seed")

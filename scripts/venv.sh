@@ -15,7 +15,7 @@ stamp=.venv/.drive-rl-installed
 want="$(sha256sum pyproject.toml | cut -d' ' -f1)"
 if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
     .venv/bin/python -m pip install --quiet --upgrade pip >/dev/null
-    .venv/bin/python -m pip install --quiet -e ".[dev]"
+    .venv/bin/python -m pip install --quiet -e ".[dev,ray]"  # ray: the --ray tests
     echo "$want" > "$stamp"
 fi
 .venv/bin/rerun analytics disable >/dev/null 2>&1 || true

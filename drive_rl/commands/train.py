@@ -132,6 +132,11 @@ def train_command(args: argparse.Namespace) -> int:
         f"run directory {run_dir}",
         file=sys.stderr,
     )
+    remote = None
+    if getattr(args, "ray", None) is not None:
+        from drive_rl.training.ray_pool import RayEnvs
+
+        remote = RayEnvs(args.ray)
     try:
         result = train(
             settings,
@@ -140,6 +145,7 @@ def train_command(args: argparse.Namespace) -> int:
             resume=resume,
             progress=not args.no_progress,
             outputs=recording_outputs(),
+            remote=remote,
         )
     except Interrupted as stopped:
         print(_stopped_line(stopped, run_dir), file=sys.stderr)

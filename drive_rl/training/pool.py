@@ -99,6 +99,31 @@ class Pool(Protocol):
     def close(self) -> None: ...
 
 
+class PoolMaker(Protocol):
+    """Where a run's envs live: :class:`LocalEnvs` (worker processes on this machine) or
+    ``ray_pool.RayEnvs`` (Ray actors)."""
+
+    def training_pool(self, scenario: Scenario, n_envs: int, agent: object) -> Pool:
+        """The pool training ``agent`` (an instance or its class) uses."""
+        ...
+
+    def pool(self, scenario: Scenario, n_envs: int) -> Pool:
+        """A pool for evaluation (lockstep, one group)."""
+        ...
+
+
+class LocalEnvs:
+    """The default: local pools (``loop.training_pool``, :class:`EnvPool`)."""
+
+    def training_pool(self, scenario: Scenario, n_envs: int, agent: object) -> Pool:
+        from drive_rl.training.loop import training_pool  # the loop imports this module
+
+        return training_pool(scenario, n_envs, agent)
+
+    def pool(self, scenario: Scenario, n_envs: int) -> Pool:
+        return EnvPool(scenario, n_envs)
+
+
 # --- worker faults, shared by every pool ----------------------------------------------------------
 class WorkerLost(Exception):
     """An env worker died or did not answer in time; the pool replaces it (never reaches the

@@ -29,8 +29,8 @@ from drive_rl.training.checkpoint import WallClockDue, load_checkpoint, save_che
 from drive_rl.training.evaluate import DEFAULT_EVAL_SEED, check_eval_seeds, evaluate, summary_line
 from drive_rl.training.forkserver import start_workers_early
 from drive_rl.training.hooks import EpisodeHook, MetricsSink, RunOutputs
-from drive_rl.training.loop import EpisodeLoop, plays_rollouts, training_pool
-from drive_rl.training.pool import EnvPool
+from drive_rl.training.loop import EpisodeLoop, plays_rollouts
+from drive_rl.training.pool import LocalEnvs, Pool, PoolMaker
 from drive_rl.training.progress import Progress
 from drive_rl.training.rundir import JsonlSink, truncate_metrics, write_config, write_json
 from drive_rl.training.seeds import training_seeds
@@ -153,15 +153,17 @@ def train(
     resume: dict[str, Any] | None = None,
     progress: bool = True,
     outputs: RunOutputs | None = None,
+    remote: PoolMaker | None = None,
 ) -> TrainResult:
     """Train into ``run_dir`` (fresh, or continued from the checkpoint ``resume``), writing
     what ``outputs`` provides beside the metrics (recordings, curves, a picture; the command
-    layer's ``recording_outputs()``; none by default)."""
+    layer's ``recording_outputs()``; none by default); ``remote``: the envs on other machines
+    (``ray_pool``) instead of local workers."""
     # the handlers go in before anything starts: a SIGTERM while the workers start up still
     # ends in a checkpoint and a clean exit
     with _stop_on_signals() as stop:
         return _train(
-            settings, agent_config, run_dir, resume, progress, stop, outputs or RunOutputs()
+            settings, agent_config, run_dir, resume, progress, stop, outputs or RunOutputs(), remote
         )
 
 
@@ -173,6 +175,7 @@ def _train(
     progress: bool,
     stop: list[str],
     outputs: RunOutputs,
+    remote: PoolMaker | None = None,
 ) -> TrainResult:
     from drive_rl.agents.registry import get_agent
 
@@ -194,8 +197,8 @@ def _train(
     if resume is not None:
         agent.load_state_dict(resume["agent_state"])
     with _stopped_if_signalled(stop):
-        pool = training_pool(scenario, settings.envs, agent_cls)
-    eval_pool: EnvPool | None = None
+        pool = (remote or LocalEnvs()).training_pool(scenario, settings.envs, agent_cls)
+    eval_pool: Pool | None = None
     hooks: list[EpisodeHook] = []
     sinks: list[MetricsSink] = []
     try:
@@ -263,7 +266,8 @@ def _train(
         def run_evaluation() -> dict[str, Any]:
             nonlocal eval_pool
             if eval_pool is None:  # its own workers: a SUMO eval needs its own process too
-                eval_pool = EnvPool(scenario, max(1, min(settings.envs, settings.eval_episodes)))
+                n_eval = max(1, min(settings.envs, settings.eval_episodes))
+                eval_pool = (remote or LocalEnvs()).pool(scenario, n_eval)
             eval_hooks: list[EpisodeHook] = []
             eval_recorder = _episode_recorder(
                 outputs, run_dir / "episodes", 1, scenario, prefix=f"eval-step-{loop.decisions}"
