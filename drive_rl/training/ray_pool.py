@@ -21,6 +21,8 @@ Ray is an optional dependency (``pip install drive-rl[ray]``), imported only her
 from __future__ import annotations
 
 import logging
+import os
+import time
 from typing import Any
 
 import gymnasium as gym
@@ -80,10 +82,11 @@ class EnvActor:
         except UserError as error:  # raised on first use: one line in the trainer, no restarts
             self.error = error
 
-    def node(self) -> str:
+    def place(self) -> tuple[str, int]:
+        """Where this actor runs: its Ray node and process id."""
         import ray
 
-        return ray.get_runtime_context().get_node_id()
+        return ray.get_runtime_context().get_node_id(), os.getpid()
 
     def reset(self, seed: int, snapshots: bool) -> tuple[Any, dict]:
         self._check()
@@ -145,9 +148,7 @@ class RayPool:
             for i in range(n_envs)
         ]
         try:
-            self.nodes: list[str] = ray.get(
-                [actor.node.remote() for actor in self.actors], timeout=START_LIMIT_S
-            )
+            places = ray.get([actor.place.remote() for actor in self.actors], timeout=START_LIMIT_S)
         except ray.exceptions.GetTimeoutError:
             self.close()
             raise UserError(
@@ -155,6 +156,8 @@ class RayPool:
                 f"{START_LIMIT_S:.0f} s: the cluster has {ray.cluster_resources().get('CPU', 0):g} "
                 "CPUs; use fewer --envs or add nodes"
             ) from None
+        self.nodes: list[str] = [node for node, _ in places]  # each actor's Ray node
+        self.pids: list[int] = [pid for _, pid in places]  # (when restarted, no longer)
         self._pending: dict[int, tuple[str, dict[int, tuple], dict[int, Any]]] = {}
         self._roads: list[RoadGeometry] | None = None
 
@@ -311,17 +314,41 @@ class RayPool:
         return got, lost
 
     def _recover(self, g: int, lost: dict[int, str]) -> None:
-        """Count the failure and replay each lost env's episode on its restarted actor."""
+        """Count the failure, wait for Ray to restart each lost actor, replay its episode."""
         while lost:
             envs = sorted(lost)
             self.recovery.failed(g, envs, lost[envs[0]])  # WorkerFailed at the limit
-            refs = {}
+            again: dict[int, str] = {}
             for i in envs:
+                reason = self._await_restart(i)
+                if reason is not None:
+                    again[i] = reason
+                    continue
                 plans = self.recovery.plans([i])
                 if plans:
                     snapshots = self.recovery.traces[i].snapshots
-                    refs[i] = self.actors[i].rebuild.remote(plans, snapshots)
-            _, lost = self._gather(refs) if refs else ({}, {})
+                    _, bad = self._gather({i: self.actors[i].rebuild.remote(plans, snapshots)})
+                    again.update(bad)
+            lost = again
+
+    def _await_restart(self, i: int) -> str | None:
+        """Wait (bounded) until Ray has actor i running again; why not, or None."""
+        import ray
+
+        deadline = time.monotonic() + START_LIMIT_S
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return f"(actor {i}) not restarted within {START_LIMIT_S:.0f} s"
+            try:
+                self.nodes[i], self.pids[i] = ray.get(self.actors[i].place.remote(), timeout=left)
+                return None
+            except ray.exceptions.ActorUnavailableError:  # restarting: ask again shortly
+                time.sleep(0.2)
+            except ray.exceptions.GetTimeoutError:
+                return f"(actor {i}) not restarted within {START_LIMIT_S:.0f} s"
+            except ray.exceptions.RayActorError as error:
+                return f"(actor {i}) died again: {_first_line(error)}"
 
 
 class RayEnvs:
@@ -360,7 +387,7 @@ def _plain(info: dict[str, Any]) -> dict[str, Any]:
 
 def _first_line(error: BaseException) -> str:
     text = str(error).strip()
-    return text.splitlines()[0][:200] if text else type(error).__name__
+    return text.splitlines()[0][:120] if text else type(error).__name__
 
 
 __all__ = ["MAX_FAILURES", "EnvActor", "RayEnvs", "RayPool", "connect"]

@@ -1,0 +1,141 @@
+"""Env workers on a real Ray cluster of two nodes on this machine (127.0.0.1 only).
+
+The session fixture starts a head (``ray start --head``) and joins a second node
+(``ray start --address``), one CPU each, and stops both at the end. One training run with
+``--ray``'s pool puts its two env actors on both nodes, loses one (SIGKILL) mid-training, and
+must still equal the same run on local workers: same seed, same metrics.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+# Ray 2.60 turns token authentication on for a head it starts; a joining node and a driver use
+# the token (~/.ray/auth_token) only where the mode is said, and the driver reads it at import
+os.environ.setdefault("RAY_AUTH_MODE", "token")
+pytest.importorskip("ray")
+
+from drive_rl.agents.dqn import DQNConfig
+from drive_rl.training.hooks import RunOutputs
+from drive_rl.training.train import TrainSettings, train
+
+RAY = str(Path(sys.executable).with_name("ray"))
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@pytest.fixture(scope="session")
+def ray_cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
+    """A head and a second node on 127.0.0.1, one CPU each; the driver connected."""
+    import ray
+
+    if not Path(RAY).exists() or shutil.which("ray", path=str(Path(RAY).parent)) is None:
+        pytest.skip("the ray command is not installed")
+    port = _free_port()
+    address = f"127.0.0.1:{port}"
+    saved = {key: os.environ.get(key) for key in ("RAY_AUTH_MODE", "RAY_USAGE_STATS_ENABLED")}
+    os.environ.update({"RAY_AUTH_MODE": "token", "RAY_USAGE_STATS_ENABLED": "0"})
+    env = dict(os.environ)
+    common = ["--num-cpus", "1", "--disable-usage-stats"]
+    head = [RAY, "start", "--head", "--node-ip-address", "127.0.0.1", "--port", str(port)]
+    head += ["--include-dashboard", "false", *common]
+    node = [RAY, "start", "--address", address, "--node-ip-address", "127.0.0.1", *common]
+    try:
+        for command in (head, node):
+            subprocess.run(command, check=True, capture_output=True, timeout=120, env=env)
+        ray.init(address=address, log_to_driver=False)
+        yield address
+    finally:
+        ray.shutdown()
+        subprocess.run([RAY, "stop", "--force"], capture_output=True, timeout=120, env=env)
+        for key, value in saved.items():
+            if value is None:
+                os.environ.pop(key, None)
+            else:
+                os.environ[key] = value
+
+
+class KillActor:
+    """A training hook that SIGKILLs env actor 1 of the first Ray pool at its ``at``-th step."""
+
+    def __init__(self, pools: list[Any], at: int | None) -> None:
+        self.pools, self.at, self.steps = pools, at, 0
+
+    def keeps(self, episode: int) -> bool:
+        return False
+
+    def episode_start(self, *args: Any) -> None:
+        pass
+
+    def step(self, *args: Any) -> None:
+        self.steps += 1
+        if self.steps == self.at:
+            os.kill(self.pools[0].pids[1], signal.SIGKILL)
+
+    def episode_end(self, *args: Any) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+def _run(scenario: Path, out: Path, remote: Any, hook: Any) -> list[dict[str, Any]]:
+    settings = TrainSettings(
+        scenario=str(scenario),
+        agent="dqn",
+        steps=40,
+        seed=3,
+        envs=2,
+        checkpoint_every=10**6,
+        eval_every=0,
+        eval_episodes=0,
+        record_every=1,
+        log_every=10,
+    )
+    config = DQNConfig(
+        hidden=(16,), buffer_size=200, batch_size=8, learning_starts=10, epsilon_decay_steps=40
+    )
+    out.mkdir()
+    outputs = RunOutputs(episode_recorder=lambda *args: hook)
+    train(settings, config, out, progress=False, outputs=outputs, remote=remote)
+    return [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+
+
+def test_actors_on_both_nodes_one_killed_and_the_same_run_as_local(
+    ray_cluster: str, short_scenario: Path, tmp_path: Path
+) -> None:
+    from conftest import assert_same_run
+
+    from drive_rl.training.ray_pool import RayEnvs
+
+    class Watched(RayEnvs):  # keeps the pools it makes, for the hook and the placement check
+        pools: list[Any] = []  # noqa: RUF012
+
+        def training_pool(self, scenario: Any, n_envs: int, agent: object) -> Any:
+            pool = super().training_pool(scenario, n_envs, agent)
+            self.pools.append(pool)
+            return pool
+
+    remote = Watched(ray_cluster)
+    killed = _run(short_scenario, tmp_path / "ray", remote, KillActor(remote.pools, 13))
+    assert len(set(remote.pools[0].nodes)) == 2  # one actor on each node
+    restarts = [r for r in killed if r["kind"] == "worker_restart"]
+    assert len(restarts) == 1 and restarts[0]["envs"] == [1], killed
+    local = _run(short_scenario, tmp_path / "local", None, KillActor([], None))
+    assert [r for r in killed if r["kind"] != "worker_restart"] == local
+    assert_same_run(tmp_path / "local", tmp_path / "ray")
