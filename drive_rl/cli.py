@@ -224,6 +224,36 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     quick.set_defaults(handler=_quickstart)
 
 
+# --- sweep -------------------------------------------------------------------------------------
+def _sweep(args: argparse.Namespace) -> int | None:
+    from drive_rl.commands.sweep import sweep_command
+
+    return sweep_command(args)
+
+
+def _add_sweep(sub: argparse._SubParsersAction) -> None:
+    sweep = sub.add_parser("sweep", help="train a grid of settings x seeds, then one table")
+    sweep.add_argument("--scenario", default="highway", help="scenario name or path")
+    sweep.add_argument("--agent", default="dqn", choices=AGENT_NAMES)
+    sweep.add_argument("--seeds", default="0-4", help="0-4 or 0,2,7 (default 0-4)")
+    sweep.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=V1,V2",
+        help="a hyperparameter and its values, TOML syntax (repeatable: the grid is the product)",
+    )
+    sweep.add_argument("--steps", type=bounds.count, default=DEFAULT_TRAIN_STEPS)
+    sweep.add_argument("--envs", type=bounds.envs, default=1, help="envs per trial")
+    sweep.add_argument("--eval-episodes", type=bounds.count, default=10)
+    sweep.add_argument("--jobs", type=bounds.count, default=1, help="trials at once (local)")
+    sweep.add_argument("--out", type=bounds.output_dir, default=None, help="the sweep's folder")
+    sweep.add_argument(
+        "--ray", default=None, metavar="ADDRESS", help="trials as Ray tasks on this cluster"
+    )
+    sweep.set_defaults(handler=_sweep)
+
+
 # --- replay ------------------------------------------------------------------------------------
 def _replay(args: argparse.Namespace) -> int | None:
     from drive_rl.commands.replay import replay_command
@@ -314,6 +344,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_train(sub)
     _add_replay(sub)
     _add_benchmark(sub)
+    _add_sweep(sub)
     return parser
 
 
