@@ -111,6 +111,10 @@ def test_seed_interval_is_repeatable_and_covers_the_mean() -> None:
     # episodes resampled within seeds: about sd / sqrt(episodes * seeds) * 1.96 each side
     half = (first["high"] - first["low"]) / 2.0
     assert half == pytest.approx(1.96 / math.sqrt(90), rel=0.25)
+    # seeds resampled too: wider, about the range of the seeds' means
+    assert first["seed_low"] < first["low"] and first["seed_high"] > first["high"]
+    assert first["seed_low"] == pytest.approx(seeds[0].mean(), abs=0.3)
+    assert first["seed_high"] == pytest.approx(seeds[2].mean(), abs=0.3)
     other = seed_interval(seeds, BootstrapConfig(seed=1))
     assert other["low"] != first["low"]
     # infinite values (nothing ahead) are left out; a seed with none left is skipped

@@ -6,9 +6,9 @@ train command's own code (:func:`commands.train.train_command`), so an interrupt
 resumes where it stopped: finished runs are kept, a started one continues from its checkpoint.
 Stable-Baselines3's DQN / PPO (``sb3-dqn``, ``sb3-ppo``) train on the same env with the
 highway-env documentation's settings where SB3 is installed (SB3 cannot continue a run exactly:
-an interrupted SB3 run starts over). Every policy is evaluated by the one evaluation loop on
-the same held-out seeds; each evaluation is kept beside its run, so a rerun only evaluates
-what is new.
+an SB3 run that was interrupted, or whose budget changed, trains again from scratch). Every
+policy is evaluated by the one evaluation loop on the same held-out seeds; each evaluation is
+kept beside its run, so a rerun only evaluates what is new.
 
 Written to the output folder (default ``benchmarks/NAME``): ``results.md`` (the tables docs/
 and README show), ``results.json`` (per setting: the mean over seeds, its 95 % bootstrap
@@ -179,6 +179,7 @@ def _train_drive_rl(entry: AgentEntry, seed: int, run_dir: Path, scenario: str) 
         eval_episodes=None if started else 0,
         record_every=None if started else 0,
         no_progress=True,
+        ray=None,  # the local pool (a Ray cluster, where train has one, is not a pinned setting)
     )
     with contextlib.redirect_stdout(sys.stderr):  # its table and lines: progress, not results
         return train_command(args)
@@ -227,9 +228,12 @@ def _train_sb3(entry: AgentEntry, seed: int, run_dir: Path, scenario_name: str) 
     from drive_rl.env.driving_env import DrivingEnv
     from drive_rl.traffic.scenario import load_scenario
 
-    model_path = run_dir / "model.zip"
-    if model_path.is_file():
+    model_path, budget = run_dir / "model.zip", run_dir / "sb3.json"
+    trained = json.loads(budget.read_text())["steps"] if budget.is_file() else None
+    if model_path.is_file() and trained == entry.steps:
         return
+    for stale in run_dir.glob("eval/*.json") if run_dir.is_dir() else ():
+        stale.unlink()  # another budget: its evaluations are of another model
     torch.set_num_threads(1)
     run_dir.mkdir(parents=True, exist_ok=True)
     scenario = load_scenario(scenario_name)
@@ -271,6 +275,7 @@ def _train_sb3(entry: AgentEntry, seed: int, run_dir: Path, scenario_name: str) 
     partial = run_dir / "model.partial.zip"
     model.save(partial)
     os.replace(partial, model_path)
+    budget.write_text(json.dumps({"agent": entry.agent, "steps": entry.steps, "seed": seed}))
 
 
 class _SB3Policy:
@@ -380,14 +385,26 @@ def _cell(stats: dict[str, Any], fmt: str) -> str:
     return f"{fmt.format(mean)} [{fmt.format(stats['low'])}, {fmt.format(stats['high'])}]"
 
 
-def markdown_table(settings: dict[str, dict[str, Any]], columns: Any = SUMMARY_COLUMNS) -> str:
-    """One row per setting: each metric's mean over seeds [95 % interval]."""
+def markdown_table(
+    settings: dict[str, dict[str, Any]], columns: Any = SUMMARY_COLUMNS, seed_column: bool = True
+) -> str:
+    """One row per setting: each metric's mean over seeds [95 % interval, episodes resampled
+    within seeds]; then the score's interval with the seeds resampled too."""
     head = ["policy", "budget", "seeds x episodes", *(title for _, title, _ in columns)]
+    head += ["score, seeds resampled"] if seed_column else []
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for name, setting in settings.items():
         budget = f"{setting['steps']:,}" if setting.get("steps") else "-"
         size = f"{len(setting['seeds'])} x {setting['episodes_per_seed']}"
         cells = [_cell(setting["metrics"].get(key, {}), fmt) for key, _, fmt in columns]
+        if seed_column:
+            score = setting["metrics"].get("score", {})
+            across = {
+                "mean": score.get("mean"),
+                "low": score.get("seed_low"),
+                "high": score.get("seed_high"),
+            }
+            cells.append(_cell(across, "{:.2f}"))
         lines.append("| " + " | ".join([name, budget, size, *cells]) + " |")
     return "\n".join(lines)
 
@@ -470,13 +487,14 @@ def benchmark_command(args: argparse.Namespace) -> int:
     wall_s = time.perf_counter() - t0
     load = f"load average {load0:.1f} at the start, {os.getloadavg()[0]:.1f} at the end"
     summary = markdown_table(settings)
-    full = markdown_table(settings, full_columns())
+    full = markdown_table(settings, full_columns(), seed_column=False)
     markdown = (
         f"# Benchmark `{suite.name}`: {suite.description}\n\n"
         f"Scenario `{suite.scenario}`; training seeds {', '.join(map(str, suite.seeds))}; "
         f"every policy evaluated greedily on {suite.eval_episodes} episodes from seed "
         f"{suite.eval_seed}. Each cell: the mean over seeds [95 % bootstrap interval, episodes "
-        "resampled within seeds]; a baseline has one seed (it learns nothing).\n\n"
+        "resampled within seeds]; the last column resamples the seeds too (what another set of "
+        "seeds may give). A baseline has one seed (it learns nothing).\n\n"
         f"{summary}\n\n## Every metric\n\n{full}\n\n"
         f"(`drive-rl benchmark {suite.name}`: {wall_s / 60:.1f} min on {os.cpu_count()} cores, "
         f"{load}.)\n"

@@ -7,9 +7,12 @@ seed (a stratified bootstrap, as rliable's over runs within tasks): every resamp
 seed and draws as many episodes from it as it had. The bootstrap generator is seeded, so the
 same episodes always give the same interval.
 
-The interval is for these seeds' evaluation. The spread between seeds is reported beside it
-(``per_seed``, ``seed_std``): where it is wider than the interval, more seeds, not more episodes,
-are what would narrow a comparison.
+The interval (``low``..``high``) is for these seeds' evaluation: it says how far the figure
+would move on other evaluation episodes, not with other training seeds. Beside it:
+``seed_low``..``seed_high``, the same bootstrap with the seeds resampled too (each resample draws
+as many seeds as there are, with replacement, then episodes within each), and ``per_seed``,
+``seed_std``. With two or three seeds the seed interval is coarse (about the range of the
+seeds' means), but it is the one to hold a rerun with other seeds against.
 """
 
 from __future__ import annotations
@@ -39,7 +42,8 @@ DEFAULT_BOOTSTRAP = BootstrapConfig()
 def seed_interval(
     values_by_seed: Sequence[Sequence[float]], config: BootstrapConfig = DEFAULT_BOOTSTRAP
 ) -> dict[str, float | list[float]]:
-    """``mean`` over seeds of the per-seed means, its interval ``low``..``high``, ``per_seed``
+    """``mean`` over seeds of the per-seed means, its interval ``low``..``high`` (episodes
+    resampled within seeds), ``seed_low``..``seed_high`` (seeds resampled too), ``per_seed``
     means and ``seed_std``; non-finite values (an episode with nothing ahead has an infinite
     time to collision) are left out, a seed with none left is skipped."""
     seeds = [np.asarray(v, dtype=float) for v in values_by_seed]
@@ -51,6 +55,8 @@ def seed_interval(
             "mean": math.nan,
             "low": math.nan,
             "high": math.nan,
+            "seed_low": math.nan,
+            "seed_high": math.nan,
             "per_seed": per_seed,
             "seed_std": math.nan,
         }
@@ -60,13 +66,25 @@ def seed_interval(
         picks = rng.integers(0, values.size, size=(config.resamples, values.size))  # (R, n)
         resampled += values[picks].mean(axis=1)
     resampled /= len(kept)
+    # seeds too: each resample draws the seeds with replacement, then episodes within each
+    over_seeds = np.zeros(config.resamples)  # (R,)
+    seed_picks = rng.integers(0, len(kept), size=(config.resamples, len(kept)))  # (R, S)
+    for column in range(len(kept)):
+        for k, values in enumerate(kept):
+            rows = np.flatnonzero(seed_picks[:, column] == k)
+            picks = rng.integers(0, values.size, size=(rows.size, values.size))
+            over_seeds[rows] += values[picks].mean(axis=1)
+    over_seeds /= len(kept)
     tail = (1.0 - config.confidence) / 2.0
     low, high = np.quantile(resampled, [tail, 1.0 - tail])
+    seed_low, seed_high = np.quantile(over_seeds, [tail, 1.0 - tail])
     means = np.array([float(v.mean()) for v in kept])
     return {
         "mean": float(means.mean()),
         "low": float(low),
         "high": float(high),
+        "seed_low": float(seed_low),
+        "seed_high": float(seed_high),
         "per_seed": per_seed,
         "seed_std": float(means.std(ddof=1)) if means.size > 1 else 0.0,
     }
