@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from conftest import assert_same_run
+from conftest import assert_same_run, write_short_scenario
 
 from drive_rl.agents.dqn import DQNConfig
 from drive_rl.training.hooks import RunOutputs
@@ -84,20 +84,37 @@ def _train(scenario: str, agent: str, config: Any, out: Path, envs: int, kill_at
     return [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
 
 
+@pytest.fixture(scope="session")
+def straight_dqn(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list[dict[str, Any]]]:
+    """The DQN run on 2 local workers, never killed, that the killed runs (here and on Ray,
+    tests/test_ray.py) must equal: its run directory and metrics records."""
+    root = tmp_path_factory.mktemp("straight")
+    scenario = write_short_scenario(root)
+    return root / "run", _train(str(scenario), "dqn", AGENTS["dqn"], root / "run", 2, None)
+
+
 @pytest.mark.parametrize("agent", ["dqn", "ppo"])
 def test_a_killed_worker_is_replaced_and_the_run_is_unchanged(
-    agent: str, short_scenario: Path, tmp_path: Path, capfd: pytest.CaptureFixture[str]
+    agent: str,
+    short_scenario: Path,
+    tmp_path: Path,
+    capfd: pytest.CaptureFixture[str],
+    request: pytest.FixtureRequest,
 ) -> None:
     """DQN on 2 envs in staggered groups, PPO with its rollouts played in the 2 workers."""
     config = AGENTS["dqn"] if agent == "dqn" else _ppo_config()
-    straight = _train(str(short_scenario), agent, config, tmp_path / "straight", 2, None)
+    if agent == "dqn":
+        straight_dir, straight = request.getfixturevalue("straight_dqn")
+    else:
+        straight_dir = tmp_path / "straight"
+        straight = _train(str(short_scenario), agent, config, straight_dir, 2, None)
     killed = _train(str(short_scenario), agent, config, tmp_path / "killed", 2, 13)
     restarts = [r for r in killed if r["kind"] == "worker_restart"]
     assert len(restarts) == 1, killed
     assert "SIGKILL" in restarts[0]["reason"]
     assert restarts[0]["failures_in_a_row"] == 1
     assert [r for r in killed if r["kind"] != "worker_restart"] == straight
-    assert_same_run(tmp_path / "straight", tmp_path / "killed")
+    assert_same_run(straight_dir, tmp_path / "killed")
     err = capfd.readouterr().err
     assert "short-highway" in err and "restarting it" in err and "Traceback" not in err
 

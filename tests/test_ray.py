@@ -26,6 +26,8 @@ import pytest
 os.environ.setdefault("RAY_AUTH_MODE", "token")
 pytest.importorskip("ray")
 
+from test_faults import straight_dqn  # noqa: F401  (the run on local workers, a fixture)
+
 from drive_rl.agents.dqn import DQNConfig
 from drive_rl.training.hooks import RunOutputs
 from drive_rl.training.train import TrainSettings, train
@@ -117,7 +119,10 @@ def _run(scenario: Path, out: Path, remote: Any, hook: Any) -> list[dict[str, An
 
 
 def test_actors_on_both_nodes_one_killed_and_the_same_run_as_local(
-    ray_cluster: str, short_scenario: Path, tmp_path: Path
+    ray_cluster: str,
+    short_scenario: Path,
+    tmp_path: Path,
+    straight_dqn: tuple[Path, list[dict[str, Any]]],  # noqa: F811  (the fixture imported)
 ) -> None:
     from conftest import assert_same_run
 
@@ -136,6 +141,6 @@ def test_actors_on_both_nodes_one_killed_and_the_same_run_as_local(
     assert len(set(remote.pools[0].nodes)) == 2  # one actor on each node
     restarts = [r for r in killed if r["kind"] == "worker_restart"]
     assert len(restarts) == 1 and restarts[0]["envs"] == [1], killed
-    local = _run(short_scenario, tmp_path / "local", None, KillActor([], None))
+    local_dir, local = straight_dqn  # the same run on local workers
     assert [r for r in killed if r["kind"] != "worker_restart"] == local
-    assert_same_run(tmp_path / "local", tmp_path / "ray")
+    assert_same_run(local_dir, tmp_path / "ray")

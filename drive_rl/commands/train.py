@@ -132,11 +132,6 @@ def train_command(args: argparse.Namespace) -> int:
         f"run directory {run_dir}",
         file=sys.stderr,
     )
-    remote = None
-    if getattr(args, "ray", None) is not None:
-        from drive_rl.training.ray_pool import RayEnvs
-
-        remote = RayEnvs(args.ray)
     try:
         result = train(
             settings,
@@ -145,7 +140,7 @@ def train_command(args: argparse.Namespace) -> int:
             resume=resume,
             progress=not args.no_progress,
             outputs=recording_outputs(),
-            remote=remote,
+            remote=_remote_envs(args, settings.agent),
         )
     except Interrupted as stopped:
         print(_stopped_line(stopped, run_dir), file=sys.stderr)
@@ -165,6 +160,22 @@ def train_command(args: argparse.Namespace) -> int:
         print(format_table({settings.agent: result.final_eval["metrics"]}))
     print(f"run directory: {run_dir}")
     return 0
+
+
+def _remote_envs(args: argparse.Namespace, agent: str) -> Any:
+    """``--ray [ADDRESS]``: the run's envs on Ray (joined or started here); None without it."""
+    if getattr(args, "ray", None) is None:
+        return None
+    from drive_rl.agents.base import AsynchronousAgent
+    from drive_rl.agents.registry import get_agent
+    from drive_rl.training.ray_pool import RayEnvs
+
+    if isinstance(get_agent(agent)[1], AsynchronousAgent):
+        raise UserError(
+            f"--ray: {agent} runs its own actor-learner processes on this machine; "
+            "train it without --ray"
+        )
+    return RayEnvs(args.ray)
 
 
 def _stopped_line(stopped: Any, run_dir: Path) -> str:
