@@ -207,3 +207,21 @@ def test_a_full_disk_stops_with_one_line_and_the_run_resumes(
     assert resumed.returncode == 0, resumed.stderr
     assert "no checkpoint yet" not in resumed.stderr
     assert load_checkpoint(roomy / "checkpoints" / "latest.pt")["loop"]["decisions"] == 60
+
+
+def test_a_replayed_episode_keeps_the_snapshots_a_recorder_asked_for(short_scenario: Path) -> None:
+    from drive_rl.traffic.scenario import load_scenario
+    from drive_rl.training.pool import EnvPool
+
+    pool = EnvPool(load_scenario(short_scenario), 2, groups=2)
+    try:
+        pool.reset({0: 1, 1: 2}, snapshots={0: False, 1: True})
+        pool.step([1, 1])
+        worker = pool.vectors[1].processes[0]  # type: ignore[attr-defined]
+        os.kill(worker.pid, signal.SIGKILL)
+        worker.join()
+        *_, infos = pool.step([1, 1])
+        assert "snapshot" in infos[1] and "snapshot" not in infos[0]
+        assert pool.take_restarts()[0]["replayed_decisions"] == 1
+    finally:
+        pool.close()

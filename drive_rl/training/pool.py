@@ -315,10 +315,6 @@ class EnvPool:
     def _groups(self, group: int | None) -> list[int]:
         return list(range(len(self.vectors))) if group is None else [group]
 
-    @property
-    def _in_flight(self) -> set[int]:
-        return {g for g, op in self._ops.items() if op.kind == "step"}
-
     @quiet_user_errors  # a worker's UserError: its one line, no traceback above
     def reset(
         self, seeds: dict[int, int], snapshots: dict[int, bool] | None = None
