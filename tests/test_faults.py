@@ -225,3 +225,20 @@ def test_a_replayed_episode_keeps_the_snapshots_a_recorder_asked_for(short_scena
         assert pool.take_restarts()[0]["replayed_decisions"] == 1
     finally:
         pool.close()
+
+
+def test_a_hung_worker_is_taken_for_lost_after_the_wait_limit(short_scenario: Path) -> None:
+    from drive_rl.traffic.scenario import load_scenario
+    from drive_rl.training.pool import EnvPool
+
+    pool = EnvPool(load_scenario(short_scenario), 2, groups=2, wait_limit_s=1.0)
+    try:
+        pool.reset({0: 1, 1: 2})
+        pool.step([1, 1])
+        os.kill(pool.vectors[1].processes[0].pid, signal.SIGSTOP)  # type: ignore[attr-defined]
+        pool.step([3, 3])  # group 1 does not answer: killed, rebuilt, replayed, stepped again
+        restarts = pool.take_restarts()
+        assert len(restarts) == 1 and "did not answer within 1 s" in restarts[0]["reason"]
+        assert restarts[0]["envs"] == [1] and restarts[0]["replayed_decisions"] == 1
+    finally:
+        pool.close()
