@@ -4,9 +4,9 @@ For each agent (DQN: two staggered groups; PPO: rollouts played in the workers) 
 scenario, train ``--decisions`` on 2 envs through ``training.train.train`` (what
 ``drive-rl train`` runs) once on local worker processes and once with every env in a Ray actor
 (a local Ray started on 127.0.0.1, or ``--ray ADDRESS``), and report decisions per second of the
-training loop (from its first decision to its last: the workers' and actors' start-up is
-reported apart), their ratio, and the round trip of one actor call (a no-op method) against
-one call through a local worker's pipe: the overhead every decision pays on Ray.
+training loop (from the pool being ready to its last decision: the workers' and actors'
+start-up is reported apart), their ratio, and the round trip of one actor call (a no-op
+method) against one call through a local worker's pipe: the overhead every step pays on Ray.
 
     .venv/bin/python tools/bench_ray.py --decisions 600
     .venv/bin/python tools/bench_ray.py --decisions 600 --scenarios highway sumo-highway
@@ -56,6 +56,21 @@ class Clock:
         pass
 
 
+class TimedPools:
+    """A ``PoolMaker`` that notes when the training pool is ready (the loop starts then)."""
+
+    def __init__(self, inner: Any) -> None:
+        self.inner, self.ready = inner, 0.0
+
+    def training_pool(self, scenario: Any, n_envs: int, agent: object) -> Any:
+        pool = self.inner.training_pool(scenario, n_envs, agent)
+        self.ready = time.perf_counter()
+        return pool
+
+    def pool(self, scenario: Any, n_envs: int) -> Any:
+        return self.inner.pool(scenario, n_envs)
+
+
 def train_once(scenario: str, agent: str, decisions: int, remote: Any) -> dict[str, float]:
     from drive_rl.agents.registry import get_agent
     from drive_rl.training.hooks import RunOutputs
@@ -77,7 +92,10 @@ def train_once(scenario: str, agent: str, decisions: int, remote: Any) -> dict[s
     from drive_rl.traffic.scenario import load_scenario
 
     config = resolve_config(config_cls, agent, load_scenario(scenario).name, None, [])
+    from drive_rl.training.pool import LocalEnvs
+
     clock = Clock()
+    pools = TimedPools(remote or LocalEnvs())
     with tempfile.TemporaryDirectory() as folder:
         started = time.perf_counter()
         train(
@@ -86,14 +104,13 @@ def train_once(scenario: str, agent: str, decisions: int, remote: Any) -> dict[s
             Path(folder),
             progress=False,
             outputs=RunOutputs(episode_recorder=lambda *args: clock),
-            remote=remote,
+            remote=pools,
         )
         total = time.perf_counter() - started
-    assert clock.first is not None
-    loop_s = clock.last - clock.first
+    loop_s = clock.last - pools.ready  # first reset to last step (PPO's chunks: whole rollouts)
     return {
         "decisions_per_s": decisions / loop_s if loop_s > 0 else float("nan"),
-        "start_s": clock.first - started,
+        "start_s": pools.ready - started,
         "total_s": total,
     }
 
