@@ -409,10 +409,19 @@ def markdown_table(
     return "\n".join(lines)
 
 
-def full_columns() -> tuple[tuple[str, str, str], ...]:
-    from drive_rl.env.metrics import TABLE_ROWS
+def full_columns(settings: dict[str, dict[str, Any]]) -> tuple[tuple[str, str, str], ...]:
+    """Every row of the eval table; the optional ones only where some setting has them."""
+    from drive_rl.env.metrics import OPTIONAL_ROWS, TABLE_ROWS
 
-    return tuple((key, title.strip(), fmt) for key, title, fmt in TABLE_ROWS)
+    def shown(key: str) -> bool:
+        means = [s["metrics"].get(key, {}).get("mean") for s in settings.values()]
+        return any(m is not None and not math.isnan(m) and m != 0.0 for m in means)
+
+    return tuple(
+        (key, title.strip(), fmt)
+        for key, title, fmt in TABLE_ROWS
+        if key not in OPTIONAL_ROWS or shown(key)
+    )
 
 
 # --- the command -------------------------------------------------------------------------------
@@ -487,7 +496,7 @@ def benchmark_command(args: argparse.Namespace) -> int:
     wall_s = time.perf_counter() - t0
     load = f"load average {load0:.1f} at the start, {os.getloadavg()[0]:.1f} at the end"
     summary = markdown_table(settings)
-    full = markdown_table(settings, full_columns(), seed_column=False)
+    full = markdown_table(settings, full_columns(settings), seed_column=False)
     markdown = (
         f"# Benchmark `{suite.name}`: {suite.description}\n\n"
         f"Scenario `{suite.scenario}`; training seeds {', '.join(map(str, suite.seeds))}; "
@@ -496,8 +505,8 @@ def benchmark_command(args: argparse.Namespace) -> int:
         "resampled within seeds]; the last column resamples the seeds too (what another set of "
         "seeds may give). A baseline has one seed (it learns nothing).\n\n"
         f"{summary}\n\n## Every metric\n\n{full}\n\n"
-        f"(`drive-rl benchmark {suite.name}`: {wall_s / 60:.1f} min on {os.cpu_count()} cores, "
-        f"{load}.)\n"
+        f"(This invocation of `drive-rl benchmark {suite.name}`: {wall_s / 60:.1f} min on "
+        f"{os.cpu_count()} cores, {load}; runs and evaluations it found done were kept.)\n"
     )
     (out / "results.md").write_text(markdown, encoding="utf-8")
     write_json(
