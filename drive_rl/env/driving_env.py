@@ -152,6 +152,7 @@ class DrivingEnv(gym.Env[np.ndarray, np.int64]):
             "route_length_m": snapshot.route_length_m,
             "lane_changed": snapshot.lane_changed,
             "distance_m": snapshot.distance_m,
+            "speed_limit_mps": snapshot.speed_limit_mps,
             "acceleration_mps2": snapshot.ego.acceleration_mps2,
             "time_to_collision_s": time_to_collision_s(snapshot),
             "time_s": snapshot.time_s,
