@@ -130,8 +130,9 @@ def test_a_killed_sumo_worker_is_replaced(tmp_path: Path) -> None:
 
 def test_a_worker_that_keeps_dying_stops_the_run_with_one_line(short_scenario: Path) -> None:
     from drive_rl.traffic.scenario import load_scenario
-    from drive_rl.training import pool as pool_module
-    from drive_rl.training.pool import EnvPool, WorkerFailed
+    from drive_rl.training import recovery as recovery_module
+    from drive_rl.training.pool import EnvPool
+    from drive_rl.training.recovery import WorkerFailed
 
     pool = EnvPool(load_scenario(short_scenario), 2, groups=2)
     try:
@@ -153,8 +154,8 @@ def test_a_worker_that_keeps_dying_stops_the_run_with_one_line(short_scenario: P
             pool.step(pool.action_space.sample() * 0 + [1, 1])
         message = str(failed.value)
         assert "\n" not in message and "short-highway" in message
-        assert f"{pool_module.MAX_FAILURES} times in a row" in message
-        assert len(pool.take_restarts()) == pool_module.MAX_FAILURES
+        assert f"{recovery_module.MAX_FAILURES} times in a row" in message
+        assert len(pool.take_restarts()) == recovery_module.MAX_FAILURES
     finally:
         pool.close()
 

@@ -10,7 +10,7 @@ by name (``PoolEnv``: rollout chunks, replays, road geometry).
 
 Faults: actors are created with ``max_restarts`` (Ray starts a dead one again, on any node
 that has room) and no task retries: the pool itself rebuilds a restarted actor's env by
-replaying its episode's seed and actions, then sends the operation again (``pool.Recovery``,
+replaying its episode's seed and actions, then sends the operation again (``recovery.Recovery``,
 the same bookkeeping as the local pool), so nothing of a broken step reaches the learner.
 Every wait is bounded (``WAIT_LIMIT_S``); an actor that does not answer in time is killed and
 restarted. ``MAX_FAILURES`` in a row stop the run with one line.
@@ -31,13 +31,8 @@ import numpy as np
 from drive_rl.agents.base import OffPolicyAgent
 from drive_rl.config import Scenario
 from drive_rl.errors import UserError
-from drive_rl.training.pool import (
-    MAX_FAILURES,
-    WAIT_LIMIT_S,
-    Pool,
-    Recovery,
-    StepData,
-)
+from drive_rl.training.pool import WAIT_LIMIT_S, Pool, StepData
+from drive_rl.training.recovery import MAX_FAILURES, Recovery
 from drive_rl.types import RoadGeometry
 
 START_LIMIT_S = 120.0
