@@ -16,7 +16,8 @@ from drive_rl.env.metrics import aggregate
 from drive_rl.errors import UserError
 from drive_rl.training.hooks import EpisodeHook
 from drive_rl.training.loop import EpisodeLoop, run_episodes
-from drive_rl.training.pool import EnvPool, Pool
+from drive_rl.training.pool import EnvPool
+from drive_rl.training.pool_interface import Pool
 from drive_rl.training.seeds import TRAIN_SEED_BASE, evaluation_seeds
 
 DEFAULT_EVAL_SEED = 10_000

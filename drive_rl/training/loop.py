@@ -30,7 +30,8 @@ from drive_rl.env.metrics import EpisodeMetrics
 from drive_rl.training.forkserver import start_workers_early, uses_workers
 from drive_rl.training.hooks import EpisodeHook
 from drive_rl.training.lockstep import Lockstep, Overlapped
-from drive_rl.training.pool import EnvPool, Pool
+from drive_rl.training.pool import EnvPool
+from drive_rl.training.pool_interface import Pool
 from drive_rl.training.rollouts import WorkerRollouts
 from drive_rl.training.schedule import Finished, Schedule, StepResult
 from drive_rl.training.seeds import (

@@ -31,7 +31,7 @@ import numpy as np
 from drive_rl.agents.base import OffPolicyAgent
 from drive_rl.config import Scenario
 from drive_rl.errors import UserError
-from drive_rl.training.pool import WAIT_LIMIT_S, Pool, StepData
+from drive_rl.training.pool_interface import WAIT_LIMIT_S, Pool, StepData
 from drive_rl.training.recovery import MAX_FAILURES, Recovery
 from drive_rl.types import RoadGeometry
 

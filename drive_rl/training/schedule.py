@@ -17,7 +17,7 @@ from drive_rl.agents.base import ActOutput, Transition
 
 if TYPE_CHECKING:
     from drive_rl.training.loop import EpisodeLoop
-    from drive_rl.training.pool import StepData
+    from drive_rl.training.pool_interface import StepData
 
 
 @dataclass

@@ -30,7 +30,7 @@ from drive_rl.training.evaluate import DEFAULT_EVAL_SEED, check_eval_seeds, eval
 from drive_rl.training.forkserver import start_workers_early
 from drive_rl.training.hooks import EpisodeHook, MetricsSink, RunOutputs
 from drive_rl.training.loop import EpisodeLoop, plays_rollouts
-from drive_rl.training.pool import LocalEnvs, Pool, PoolMaker
+from drive_rl.training.pool_interface import LocalEnvs, Pool, PoolMaker
 from drive_rl.training.progress import Progress
 from drive_rl.training.rundir import JsonlSink, truncate_metrics, write_config, write_json
 from drive_rl.training.seeds import training_seeds

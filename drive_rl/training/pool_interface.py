@@ -1,0 +1,99 @@
+"""What the loop and its schedules need from a pool of environments, and where pools come from.
+
+:class:`Pool` is the interface: ``pool.EnvPool`` fills it with local worker processes,
+``ray_pool.RayPool`` with Ray actors. :class:`PoolMaker` picks one for a run (``LocalEnvs`` by
+default, ``ray_pool.RayEnvs`` with ``--ray``).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Protocol
+
+import gymnasium as gym
+import numpy as np
+
+from drive_rl.config import Scenario
+from drive_rl.types import RoadGeometry
+
+StepData = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, list[dict[str, Any]]]
+"""(obs (B, D), rewards (B,), terminated (B,), truncated (B,), one info per env)."""
+
+WAIT_LIMIT_S = 300.0
+"""The longest a pool waits for one answer of a live worker before taking it for hung [s]: the
+slowest honest answer is a chunk of a rollout or a reset on a large SUMO network (seconds)."""
+
+
+class Pool(Protocol):
+    """N environments in groups of consecutive indices that step independently.
+
+    Methods taking ``group`` address one group; ``None`` means every env. Envs are reset only by
+    the loop, with seeds it chooses (autoreset off), so every episode is reproducible from its
+    seed and actions; ``replay`` rebuilds running episodes from them (exact resume), and a pool
+    rebuilds an env whose worker died the same way."""
+
+    scenario: Scenario
+    n_envs: int
+    workers: bool
+    """Whether the envs live in other processes (their steps overlap the caller's work)."""
+    group_envs: list[list[int]]
+    """The env indices of each group."""
+    observation_space: gym.Space
+    action_space: gym.Space
+
+    def reset(
+        self, seeds: dict[int, int], snapshots: dict[int, bool] | None = None
+    ) -> tuple[np.ndarray, list[dict[str, Any] | None]]: ...
+
+    def step_async(self, actions: np.ndarray, group: int | None = None) -> None: ...
+
+    def step_wait(self, group: int | None = None) -> StepData: ...
+
+    def call_async(self, group: int, name: str, *args: Any) -> None:
+        """Start ``PoolEnv.name(*args)`` on every env of ``group``."""
+        ...
+
+    def call_wait(self, group: int) -> list[Any]: ...
+
+    @property
+    def calling(self) -> bool:
+        """Whether some group has a call started and not yet collected."""
+        ...
+
+    def replay(self, plans: dict[int, tuple[int, list[int]]]) -> list[tuple[Any, dict] | None]:
+        """Reset env i with ``plans[i]``'s seed and step its actions: its observation and info."""
+        ...
+
+    def roads(self) -> list[RoadGeometry]: ...
+
+    def take_restarts(self) -> list[dict[str, Any]]:
+        """The worker restarts since the last call (one record each, for metrics.jsonl)."""
+        ...
+
+    def close(self) -> None: ...
+
+
+class PoolMaker(Protocol):
+    """Where a run's envs live: :class:`LocalEnvs` (worker processes on this machine) or
+    ``ray_pool.RayEnvs`` (Ray actors)."""
+
+    def training_pool(self, scenario: Scenario, n_envs: int, agent: object) -> Pool:
+        """The pool training ``agent`` (an instance or its class) uses."""
+        ...
+
+    def pool(self, scenario: Scenario, n_envs: int) -> Pool:
+        """A pool for evaluation (lockstep, one group)."""
+        ...
+
+
+class LocalEnvs:
+    """The default: local pools (``loop.training_pool``, ``pool.EnvPool``)."""
+
+    def training_pool(self, scenario: Scenario, n_envs: int, agent: object) -> Pool:
+        from drive_rl.training.loop import training_pool  # the loop imports this module
+
+        return training_pool(scenario, n_envs, agent)
+
+    def pool(self, scenario: Scenario, n_envs: int) -> Pool:
+        from drive_rl.training.pool import EnvPool  # it imports this module
+
+        return EnvPool(scenario, n_envs)
