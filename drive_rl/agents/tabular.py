@@ -88,6 +88,18 @@ class SarsaConfig(TabularConfig):
     taking the a' that was sampled (lower variance; with epsilon 0 it is Q-learning)."""
 
 
+def table_shape(
+    name: str, observation_space: spaces.Space, action_space: spaces.Space
+) -> tuple[int, int]:
+    """(states, maneuvers) of a table over a one-hot (S,) observation, or one line why not."""
+    if not isinstance(action_space, spaces.Discrete):
+        raise UserError(f"{name} needs a discrete action space, got {action_space}")
+    shape = observation_space.shape
+    if not isinstance(observation_space, spaces.Box) or shape is None or len(shape) != 1:
+        raise UserError(f"{name} needs a one-hot (S,) observation, got {observation_space}")
+    return int(shape[0]), int(action_space.n)
+
+
 def state_indices(obs: np.ndarray) -> np.ndarray:
     """(B, S) one-hot observations -> (B,) state indices; anything else is refused."""
     obs = np.asarray(obs).reshape(len(obs), -1)
@@ -127,15 +139,8 @@ class _Tabular:
         config: TabularConfig,
         seed: int,
     ) -> None:
-        if not isinstance(action_space, spaces.Discrete):
-            raise UserError(f"{self.name} needs a discrete action space, got {action_space}")
-        shape = observation_space.shape
-        if not isinstance(observation_space, spaces.Box) or shape is None or len(shape) != 1:
-            raise UserError(
-                f"{self.name} needs a one-hot (S,) observation, got {observation_space}"
-            )
         self.config = config
-        self.n_states, self.n_actions = int(shape[0]), int(action_space.n)
+        self.n_states, self.n_actions = table_shape(self.name, observation_space, action_space)
         self.q = np.full((self.n_states, self.n_actions), config.q_init, np.float64)  # (S, A)
         self.visits = np.zeros((self.n_states, self.n_actions), np.int64)  # (S, A)
         self.rng = np.random.default_rng(seed)

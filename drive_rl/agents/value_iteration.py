@@ -34,7 +34,7 @@ import numpy as np
 from gymnasium import spaces
 
 from drive_rl.agents.base import ActOutput, Transition
-from drive_rl.agents.tabular import masked_greedy, state_indices
+from drive_rl.agents.tabular import masked_greedy, state_indices, table_shape
 from drive_rl.errors import UserError
 
 
@@ -166,15 +166,8 @@ class ValueIteration:
         config: ModelBasedConfig,
         seed: int,
     ) -> None:
-        if not isinstance(action_space, spaces.Discrete):
-            raise UserError(f"{self.name} needs a discrete action space, got {action_space}")
-        shape = observation_space.shape
-        if not isinstance(observation_space, spaces.Box) or shape is None or len(shape) != 1:
-            raise UserError(
-                f"{self.name} needs a one-hot (S,) observation, got {observation_space}"
-            )
         self.config = config
-        self.n_states, self.n_actions = int(shape[0]), int(action_space.n)
+        self.n_states, self.n_actions = table_shape(self.name, observation_space, action_space)
         self.model = FiniteModel(self.n_states, self.n_actions)
         self.q = np.zeros((self.n_states, self.n_actions), np.float64)  # (S, A) the solution's
         self.values = np.zeros(self.n_states, np.float64)  # (S,) warm start of the next solve
