@@ -133,13 +133,28 @@ class SafetyConfig:
     signal_decel_mps2: float = field(default=0.0, metadata=_range(0.0, 20.0))
     """Stop lines: > 0 checks that the ego, keeping its speed (IDLE, a lane change) or speeding
     up (FASTER) for ``signal_reaction_s``, can still stop before a red stop line braking at this
-    deceleration (and before a yellow one it can still stop for); 0: signals are not checked.
+    deceleration (and before a yellow one it can still stop for, and before a green that turns
+    red before the ego would cross it); where it cannot stop for a yellow any more, it must
+    cross before red (the signal's ``red_in_s``); 0: signals are not checked.
     Plan below the ego's ``max_decel_mps2``: SLOWER steps down one target speed a decision
     [m/s^2]."""
     signal_reaction_s: float = field(default=1.0, metadata=_range(0.0, 10.0))
     """Time the ego keeps its speed before it brakes, in the stop-line check: a decision [s]."""
     signal_margin_m: float = field(default=2.0, metadata=_range(0.0, 50.0))
     """Distance left before the stop line when stopped, in the stop-line check [m]."""
+    signal_accel_mps2: float = field(default=1.5, metadata=_range(0.1, 20.0))
+    """The acceleration the stop-line check assumes where the ego speeds up to its target
+    speed, to tell when it crosses the line (before a red to come, or not) [m/s^2]."""
+    lane_change_headway_s: float = field(default=0.0, metadata=_range(0.0, 10.0))
+    """Smallest time gap for a lane change: to the target lane's leader at the ego's speed, and
+    of the follower there to the ego at the follower's speed (0: not checked) [s]."""
+    brake_decel_mps2: float = field(default=0.0, metadata=_range(0.0, 20.0))
+    """A braking leader, for a lane change: the vehicle behind (the ego behind the new leader,
+    the follower behind the ego) reacts after ``lane_change_headway_s`` and brakes at this
+    deceleration; the gap must still hold if the vehicle ahead brakes at ``leader_decel_mps2``
+    (RSS's safe distance, Shalev-Shwartz et al. 2017); 0: not checked [m/s^2]."""
+    leader_decel_mps2: float = field(default=8.0, metadata=_range(0.1, 20.0))
+    """How hard the vehicle ahead may brake, in the braking-leader check [m/s^2]."""
     lane_end_m: float = field(default=0.0, metadata=_range(0.0, 5000.0))
     """A lane change into a lane that does not continue on the ego's route and ends within this
     distance fails (it leads to a lane-ended outcome); 0: not checked [m]."""

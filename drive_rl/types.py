@@ -76,6 +76,10 @@ class SignalAhead:
     state: str  # for the ego's link: "red", "yellow", "green", or "yield" (green, give way)
     switch_in_s: float = math.inf  # until its next switch (inf: not known)
     signal_id: str = ""
+    red_in_s: float = math.inf
+    """Until the ego's link shows red, along the signal's program: the rest of this phase plus
+    the phases before red, a yellow's length included (0: red now; inf: not known, or no red
+    in the program) [s]."""
 
 
 @dataclass(frozen=True, slots=True)

@@ -315,3 +315,27 @@ def test_highway_env_fills_the_lane_that_ends_on_merge(make_env):
     right = info["snapshot"].lanes_ahead[2]
     assert right.present and not right.continues and 0.0 < right.distance_m < 100.0
     assert info["snapshot"].signal is None and info["snapshot"].route_length_m == 0.0
+
+
+def test_the_shield_does_not_drive_into_the_yellows_dilemma(make_env):
+    """Green with 0.3 s left at 36 m at 14 m/s, and a 2 s yellow: keeping on, the ego could no
+    longer stop comfortably once the yellow shows (30 m at 3.5 m/s^2) nor reach the line before
+    red (2.6 s). The old shield let IDLE through the green and ran the red; now it brakes while
+    it still can, because the signal says when red comes (the switch and the yellow's length)."""
+    env = make_env(str(DATA / "sumo_yellow"))
+    _obs, info = env.reset(seed=0)
+    ls = _libsumo()
+    ls.trafficlight.setPhase("j", 0)  # green for the ego (the program "short" of the scenario)
+    while info["snapshot"].signal.distance_m > 50.0:
+        _obs, _r, _term, _trunc, info = env.step(IDLE)
+    ls.trafficlight.setPhaseDuration("j", 1.3)  # 1.3 s of green left at 49.7 m
+    _obs, _r, _term, _trunc, info = env.step(IDLE)
+    signal = info["snapshot"].signal
+    assert signal.state == "green" and signal.distance_m == pytest.approx(35.7, abs=0.1)
+    assert signal.switch_in_s == pytest.approx(0.3) and signal.red_in_s == pytest.approx(2.3)
+    assert not info["action_mask"][IDLE]  # 44 m to stop from 14 m/s after a second: brake now
+    for _ in range(12):  # always IDLE: the shield replaces it where it fails
+        _obs, _r, terminated, _trunc, info = env.step(IDLE)
+        assert not terminated and not info["ran_red_light"]
+    assert info["speed_mps"] == 0.0 and info["snapshot"].signal.state == "red"
+    assert 0.0 < info["snapshot"].signal.distance_m < 5.0

@@ -18,6 +18,7 @@ from drive_rl.types import Maneuver, TrafficSnapshot, VehicleState
 ALL = tuple(Maneuver)
 SAFETY = SafetyConfig(shield=True, min_gap_m=5.0, ttc_s=3.0, headway_s=1.0)
 OBSERVATION = ObservationConfig()
+DATA = Path(__file__).resolve().parent / "data"
 
 
 def snapshot(*others: VehicleState, speed: float = 25.0, available=ALL) -> TrafficSnapshot:
@@ -334,3 +335,49 @@ def test_faster_is_checked_at_the_speed_it_leads_to() -> None:
     assert Maneuver.FASTER in passing(snapshot(leader))
     ahead_of_time = dataclasses.replace(SAFETY, faster_gain_mps=5.0)
     assert passing(snapshot(leader), ahead_of_time) == set(ALL) - {Maneuver.FASTER}
+
+
+def _lane_change_into_a_short_gap(safety: SafetyConfig) -> dict:
+    """Real libsumo: the ego at 14 m/s in the right lane, a car 4.7 m ahead of it in the left
+    lane at the same speed; the policy asks LANE_LEFT, then the car brakes at 8 m/s^2 (a queue)
+    and the policy brakes (SLOWER). The last step's info."""
+    from drive_rl.env.driving_env import DrivingEnv
+    from drive_rl.traffic.sumo import _libsumo
+    from drive_rl.traffic.sumo_files import EGO_ID, EGO_ROUTE_ID
+
+    scenario = load_scenario(DATA / "sumo_lanechange")
+    env = DrivingEnv(dataclasses.replace(scenario, safety=safety))
+    try:
+        env.reset(seed=0)
+        ls = _libsumo()
+        ego_m = ls.vehicle.getLanePosition(EGO_ID)
+        ls.vehicle.add("lead", EGO_ROUTE_ID, departLane="1", departPos=str(ego_m + 30.0))
+        ls.vehicle.setSpeedMode("lead", 0)
+        env.step(int(Maneuver.IDLE))  # inserts it
+        ls.vehicle.setSpeed("lead", 14.0)
+        ls.vehicle.moveTo("lead", "a_b_1", ls.vehicle.getLanePosition(EGO_ID) + 4.7 + 5.0)
+        _, _, _, _, info = env.step(int(Maneuver.IDLE))
+        gap_m = ls.vehicle.getLanePosition("lead") - 5.0 - ls.vehicle.getLanePosition(EGO_ID)
+        assert gap_m == pytest.approx(4.7) and info["speed_mps"] == pytest.approx(14.0)
+        _, _, _, _, info = env.step(int(Maneuver.LANE_LEFT))
+        ls.vehicle.setDecel("lead", 8.0)
+        ls.vehicle.slowDown("lead", 0.0, 1.75)
+        for _ in range(6):
+            _, _, terminated, _, step_info = env.step(int(Maneuver.SLOWER))
+            if terminated:
+                break
+        return {"changed": info["maneuver"] == Maneuver.LANE_LEFT, **step_info}
+    finally:
+        env.close()
+
+
+def test_a_lane_change_needs_a_headway_that_holds_when_the_new_leader_brakes() -> None:
+    scenario = load_scenario(DATA / "sumo_lanechange")
+    # The old check (2 m and TTC 3 s at the current speeds): the change passes, and the ego
+    # runs into its new leader braking for a queue.
+    old = dataclasses.replace(scenario.safety, lane_change_headway_s=0.0, brake_decel_mps2=0.0)
+    before = _lane_change_into_a_short_gap(old)
+    assert before["changed"] and before["outcome"] == "collision"
+    # 0.8 s of headway (11.2 m at 14 m/s) and RSS's braking leader: refused, and no crash.
+    after = _lane_change_into_a_short_gap(scenario.safety)
+    assert not after["changed"] and not after["crashed"]

@@ -9,11 +9,15 @@ gap and time-to-collision check per maneuver, on the lane slots of ``env/observa
     keep lane (IDLE, FASTER):  own-lane leader  gap >= min_gap + headway_s * speed,  TTC >= ttc_s
                                (FASTER at speed + faster_gain_mps)
     SLOWER:                    always passes (the longitudinal fallback)
-    change lane to the side:   that lane's leader and follower, both checks each
+    change lane to the side:   that lane's leader and follower, both checks each, and a gap
+                               >= min_gap + lane_change_headway_s * the rear one's speed, plus
+                               (``brake_decel_mps2`` > 0) the braking-leader distance of RSS
     stop lines (``signal_decel_mps2`` > 0), for every maneuver but SLOWER: at the speed it
                                leads to, kept for ``signal_reaction_s``, the ego can still stop
-                               before a red stop line (a yellow one: if it can stop for it now;
-                               a green that must give way counts as red)
+                               before a red stop line (a yellow one: if it can stop for it now,
+                               else it must cross before red; a green that must give way counts
+                               as red; a green that turns red before the ego would cross: it
+                               must still be able to stop)
     lane ends (``lane_end_m`` > 0): no lane change into a lane that ends on the route within it
 
 It is a pure function of a snapshot (shared by every backend, like observation and reward).
@@ -30,7 +34,7 @@ import numpy as np
 
 from drive_rl.config import ObservationConfig, SafetyConfig
 from drive_rl.env.observation import Neighbour, lane_neighbours
-from drive_rl.types import N_MANEUVERS, Maneuver, TrafficSnapshot
+from drive_rl.types import N_MANEUVERS, Maneuver, SignalAhead, TrafficSnapshot
 
 _LEFT, _OWN, _RIGHT = 0, 2, 4  # slot index of each lane's leader; its follower is the next one
 
@@ -51,6 +55,33 @@ def _clear_behind(follower: Neighbour | None, ego_speed: float, config: SafetyCo
         return True
     closing = follower.forward_mps - ego_speed
     return follower.gap_m >= config.min_gap_m and _ttc_s(follower.gap_m, closing) >= config.ttc_s
+
+
+def _keeps_distance(gap_m: float, rear_mps: float, front_mps: float, config: SafetyConfig) -> bool:
+    """The lane-change gap rule: ``lane_change_headway_s`` of time gap at the rear vehicle's
+    speed, and with ``brake_decel_mps2`` RSS's safe distance: the rear one reacts for that
+    headway, then brakes; the front one brakes at once, harder (``leader_decel_mps2``)."""
+    rear, front = max(rear_mps, 0.0), max(front_mps, 0.0)
+    needed = config.min_gap_m + rear * config.lane_change_headway_s
+    if config.brake_decel_mps2 > 0:
+        stopping = rear**2 / (2.0 * config.brake_decel_mps2)
+        needed += max(0.0, stopping - front**2 / (2.0 * config.leader_decel_mps2))
+    return gap_m >= needed
+
+
+def _clear_to_change(
+    leader: Neighbour | None, follower: Neighbour | None, ego_speed: float, config: SafetyConfig
+) -> bool:
+    """The target lane of a lane change: gap and TTC both ways, then the gap rule both ways."""
+    if not (_clear_ahead(leader, ego_speed, config) and _clear_behind(follower, ego_speed, config)):
+        return False
+    if leader is not None and not _keeps_distance(
+        leader.gap_m, ego_speed, leader.forward_mps, config
+    ):
+        return False
+    return follower is None or _keeps_distance(
+        follower.gap_m, follower.forward_mps, ego_speed, config
+    )
 
 
 def safe_mask(
@@ -75,22 +106,22 @@ def safe_mask(
     passes[Maneuver.FASTER] = keep_lane_at(speed + config.faster_gain_mps)
     passes[Maneuver.SLOWER] = True
     for maneuver, lead in ((Maneuver.LANE_LEFT, _LEFT), (Maneuver.LANE_RIGHT, _RIGHT)):
-        passes[maneuver] = _clear_ahead(slots[lead], speed, config) and _clear_behind(
-            slots[lead + 1], speed, config
-        )
+        passes[maneuver] = _clear_to_change(slots[lead], slots[lead + 1], speed, config)
     if config.lane_end_m > 0:
         for maneuver, lane in ((Maneuver.LANE_LEFT, 0), (Maneuver.LANE_RIGHT, 2)):
             target = snapshot.lanes_ahead[lane]
             passes[maneuver] &= target.continues or target.distance_m > config.lane_end_m
-    if config.signal_decel_mps2 > 0 and _must_stop(snapshot, config):
+    if config.signal_decel_mps2 > 0 and snapshot.signal is not None:
         # Every maneuver but SLOWER keeps the target speed (FASTER raises it): the ego gets
-        # there, so that is the speed to be able to stop from.
-        keep = max(speed, snapshot.target_speed_mps)
-        for maneuver in (Maneuver.IDLE, Maneuver.LANE_LEFT, Maneuver.LANE_RIGHT):
-            passes[maneuver] &= _stops_before_line(snapshot, keep, config)
-        passes[Maneuver.FASTER] &= _stops_before_line(
-            snapshot, keep + config.faster_gain_mps, config
-        )
+        # there, so that is the speed it must be able to stop from, or clear the line at.
+        keep_mps = snapshot.target_speed_mps
+        for maneuver, target_mps in (
+            (Maneuver.IDLE, keep_mps),
+            (Maneuver.LANE_LEFT, keep_mps),
+            (Maneuver.LANE_RIGHT, keep_mps),
+            (Maneuver.FASTER, keep_mps + config.faster_gain_mps),
+        ):
+            passes[maneuver] &= _signal_allows(snapshot.signal, speed, target_mps, config)
     mask = available & passes
     if not mask.any():
         for maneuver in (Maneuver.SLOWER, Maneuver.IDLE):
@@ -108,22 +139,45 @@ def _stopping_m(speed_mps: float, config: SafetyConfig) -> float:
     return speed_mps * config.signal_reaction_s + braking + config.signal_margin_m
 
 
-def _must_stop(snapshot: TrafficSnapshot, config: SafetyConfig) -> bool:
-    """A red stop line ahead, or a yellow one the ego can still stop for at its speed now. A
-    green that must give way (a left turn across oncoming traffic) counts as red: the shield
-    sees no vehicles inside a junction, so it waits for a protected phase."""
-    signal = snapshot.signal
-    if signal is None or signal.state not in ("red", "yellow", "yield"):
-        return False
+def _signal_allows(
+    signal: SignalAhead, speed_mps: float, target_mps: float, config: SafetyConfig
+) -> bool:
+    """Whether a maneuver heading for ``target_mps`` keeps the stop line of ``signal``.
+
+    Red (and a green that must give way: the shield sees no vehicles inside a junction, so it
+    waits for a protected phase): it must still be able to stop before the line. Yellow: if
+    the ego can still stop comfortably at its speed now it must stop; if not, it must cross
+    the line before red (``red_in_s``). Green with a red to come: it must cross before that
+    red, or else still be able to stop; so the ego does not drive into the yellow's dilemma
+    (too near to stop, too far to cross in time)."""
+    can_stop_later = signal.distance_m >= _stopping_m(max(speed_mps, target_mps), config)
     if signal.state in ("red", "yield"):
-        return True
-    speed = snapshot.ego.speed_mps
-    return signal.distance_m >= speed**2 / (2.0 * config.signal_decel_mps2) + config.signal_margin_m
+        return can_stop_later
+    if signal.state == "yellow":
+        braking_m = speed_mps**2 / (2.0 * config.signal_decel_mps2) + config.signal_margin_m
+        if signal.distance_m >= braking_m:
+            return can_stop_later
+        return _time_to_line_s(signal.distance_m, speed_mps, target_mps, config) < signal.red_in_s
+    if signal.state == "green" and math.isfinite(signal.red_in_s):
+        crosses = _time_to_line_s(signal.distance_m, speed_mps, target_mps, config)
+        return crosses < signal.red_in_s or can_stop_later
+    return True
 
 
-def _stops_before_line(snapshot: TrafficSnapshot, speed_mps: float, config: SafetyConfig) -> bool:
-    assert snapshot.signal is not None
-    return snapshot.signal.distance_m >= _stopping_m(speed_mps, config)
+def _time_to_line_s(
+    distance_m: float, speed_mps: float, target_mps: float, config: SafetyConfig
+) -> float:
+    """When the ego's front reaches a line ``distance_m`` ahead: speeding up to ``target_mps``
+    at ``signal_accel_mps2`` if it is faster, else at the lower of the two speeds (inf: it
+    would stop first)."""
+    v0, v1 = max(speed_mps, 0.0), max(target_mps, 0.0)
+    if v1 <= v0:
+        return distance_m / v1 if v1 > 1e-6 else math.inf
+    accel = config.signal_accel_mps2
+    ramp_m = (v1**2 - v0**2) / (2.0 * accel)
+    if distance_m <= ramp_m:
+        return (math.sqrt(v0**2 + 2.0 * accel * distance_m) - v0) / accel
+    return (v1 - v0) / accel + (distance_m - ramp_m) / v1
 
 
 def fallback(mask: np.ndarray) -> Maneuver:

@@ -168,6 +168,7 @@ class SumoBackend:
         self._after_junction: dict[str, str | None] = {}
         self._signal_heads: dict[str, list[tuple[int, float, float]]] | None = None
         self._signal_centres: dict[str, tuple[float, float]] = {}
+        self._programs: dict[tuple[str, str], list[tuple[float, str]]] = {}  # phases per program
         self._route_edge_lengths: dict[str, float] = {}
         self._reset_episode_state()
 
@@ -652,6 +653,8 @@ class SumoBackend:
         distance = vehicle.getDistance(EGO_ID)
         signal = _next_signal(vehicle.getNextTLS(EGO_ID))
         now_s = ls.simulation.getTime()
+        switch_in_s = 0.0 if signal is None else ls.trafficlight.getNextSwitch(signal[0]) - now_s
+        switch_in_s = max(0.0, switch_in_s)
         return TrafficSnapshot(
             time_s=self._episode_time_s(ls),
             ego=ego_state,
@@ -673,8 +676,9 @@ class SumoBackend:
             else SignalAhead(
                 distance_m=max(0.0, signal[2]),
                 state=_SIGNAL_STATES.get(signal[3], "off"),
-                switch_in_s=max(0.0, ls.trafficlight.getNextSwitch(signal[0]) - now_s),
+                switch_in_s=switch_in_s,
                 signal_id=signal[0],
+                red_in_s=self._red_in_s(ls, signal, switch_in_s),
             ),
             junction_distance_m=0.0 if road.startswith(":") else max(0.0, length_m - position_m),
             route_length_m=self._route_length_m,
@@ -707,6 +711,33 @@ class SumoBackend:
             left_m = max(0.0, float(entry[1]) - position_m)
             found.append(LaneAhead(True, continues, math.inf if continues else left_m))
         return found[0], found[1], found[2]
+
+    def _red_in_s(self, ls: Any, signal: tuple[str, int, float, str], switch_in_s: float) -> float:
+        """Until the ego's link of ``signal`` turns red: the rest of the running phase, then
+        the program's phases in order (their default durations: an actuated program's may
+        differ) until one is red for the link; inf where none is."""
+        tls, index, _distance, state = signal
+        if state in "ru":
+            return 0.0
+        program = ls.trafficlight.getProgram(tls)
+        key = (tls, program)
+        phases = self._programs.get(key)
+        if phases is None:
+            phases = []
+            for logic in ls.trafficlight.getAllProgramLogics(tls):
+                if logic.programID == program:
+                    phases = [(float(p.duration), str(p.state)) for p in logic.phases]
+            self._programs[key] = phases
+        current = ls.trafficlight.getPhase(tls)
+        if not phases or not 0 <= current < len(phases):
+            return math.inf  # a state set from outside (``setRedYellowGreenState``): no program
+        red_in_s = switch_in_s
+        for step in range(1, len(phases)):
+            duration_s, states = phases[(current + step) % len(phases)]
+            if index < len(states) and states[index] in "ru":
+                return red_in_s
+            red_in_s += duration_s
+        return math.inf
 
     def _signal_lights(self, ls: Any, ego: VehicleState) -> tuple[SignalLight, ...]:
         """Every signal head within the neighbour radius, at its stop line (for drawing)."""
