@@ -170,15 +170,7 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         metavar="EPISODES",
         help="record every Kth training episode as .rrd (default: 50; 0: none)",
     )
-    train.add_argument(
-        "--ray",
-        nargs="?",
-        const="local",
-        default=None,
-        metavar="ADDRESS",
-        help="each env in a Ray actor: no ADDRESS starts a local Ray on 127.0.0.1; 'auto', "
-        "HOST:PORT or ray://HOST:PORT joins a cluster (pip install 'drive-rl[ray]')",
-    )
+    _add_ray(train, "each env in a Ray actor")
     train.add_argument("--no-progress", action="store_true")
     train.set_defaults(handler=_train)
 
@@ -224,6 +216,19 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     quick.set_defaults(handler=_quickstart)
 
 
+def _add_ray(parser: argparse.ArgumentParser, what: str) -> None:
+    """``--ray [ADDRESS]``, the same for every command that can use Ray."""
+    parser.add_argument(
+        "--ray",
+        nargs="?",
+        const="local",
+        default=None,
+        metavar="ADDRESS",
+        help=f"{what}: no ADDRESS starts a private Ray on 127.0.0.1; 'auto', HOST:PORT or "
+        "ray://HOST:PORT joins a cluster (pip install 'drive-rl[ray]'; docs/cluster.md)",
+    )
+
+
 # --- sweep -------------------------------------------------------------------------------------
 def _sweep(args: argparse.Namespace) -> int | None:
     from drive_rl.commands.sweep import sweep_command
@@ -248,9 +253,7 @@ def _add_sweep(sub: argparse._SubParsersAction) -> None:
     sweep.add_argument("--eval-episodes", type=bounds.count, default=10)
     sweep.add_argument("--jobs", type=bounds.count, default=1, help="trials at once (local)")
     sweep.add_argument("--out", type=bounds.output_dir, default=None, help="the sweep's folder")
-    sweep.add_argument(
-        "--ray", default=None, metavar="ADDRESS", help="trials as Ray tasks on this cluster"
-    )
+    _add_ray(sweep, "trials as Ray tasks, 1 CPU each")
     sweep.set_defaults(handler=_sweep)
 
 
@@ -328,6 +331,7 @@ def _add_benchmark(sub: argparse._SubParsersAction) -> None:
     )
     bench.add_argument("--envs", type=bounds.envs, default=2, help="evaluation envs (default 2)")
     bench.add_argument("--force-envs", action="store_true", help="allow many --envs per core")
+    _add_ray(bench, "the training runs' envs in Ray actors")
     bench.set_defaults(handler=_benchmark)
 
 

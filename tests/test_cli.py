@@ -75,3 +75,13 @@ def test_bad_scenario_key_is_one_line_exit_2(tmp_path: Path, extra: str, needle:
         lines = result.stderr.strip().splitlines()
         assert len(lines) == 1 and str(path) in lines[0] and needle in lines[0], lines
         assert not (tmp_path / "run").exists()
+
+
+def test_ray_takes_the_same_optional_address_in_train_sweep_and_benchmark() -> None:
+    from drive_rl.cli import build_parser
+
+    parser = build_parser()
+    for command in (["train"], ["sweep"], ["benchmark", "quick"]):
+        assert parser.parse_args([*command, "--ray"]).ray == "local"  # a private Ray
+        assert parser.parse_args([*command, "--ray", "127.0.0.1:6390"]).ray == "127.0.0.1:6390"
+        assert parser.parse_args(command).ray is None

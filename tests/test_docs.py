@@ -16,3 +16,13 @@ def test_scenario_keys_doc_lists_every_key_as_the_code_has_it(monkeypatch):
     with pytest.raises(SystemExit) as done:
         runpy.run_path(str(TOOLS / "scenario_keys.py"), run_name="__main__")
     assert done.value.code == 0, "docs/scenario-keys.md is stale: run tools/scenario_keys.py"
+
+
+def test_ci_runs_exactly_the_readme_test_command():
+    root = TOOLS.parent
+    readme = (root / "README.md").read_text(encoding="utf-8")
+    block = readme.split("```bash\n", 1)[1].split("```", 1)[0]
+    commands = [line for line in block.splitlines() if line and not line.startswith("#")]
+    ci = (root / ".ci" / "run").read_text(encoding="utf-8").strip().splitlines()[-1]
+    assert commands[1] == ci
+    assert "HOME=$(mktemp -d)" in ci and "slow or not slow" in ci  # a fresh home, slow tests too

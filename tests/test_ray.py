@@ -8,6 +8,7 @@ must still equal the same run on local workers: same seed, same metrics.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
@@ -15,6 +16,8 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
+import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -22,7 +25,7 @@ from typing import Any
 import pytest
 
 # Ray 2.60 turns token authentication on for a head it starts; a joining node and a driver use
-# the token (~/.ray/auth_token) only where the mode is said, and the driver reads it at import
+# the token only where the mode is said, and the driver reads the mode at import
 os.environ.setdefault("RAY_AUTH_MODE", "token")
 pytest.importorskip("ray")
 
@@ -41,30 +44,87 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
+def _ray_node(command: list[str], env: dict[str, str], log: Path) -> subprocess.Popen:
+    """``ray start ... --block`` in its own process group (its GCS, raylet and workers join it),
+    once it says it runs; the group is what ``_stop`` signals, never the machine's Ray."""
+    with log.open("w") as out:
+        node = subprocess.Popen(
+            [*command, "--block"], stdout=out, stderr=subprocess.STDOUT, env=env,
+            start_new_session=True,
+        )  # fmt: skip
+    deadline = time.monotonic() + 120
+    while "Ray runtime started" not in log.read_text():
+        if node.poll() is not None or time.monotonic() > deadline:
+            _stop(node)
+            pytest.fail(f"{' '.join(command[1:3])} failed:\n{log.read_text()[-3000:]}")
+        time.sleep(0.2)
+    return node
+
+
+def _stop(node: subprocess.Popen) -> None:
+    """SIGTERM to the node's process group, SIGKILL to what is left after 5 s (a node's GCS and
+    ``ray start`` itself take 20 s and more to go on SIGTERM under load; a test's node keeps
+    nothing worth a graceful stop)."""
+    for sig, wait_s in ((signal.SIGTERM, 5), (signal.SIGKILL, 10)):
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(node.pid, sig)
+        deadline = time.monotonic() + wait_s
+        while time.monotonic() < deadline and _group_alive(node.pid):
+            node.poll()
+            time.sleep(0.2)
+    node.wait(timeout=10)
+
+
+def _group_alive(pgid: int) -> bool:
+    try:
+        os.killpg(pgid, 0)
+    except ProcessLookupError:
+        return False
+    return True
+
+
 @pytest.fixture(scope="session")
-def ray_cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
-    """A head and a second node on 127.0.0.1, one CPU each; the driver connected."""
+def ray_cluster() -> Iterator[str]:
+    """A head and a second node on 127.0.0.1, one CPU each; the driver connected.
+
+    As on a fresh machine (docs/cluster.md): ``ray get-auth-token --generate`` makes the token,
+    here under a temporary HOME, never the user's; the nodes and this driver read it through
+    ``RAY_AUTH_TOKEN_PATH``; the cluster's files go to the same temporary folder.
+    """
     import ray
 
     if not Path(RAY).exists() or shutil.which("ray", path=str(Path(RAY).parent)) is None:
         pytest.skip("the ray command is not installed")
+    folder = Path(tempfile.mkdtemp(prefix="drive-rl-ray-"))  # short: Ray's sockets live here
     port = _free_port()
     address = f"127.0.0.1:{port}"
-    saved = {key: os.environ.get(key) for key in ("RAY_AUTH_MODE", "RAY_USAGE_STATS_ENABLED")}
+    keys = ("RAY_AUTH_MODE", "RAY_AUTH_TOKEN_PATH", "RAY_AUTH_TOKEN", "RAY_USAGE_STATS_ENABLED")
+    saved = {key: os.environ.get(key) for key in keys}
+    os.environ.pop("RAY_AUTH_TOKEN", None)
     os.environ.update({"RAY_AUTH_MODE": "token", "RAY_USAGE_STATS_ENABLED": "0"})
-    env = dict(os.environ)
-    common = ["--num-cpus", "1", "--disable-usage-stats"]
+    env = {**os.environ, "HOME": str(folder)}
+    env.pop("RAY_AUTH_TOKEN_PATH", None)
+    subprocess.run(
+        [RAY, "get-auth-token", "--generate"], check=True, capture_output=True, timeout=60, env=env
+    )
+    token = folder / ".ray" / "auth_token"
+    assert token.is_file()
+    env["RAY_AUTH_TOKEN_PATH"] = os.environ["RAY_AUTH_TOKEN_PATH"] = str(token)
+    common = ["--num-cpus", "1", "--disable-usage-stats", "--temp-dir", str(folder)]
     head = [RAY, "start", "--head", "--node-ip-address", "127.0.0.1", "--port", str(port)]
     head += ["--include-dashboard", "false", *common]
-    node = [RAY, "start", "--address", address, "--node-ip-address", "127.0.0.1", *common]
+    second = [RAY, "start", "--address", address, "--node-ip-address", "127.0.0.1", *common]
+    nodes: list[subprocess.Popen] = []
     try:
-        for command in (head, node):
-            subprocess.run(command, check=True, capture_output=True, timeout=120, env=env)
+        nodes.append(_ray_node(head, env, folder / "head.log"))
+        nodes.append(_ray_node(second, env, folder / "node.log"))
         ray.init(address=address, log_to_driver=False)
         yield address
     finally:
         ray.shutdown()
-        subprocess.run([RAY, "stop", "--force"], capture_output=True, timeout=120, env=env)
+        for node in reversed(nodes):
+            _stop(node)
+        shutil.rmtree(folder, ignore_errors=True)
         for key, value in saved.items():
             if value is None:
                 os.environ.pop(key, None)

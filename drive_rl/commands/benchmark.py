@@ -158,7 +158,9 @@ def sb3_installed() -> bool:
 
 
 # --- training ----------------------------------------------------------------------------------
-def _train_drive_rl(entry: AgentEntry, seed: int, run_dir: Path, scenario: str) -> int:
+def _train_drive_rl(
+    entry: AgentEntry, seed: int, run_dir: Path, scenario: str, ray: str | None = None
+) -> int:
     """One run through ``drive-rl train``'s own code: fresh, or resumed where it stopped."""
     from drive_rl.commands.train import train_command
     from drive_rl.training.checkpoint import default_checkpoint_every
@@ -179,7 +181,7 @@ def _train_drive_rl(entry: AgentEntry, seed: int, run_dir: Path, scenario: str) 
         eval_episodes=None if started else 0,
         record_every=None if started else 0,
         no_progress=True,
-        ray=None,  # the local pool (a Ray cluster, where train has one, is not a pinned setting)
+        ray=ray,  # where the envs run (not a pinned setting: the same results either way)
     )
     with contextlib.redirect_stdout(sys.stderr):  # its table and lines: progress, not results
         return train_command(args)
@@ -478,7 +480,10 @@ def benchmark_command(args: argparse.Namespace) -> int:
             print(f"benchmark: {run_dir.name}: training {entry.steps} decisions", file=sys.stderr)
             if entry.is_sb3:
                 _train_sb3(entry, seed, run_dir, suite.scenario)
-            elif _train_drive_rl(entry, seed, run_dir, suite.scenario) == EXIT_INTERRUPTED:
+            elif (
+                _train_drive_rl(entry, seed, run_dir, suite.scenario, getattr(args, "ray", None))
+                == EXIT_INTERRUPTED
+            ):
                 print("benchmark: stopped; continue with the same command", file=sys.stderr)
                 return EXIT_INTERRUPTED
             print(f"benchmark: {run_dir.name}: evaluating", file=sys.stderr)

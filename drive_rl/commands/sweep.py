@@ -9,7 +9,7 @@ evaluation's return, collision rate, success and speed, also written as ``OUT/sw
 ``OUT/sweep.png``: the learning curves (episode return) with a band over seeds.
 
 Trials run as ``drive-rl train`` processes on this machine (``--jobs`` at a time), or, with
-``--ray ADDRESS``, as plain Ray tasks, one CPU each, that start the same process on a node
+``--ray [ADDRESS]``, as plain Ray tasks, one CPU each, that start the same process on a node
 (the output folder must then be on storage every node shares). Plain tasks, not Ray Tune: a
 trial is already a complete, resumable run with its own checkpoints and metrics; Tune would
 add its own trial folders, checkpoint format and scheduler beside them, and a sweep would

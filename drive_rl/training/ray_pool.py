@@ -23,6 +23,7 @@ from __future__ import annotations
 import logging
 import os
 import time
+from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -51,17 +52,62 @@ def connect(address: str | None) -> None:
     quiet = {"log_to_driver": False, "logging_level": logging.WARNING}
     try:
         if address in (None, "", "local"):
+            # its "token authentication is enabled" warning: the private cluster's own business
+            logging.getLogger("ray._private.authentication").setLevel(logging.ERROR)
             ray.init(
                 address="local",
                 include_dashboard=False,
                 _node_ip_address="127.0.0.1",
+                _temp_dir=_private_ray_folder(),
                 **quiet,  # type: ignore[arg-type]
             )
         else:
             ray.init(address=address, **quiet)  # type: ignore[arg-type]
     except (ConnectionError, RuntimeError, ValueError) as error:
         first = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
-        raise UserError(f"--ray {address}: cannot join the Ray cluster: {first}") from None
+        hint = ""
+        if "token" in str(error).lower():
+            hint = " (copy the head's token file, see docs/cluster.md, and set RAY_AUTH_MODE=token)"
+        raise UserError(f"--ray {address}: cannot join the Ray cluster: {first}{hint}") from None
+
+
+def _private_ray_folder() -> str:
+    """A private Ray's own temporary folder, with the token of its token authentication in it,
+    removed when this process exits.
+
+    Ray 2.60 starts a local cluster with token authentication and, when no token exists, writes
+    one into ``~/.ray/auth_token`` without saying so; a private cluster needs no token that
+    outlives it, and a user's home is not ours to write. Its sessions and logs go here too,
+    not under the machine's shared ``/tmp/ray``. (A short path: Ray's sockets live under it.)
+    """
+    import atexit
+    import secrets
+    import tempfile
+
+    folder = Path(tempfile.mkdtemp(prefix="drive-rl-ray-"))
+    token = folder / "auth_token"
+    token.touch(mode=0o600)
+    token.write_text(secrets.token_hex(32), encoding="ascii")
+    # (RAY_AUTH_MODE stays as it is: unset, ray.init turns token mode on itself, in this
+    # process's cached config too, which an environment variable set now would not reach)
+    os.environ["RAY_AUTH_TOKEN_PATH"] = str(token)
+    os.environ.pop("RAY_AUTH_TOKEN", None)  # (it would win over the file)
+    atexit.register(_remove_private_ray, folder)
+    return str(folder)
+
+
+def _remove_private_ray(folder: Path) -> None:
+    """At exit: stop the private Ray, then remove its folder (its last processes may still
+    write a moment after ``shutdown``: removed again until it stays gone, at most 5 s)."""
+    import shutil
+
+    import ray
+
+    ray.shutdown()
+    deadline = time.monotonic() + 5.0
+    while folder.exists() and time.monotonic() < deadline:
+        shutil.rmtree(folder, ignore_errors=True)
+        time.sleep(0.2)
 
 
 class EnvActor:
