@@ -35,9 +35,18 @@ import torch
 from gymnasium import spaces
 from torch import nn
 
-from drive_rl.agents.actor import NumpyActor, sample_inverse_cdf
+from drive_rl.agents.actor import NumpyActor, NumpyEgoAttention, NumpyMLP, sample_inverse_cdf
 from drive_rl.agents.base import ActOutput, Transition, earlier_checkpoint
+from drive_rl.agents.networks import (
+    DECODER,
+    NETWORKS,
+    EgoAttention,
+    attention_rows,
+    numpy_linear,
+    orthogonal_init,
+)
 from drive_rl.errors import UserError
+from drive_rl.spaces import VehicleRows
 
 
 # --- configuration -------------------------------------------------------------------------------
@@ -45,8 +54,13 @@ from drive_rl.errors import UserError
 class _PolicyGradientConfig:
     agent: ClassVar[str] = "actor-critic"
 
+    network: str = "mlp"
+    """The body of the policy and, separately, of the value network: ``mlp`` over the flat
+    observation (tanh), or ``ego_attention`` (the ego's row queries the other vehicles' rows,
+    ReLU, ``agents/networks.py``: the same output whatever order the vehicles come in)."""
     hidden: tuple[int, ...] = (256, 256)
-    """Hidden layer widths of the policy MLP and, separately, of the value MLP (tanh)."""
+    """Hidden layer widths of the policy MLP and, separately, of the value MLP (tanh); ``mlp``
+    only (ego attention's sizes are the paper's)."""
     lr: float = 5e-4
     """Adam step size."""
     lr_decay_decisions: int = 0
@@ -72,6 +86,7 @@ class _PolicyGradientConfig:
 
     def _checks(self) -> dict[str, bool]:
         return {
+            "network": self.network in NETWORKS,
             "hidden": len(self.hidden) > 0 and min(self.hidden) > 0,
             "lr": self.lr > 0,
             "lr_decay_decisions": self.lr_decay_decisions >= 0,
@@ -172,17 +187,35 @@ def _mlp(sizes: list[int], out_gain: float, generator: torch.Generator) -> nn.Se
     return nn.Sequential(*layers)
 
 
+def _attention_head(
+    obs_size: int, rows: VehicleRows, n_out: int, out_gain: float, generator: torch.Generator
+) -> nn.Sequential:
+    """Ego attention, then a linear layer to ``n_out``; orthogonal init as the MLP's."""
+    net = nn.Sequential(EgoAttention(obs_size, rows), nn.Linear(DECODER[-1], n_out))
+    orthogonal_init(net, float(np.sqrt(2)), out_gain, generator)
+    return net
+
+
 class PolicyValueNet(nn.Module):
-    """Separate policy and value MLPs over the same observation (no shared trunk: the value loss
-    cannot disturb the policy's features)."""
+    """Separate policy and value networks over the same observation (no shared trunk: the value
+    loss cannot disturb the policy's features): MLPs, or ego attention over the ``rows``."""
 
     def __init__(
-        self, obs_size: int, n_actions: int, hidden: tuple[int, ...], generator: torch.Generator
+        self,
+        obs_size: int,
+        n_actions: int,
+        hidden: tuple[int, ...],
+        generator: torch.Generator,
+        rows: VehicleRows | None = None,
     ) -> None:
         super().__init__()
         # small policy gain: near-uniform initial probabilities; unit value gain
-        self.policy = _mlp([obs_size, *hidden, n_actions], 0.01, generator)
-        self.value = _mlp([obs_size, *hidden, 1], 1.0, generator)
+        if rows is None:
+            self.policy = _mlp([obs_size, *hidden, n_actions], 0.01, generator)
+            self.value = _mlp([obs_size, *hidden, 1], 1.0, generator)
+        else:
+            self.policy = _attention_head(obs_size, rows, n_actions, 0.01, generator)
+            self.value = _attention_head(obs_size, rows, 1, 1.0, generator)
 
     def forward(self, obs: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(B, D), (B, A) bool -> masked log-probs (B, A), -inf where unavailable; V (B,)."""
@@ -340,7 +373,10 @@ class _ActorCriticAgent:
         self.n_actions = int(action_space.n)
         # one generator for init, sampling and minibatch order: the seed fixes everything
         self.generator = torch.Generator().manual_seed(seed)
-        self.net = PolicyValueNet(self.obs_size, self.n_actions, config.hidden, self.generator)
+        rows = attention_rows(self.name, config.network, observation_space)
+        self.net = PolicyValueNet(
+            self.obs_size, self.n_actions, config.hidden, self.generator, rows
+        )
         self.optimizer = torch.optim.Adam(self.net.parameters(), lr=config.lr, eps=1e-5, fused=True)
         self.decisions = 0  # transitions observed
         self.updates = 0  # gradient updates done (rollouts or episode batches)
@@ -464,8 +500,13 @@ class _RolloutAgent(_ActorCriticAgent):
     def actor(self) -> NumpyActor:
         """The policy now, as numpy arrays for the env workers to act with during a rollout
         (see ``agents/actor.py``); the value network stays here."""
+        first, logits = self.net.policy[0], self.net.policy[-1]
+        if isinstance(first, EgoAttention):
+            assert isinstance(logits, nn.Linear)
+            weight, bias = numpy_linear(logits)
+            return NumpyEgoAttention(first.numpy_arrays(), weight, bias)
         linears = [m for m in self.net.policy if isinstance(m, nn.Linear)]
-        return NumpyActor(
+        return NumpyMLP(
             weights=tuple(m.weight.detach().numpy().T.copy() for m in linears),
             biases=tuple(m.bias.detach().numpy().copy() for m in linears),
         )

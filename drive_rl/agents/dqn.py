@@ -34,13 +34,20 @@ from gymnasium import spaces
 from torch import nn
 
 from drive_rl.agents.base import ActOutput, Transition, earlier_checkpoint
+from drive_rl.agents.networks import NETWORKS, attention_rows, body
 from drive_rl.errors import UserError
+from drive_rl.spaces import VehicleRows
 
 
 @dataclass(frozen=True)
 class DQNConfig:
+    network: str = "mlp"
+    """The Q-network's body: ``mlp`` over the flat observation, or ``ego_attention`` (the ego's
+    row queries the other vehicles' rows, ``agents/networks.py``: the same Q-values whatever
+    order the vehicles come in)."""
     hidden: tuple[int, ...] = (256, 256)
-    """Widths of the hidden layers of the Q-network (ReLU)."""
+    """Widths of the hidden layers of the Q-network (ReLU); ``mlp`` only (ego attention's sizes
+    are the paper's)."""
     lr: float = 5e-4
     """Adam learning rate."""
     gamma: float = 0.8
@@ -96,6 +103,7 @@ class DQNConfig:
 
     def __post_init__(self) -> None:
         checks = {
+            "network": self.network in NETWORKS,
             "hidden": all(w > 0 for w in self.hidden) and len(self.hidden) > 0,
             "lr": self.lr > 0,
             "gamma": 0.0 <= self.gamma <= 1.0,
@@ -124,16 +132,19 @@ class DQNConfig:
 
 
 class QNetwork(nn.Module):
-    """An MLP from observations to one Q-value per maneuver, optionally with a dueling head."""
+    """A body (MLP, or ego attention over the ``rows``) from observations to one Q-value per
+    maneuver, optionally with a dueling head."""
 
-    def __init__(self, obs_dim: int, n_actions: int, hidden: tuple[int, ...], dueling: bool):
+    def __init__(
+        self,
+        obs_dim: int,
+        n_actions: int,
+        hidden: tuple[int, ...],
+        dueling: bool,
+        rows: VehicleRows | None = None,
+    ):
         super().__init__()
-        layers: list[nn.Module] = []
-        width = obs_dim
-        for h in hidden:
-            layers += [nn.Linear(width, h), nn.ReLU()]
-            width = h
-        self.body = nn.Sequential(*layers)
+        self.body, width = body(obs_dim, rows, hidden)
         self.dueling = dueling
         self.advantage = nn.Linear(width, n_actions)
         self.value = nn.Linear(width, 1) if dueling else None
@@ -297,6 +308,7 @@ class DQN:
         self.config = config
         self.obs_dim = int(np.prod(observation_space.shape))
         self.n_actions = int(action_space.n)
+        rows = attention_rows(self.name, config.network, observation_space)
         need = ReplayBuffer.bytes_needed(config.buffer_size, self.obs_dim, self.n_actions)
         available = _available_memory_bytes()
         if available is not None and need > 0.8 * available:
@@ -308,8 +320,8 @@ class DQN:
         self.rng = np.random.default_rng(seed)
         with torch.random.fork_rng(devices=[]):  # networks from our seed, global RNG untouched
             torch.manual_seed(seed)
-            self.q = QNetwork(self.obs_dim, self.n_actions, config.hidden, config.dueling)
-        self.q_target = QNetwork(self.obs_dim, self.n_actions, config.hidden, config.dueling)
+            self.q = QNetwork(self.obs_dim, self.n_actions, config.hidden, config.dueling, rows)
+        self.q_target = QNetwork(self.obs_dim, self.n_actions, config.hidden, config.dueling, rows)
         self.q_target.load_state_dict(self.q.state_dict())
         self.q_target.requires_grad_(False)
         self.optimizer = torch.optim.Adam(self.q.parameters(), lr=config.lr, fused=True)

@@ -13,18 +13,21 @@ import numpy as np
 
 from drive_rl.config import Scenario
 from drive_rl.env.metrics import time_to_collision_s
-from drive_rl.env.observation import observation_size, observe
+from drive_rl.env.observation import observation_size, observe, vehicle_rows
 from drive_rl.env.outcomes import Outcome, StallClock, ends_episode, episode_success, infractions
 from drive_rl.env.reward import TERMS, reward_terms, total_reward
 from drive_rl.env.safety import fallback, safe_mask
+from drive_rl.spaces import ObservationBox
 from drive_rl.traffic.scenario import load_scenario
 from drive_rl.types import N_MANEUVERS, Maneuver, RoadGeometry, TrafficBackend, TrafficSnapshot
 
 
-def env_spaces(scenario: Scenario) -> tuple[gym.spaces.Box, gym.spaces.Discrete]:
-    """The observation and action spaces of a ``DrivingEnv`` on ``scenario``."""
-    size = observation_size(scenario.observation)
-    return gym.spaces.Box(-1.0, 1.0, (size,), dtype=np.float32), gym.spaces.Discrete(N_MANEUVERS)
+def env_spaces(scenario: Scenario) -> tuple[ObservationBox, gym.spaces.Discrete]:
+    """The observation and action spaces of a ``DrivingEnv`` on ``scenario``; the observation
+    space says where its per-vehicle rows are (``spaces.VehicleRows``)."""
+    config = scenario.observation
+    box = ObservationBox(observation_size(config), vehicle_rows(config))
+    return box, gym.spaces.Discrete(N_MANEUVERS)
 
 
 class DrivingEnv(gym.Env[np.ndarray, np.int64]):

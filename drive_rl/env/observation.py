@@ -36,6 +36,7 @@ import numpy as np
 
 from drive_rl.config import ObservationConfig
 from drive_rl.env import ttc_grid
+from drive_rl.spaces import VehicleRows
 from drive_rl.types import Maneuver, TrafficSnapshot
 
 EGO_FEATURES = 5
@@ -64,6 +65,14 @@ def observation_size(config: ObservationConfig) -> int:
         return ttc_grid.state_count(config)  # another kind: refused there
     slots = LANE_SLOTS * SLOT_FEATURES if config.lane_slots else 0
     return EGO_FEATURES + VEHICLE_FEATURES * config.vehicles + slots + _road_size(config)
+
+
+def vehicle_rows(config: ObservationConfig) -> VehicleRows | None:
+    """Where the per-vehicle rows sit in the observation (what the ego-attention body attends
+    over); the ego block, the lane slots and the road ahead are the ego's own row."""
+    if config.kind != "kinematics":
+        return None
+    return VehicleRows(EGO_FEATURES, config.vehicles, VEHICLE_FEATURES)
 
 
 def observe(snapshot: TrafficSnapshot, config: ObservationConfig) -> np.ndarray:
