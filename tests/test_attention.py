@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 import torch
 from conftest import assert_same_run
+from test_rollouts import _settings  # the same small PPO run settings
 
 from drive_rl.agents.actor_critic import A2C, PPO, A2CConfig, PPOConfig
 from drive_rl.agents.dqn import DQN, DQNConfig
@@ -21,7 +22,7 @@ from drive_rl.env.driving_env import DrivingEnv, env_spaces
 from drive_rl.errors import UserError
 from drive_rl.traffic.scenario import load_scenario
 from drive_rl.training.checkpoint import load_checkpoint
-from drive_rl.training.train import TrainSettings, train
+from drive_rl.training.train import train
 
 
 @pytest.fixture(scope="module")
@@ -118,28 +119,15 @@ def test_a_ppo_run_with_attention_in_the_workers_resumes_bit_for_bit(
 ) -> None:
     config = PPOConfig(network="ego_attention", n_steps=8, n_epochs=2, minibatch_size=8)
 
-    def settings(steps: int) -> TrainSettings:
-        return TrainSettings(
-            scenario=str(short_scenario),
-            agent="ppo",
-            steps=steps,
-            seed=5,
-            envs=2,
-            checkpoint_every=10**6,
-            eval_every=0,
-            eval_episodes=0,
-            record_every=0,
-            log_every=10,
-        )
-
     straight, split = tmp_path / "straight", tmp_path / "split"
     straight.mkdir()
     split.mkdir()
-    train(settings(26), config, straight, progress=False)
-    train(settings(10), config, split, progress=False)  # 5 steps into the second rollout
+    train(_settings(short_scenario, "ppo", 26), config, straight, progress=False)
+    # stopped 5 steps into the first rollout of 8 steps x 2 envs
+    train(_settings(short_scenario, "ppo", 10), config, split, progress=False)
     middle = load_checkpoint(split / "checkpoints" / "latest.pt")
     assert middle["agent_config"]["network"] == "ego_attention"
-    train(settings(26), config, split, resume=middle, progress=False)
+    train(_settings(short_scenario, "ppo", 26), config, split, resume=middle, progress=False)
     assert_same_run(straight, split)
 
 
