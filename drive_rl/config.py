@@ -203,9 +203,11 @@ class OutcomesConfig:
     """Time without progress that counts as stalled [s]; 0: never."""
     stall_distance_m: float = field(default=1.0, metadata=_range(0.0, 1000.0))
     """Progress that resets the stall clock [m]."""
-    success: str = "distance"
+    success: str | None = None
     """"route": only a completed route is a success. "distance": also reaching the time limit
-    after ``success_distance_m`` without infraction (an open road)."""
+    after ``success_distance_m`` without infraction (an open road). Unset: "route" on a SUMO
+    scenario whose ego has a route (``ego_route``, ``ego_edges``, or ``ego_start_edge`` with
+    ``ego_end_edge``), "distance" elsewhere; the run's ``config.toml`` shows which."""
     success_distance_m: float = field(default=0.0, metadata=_range(0.0, 1e6))
     """With ``success = "distance"``: what the ego must have driven by the time limit [m]."""
 
@@ -447,6 +449,10 @@ def parse_scenario(data: dict[str, Any], path: Path) -> Scenario:
             raise ScenarioError(
                 f"{path}: outcomes.{key}: {value!r} is not one of {', '.join(INFRACTION_ACTIONS)}"
             )
+    if outcomes.success is None:  # the default: a routed SUMO scenario is judged by its route
+        routed = backend == "sumo" and _routed(sections["sumo"])
+        outcomes = dataclasses.replace(outcomes, success="route" if routed else "distance")
+        sections["outcomes"] = outcomes
     if outcomes.success not in SUCCESS_RULES:
         raise ScenarioError(
             f"{path}: outcomes.success: {outcomes.success!r} is not one of "
@@ -460,6 +466,13 @@ def parse_scenario(data: dict[str, Any], path: Path) -> Scenario:
         path=path,
         description=_coerce(top.get("description", ""), str, f"{path}: description"),
         **sections,
+    )
+
+
+def _routed(sumo: SumoSection) -> bool:
+    """Whether the ego has a route with an end it can complete (not only a start edge)."""
+    return (
+        sumo.ego_route is not None or bool(sumo.ego_edges) or sumo.ego_end_edge is not None
     )
 
 

@@ -20,7 +20,9 @@ time_limit         the episode's duration ran out                               
 
 At the time limit the episode is a success only with ``outcomes.success = "distance"``, after
 ``outcomes.success_distance_m`` and with no infraction on the way (an infraction set to
-``"penalty"`` does not end the episode, but it is counted and it spoils success).
+``"penalty"`` does not end the episode, but it is counted and it spoils success). A SUMO scenario
+whose ego has a route is judged by ``"route"`` unless it says otherwise (``config.py`` resolves
+the unset key when it reads the file): surviving a corridor is not completing it.
 """
 
 from __future__ import annotations

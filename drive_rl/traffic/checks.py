@@ -69,7 +69,13 @@ def _check_highway_scenario(scenario: Scenario) -> CheckedScenario:
 
 
 def _check_sumo_scenario(scenario: Scenario) -> CheckedScenario:
-    from drive_rl.traffic.sumo_files import check_signals, check_traffic, prepare, read_net
+    from drive_rl.traffic.sumo_files import (
+        check_signals,
+        check_traffic,
+        prepare,
+        read_net,
+        route_time_s,
+    )
 
     sumo = scenario.sumo
     assert sumo is not None
@@ -108,7 +114,23 @@ def _check_sumo_scenario(scenario: Scenario) -> CheckedScenario:
             f"note: left out of {sumo.sumocfg}: {', '.join(inputs.dropped)} "
             "(outputs and options drive-rl sets itself)",
         )
+    driving_s, red_s = route_time_s(scenario, inputs, net)
+    duration_s = scenario.episode.duration_s
+    if scenario.outcomes.success == "route" and duration_s < driving_s + red_s:
+        notes += (
+            f"warning: {scenario.path}: episode.duration_s = {duration_s:g} is shorter than the "
+            f"ego's route may need: {route_m:.0f} m at the speed limits takes {driving_s:.0f} s, "
+            f"plus up to {red_s:.0f} s of red at its signals ({driving_s + red_s:.0f} s in all); "
+            "an episode that meets every red ends at the time limit, no success",
+        )
+    notes += (f"success: {_SUCCESS_MEANS[scenario.outcomes.success or 'route']}",)
     return CheckedScenario(scenario, summary, notes)
+
+
+_SUCCESS_MEANS = {
+    "route": 'completing the route without an infraction (outcomes.success = "route")',
+    "distance": 'no collision or infraction by the time limit (outcomes.success = "distance")',
+}
 
 
 def _count(n: int, word: str) -> str:

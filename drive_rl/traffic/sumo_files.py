@@ -672,52 +672,106 @@ def prepare(scenario: Scenario) -> SumoInputs:
 _GREEN = set("gGsoO")  # a signal state that lets the ego's link go (or a signal that is off)
 
 
-def check_signals(scenario: Scenario, inputs: SumoInputs, net: Any) -> int:
-    """Refuse a route through a signal that never shows it green; returns the signals on it.
+Phase = tuple[str, float]  # a signal program's phase: its state string, its duration [s]
 
-    Programs come from the network and then the additional files; SUMO runs the one loaded last
-    (a ``<tlLogic>`` in an additional file replaces the network's), whose phases must give the
-    ego's link between two of its edges green at least once."""
-    programs: dict[str, list[tuple[str, Path, list[str]]]] = {}
+
+def _signal_programs(
+    inputs: SumoInputs, net: Any
+) -> dict[str, list[tuple[str, Path, list[Phase]]]]:
+    """Per signal, its programs in load order (the network's, then the additional files'):
+    program id, the file, the phases."""
+    programs: dict[str, list[tuple[str, Path, list[Phase]]]] = {}
     for tls in net.getTrafficLights():
         for program_id, program in tls.getPrograms().items():
-            phases = [phase.state for phase in program.getPhases()]
+            phases = [(phase.state, float(phase.duration)) for phase in program.getPhases()]
             programs.setdefault(tls.getID(), []).append((program_id, inputs.net, phases))
     for path in inputs.additional:
-        current: list[str] | None = None
+        current: list[Phase] | None = None
         for tag, attributes, _line in iter_xml(path, str(path)):
             if tag == "tlLogic":
                 current = []
                 entry = (attributes.get("programID", "?"), path, current)
                 programs.setdefault(attributes.get("id", "?"), []).append(entry)
             elif tag == "phase" and current is not None:
-                current.append(attributes.get("state", ""))
-    signals = 0
+                try:
+                    duration = float(attributes.get("duration", "0"))
+                except ValueError:
+                    duration = 0.0  # SUMO itself says what is wrong with it
+                current.append((attributes.get("state", ""), duration))
+    return programs
+
+
+def _route_signals(
+    inputs: SumoInputs, net: Any
+) -> list[tuple[str, str, str, list[int], tuple[str, Path, list[Phase]] | None]]:
+    """The signals on the ego's route: (from edge, to edge, signal id, the ego's link indices,
+    the program SUMO runs: the one loaded last, or ``None`` if there is none)."""
+    programs = _signal_programs(inputs, net)
+    found = []
     for a, b in itertools.pairwise(inputs.ego_edges):
         links = [
             (c.getTLSID(), c.getTLLinkIndex())
             for c in net.getEdge(a).getConnections(net.getEdge(b))
             if c.getTLSID()
         ]
-        if not links:
+        if links:
+            tls_id = links[0][0]
+            program = programs[tls_id][-1] if programs.get(tls_id) else None
+            found.append((a, b, tls_id, [i for _t, i in links], program))
+    return found
+
+
+def _goes(state: str, indices: list[int]) -> bool:
+    return any(0 <= i < len(state) and state[i] in _GREEN for i in indices)
+
+
+def check_signals(scenario: Scenario, inputs: SumoInputs, net: Any) -> int:
+    """Refuse a route through a signal that never shows it green; returns the signals on it.
+
+    Programs come from the network and then the additional files; SUMO runs the one loaded last
+    (a ``<tlLogic>`` in an additional file replaces the network's), whose phases must give the
+    ego's link between two of its edges green at least once."""
+    signals = _route_signals(inputs, net)
+    for a, b, tls_id, links, program in signals:
+        if program is None:
             continue
-        signals += 1
-        tls_id = links[0][0]
-        found = programs.get(tls_id, [])
-        if not found:
-            continue
-        program_id, path, phases = found[-1]  # SUMO runs the program loaded last
-        if not any(
-            0 <= index < len(state) and state[index] in _GREEN
-            for _tls, index in links
-            for state in phases
-        ):
+        program_id, path, phases = program
+        if not any(_goes(state, links) for state, _duration in phases):
             raise ScenarioError(
                 f"{path}: traffic light {tls_id!r} (program {program_id!r}) is never green for "
                 f"the ego's route from edge {a!r} to {b!r} (links "
-                f"{', '.join(str(i) for _t, i in links)}): the ego could never pass it"
+                f"{', '.join(str(i) for i in links)}): the ego could never pass it"
             )
-    return signals
+    return len(signals)
+
+
+def route_time_s(scenario: Scenario, inputs: SumoInputs, net: Any) -> tuple[float, float]:
+    """What the ego's route needs at least: the time to drive it at the speed limits (or the
+    ego's top target speed where that is lower), and the longest red each signal on it can
+    show the ego's link (the longest run of phases, around the cycle, that does not let it go),
+    summed: (driving [s], red [s]). Actuated programs count their phases' ``duration``."""
+    assert scenario.sumo is not None
+    top_mps = max(scenario.sumo.target_speeds_mps)
+    driving_s = 0.0
+    for edge_id in inputs.ego_edges:
+        edge = net.getEdge(edge_id)
+        driving_s += edge.getLength() / max(min(edge.getSpeed(), top_mps), 0.1)
+    red_s = 0.0
+    for _a, _b, _tls, links, program in _route_signals(inputs, net):
+        if program is None:
+            continue
+        phases = program[2]
+        stopped = [not _goes(state, links) for state, _d in phases]
+        if all(stopped) or not any(stopped):
+            continue
+        start = stopped.index(False)  # walk the cycle from a go phase: runs do not wrap
+        longest = run = 0.0
+        for k in range(1, len(phases) + 1):
+            at = (start + k) % len(phases)
+            run = run + phases[at][1] if stopped[at] else 0.0
+            longest = max(longest, run)
+        red_s += longest
+    return driving_s, red_s
 
 
 def first_departure_s(route_files: Sequence[Path]) -> float | None:
