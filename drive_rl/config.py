@@ -471,9 +471,7 @@ def parse_scenario(data: dict[str, Any], path: Path) -> Scenario:
 
 def _routed(sumo: SumoSection) -> bool:
     """Whether the ego has a route with an end it can complete (not only a start edge)."""
-    return (
-        sumo.ego_route is not None or bool(sumo.ego_edges) or sumo.ego_end_edge is not None
-    )
+    return sumo.ego_route is not None or bool(sumo.ego_edges) or sumo.ego_end_edge is not None
 
 
 def _check_sumo(sumo: SumoSection, path: Path) -> None:
