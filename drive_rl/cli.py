@@ -193,6 +193,12 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         default=10_000,
         help="first evaluation seed (disjoint from training seeds)",
     )
+    evaluate.add_argument(
+        "--shield",
+        choices=("on", "off"),
+        default=None,
+        help="evaluate with or without the scenario's safety shield (default: as it says)",
+    )
     evaluate.add_argument("--envs", type=bounds.envs, default=1)
     evaluate.add_argument("--force-envs", action="store_true", help="allow many --envs per core")
     evaluate.add_argument(

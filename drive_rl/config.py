@@ -174,13 +174,31 @@ class SafetyConfig:
     a shield lets it reach: the expert labels the learner's states, as in DAgger (Ross et al.
     2011)."""
 
+    teacher_fade: str = "none"
+    """The shield as a teacher that steps back (``env/teacher.py``): while training, each step
+    the shield intervenes (masks, replaces) only with a probability that fades from
+    ``teacher_p0`` to 0 over ``teacher_fade_share`` of the decision budget: "linear",
+    "exponential", or "none" (it always intervenes). Where it does not, it only judges (as
+    ``intervene = false``: ``info["unsafe_mask"]`` for ``shield_margin`` / ``shield_coef``).
+    Evaluation is never faded: ``drive-rl eval --shield off`` gives the figures without it."""
+    teacher_p0: float = field(default=1.0, metadata=_range(0.0, 1.0))
+    """The probability that the shield intervenes at a step, at the start of training."""
+    teacher_fade_share: float = field(default=0.5, metadata=_range(0.0, 1.0, open_lo=True))
+    """The share of the training budget after which the shield no longer intervenes."""
+
     @property
     def intervenes(self) -> bool:
         """Whether a shield is on that masks or replaces maneuvers (not only judges them)."""
         return self.shield and self.intervene
 
+    @property
+    def fades(self) -> bool:
+        """Whether training fades the shield's interventions out (``teacher_fade``)."""
+        return self.intervenes and self.teacher_fade != "none"
+
 
 INFRACTION_ACTIONS = ("terminate", "penalty")
+TEACHER_FADES = ("none", "linear", "exponential")
 SUCCESS_RULES = ("distance", "route")
 
 
@@ -453,6 +471,12 @@ def parse_scenario(data: dict[str, Any], path: Path) -> Scenario:
         routed = backend == "sumo" and _routed(sections["sumo"])
         outcomes = dataclasses.replace(outcomes, success="route" if routed else "distance")
         sections["outcomes"] = outcomes
+    safety = sections.get("safety", SafetyConfig())
+    if safety.teacher_fade not in TEACHER_FADES:
+        raise ScenarioError(
+            f"{path}: safety.teacher_fade: {safety.teacher_fade!r} is not one of "
+            + ", ".join(TEACHER_FADES)
+        )
     if outcomes.success not in SUCCESS_RULES:
         raise ScenarioError(
             f"{path}: outcomes.success: {outcomes.success!r} is not one of "

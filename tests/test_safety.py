@@ -259,6 +259,16 @@ def test_eval_cli_reports_shield_overrides(tmp_path: Path) -> None:
     assert "shield overrides / ep" in result.stdout
     # with a masking shield an unmasked policy's unsafe picks are exactly the overrides
     assert metrics["unsafe_picks"] == metrics["shield_interventions"]
+    assert "(shield on, on highway-shielded)" in result.stdout
+    # --shield off: the same scenario and seeds without it; the table says so
+    off = main_cli(
+        "eval", "--scenario", "highway-shielded", "--policy", "idle", "--episodes", "2",
+        "--shield", "off", "--json", str(tmp_path / "off.json"),
+    )  # fmt: skip
+    assert off.returncode == 0, off.stderr
+    assert "(shield off, on highway-shielded)" in off.stdout
+    report = json.loads((tmp_path / "off.json").read_text())
+    assert report["shield"] == "off" and "shield overrides" not in off.stdout
 
 
 def test_eval_cli_counts_unsafe_picks_where_the_shield_only_judges(tmp_path: Path) -> None:

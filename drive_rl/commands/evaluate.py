@@ -7,6 +7,7 @@ the recorders the user asked for (``viz``), and prints the table.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 import time
 from dataclasses import dataclass
@@ -16,6 +17,7 @@ from typing import Any
 from drive_rl.agents.registry import BASELINE_NAMES
 from drive_rl.commands.recording import episode_recorder
 from drive_rl.commands.table import format_interval_table, format_table
+from drive_rl.config import SafetyConfig
 from drive_rl.errors import UserError
 
 
@@ -117,7 +119,10 @@ def evaluate_policies(
     n_envs: int,
     record_dir: Path | None,
     progress: bool = True,
+    shield: str | None = None,
 ) -> dict[str, Any]:
+    """``shield``: "off" evaluates without the scenario's shield, "on" with it (its settings,
+    or the defaults where it has none); None: as the scenario says."""
 
     from drive_rl.agents.baselines import ego_driver_for
     from drive_rl.env.driving_env import env_spaces
@@ -126,6 +131,9 @@ def evaluate_policies(
 
     check_eval_seeds(first_seed, episodes)
     scenario = validate_scenario(scenario_text)  # every check, before a worker exists
+    if shield is not None:
+        safety = dataclasses.replace(scenario.safety, shield=shield == "on")
+        scenario = dataclasses.replace(scenario, safety=safety)
     # the spaces DrivingEnv declares, without starting a simulator in this process
     spaces: tuple[Any, Any] = env_spaces(scenario)
     results: dict[str, Any] = {}
@@ -183,10 +191,17 @@ def evaluate_policies(
         }
     return {
         "scenario": scenario.name,
+        "shield": _shield_state(scenario.safety),
         "episodes": episodes,
         "first_seed": first_seed,
         "policies": results,
     }
+
+
+def _shield_state(safety: SafetyConfig) -> str:
+    if not safety.shield:
+        return "off"
+    return "on" if safety.intervenes else "judging only"
 
 
 def over_seeds(candidates: list[Candidate], report: dict[str, Any]) -> dict[str, Any]:
@@ -243,8 +258,10 @@ def eval_command(args: argparse.Namespace) -> int:
         args.seed,
         args.envs,
         Path(args.record) if args.record else None,
+        shield=getattr(args, "shield", None),
     )
     print(format_table({label: r["metrics"] for label, r in report["policies"].items()}))
+    print(f"(shield {report['shield']}, on {report['scenario']})")
     report["settings"] = over_seeds(candidates, report)
     if report["settings"]:
         print(

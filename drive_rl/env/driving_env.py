@@ -17,6 +17,7 @@ from drive_rl.env.observation import observation_size, observe, vehicle_rows
 from drive_rl.env.outcomes import Outcome, StallClock, ends_episode, episode_success, infractions
 from drive_rl.env.reward import TERMS, reward_terms, total_reward
 from drive_rl.env.safety import fallback, safe_mask
+from drive_rl.env.teacher import intervene_probability, split_seed
 from drive_rl.spaces import ObservationBox
 from drive_rl.traffic.scenario import load_scenario
 from drive_rl.types import N_MANEUVERS, Maneuver, RoadGeometry, TrafficBackend, TrafficSnapshot
@@ -54,6 +55,9 @@ class DrivingEnv(gym.Env[np.ndarray, np.int64]):
         self._mask = np.ones(N_MANEUVERS, dtype=bool)  # the maneuvers offered in the last info
         self._safe = self._mask  # those of them that pass the shield (all, without one)
         self._unsafe = ~self._mask  # those available that fail it (none, without one)
+        self._intervening = self.scenario.safety.intervenes  # the shield acts at this step
+        self._intervene_p = 1.0  # how likely it is to, at each step of this episode
+        self._teacher_rng = np.random.default_rng(0)
         self._decisions = 0
         self._info_snapshot = True
         self._stall_clock = StallClock(self.scenario.outcomes)
@@ -65,12 +69,22 @@ class DrivingEnv(gym.Env[np.ndarray, np.int64]):
         """``options={"info_snapshot": False}``: step infos of this episode leave out the
         ``snapshot`` (the reset info keeps it), which is what a worker process would otherwise
         pickle for the parent on every decision; the pool asks for it only where a recorder
-        keeps the episode."""
+        keeps the episode.
+
+        A training seed may carry the stage of a fading shield (``env/teacher.py``): it is
+        stripped here, so the traffic is the seed's whatever the stage."""
+        stage = None
+        if seed is not None:
+            seed, stage = split_seed(seed)
         super().reset(seed=seed)
         self._info_snapshot = bool((options or {}).get("info_snapshot", True))
         # The backend's seed comes from the env's generator: reset(seed=s) pins the episode,
         # and later resets without a seed continue deterministically from it.
         backend_seed = int(self.np_random.integers(2**31 - 1))
+        self._intervene_p = intervene_probability(self.scenario.safety, stage)
+        # Whether the fading shield intervenes at each step: drawn from the episode's own
+        # generator (never from np_random, whose draws pick the next episodes' traffic).
+        self._teacher_rng = np.random.default_rng([backend_seed, 0x7EAC4E])
         self._snapshot = self.backend.reset(backend_seed)
         self._decisions = 0
         self._stall_clock.reset(self._snapshot)
@@ -87,9 +101,10 @@ class DrivingEnv(gym.Env[np.ndarray, np.int64]):
         maneuver = Maneuver(int(action))
         # The shield replaces a maneuver that fails its checks (picked by a policy that ignores
         # masks, or offered in the mask when the shield only intervenes: ``safety.mask`` off);
-        # a shield that only judges (``safety.intervene`` off) replaces nothing.
+        # a shield that only judges (``safety.intervene`` off, or a fading teacher's step
+        # off) replaces nothing.
         safety = self.scenario.safety
-        shielded = safety.intervenes and not self._safe[maneuver]
+        shielded = self._intervening and not self._safe[maneuver]
         unsafe_pick = bool(self._unsafe[maneuver])  # available, and fails the checks
         if shielded:
             maneuver = fallback(self._safe)
@@ -120,6 +135,7 @@ class DrivingEnv(gym.Env[np.ndarray, np.int64]):
             )
         info["maneuver"] = int(maneuver)  # what was carried out
         info["shield_intervened"] = shielded
+        info["shield_active"] = self._intervening  # for this step's pick (a teacher may not be)
         info["unsafe_pick"] = unsafe_pick  # the pick failed the checks, replaced or not
         return self._observe(), reward, terminated, truncated, info
 
@@ -142,7 +158,11 @@ class DrivingEnv(gym.Env[np.ndarray, np.int64]):
         self._safe = (
             safe_mask(snapshot, safety, self.scenario.observation) if safety.shield else available
         )
-        self._mask = self._safe if safety.mask and safety.intervene else available
+        # The next pick's shield: a fading teacher intervenes with the episode's probability.
+        self._intervening = safety.intervenes and (
+            self._intervene_p >= 1.0 or self._teacher_rng.random() < self._intervene_p
+        )
+        self._mask = self._safe if safety.mask and self._intervening else available
         self._unsafe = available & ~self._safe
         info = {
             "speed_mps": snapshot.ego.speed_mps,

@@ -38,6 +38,7 @@ from drive_rl.training.seeds import (
     TRAIN_SEED_BASE,
     SeedPlan,
     evaluation_seeds,
+    staged_plan,
     train_seed,
     training_seeds,
 )
@@ -196,7 +197,8 @@ class EpisodeLoop:
         """The simulator side of starting episodes: reset env i for its
         ``episode_of_env[i]``-th episode with the seed plan's seed, in a new slot; the
         (env, reset info) pairs for :meth:`announce_starts`."""
-        plan = {i: self.seeds(i, episode) for i, episode in episode_of_env.items()}
+        seeds = self.seed_plan(self.decisions)
+        plan = {i: seeds(i, episode) for i, episode in episode_of_env.items()}
         episode_numbers = {i: self.episodes + order for order, i in enumerate(plan)}
         snapshots = {
             i: counted and any(hook.keeps(episode_numbers[i]) for hook in self.hooks)
@@ -212,6 +214,16 @@ class EpisodeLoop:
             self.open_slot(i, episode_of_env[i], seed, counted)
             started.append((i, info))
         return started
+
+    def seed_plan(self, decisions: int) -> SeedPlan:
+        """The seed plan of episodes reset after ``decisions``: where this loop trains with a
+        shield that fades (``env/teacher.py``), its seeds carry the fade's stage then."""
+        safety = self.pool.scenario.safety
+        if not (self.learn and safety.fades and self.max_decisions):
+            return self.seeds
+        from drive_rl.env.teacher import stage_of
+
+        return staged_plan(self.seeds, stage_of(decisions, self.max_decisions, safety))
 
     def open_slot(self, i: int, episode_of_env: int, seed: int, counted: bool) -> None:
         """Env i began its n-th episode (reset with ``seed``): the next global episode number."""

@@ -126,6 +126,7 @@ class WorkerRollouts(Schedule):
         self.chunk_episode_of_env: list[int] = []  # where each env's next chunk starts
         self.actor: NumpyActor | None = None  # the policy the workers act with
         self.decisions_sent = 0  # the loop's decisions once the chunks sent are played
+        self.rollout_decisions = 0  # the loop's decisions when the rollout began
 
     def start(self) -> None:
         self.chunk_episode_of_env = [0] * self.loop.pool.n_envs
@@ -140,6 +141,7 @@ class WorkerRollouts(Schedule):
         self.chunk_episode_of_env = [slot.episode_of_env for slot in self.loop.slots]
         self.actor = self.agent.actor()
         self.decisions_sent = self.loop.decisions
+        self.rollout_decisions = self.loop.decisions - self.steps_done * self.loop.pool.n_envs
         self._send_chunks()
 
     def state_dict(self) -> dict[str, Any]:
@@ -151,7 +153,7 @@ class WorkerRollouts(Schedule):
         self.uniforms = self.agent.rollout_noise(self.loop.pool.n_envs)
         self.steps_done = self.steps_sent = 0
         self.actor = self.agent.actor()
-        self.decisions_sent = self.loop.decisions
+        self.decisions_sent = self.rollout_decisions = self.loop.decisions
         self._send_chunks()
 
     def _next_span(self) -> tuple[int, int] | None:
@@ -181,7 +183,9 @@ class WorkerRollouts(Schedule):
             i: (self.chunk_episode_of_env[i], self.uniforms[first:end, i], snapshots)
             for i in self.loop.pool.group_envs[group]
         }
-        self.loop.pool.call_async(group, "rollout_chunk", self.actor, self.loop.seeds, plans)
+        # (episodes reset in a rollout carry the fade's stage at its start: env/teacher.py)
+        seeds = self.loop.seed_plan(self.rollout_decisions)
+        self.loop.pool.call_async(group, "rollout_chunk", self.actor, seeds, plans)
 
     def _mark_sent(self, span: tuple[int, int]) -> None:
         self.steps_sent = span[1]

@@ -45,3 +45,17 @@ def _evaluation_seed_plan(
 ) -> tuple[int, bool]:
     slot = env_index + episode_of_env * n_envs
     return first + slot, slot < episodes
+
+
+def staged_plan(plan: SeedPlan, stage: int) -> SeedPlan:
+    """``plan`` with each seed carrying the stage of a fading shield (``env/teacher.py``)."""
+    return functools.partial(_staged_seed_plan, plan, stage)
+
+
+def _staged_seed_plan(
+    plan: SeedPlan, stage: int, env_index: int, episode_of_env: int
+) -> tuple[int, bool]:
+    from drive_rl.env.teacher import staged_seed
+
+    seed, counted = plan(env_index, episode_of_env)
+    return staged_seed(seed, stage), counted
