@@ -104,7 +104,8 @@ class DrivingEnv(gym.Env[np.ndarray, np.int64]):
         # a shield that only judges (``safety.intervene`` off, or a fading teacher's step
         # off) replaces nothing.
         safety = self.scenario.safety
-        shielded = self._intervening and not self._safe[maneuver]
+        active = self._intervening  # drawn with the last info, for this pick
+        shielded = active and not self._safe[maneuver]
         unsafe_pick = bool(self._unsafe[maneuver])  # available, and fails the checks
         if shielded:
             maneuver = fallback(self._safe)
@@ -135,7 +136,7 @@ class DrivingEnv(gym.Env[np.ndarray, np.int64]):
             )
         info["maneuver"] = int(maneuver)  # what was carried out
         info["shield_intervened"] = shielded
-        info["shield_active"] = self._intervening  # for this step's pick (a teacher may not be)
+        info["shield_active"] = active  # it could intervene at this pick (a teacher may not)
         info["unsafe_pick"] = unsafe_pick  # the pick failed the checks, replaced or not
         return self._observe(), reward, terminated, truncated, info
 
