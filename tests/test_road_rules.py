@@ -339,3 +339,28 @@ def test_the_shield_does_not_drive_into_the_yellows_dilemma(make_env):
         assert not terminated and not info["ran_red_light"]
     assert info["speed_mps"] == 0.0 and info["snapshot"].signal.state == "red"
     assert 0.0 < info["snapshot"].signal.distance_m < 5.0
+
+
+def test_no_lane_change_inside_a_junction_into_a_lane_that_ends(make_env):
+    """Inside a junction getBestLanes lists only the lane the connection leads to, so the lane
+    beside it read "absent, continues" and a lane change there into a left-turn-only lane
+    passed the lane-end check (the ego then ran out of lane at the next junction). Now the
+    lanes beyond the junction come from the network: that one ends, and the change is refused.
+    The policy changes left whenever it is offered."""
+    env = make_env(str(DATA / "sumo_junction_lanes"))
+    _obs, info = env.reset(seed=0)
+    inside = 0
+    for _ in range(80):
+        snapshot = info["snapshot"]
+        if _libsumo().vehicle.getRoadID(EGO_ID).startswith(":j_"):  # in junction j
+            inside += 1
+            left, own, _right = snapshot.lanes_ahead
+            assert left.present and not left.continues and own.continues
+            assert not info["action_mask"][Maneuver.LANE_LEFT]
+        offered = info["action_mask"][Maneuver.LANE_LEFT]
+        _obs, _r, terminated, truncated, info = env.step(
+            int(Maneuver.LANE_LEFT) if offered else IDLE
+        )
+        if terminated or truncated:
+            break
+    assert inside >= 2 and info["outcome"] == "route_completed", info["snapshot"].events

@@ -694,7 +694,8 @@ class SumoBackend:
         can drive in each before it must have left it, and whether that reaches the route's
         end. In a junction the lanes are those of the edge it leads to."""
         best = {entry[0]: entry for entry in ls.vehicle.getBestLanes(EGO_ID)}
-        if road.startswith(":"):
+        in_junction = road.startswith(":")
+        if in_junction:
             lane_id = self._lane_after_junction(ls, lane_id) or lane_id
             position_m = 0.0
         edge, _, index_text = lane_id.rpartition("_")
@@ -703,7 +704,13 @@ class SumoBackend:
         farthest_m = max((float(entry[1]) for entry in best.values()), default=0.0)
         found = []
         for offset in (1, 0, -1):  # SUMO's lane index grows to the left
-            entry = best.get(f"{edge}_{int(index_text) + offset}")
+            neighbour = f"{edge}_{int(index_text) + offset}"
+            entry = best.get(neighbour)
+            if entry is None and in_junction and not edge.startswith(":"):
+                # Inside a junction getBestLanes lists only the lane the connection leads to;
+                # the lanes beside it on the next edge are read from the network instead.
+                found.append(self._lane_beyond_junction(ls, edge, neighbour))
+                continue
             if entry is None:
                 found.append(NO_LANE)
                 continue
@@ -711,6 +718,19 @@ class SumoBackend:
             left_m = max(0.0, float(entry[1]) - position_m)
             found.append(LaneAhead(True, continues, math.inf if continues else left_m))
         return found[0], found[1], found[2]
+
+    def _lane_beyond_junction(self, ls: Any, edge: str, lane_id: str) -> LaneAhead:
+        """A lane of the edge after the junction the ego is in: absent, or whether it leads on
+        to the route's edge after that one (else it must be left within its length)."""
+        index = int(lane_id.rpartition("_")[2])
+        if not 0 <= index < self._lane_count(ls, edge):
+            return NO_LANE
+        edges = self.inputs.ego_edges
+        before = ls.vehicle.getRouteIndex(EGO_ID)  # in a junction, still the edge before it
+        on_route = 0 <= before < len(edges) - 2 and edges[before + 1] == edge
+        if not on_route or not self._is_dead_end(ls, lane_id, edges[before + 2]):
+            return LaneAhead(present=True)  # it leads on (or the route ends on this edge)
+        return LaneAhead(True, False, self._lane(ls, lane_id)[0])
 
     def _red_in_s(self, ls: Any, signal: tuple[str, int, float, str], switch_in_s: float) -> float:
         """Until the ego's link of ``signal`` turns red: the rest of the running phase, then
