@@ -238,6 +238,51 @@ class HighwaySection:
     """Overrides of that environment's ``default_config()``; keys are checked against it."""
 
 
+GENERATED_KINDS = ("grid", "spider", "rand")
+SIGNAL_TYPES = ("static", "actuated", "delay_based")
+
+
+@dataclass(frozen=True)
+class GenerateConfig:
+    """``[sumo.generate]``: a new road network per map, built with SUMO's own tools
+    (``netgenerate``, ``randomTrips.py``; see ``traffic/generated.py``), instead of files.
+
+    Every map is a pure function of its map seed and these keys: each range is drawn from per
+    map. Training episodes drive on the map seeds ``0 .. maps - 1``, evaluation (held-out)
+    episodes on ``HELD_OUT_MAP_SEED + 0 .. held_out_maps - 1``: the two never share a map.
+    """
+
+    kinds: tuple[str, ...] = ("grid",)
+    """Network kinds, one drawn per map: ``grid``, ``spider``, ``rand`` (netgenerate's)."""
+    maps: int = field(default=64, metadata=_range(1, 2**20))
+    """Training maps: map seeds 0 .. maps - 1, the episode seed picks one."""
+    held_out_maps: int = field(default=16, metadata=_range(1, 2**20))
+    """Held-out maps for evaluation episodes (seeds below 2^31), never trained on."""
+    lanes: tuple[int, int] = (1, 3)
+    """Lanes per direction on the streets, drawn from this range (inclusive)."""
+    turn_lanes: tuple[int, int] = (0, 1)
+    """Extra left-turn lanes before each junction, drawn from this range (inclusive)."""
+    turn_lane_m: float = field(default=40.0, metadata=_range(5.0, 500.0))
+    """Length of the generated turn lanes [m]."""
+    speed_limits_mps: tuple[float, ...] = (11.11, 13.89, 16.67)
+    """Speed limits of the streets, one drawn per map [m/s]."""
+    junctions: tuple[int, int] = (3, 5)
+    """Grid: junctions per side; spider: circles; rand: a size, drawn from this range."""
+    block_m: tuple[float, float] = (150.0, 250.0)
+    """Distance between neighbouring junctions, drawn from this range [m]."""
+    signal_types: tuple[str, ...] = SIGNAL_TYPES
+    """Signal program types, one drawn per map: ``static``, ``actuated``, ``delay_based``."""
+    cycle_s: tuple[int, int] = (60, 120)
+    """Signal cycle, drawn from this range [s]."""
+    signal_offsets: bool = True
+    """Shift half the signals by half a cycle and a quarter by a quarter (drawn per map)."""
+    trip_period_s: tuple[float, float] = (1.0, 4.0)
+    """Seconds between two departures of the background traffic (randomTrips ``-p``), drawn
+    log-uniformly from this range: lower is denser [s]."""
+    route_signals: int = field(default=3, metadata=_range(1, 64))
+    """The ego's route crosses at least this many signalised junctions."""
+
+
 @dataclass(frozen=True)
 class SumoSection:
     """SUMO files (paths relative to the scenario folder) and how the ego is placed."""
@@ -256,6 +301,13 @@ class SumoSection:
     """Plain connection file (``.con.xml``) for netconvert, optional."""
     types: str | None = None
     """Plain edge-type file (``.typ.xml``) for netconvert, optional."""
+    generate: GenerateConfig | None = None
+    """``[sumo.generate]``: generated networks, one per map seed, instead of files (the ego's
+    route is then chosen on each map)."""
+    signal_shift: bool = True
+    """Shift every signal program by the same time, drawn from the episode seed within the
+    longest cycle, at each reset: episodes meet the signals at different phases (the signals
+    keep their offsets to each other, a green wave stays one)."""
     additional: tuple[str, ...] = ()
     """Additional files: signal programs (``<tlLogic>``), stops; files that write outputs are
     refused."""
@@ -314,6 +366,10 @@ class Scenario:
     outcomes: OutcomesConfig = field(default_factory=OutcomesConfig)
     highway: HighwaySection | None = None
     sumo: SumoSection | None = None
+    mix: tuple[MixMember, ...] = ()
+    """A mix (``[mix]``): its scenarios and their weights; each episode plays one of them, drawn
+    from the episode's seed (``traffic/maps.py``). Its own sections are its first member's; the
+    members share the observation layout and the decision period."""
 
     @property
     def folder(self) -> Path:
@@ -322,6 +378,110 @@ class Scenario:
     def resolve(self, relative: str, key: str) -> Path:
         """A path of the scenario, refused where it leaves the scenario's folder."""
         return resolve_inside(self.folder, relative, self.path, key)
+
+
+@dataclass(frozen=True)
+class MixMember:
+    """One scenario of a mix, and how often an episode plays it (relative weight)."""
+
+    scenario: Scenario
+    weight: float
+
+
+TRAIN_SEED_BASE = 2**31
+"""Training episodes reset with seeds in [2^31, 2^32); evaluation seeds lie below: disjoint
+(``training/seeds.py`` plans them; generated maps and mixes are drawn from them)."""
+HELD_OUT_MAP_SEED = 2**20
+"""Generated maps of evaluation episodes have map seeds from here on; training maps lie below."""
+
+
+def observation_mismatch(
+    trained: ObservationConfig, other: ObservationConfig, where: str = ""
+) -> str | None:
+    """The first observation setting in which ``other`` differs from ``trained`` (a policy's
+    inputs would mean something else), as ``observation.KEY: A here, B in WHERE``; else None."""
+    for item in dataclasses.fields(ObservationConfig):
+        a, b = getattr(trained, item.name), getattr(other, item.name)
+        if a != b:
+            shown = lambda v: list(v) if isinstance(v, tuple) else v  # noqa: E731
+            return f"observation.{item.name}: {shown(b)!r} here, {shown(a)!r} in {where}".rstrip()
+    return None
+
+
+def make_mix(
+    name: str, path: Path, description: str, members: list[tuple[Scenario, float]]
+) -> Scenario:
+    """A mix of scenarios as one :class:`Scenario`; refused where a member is itself a mix, or
+    differs from the first in its observation layout or decision period."""
+    if not members:
+        raise ScenarioError(f"{path}: mix.scenarios: give at least one scenario")
+    first = members[0][0]
+    for scenario, weight in members:
+        if scenario.mix:
+            raise ScenarioError(f"{path}: mix.scenarios: {scenario.name} is itself a mix")
+        if not (weight > 0.0 and math.isfinite(weight)):
+            raise ScenarioError(f"{path}: mix.weights: {weight!r} must be above 0")
+        differs = observation_mismatch(first.observation, scenario.observation, first.name)
+        if differs is not None:
+            raise ScenarioError(f"{path}: mix: scenario {scenario.name}: {differs}")
+        if scenario.episode.decision_period_s != first.episode.decision_period_s:
+            raise ScenarioError(
+                f"{path}: mix: scenario {scenario.name}: episode.decision_period_s: "
+                f"{scenario.episode.decision_period_s} here, "
+                f"{first.episode.decision_period_s} in {first.name}"
+            )
+    backend = "sumo" if any(s.backend == "sumo" for s, _ in members) else "highway"
+    return Scenario(
+        name=name,
+        backend=backend,
+        path=path,
+        description=description,
+        episode=first.episode,
+        observation=first.observation,
+        reward=first.reward,
+        safety=first.safety,
+        outcomes=first.outcomes,
+        mix=tuple(MixMember(s, float(w)) for s, w in members),
+    )
+
+
+MemberLoader = typing.Callable[[str, Path], Scenario]
+"""(a mix's scenario entry, the mix file) -> that scenario (``traffic/scenario.py`` finds it)."""
+
+
+def parse_mix(data: dict[str, Any], path: Path, load_member: MemberLoader) -> Scenario:
+    """A mix file: ``name``, ``description``, ``[mix]`` with ``scenarios`` (names or paths
+    relative to the file) and optional ``weights`` (default: equal)."""
+    for key in data:
+        if key not in ("name", "description", "mix"):
+            raise ScenarioError(
+                f"{path}: unknown key {key!r} in a mix file (known: name, description, [mix])"
+            )
+    table = data["mix"]
+    if not isinstance(table, dict):
+        raise ScenarioError(f"{path}: mix: expected a table, got {table!r}")
+    for key in table:
+        if key not in ("scenarios", "weights"):
+            raise ScenarioError(f"{path}: unknown key mix.{key!r} (known: scenarios, weights)")
+    if "scenarios" not in table:
+        raise ScenarioError(f"{path}: missing key mix.scenarios")
+    names = _coerce(table["scenarios"], tuple[str, ...], f"{path}: mix.scenarios")
+    weights = _coerce(
+        table.get("weights", [1.0] * len(names)), tuple[float, ...], f"{path}: mix.weights"
+    )
+    if len(weights) != len(names):
+        raise ScenarioError(
+            f"{path}: mix.weights: {len(weights)} weights for {len(names)} scenarios"
+        )
+    members = []
+    for i, (entry, weight) in enumerate(zip(names, weights, strict=True)):
+        try:
+            members.append((load_member(entry, path), weight))
+        except ScenarioError as error:
+            raise ScenarioError(f"{path}: mix.scenarios[{i}]: {error}") from None
+    name = _coerce(data.get("name", path.stem), str, f"{path}: name")
+    description = _coerce(data.get("description", ""), str, f"{path}: description")
+    return make_mix(name, path, description, members)
 
 
 BACKENDS = ("highway", "sumo")
@@ -408,6 +568,14 @@ def _check_range(value: Any, meta: typing.Mapping[str, Any], where: str) -> None
         raise ScenarioError(f"{where}: {value!r} is out of range (must be <= {hi})")
 
 
+def _table_type(tp: Any) -> type | None:
+    """The dataclass of an annotation ``X`` or ``X | None`` that is one, else None."""
+    union = typing.get_origin(tp) in (typing.Union, types.UnionType)
+    options = typing.get_args(tp) if union else (tp,)
+    found = [o for o in options if dataclasses.is_dataclass(o) and isinstance(o, type)]
+    return found[0] if found else None
+
+
 def build_dataclass(cls: type, data: Any, source: Path, prefix: str) -> Any:
     """Validate a TOML table into the frozen dataclass ``cls``; errors name file and key."""
     where = f"{source}: {prefix}" if prefix else str(source)
@@ -424,6 +592,10 @@ def build_dataclass(cls: type, data: Any, source: Path, prefix: str) -> Any:
     kwargs = {}
     for name, value in data.items():
         key = f"{prefix}.{name}" if prefix else name
+        table = _table_type(hints[name])
+        if table is not None:  # a nested table, such as [sumo.generate]
+            kwargs[name] = build_dataclass(table, value, source, key)
+            continue
         coerced = _coerce(value, hints[name], f"{source}: {key}")
         _check_range(coerced, fields[name].metadata, f"{source}: {key}")
         kwargs[name] = coerced
@@ -503,13 +675,18 @@ def _check_sumo(sumo: SumoSection, path: Path) -> None:
         sumo.sumocfg is not None,
         sumo.net is not None,
         sumo.nodes is not None or sumo.edges is not None,
+        sumo.generate is not None,
     ]
     if sum(forms) != 1:
-        raise ScenarioError(f"{path}: [sumo] needs exactly one of sumocfg, net, or nodes + edges")
+        raise ScenarioError(
+            f"{path}: [sumo] needs exactly one of sumocfg, net, nodes + edges, or [sumo.generate]"
+        )
     if (sumo.nodes is None) != (sumo.edges is None):
         raise ScenarioError(f"{path}: [sumo] nodes and edges go together")
     ego_forms = [sumo.ego_route is not None, bool(sumo.ego_edges), sumo.ego_start_edge is not None]
-    if sum(ego_forms) != 1:
+    if sumo.generate is not None:
+        _check_generate(sumo, path)
+    elif sum(ego_forms) != 1:
         raise ScenarioError(
             f"{path}: [sumo] needs exactly one of ego_route, ego_edges or ego_start_edge"
         )
@@ -530,7 +707,52 @@ def _check_sumo(sumo: SumoSection, path: Path) -> None:
             resolve_inside(path.parent, value, path, f"sumo.{name}[{i}]")
 
 
-def load_scenario_file(path: Path) -> Scenario:
+def _check_generate(sumo: SumoSection, path: Path) -> None:
+    generate = sumo.generate
+    assert generate is not None
+    keys = ("ego_route", "ego_edges", "ego_start_edge", "ego_end_edge", "routes", "additional")
+    for key in keys:
+        if getattr(sumo, key):
+            raise ScenarioError(
+                f"{path}: sumo.{key}: not with [sumo.generate] (each generated map has its own "
+                "traffic and ego route)"
+            )
+    for key, allowed in (("kinds", GENERATED_KINDS), ("signal_types", SIGNAL_TYPES)):
+        values = getattr(generate, key)
+        if not values:
+            raise ScenarioError(f"{path}: sumo.generate.{key}: give at least one")
+        for i, value in enumerate(values):
+            if value not in allowed:
+                raise ScenarioError(
+                    f"{path}: sumo.generate.{key}[{i}]: {value!r} is not one of "
+                    + ", ".join(allowed)
+                )
+    limits: dict[str, tuple[float, float]] = {
+        "lanes": (1, 4),
+        "turn_lanes": (0, 2),
+        "junctions": (2, 8),
+        "block_m": (50.0, 1000.0),
+        "cycle_s": (20, 300),
+        "trip_period_s": (0.1, 60.0),
+    }
+    for key, (lo, hi) in limits.items():
+        low, high = getattr(generate, key)
+        if not lo <= low <= high <= hi:
+            raise ScenarioError(
+                f"{path}: sumo.generate.{key}: {[low, high]} must be a range within "
+                f"[{lo}, {hi}], lowest first"
+            )
+    if not generate.speed_limits_mps or not all(
+        3.0 <= v <= 40.0 for v in generate.speed_limits_mps
+    ):
+        raise ScenarioError(
+            f"{path}: sumo.generate.speed_limits_mps: {list(generate.speed_limits_mps)} must "
+            "be one or more speeds within [3, 40] m/s"
+        )
+
+
+def load_scenario_file(path: Path, load_member: MemberLoader | None = None) -> Scenario:
+    """A scenario file; a mix file (``[mix]``) needs ``load_member`` to find its scenarios."""
     path = Path(path)
     try:
         text = path.read_bytes().decode("utf-8")
@@ -542,4 +764,8 @@ def load_scenario_file(path: Path) -> Scenario:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as error:
         raise ScenarioError(f"{path}: invalid TOML: {error}") from None
+    if "mix" in data:
+        if load_member is None:
+            raise ScenarioError(f"{path}: a mix file: load it with traffic.scenario.load_scenario")
+        return parse_mix(data, path, load_member)
     return parse_scenario(data, path)

@@ -46,8 +46,12 @@ SECTION_NOTES = {
     "safety": "The rule-based safety shield (`env/safety.py`).",
     "outcomes": "How an episode ends and what counts as success (`env/outcomes.py`).",
     "highway": "highway-env backend only.",
-    "sumo": "SUMO backend only. Exactly one of `sumocfg`, `net`, `nodes` + `edges`; exactly "
-    "one of `ego_route`, `ego_edges`, `ego_start_edge`.",
+    "sumo": "SUMO backend only. Exactly one of `sumocfg`, `net`, `nodes` + `edges`, "
+    "`[sumo.generate]`; exactly one of `ego_route`, `ego_edges`, `ego_start_edge` (none with "
+    "`[sumo.generate]`).",
+    "sumo.generate": "Generated networks, one per map seed (`traffic/generated.py`, "
+    "docs/generated-maps.md). A mix file instead holds only `name`, `description` and `[mix]` "
+    "with `scenarios` (names, or paths relative to the file) and `weights` (default equal).",
 }
 
 
@@ -77,6 +81,8 @@ def _type(tp: typing.Any) -> str:
         return "table"
     if args and origin is not None:  # X | None
         return _type(args[0])
+    if dataclasses.is_dataclass(tp):
+        return "table"
     return {float: "number", int: "integer", bool: "true/false", str: "string"}.get(tp, str(tp))
 
 
@@ -104,7 +110,14 @@ def _range(meta: typing.Mapping[str, typing.Any]) -> str:
 
 
 def render() -> str:
-    from drive_rl.config import _SECTIONS, INFRACTION_ACTIONS, SUCCESS_RULES
+    from drive_rl.config import (
+        _SECTIONS,
+        GENERATED_KINDS,
+        INFRACTION_ACTIONS,
+        SIGNAL_TYPES,
+        SUCCESS_RULES,
+        GenerateConfig,
+    )
 
     choices = {
         ("outcomes", "red_light"): INFRACTION_ACTIONS,
@@ -112,9 +125,12 @@ def render() -> str:
         ("outcomes", "stalled"): INFRACTION_ACTIONS,
         ("outcomes", "success"): SUCCESS_RULES,
         ("observation", "kind"): ("kinematics", "ttc_grid"),
+        ("sumo.generate", "kinds"): GENERATED_KINDS,
+        ("sumo.generate", "signal_types"): SIGNAL_TYPES,
     }
     lines = [HEADER]
-    for section, cls in _SECTIONS.items():
+    sections: list[tuple[str, type]] = [*_SECTIONS.items(), ("sumo.generate", GenerateConfig)]
+    for section, cls in sections:
         hints = typing.get_type_hints(cls)
         docs = field_docs(cls)
         lines += [

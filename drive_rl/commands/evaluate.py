@@ -104,6 +104,27 @@ def _masked_in_training(scenario_text: str) -> bool:
     return safety.intervenes and safety.mask
 
 
+def refuse_other_observation(candidate: Candidate, scenario: Any) -> None:
+    """Refuse, in one line naming the key, a checkpoint whose training scenario observed the
+    road otherwise than ``scenario`` does (normalisation, slots, road fields): its inputs would
+    mean something else. A training scenario no longer found is not judged."""
+    from drive_rl.config import observation_mismatch
+    from drive_rl.traffic.scenario import load_scenario
+
+    if candidate.state is None or not candidate.scenario:
+        return
+    try:
+        trained = load_scenario(candidate.scenario)
+    except UserError:  # no longer there (a checkpoint from another machine): nothing to say
+        return
+    differs = observation_mismatch(trained.observation, scenario.observation, trained.name)
+    if differs is not None:
+        raise UserError(
+            f"{candidate.source}: trained with another observation than {scenario.name}'s: "
+            f"{differs} (the policy's inputs would mean something else)"
+        )
+
+
 def _learned_the_shield(state: dict[str, Any] | None) -> bool:
     """Whether a checkpoint's agent learned to keep to its shield (DQN's ``shield_margin``,
     PPO's ``shield_coef``), so that it drives without one as with it."""
@@ -136,6 +157,8 @@ def evaluate_policies(
         scenario = dataclasses.replace(scenario, safety=safety)
     # the spaces DrivingEnv declares, without starting a simulator in this process
     spaces: tuple[Any, Any] = env_spaces(scenario)
+    for candidate in candidates:
+        refuse_other_observation(candidate, scenario)
     results: dict[str, Any] = {}
     for candidate in candidates:
         agent = build_policy(candidate, spaces, first_seed)

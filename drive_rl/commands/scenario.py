@@ -9,8 +9,12 @@ from drive_rl.errors import UserError
 
 
 def list_command(args: argparse.Namespace) -> int:
-    from drive_rl.config import load_scenario_file
-    from drive_rl.traffic.scenario import LOCAL_SCENARIOS, local_scenario, scenario_paths
+    from drive_rl.traffic.scenario import (
+        LOCAL_SCENARIOS,
+        load_scenario,
+        local_scenario,
+        scenario_paths,
+    )
 
     listed = list(scenario_paths().items())
     # the working directory's own (``drive-rl scenario new`` writes there), by the same names
@@ -18,8 +22,9 @@ def list_command(args: argparse.Namespace) -> int:
     width = max([18, *(len(name) for name, _ in listed)])
     for name, path in listed:
         try:
-            scenario = load_scenario_file(path)
-            print(f"{name:<{width}} {scenario.backend:<8} {scenario.description}")
+            scenario = load_scenario(path)  # a mix file too (its members are found by name)
+            kind = "mix" if scenario.mix else scenario.backend
+            print(f"{name:<{width}} {kind:<8} {scenario.description}")
         except UserError as error:
             print(f"{name:<{width}} {'invalid':<8} {error}")
     return 0

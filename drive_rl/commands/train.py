@@ -33,6 +33,8 @@ def _scenario_argument(text: str) -> str:
 
     if Path(text).exists():
         return str(Path(text).resolve())
+    if "," in text:  # a mix of scenarios: each entry as one
+        return ",".join(_scenario_argument(entry.strip()) for entry in text.split(","))
     if text in scenario_paths():
         return text
     local = local_scenario(text)  # ./scenarios/NAME, as `drive-rl scenario new` writes it

@@ -19,6 +19,7 @@ from drive_rl.env.reward import TERMS, reward_terms, total_reward
 from drive_rl.env.safety import fallback, safe_mask
 from drive_rl.env.teacher import intervene_probability, split_seed
 from drive_rl.spaces import ObservationBox
+from drive_rl.traffic.maps import EpisodeMap, episode_map, has_maps
 from drive_rl.traffic.scenario import load_scenario
 from drive_rl.types import N_MANEUVERS, Maneuver, RoadGeometry, TrafficBackend, TrafficSnapshot
 
@@ -45,11 +46,22 @@ class DrivingEnv(gym.Env[np.ndarray, np.int64]):
         """``ego_driver="simulator"``: the simulator's own driver model drives the ego and actions
         are ignored (the ``rule`` baseline); ``backend`` injects a ready backend (tests)."""
         self.scenario = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
-        if backend is None:
+        self.ego_driver = ego_driver
+        # A mix or a generated family drives each episode on the map its reset seed picks
+        # (traffic/maps.py); the backends are built on first use and kept: one SUMO backend
+        # whose simulation is reloaded with the next map (libsumo runs one per process), one
+        # highway-env backend per scenario.
+        self.has_maps = backend is None and has_maps(self.scenario)
+        self._backends: dict[str, TrafficBackend] = {}
+        self.episode_scenario = self.scenario
+        """The plain scenario of this episode: its reward, outcomes and shield settings apply."""
+        self.map_seed: int | None = None
+        """The generated map of this episode, if any."""
+        if backend is None and not self.has_maps:
             from drive_rl.traffic.factory import make_backend
 
             backend = make_backend(self.scenario, ego_driver)
-        self.backend = backend
+        self.backend: TrafficBackend | None = backend
         self.observation_space, self.action_space = env_spaces(self.scenario)
         self._snapshot: TrafficSnapshot | None = None
         self._mask = np.ones(N_MANEUVERS, dtype=bool)  # the maneuvers offered in the last info
@@ -78,10 +90,15 @@ class DrivingEnv(gym.Env[np.ndarray, np.int64]):
             seed, stage = split_seed(seed)
         super().reset(seed=seed)
         self._info_snapshot = bool((options or {}).get("info_snapshot", True))
+        if self.has_maps:
+            # the map is the seed's (a reset without one counts as a training episode)
+            map_from = seed if seed is not None else int(self.np_random.integers(2**31, 2**32))
+            self._drive_on(episode_map(self.scenario, map_from))
+        assert self.backend is not None
         # The backend's seed comes from the env's generator: reset(seed=s) pins the episode,
         # and later resets without a seed continue deterministically from it.
         backend_seed = int(self.np_random.integers(2**31 - 1))
-        self._intervene_p = intervene_probability(self.scenario.safety, stage)
+        self._intervene_p = intervene_probability(self.episode_scenario.safety, stage)
         # Whether the fading shield intervenes at each step: drawn from the episode's own
         # generator (never from np_random, whose draws pick the next episodes' traffic).
         self._teacher_rng = np.random.default_rng([backend_seed, 0x7EAC4E])
@@ -92,18 +109,41 @@ class DrivingEnv(gym.Env[np.ndarray, np.int64]):
         terms = dict.fromkeys(TERMS, 0.0)
         info = self._info(self._snapshot, terms, with_snapshot=True)
         info["outcome"], info["infractions"] = None, []
+        if self.has_maps:
+            info["map"] = self.episode_scenario.name
+            info["map_seed"] = self.map_seed
         return self._observe(), info
+
+    def _drive_on(self, episode: EpisodeMap) -> None:
+        """Make the backend of this episode's map the current one."""
+        from drive_rl.traffic.factory import make_backend
+
+        scenario = episode.scenario
+        key = "sumo" if scenario.backend == "sumo" else str(scenario.path)
+        backend = self._backends.get(key)
+        if backend is None:
+            backend = self._backends[key] = make_backend(scenario, self.ego_driver)
+        elif scenario.backend == "sumo":
+            from drive_rl.traffic.sumo import SumoBackend
+
+            assert isinstance(backend, SumoBackend)
+            backend.use_scenario(scenario)
+        if scenario is not self.episode_scenario:
+            self._stall_clock = StallClock(scenario.outcomes)
+        self.backend, self.episode_scenario, self.map_seed = backend, scenario, episode.map_seed
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         if self._snapshot is None:
             raise RuntimeError("call reset() before step()")
         previous = self._snapshot
         maneuver = Maneuver(int(action))
+        assert self.backend is not None
+        scenario = self.episode_scenario
         # The shield replaces a maneuver that fails its checks (picked by a policy that ignores
         # masks, or offered in the mask when the shield only intervenes: ``safety.mask`` off);
         # a shield that only judges (``safety.intervene`` off, or a fading teacher's step
         # off) replaces nothing.
-        safety = self.scenario.safety
+        safety = scenario.safety
         active = self._intervening  # drawn with the last info, for this pick
         shielded = active and not self._safe[maneuver]
         unsafe_pick = bool(self._unsafe[maneuver])  # available, and fails the checks
@@ -113,18 +153,18 @@ class DrivingEnv(gym.Env[np.ndarray, np.int64]):
         self._snapshot = snapshot
         self._decisions += 1
         found = infractions(snapshot, stalled=self._stall_clock.stalled(snapshot))
-        config = self.scenario.reward
-        terms = reward_terms(snapshot, previous, self.scenario.episode.decision_period_s, config)
+        config = scenario.reward
+        terms = reward_terms(snapshot, previous, scenario.episode.decision_period_s, config)
         terms["infraction"] = float(any(o != Outcome.COLLISION for o in found))
         self._infraction_steps += int(terms["infraction"])
         reward = total_reward(terms, config, on_road=not snapshot.off_road)
         if shielded:
             reward -= safety.intervention_penalty
-        outcome = next((o for o in found if ends_episode(o, self.scenario.outcomes)), None)
+        outcome = next((o for o in found if ends_episode(o, scenario.outcomes)), None)
         if outcome is None and snapshot.route_finished:
             outcome = Outcome.ROUTE_COMPLETED
         terminated = outcome is not None
-        truncated = not terminated and self._decisions >= self.scenario.episode.max_decisions
+        truncated = not terminated and self._decisions >= scenario.episode.max_decisions
         if truncated:
             outcome = Outcome.TIME_LIMIT
         info = self._info(snapshot, terms, with_snapshot=self._info_snapshot)
@@ -132,7 +172,7 @@ class DrivingEnv(gym.Env[np.ndarray, np.int64]):
         info["infractions"] = [o.value for o in found]  # this step's, ending it or not
         if outcome is not None:
             info["success"] = episode_success(
-                outcome, snapshot.distance_m, self._infraction_steps, self.scenario.outcomes
+                outcome, snapshot.distance_m, self._infraction_steps, scenario.outcomes
             )
         info["maneuver"] = int(maneuver)  # what was carried out
         info["shield_intervened"] = shielded
@@ -141,10 +181,15 @@ class DrivingEnv(gym.Env[np.ndarray, np.int64]):
         return self._observe(), reward, terminated, truncated, info
 
     def close(self) -> None:
-        self.backend.close()
+        backends = {id(b): b for b in (self.backend, *self._backends.values()) if b is not None}
+        for backend in backends.values():
+            backend.close()
 
     def road(self) -> RoadGeometry:
-        """Static lane polylines for drawing (valid after the first reset)."""
+        """Static lane polylines for drawing (valid after the first reset; with maps, those of
+        the current episode's)."""
+        if self.backend is None:
+            raise RuntimeError("call reset() before road(): the map is the episode's")
         return self.backend.road()
 
     def _observe(self) -> np.ndarray:
@@ -154,7 +199,7 @@ class DrivingEnv(gym.Env[np.ndarray, np.int64]):
     def _info(
         self, snapshot: TrafficSnapshot, terms: dict[str, float], *, with_snapshot: bool
     ) -> dict[str, Any]:
-        safety = self.scenario.safety
+        safety = self.episode_scenario.safety
         available = snapshot.action_mask()
         self._safe = (
             safe_mask(snapshot, safety, self.scenario.observation) if safety.shield else available

@@ -41,6 +41,10 @@ def validate_scenario(name_or_path: str | Path | Scenario) -> Scenario:
 
 def check(name_or_path: str | Path | Scenario) -> CheckedScenario:
     scenario = name_or_path if isinstance(name_or_path, Scenario) else load_scenario(name_or_path)
+    if scenario.mix or (scenario.sumo is not None and scenario.sumo.generate is not None):
+        from drive_rl.traffic.maps import check_maps
+
+        return check_maps(scenario)  # each member, each map: this same pass
     if scenario.backend == "highway":
         return _check_highway_scenario(scenario)
     return _check_sumo_scenario(scenario)

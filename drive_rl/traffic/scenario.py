@@ -9,7 +9,7 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from drive_rl.config import Scenario, load_scenario_file
+from drive_rl.config import Scenario, load_scenario_file, make_mix
 from drive_rl.errors import ScenarioError
 
 SCENARIO_FILE = "scenario.toml"
@@ -40,8 +40,31 @@ def scenario_paths(root: Path | None = None) -> dict[str, Path]:
 
 
 def load_scenario(name_or_path: str | Path) -> Scenario:
-    """A shipped scenario by name, or a scenario file, or a folder holding ``scenario.toml``."""
-    return load_scenario_file(scenario_file(name_or_path))
+    """A shipped scenario by name, or a scenario file, or a folder holding ``scenario.toml``;
+    a mix file (``[mix]``), or a comma-separated list of scenarios (an equal mix)."""
+    text = str(name_or_path)
+    if "," in text and not Path(text).exists():
+        entries = [entry.strip() for entry in text.split(",")]
+        if not all(entries):
+            raise ScenarioError(f"scenario list {text!r}: an empty entry")
+        members = [(load_scenario(entry), 1.0) for entry in entries]
+        name = "+".join(member.name for member, _ in members)
+        return make_mix(name, Path(text), f"a mix of {', '.join(entries)}", members)
+    return load_scenario_file(scenario_file(name_or_path), _mix_member)
+
+
+def _mix_member(entry: str, mix_file: Path) -> Scenario:
+    """A scenario a mix file names: a path relative to the mix file's folder, else by name."""
+    beside = mix_file.parent / entry
+    if beside.exists() and (beside.is_file() or (beside / SCENARIO_FILE).is_file()):
+        path = scenario_file(beside)
+    else:
+        path = scenario_file(entry)
+    return load_scenario_file(path, _nested_mix)
+
+
+def _nested_mix(entry: str, mix_file: Path) -> Scenario:
+    raise ScenarioError(f"{mix_file} is itself a mix: a mix lists plain scenarios")
 
 
 def scenario_file(name_or_path: str | Path) -> Path:

@@ -64,6 +64,8 @@ import weakref
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from drive_rl.config import Scenario
 from drive_rl.errors import ScenarioError
 from drive_rl.traffic.sumo_files import (
@@ -138,9 +140,29 @@ class SumoBackend:
             raise ValueError(f"{scenario.path}: not a SUMO scenario")
         if ego_driver not in EGO_DRIVERS:
             raise ValueError(f"ego_driver must be one of {EGO_DRIVERS}, not {ego_driver!r}")
+        self.ego_driver = ego_driver
+        self._state_dir: str | None = None  # saved warm-ups, one file per map and slot
+        self._map_numbers: dict[Path, int] = {}  # the maps this backend drove on, numbered
+        self.warmups_simulated = 0  # warm-ups run so far (the rest were loaded from a saved one)
+        self._closed = False
+        self._started = False
+        self._pid = os.getpid()
+        self._set_scenario(scenario)
+        self._reset_episode_state()
+
+    def use_scenario(self, scenario: Scenario) -> None:
+        """Drive the next episodes on another SUMO scenario (another map of a generated family,
+        another member of a mix): the next reset reloads the same libsumo simulation with its
+        files (``simulation.load``), and the warm-ups saved for each map are kept."""
+        if scenario.sumo is None:
+            raise ValueError(f"{scenario.path}: not a SUMO scenario")
+        if scenario != self.scenario:
+            self._set_scenario(scenario)
+
+    def _set_scenario(self, scenario: Scenario) -> None:
+        assert scenario.sumo is not None
         self.scenario = scenario
         self.section = scenario.sumo
-        self.ego_driver = ego_driver
         step_s = self.section.step_length_s
         period_s = scenario.episode.decision_period_s
         self.steps_per_decision = round(period_s / step_s)
@@ -150,15 +172,11 @@ class SumoBackend:
                 f"a whole number of sumo.step_length_s ({step_s})"
             )
         self.inputs: SumoInputs = prepare(scenario)
+        self._map_number = self._map_numbers.setdefault(scenario.path, len(self._map_numbers))
         speeds = self.section.target_speeds_mps
         self.target_speeds_mps: tuple[float, ...] = (
             (0.0, *speeds) if self.section.can_stop and speeds[0] > 0.0 else speeds
         )
-        self._state_dir: str | None = None  # saved warm-ups, one file per slot
-        self.warmups_simulated = 0  # warm-ups run so far (the rest were loaded from a saved one)
-        self._closed = False
-        self._started = False
-        self._pid = os.getpid()
         self._net: Any = None
         self._road: RoadGeometry | None = None
         # Static facts of the network, looked up once through libsumo and kept.
@@ -169,8 +187,8 @@ class SumoBackend:
         self._signal_heads: dict[str, list[tuple[int, float, float]]] | None = None
         self._signal_centres: dict[str, tuple[float, float]] = {}
         self._programs: dict[tuple[str, str], list[tuple[float, str]]] = {}  # phases per program
+        self._signal_phases: dict[str, tuple[float, ...]] | None = None
         self._route_edge_lengths: dict[str, float] = {}
-        self._reset_episode_state()
 
     def _reset_episode_state(self) -> None:
         self._target_index = 0
@@ -205,6 +223,8 @@ class SumoBackend:
             self._load(ls, seed, state)
             if extra_s:
                 ls.simulation.step(ls.simulation.getTime() + extra_s)
+        if self.section.signal_shift:
+            self._shift_signals(ls, seed)
         self._insert_ego(ls)
         c = ls.constants
         ls.vehicle.subscribe(EGO_ID, [c.VAR_ROAD_ID, c.VAR_LANE_INDEX, c.VAR_SPEED, c.VAR_DISTANCE])
@@ -250,12 +270,45 @@ class SumoBackend:
         """The state file of warm-up ``slot``, simulated and saved on first use."""
         if self._state_dir is None:
             self._state_dir = tempfile.mkdtemp(prefix="drive-rl-warmups-")
-        path = Path(self._state_dir) / f"warmup-{slot}.xml"
+        path = Path(self._state_dir) / f"warmup-{self._map_number}-{slot}.xml"
         if not path.is_file():
             self._load(ls, slot)
             self._warm_up(ls)
             ls.simulation.saveState(str(path))
         return path
+
+    def _shift_signals(self, ls: Any, seed: int) -> None:
+        """Move every signal program on by one time drawn from the episode's seed (0.1 s steps
+        within the longest cycle): each episode meets the signals at another phase, and the
+        signals keep their offsets to each other (a green wave stays one)."""
+        trafficlight = ls.trafficlight
+        if self._signal_phases is None:
+            self._signal_phases = {}
+            for tls in trafficlight.getIDList():
+                program = trafficlight.getProgram(tls)
+                for logic in trafficlight.getAllProgramLogics(tls):
+                    if logic.programID == program and logic.phases:
+                        durations = tuple(float(phase.duration) for phase in logic.phases)
+                        if sum(durations) > 0.0:
+                            self._signal_phases[tls] = durations
+        if not self._signal_phases:
+            return
+        cycle_ds = round(10 * max(sum(d) for d in self._signal_phases.values()))
+        draw = int(np.random.SeedSequence([seed, 0x736967]).generate_state(1)[0])  # "sig"
+        shift_s = (draw % max(1, cycle_ds)) / 10.0
+        now_s = ls.simulation.getTime()
+        for tls, durations in sorted(self._signal_phases.items()):
+            phase = int(trafficlight.getPhase(tls))
+            if not 0 <= phase < len(durations):
+                continue
+            left_s = max(0.0, trafficlight.getNextSwitch(tls) - now_s)
+            ahead_s = shift_s % sum(durations)
+            while ahead_s >= left_s:
+                ahead_s -= left_s
+                phase = (phase + 1) % len(durations)
+                left_s = durations[phase]
+            trafficlight.setPhase(tls, phase)
+            trafficlight.setPhaseDuration(tls, left_s - ahead_s)
 
     def step(self, maneuver: Maneuver) -> TrafficSnapshot:
         if self._last is None:

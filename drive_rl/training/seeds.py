@@ -12,8 +12,9 @@ from collections.abc import Callable
 
 import numpy as np
 
-TRAIN_SEED_BASE = 2**31
-"""Training episodes reset with seeds in [2^31, 2^32); evaluation seeds lie below: disjoint."""
+from drive_rl.config import TRAIN_SEED_BASE
+
+__all__ = ["TRAIN_SEED_BASE", "SeedPlan", "evaluation_seeds", "train_seed", "training_seeds"]
 
 
 def train_seed(run_seed: int, env_index: int, episode_of_env: int) -> int:

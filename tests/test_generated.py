@@ -1,0 +1,199 @@
+"""Generated SUMO maps, mixes of scenarios, and the observation check (issue 27, items 2 and 3).
+
+Real netgenerate, randomTrips and duarouter build the maps, real libsumo drives on them, real
+highway-env plays the mix that trains and resumes; the CLI runs once where its exit matters.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import REPO, main_cli, run_cli
+
+from drive_rl.agents.dqn import DQNConfig
+from drive_rl.config import HELD_OUT_MAP_SEED
+from drive_rl.env.driving_env import DrivingEnv
+from drive_rl.errors import ScenarioError
+from drive_rl.traffic.generated import EGO_FILE, NET_FILE, ROUTE_FILE, map_scenario
+from drive_rl.traffic.maps import map_seed_for, member_for
+from drive_rl.traffic.scenario import load_scenario
+from drive_rl.training.checkpoint import load_checkpoint
+from drive_rl.training.seeds import train_seed
+from drive_rl.training.train import TrainSettings, train
+
+TINY = REPO / "tests" / "data" / "generated-tiny"
+
+
+@pytest.fixture(scope="module")
+def map_cache(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """One cache folder for the module's maps (each built once)."""
+    return tmp_path_factory.mktemp("maps")
+
+
+def _map_files(folder: Path) -> dict[str, bytes]:
+    return {name: (folder / name).read_bytes() for name in (NET_FILE, ROUTE_FILE, EGO_FILE)}
+
+
+def test_a_generated_map_is_checked_and_the_same_for_its_seed(
+    map_cache: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    family = load_scenario(TINY)
+    monkeypatch.setenv("DRIVE_RL_CACHE", str(map_cache))
+    first = map_scenario(family, 0)
+    assert first.folder.is_relative_to(map_cache)
+    # the same validation pass as a hand-written scenario ran on it (and left its mark)
+    assert any(p.name.startswith("checked-") for p in first.folder.iterdir())
+    assert first.sumo is not None and len(first.sumo.ego_edges) >= 3
+    monkeypatch.setenv("DRIVE_RL_CACHE", str(tmp_path))  # built again, from nothing
+    again = map_scenario(family, 0)
+    assert again.folder.is_relative_to(tmp_path)
+    assert _map_files(again.folder) == _map_files(first.folder)  # byte for byte
+    monkeypatch.setenv("DRIVE_RL_CACHE", str(map_cache))
+    other = map_scenario(family, 1)
+    assert other.folder != first.folder
+    assert _map_files(other.folder)[NET_FILE] != _map_files(first.folder)[NET_FILE]
+
+
+def test_training_and_held_out_episodes_never_share_a_map() -> None:
+    family = load_scenario(TINY)
+    trained = {
+        map_seed_for(family, train_seed(s, i, k))
+        for s in range(3)
+        for i in range(2)
+        for k in range(50)
+    }
+    held_out = {map_seed_for(family, seed) for seed in range(1000)}
+    assert trained == {0, 1, 2, 3}
+    assert held_out == {HELD_OUT_MAP_SEED, HELD_OUT_MAP_SEED + 1}
+
+
+def test_episodes_switch_maps_in_one_process_and_replay_bit_for_bit(
+    map_cache: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv("DRIVE_RL_CACHE", str(map_cache))
+    env = DrivingEnv(str(TINY))
+    seeds = [train_seed(0, 0, 0), 0, train_seed(0, 0, 0)]  # a training map, a held-out one, again
+    runs = []
+    try:
+        for seed in seeds:
+            obs, info = env.reset(seed=seed)
+            trace = [obs]
+            for action in [3, 1, 1, 4, 1, 3, 1, 1]:
+                obs, _reward, terminated, truncated, _info = env.step(action)
+                trace.append(obs)
+                if terminated or truncated:
+                    break
+            runs.append((info["map_seed"], np.array(trace)))
+    finally:
+        env.close()
+    assert runs[0][0] == map_seed_for(env.scenario, seeds[0]) < HELD_OUT_MAP_SEED
+    assert runs[1][0] == HELD_OUT_MAP_SEED
+    assert np.array_equal(runs[0][1], runs[2][1])  # after another map, the same episode again
+
+
+def test_a_bad_generator_key_is_one_line_naming_it(tmp_path: Path) -> None:
+    text = (TINY / "scenario.toml").read_text().replace('kinds = ["grid"]', 'kinds = ["hex"]')
+    (tmp_path / "scenario.toml").write_text(text)
+    with pytest.raises(ScenarioError, match=r"sumo\.generate\.kinds\[0\]: 'hex' is not one of"):
+        load_scenario(tmp_path)
+
+
+# --- mixes ---------------------------------------------------------------------------------
+_MEMBER = """
+name = "{name}"
+backend = "highway"
+
+[episode]
+duration_s = 4.0
+
+[reward]
+collision = {collision}
+high_speed = {speed}
+right_lane = 0.0
+normalize = false
+
+[highway]
+env_id = "highway-fast-v0"
+
+[highway.config]
+lanes_count = {lanes}
+vehicles_count = 8
+"""
+
+
+def _write_mix(folder: Path) -> Path:
+    """A mix of two highway scenarios; the first one's rewards are all zero, so an episode's
+    return tells which member it played."""
+    (folder / "zero.toml").write_text(
+        _MEMBER.format(name="zero", collision=0.0, speed=0.0, lanes=2)
+    )
+    (folder / "paid.toml").write_text(
+        _MEMBER.format(name="paid", collision=-1.0, speed=1.0, lanes=3)
+    )
+    mix = folder / "mix.toml"
+    mix.write_text(
+        'name = "two"\n[mix]\nscenarios = ["zero.toml", "paid.toml"]\nweights = [1, 2]\n'
+    )
+    return mix
+
+
+def _episodes(run_dir: Path) -> list[dict]:
+    lines = [json.loads(x) for x in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    return [line for line in lines if line["kind"] == "episode"]
+
+
+def test_a_mix_draws_its_maps_by_the_seed_plan_and_resumes_bit_for_bit(tmp_path: Path) -> None:
+    mix = _write_mix(tmp_path)
+    config = DQNConfig(hidden=(16,), buffer_size=100, batch_size=8, learning_starts=8)
+
+    def settings(steps: int) -> TrainSettings:
+        return TrainSettings(
+            scenario=str(mix), steps=steps, seed=3, envs=1, checkpoint_every=10**6,
+            eval_every=0, eval_episodes=1, record_every=0, log_every=10,
+        )  # fmt: skip
+
+    straight, split = tmp_path / "straight", tmp_path / "split"
+    straight.mkdir()
+    split.mkdir()
+    train(settings(40), config, straight, progress=False)
+    ends = {line["step"] for line in _episodes(straight)}
+    middle_steps = next(s for s in range(20, 40) if s not in ends)
+    train(settings(middle_steps), config, split, progress=False)
+    middle = load_checkpoint(split / "checkpoints" / "latest.pt")
+    train(settings(40), config, split, resume=middle, progress=False)
+    a = load_checkpoint(straight / "checkpoints" / "latest.pt")
+    b = load_checkpoint(split / "checkpoints" / "latest.pt")
+    assert json.dumps(a["loop"], default=str) == json.dumps(b["loop"], default=str)
+    assert _episodes(straight) == _episodes(split)
+    # the k-th episode played the member its seed draws: "zero" pays nothing, "paid" does
+    scenario = load_scenario(mix)
+    played = [line["return"] == 0.0 for line in _episodes(straight)]
+    drawn = [member_for(scenario, train_seed(3, 0, k)).name == "zero" for k in range(len(played))]
+    assert played == drawn and any(drawn) and not all(drawn)
+
+
+def test_a_mix_of_other_observations_is_refused_in_one_line_by_the_cli() -> None:
+    done = run_cli("train", "--scenario", "sumo-arterial,highway", "--steps", "1", timeout=120)
+    assert done.returncode == 2, done.stderr
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in done.stderr
+    assert "observation.max_speed_mps: 40.0 here, 20.0 in sumo-arterial" in lines[0]
+
+
+def test_eval_refuses_a_checkpoint_trained_with_another_observation(
+    trained_run: tuple[Path, Path], tmp_path: Path
+) -> None:
+    scenario, run_dir = trained_run
+    other = tmp_path / "slow.toml"
+    other.write_text(
+        scenario.read_text().replace(
+            "[highway]", "[observation]\nmax_speed_mps = 20.0\n\n[highway]"
+        )
+    )
+    done = main_cli("eval", str(run_dir), "--scenario", str(other), "--episodes", "1")
+    assert done.returncode == 2, done.stderr
+    assert "observation.max_speed_mps: 20.0 here, 40.0 in short-highway" in done.stderr
+    assert len(done.stderr.strip().splitlines()) == 1
