@@ -285,12 +285,9 @@ class SumoBackend:
         if self._signal_phases is None:
             self._signal_phases = {}
             for tls in trafficlight.getIDList():
-                program = trafficlight.getProgram(tls)
-                for logic in trafficlight.getAllProgramLogics(tls):
-                    if logic.programID == program and logic.phases:
-                        durations = tuple(float(phase.duration) for phase in logic.phases)
-                        if sum(durations) > 0.0:
-                            self._signal_phases[tls] = durations
+                durations = tuple(duration for duration, _ in self._program_phases(ls, tls))
+                if sum(durations) > 0.0:
+                    self._signal_phases[tls] = durations
         if not self._signal_phases:
             return
         cycle_ds = round(10 * max(sum(d) for d in self._signal_phases.values()))
@@ -792,15 +789,7 @@ class SumoBackend:
         tls, index, _distance, state = signal
         if state in "ru":
             return 0.0
-        program = ls.trafficlight.getProgram(tls)
-        key = (tls, program)
-        phases = self._programs.get(key)
-        if phases is None:
-            phases = []
-            for logic in ls.trafficlight.getAllProgramLogics(tls):
-                if logic.programID == program:
-                    phases = [(float(p.duration), str(p.state)) for p in logic.phases]
-            self._programs[key] = phases
+        phases = self._program_phases(ls, tls)
         current = ls.trafficlight.getPhase(tls)
         if not phases or not 0 <= current < len(phases):
             return math.inf  # a state set from outside (``setRedYellowGreenState``): no program
@@ -811,6 +800,20 @@ class SumoBackend:
                 return red_in_s
             red_in_s += duration_s
         return math.inf
+
+    def _program_phases(self, ls: Any, tls: str) -> list[tuple[float, str]]:
+        """(default duration, state) of each phase of the signal's running program, looked up
+        once per program."""
+        program = ls.trafficlight.getProgram(tls)
+        key = (tls, program)
+        phases = self._programs.get(key)
+        if phases is None:
+            phases = []
+            for logic in ls.trafficlight.getAllProgramLogics(tls):
+                if logic.programID == program:
+                    phases = [(float(p.duration), str(p.state)) for p in logic.phases]
+            self._programs[key] = phases
+        return phases
 
     def _signal_lights(self, ls: Any, ego: VehicleState) -> tuple[SignalLight, ...]:
         """Every signal head within the neighbour radius, at its stop line (for drawing)."""
