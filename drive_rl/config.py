@@ -445,6 +445,14 @@ def make_mix(
     )
 
 
+def with_safety(scenario: Scenario, **changes: Any) -> Scenario:
+    """The scenario with these ``[safety]`` settings changed, in each member of a mix too (an
+    episode of a mix applies its member's)."""
+    mix = tuple(MixMember(with_safety(m.scenario, **changes), m.weight) for m in scenario.mix)
+    safety = dataclasses.replace(scenario.safety, **changes)
+    return dataclasses.replace(scenario, safety=safety, mix=mix)
+
+
 MemberLoader = typing.Callable[[str, Path], Scenario]
 """(a mix's scenario entry, the mix file) -> that scenario (``traffic/scenario.py`` finds it)."""
 

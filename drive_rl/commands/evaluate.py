@@ -7,7 +7,6 @@ the recorders the user asked for (``viz``), and prints the table.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import sys
 import time
 from dataclasses import dataclass
@@ -17,7 +16,7 @@ from typing import Any
 from drive_rl.agents.registry import BASELINE_NAMES
 from drive_rl.commands.recording import episode_recorder
 from drive_rl.commands.table import format_interval_table, format_table
-from drive_rl.config import SafetyConfig
+from drive_rl.config import SafetyConfig, with_safety
 from drive_rl.errors import UserError
 
 
@@ -153,8 +152,7 @@ def evaluate_policies(
     check_eval_seeds(first_seed, episodes)
     scenario = validate_scenario(scenario_text)  # every check, before a worker exists
     if shield is not None:
-        safety = dataclasses.replace(scenario.safety, shield=shield == "on")
-        scenario = dataclasses.replace(scenario, safety=safety)
+        scenario = with_safety(scenario, shield=shield == "on")  # a mix's members too
     # the spaces DrivingEnv declares, without starting a simulator in this process
     spaces: tuple[Any, Any] = env_spaces(scenario)
     for candidate in candidates:
