@@ -63,3 +63,23 @@ def test_scenario_check_warns_when_the_duration_is_shorter_than_the_route_needs(
     assert any('outcomes.success = "route"' in n for n in short.notes)
     enough = check(_signal_copy(tmp_path / "enough", 80.0))
     assert not [n for n in enough.notes if n.startswith("warning")]
+
+
+def test_the_random_baseline_plays_the_same_episode_for_a_seed_however_many_run(
+    short_scenario: Path,
+) -> None:
+    from drive_rl.agents.baselines import RandomPolicy
+    from drive_rl.env.driving_env import env_spaces
+    from drive_rl.training.evaluate import evaluate_on
+
+    scenario = load_scenario(short_scenario)
+
+    def episodes(first_seed: int, count: int, n_envs: int) -> dict[int, dict]:
+        policy = RandomPolicy(*env_spaces(scenario), None, seed=first_seed)
+        result = evaluate_on(policy, scenario, count, first_seed=first_seed, n_envs=n_envs)
+        return {int(e["seed"]): e for e in result.episodes}
+
+    alone = episodes(10003, 1, 1)[10003]
+    among = episodes(10000, 4, 1)  # seed 10003 after three other episodes
+    assert among[10003] == alone
+    assert len({round(e["return"], 9) for e in among.values()}) > 1  # random indeed

@@ -93,6 +93,15 @@ class OffPolicyAgent(Agent, Protocol):
 
 
 @runtime_checkable
+class EpisodeSeededAgent(Agent, Protocol):
+    """Draws its acting randomness per episode from that episode's reset seed (the random
+    baseline): the loop tells it, env by env, each episode's seed as the episode begins, so an
+    episode plays the same for its seed however many episodes ran before it."""
+
+    def episode_start(self, env: int, seed: int) -> None: ...
+
+
+@runtime_checkable
 class AsynchronousAgent(Agent, Protocol):
     """Trained by actor-learner processes of its own (A3C, ``training/a3c.py``), not the loop."""
 

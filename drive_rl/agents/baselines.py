@@ -74,7 +74,13 @@ class Rule(_Fixed):
 
 
 class RandomPolicy(_Fixed):
+    """A uniformly random available maneuver, drawn from a stream of each episode's own: the
+    loop names the episode's reset seed as it begins (``EpisodeSeededAgent``), so the episode of
+    seed S is the same alone (``--episodes 1 --seed S``) as inside a longer evaluation. An env
+    the loop has not named draws from the stream of the policy's ``seed``."""
+
     name = "random"
+    _STREAM = 0x52414E44  # keeps the policy's draws apart from the simulator's, seeded alike
 
     def __init__(
         self,
@@ -84,21 +90,29 @@ class RandomPolicy(_Fixed):
         seed: int = 0,
     ) -> None:
         super().__init__(observation_space, action_space, config, seed)
-        self.rng = np.random.default_rng(seed)
+        self.seed = seed
+        self.rngs: dict[int, np.random.Generator] = {}  # per env: its episode's stream
+
+    def episode_start(self, env: int, seed: int) -> None:
+        self.rngs[env] = np.random.default_rng([self._STREAM, seed])
 
     def act(self, obs: np.ndarray, mask: np.ndarray, *, explore: bool) -> ActOutput:
-        pick = self.rng.random(len(obs))
         actions = np.empty(len(obs), np.int64)
         for i, row in enumerate(mask):
+            if i not in self.rngs:
+                self.episode_start(i, self.seed)
             available = np.flatnonzero(row) if row.any() else np.arange(row.size)
-            actions[i] = available[int(pick[i] * len(available))]
+            actions[i] = available[int(self.rngs[i].random() * len(available))]
         return ActOutput(actions=actions)
 
     def state_dict(self) -> dict[str, Any]:
-        return {"rng": self.rng.bit_generator.state}
+        return {"rngs": {str(env): rng.bit_generator.state for env, rng in self.rngs.items()}}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        self.rng.bit_generator.state = state["rng"]
+        self.rngs = {}
+        for env, rng_state in state["rngs"].items():
+            self.rngs[int(env)] = np.random.default_rng()
+            self.rngs[int(env)].bit_generator.state = rng_state
 
 
 def ego_driver_for(policy: str) -> str:

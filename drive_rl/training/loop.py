@@ -24,7 +24,14 @@ from typing import Any
 
 import numpy as np
 
-from drive_rl.agents.base import ActOutput, Agent, OffPolicyAgent, RolloutAgent, Transition
+from drive_rl.agents.base import (
+    ActOutput,
+    Agent,
+    EpisodeSeededAgent,
+    OffPolicyAgent,
+    RolloutAgent,
+    Transition,
+)
 from drive_rl.config import Scenario
 from drive_rl.env.metrics import EpisodeMetrics
 from drive_rl.training.forkserver import start_workers_early, uses_workers
@@ -235,6 +242,8 @@ class EpisodeLoop:
             metrics=EpisodeMetrics(self.decision_period_s),
         )
         self.episodes += 1
+        if isinstance(self.agent, EpisodeSeededAgent):
+            self.agent.episode_start(i, seed)
 
     def announce_starts(self, started: Started) -> None:
         """The hooks hear of the episodes ``started`` (counted ones) with their reset infos."""
