@@ -22,7 +22,8 @@ from conftest import main_cli
 
 from drive_rl.env.driving_env import DrivingEnv
 from drive_rl.env.metrics import EpisodeMetrics
-from drive_rl.traffic.scenario import scenario_paths
+from drive_rl.env.reward import TERMS
+from drive_rl.traffic.scenario import load_scenario, scenario_paths
 from drive_rl.types import Maneuver
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -157,8 +158,22 @@ def test_entities_rows_and_values_match_the_infos(recorded) -> None:
     rewards = [row[0] for row in entities["/reward/total"]["Scalars:scalars"]]
     np.testing.assert_allclose(rewards, [r for _, r, _ in steps[1:]])
     for name in steps[1][2]["rewards"]:
-        logged = [row[0] for row in entities[f"/reward/{name}"]["Scalars:scalars"]]
-        np.testing.assert_allclose(logged, [info["rewards"][name] for _, _, info in steps[1:]])
+        raw = [row[0] for row in entities[f"/reward/raw/{name}"]["Scalars:scalars"]]
+        np.testing.assert_allclose(raw, [info["rewards"][name] for _, _, info in steps[1:]])
+    # the terms as the scenario weighs them add up to the total, less its constant offset
+    weighted = np.array(
+        [[row[0] for row in entities[f"/reward/{n}"]["Scalars:scalars"]] for n in TERMS]
+    )  # (terms, decisions)
+    rewards_config = load_scenario("highway").reward  # sumo-highway weighs its terms alike
+    assert load_scenario(first_sumo_scenario()).reward == rewards_config
+    weights = np.array([getattr(rewards_config, n) for n in TERMS])
+    raw_terms = np.array([[info["rewards"][n] for _, _, info in steps[1:]] for n in TERMS])
+    span = weights[weights > 0].sum() - min(weights[0], weights[-1])  # best - worst
+    np.testing.assert_allclose(weighted, weights[:, None] * raw_terms / span, atol=1e-9)
+    assert (weighted[TERMS.index("lane_change")] == 0).all()  # weighted 0 on highway
+    np.testing.assert_allclose(
+        weighted.sum(0) - min(weights[0], weights[-1]) / span, rewards, atol=1e-6
+    )
     actions = [row[0] for row in entities["/agent/action"]["TextLog:text"]]
     assert actions == [Maneuver(a).name for a, _, _ in steps[1:]]
     ego = [row[0] for row in entities["/world/ego"]["Transform3D:translation"]]

@@ -15,7 +15,7 @@ from drive_rl.config import Scenario
 from drive_rl.env.metrics import time_to_collision_s
 from drive_rl.env.observation import observation_size, observe, vehicle_rows
 from drive_rl.env.outcomes import Outcome, StallClock, ends_episode, episode_success, infractions
-from drive_rl.env.reward import TERMS, reward_terms, total_reward
+from drive_rl.env.reward import TERMS, reward_terms, total_reward, weighted_terms
 from drive_rl.env.safety import fallback, safe_mask
 from drive_rl.env.teacher import intervene_probability, split_seed
 from drive_rl.spaces import ObservationBox
@@ -177,6 +177,10 @@ class DrivingEnv(gym.Env[np.ndarray, np.int64]):
         info["maneuver"] = int(maneuver)  # what was carried out
         info["shield_intervened"] = shielded
         info["shield_active"] = active  # it could intervene at this pick (a teacher may not)
+        info["rewards_weighted"] = {  # the terms as the scenario weighs them (recordings)
+            **weighted_terms(terms, config, on_road=not snapshot.off_road),
+            "shield": -safety.intervention_penalty if shielded else 0.0,
+        }
         info["unsafe_pick"] = unsafe_pick  # the pick failed the checks, replaced or not
         return self._observe(), reward, terminated, truncated, info
 

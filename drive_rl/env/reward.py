@@ -42,10 +42,32 @@ def total_reward(terms: dict[str, float], config: RewardConfig, *, on_road: bool
     weights = {name: getattr(config, name) for name in TERMS}
     reward = sum(weights[name] * terms[name] for name in TERMS)
     if config.normalize:
-        best = sum(max(w, 0.0) for n, w in weights.items() if n not in _WORST_CASES)
-        worst = min(0.0, *(weights[n] for n in _WORST_CASES)) + sum(
-            min(w, 0.0) for n, w in weights.items() if n not in _WORST_CASES
-        )
+        worst, best = _normalisation_range(weights)
         if best > worst:
             reward = (reward - worst) / (best - worst)
     return float(reward) * float(on_road)
+
+
+def weighted_terms(
+    terms: dict[str, float], config: RewardConfig, *, on_road: bool
+) -> dict[str, float]:
+    """Each term as the scenario weighs it: its share of the total, w_i * term_i, divided by
+    (best - worst) where the reward is normalised (the total adds the constant -worst / (best -
+    worst) to their sum), times on_road. What a recording shows: a term weighted 0 reads 0."""
+    weights = {name: getattr(config, name) for name in TERMS}
+    scale = float(on_road)
+    if config.normalize:
+        worst, best = _normalisation_range(weights)
+        if best > worst:
+            scale /= best - worst
+    return {name: weights[name] * terms[name] * scale for name in TERMS}
+
+
+def _normalisation_range(weights: dict[str, float]) -> tuple[float, float]:
+    """(worst, best) step reward: every positive term at 1, or the worst case and every other
+    negative term at 1."""
+    best = sum(max(w, 0.0) for n, w in weights.items() if n not in _WORST_CASES)
+    worst = min(0.0, *(weights[n] for n in _WORST_CASES)) + sum(
+        min(w, 0.0) for n, w in weights.items() if n not in _WORST_CASES
+    )
+    return worst, best

@@ -10,7 +10,9 @@ Entities (timelines ``step`` = decisions since reset and ``sim_time``): ``world/
 lane edges), ``world/ego`` (pose as ``Transform3D``, box coloured by the maneuver that led
 to the step), ``world/ego/trajectory`` (growing line in world coordinates), ``world/vehicles``
 (boxes, colour and label from ``vehicle_id``), ``ego/speed_mps``, ``ego/time_to_collision_s``
-(capped at ``TTC_CAP_S``), ``reward/total``, ``reward/<term>``, ``agent/action`` (maneuver name),
+(capped at ``TTC_CAP_S``), ``reward/total``, ``reward/<term>`` (as the scenario weighs it: its
+share of the total; ``shield``: the intervention penalty), ``reward/raw/<term>`` (unweighted,
+0..1), ``agent/action`` (maneuver name),
 ``agent/q_values`` or ``agent/probs`` (bar chart); lane markings, the ego's lane, velocity
 arrows with labels, labelled maneuver bars and a text panel per step (``viz/overlays.py``).
 Where the road has them: ``world/route``
@@ -130,8 +132,12 @@ class EpisodeBuffer:
     ) -> None:
         self.reward.append(float(reward))
         self.picks.append(int(action))
-        for name, value in info["rewards"].items():
+        # the terms as the scenario weighs them (their shares of the total), and unweighted
+        weighted = info.get("rewards_weighted", {})
+        for name, value in weighted.items():
             self.terms.setdefault(name, []).append(float(value))
+        for name, value in info["rewards"].items():
+            self.terms.setdefault(f"raw/{name}", []).append(float(value))
         for name in _EXTRA_KEYS:
             if name in extras:
                 self.extras.setdefault(name, []).append(np.asarray(extras[name], dtype=float))
