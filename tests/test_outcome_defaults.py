@@ -83,3 +83,24 @@ def test_the_random_baseline_plays_the_same_episode_for_a_seed_however_many_run(
     among = episodes(10000, 4, 1)  # seed 10003 after three other episodes
     assert among[10003] == alone
     assert len({round(e["return"], 9) for e in among.values()}) > 1  # random indeed
+
+
+def test_the_recorded_route_follows_the_lane_that_makes_the_turn() -> None:
+    from drive_rl.traffic.sumo import SumoBackend
+    from drive_rl.traffic.sumo_files import read_net
+
+    backend = SumoBackend(load_scenario(SIGNAL.parent / "sumo_turn"))
+    try:
+        route = backend.road().route_m
+        net = read_net(backend.inputs.net)
+    finally:
+        backend.close()
+
+    def on_route(lane_id: str) -> bool:
+        shape = [(float(x), float(y)) for x, y in net.getLane(lane_id).getShape()]
+        return all(point in route for point in shape)
+
+    # only the rightmost lane (SUMO's index 0) turns into j_r; the middle one goes straight on
+    assert on_route("a_j_0") and not on_route("a_j_1") and on_route("j_r_0")
+    via = net.getEdge("a_j").getConnections(net.getEdge("j_r"))[0].getViaLaneID()
+    assert on_route(via)  # drawn through the junction, not across it

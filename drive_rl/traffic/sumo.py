@@ -61,6 +61,7 @@ import shutil
 import sys
 import tempfile
 import weakref
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -394,12 +395,8 @@ class SumoBackend:
                 for lane in edge.getLanes():
                     points = tuple((float(x), float(y)) for x, y in lane.getShape())
                     lanes.append(Lane(lane.getID(), points, float(lane.getWidth())))
-            route: list[tuple[float, float]] = []
-            for edge_id in self.inputs.ego_edges:
-                edge = self._net.getEdge(edge_id)
-                middle = edge.getLanes()[edge.getLaneNumber() // 2]
-                route += [(float(x), float(y)) for x, y in middle.getShape()]
-            self._road = RoadGeometry(tuple(lanes), tuple(route))
+            route = route_polyline(self._net, self.inputs.ego_edges)
+            self._road = RoadGeometry(tuple(lanes), route)
         return self._road
 
     # --- driving -----------------------------------------------------------------------------
@@ -860,3 +857,29 @@ def _next_signal(upcoming: Any) -> tuple[str, int, float, str] | None:
         return None
     tls, index, distance, state = upcoming[0]
     return str(tls), int(index), float(distance), str(state)
+
+
+def route_polyline(net: Any, edges: Sequence[str]) -> tuple[tuple[float, float], ...]:
+    """The ego's route as one polyline along lanes it may take: on each edge the lane nearest
+    the middle among those with a connection to the route's next edge (and that a car may use),
+    then through the junction on that connection's internal lane, so a turn is drawn from the
+    lane that makes it (not from lane n // 2, which may be a turn lane the route does not take)."""
+    points: list[tuple[float, float]] = []
+    for i, edge_id in enumerate(edges):
+        edge = net.getEdge(edge_id)
+        lanes = edge.getLanes()
+        connections = (
+            {c.getFromLane().getIndex(): c for c in edge.getConnections(net.getEdge(edges[i + 1]))}
+            if i + 1 < len(edges)
+            else {}
+        )
+        usable = [lane.getIndex() for lane in lanes if lane.allows("passenger")]
+        candidates = [k for k in usable if k in connections] or list(connections) or usable
+        candidates = candidates or [lane.getIndex() for lane in lanes]
+        middle = (len(lanes) - 1) / 2
+        pick = min(candidates, key=lambda k: (abs(k - middle), -k))  # a tie: n // 2, as before
+        points += [(float(x), float(y)) for x, y in lanes[pick].getShape()]
+        via = connections[pick].getViaLaneID() if pick in connections else ""
+        if via:
+            points += [(float(x), float(y)) for x, y in net.getLane(via).getShape()]
+    return tuple(points)
