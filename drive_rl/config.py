@@ -155,6 +155,12 @@ class SafetyConfig:
     (RSS's safe distance, Shalev-Shwartz et al. 2017); 0: not checked [m/s^2]."""
     leader_decel_mps2: float = field(default=8.0, metadata=_range(0.1, 20.0))
     """How hard the vehicle ahead may brake, in the braking-leader check [m/s^2]."""
+    junction_gap_s: float = field(default=0.0, metadata=_range(0.0, 30.0))
+    """Crossing and merging traffic in the junctions ahead (with ``signal_decel_mps2`` > 0): a
+    maneuver passes if the ego, at the speed it leads to, leaves the conflict area this long
+    before a vehicle it must give way to (or one already in it) arrives, or arrives this long
+    after it has left; else the ego must still be able to stop before the conflict area, as
+    before a red stop line; 0: not checked [s]."""
     lane_end_m: float = field(default=0.0, metadata=_range(0.0, 5000.0))
     """A lane change into a lane that does not continue on the ego's route and ends within this
     distance fails (it leads to a lane-ended outcome); 0: not checked [m]."""

@@ -83,6 +83,22 @@ class SignalAhead:
 
 
 @dataclass(frozen=True, slots=True)
+class JunctionFoe:
+    """A vehicle whose path crosses or merges with the ego's in a junction ahead (SUMO's
+    ``vehicle.getJunctionFoes``): where each of the two enters and leaves the conflict area,
+    measured along its own path from its front bumper [m], and who gives way there."""
+
+    vehicle_id: str
+    ego_distance_m: float  # until the ego enters the conflict area
+    ego_exit_m: float  # until the ego has left it
+    foe_distance_m: float  # until the foe enters it (<= 0: it is in it)
+    foe_exit_m: float
+    foe_speed_mps: float
+    ego_yields: bool  # the ego must give way to it (it comes on a prioritised link)
+    foe_yields: bool  # it must give way to the ego
+
+
+@dataclass(frozen=True, slots=True)
 class SignalLight:
     """One signal head (a controlled link's stop line) near the ego, for drawing."""
 
@@ -114,6 +130,7 @@ class TrafficSnapshot:
     """The lane to the ego's left, its own lane, the lane to its right."""
     signal: SignalAhead | None = None
     junction_distance_m: float = math.inf  # to the next junction on the route [m]
+    junction_foes: tuple[JunctionFoe, ...] = ()  # vehicles crossing the ego's path ahead
     route_length_m: float = 0.0  # the ego's route from where it entered; 0: an open road
     # --- what happened during the period ---
     ran_red_light: bool = False  # the ego's front crossed a stop line on red

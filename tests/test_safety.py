@@ -391,3 +391,44 @@ def test_a_lane_change_needs_a_headway_that_holds_when_the_new_leader_brakes() -
     # 0.8 s of headway (11.2 m at 14 m/s) and RSS's braking leader: refused, and no crash.
     after = _lane_change_into_a_short_gap(scenario.safety)
     assert not after["changed"] and not after["crashed"]
+
+
+def _cross_a_main_road(safety: SafetyConfig) -> dict:
+    """Real libsumo: the ego at 14 m/s on a side street; a car on the main road, which has the
+    right of way at the unsignalised junction, set to arrive there just before the ego. The
+    policy speeds up whenever it is offered, else keeps on. The last step's info."""
+    from drive_rl.env.driving_env import DrivingEnv
+    from drive_rl.traffic.sumo import _libsumo
+    from drive_rl.traffic.sumo_files import EGO_ID
+
+    scenario = load_scenario(DATA / "sumo_side_street")
+    env = DrivingEnv(dataclasses.replace(scenario, safety=safety))
+    try:
+        _, info = env.reset(seed=0)
+        ls = _libsumo()
+        ego_left_m = ls.lane.getLength("a_j_0") - ls.vehicle.getLanePosition(EGO_ID)
+        foe_m = ls.lane.getLength("n_j_0") - ego_left_m - 4.0
+        ls.vehicle.add("foe", "main", departPos=str(foe_m), departSpeed="13.89")
+        seen = False
+        for _ in range(40):
+            offered = info["action_mask"]
+            pick = Maneuver.FASTER if offered[Maneuver.FASTER] else Maneuver.IDLE
+            _, _, terminated, truncated, info = env.step(int(pick))
+            seen |= any(
+                f.vehicle_id == "foe" and f.ego_yields for f in info["snapshot"].junction_foes
+            )
+            if terminated or truncated:
+                break
+        return {"seen": seen, **info}
+    finally:
+        env.close()
+
+
+def test_the_shield_gives_way_to_traffic_crossing_at_a_junction_without_signals() -> None:
+    safety = load_scenario(DATA / "sumo_side_street").safety
+    # Before: the crossing car is never among the ego's lane slots; the ego drives into it.
+    before = _cross_a_main_road(dataclasses.replace(safety, junction_gap_s=0.0))
+    assert before["seen"] and before["outcome"] == "collision"
+    # Now the snapshot lists the junction's foes and the ego waits for it to pass.
+    after = _cross_a_main_road(safety)
+    assert after["outcome"] == "route_completed" and not after["crashed"]

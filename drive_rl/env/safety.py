@@ -19,6 +19,9 @@ gap and time-to-collision check per maneuver, on the lane slots of ``env/observa
                                as red; a green that turns red before the ego would cross: it
                                must still be able to stop)
     lane ends (``lane_end_m`` > 0): no lane change into a lane that ends on the route within it
+    junctions (``junction_gap_s`` > 0): a vehicle that has the right of way over the ego's path
+                               ahead (or is on it already): the ego clears the conflict area
+                               that long before it, comes that long after it, or can still stop
 
 It is a pure function of a snapshot (shared by every backend, like observation and reward).
 ``DrivingEnv`` narrows ``info["action_mask"]`` to the passing maneuvers, so masking agents
@@ -34,7 +37,7 @@ import numpy as np
 
 from drive_rl.config import ObservationConfig, SafetyConfig
 from drive_rl.env.observation import Neighbour, lane_neighbours
-from drive_rl.types import N_MANEUVERS, Maneuver, SignalAhead, TrafficSnapshot
+from drive_rl.types import N_MANEUVERS, JunctionFoe, Maneuver, SignalAhead, TrafficSnapshot
 
 _LEFT, _OWN, _RIGHT = 0, 2, 4  # slot index of each lane's leader; its follower is the next one
 
@@ -111,17 +114,23 @@ def safe_mask(
         for maneuver, lane in ((Maneuver.LANE_LEFT, 0), (Maneuver.LANE_RIGHT, 2)):
             target = snapshot.lanes_ahead[lane]
             passes[maneuver] &= target.continues or target.distance_m > config.lane_end_m
+    # Every maneuver but SLOWER keeps the target speed (FASTER raises it): the ego gets there,
+    # so that is the speed it must be able to stop from, or clear a line or a junction at.
+    keep_mps = snapshot.target_speed_mps
+    heading_for = (
+        (Maneuver.IDLE, keep_mps),
+        (Maneuver.LANE_LEFT, keep_mps),
+        (Maneuver.LANE_RIGHT, keep_mps),
+        (Maneuver.FASTER, keep_mps + config.faster_gain_mps),
+    )
     if config.signal_decel_mps2 > 0 and snapshot.signal is not None:
-        # Every maneuver but SLOWER keeps the target speed (FASTER raises it): the ego gets
-        # there, so that is the speed it must be able to stop from, or clear the line at.
-        keep_mps = snapshot.target_speed_mps
-        for maneuver, target_mps in (
-            (Maneuver.IDLE, keep_mps),
-            (Maneuver.LANE_LEFT, keep_mps),
-            (Maneuver.LANE_RIGHT, keep_mps),
-            (Maneuver.FASTER, keep_mps + config.faster_gain_mps),
-        ):
+        for maneuver, target_mps in heading_for:
             passes[maneuver] &= _signal_allows(snapshot.signal, speed, target_mps, config)
+    if config.junction_gap_s > 0 and config.signal_decel_mps2 > 0 and snapshot.junction_foes:
+        for maneuver, target_mps in heading_for:
+            passes[maneuver] &= all(
+                _gives_way(foe, speed, target_mps, config) for foe in snapshot.junction_foes
+            )
     mask = available & passes
     if not mask.any():
         for maneuver in (Maneuver.SLOWER, Maneuver.IDLE):
@@ -162,6 +171,27 @@ def _signal_allows(
         crosses = _time_to_line_s(signal.distance_m, speed_mps, target_mps, config)
         return crosses < signal.red_in_s or can_stop_later
     return True
+
+
+def _gives_way(foe: JunctionFoe, speed_mps: float, target_mps: float, config: SafetyConfig) -> bool:
+    """Whether a maneuver heading for ``target_mps`` keeps clear of ``foe``'s path: a vehicle
+    the ego must give way to, or one that is already in the conflict area, has it first. The
+    ego passes before it (out of the area ``junction_gap_s`` before it arrives), after it
+    (arriving that long after it has left), or can still stop before the area."""
+    if not foe.ego_yields and foe.foe_distance_m > 0:
+        return True  # it gives way to the ego (or neither must: a merge it has not reached)
+    foe_mps = max(foe.foe_speed_mps, 0.0)
+    foe_arrives_s = max(foe.foe_distance_m, 0.0) / foe_mps if foe_mps > 1e-6 else math.inf
+    if foe.foe_distance_m <= 0 or foe_mps > 1e-6:
+        foe_leaves_s = foe.foe_exit_m / foe_mps if foe_mps > 1e-6 else math.inf
+    else:
+        foe_leaves_s = math.inf
+    gap = config.junction_gap_s
+    ego_leaves_s = _time_to_line_s(foe.ego_exit_m, speed_mps, target_mps, config)
+    ego_arrives_s = _time_to_line_s(foe.ego_distance_m, speed_mps, target_mps, config)
+    if ego_leaves_s + gap <= foe_arrives_s or ego_arrives_s >= foe_leaves_s + gap:
+        return True
+    return foe.ego_distance_m >= _stopping_m(max(speed_mps, target_mps), config)
 
 
 def _time_to_line_s(

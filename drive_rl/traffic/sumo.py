@@ -81,6 +81,7 @@ from drive_rl.traffic.sumo_files import (
 from drive_rl.types import (
     EGO_DRIVERS,
     NO_LANE,
+    JunctionFoe,
     Lane,
     LaneAhead,
     Maneuver,
@@ -728,6 +729,7 @@ class SumoBackend:
                 red_in_s=self._red_in_s(ls, signal, switch_in_s),
             ),
             junction_distance_m=0.0 if road.startswith(":") else max(0.0, length_m - position_m),
+            junction_foes=self._junction_foes(ls),
             route_length_m=self._route_length_m,
             ran_red_light=period.ran_red_light,
             emergency_brake=period.emergency_brake,
@@ -765,6 +767,32 @@ class SumoBackend:
             left_m = max(0.0, float(entry[1]) - position_m)
             found.append(LaneAhead(True, continues, math.inf if continues else left_m))
         return found[0], found[1], found[2]
+
+    def _junction_foes(self, ls: Any) -> tuple[JunctionFoe, ...]:
+        """Vehicles approaching a conflict with the ego's path in the junctions within the
+        neighbour radius (``vehicle.getJunctionFoes``): crossing and merging streams, signalised
+        or not, the ones the ego's lane slots never show (they come from the side)."""
+        found = []
+        for foe in ls.vehicle.getJunctionFoes(EGO_ID, self.section.neighbour_radius_m):
+            foe_id, ego_m, foe_m, ego_exit_m, foe_exit_m = foe[:5]
+            ego_yields, foe_yields = bool(foe[7]), bool(foe[8])
+            values = (ego_m, foe_m, ego_exit_m, foe_exit_m)
+            if any(abs(v) >= _SENTINEL for v in values):
+                continue
+            speed = float(ls.vehicle.getSpeed(foe_id))
+            found.append(
+                JunctionFoe(
+                    str(foe_id),
+                    float(ego_m),
+                    float(ego_exit_m),
+                    float(foe_m),
+                    float(foe_exit_m),
+                    speed if abs(speed) < _SENTINEL else 0.0,
+                    ego_yields,
+                    foe_yields,
+                )
+            )
+        return tuple(found)
 
     def _lane_beyond_junction(self, ls: Any, edge: str, lane_id: str) -> LaneAhead:
         """A lane of the edge after the junction the ego is in: absent, or whether it leads on
