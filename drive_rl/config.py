@@ -767,13 +767,10 @@ def _check_generate(sumo: SumoSection, path: Path) -> None:
 
 def load_scenario_file(path: Path, load_member: MemberLoader | None = None) -> Scenario:
     """A scenario file; a mix file (``[mix]``) needs ``load_member`` to find its scenarios."""
+    from drive_rl.user_files import read_user_text
+
     path = Path(path)
-    try:
-        text = path.read_bytes().decode("utf-8")
-    except FileNotFoundError:
-        raise ScenarioError(f"{path}: no such scenario file") from None
-    except (OSError, UnicodeDecodeError) as error:
-        raise ScenarioError(f"{path}: cannot read: {error}") from None
+    text = read_user_text(path, "scenario file", error=ScenarioError)  # no FIFO, bounded
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as error:

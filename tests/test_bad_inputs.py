@@ -111,6 +111,13 @@ def _tamper(
             path.write_bytes(path.read_bytes()[: tamper["truncate"]])
         elif tamper.get("pickled_code"):
             path.write_bytes(pickle.dumps(_Evil(marker)))
+        elif "reshape" in tamper:  # one network tensor of another shape, as torch writes it
+            import torch
+
+            state = torch.load(path, weights_only=True)
+            network, name, shape = tamper["reshape"]
+            state["agent_state"][network][name] = torch.zeros(shape)
+            torch.save(state, path)
         else:
             raise AssertionError(f"unknown tamper {tamper}")
 
@@ -125,6 +132,11 @@ def test_bad_input_is_refused_in_one_line(
     shutil.copytree(trained_run, run)
     marker = tmp_path / "pwned"
     places = {"bad": BAD, "sumo_bad": DATA / "sumo_bad", "tmp": work, "run": run}
+    # a FIFO (a read would wait for a writer forever) and a scenario over the size cap
+    places["fifo"] = tmp_path / "fifo.toml"
+    os.mkfifo(places["fifo"])
+    places["big"] = tmp_path / "big.toml"
+    places["big"].write_text('name = "big"\n' + "# padding\n" * 120_000)
     if "tamper" in case:
         _tamper(run, case["tamper"], marker, places)
     before = _tree(run)

@@ -311,17 +311,24 @@ def test_resume_of_a_run_that_never_wrote_a_checkpoint_trains_it_from_the_start(
     short_scenario: Path, tmp_path: Path
 ) -> None:
     """A run killed before its first checkpoint (SIGKILL, power loss) left its config.toml and
-    some metrics lines: ``--resume`` trains it from decision 0 with the saved configuration, and
-    ends where an unbroken run ends; the lost attempt's lines do not stay."""
+    some metrics lines, all before that checkpoint's decision: ``--resume`` trains it from
+    decision 0 with the saved configuration, and ends where an unbroken run ends (its lines
+    written again, the same). Records past the first checkpoint with no checkpoint left are
+    refused instead (tests/data/bad/cases.toml), as nothing could continue them."""
     run_dir = tmp_path / "run"
     args = ["--scenario", str(short_scenario), "--out", str(run_dir), "--seed", "5"]
     args += ["--steps", "24", "--eval-episodes", "1", "--record-every", "0", "--no-progress"]
+    args += ["--checkpoint-every", "1000"]  # the first (and only) checkpoint: the end, at 24
     first = main_cli("train", *args, "--set", "hidden=[16]", "--set", "learning_starts=5")
     assert first.returncode == 0, first.stderr
-    unbroken = (run_dir / "metrics.jsonl").read_text()
+    metrics = run_dir / "metrics.jsonl"
+    unbroken = metrics.read_text()
     unbroken_loop = load_checkpoint(run_dir / "checkpoints" / "latest.pt")["loop"]
     for path in (run_dir / "checkpoints").iterdir():
-        path.unlink()  # as if killed before the first checkpoint was written
+        path.unlink()  # as if killed before the first checkpoint was written, at decision 24
+    before = [line for line in unbroken.splitlines(True) if json.loads(line)["step"] < 24]
+    assert before
+    metrics.write_text("".join(before))
     resumed = main_cli("train", "--resume", str(run_dir), "--no-progress")
     assert resumed.returncode == 0, resumed.stderr
     assert "no checkpoint yet" in resumed.stderr and "decision 0" in resumed.stderr

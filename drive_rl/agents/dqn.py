@@ -252,7 +252,8 @@ class SumTree:
         return self.tree[np.asarray(idx) + self.leaf0] / self.tree[1]
 
 
-def _available_memory_bytes() -> int | None:
+def available_memory_bytes() -> int | None:
+    """Free memory (MemAvailable) [bytes], None where it cannot be read."""
     try:
         with open("/proc/meminfo") as f:
             for line in f:
@@ -310,7 +311,7 @@ class DQN:
         self.n_actions = int(action_space.n)
         rows = attention_rows(self.name, config.network, observation_space)
         need = ReplayBuffer.bytes_needed(config.buffer_size, self.obs_dim, self.n_actions)
-        available = _available_memory_bytes()
+        available = available_memory_bytes()
         if available is not None and need > 0.8 * available:
             raise UserError(
                 f"dqn: buffer_size = {config.buffer_size} needs {need / 2**30:.1f} GiB of memory, "

@@ -64,6 +64,7 @@ def find_candidates(targets: list[str], policies: list[str]) -> list[Candidate]:
 
 def build_policy(candidate: Candidate, pool_spaces: tuple[Any, Any], seed: int) -> Any:
     from drive_rl.agents.registry import get_agent, get_baseline
+    from drive_rl.training.checkpoint import check_fits
     from drive_rl.training.presets import config_from_dict
 
     observation_space, action_space = pool_spaces
@@ -72,6 +73,7 @@ def build_policy(candidate: Candidate, pool_spaces: tuple[Any, Any], seed: int) 
     config_cls, agent_cls = get_agent(candidate.agent_name)
     config = config_from_dict(config_cls, candidate.state["agent_config"], candidate.source)
     agent = agent_cls(observation_space, action_space, config, seed)
+    check_fits(agent, candidate.state["agent_state"], candidate.source)  # names the tensor
     try:
         agent.load_state_dict(candidate.state["agent_state"])
     except (RuntimeError, KeyError, ValueError) as error:

@@ -46,6 +46,7 @@ _TRAIN_OVERRIDES = ("checkpoint_every", "eval_every", "eval_episodes", "record_e
 
 
 def train_command(args: argparse.Namespace) -> int:
+    from drive_rl.agents.base import AsynchronousAgent
     from drive_rl.agents.registry import get_agent
     from drive_rl.traffic.checks import validate_scenario
     from drive_rl.training.checkpoint import remove_stale_temp_files
@@ -53,6 +54,7 @@ def train_command(args: argparse.Namespace) -> int:
     from drive_rl.training.rundir import (
         RESUME_FLAGS,
         discard_unstarted,
+        metrics_records,
         new_run_dir,
         run_checkpoint,
         truncate_metrics,
@@ -70,9 +72,21 @@ def train_command(args: argparse.Namespace) -> int:
         unstarted = unstarted_run(args.resume)
         if unstarted is not None:
             run_dir, state = unstarted
+            _check_saved_settings(run_dir)
+            steps = metrics_records(run_dir / "metrics.jsonl")  # every line a record
+            planned = settings_from_checkpoint(state)
+            first = min(planned.checkpoint_every, planned.steps)
+            if steps and max(steps) >= first:  # past the first checkpoint: it was removed
+                raise UserError(
+                    f"{run_dir}: metrics.jsonl holds {len(steps)} records up to decision "
+                    f"{max(steps)} but checkpoints/ has no checkpoint to continue them from; "
+                    "restore the checkpoints, or train a new run (--out elsewhere)"
+                )
         else:  # the newest complete checkpoint; config.toml may differ only where a flag is given
             flagged = [k for k in RESUME_FLAGS if getattr(args, k) is not None]
-            run_dir, _, state = run_checkpoint(args.resume, may_differ=flagged)
+            run_dir, checkpoint, state = run_checkpoint(args.resume, may_differ=flagged)
+            _check_saved_settings(run_dir)
+            metrics_records(run_dir / "metrics.jsonl")  # every line a record
             remove_stale_temp_files(run_dir / "checkpoints")
         saved = state["settings"]
         for key in ("scenario", "agent", "seed", "envs"):
@@ -93,10 +107,12 @@ def train_command(args: argparse.Namespace) -> int:
             overrides["steps"] = args.steps
         settings = settings_from_checkpoint(state, **overrides)
         settings.check()  # a run's config.toml is a file the user may have edited
-        validate_scenario(settings.scenario)  # it may have changed since the run began
-        config_cls, _ = get_agent(settings.agent)
+        scenario = validate_scenario(settings.scenario)  # it may have changed since the run began
+        config_cls, agent_cls = get_agent(settings.agent)
         config = config_from_dict(config_cls, state["agent_config"], str(args.resume))
         resume: dict[str, Any] | None = state
+        if unstarted is None and not isinstance(agent_cls, AsynchronousAgent):  # (A3C: its own)
+            _check_checkpoint_fits(agent_cls, config, scenario, state, checkpoint)
         if unstarted is not None:
             print(
                 f"{run_dir}: no checkpoint yet (stopped before its first): training from "
@@ -126,6 +142,7 @@ def train_command(args: argparse.Namespace) -> int:
         scenario = validate_scenario(settings.scenario)  # every check, before anything exists
         config_cls, _ = get_agent(settings.agent)
         config = resolve_config(config_cls, settings.agent, scenario.name, args.preset, args.set)
+        check_network_memory(config, scenario)  # before torch tries (and the run dir exists)
         run_dir = new_run_dir(args.out, scenario.name, settings.agent, settings.seed)
         resume = None
     print(
@@ -162,6 +179,77 @@ def train_command(args: argparse.Namespace) -> int:
         print(format_table({settings.agent: result.final_eval["metrics"]}))
     print(f"run directory: {run_dir}")
     return 0
+
+
+NETWORK_COPIES = 8
+"""Float32 copies of a layer a run holds at most: two networks (DQN's online and target, or a
+policy and a value net), each with its gradients and Adam's two moments."""
+
+
+def check_network_memory(config: Any, scenario: Any) -> None:
+    """Each hidden-layer tuple of the agent's config (``hidden``, ``actor_hidden``, ...) as an
+    MLP from the observation to the maneuvers: refused in one line, as DQN's replay buffer is,
+    when its parameters times ``NETWORK_COPIES`` would not fit in 80 % of the free memory
+    (``hidden = [100000, 100000]`` asks torch for 40 GB per copy)."""
+    import dataclasses
+    import itertools
+
+    import numpy as np
+
+    from drive_rl.agents.dqn import available_memory_bytes
+    from drive_rl.env.driving_env import env_spaces
+
+    observation, actions = env_spaces(scenario)
+    widths_in, widths_out = int(np.prod(observation.shape or (1,))), int(actions.n)
+    parameters = 0
+    named = []
+    for field in dataclasses.fields(config):
+        value = getattr(config, field.name)
+        if field.name.endswith("hidden") and isinstance(value, tuple):
+            layers = [widths_in, *(int(h) for h in value), widths_out]
+            parameters += sum((a + 1) * b for a, b in itertools.pairwise(layers))
+            named.append(f"{field.name} = {list(value)}")
+    need = parameters * 4 * NETWORK_COPIES
+    available = available_memory_bytes()
+    if named and available is not None and need > 0.8 * available:
+        raise UserError(
+            f"{', '.join(named)}: the networks need about {need / 2**30:.1f} GiB of memory "
+            f"({parameters:,} parameters, with gradients and optimizer state), only "
+            f"{available / 2**30:.1f} GiB available; choose smaller hidden layers"
+        )
+
+
+def _check_checkpoint_fits(
+    agent_cls: type, config: Any, scenario: Any, state: dict[str, Any], checkpoint: Path
+) -> None:
+    """Before the run directory is touched: the checkpoint's tensors fit the agent its
+    configuration builds on this scenario (a UserError naming the first that does not)."""
+    from drive_rl.env.driving_env import env_spaces
+    from drive_rl.training.checkpoint import check_fits
+
+    agent = agent_cls(*env_spaces(scenario), config, 0)
+    check_fits(agent, state["agent_state"], checkpoint)
+
+
+def _check_saved_settings(run_dir: Path) -> None:
+    """``config.toml``'s [run] values are a file a user may edit, even those a flag replaces on
+    this resume: each one in range, or a UserError naming the file and the key."""
+    import re
+
+    from drive_rl.training.presets import read_toml
+    from drive_rl.training.train import settings_from_checkpoint
+
+    config = run_dir / "config.toml"
+    if not config.is_file():
+        return  # (a checkpoint file given without its run's config.toml: the checkpoint decides)
+    saved = read_toml(config, "run configuration").get("run")
+    if not isinstance(saved, dict):
+        return  # (check_run_config says what is missing)
+    try:
+        settings_from_checkpoint({"settings": saved}).check()
+    except (UserError, TypeError) as error:
+        text = re.sub(r"^--([a-z-]+) ", lambda m: f"run.{m[1].replace('-', '_')} = ", str(error))
+        raise UserError(f"{config}: {text}; put back the value the run was trained with") from None
 
 
 def _remote_envs(args: argparse.Namespace, agent: str) -> Any:

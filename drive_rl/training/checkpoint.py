@@ -188,3 +188,50 @@ def newest_checkpoint(folder: Path) -> tuple[Path, dict[str, Any]]:
             file=sys.stderr,
         )
     return found
+
+
+def first_mismatch(expected: Any, given: Any, where: str = "") -> str | None:
+    """The first tensor of ``expected`` (a fresh agent's ``state_dict()``) that ``given`` (a
+    checkpoint's) lacks or holds in another shape, as ``q.body.2.weight is (16, 16) in the
+    checkpoint, (256, 256) in the agent``; None when every one fits. Tensors with no elements
+    (an empty replay buffer, which any filled one fits) are not compared."""
+    import torch
+
+    if isinstance(expected, torch.Tensor):
+        if expected.numel() == 0:
+            return None
+        if not isinstance(given, torch.Tensor):
+            return f"{where} is not a tensor in the checkpoint"
+        if tuple(given.shape) != tuple(expected.shape):
+            return (
+                f"{where} is {tuple(given.shape)} in the checkpoint, "
+                f"{tuple(expected.shape)} in the agent"
+            )
+        return None
+    if isinstance(expected, dict):
+        for key, value in expected.items():
+            inner = f"{where}.{key}" if where else str(key)
+            if not isinstance(given, dict) or key not in given:
+                if _holds_tensors(value):
+                    return f"{inner} is missing from the checkpoint"
+                continue
+            found = first_mismatch(value, given[key], inner)
+            if found is not None:
+                return found
+    return None
+
+
+def _holds_tensors(value: Any) -> bool:
+    import torch
+
+    if isinstance(value, torch.Tensor):
+        return value.numel() > 0
+    return isinstance(value, dict) and any(_holds_tensors(v) for v in value.values())
+
+
+def check_fits(agent: Any, state: dict[str, Any], source: str | Path) -> None:
+    """A UserError naming the first mismatched tensor when the checkpoint's agent state does not
+    fit ``agent`` (built from the checkpoint's configuration for this scenario)."""
+    found = first_mismatch(agent.state_dict(), state)
+    if found is not None:
+        raise UserError(f"{source}: does not fit the agent built from its configuration: {found}")

@@ -18,13 +18,13 @@ PRESETS_DIR = Path(__file__).resolve().parents[1] / "presets"
 
 
 def read_toml(path: Path, kind: str = "preset file") -> dict[str, Any]:
-    """A TOML file's tables; a missing or bad file is one line naming it."""
+    """A TOML file's tables; a missing, bad, non-regular or oversized file is one line naming
+    it."""
+    from drive_rl.user_files import read_user_text
+
+    text = read_user_text(path, kind)  # a regular file of bounded size: no FIFO, no /dev/zero
     try:
-        return tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise UserError(f"{path}: no such {kind}") from None
-    except (OSError, UnicodeDecodeError) as error:
-        raise UserError(f"{path}: cannot read: {error}") from None
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as error:
         raise UserError(f"{path}: invalid TOML: {error}") from None
 

@@ -171,6 +171,45 @@ class JsonlSink:
         self._file.close()
 
 
+def metrics_records(path: Path) -> list[int]:
+    """The steps of the records a run's ``metrics.jsonl`` holds (none without one), each line
+    checked to be one drive-rl wrote: a JSON object with a ``kind`` and an integer ``step``.
+    Only a last line without its newline may be cut (a kill while writing it); any other line
+    that is not a record is a UserError naming the file and the line, before a resume touches
+    the file."""
+    from drive_rl.user_files import check_regular
+
+    if not path.exists():
+        return []
+    check_regular(path, "metrics file")
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as error:
+        raise UserError(f"{path}: cannot read: {error}; restore it from a copy") from None
+    lines = text.splitlines(keepends=True)
+    steps: list[int] = []
+    for number, line in enumerate(lines, 1):
+        try:
+            record = json.loads(line)
+        except json.JSONDecodeError:
+            record = None
+        if (
+            isinstance(record, dict)
+            and isinstance(record.get("kind"), str)
+            and type(record.get("step")) is int
+        ):
+            steps.append(record["step"])
+            continue
+        if number == len(lines) and not line.endswith("\n"):
+            continue  # cut by a kill: dropped with the lines after the checkpoint
+        shown = line.strip()[:40]
+        raise UserError(
+            f"{path} line {number}: {shown!r} is not a record drive-rl wrote; remove the line "
+            "or restore the file, then resume"
+        )
+    return steps
+
+
 def truncate_metrics(path: Path, step: int) -> None:
     """On resume: drop lines written after the checkpoint (a killed run may have left some)."""
     if not path.is_file():
@@ -244,10 +283,12 @@ def check_run_config(
                 "with the configuration it holds"
             )
         return
+    from drive_rl.user_files import read_user_text
+
     try:
-        tables = tomllib.loads(config.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError) as error:
-        raise UserError(f"{config}: cannot read ({error}); {restore}") from None
+        tables = tomllib.loads(read_user_text(config, "run configuration"))
+    except UserError as error:
+        raise UserError(f"{error}; {restore}") from None
     except tomllib.TOMLDecodeError as error:
         raise UserError(f"{config}: invalid TOML ({error}); {restore}") from None
     expected = {"run": state.get("settings") or {}, "agent": state.get("agent_config") or {}}
