@@ -95,14 +95,15 @@ def _same_scenario(a: str, b: str) -> bool:
 
 
 def _masked_in_training(scenario_text: str) -> bool:
-    """Whether the scenario a checkpoint was trained on had a shield that narrowed the mask."""
+    """Whether the scenario a checkpoint was trained on had a shield that narrowed the mask
+    (to the end: a teacher that fades out, ``teacher_fade``, did not)."""
     from drive_rl.traffic.scenario import load_scenario
 
     try:
         safety = load_scenario(scenario_text).safety
     except UserError:  # no longer there (a checkpoint from another machine): nothing to say
         return False
-    return safety.intervenes and safety.mask
+    return safety.intervenes and safety.mask and not safety.fades
 
 
 def refuse_other_observation(candidate: Candidate, scenario: Any) -> None:
