@@ -372,7 +372,23 @@ def _check_together(args: argparse.Namespace) -> None:
         args.checkpoint_every = default_checkpoint_every(steps)
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised where the command is, as Ctrl-C is: its ``finally`` blocks and context
+    managers run (worker pools closed, a ``sumo`` child killed by ``subprocess.run``), then one
+    line. ``train`` replaces it with its own handler while it trains (a checkpoint first)."""
+
+
+def _terminated(signum: int, frame: object) -> None:
+    raise Terminated
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    import signal
+
+    try:
+        previous = signal.signal(signal.SIGTERM, _terminated)
+    except ValueError:  # not the main thread: no handlers there
+        previous = None
     try:
         args = build_parser().parse_args(argv)
         _check_together(args)
@@ -380,9 +396,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     except UserError as error:
         print(f"drive-rl: error: {error}", file=sys.stderr)
         return EXIT_USER_ERROR
+    except Terminated:
+        print("drive-rl: stopped (SIGTERM)", file=sys.stderr)
+        return EXIT_INTERRUPTED
     except KeyboardInterrupt:
         print("drive-rl: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
     return int(code or 0)
 
 

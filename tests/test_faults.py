@@ -243,3 +243,100 @@ def test_a_hung_worker_is_taken_for_lost_after_the_wait_limit(short_scenario: Pa
         assert restarts[0]["envs"] == [1] and restarts[0]["replayed_decisions"] == 1
     finally:
         pool.close()
+
+
+# --- prompt, clean exits on SIGTERM (issue 31) ------------------------------------------------
+def _group(pgid: int) -> list[tuple[int, str]]:
+    """(pid, command name) of the processes of process group ``pgid``."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        try:
+            fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
+            name = (entry / "comm").read_text().strip()
+        except (OSError, IndexError):
+            continue  # not a process, or gone meanwhile
+        if entry.name.isdigit() and int(fields[2]) == pgid:
+            found.append((int(entry.name), name))
+    return found
+
+
+def _start(*args: str, cwd: Path, env: dict[str, str] | None = None) -> Any:
+    import subprocess
+    import sys
+
+    return subprocess.Popen(
+        [sys.executable, "-m", "drive_rl", *args],
+        cwd=cwd,
+        env={**os.environ, **(env or {})},
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,  # its own group: what is left of it can be found (and killed)
+    )
+
+
+def _wait_for(condition: Any, limit_s: float = 120.0) -> None:
+    import time
+
+    deadline = time.monotonic() + limit_s
+    while not condition():
+        assert time.monotonic() < deadline, "timed out"
+        time.sleep(0.05)
+
+
+def test_sigterm_to_scenario_check_stops_it_and_its_sumo_child(tmp_path: Path) -> None:
+    """``timeout`` sends SIGTERM to the command only: its ``sumo`` child went on running
+    (orphaned, 100 % CPU) before; now the check stops, the child with it, and says one line."""
+    import time
+
+    check = _start("scenario", "check", "sumo-arterial", cwd=tmp_path)
+    try:
+        _wait_for(lambda: any(name == "sumo" for _, name in _group(check.pid)))
+        check.send_signal(signal.SIGTERM)
+        t0 = time.monotonic()
+        _, err = check.communicate(timeout=30)
+        assert time.monotonic() - t0 < 10
+        assert check.returncode == 130 and err.strip() == "drive-rl: stopped (SIGTERM)", err
+        time.sleep(0.5)
+        assert _group(check.pid) == []  # no sumo left
+    finally:
+        for pid, _ in _group(check.pid):
+            os.kill(pid, signal.SIGKILL)
+
+
+def test_sigterm_to_eval_and_replay_stops_them_in_one_line(
+    tmp_path: Path,
+    straight_dqn: tuple[Path, list[dict[str, Any]]],
+) -> None:
+    """Each stopped once it records (an episode's .rrd in its folder or its temp folder): exit
+    130 within seconds, one line, no worker and no temp folder left."""
+    import time
+
+    run, _ = straight_dqn
+    scratch = tmp_path / "tmp"
+    for command in (
+        ["eval", str(run), "--episodes", "50", "--record", str(tmp_path / "rec")],
+        ["replay", "--checkpoint", str(run), "--episodes", "50", "--save", str(tmp_path / "r.rrd")],
+    ):
+        scratch.mkdir()
+        process = _start(*command, cwd=tmp_path, env={"TMPDIR": str(scratch)})
+        try:
+            _wait_for(
+                lambda: any(tmp_path.rglob("*.rrd")) or process.poll() is not None  # noqa: B023
+            )
+            process.send_signal(signal.SIGTERM)
+            t0 = time.monotonic()
+            _, err = process.communicate(timeout=60)
+            assert time.monotonic() - t0 < 20, command
+            assert process.returncode == 130, (command, err)
+            assert err.strip().splitlines()[-1] == "drive-rl: stopped (SIGTERM)", err
+            assert "Traceback" not in err
+            time.sleep(0.5)
+            assert _group(process.pid) == []  # no worker left
+            assert list(scratch.iterdir()) == []  # no temp folder left
+        finally:
+            for pid, _ in _group(process.pid):
+                os.kill(pid, signal.SIGKILL)
+        scratch.rmdir()
+        for recording in tmp_path.rglob("*.rrd"):
+            recording.unlink()
