@@ -432,3 +432,26 @@ def test_the_shield_gives_way_to_traffic_crossing_at_a_junction_without_signals(
     # Now the snapshot lists the junction's foes and the ego waits for it to pass.
     after = _cross_a_main_road(safety)
     assert after["outcome"] == "route_completed" and not after["crashed"]
+
+
+def test_the_junction_check_judges_foes_ahead_and_not_those_behind() -> None:
+    from drive_rl.types import JunctionFoe
+
+    config = SafetyConfig(shield=True, signal_decel_mps2=3.5, junction_gap_s=2.0)
+
+    def judged(**foe: float) -> set[Maneuver]:
+        values = {"ego_distance_m": 40.0, "ego_exit_m": 48.0, "foe_distance_m": 30.0}
+        values |= {"foe_exit_m": 38.0, "foe_speed_mps": 14.0, **foe}
+        crossing = JunctionFoe("foe", **values, ego_yields=True, foe_yields=False)  # type: ignore[arg-type]
+        ego = VehicleState("ego", 0.0, 0.0, 0.0, 10.0, lane_index=1)
+        s = TrafficSnapshot(
+            0.0, ego, (), ALL, lane_count=3, target_speed_mps=10.0, junction_foes=(crossing,)
+        )
+        return passing(s, config)
+
+    # both there in about 3 s: 10 m/s keeps going only if it could still stop (it can: 26 m)
+    assert Maneuver.IDLE in judged() and Maneuver.IDLE not in judged(ego_distance_m=20.0)
+    assert judged(ego_distance_m=20.0, foe_distance_m=200.0) == set(ALL)  # far: cross first
+    # the ego in the conflict area, or past it: nothing to brake for (and no error)
+    assert judged(ego_distance_m=-1.0, ego_exit_m=6.0) == set(ALL)
+    assert judged(ego_distance_m=-9.0, ego_exit_m=-1.0) == set(ALL)

@@ -180,6 +180,8 @@ def _gives_way(foe: JunctionFoe, speed_mps: float, target_mps: float, config: Sa
     (arriving that long after it has left), or can still stop before the area."""
     if not foe.ego_yields and foe.foe_distance_m > 0:
         return True  # it gives way to the ego (or neither must: a merge it has not reached)
+    if foe.ego_distance_m <= 0:
+        return True  # the ego is in the conflict area (or past it): braking there helps nobody
     foe_mps = max(foe.foe_speed_mps, 0.0)
     foe_arrives_s = max(foe.foe_distance_m, 0.0) / foe_mps if foe_mps > 1e-6 else math.inf
     if foe.foe_distance_m <= 0 or foe_mps > 1e-6:
@@ -200,6 +202,8 @@ def _time_to_line_s(
     """When the ego's front reaches a line ``distance_m`` ahead: speeding up to ``target_mps``
     at ``signal_accel_mps2`` if it is faster, else at the lower of the two speeds (inf: it
     would stop first)."""
+    if distance_m <= 0:
+        return 0.0  # there already (the ego's front is past the line or in the area)
     v0, v1 = max(speed_mps, 0.0), max(target_mps, 0.0)
     if v1 <= v0:
         return distance_m / v1 if v1 > 1e-6 else math.inf
