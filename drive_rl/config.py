@@ -208,6 +208,34 @@ TEACHER_FADES = ("none", "linear", "exponential")
 SUCCESS_RULES = ("distance", "route")
 
 
+ACTION_KINDS = ("maneuvers", "continuous")
+
+
+@dataclass(frozen=True)
+class ActionConfig:
+    """What the policy picks each decision (``[action]``)."""
+
+    kind: str = "maneuvers"
+    """``maneuvers``: one of the five discrete maneuvers (the default). ``continuous``: a command
+    of two numbers, a target acceleration [m/s2] in [-max_decel_mps2, max_accel_mps2] held for
+    the decision period, and a lane-change intent in [-1, 1] (negative: to the left) that starts
+    a lane change past ``lane_change_threshold``; the lateral motion stays the backend's
+    lane-change model."""
+    max_accel_mps2: float = field(default=2.0, metadata=_range(0.0, 10.0, open_lo=True))
+    """The largest acceleration a continuous command asks for [m/s2]."""
+    max_decel_mps2: float = field(default=4.0, metadata=_range(0.0, 10.0, open_lo=True))
+    """The hardest braking a continuous command asks for [m/s2] (a positive number)."""
+    lane_change_threshold: float = field(default=0.5, metadata=_range(0.0, 1.0, open_lo=True))
+    """|intent| beyond which a lane change towards its side starts."""
+    lane_change_release: float = field(default=0.25, metadata=_range(0.0, 1.0))
+    """Hysteresis: after a change, the next one waits until |intent| fell below this, so an
+    intent held past the threshold changes lane once."""
+
+    @property
+    def continuous(self) -> bool:
+        return self.kind == "continuous"
+
+
 @dataclass(frozen=True)
 class OutcomesConfig:
     """How an episode ends and what counts as success (see ``env/outcomes.py``).
@@ -370,6 +398,7 @@ class Scenario:
     reward: RewardConfig = field(default_factory=RewardConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     outcomes: OutcomesConfig = field(default_factory=OutcomesConfig)
+    action: ActionConfig = field(default_factory=ActionConfig)
     highway: HighwaySection | None = None
     sumo: SumoSection | None = None
     mix: tuple[MixMember, ...] = ()
@@ -505,6 +534,7 @@ _SECTIONS: dict[str, type] = {
     "reward": RewardConfig,
     "safety": SafetyConfig,
     "outcomes": OutcomesConfig,
+    "action": ActionConfig,
     "highway": HighwaySection,
     "sumo": SumoSection,
 }
@@ -662,6 +692,16 @@ def parse_scenario(data: dict[str, Any], path: Path) -> Scenario:
         raise ScenarioError(
             f"{path}: safety.teacher_fade: {safety.teacher_fade!r} is not one of "
             + ", ".join(TEACHER_FADES)
+        )
+    action = sections.get("action", ActionConfig())
+    if action.kind not in ACTION_KINDS:
+        raise ScenarioError(
+            f"{path}: action.kind: {action.kind!r} is not one of {', '.join(ACTION_KINDS)}"
+        )
+    if action.lane_change_release >= action.lane_change_threshold:
+        raise ScenarioError(
+            f"{path}: action.lane_change_release: {action.lane_change_release} must be below "
+            f"lane_change_threshold ({action.lane_change_threshold})"
         )
     if outcomes.success not in SUCCESS_RULES:
         raise ScenarioError(

@@ -38,13 +38,42 @@ def earlier_checkpoint(what: str) -> UserError:
     )
 
 
+Action = int | list[float]
+"""One env's action as plain data (checkpoints, replays, hooks): a maneuver's index for a
+discrete action space, the command's components for a continuous (``Box``) one."""
+
+
+def as_actions(actions: Any) -> np.ndarray:
+    """A batch of actions as the loop passes them: (B,) int64 maneuvers, or (B, K) float32
+    commands for a continuous action space (floats stay floats, whatever their container)."""
+    array = np.asarray(actions)
+    return array.astype(np.float32) if array.dtype.kind == "f" else array.astype(np.int64)
+
+
+def plain_action(action: Any) -> Action:
+    """One env's action (a row of :func:`as_actions`) as plain data; float32 values survive
+    the round trip through Python floats exactly, so a replay steps the same commands."""
+    array = np.asarray(action)
+    if array.dtype.kind == "f":
+        return [float(v) for v in array.reshape(-1)]
+    return int(array)
+
+
+def mask_width(action_space: Any) -> int:
+    """Columns of the availability mask: one per maneuver of a discrete space; none for a
+    continuous one (its env keeps the command within what is available)."""
+    from gymnasium import spaces
+
+    return int(action_space.n) if isinstance(action_space, spaces.Discrete) else 0
+
+
 class Transition(NamedTuple):
     """One vector step. ``next_obs`` is the true next observation: at an episode's end it is the
     final observation (not the reset one), so truncation can bootstrap from it."""
 
     obs: np.ndarray  # (B, D) float32
-    mask: np.ndarray  # (B, A) bool: maneuvers available at obs
-    actions: np.ndarray  # (B,) int64
+    mask: np.ndarray  # (B, A) bool: maneuvers available at obs ((B, 0) for a Box action)
+    actions: np.ndarray  # (B,) int64, or (B, K) float32 for a Box action (``as_actions``)
     rewards: np.ndarray  # (B,) float32
     next_obs: np.ndarray  # (B, D) float32
     next_mask: np.ndarray  # (B, A) bool: maneuvers available at next_obs
@@ -63,7 +92,7 @@ class Transition(NamedTuple):
 
 @dataclass
 class ActOutput:
-    actions: np.ndarray  # (B,) int64
+    actions: np.ndarray  # (B,) int64, or (B, K) float32 for a Box action
     extras: dict[str, np.ndarray] = field(default_factory=dict)
     """What the recording shows: ``q_values`` (B, A) for DQN, ``probs`` (B, A) for actor-critic."""
 

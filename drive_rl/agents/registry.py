@@ -23,6 +23,8 @@ _AGENTS: dict[str, tuple[str, str, str]] = {
     "value-iteration": ("drive_rl.agents.value_iteration", "ModelBasedConfig", "ValueIteration"),
     "policy-iteration": ("drive_rl.agents.value_iteration", "ModelBasedConfig", "PolicyIteration"),
     "a3c": ("drive_rl.agents.a3c", "A3CConfig", "A3C"),
+    "ddpg": ("drive_rl.agents.ddpg", "DDPGConfig", "DDPG"),
+    "td3": ("drive_rl.agents.ddpg", "TD3Config", "TD3"),
 }
 
 AGENT_NAMES = tuple(_AGENTS)

@@ -200,7 +200,9 @@ def check_network_memory(config: Any, scenario: Any) -> None:
     from drive_rl.env.driving_env import env_spaces
 
     observation, actions = env_spaces(scenario)
-    widths_in, widths_out = int(np.prod(observation.shape or (1,))), int(actions.n)
+    # out: one per maneuver, or the command's components (a continuous action's Box)
+    widths_out = int(np.prod(actions.shape)) if actions.shape else int(actions.n)  # type: ignore[attr-defined]
+    widths_in = int(np.prod(observation.shape or (1,)))
     parameters = 0
     named = []
     for field in dataclasses.fields(config):

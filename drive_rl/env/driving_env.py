@@ -12,6 +12,7 @@ import gymnasium as gym
 import numpy as np
 
 from drive_rl.config import Scenario
+from drive_rl.env.command import IntentLatch, acceleration_limit, command_space, read_command
 from drive_rl.env.metrics import time_to_collision_s
 from drive_rl.env.observation import observation_size, observe, vehicle_rows
 from drive_rl.env.outcomes import Outcome, StallClock, ends_episode, episode_success, infractions
@@ -24,16 +25,20 @@ from drive_rl.traffic.scenario import load_scenario
 from drive_rl.types import N_MANEUVERS, Maneuver, RoadGeometry, TrafficBackend, TrafficSnapshot
 
 
-def env_spaces(scenario: Scenario) -> tuple[ObservationBox, gym.spaces.Discrete]:
+def env_spaces(scenario: Scenario) -> tuple[ObservationBox, gym.spaces.Space]:
     """The observation and action spaces of a ``DrivingEnv`` on ``scenario``; the observation
-    space says where its per-vehicle rows are (``spaces.VehicleRows``)."""
+    space says where its per-vehicle rows are (``spaces.VehicleRows``). The action: five
+    maneuvers, or with ``[action] kind = "continuous"`` a command Box (``env/command.py``)."""
     config = scenario.observation
     box = ObservationBox(observation_size(config), vehicle_rows(config))
+    if scenario.action.continuous:
+        return box, command_space(scenario.action)
     return box, gym.spaces.Discrete(N_MANEUVERS)
 
 
-class DrivingEnv(gym.Env[np.ndarray, np.int64]):
-    """Pick one :class:`Maneuver` per decision period; see ``env/observation.py`` for the layout."""
+class DrivingEnv(gym.Env[np.ndarray, Any]):
+    """Pick one :class:`Maneuver` per decision period (or a continuous command,
+    ``env/command.py``); see ``env/observation.py`` for the observation's layout."""
 
     metadata = {"render_modes": []}  # noqa: RUF012  (gymnasium declares it an instance variable)
 
@@ -74,6 +79,7 @@ class DrivingEnv(gym.Env[np.ndarray, np.int64]):
         self._info_snapshot = True
         self._stall_clock = StallClock(self.scenario.outcomes)
         self._infraction_steps = 0  # steps of this episode with an infraction (not a collision)
+        self._latch = IntentLatch()  # the continuous command's lane-change hysteresis
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
@@ -106,6 +112,7 @@ class DrivingEnv(gym.Env[np.ndarray, np.int64]):
         self._decisions = 0
         self._stall_clock.reset(self._snapshot)
         self._infraction_steps = 0
+        self._latch = IntentLatch()
         terms = dict.fromkeys(TERMS, 0.0)
         info = self._info(self._snapshot, terms, with_snapshot=True)
         info["outcome"], info["infractions"] = None, []
@@ -136,20 +143,28 @@ class DrivingEnv(gym.Env[np.ndarray, np.int64]):
         if self._snapshot is None:
             raise RuntimeError("call reset() before step()")
         previous = self._snapshot
-        maneuver = Maneuver(int(action))
         assert self.backend is not None
         scenario = self.episode_scenario
-        # The shield replaces a maneuver that fails its checks (picked by a policy that ignores
-        # masks, or offered in the mask when the shield only intervenes: ``safety.mask`` off);
-        # a shield that only judges (``safety.intervene`` off, or a fading teacher's step
-        # off) replaces nothing.
         safety = scenario.safety
         active = self._intervening  # drawn with the last info, for this pick
-        shielded = active and not self._safe[maneuver]
-        unsafe_pick = bool(self._unsafe[maneuver])  # available, and fails the checks
-        if shielded:
-            maneuver = fallback(self._safe)
-        snapshot = self.backend.step(maneuver)
+        command: list[float] | None = None
+        if scenario.action.continuous:
+            maneuver, acceleration, shielded, unsafe_pick = self._command(
+                action, previous, scenario, active
+            )
+            command = [acceleration, float(np.asarray(action, np.float64).reshape(-1)[1])]
+            snapshot = self.backend.step(maneuver, acceleration_mps2=acceleration)
+        else:
+            maneuver = Maneuver(int(action))
+            # The shield replaces a maneuver that fails its checks (picked by a policy that
+            # ignores masks, or offered in the mask when the shield only intervenes:
+            # ``safety.mask`` off); a shield that only judges (``safety.intervene`` off, or a
+            # fading teacher's step off) replaces nothing.
+            shielded = active and not self._safe[maneuver]
+            unsafe_pick = bool(self._unsafe[maneuver])  # available, and fails the checks
+            if shielded:
+                maneuver = fallback(self._safe)
+            snapshot = self.backend.step(maneuver)
         self._snapshot = snapshot
         self._decisions += 1
         found = infractions(snapshot, stalled=self._stall_clock.stalled(snapshot))
@@ -182,7 +197,33 @@ class DrivingEnv(gym.Env[np.ndarray, np.int64]):
             "shield": -safety.intervention_penalty if shielded else 0.0,
         }
         info["unsafe_pick"] = unsafe_pick  # the pick failed the checks, replaced or not
+        if command is not None:
+            info["command"] = command  # the (acceleration [m/s2], intent) carried out
         return self._observe(), reward, terminated, truncated, info
+
+    def _command(
+        self, action: Any, previous: TrafficSnapshot, scenario: Scenario, active: bool
+    ) -> tuple[Maneuver, float, bool, bool]:
+        """A continuous command as (lateral maneuver, acceleration [m/s2], whether the shield
+        changed it, whether it failed the shield's checks): the lane change only where armed
+        and offered (``env/command.py``), the acceleration clipped by the shield (where it
+        acts at this step: ``active``) to what keeps the gap and the stop line."""
+        config = scenario.action
+        acceleration, intent = read_command(action, config)
+        safety = scenario.safety
+        allowed = self._safe & self._mask if active else self._mask
+        wanted = IntentLatch(self._latch.armed).lateral(intent, config, self._mask | self._unsafe)
+        maneuver = self._latch.lateral(intent, config, allowed)
+        unsafe_lateral = wanted != maneuver and bool(self._unsafe[wanted])
+        unsafe_speed = False
+        if safety.shield:
+            period_s = scenario.episode.decision_period_s
+            limit = acceleration_limit(previous, safety, scenario.observation, config, period_s)
+            unsafe_speed = acceleration > limit
+            if unsafe_speed and active:
+                acceleration = limit
+        unsafe = unsafe_lateral or unsafe_speed
+        return maneuver, acceleration, unsafe and active, unsafe
 
     def close(self) -> None:
         backends = {id(b): b for b in (self.backend, *self._backends.values()) if b is not None}
@@ -229,7 +270,12 @@ class DrivingEnv(gym.Env[np.ndarray, np.int64]):
             "acceleration_mps2": snapshot.ego.acceleration_mps2,
             "time_to_collision_s": time_to_collision_s(snapshot),
             "time_s": snapshot.time_s,
-            "action_mask": self._mask.copy(),
+            # the policy's mask: none for a continuous command (its env keeps it to what is
+            # offered); the maneuvers offered stay in ``maneuver_mask`` for recordings
+            "action_mask": np.zeros(0, bool)
+            if self.scenario.action.continuous
+            else self._mask.copy(),
+            "maneuver_mask": self._mask.copy(),
             "rewards": terms,
         }
         if safety.shield:

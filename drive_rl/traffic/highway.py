@@ -142,11 +142,14 @@ class HighwayBackend:
         self._last_speed = float(ego.speed)
         return self._snapshot(lane_changed=False)
 
-    def step(self, maneuver: Maneuver) -> TrafficSnapshot:
+    def step(self, maneuver: Maneuver, acceleration_mps2: float | None = None) -> TrafficSnapshot:
         core = self._core
         core.time += 1.0 / core.config["policy_frequency"]
-        # The simulator's driver ignores the maneuver; see the module docstring for _simulate.
-        core._simulate(None if self.ego_driver == "simulator" else int(maneuver))
+        if acceleration_mps2 is not None and self.ego_driver == "policy":
+            self._simulate_command(maneuver, acceleration_mps2)
+        else:
+            # The simulator's driver ignores the maneuver; see the module docstring.
+            core._simulate(None if self.ego_driver == "simulator" else int(maneuver))
         ego = core.vehicle
         position = np.array(ego.position, dtype=float)
         self._distance_m += float(np.linalg.norm(position - self._last_position))
@@ -155,6 +158,23 @@ class HighwayBackend:
         lane_changed = lane != self._last_lane
         self._last_lane = lane
         return self._snapshot(lane_changed=lane_changed)
+
+    def _simulate_command(self, maneuver: Maneuver, acceleration_mps2: float) -> None:
+        """``_simulate``'s frames with the ego holding ``acceleration_mps2``: its speed
+        controller (a P-controller on the target speed, gain ``KP_A``) is given, each frame,
+        the target speed that makes it ask for exactly that acceleration (never a target
+        below 0: the ego brakes to a stop, it does not reverse); the lateral part of
+        ``maneuver`` goes to highway-env's lane-change model as a maneuver would."""
+        core = self._core
+        ego = core.vehicle
+        core.action_type.act(int(maneuver))  # the lane change, if any (IDLE: none)
+        dt = 1.0 / core.config["simulation_frequency"]
+        for _ in range(self._frames):
+            ego.target_speed = max(0.0, float(ego.speed) + acceleration_mps2 / ego.KP_A)
+            core.road.act()
+            core.road.step(dt)
+            core.steps += 1
+        core.enable_auto_render = False
 
     def close(self) -> None:
         self._env.close()

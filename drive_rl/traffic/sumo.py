@@ -309,7 +309,7 @@ class SumoBackend:
             trafficlight.setPhase(tls, phase)
             trafficlight.setPhaseDuration(tls, left_s - ahead_s)
 
-    def step(self, maneuver: Maneuver) -> TrafficSnapshot:
+    def step(self, maneuver: Maneuver, acceleration_mps2: float | None = None) -> TrafficSnapshot:
         if self._last is None:
             raise RuntimeError("call reset() before step()")
         if self._ego_gone:
@@ -318,6 +318,8 @@ class SumoBackend:
         try:
             if self.ego_driver == "policy":
                 self._apply(ls, Maneuver(maneuver), self._last)
+                if acceleration_mps2 is not None:
+                    self._hold_acceleration(ls, acceleration_mps2)
             period = self._advance(ls)
         except ls.TraCIException:
             # Something outside this backend (a TraCI call, a SUMO rerouter) removed the ego;
@@ -476,6 +478,15 @@ class SumoBackend:
         speeds = self.target_speeds_mps
         self._target_index = max(0, min(len(speeds) - 1, self._target_index + step))
         ls.vehicle.setSpeed(EGO_ID, speeds[self._target_index])
+
+    def _hold_acceleration(self, ls: Any, acceleration_mps2: float) -> None:
+        """A continuous command's longitudinal part: SUMO holds the acceleration for the
+        decision period (``vehicle.setAcceleration``); braking to a stop, never reversing."""
+        period_s = self.steps_per_decision * self.section.step_length_s
+        speed = self._last.ego.speed_mps if self._last is not None else 0.0
+        if speed + acceleration_mps2 * period_s < 0.0:  # stops within the period: no further
+            acceleration_mps2 = -speed / period_s
+        ls.vehicle.setAcceleration(EGO_ID, acceleration_mps2, period_s)
 
     def _advance(self, ls: Any) -> _Period:
         """Step SUMO for one decision period, stopping at a crash or when the ego leaves."""

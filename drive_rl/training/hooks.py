@@ -22,6 +22,7 @@ from typing import Protocol
 
 import numpy as np
 
+from drive_rl.agents.base import Action
 from drive_rl.types import RoadGeometry
 
 
@@ -41,7 +42,7 @@ class EpisodeHook(Protocol):
     def step(
         self,
         env_index: int,
-        action: int,
+        action: Action,
         reward: float,
         info: dict,
         extras: dict[str, np.ndarray],

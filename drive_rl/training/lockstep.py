@@ -12,7 +12,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from drive_rl.agents.base import Transition
+from drive_rl.agents.base import Transition, as_actions
 from drive_rl.training.schedule import Schedule, StepResult, step_transition
 
 
@@ -20,7 +20,7 @@ class Lockstep(Schedule):
     def step(self) -> StepResult:
         loop = self.loop
         out = loop.agent.act(loop.obs, loop.mask, explore=loop.explore)
-        actions = np.asarray(out.actions, np.int64)
+        actions = as_actions(out.actions)
         loop.pool.step_async(actions)
         stats = self.while_the_envs_step()
         data = loop.pool.step_wait()
@@ -77,7 +77,6 @@ def transition_from_lists(data: dict[str, Any]) -> Transition:
         "obs": np.float32,
         "next_obs": np.float32,
         "rewards": np.float32,
-        "actions": np.int64,
         "mask": bool,
         "next_mask": bool,
         "terminated": bool,
@@ -86,4 +85,9 @@ def transition_from_lists(data: dict[str, Any]) -> Transition:
         "next_unsafe": bool,
         "unsafe": bool,
     }
-    return Transition(**{name: np.asarray(rows, dtypes[name]) for name, rows in data.items()})
+    return Transition(
+        **{
+            name: as_actions(rows) if name == "actions" else np.asarray(rows, dtypes[name])
+            for name, rows in data.items()
+        }
+    )

@@ -25,12 +25,15 @@ from typing import Any
 import numpy as np
 
 from drive_rl.agents.base import (
+    Action,
     ActOutput,
     Agent,
     EpisodeSeededAgent,
     OffPolicyAgent,
     RolloutAgent,
     Transition,
+    mask_width,
+    plain_action,
 )
 from drive_rl.config import Scenario
 from drive_rl.env.metrics import EpisodeMetrics
@@ -115,7 +118,7 @@ class EpisodeSlot:
     episode: int  # global episode number (for hooks and logs)
     counted: bool
     metrics: EpisodeMetrics
-    actions: list[int] = field(default_factory=list)
+    actions: list[Action] = field(default_factory=list)
     hooked: bool = True  # hooks saw its start (a resumed episode's start they did not see)
 
 
@@ -163,8 +166,7 @@ class EpisodeLoop:
         n_envs = self.pool.n_envs
         obs_size = int(np.prod(self.pool.observation_space.shape or (1,)))
         self.obs = np.zeros((n_envs, obs_size), np.float32)
-        n_actions = int(self.pool.action_space.n)  # type: ignore[attr-defined]
-        self.mask = np.ones((n_envs, n_actions), bool)
+        self.mask = np.ones((n_envs, mask_width(self.pool.action_space)), bool)
         if state is None:
             self.slots = [None] * n_envs  # type: ignore[list-item]
             self.announce_starts(self.reset_episodes({i: 0 for i in range(n_envs)}))
@@ -292,7 +294,7 @@ class EpisodeLoop:
         finished: list[Finished] = []
         for row, i in enumerate(envs):
             slot = played_in[row]
-            action, reward = int(t.actions[row]), float(t.rewards[row])
+            action, reward = plain_action(t.actions[row]), float(t.rewards[row])
             terminated, truncated = bool(t.terminated[row]), bool(t.truncated[row])
             slot.actions.append(action)
             slot.metrics.add(reward, infos[row], terminated=terminated, truncated=truncated)
@@ -339,7 +341,7 @@ def _slot_from_state(state: dict[str, Any]) -> EpisodeSlot:
         episode=int(state["episode"]),
         counted=bool(state["counted"]),
         metrics=EpisodeMetrics(**metrics),
-        actions=[int(a) for a in state["actions"]],
+        actions=[plain_action(a) for a in state["actions"]],
         hooked=False,
     )
 

@@ -21,6 +21,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from drive_rl.agents.base import Action, as_actions
 from drive_rl.config import Scenario
 from drive_rl.errors import quiet_user_errors
 from drive_rl.training.forkserver import preload_in_forkserver, uses_workers
@@ -144,7 +145,7 @@ class EnvPool:
         start = 0
         for g in self._groups(group):
             size = len(self.group_envs[g])
-            part = np.asarray(actions[start : start + size], np.int64)
+            part = as_actions(actions[start : start + size])
             start += size
             self._send(g, _Op("step", (part,)))
 
@@ -191,7 +192,7 @@ class EnvPool:
             out.extend(self.call_wait(g))
         return out
 
-    def replay(self, plans: dict[int, tuple[int, list[int]]]) -> list[tuple[Any, dict] | None]:
+    def replay(self, plans: dict[int, tuple[int, list[Action]]]) -> list[tuple[Any, dict] | None]:
         results = self._call("replay_episode", plans)
         if self._roads is None:
             # a resume's first call, made with every group idle: the lanes now, while a call to

@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING, Any
 import gymnasium as gym
 import numpy as np
 
+from drive_rl.agents.base import Action
 from drive_rl.config import Scenario
 from drive_rl.errors import UserError
 from drive_rl.training.rollouts import Chunk, ChunkPlan, play_chunk
@@ -59,7 +60,7 @@ class PoolEnv(gym.Wrapper):
         self.last_obs, self.last_mask = obs, info["action_mask"]
         self.last_unsafe = info.get("unsafe_mask")
 
-    def replay_episode(self, plans: dict[int, tuple[int, list[int]]]) -> tuple[Any, dict] | None:
+    def replay_episode(self, plans: dict[int, tuple[int, list[Action]]]) -> tuple[Any, dict] | None:
         """Reset with the plan's seed and step its actions; the resulting observation and info."""
         if self.index not in plans:
             return None

@@ -12,6 +12,7 @@ from typing import Any, Protocol
 import gymnasium as gym
 import numpy as np
 
+from drive_rl.agents.base import Action
 from drive_rl.config import Scenario
 from drive_rl.types import RoadGeometry
 
@@ -59,7 +60,7 @@ class Pool(Protocol):
         """Whether some group has a call started and not yet collected."""
         ...
 
-    def replay(self, plans: dict[int, tuple[int, list[int]]]) -> list[tuple[Any, dict] | None]:
+    def replay(self, plans: dict[int, tuple[int, list[Action]]]) -> list[tuple[Any, dict] | None]:
         """Reset env i with ``plans[i]``'s seed and step its actions: its observation and info."""
         ...
 

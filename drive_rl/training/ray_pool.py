@@ -29,7 +29,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from drive_rl.agents.base import OffPolicyAgent
+from drive_rl.agents.base import Action, OffPolicyAgent, as_actions, plain_action
 from drive_rl.config import Scenario
 from drive_rl.errors import UserError
 from drive_rl.training.pool_interface import WAIT_LIMIT_S, Pool, StepData
@@ -133,7 +133,7 @@ class EnvActor:
         self._check()
         return self.env.reset(seed=seed, options={"info_snapshot": snapshots})
 
-    def step(self, action: int) -> tuple[Any, float, bool, bool, dict]:
+    def step(self, action: Action) -> tuple[Any, float, bool, bool, dict]:
         self._check()
         return self.env.step(action)
 
@@ -141,7 +141,7 @@ class EnvActor:
         self._check()
         return getattr(self.env, name)(*args)
 
-    def rebuild(self, plans: dict[int, tuple[int, list[int]]], snapshots: bool) -> None:
+    def rebuild(self, plans: dict[int, tuple[int, list[Action]]], snapshots: bool) -> None:
         """Replay the running episode (a restarted actor); ``snapshots``: the episode's step
         infos carry the snapshot again (the replay itself leaves it off)."""
         self._check()
@@ -231,15 +231,15 @@ class RayPool:
         start = 0
         for g in self._groups(group):
             envs = self.group_envs[g]
-            part = np.asarray(actions[start : start + len(envs)], np.int64)
+            part = as_actions(actions[start : start + len(envs)])
             start += len(envs)
-            self._send(g, "step", {i: (int(a),) for i, a in zip(envs, part, strict=True)})
+            self._send(g, "step", {i: (plain_action(a),) for i, a in zip(envs, part, strict=True)})
 
     def step_wait(self, group: int | None = None) -> StepData:
         rows: list[Any] = []
         for g in self._groups(group):
             envs = self.group_envs[g]
-            actions = np.array([self._pending[g][1][i][0] for i in envs], np.int64)
+            actions = as_actions([self._pending[g][1][i][0] for i in envs])
             got = self._collect(g)
             results = [got[i] for i in envs]
             done = np.array([r[2] or r[3] for r in results], bool)
@@ -274,7 +274,7 @@ class RayPool:
             out.extend(self.call_wait(g))
         return out
 
-    def replay(self, plans: dict[int, tuple[int, list[int]]]) -> list[tuple[Any, dict] | None]:
+    def replay(self, plans: dict[int, tuple[int, list[Action]]]) -> list[tuple[Any, dict] | None]:
         results = self._call("replay_episode", plans)
         if self._roads is None:
             self._roads = self._call("road_geometry")

@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from drive_rl.agents.base import Action, plain_action
 from drive_rl.config import Scenario
 from drive_rl.errors import UserError
 
@@ -48,7 +49,7 @@ class EnvTrace:
     since. ``seed`` None: never reset, or the episode ended and the loop resets it next."""
 
     seed: int | None = None
-    actions: list[int] = field(default_factory=list)
+    actions: list[Action] = field(default_factory=list)
     snapshots: bool = False
     """Whether the episode's step infos carry the snapshot (a recorder keeps it)."""
 
@@ -81,7 +82,7 @@ class Recovery:
     def stepped(self, envs: list[int], actions: np.ndarray, done: np.ndarray) -> None:
         for row, i in enumerate(envs):
             trace = self.traces[i]
-            trace.actions.append(int(actions[row]))
+            trace.actions.append(plain_action(actions[row]))
             if done[row]:
                 trace.seed = None  # ended: the loop resets it before its next step
 
@@ -97,9 +98,9 @@ class Recovery:
                 if i in args[0]:
                     seed, actions = args[0][i]
                     self.traces[i].start(int(seed), False)
-                    self.traces[i].actions = [int(a) for a in actions]
+                    self.traces[i].actions = [plain_action(a) for a in actions]
 
-    def plans(self, envs: list[int]) -> dict[int, tuple[int, list[int]]]:
+    def plans(self, envs: list[int]) -> dict[int, tuple[int, list[Action]]]:
         """The replays that rebuild ``envs`` in fresh workers (those with an episode running)."""
         return {
             i: (self.traces[i].seed, list(self.traces[i].actions))  # type: ignore[misc]

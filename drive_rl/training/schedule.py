@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
-from drive_rl.agents.base import ActOutput, Transition
+from drive_rl.agents.base import ActOutput, Transition, as_actions
 
 if TYPE_CHECKING:
     from drive_rl.training.loop import EpisodeLoop
@@ -86,7 +86,7 @@ def step_transition(
     return Transition(
         obs=obs,
         mask=mask,
-        actions=np.asarray(actions, np.int64),
+        actions=as_actions(actions),
         rewards=rewards,
         next_obs=next_obs,
         next_mask=np.stack([np.asarray(info["action_mask"], bool) for info in infos]),

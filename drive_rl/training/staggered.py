@@ -12,9 +12,7 @@ from __future__ import annotations
 
 from typing import Any, ClassVar
 
-import numpy as np
-
-from drive_rl.agents.base import ActOutput
+from drive_rl.agents.base import Action, ActOutput, as_actions, plain_action
 from drive_rl.training.schedule import Schedule, StepResult, step_transition
 
 
@@ -34,7 +32,7 @@ class Staggered(Schedule):
         in_flight = state["in_flight"]
         self.next_group = int(state["next_group"])
         for group, members in enumerate(self.loop.pool.group_envs):
-            actions = np.array([in_flight[i] for i in members], np.int64)
+            actions = as_actions([in_flight[i] for i in members])
             self._send(group, ActOutput(actions=actions))
 
     def step(self) -> StepResult:
@@ -60,10 +58,10 @@ class Staggered(Schedule):
         return StepResult(finished, stats, out)
 
     def state_dict(self) -> dict[str, Any]:
-        in_flight: list[int | None] = [None] * self.loop.pool.n_envs
+        in_flight: list[Action | None] = [None] * self.loop.pool.n_envs
         for members, out in zip(self.loop.pool.group_envs, self.in_flight, strict=True):
             for row, i in enumerate(members):
-                in_flight[i] = None if out is None else int(out.actions[row])
+                in_flight[i] = None if out is None else plain_action(out.actions[row])
         return {"in_flight": in_flight, "next_group": self.next_group}
 
     def _act(self, group: int) -> ActOutput:
@@ -73,4 +71,4 @@ class Staggered(Schedule):
 
     def _send(self, group: int, out: ActOutput) -> None:
         self.in_flight[group] = out
-        self.loop.pool.step_async(np.asarray(out.actions, np.int64), group)
+        self.loop.pool.step_async(as_actions(out.actions), group)

@@ -13,7 +13,9 @@ to the step), ``world/ego/trajectory`` (growing line in world coordinates), ``wo
 (capped at ``TTC_CAP_S``), ``reward/total``, ``reward/<term>`` (as the scenario weighs it: its
 share of the total; ``shield``: the intervention penalty), ``reward/raw/<term>`` (unweighted,
 0..1), ``agent/action`` (maneuver name),
-``agent/q_values`` or ``agent/probs`` (bar chart); lane markings, the ego's lane, velocity
+``agent/q_values`` or ``agent/probs`` (bar chart), or for a continuous action
+``agent/command/acceleration_mps2`` and ``agent/command/lane_change_intent`` (the command
+carried out, over time, instead of maneuver bars); lane markings, the ego's lane, velocity
 arrows with labels, labelled maneuver bars and a text panel per step (``viz/overlays.py``).
 Where the road has them: ``world/route``
 (static: the ego's route), ``world/signals`` (a point per signal head at its stop line, coloured
@@ -35,6 +37,7 @@ import numpy as np
 import pyarrow as pa
 import rerun as rr
 
+from drive_rl.agents.base import Action
 from drive_rl.types import Maneuver, RoadGeometry, TrafficSnapshot
 from drive_rl.viz.files import write_atomic
 
@@ -104,6 +107,8 @@ class EpisodeBuffer:
     reward: list[float] = field(default_factory=list)
     terms: dict[str, list[float]] = field(default_factory=dict)
     extras: dict[str, list[np.ndarray]] = field(default_factory=dict)
+    commands: list[list[float]] = field(default_factory=list)
+    """Per decision, a continuous command carried out: (acceleration [m/s2], intent)."""
 
     @property
     def steps(self) -> int:
@@ -123,21 +128,25 @@ class EpisodeBuffer:
             [(v.vehicle_id, v.x_m, v.y_m, v.heading_rad, v.length_m, v.width_m) for v in others]
         )
         self.vehicle_speeds.extend(v.speed_mps for v in others)
-        self.masks.append(np.asarray(info.get("action_mask", np.ones(len(Maneuver), bool))))
+        offered = info.get("maneuver_mask", info.get("action_mask", np.ones(len(Maneuver), bool)))
+        self.masks.append(np.asarray(offered))
         self.signal_counts.append(len(snapshot.signals))
         self.signals.extend((s.x_m, s.y_m, s.state) for s in snapshot.signals)
 
     def add_decision(
-        self, action: int, reward: float, info: dict[str, Any], extras: dict[str, np.ndarray]
+        self, action: Action, reward: float, info: dict[str, Any], extras: dict[str, np.ndarray]
     ) -> None:
         self.reward.append(float(reward))
-        self.picks.append(int(action))
+        # a continuous command's pick is the maneuver it came to (the env's ``maneuver``)
+        self.picks.append(action if isinstance(action, int) else int(info.get("maneuver", 1)))
         # the terms as the scenario weighs them (their shares of the total), and unweighted
         weighted = info.get("rewards_weighted", {})
         for name, value in weighted.items():
             self.terms.setdefault(name, []).append(float(value))
         for name, value in info["rewards"].items():
             self.terms.setdefault(f"raw/{name}", []).append(float(value))
+        if "command" in info:
+            self.commands.append([float(v) for v in info["command"]])
         for name in _EXTRA_KEYS:
             if name in extras:
                 self.extras.setdefault(name, []).append(np.asarray(extras[name], dtype=float))
@@ -407,6 +416,14 @@ def send_episode(rec: rr.RecordingStream, buffer: EpisodeBuffer) -> None:
         indexes=decision_index,
         columns=rr.TextLog.columns(text=names, level=["INFO"] * buffer.steps),
     )
+    if len(buffer.commands) == buffer.steps:  # a continuous command: its two numbers over time
+        commands = np.asarray(buffer.commands, dtype=np.float64)  # (steps, 2)
+        for column, name in enumerate(("acceleration_mps2", "lane_change_intent")):
+            rec.send_columns(
+                f"agent/command/{name}",
+                indexes=decision_index,
+                columns=rr.Scalars.columns(scalars=commands[:, column]),
+            )
     for name, rows in buffer.extras.items():
         if len(rows) == buffer.steps:  # an extra must cover every decision to be plotted
             rec.send_columns(
@@ -457,7 +474,12 @@ class EpisodeRecorder:
         self._buffers[env_index] = buffer
 
     def step(
-        self, env_index: int, action: int, reward: float, info: dict, extras: dict[str, np.ndarray]
+        self,
+        env_index: int,
+        action: Action,
+        reward: float,
+        info: dict,
+        extras: dict[str, np.ndarray],
     ) -> None:
         buffer = self._buffers.get(env_index)
         if buffer is not None:
