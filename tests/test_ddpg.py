@@ -155,3 +155,22 @@ def test_td3_trains_and_evaluates_from_the_cli(tmp_path: Path) -> None:
     done = main_cli("eval", str(run_dir), "--episodes", "2")
     assert done.returncode == 0, done.stderr
     assert "collision rate" in done.stdout
+
+
+def test_a_benchmark_suite_of_td3_on_the_continuous_action_runs(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from drive_rl.commands import benchmark
+
+    scenario = tmp_path / "continuous.toml"
+    scenario.write_text(CONTINUOUS)
+    suite = tmp_path / "benchmarks.toml"
+    suite.write_text(
+        f'[tiny]\ndescription = "t"\nscenario = "{scenario}"\nseeds = [0]\neval_episodes = 2\n'
+        'eval_seed = 20000\nbaselines = []\n\n[[tiny.agents]]\nagent = "td3"\nsteps = 8\n'
+        'set = ["hidden=[16]", "buffer_size=100", "batch_size=8", "learning_starts=4"]\n'
+    )
+    monkeypatch.setattr(benchmark, "BENCHMARKS", suite)
+    done = main_cli("benchmark", "tiny", "--out", str(tmp_path / "bench"), "--envs", "1")
+    assert done.returncode == 0, done.stderr
+    assert "td3" in done.stdout
