@@ -13,6 +13,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 TOOLS = Path(__file__).resolve().parents[1] / "tools"
@@ -107,3 +108,20 @@ def test_bench_ppo_runs_both_sides(tmp_path: Path) -> None:
         "--out", str(tmp_path / "out"),
     )  # fmt: skip
     assert "| ppo |" in out and "| sb3-ppo |" in out
+
+
+@pytest.mark.slow
+def test_bench_classic_trains_our_agents_on_the_classic_tasks_tiny(tmp_path: Path) -> None:
+    out = tmp_path / "classic.jsonl"
+    printed = _run(
+        str(TOOLS / "bench_classic.py"),
+        "--only", "cartpole-dqn", "cartpole-ppo", "pendulum-td3",
+        "--steps", "400", "--out", str(out),
+    )  # fmt: skip
+    import json
+
+    rows = [json.loads(line) for line in out.read_text().splitlines()]
+    assert [r["agent"] for r in rows] == ["dqn", "ppo", "td3"]
+    assert all(np.isfinite(r["ours"]) and np.isfinite(r["sb3"]) for r in rows)
+    assert rows[0]["ours"] >= 9 and rows[2]["ours"] < 0  # CartPole's floor, Pendulum's sign
+    assert "| CartPole-v1 | dqn | 400 |" in printed

@@ -383,22 +383,15 @@ def check(name: str, steps: int | None, seed: int, ours: bool, with_sb3: bool) -
         "target": row.target,
         "zoo": row.zoo_mean,
     }
-    if ours:
-        agent, seconds = train_ours(row, budget, seed)
-        returns = evaluate_policy(agent, row.task)
-        result.update(
-            ours=float(np.mean(returns)),
-            ours_std=float(np.std(returns)),
-            ours_train_s=round(seconds, 1),
-        )
-    if with_sb3 and row.sb3:
-        model, sb3_seconds = train_sb3(row, budget, seed)
-        sb3_returns = evaluate_policy(model, row.task)
-        result.update(
-            sb3=float(np.mean(sb3_returns)),
-            sb3_std=float(np.std(sb3_returns)),
-            sb3_train_s=round(sb3_seconds, 1),
-        )
+    trainers = {"ours": train_ours if ours else None, "sb3": train_sb3 if with_sb3 else None}
+    for who, trainer in trainers.items():
+        if trainer is None or (who == "sb3" and not row.sb3):
+            continue
+        policy, seconds = trainer(row, budget, seed)
+        returns = evaluate_policy(policy, row.task)
+        result[who] = float(np.mean(returns))
+        result[f"{who}_std"] = float(np.std(returns))
+        result[f"{who}_train_s"] = round(seconds, 1)
     return result
 
 
