@@ -143,3 +143,13 @@ def test_a_recording_shows_the_command_over_time(env: DrivingEnv, tmp_path: Path
     intents = [row[0] for row in entities["/agent/command/lane_change_intent"]["Scalars:scalars"]]
     np.testing.assert_allclose(intents, [i for _, i in commands], rtol=1e-6)
     assert "/agent/maneuvers" not in entities  # no maneuver bars for a command
+
+
+def test_a_maneuver_sent_to_a_continuous_scenario_is_one_line_from_the_cli() -> None:
+    from conftest import main_cli
+
+    done = main_cli("eval", "--policy", "idle", "--scenario", "highway-continuous",
+                    "--episodes", "1")  # fmt: skip
+    assert done.returncode != 0
+    assert "takes a continuous command (acceleration, lane-change intent), got 1" in done.stderr
+    assert "Traceback" not in done.stderr

@@ -24,6 +24,7 @@ import numpy as np
 
 from drive_rl.config import ActionConfig, ObservationConfig, SafetyConfig
 from drive_rl.env.observation import lane_neighbours
+from drive_rl.errors import UserError
 from drive_rl.types import Maneuver, TrafficSnapshot
 
 _OWN_LEADER = 2  # lane_neighbours' slot of the own-lane leader
@@ -36,12 +37,16 @@ def command_space(config: ActionConfig) -> gym.spaces.Box:
     return gym.spaces.Box(low, high, dtype=np.float32)
 
 
-def read_command(action: object, config: ActionConfig) -> tuple[float, float]:
-    """(acceleration [m/s2], intent) of an action, clipped to the space; a command that is not
-    two finite numbers is refused (ValueError)."""
+def read_command(action: object, config: ActionConfig, scenario: str) -> tuple[float, float]:
+    """(acceleration [m/s2], intent) of an action, clipped to the space; anything but two
+    finite numbers (a maneuver of a rule-based baseline, a NaN) is refused in one line."""
     values = np.asarray(action, np.float64).reshape(-1)
     if values.shape != (2,) or not np.all(np.isfinite(values)):
-        raise ValueError(f"a continuous command is two finite numbers, got {action!r}")
+        raise UserError(
+            f"scenario {scenario!r} takes a continuous command (acceleration, lane-change "
+            f"intent), got {np.asarray(action).tolist()!r}: maneuver policies and baselines "
+            "drive the other scenarios"
+        )
     acceleration = float(np.clip(values[0], -config.max_decel_mps2, config.max_accel_mps2))
     return acceleration, float(np.clip(values[1], -1.0, 1.0))
 

@@ -209,7 +209,7 @@ class DrivingEnv(gym.Env[np.ndarray, Any]):
         and offered (``env/command.py``), the acceleration clipped by the shield (where it
         acts at this step: ``active``) to what keeps the gap and the stop line."""
         config = scenario.action
-        acceleration, intent = read_command(action, config)
+        acceleration, intent = read_command(action, config, scenario.name)
         safety = scenario.safety
         allowed = self._safe & self._mask if active else self._mask
         wanted = IntentLatch(self._latch.armed).lateral(intent, config, self._mask | self._unsafe)
