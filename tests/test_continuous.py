@@ -39,7 +39,8 @@ def env(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
 
 
 def _command(acceleration: float, intent: float = 0.0) -> np.ndarray:
-    return np.array([acceleration, intent], np.float32)
+    """The command asking for ``acceleration`` [m/s2]: a fraction of the bounds (2 and 4)."""
+    return np.array([acceleration / (2.0 if acceleration >= 0 else 4.0), intent], np.float32)
 
 
 def test_an_acceleration_command_reaches_the_speed_it_asks_for_within_the_bounds(
@@ -139,7 +140,7 @@ def test_a_recording_shows_the_command_over_time(env: DrivingEnv, tmp_path: Path
     recorder.episode_end(0, 0, metrics.summary())
     entities = read_entities(recorder.written[0])
     logged = [row[0] for row in entities["/agent/command/acceleration_mps2"]["Scalars:scalars"]]
-    assert logged == [a for a, _ in commands]
+    np.testing.assert_allclose(logged, [a for a, _ in commands], rtol=1e-6)
     intents = [row[0] for row in entities["/agent/command/lane_change_intent"]["Scalars:scalars"]]
     np.testing.assert_allclose(intents, [i for _, i in commands], rtol=1e-6)
     assert "/agent/maneuvers" not in entities  # no maneuver bars for a command

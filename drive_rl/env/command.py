@@ -1,9 +1,12 @@
 """The continuous action (``[action] kind = "continuous"``): a command of two numbers, turned into
 what a backend carries out. Pure functions of the command and a snapshot, shared by every backend.
 
-    command = (target acceleration [m/s2] in [-max_decel, max_accel], lane-change intent [-1, 1])
+    command = (longitudinal command [-1, 1], lane-change intent [-1, 1])
 
-* The acceleration is held for the decision period (``TrafficBackend.step``'s
+* The longitudinal command is a fraction of the bounds: 1 asks for ``max_accel_mps2``, -1 for
+  ``max_decel_mps2`` of braking, 0 holds the speed, linear in between (the space stays the
+  normalised, symmetric Box that gymnasium's checker and the learners want). The acceleration
+  [m/s2] it gives is held for the decision period (``TrafficBackend.step``'s
   ``acceleration_mps2``): the backend's own speed model carries it out.
 * The intent starts a lane change past ``lane_change_threshold`` (negative: left, positive:
   right), once: the :class:`IntentLatch` re-arms only when |intent| fell below
@@ -31,14 +34,14 @@ _OWN_LEADER = 2  # lane_neighbours' slot of the own-lane leader
 
 
 def command_space(config: ActionConfig) -> gym.spaces.Box:
-    """The Box of a continuous command: (acceleration [m/s2], lane-change intent)."""
-    low = np.array([-config.max_decel_mps2, -1.0], np.float32)
-    high = np.array([config.max_accel_mps2, 1.0], np.float32)
-    return gym.spaces.Box(low, high, dtype=np.float32)
+    """The Box of a continuous command: (longitudinal command, lane-change intent), both in
+    [-1, 1]."""
+    return gym.spaces.Box(-1.0, 1.0, (2,), dtype=np.float32)
 
 
 def read_command(action: object, config: ActionConfig, scenario: str) -> tuple[float, float]:
-    """(acceleration [m/s2], intent) of an action, clipped to the space; anything but two
+    """(acceleration [m/s2], intent) of an action clipped to the space, the longitudinal
+    command scaled to the bounds; anything but two
     finite numbers (a maneuver of a rule-based baseline, a NaN) is refused in one line."""
     values = np.asarray(action, np.float64).reshape(-1)
     if values.shape != (2,) or not np.all(np.isfinite(values)):
@@ -47,8 +50,9 @@ def read_command(action: object, config: ActionConfig, scenario: str) -> tuple[f
             f"intent), got {np.asarray(action).tolist()!r}: maneuver policies and baselines "
             "drive the other scenarios"
         )
-    acceleration = float(np.clip(values[0], -config.max_decel_mps2, config.max_accel_mps2))
-    return acceleration, float(np.clip(values[1], -1.0, 1.0))
+    longitudinal = float(np.clip(values[0], -1.0, 1.0))
+    bound = config.max_accel_mps2 if longitudinal >= 0 else config.max_decel_mps2
+    return longitudinal * bound, float(np.clip(values[1], -1.0, 1.0))
 
 
 @dataclass
