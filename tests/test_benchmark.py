@@ -96,3 +96,45 @@ def test_shipped_suites_load_and_bad_keys_name_the_file(tmp_path: Path) -> None:
                    '[[x.agents]]\nagent = "dqn"\nsteps = 10\nstep = 3\n')  # fmt: skip
     with pytest.raises(UserError, match=r"bad.toml: \[\[x.agents\]\] #1: unknown key 'step'"):
         benchmark.load_suites(bad)
+
+
+def test_a_suite_judges_on_other_scenarios_with_the_shield_off(tmp_path: Path, monkeypatch) -> None:
+    """``eval_scenarios`` and ``eval_shield`` (the urban suite's keys): the trained policy is
+    judged on every scenario listed without the shield, the baselines as the scenario says."""
+    scenario = write_short_scenario(tmp_path)
+    shielded = tmp_path / "shielded.toml"
+    shielded.write_text(
+        scenario.read_text().replace("[highway]", "[safety]\nshield = true\n\n[highway]")
+    )
+    suite = f"""
+[judged]
+description = "trained on one, judged on two"
+scenario = "{scenario}"
+eval_scenarios = ["{scenario}", "{shielded}"]
+eval_shield = "off"
+seeds = [0]
+eval_episodes = 2
+eval_seed = 20000
+baselines = ["random"]
+
+[[judged.agents]]
+agent = "dqn"
+steps = 10
+set = ["hidden=[16]", "buffer_size=100", "batch_size=8", "learning_starts=5"]
+"""
+    path = tmp_path / "benchmarks.toml"
+    path.write_text(suite)
+    monkeypatch.setattr(benchmark, "BENCHMARKS", path)
+    out = tmp_path / "bench"
+    done = main_cli("benchmark", "judged", "--out", str(out), "--envs", "1")
+    assert done.returncode == 0, done.stderr
+    results = json.loads((out / "results.json").read_text())
+    assert list(results["targets"]) == [str(scenario), str(shielded)]
+    assert results["eval_shield"] == "off"
+    for settings in results["targets"].values():
+        assert list(settings) == ["dqn", "random"]
+    evaluations = sorted(p.name for p in (out / "runs" / "dqn-s0" / "eval").iterdir())
+    assert len(evaluations) == 2 and all("shield-off" in name for name in evaluations)
+    table = (out / "results.md").read_text()
+    assert f"## On `{shielded}`" in table and "the shield off" in table
+    assert (out / "scores-2.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

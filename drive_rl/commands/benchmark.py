@@ -81,9 +81,29 @@ class Suite:
     eval_seed: int
     baselines: tuple[str, ...] = ()
     agents: tuple[AgentEntry, ...] = field(default_factory=tuple)
+    eval_scenarios: tuple[str, ...] = ()
+    """Where the policies are judged (default: the training scenario); a generated family is
+    judged on its held-out maps (evaluation seeds never draw a training map)."""
+    eval_shield: str | None = None
+    """"off": the trained policies are evaluated without the scenario's shield ("on": with
+    it); unset: as the scenario says. Baselines are always evaluated as the scenario says (so
+    ``random`` there is random maneuvers behind the shield)."""
+
+    @property
+    def targets(self) -> tuple[str, ...]:
+        return self.eval_scenarios or (self.scenario,)
 
 
-_SUITE_KEYS = {"description", "scenario", "seeds", "eval_episodes", "eval_seed", "baselines"}
+_SUITE_KEYS = {
+    "description",
+    "scenario",
+    "seeds",
+    "eval_episodes",
+    "eval_seed",
+    "baselines",
+    "eval_scenarios",
+    "eval_shield",
+}
 _AGENT_KEYS = {"agent", "steps", "envs", "preset", "set"}
 
 
@@ -140,6 +160,10 @@ def load_suites(path: Path | None = None) -> dict[str, Suite]:
         for baseline in baselines:
             if baseline not in BASELINE_NAMES:
                 raise UserError(f"{where} baselines: unknown baseline {baseline!r}")
+        targets = _typed(table.get("eval_scenarios", []), list, f"{where} eval_scenarios")
+        shield = table.get("eval_shield")
+        if shield is not None and shield not in ("on", "off"):
+            raise UserError(f"{where} eval_shield: {shield!r} is not one of on, off")
         suites[name] = Suite(
             name=name,
             description=str(table.get("description", "")),
@@ -149,6 +173,8 @@ def load_suites(path: Path | None = None) -> dict[str, Suite]:
             eval_seed=_typed(table["eval_seed"], int, f"{where} eval_seed"),
             baselines=baselines,
             agents=tuple(agents),
+            eval_scenarios=tuple(_typed(t, str, f"{where} eval_scenarios") for t in targets),
+            eval_shield=shield,
         )
     return suites
 
@@ -318,24 +344,35 @@ def _cached(path: Path, evaluate: Any) -> list[dict[str, Any]]:
     return episodes
 
 
+def _evaluation_key(suite: Suite, target: str, shield: str | None) -> str:
+    """The file name an evaluation is kept under: scenario, seeds, episodes (and the shield)."""
+    key = f"{target.replace('/', '_')}-s{suite.eval_seed}-n{suite.eval_episodes}"
+    return key if shield is None else f"{key}-shield-{shield}"
+
+
 def _evaluate_run(
-    entry: AgentEntry, run_dir: Path, suite: Suite, envs: int
+    entry: AgentEntry, run_dir: Path, suite: Suite, envs: int, target: str | None = None
 ) -> list[dict[str, Any]]:
-    key = f"benchmark-{suite.scenario.replace('/', '_')}-s{suite.eval_seed}-n{suite.eval_episodes}"
+    target = target or suite.scenario
+    key = f"benchmark-{_evaluation_key(suite, target, suite.eval_shield)}"
 
     def evaluate() -> list[dict[str, Any]]:
         if entry.is_sb3:
             from stable_baselines3 import DQN, PPO
 
+            from drive_rl.config import with_safety
             from drive_rl.traffic.scenario import load_scenario
             from drive_rl.training.evaluate import evaluate_on
 
             cls: Any = DQN if entry.agent == "sb3-dqn" else PPO
             model = cls.load(run_dir / "model.zip", device="cpu")
             agent: Any = _SB3Policy(model, entry.agent)
+            scenario = load_scenario(target)
+            if suite.eval_shield is not None:
+                scenario = with_safety(scenario, shield=suite.eval_shield == "on")
             result = evaluate_on(
                 agent,
-                load_scenario(suite.scenario),
+                scenario,
                 suite.eval_episodes,
                 first_seed=suite.eval_seed,
                 n_envs=envs,
@@ -347,26 +384,31 @@ def _evaluate_run(
         candidates = find_candidates([str(run_dir)], [])
         report = evaluate_policies(
             candidates,
-            suite.scenario,
+            target,
             suite.eval_episodes,
             suite.eval_seed,
             envs,
             None,
             progress=False,
+            shield=suite.eval_shield,
         )
         return list(report["policies"][candidates[0].label]["episodes"])
 
     return _cached(run_dir / "eval" / f"{key}.json", evaluate)
 
 
-def _evaluate_baseline(name: str, out: Path, suite: Suite, envs: int) -> list[dict[str, Any]]:
+def _evaluate_baseline(
+    name: str, out: Path, suite: Suite, envs: int, target: str | None = None
+) -> list[dict[str, Any]]:
     from drive_rl.commands.evaluate import Candidate, evaluate_policies
+
+    target = target or suite.scenario
 
     def evaluate() -> list[dict[str, Any]]:
         candidate = Candidate(name, f"baseline {name}", name, None, None)
         report = evaluate_policies(
             [candidate],
-            suite.scenario,
+            target,
             suite.eval_episodes,
             suite.eval_seed,
             envs,
@@ -375,8 +417,9 @@ def _evaluate_baseline(name: str, out: Path, suite: Suite, envs: int) -> list[di
         )
         return list(report["policies"][name]["episodes"])
 
-    key = f"{name}-{suite.scenario.replace('/', '_')}-s{suite.eval_seed}-n{suite.eval_episodes}"
-    return _cached(out / "baselines" / f"{key}.json", evaluate)
+    return _cached(
+        out / "baselines" / f"{name}-{_evaluation_key(suite, target, None)}.json", evaluate
+    )
 
 
 # --- tables ------------------------------------------------------------------------------------
@@ -453,7 +496,8 @@ def benchmark_command(args: argparse.Namespace) -> int:
 
     suite = _chosen_suite(args)
     check_eval_seeds(suite.eval_seed, suite.eval_episodes)
-    validate_scenario(suite.scenario)  # every check, before a folder or a worker exists
+    for scenario in dict.fromkeys((suite.scenario, *suite.targets)):
+        validate_scenario(scenario)  # every check, before a folder or a worker exists
     out = Path(args.out) if args.out else Path("benchmarks") / suite.name
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
@@ -463,18 +507,20 @@ def benchmark_command(args: argparse.Namespace) -> int:
     for skipped in sorted({e.agent for e in suite.agents if e not in agents}):
         print(f"benchmark: {skipped} skipped (stable-baselines3 is not installed)", file=sys.stderr)
     names = [e.agent for e in agents]
+    judged = "" if suite.targets == (suite.scenario,) else f", judged on {', '.join(suite.targets)}"
     print(
-        f"benchmark {suite.name}: {', '.join(names + list(suite.baselines))} on {suite.scenario}, "
-        f"seeds {', '.join(map(str, suite.seeds))}, {suite.eval_episodes} evaluation episodes "
-        f"from seed {suite.eval_seed}; folder {out}",
+        f"benchmark {suite.name}: {', '.join(names + list(suite.baselines))} on {suite.scenario}"
+        f"{judged}, seeds {', '.join(map(str, suite.seeds))}, {suite.eval_episodes} evaluation "
+        f"episodes from seed {suite.eval_seed}; folder {out}",
         file=sys.stderr,
     )
-    settings: dict[str, dict[str, Any]] = {}
+    # per evaluation scenario: setting -> its episodes by seed, then its metrics
+    by_target: dict[str, dict[str, dict[str, Any]]] = {t: {} for t in suite.targets}
     runs_by_setting: dict[str, list[Path]] = {}
     for entry in agents:
         setting = entry.agent if names.count(entry.agent) == 1 else f"{entry.agent}@{entry.steps}"
         runs: list[Path] = []
-        episodes_by_seed = []
+        episodes: dict[str, list[list[dict[str, Any]]]] = {t: [] for t in suite.targets}
         for seed in suite.seeds:
             run_dir = out / "runs" / f"{setting}-s{seed}"
             print(f"benchmark: {run_dir.name}: training {entry.steps} decisions", file=sys.stderr)
@@ -486,30 +532,54 @@ def benchmark_command(args: argparse.Namespace) -> int:
             ):
                 print("benchmark: stopped; continue with the same command", file=sys.stderr)
                 return EXIT_INTERRUPTED
-            print(f"benchmark: {run_dir.name}: evaluating", file=sys.stderr)
-            episodes_by_seed.append(_evaluate_run(entry, run_dir, suite, args.envs))
+            for target in suite.targets:
+                print(f"benchmark: {run_dir.name}: evaluating on {target}", file=sys.stderr)
+                episodes[target].append(_evaluate_run(entry, run_dir, suite, args.envs, target))
             runs.append(run_dir)
         runs_by_setting[setting] = runs
-        settings[setting] = _setting(entry.agent, entry.steps, suite.seeds, episodes_by_seed)
+        for target in suite.targets:
+            by_target[target][setting] = _setting(
+                entry.agent, entry.steps, suite.seeds, episodes[target]
+            )
     for baseline in suite.baselines:
-        print(f"benchmark: baseline {baseline}: evaluating", file=sys.stderr)
-        episodes = _evaluate_baseline(baseline, out, suite, args.envs)
-        settings[baseline] = _setting(baseline, 0, (suite.eval_seed,), [episodes])
-    for entry_stats in settings.values():
-        entry_stats["metrics"] = metric_intervals(entry_stats.pop("episodes_by_seed"), METRIC_KEYS)
+        for target in suite.targets:
+            print(f"benchmark: baseline {baseline}: evaluating on {target}", file=sys.stderr)
+            found = _evaluate_baseline(baseline, out, suite, args.envs, target)
+            by_target[target][baseline] = _setting(baseline, 0, (suite.eval_seed,), [found])
+    for settings in by_target.values():
+        for entry_stats in settings.values():
+            entry_stats["metrics"] = metric_intervals(
+                entry_stats.pop("episodes_by_seed"), METRIC_KEYS
+            )
 
     wall_s = time.perf_counter() - t0
     load = f"load average {load0:.1f} at the start, {os.getloadavg()[0]:.1f} at the end"
-    summary = markdown_table(settings)
-    full = markdown_table(settings, full_columns(settings), seed_column=False)
+    first = suite.targets[0]
+    summaries = {target: markdown_table(settings) for target, settings in by_target.items()}
+    sections = []
+    for target, settings in by_target.items():
+        full = markdown_table(settings, full_columns(settings), seed_column=False)
+        if len(by_target) == 1:
+            sections.append(f"{summaries[target]}\n\n## Every metric\n\n{full}")
+        else:
+            sections.append(
+                f"## On `{target}`{_shield_words(suite)}\n\n{summaries[target]}\n\n"
+                f"Every metric:\n\n{full}"
+            )
+    judged_on = (
+        ""
+        if suite.targets == (suite.scenario,)
+        else f" Trained on `{suite.scenario}` only; judged on {', '.join(suite.targets)}."
+    )
+    body = "\n\n".join(sections)
     markdown = (
         f"# Benchmark `{suite.name}`: {suite.description}\n\n"
         f"Scenario `{suite.scenario}`; training seeds {', '.join(map(str, suite.seeds))}; "
         f"every policy evaluated greedily on {suite.eval_episodes} episodes from seed "
-        f"{suite.eval_seed}. Each cell: the mean over seeds [95 % bootstrap interval, episodes "
-        "resampled within seeds]; the last column resamples the seeds too (what another set of "
-        "seeds may give). A baseline has one seed (it learns nothing).\n\n"
-        f"{summary}\n\n## Every metric\n\n{full}\n\n"
+        f"{suite.eval_seed}.{judged_on} Each cell: the mean over seeds [95 % bootstrap interval, "
+        "episodes resampled within seeds]; the last column resamples the seeds too (what another "
+        "set of seeds may give). A baseline has one seed (it learns nothing).\n\n"
+        f"{body}\n\n"
         f"(This invocation of `drive-rl benchmark {suite.name}`: {wall_s / 60:.1f} min on "
         f"{os.cpu_count()} cores, {load}; runs and evaluations it found done were kept.)\n"
     )
@@ -522,21 +592,34 @@ def benchmark_command(args: argparse.Namespace) -> int:
             "seeds": list(suite.seeds),
             "eval_episodes": suite.eval_episodes,
             "eval_seed": suite.eval_seed,
+            "eval_shield": suite.eval_shield,
             "wall_s": wall_s,
             "load_average": [load0, os.getloadavg()[0]],
-            "settings": settings,
+            "settings": by_target[first],
+            "targets": by_target,
         },
     )
     from drive_rl.viz.benchmark import plot_learning_curves, plot_scores
 
-    plot_learning_curves(runs_by_setting, settings, out / "learning_curves.png")
-    plot_scores(settings, out / "scores.png")
-    print(summary)
+    plot_learning_curves(runs_by_setting, by_target[first], out / "learning_curves.png")
+    plot_scores(by_target[first], out / "scores.png")
+    for i, target in enumerate(suite.targets[1:], start=2):
+        plot_scores(by_target[target], out / f"scores-{i}.png")
+    for target, summary in summaries.items():
+        if len(summaries) > 1:
+            print(f"\non {target}{_shield_words(suite)}:")
+        print(summary)
     print(
         f"\nresults: {out / 'results.md'}, {out / 'results.json'}, "
         f"{out / 'learning_curves.png'}, {out / 'scores.png'} ({wall_s / 60:.1f} min, {load})"
     )
     return 0
+
+
+def _shield_words(suite: Suite) -> str:
+    if suite.eval_shield is None:
+        return ""
+    return f" (policies with the shield {suite.eval_shield}, baselines as the scenario says)"
 
 
 def _setting(
