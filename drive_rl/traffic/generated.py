@@ -29,6 +29,7 @@ import sys
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -43,13 +44,17 @@ from drive_rl.traffic.sumo_files import (
     sumo_binary,
 )
 
-GENERATOR_VERSION = b"generated-2"
+GENERATOR_VERSION = b"generated-4"
 """Part of every map's hash: bump it when the recipe below changes what a seed builds."""
 NET_FILE = "map.net.xml"
 ROUTE_FILE = "traffic.rou.xml"
 EGO_FILE = "ego-route.txt"
 DEMAND_MARGIN_S = 120.0
 """Demand runs this much past the warm-up and the episode (the ego may wait to enter) [s]."""
+MAP_ATTEMPTS = 4
+"""Recipes tried per map seed before the map seed itself is refused."""
+_MIN_FRINGE_M = 30.0  # the ego's first edge from the fringe at least this long [m]
+_MIN_START_M = 80.0  # ... and where the map has no fringe, from anywhere [m]
 _ROUTE_TRIES = 200  # (start, end) pairs tried for an ego route before a map is refused
 
 
@@ -71,6 +76,23 @@ class MapRecipe:
     trip_period_s: float
     route_signals: int
     demand_end_s: float
+    route_budget_s: float
+    """The ego's route is at most this long at the speed limit (half the episode) [s]."""
+    attempt: int = 0
+    """A map seed whose first recipe gives no usable map (no ego route across enough signals,
+    or a failed check) is drawn again: the next attempt's recipe, from the same seed."""
+
+    @property
+    def tool_seed(self) -> int:
+        """The ``--seed`` of netgenerate and randomTrips: the map seed, on a first attempt."""
+        if self.attempt == 0:
+            return self.map_seed
+        entropy = np.random.SeedSequence([self.map_seed, self.attempt]).generate_state(1)
+        return int(entropy[0]) % 2**31
+
+    def rng(self, purpose: int) -> np.random.Generator:
+        """A generator for one purpose (signal offsets, the ego's route) of this recipe."""
+        return np.random.default_rng(np.random.SeedSequence([self.map_seed, self.attempt, purpose]))
 
     def netgenerate_args(self, output: str) -> list[str]:
         kind = {
@@ -128,7 +150,7 @@ class MapRecipe:
             "--tls.cycle.time",
             str(self.cycle_s),
             "--seed",
-            str(self.map_seed),
+            str(self.tool_seed),
             "--no-warnings",
             "true",
             "--output-file",
@@ -153,7 +175,7 @@ class MapRecipe:
             "--period",
             f"{self.trip_period_s:.3f}",
             "--seed",
-            str(self.map_seed),
+            str(self.tool_seed),
             "--fringe-factor",
             "10",
             "--min-distance",
@@ -165,16 +187,24 @@ class MapRecipe:
 
     def describe(self) -> str:
         turns = f", {self.turn_lanes} turn lane" if self.turn_lanes else ""
+        again = f" (attempt {self.attempt + 1})" if self.attempt else ""
         return (
-            f"map seed {self.map_seed}: {self.kind} of {self.junctions}, {self.lanes} lane(s)"
-            f"{turns}, {self.speed_mps:.1f} m/s, {self.signal_type} signals {self.cycle_s} s, "
+            f"map seed {self.map_seed}{again}: {self.kind} of {self.junctions}, "
+            f"{self.lanes} lane(s){turns}, {self.speed_mps:.1f} m/s, "
+            f"{self.signal_type} signals {self.cycle_s} s, "
             f"a departure every {self.trip_period_s:.1f} s"
         )
 
 
-def recipe(generate: GenerateConfig, map_seed: int, demand_end_s: float) -> MapRecipe:
+def recipe(
+    generate: GenerateConfig,
+    map_seed: int,
+    demand_end_s: float,
+    route_budget_s: float,
+    attempt: int = 0,
+) -> MapRecipe:
     """The map of ``map_seed``: every range of ``generate`` drawn from its own generator."""
-    rng = np.random.default_rng(np.random.SeedSequence([map_seed, 0x6D6170]))  # "map"
+    rng = np.random.default_rng(np.random.SeedSequence([map_seed, attempt, 0x6D6170]))  # "map"
     lo_period, hi_period = generate.trip_period_s
     return MapRecipe(
         map_seed=map_seed,
@@ -194,21 +224,47 @@ def recipe(generate: GenerateConfig, map_seed: int, demand_end_s: float) -> MapR
         ),
         route_signals=generate.route_signals,
         demand_end_s=demand_end_s,
+        route_budget_s=route_budget_s,
+        attempt=attempt,
     )
 
 
 def map_scenario(family: Scenario, map_seed: int) -> Scenario:
     """The plain SUMO scenario of one map of ``family``: its files built (or found in the cache)
-    and checked; its other settings are the family's."""
+    and checked; its other settings are the family's. A recipe that gives no usable map is
+    remembered as such (``*.failed``) and the next attempt's is tried, up to ``MAP_ATTEMPTS``."""
     sumo = family.sumo
     assert sumo is not None and sumo.generate is not None, "not a generated scenario"
     end_s = (sumo.begin_s or 0.0) + sumo.warmup_s + family.episode.duration_s + DEMAND_MARGIN_S
-    plan = recipe(sumo.generate, map_seed, end_s)
+    failures = []
+    for attempt in range(MAP_ATTEMPTS):
+        budget_s = family.episode.duration_s / 2.0
+        plan = recipe(sumo.generate, map_seed, end_s, budget_s, attempt)
+        try:
+            return _checked_map(family, plan)
+        except ScenarioError as error:
+            failures.append(str(error))
+    raise ScenarioError(
+        f"{family.path}: map seed {map_seed}: no usable map in {MAP_ATTEMPTS} attempts "
+        f"(the last: {failures[-1]})"
+    )
+
+
+def _checked_map(family: Scenario, plan: MapRecipe) -> Scenario:
+    sumo = family.sumo
+    assert sumo is not None
     key = _digest([GENERATOR_VERSION, _sumo_version().encode(), repr(plan).encode()])
     folder = cache_dir() / "generated" / key
     where = f"{family.path}: {plan.describe()}"
+    failed = folder.parent / f"{key}.failed"
+    if failed.is_file():
+        raise ScenarioError(failed.read_text().strip())
     if not (folder / EGO_FILE).is_file():
-        _build(plan, folder, where)
+        try:
+            _build(plan, folder, where)
+        except ScenarioError as error:
+            _remember(failed, str(error))
+            raise
     edges = tuple((folder / EGO_FILE).read_text().split())
     concrete = dataclasses.replace(
         family,
@@ -219,17 +275,29 @@ def map_scenario(family: Scenario, map_seed: int) -> Scenario:
         ),
     )
     # The same validation pass as a hand-written scenario, once per map and family settings.
-    settings = repr((concrete.sumo, concrete.episode)).encode()
-    checked = folder / f"checked-{_digest([settings])}"
+    settings = _digest([repr((concrete.sumo, concrete.episode)).encode()])
+    checked, refused = folder / f"checked-{settings}", folder / f"failed-{settings}"
+    if refused.is_file():
+        raise ScenarioError(refused.read_text().strip())
     if not checked.is_file():
         from drive_rl.traffic.checks import check
 
         try:
             check(concrete)
         except ScenarioError as error:
+            _remember(refused, f"{where}: {error}")
             raise ScenarioError(f"{where}: {error}") from None
         checked.touch()
     return concrete
+
+
+def _remember(path: Path, message: str) -> None:
+    """Keep why a recipe gave no usable map (atomically: workers may race on it)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-")
+    with os.fdopen(fd, "w") as stream:
+        stream.write(message + "\n")
+    os.replace(tmp, path)
 
 
 def _build(plan: MapRecipe, folder: Path, where: str) -> None:
@@ -275,7 +343,7 @@ _TL_LOGIC = re.compile(rb'(<tlLogic id=")([^"]+)("[^>]*?offset=")[^"]*(")')
 def _offset_signals(net: Path, plan: MapRecipe) -> None:
     """Signal offsets drawn per map: a half cycle for about half the signals, a quarter for a
     quarter of them, none for the rest (netgenerate writes every offset as 0)."""
-    rng = np.random.default_rng(np.random.SeedSequence([plan.map_seed, 0x6F6666]))  # "off"
+    rng = plan.rng(0x6F6666)  # "off"
     text = net.read_bytes()
     ids = sorted({m.group(2).decode() for m in _TL_LOGIC.finditer(text)})
     shift = {tls: float(rng.choice([0.0, 0.5, 0.5, 0.25])) * plan.cycle_s for tls in ids}
@@ -295,18 +363,33 @@ def _offset_signals(net: Path, plan: MapRecipe) -> None:
 
 def ego_route(net_path: Path, plan: MapRecipe, where: str) -> list[str]:
     """An ego route from the fringe to the fringe across at least ``route_signals`` signalised
-    junctions, drawn from the map seed among the shortest paths between fringe edges."""
+    junctions, drawn from the map seed among the shortest paths between fringe edges: no
+    turning back, and no longer than ``route_budget_s`` at the speed limit."""
     net = read_net(net_path)
     edges = [e for e in net.getEdges() if e.allows("passenger") and not e.isSpecial()]
 
-    def dead_end(node: object) -> bool:
-        neighbours = {e.getFromNode().getID() for e in node.getIncoming()}  # type: ignore[attr-defined]
-        neighbours |= {e.getToNode().getID() for e in node.getOutgoing()}  # type: ignore[attr-defined]
-        return len(neighbours) <= 1
+    def heading(edge: Any) -> tuple[float, float]:
+        (x0, y0), (x1, y1) = edge.getFromNode().getCoord()[:2], edge.getToNode().getCoord()[:2]
+        return x1 - x0, y1 - y0
 
-    starts = [e for e in edges if dead_end(e.getFromNode())] or edges
+    def dead_end(node: Any) -> bool:
+        """The fringe, where a street leaves the map: a dead end, or a node whose one way out
+        leads back where its one way in came from (not a turn lane's split, which leads on)."""
+        incoming = [e for e in node.getIncoming() if not e.getID().startswith(":")]
+        outgoing = [e for e in node.getOutgoing() if not e.getID().startswith(":")]
+        if str(node.getType()) == "dead_end" or len(incoming) + len(outgoing) == 1:
+            return True
+        if len(incoming) != 1 or len(outgoing) != 1:
+            return False
+        (ax, ay), (bx, by) = heading(incoming[0]), heading(outgoing[0])
+        return ax * bx + ay * by < 0.0
+
+    # The ego enters at speed: a start edge long enough to stop on before its first signal (a
+    # turn lane's short piece before a junction is not one: SUMO refuses to insert there).
+    fringe = [e for e in edges if dead_end(e.getFromNode()) and e.getLength() >= _MIN_FRINGE_M]
+    starts = fringe or [e for e in edges if e.getLength() >= _MIN_START_M]
     ends = [e for e in edges if dead_end(e.getToNode())] or edges
-    rng = np.random.default_rng(np.random.SeedSequence([plan.map_seed, 0x65676F]))  # "ego"
+    rng = plan.rng(0x65676F)  # "ego"
     starts = [starts[i] for i in rng.permutation(len(starts))]
     tries = 0
     for start in starts:
@@ -316,7 +399,13 @@ def ego_route(net_path: Path, plan: MapRecipe, where: str) -> list[str]:
                 continue
             tries += 1
             path, _cost = net.getShortestPath(start, end, vClass="passenger")
-            if path:
+            turns_back = any(
+                c.getDirection() in "tT"  # a turnaround at a junction
+                for a, b in itertools.pairwise(path or ())
+                for c in a.getConnections(b)
+            )
+            too_long = sum(e.getLength() for e in path or ()) > plan.speed_mps * plan.route_budget_s
+            if path and not turns_back and not too_long:
                 signals = sum(
                     1
                     for a, b in itertools.pairwise(path)
