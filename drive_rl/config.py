@@ -447,7 +447,7 @@ def make_mix(
     name: str, path: Path, description: str, members: list[tuple[Scenario, float]]
 ) -> Scenario:
     """A mix of scenarios as one :class:`Scenario`; refused where a member is itself a mix, or
-    differs from the first in its observation layout or decision period."""
+    differs from the first in its observation layout, its action or its decision period."""
     if not members:
         raise ScenarioError(f"{path}: mix.scenarios: give at least one scenario")
     first = members[0][0]
@@ -459,6 +459,17 @@ def make_mix(
         differs = observation_mismatch(first.observation, scenario.observation, first.name)
         if differs is not None:
             raise ScenarioError(f"{path}: mix: scenario {scenario.name}: {differs}")
+        if scenario.action != first.action:
+            differs = next(
+                f.name
+                for f in dataclasses.fields(first.action)
+                if getattr(first.action, f.name) != getattr(scenario.action, f.name)
+            )
+            raise ScenarioError(
+                f"{path}: mix: scenario {scenario.name}: action.{differs}: "
+                f"{getattr(scenario.action, differs)!r} here, "
+                f"{getattr(first.action, differs)!r} in {first.name}"
+            )
         if scenario.episode.decision_period_s != first.episode.decision_period_s:
             raise ScenarioError(
                 f"{path}: mix: scenario {scenario.name}: episode.decision_period_s: "
@@ -476,6 +487,7 @@ def make_mix(
         reward=first.reward,
         safety=first.safety,
         outcomes=first.outcomes,
+        action=first.action,
         mix=tuple(MixMember(s, float(w)) for s, w in members),
     )
 
