@@ -382,6 +382,17 @@ def _terminated(signum: int, frame: object) -> None:
     raise Terminated
 
 
+def _keep_torch_out_of_the_temp_folder() -> None:
+    """torch makes ``$TMPDIR/torchinductor_$USER`` when an optimizer is built (fused Adam), and
+    leaves it: every run would leave one in the temp folder. Its place is drive-rl's cache
+    instead (workers inherit it); a value the user set stays."""
+    import os
+
+    from drive_rl.traffic.sumo_files import cache_dir
+
+    os.environ.setdefault("TORCHINDUCTOR_CACHE_DIR", str(cache_dir() / "torchinductor"))
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     import signal
 
@@ -392,6 +403,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         args = build_parser().parse_args(argv)
         _check_together(args)
+        _keep_torch_out_of_the_temp_folder()
         code = args.handler(args)
     except UserError as error:
         print(f"drive-rl: error: {error}", file=sys.stderr)

@@ -340,3 +340,27 @@ def test_sigterm_to_eval_and_replay_stops_them_in_one_line(
         scratch.rmdir()
         for recording in tmp_path.rglob("*.rrd"):
             recording.unlink()
+
+
+def test_sigterm_to_sweep_stops_its_running_trials(short_scenario: Path, tmp_path: Path) -> None:
+    """SIGTERM to the sweep alone: its trial (a ``drive-rl train`` process) was left running
+    before; now each gets SIGTERM, and the sweep ends with one line, nothing left."""
+    import time
+
+    sweep = _start(
+        "sweep", "--scenario", str(short_scenario), "--seeds", "0", "--steps", "100000",
+        "--eval-episodes", "1", "--out", str(tmp_path / "sweep"), cwd=tmp_path,
+    )  # fmt: skip
+    try:
+        _wait_for(lambda: len(_group(sweep.pid)) > 1)  # its trial runs
+        sweep.send_signal(signal.SIGTERM)
+        t0 = time.monotonic()
+        _, err = sweep.communicate(timeout=90)
+        assert time.monotonic() - t0 < 70
+        assert sweep.returncode == 130, err
+        assert err.strip().splitlines()[-1] == "drive-rl: stopped (SIGTERM)", err
+        time.sleep(0.5)
+        assert _group(sweep.pid) == []
+    finally:
+        for pid, _ in _group(sweep.pid):
+            os.kill(pid, signal.SIGKILL)

@@ -19,10 +19,12 @@ resume twice. The same run directories come out with or without Ray.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import itertools
 import json
 import subprocess
 import sys
+import time
 import tomllib
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -34,6 +36,10 @@ from drive_rl.errors import UserError
 
 REPORTED = ("return", "collision", "success", "mean_speed_mps")
 BOOTSTRAP_RESAMPLES = 2000
+EXIT_STOPPED = 130
+"""A trial's exit code when a signal stopped it (``drive-rl train``: checkpoint written)."""
+TRIAL_STOP_S = 60.0
+"""The longest a stopped sweep waits for its trials to checkpoint and exit [s]."""
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -116,13 +122,38 @@ def trial_command(args: argparse.Namespace, run_dir: Path, setting: dict[str, st
     return command
 
 
-def _run_trial(command: list[str]) -> tuple[int, str]:
-    """One trial as a ``drive-rl train`` process: its exit code and last line of stderr."""
-    done = subprocess.run(
-        [sys.executable, "-m", "drive_rl", *command], capture_output=True, text=True
+def _run_trial(command: list[str], running: set[Any] | None = None) -> tuple[int, str]:
+    """One trial as a ``drive-rl train`` process: its exit code and last line of stderr.
+    ``running``: where the process is kept while it runs, for the sweep to stop it."""
+    process = subprocess.Popen(
+        [sys.executable, "-m", "drive_rl", *command],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
     )
-    lines = done.stderr.strip().splitlines()
-    return done.returncode, lines[-1] if lines else ""
+    if running is not None:
+        running.add(process)
+    try:
+        _, err = process.communicate()
+    finally:
+        if running is not None:
+            running.discard(process)
+    lines = err.strip().splitlines()
+    return process.returncode, lines[-1] if lines else ""
+
+
+def _stop_trials(running: set[Any]) -> None:
+    """Ctrl-C or SIGTERM to the sweep: each running trial gets SIGTERM (it checkpoints and
+    stops, as ``train`` does), then a bounded wait; the sweep run again resumes them."""
+    for process in list(running):
+        with contextlib.suppress(ProcessLookupError):
+            process.terminate()
+    deadline = time.monotonic() + TRIAL_STOP_S
+    for process in list(running):
+        try:
+            process.wait(timeout=max(0.1, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            process.kill()
 
 
 def final_metrics(run_dir: Path) -> dict[str, float] | None:
@@ -175,12 +206,17 @@ def sweep_command(args: argparse.Namespace) -> int:
         file=sys.stderr,
     )
     out.mkdir(parents=True, exist_ok=True)
-    failed = []
+    failed, stopped = [], []
     for n, ((setting, seed, run_dir), (code, last)) in enumerate(_run_all(args, todo), 1):
-        state = "done" if code == 0 else f"failed ({last})"
+        state = {0: "done", EXIT_STOPPED: "stopped"}.get(code, f"failed ({last})")
         print(f"[{n}/{len(todo)}] {setting_label(setting)} seed {seed}: {state}", file=sys.stderr)
-        if code != 0:
+        if code == EXIT_STOPPED:  # a signal to its process group reached the trial too
+            stopped.append(run_dir)
+        elif code != 0:
             failed.append(run_dir)
+    if stopped:
+        print("sweep: stopped; run the same command again to continue", file=sys.stderr)
+        return EXIT_STOPPED
     report = _report(grid, seeds, out)
     (out / "sweep.json").write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
     print(_table(report))
@@ -204,16 +240,32 @@ def _run_all(args: argparse.Namespace, todo: list) -> Any:
         task = ray.remote(num_cpus=1, max_retries=1)(_run_trial)
         refs = {task.remote(command): trial for trial, command in todo}  # type: ignore[attr-defined]
         pending = list(refs)
-        while pending:
-            ready, pending = ray.wait(pending, num_returns=1)
-            yield refs[ready[0]], ray.get(ready[0])
+        try:
+            while pending:  # short waits: a signal is acted on within a second
+                ready, pending = ray.wait(pending, num_returns=1, timeout=1.0)
+                if ready:
+                    yield refs[ready[0]], ray.get(ready[0])
+        except KeyboardInterrupt:
+            for ref in pending:  # (a trial's train process gets SIGTERM: it checkpoints)
+                ray.cancel(ref)
+            raise
         return
-    with ThreadPoolExecutor(max_workers=max(1, args.jobs)) as executor:
-        futures = {executor.submit(_run_trial, command): trial for trial, command in todo}
+    running: set[Any] = set()
+    executor = ThreadPoolExecutor(max_workers=max(1, args.jobs))
+    futures: dict[Any, Any] = {}
+    try:
+        futures = {executor.submit(_run_trial, c, running): trial for trial, c in todo}
         from concurrent.futures import as_completed
 
         for future in as_completed(futures):
             yield futures[future], future.result()
+    except KeyboardInterrupt:
+        for future in futures:
+            future.cancel()  # the trials not started yet
+        _stop_trials(running)
+        raise
+    finally:
+        executor.shutdown(wait=True, cancel_futures=True)
 
 
 def _report(grid: list[dict[str, str]], seeds: list[int], out: Path) -> dict[str, Any]:
