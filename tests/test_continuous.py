@@ -154,3 +154,14 @@ def test_a_maneuver_sent_to_a_continuous_scenario_is_one_line_from_the_cli() -> 
     assert done.returncode != 0
     assert "takes a continuous command (acceleration, lane-change intent), got 1" in done.stderr
     assert "Traceback" not in done.stderr
+
+
+@pytest.mark.parametrize("agent", ["ppo", "dqn"])
+def test_a_maneuver_agent_on_a_continuous_scenario_is_one_line(agent: str, tmp_path: Path) -> None:
+    from conftest import main_cli
+
+    done = main_cli("train", "--agent", agent, "--scenario", "highway-continuous", "--steps", "5",
+                    "--out", str(tmp_path / "run"), "--no-progress")  # fmt: skip
+    assert done.returncode != 0
+    assert f"{agent} needs a discrete action space" in done.stderr
+    assert "Traceback" not in done.stderr

@@ -364,7 +364,9 @@ class _ActorCriticAgent:
         seed: int,
     ) -> None:
         if not isinstance(action_space, spaces.Discrete):
-            raise ValueError(f"{self.name} needs a Discrete action space, got {action_space}")
+            raise UserError(  # a scenario with [action] kind = "continuous": ddpg or td3
+                f"{self.name} needs a discrete action space (maneuvers), got {action_space}"
+            )
         if observation_space.shape is None:
             raise ValueError(f"{self.name} needs a shaped observation space")
         torch.set_num_threads(1)  # small networks: one thread is as fast and deterministic
