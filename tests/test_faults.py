@@ -364,3 +364,26 @@ def test_sigterm_to_sweep_stops_its_running_trials(short_scenario: Path, tmp_pat
     finally:
         for pid, _ in _group(sweep.pid):
             os.kill(pid, signal.SIGKILL)
+
+
+def test_workers_of_a_killed_trainer_end_quietly(short_scenario: Path, tmp_path: Path) -> None:
+    """SIGKILL to the trainer: its workers printed two BrokenPipe tracebacks each before; now
+    they end without a word, and none outlives it."""
+    import time
+
+    run = tmp_path / "run"
+    trainer = _start(
+        "train", "--scenario", str(short_scenario), "--envs", "2", "--steps", "100000",
+        "--eval-episodes", "0", "--record-every", "0", "--no-progress", "--out", str(run),
+        cwd=tmp_path,
+    )  # fmt: skip
+    try:
+        _wait_for(lambda: (run / "metrics.jsonl").is_file() or trainer.poll() is not None)
+        trainer.kill()
+        _, err = trainer.communicate(timeout=60)  # (its workers share the stderr pipe)
+        _wait_for(lambda: _group(trainer.pid) == [], limit_s=30)
+        time.sleep(0.5)
+        assert "Traceback" not in err and "BrokenPipeError" not in err, err
+    finally:
+        for pid, _ in _group(trainer.pid):
+            os.kill(pid, signal.SIGKILL)

@@ -25,7 +25,7 @@ from drive_rl.agents.base import Action, as_actions
 from drive_rl.config import Scenario
 from drive_rl.errors import quiet_user_errors
 from drive_rl.training.forkserver import preload_in_forkserver, uses_workers
-from drive_rl.training.pool_env import make_env
+from drive_rl.training.pool_env import make_env, quiet_worker
 from drive_rl.training.pool_interface import WAIT_LIMIT_S, StepData
 from drive_rl.training.recovery import Recovery, WorkerLost, exit_reason
 from drive_rl.types import RoadGeometry
@@ -317,7 +317,9 @@ class EnvPool:
         mode = gym.vector.AutoresetMode.DISABLED
         try:
             # forkserver: workers do not inherit the parent's torch threads or simulator state
-            return gym.vector.AsyncVectorEnv(fns, context="forkserver", autoreset_mode=mode)
+            return gym.vector.AsyncVectorEnv(
+                fns, context="forkserver", autoreset_mode=mode, worker=quiet_worker
+            )
         except _LOST as error:
             raise WorkerLost(f"died while starting ({type(error).__name__})") from None
 

@@ -145,3 +145,19 @@ def make_env(
             raise  # in-process: it reaches the CLI as it is
         return FailedStart(scenario, error)
     return PoolEnv(env, index)
+
+
+def quiet_worker(*args: Any) -> None:
+    """gymnasium's env worker (``AsyncVectorEnv(worker=...)``), silent once its trainer is gone.
+
+    When the trainer dies (SIGKILL, a crash), the worker's pipe breaks: gymnasium's worker then
+    tries to report that on the same broken pipe and prints two tracebacks of it (a
+    ``ConnectionResetError`` inside a ``BrokenPipeError``) under the trainer's last line. Nobody
+    is left to read a report: the worker just ends (its env was closed by gymnasium's
+    ``finally``)."""
+    from gymnasium.vector.async_vector_env import _async_worker
+
+    try:
+        _async_worker(*args)
+    except (EOFError, ConnectionError):
+        os._exit(0)
