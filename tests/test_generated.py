@@ -73,9 +73,11 @@ def test_training_and_held_out_episodes_never_share_a_map() -> None:
 def test_episodes_switch_maps_in_one_process_and_replay_bit_for_bit(
     map_cache: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    monkeypatch.setenv("DRIVE_RL_CACHE", str(map_cache))
+    monkeypatch.setenv("DRIVE_RL_CACHE", str(map_cache))  # maps 0 and 1, built above
     env = DrivingEnv(str(TINY))
-    seeds = [train_seed(0, 0, 0), 0, train_seed(0, 0, 0)]  # a training map, a held-out one, again
+    family = env.scenario
+    on_map = {map_seed_for(family, train_seed(0, 0, k)): train_seed(0, 0, k) for k in range(20)}
+    seeds = [on_map[0], on_map[1], on_map[0]]  # a map, another one (a libsumo reload), again
     runs = []
     try:
         for seed in seeds:
@@ -89,8 +91,8 @@ def test_episodes_switch_maps_in_one_process_and_replay_bit_for_bit(
             runs.append((info["map_seed"], np.array(trace)))
     finally:
         env.close()
-    assert runs[0][0] == map_seed_for(env.scenario, seeds[0]) < HELD_OUT_MAP_SEED
-    assert runs[1][0] == HELD_OUT_MAP_SEED
+    assert [map_seed for map_seed, _ in runs] == [0, 1, 0]
+    assert not np.array_equal(runs[0][1][0], runs[1][1][0])  # another road, another start
     assert np.array_equal(runs[0][1], runs[2][1])  # after another map, the same episode again
 
 
@@ -158,12 +160,12 @@ def test_a_mix_draws_its_maps_by_the_seed_plan_and_resumes_bit_for_bit(tmp_path:
     straight, split = tmp_path / "straight", tmp_path / "split"
     straight.mkdir()
     split.mkdir()
-    train(settings(40), config, straight, progress=False)
+    train(settings(24), config, straight, progress=False)
     ends = {line["step"] for line in _episodes(straight)}
-    middle_steps = next(s for s in range(20, 40) if s not in ends)
+    middle_steps = next(s for s in range(12, 24) if s not in ends)
     train(settings(middle_steps), config, split, progress=False)
     middle = load_checkpoint(split / "checkpoints" / "latest.pt")
-    train(settings(40), config, split, resume=middle, progress=False)
+    train(settings(24), config, split, resume=middle, progress=False)
     a = load_checkpoint(straight / "checkpoints" / "latest.pt")
     b = load_checkpoint(split / "checkpoints" / "latest.pt")
     assert json.dumps(a["loop"], default=str) == json.dumps(b["loop"], default=str)

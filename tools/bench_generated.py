@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import statistics
 import sys
 import tempfile
@@ -30,15 +31,23 @@ def main() -> int:
         from drive_rl.traffic.scenario import load_scenario
 
         family = load_scenario(args.scenario)
-        stages: dict[str, list[float]] = {}
+        stages: dict[str, list[tuple[float, float]]] = {}  # (wall, CPU of this and its tools)
+
+        def cpu_s() -> float:
+            me, tools = (
+                resource.getrusage(resource.RUSAGE_SELF),
+                resource.getrusage(resource.RUSAGE_CHILDREN),
+            )
+            return me.ru_utime + me.ru_stime + tools.ru_utime + tools.ru_stime
 
         def timed(name: str, function):  # type: ignore[no-untyped-def]
             def wrapper(*a, **k):  # type: ignore[no-untyped-def]
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), cpu_s()
                 try:
                     return function(*a, **k)
                 finally:
-                    stages.setdefault(name, []).append(time.perf_counter() - t0)
+                    spent = (time.perf_counter() - t0, cpu_s() - c0)
+                    stages.setdefault(name, []).append(spent)
 
             return wrapper
 
@@ -52,8 +61,9 @@ def main() -> int:
             totals.append(time.perf_counter() - t0)
             print(f"{time.perf_counter() - t0:6.2f} s  {concrete.description}")
         for name, values in stages.items():
-            per_map = sum(values) / args.maps
-            print(f"{name}: {per_map:.2f} s per map")
+            wall = sum(v[0] for v in values) / args.maps
+            cpu = sum(v[1] for v in values) / args.maps
+            print(f"{name}: {wall:.2f} s per map ({cpu:.2f} CPU-s)")
         print(f"a new map, all of it: median {statistics.median(totals):.2f} s")
         env = DrivingEnv(family)
         resets: dict[str, list[float]] = {"same map": [], "another map": []}
