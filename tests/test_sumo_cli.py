@@ -11,7 +11,7 @@ import re
 from pathlib import Path
 
 import pytest
-from conftest import main_cli
+from conftest import REPO, main_cli
 
 DATA = Path(__file__).resolve().parent / "data"
 BAD = DATA / "sumo_bad"
@@ -207,3 +207,27 @@ def test_a_new_scenario_is_found_by_its_name(cli, tmp_path):
     assert resumed.returncode == 0, resumed.stderr
     unknown = cli("scenario", "check", "no-such-road", cwd=tmp_path)
     assert unknown.returncode == 2 and "none by that name in ./scenarios/" in unknown.stderr
+
+
+def test_many_route_files_reach_sumo_without_the_command_line_limit(cli, tmp_path):
+    """600 route files with long paths: one ``--route-files`` argument of about 140 KB, which
+    Linux refuses (``OSError: [Errno 7] Argument list too long``, a traceback, before); the
+    lists now go to SUMO in a configuration file."""
+    import shutil
+
+    folder = tmp_path / "many"
+    shutil.copytree(REPO / "scenarios" / "sumo-highway", folder)
+    nested = folder / ("d" * 120)
+    nested.mkdir()
+    names = []
+    for i in range(600):
+        (nested / f"{'r' * 90}-{i:04d}.rou.xml").write_text("<routes/>\n")
+        names.append(f"{nested.name}/{'r' * 90}-{i:04d}.rou.xml")
+    assert len(",".join(str(folder / n) for n in names)) > 131072  # Linux's MAX_ARG_STRLEN
+    toml = folder / "scenario.toml"
+    listed = ", ".join(f'"{n}"' for n in ["traffic.rou.xml", *names])
+    text = toml.read_text().replace('routes = ["traffic.rou.xml"]', f"routes = [{listed}]")
+    toml.write_text(text)
+    done = cli("scenario", "check", str(folder), env={"DRIVE_RL_CACHE": str(tmp_path / "cache")})
+    assert done.returncode == 0, done.stderr
+    assert "sumo ran 50 s of traffic from t = 0 s without error" in done.stdout

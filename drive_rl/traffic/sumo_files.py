@@ -576,6 +576,27 @@ def traffic_flows(scenario: Scenario, net: Any, edges: Sequence[str]) -> Path:
     return _write_cached(target, lambda tmp: tmp.write_text(text))
 
 
+FILE_LIST_ARG_LIMIT = 32 * 1024
+"""Route and additional file lists longer than this [characters] go to SUMO in a configuration
+file, not on its command line: Linux refuses one argument over 128 KiB (``Argument list too
+long``), and a scenario of a city's demand can have thousands of route files."""
+
+
+def _file_lists_config(lists: dict[str, str]) -> Path:
+    """A ``.sumocfg`` holding only the file lists (cached by its content), which SUMO reads
+    beside the options of its command line."""
+    from xml.sax.saxutils import quoteattr
+
+    entries = "".join(
+        f"        <{option} value={quoteattr(value)}/>\n"
+        for option, value in lists.items()
+        if value
+    )
+    text = f"<configuration>\n    <input>\n{entries}    </input>\n</configuration>\n"
+    target = cache_dir() / "file-lists" / f"{_digest([b'file-lists-1', text.encode()])}.sumocfg"
+    return _write_cached(target, lambda tmp: tmp.write_text(text, encoding="utf-8"))
+
+
 # --- all of it together ------------------------------------------------------------------------
 @dataclass(frozen=True)
 class SumoInputs:
@@ -595,10 +616,16 @@ class SumoInputs:
     def sumo_args(self, seed: int, step_length_s: float) -> list[str]:
         """The ``sumo`` command line, binary first; the same for the checks and libsumo."""
         args = [sumo_binary("sumo"), "--net-file", str(self.net)]
-        if self.routes:
-            args += ["--route-files", ",".join(str(p) for p in self.routes)]
-        if self.additional:
-            args += ["--additional-files", ",".join(str(p) for p in self.additional)]
+        lists = {
+            "route-files": ",".join(str(p) for p in self.routes),
+            "additional-files": ",".join(str(p) for p in self.additional),
+        }
+        if sum(len(value) for value in lists.values()) > FILE_LIST_ARG_LIMIT:
+            args += ["--configuration-file", str(_file_lists_config(lists))]
+        else:
+            for option, value in lists.items():
+                if value:
+                    args += [f"--{option}", value]
         args += list(self.options)
         args += [
             "--step-length",
