@@ -199,3 +199,45 @@ def test_eval_refuses_a_checkpoint_trained_with_another_observation(
     assert done.returncode == 2, done.stderr
     assert "observation.max_speed_mps: 20.0 here, 40.0 in short-highway" in done.stderr
     assert len(done.stderr.strip().splitlines()) == 1
+
+
+def test_signal_phases_vary_with_the_episode_seed_on_a_hand_written_network() -> None:
+    """Two episodes from the same saved warm-up (seed modulo warmup_states) and the same extra
+    traffic meet the signals at other phases: the shift drawn from the seed; the same seed
+    meets them the same way; without the shift they would meet the same phases."""
+    import dataclasses
+
+    import libsumo
+
+    from drive_rl.traffic.sumo import EXTRA_TRAFFIC_S, SumoBackend
+
+    arterial = load_scenario("sumo-arterial")
+    assert arterial.sumo is not None
+    slots = arterial.sumo.warmup_states
+    same_start = [0, slots * EXTRA_TRAFFIC_S]  # slot 0, no extra traffic, both
+
+    def phases(scenario, seeds):  # type: ignore[no-untyped-def]
+        backend = SumoBackend(scenario)
+        found = []
+        try:
+            for seed in seeds:
+                backend.reset(seed)
+                now = libsumo.simulation.getTime()
+                found.append(
+                    [
+                        (
+                            libsumo.trafficlight.getPhase(t),
+                            libsumo.trafficlight.getNextSwitch(t) - now,
+                        )
+                        for t in sorted(libsumo.trafficlight.getIDList())
+                    ]
+                )
+        finally:
+            backend.close()
+        return found
+
+    shifted = phases(arterial, [*same_start, same_start[0]])
+    assert shifted[0] != shifted[1] and shifted[0] == shifted[2]
+    plain = dataclasses.replace(arterial.sumo, signal_shift=False)
+    unshifted = phases(dataclasses.replace(arterial, sumo=plain), same_start)
+    assert unshifted[0] == unshifted[1]
