@@ -109,11 +109,16 @@ def test_ddpg_refuses_a_discrete_action_in_one_line() -> None:
 
 
 @pytest.mark.parametrize(
-    ("agent", "config"),
-    [("td3", TD3Config(**SMALL)), ("ddpg", DDPGConfig(**SMALL, noise="ou"))],
+    ("agent", "config", "envs"),
+    [
+        ("td3", TD3Config(**SMALL), 1),
+        ("ddpg", DDPGConfig(**SMALL, noise="ou"), 1),
+        # staggered on worker envs: commands in flight kept and sent again (slow: workers)
+        pytest.param("td3", TD3Config(**SMALL), 2, marks=pytest.mark.slow),
+    ],
 )
 def test_resume_mid_training_is_bit_identical(
-    tmp_path: Path, agent: str, config: DDPGConfig
+    tmp_path: Path, agent: str, config: DDPGConfig, envs: int
 ) -> None:
     scenario = tmp_path / "continuous.toml"
     scenario.write_text(CONTINUOUS)
@@ -121,11 +126,11 @@ def test_resume_mid_training_is_bit_identical(
     straight, split = tmp_path / "straight", tmp_path / "split"
     straight.mkdir()
     split.mkdir()
-    settings = _settings(scenario, total)
+    settings = _settings(scenario, total, envs)
     settings = type(settings)(**{**settings.__dict__, "agent": agent})
     train(settings, config, straight, progress=False)
     ends = {line["step"] for line in _episode_lines(straight)}
-    k = next(s for s in range(total // 2, total) if s not in ends)
+    k = next(s for s in range(total // 2, total, envs) if s not in ends)
     train(type(settings)(**{**settings.__dict__, "steps": k}), config, split, progress=False)
     middle = load_checkpoint(split / "checkpoints" / "latest.pt")
     assert middle["loop"]["decisions"] == k
