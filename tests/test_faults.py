@@ -228,11 +228,22 @@ def test_a_replayed_episode_keeps_the_snapshots_a_recorder_asked_for(short_scena
         pool.close()
 
 
-def test_a_hung_worker_is_taken_for_lost_after_the_wait_limit(short_scenario: Path) -> None:
+def test_a_hung_worker_is_taken_for_lost_after_the_wait_limit(
+    short_scenario: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A worker stopped (SIGSTOP) is replaced after $DRIVE_RL_STEP_LIMIT_S (1 s here; 300 s,
+    the default, stalled every env of a run for 5 minutes)."""
+    from drive_rl.errors import UserError
     from drive_rl.traffic.scenario import load_scenario
     from drive_rl.training.pool import EnvPool
+    from drive_rl.training.recovery import step_limit_s
 
-    pool = EnvPool(load_scenario(short_scenario), 2, groups=2, wait_limit_s=1.0)
+    for bad in ("abc", "0", "-5", "nan", "inf"):
+        monkeypatch.setenv("DRIVE_RL_STEP_LIMIT_S", bad)
+        with pytest.raises(UserError, match="DRIVE_RL_STEP_LIMIT_S="):
+            step_limit_s()
+    monkeypatch.setenv("DRIVE_RL_STEP_LIMIT_S", "1")
+    pool = EnvPool(load_scenario(short_scenario), 2, groups=2)
     try:
         pool.reset({0: 1, 1: 2})
         pool.step([1, 1])

@@ -26,8 +26,8 @@ from drive_rl.config import Scenario
 from drive_rl.errors import quiet_user_errors
 from drive_rl.training.forkserver import preload_in_forkserver, uses_workers
 from drive_rl.training.pool_env import make_env, quiet_worker
-from drive_rl.training.pool_interface import WAIT_LIMIT_S, StepData
-from drive_rl.training.recovery import Recovery, WorkerLost, exit_reason
+from drive_rl.training.pool_interface import StepData
+from drive_rl.training.recovery import Recovery, WorkerLost, exit_reason, step_limit_s
 from drive_rl.types import RoadGeometry
 
 
@@ -61,7 +61,7 @@ class EnvPool:
         ego_driver: str = "policy",
         workers: bool | None = None,
         groups: int = 1,
-        wait_limit_s: float = WAIT_LIMIT_S,
+        wait_limit_s: float | None = None,
     ) -> None:
         if n_envs < 1:
             raise ValueError("n_envs must be at least 1")
@@ -82,7 +82,7 @@ class EnvPool:
         self.n_envs = n_envs
         self.workers = workers
         self.scenario = scenario
-        self.wait_limit_s = wait_limit_s
+        self.wait_limit_s = step_limit_s() if wait_limit_s is None else wait_limit_s
         self.recovery = Recovery(scenario, n_envs, groups)
         self.vectors: list[gym.vector.VectorEnv] = []
         for g in range(groups):

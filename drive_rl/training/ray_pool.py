@@ -12,8 +12,8 @@ Faults: actors are created with ``max_restarts`` (Ray starts a dead one again, o
 that has room) and no task retries: the pool itself rebuilds a restarted actor's env by
 replaying its episode's seed and actions, then sends the operation again (``recovery.Recovery``,
 the same bookkeeping as the local pool), so nothing of a broken step reaches the learner.
-Every wait is bounded (``WAIT_LIMIT_S``); an actor that does not answer in time is killed and
-restarted. ``MAX_FAILURES`` in a row stop the run with one line.
+Every wait is bounded (``WAIT_LIMIT_S``, or ``$DRIVE_RL_STEP_LIMIT_S``); an actor that does not
+answer in time is killed and restarted. ``MAX_FAILURES`` in a row stop the run with one line.
 
 Ray is an optional dependency (``pip install drive-rl[ray]``), imported only here, when used.
 """
@@ -32,8 +32,8 @@ import numpy as np
 from drive_rl.agents.base import Action, OffPolicyAgent, as_actions, plain_action
 from drive_rl.config import Scenario
 from drive_rl.errors import UserError
-from drive_rl.training.pool_interface import WAIT_LIMIT_S, Pool, StepData
-from drive_rl.training.recovery import MAX_FAILURES, Recovery
+from drive_rl.training.pool_interface import Pool, StepData
+from drive_rl.training.recovery import MAX_FAILURES, Recovery, step_limit_s
 from drive_rl.types import RoadGeometry
 
 START_LIMIT_S = 120.0
@@ -165,7 +165,7 @@ class RayPool:
         *,
         ego_driver: str = "policy",
         groups: int = 1,
-        wait_limit_s: float = WAIT_LIMIT_S,
+        wait_limit_s: float | None = None,
         cpus_per_env: float = 1.0,
     ) -> None:
         import ray
@@ -176,7 +176,7 @@ class RayPool:
             raise ValueError(f"{groups} groups of {n_envs} envs")
         self.scenario = scenario
         self.n_envs = n_envs
-        self.wait_limit_s = wait_limit_s
+        self.wait_limit_s = step_limit_s() if wait_limit_s is None else wait_limit_s
         bounds = np.linspace(0, n_envs, groups + 1).round().astype(int)
         self.group_envs = [list(range(bounds[g], bounds[g + 1])) for g in range(groups)]
         self.group_of = {i: g for g, members in enumerate(self.group_envs) for i in members}

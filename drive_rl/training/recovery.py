@@ -14,6 +14,8 @@ restart is counted (:meth:`Pool.take_restarts`, a ``worker_restart`` line in met
 from __future__ import annotations
 
 import contextlib
+import math
+import os
 import signal
 import sys
 from dataclasses import dataclass, field
@@ -27,6 +29,32 @@ from drive_rl.errors import UserError
 
 if TYPE_CHECKING:
     from drive_rl.training.rollouts import Chunk
+
+STEP_LIMIT_ENV = "DRIVE_RL_STEP_LIMIT_S"
+"""The environment variable that sets the wait limit for one answer of a worker [s]: shorter
+than the default 300 s, a stopped (SIGSTOP) or hung worker is replaced sooner; longer, for a
+city network whose resets take minutes."""
+
+
+def step_limit_s() -> float:
+    """``$DRIVE_RL_STEP_LIMIT_S``, else ``WAIT_LIMIT_S``; a value that is not a positive number
+    of seconds is a one-line UserError."""
+    from drive_rl.training.pool_interface import WAIT_LIMIT_S
+
+    text = os.environ.get(STEP_LIMIT_ENV)
+    if text is None or not text.strip():
+        return WAIT_LIMIT_S
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        raise UserError(
+            f"{STEP_LIMIT_ENV}={text!r}: give the seconds a worker may take for one answer "
+            f"(a number above 0; default {WAIT_LIMIT_S:.0f})"
+        )
+    return value
+
 
 MAX_FAILURES = 3
 """Failures of one group's workers in a row (died, hung, or lost again while being rebuilt)
