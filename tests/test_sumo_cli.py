@@ -231,3 +231,14 @@ def test_many_route_files_reach_sumo_without_the_command_line_limit(cli, tmp_pat
     done = cli("scenario", "check", str(folder), env={"DRIVE_RL_CACHE": str(tmp_path / "cache")})
     assert done.returncode == 0, done.stderr
     assert "sumo ran 50 s of traffic from t = 0 s without error" in done.stdout
+
+
+def test_check_says_which_large_file_it_reads(cli, tmp_path, monkeypatch):
+    """A 200 MB route file kept ``scenario check`` silent for minutes: each file from
+    ``LARGE_XML_BYTES`` on is announced (the limit lowered here, not the file made large)."""
+    import drive_rl.traffic.sumo_files as sumo_files
+
+    monkeypatch.setattr(sumo_files, "LARGE_XML_BYTES", 1000)
+    done = cli("scenario", "check", "sumo-highway", env={"DRIVE_RL_CACHE": str(tmp_path)})
+    assert done.returncode == 0, done.stderr
+    assert re.search(r"^reading traffic\.rou\.xml \(\d+ MB\) \.\.\.$", done.stderr, re.M)

@@ -25,6 +25,7 @@ import itertools
 import os
 import re
 import subprocess
+import sys
 import tempfile
 import xml.parsers.expat
 from collections.abc import Iterator, Sequence
@@ -39,6 +40,9 @@ EGO_ID = "drive_rl_ego"
 EGO_ROUTE_ID = "drive_rl_ego_route"
 EGO_TYPE_ID = "drive_rl_ego_type"
 _MAX_XML_BYTES = 512 * 1024 * 1024  # a real city network is tens of MB; beyond this, refuse
+LARGE_XML_BYTES = 32 * 1024 * 1024
+"""A SUMO file this large is announced on stderr as it is read (a 200 MB route file takes
+minutes to check, which looked like a hang)."""
 
 # Options drive-rl sets itself (or that would bypass the path checks): refused in extra_args,
 # dropped from a .sumocfg.
@@ -98,6 +102,8 @@ def _parse_xml(path: Path, where: str, on_element: Any) -> None:
         raise ScenarioError(f"{path}: {size} bytes is too large for a SUMO file")
     if path.suffix == ".gz":
         raise ScenarioError(f"{path}: compressed SUMO files are not supported; unpack it")
+    if size >= LARGE_XML_BYTES:  # tens of seconds of reading: say what is going on
+        print(f"reading {path.name} ({size / 2**20:.0f} MB) ...", file=sys.stderr, flush=True)
     parser = xml.parsers.expat.ParserCreate()
     parser.SetParamEntityParsing(xml.parsers.expat.XML_PARAM_ENTITY_PARSING_NEVER)
 
