@@ -204,3 +204,38 @@ def test_actors_on_both_nodes_one_killed_and_the_same_run_as_local(
     local_dir, local = straight_dqn  # the same run on local workers
     assert [r for r in killed if r["kind"] != "worker_restart"] == local
     assert_same_run(local_dir, tmp_path / "ray")
+
+
+def test_actors_that_cannot_be_placed_are_one_line_and_a_signal_ends_the_wait(
+    ray_cluster: str, short_scenario: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Three 1-CPU actors on a 2-CPU cluster: one line within the (here 3 s) placement limit;
+    and SIGTERM during the wait (limit back at 120 s) ends it within seconds, after the
+    handler that was there ran (train's marks the run as stopping). Before, the wait ignored
+    SIGTERM until its 120 s were up."""
+    import threading
+
+    import drive_rl.training.ray_pool as ray_pool
+    from drive_rl.errors import UserError
+    from drive_rl.traffic.scenario import load_scenario
+
+    scenario = load_scenario(short_scenario)
+    monkeypatch.setattr(ray_pool, "START_LIMIT_S", 3.0)
+    t0 = time.monotonic()
+    placed = r"3 env actors .* not placed within 3 s: the cluster has 2"
+    with pytest.raises(UserError, match=placed):
+        ray_pool.RayPool(scenario, 3)
+    assert time.monotonic() - t0 < 30
+    monkeypatch.setattr(ray_pool, "START_LIMIT_S", 120.0)
+    seen: list[int] = []
+    previous = signal.signal(signal.SIGTERM, lambda number, frame: seen.append(number))
+    timer = threading.Timer(2.0, os.kill, (os.getpid(), signal.SIGTERM))
+    try:
+        t0 = time.monotonic()
+        timer.start()
+        with pytest.raises(UserError, match="stopped while 3 env actors were being placed"):
+            ray_pool.RayPool(scenario, 3)
+        assert time.monotonic() - t0 < 20 and seen == [signal.SIGTERM]
+    finally:
+        timer.cancel()
+        signal.signal(signal.SIGTERM, previous)

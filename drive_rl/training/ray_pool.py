@@ -20,9 +20,12 @@ Ray is an optional dependency (``pip install drive-rl[ray]``), imported only her
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
+import signal
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -188,12 +191,24 @@ class RayPool:
             actor_cls.remote(str(scenario.path), i, ego_driver)  # type: ignore[attr-defined]
             for i in range(n_envs)
         ]
+        refs = [actor.place.remote() for actor in self.actors]
         try:
-            places = ray.get([actor.place.remote() for actor in self.actors], timeout=START_LIMIT_S)
+            with _signals_end_the_wait() as signals:  # seen within a second, not after 120 s
+                deadline = time.monotonic() + START_LIMIT_S
+                while True:
+                    ready, _ = ray.wait(refs, num_returns=len(refs), timeout=1.0)
+                    if signals:
+                        raise _WaitEnded
+                    if len(ready) == len(refs) or time.monotonic() > deadline:
+                        break
+            places = ray.get(refs, timeout=max(0.1, deadline - time.monotonic()))
+        except _WaitEnded:
+            self.close()
+            raise UserError(f"--ray: stopped while {n_envs} env actors were being placed") from None
         except ray.exceptions.GetTimeoutError:
             self.close()
             raise UserError(
-                f"--ray: {n_envs} env actors (1 CPU each) not placed within "
+                f"--ray: {n_envs} env actors ({cpus_per_env:g} CPU each) not placed within "
                 f"{START_LIMIT_S:.0f} s: the cluster has {ray.cluster_resources().get('CPU', 0):g} "
                 "CPUs; use fewer --envs or add nodes"
             ) from None
@@ -390,6 +405,38 @@ class RayPool:
                 return f"(actor {i}) not restarted within {START_LIMIT_S:.0f} s"
             except ray.exceptions.RayActorError as error:
                 return f"(actor {i}) died again: {_first_line(error)}"
+
+
+class _WaitEnded(Exception):
+    """SIGTERM or Ctrl-C while the pool waits for its actors to be placed."""
+
+
+@contextlib.contextmanager
+def _signals_end_the_wait() -> Iterator[list[int]]:
+    """For a wait of minutes (actors not placed yet): SIGTERM and SIGINT first run the handler
+    that was there (train's, which marks the run as stopping), then are noted in the list this
+    yields, for the waiting loop to end within its next second. (Raising in the handler would
+    land inside Ray's wait, which turns it into a SystemError.) Outside the main thread there
+    are no handlers: nothing is noted."""
+    previous: dict[int, Any] = {}
+    noted: list[int] = []
+
+    def handler(signum: int, frame: Any) -> None:
+        before = previous.get(signum)
+        if callable(before):
+            before(signum, frame)
+        noted.append(signum)
+
+    try:
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            previous[sig] = signal.signal(sig, handler)
+    except ValueError:
+        pass
+    try:
+        yield noted
+    finally:
+        for number, old in previous.items():
+            signal.signal(number, old)
 
 
 class RayEnvs:
