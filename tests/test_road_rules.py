@@ -232,7 +232,7 @@ def test_the_shield_keeps_stop_lines_and_lanes_that_end():
             every,
             lane_count=3,
             target_speed_mps=speed,
-            signal=SignalAhead(distance, state),
+            signal=kwargs.pop("signal_override", None) or SignalAhead(distance, state),
             **kwargs,
         )
         return {
@@ -249,6 +249,10 @@ def test_the_shield_keeps_stop_lines_and_lanes_that_end():
     assert mask(14.0, "yellow", 20.0) == set(every)  # too late to stop: drive on
     standing = {Maneuver.IDLE, Maneuver.SLOWER, Maneuver.LANE_LEFT, Maneuver.LANE_RIGHT}
     assert mask(0.0, "red", 5.0) == standing  # it may wait, but not pull away (FASTER)
+    # standing 1.7 m before the line (inside the 2 m margin), green with red in 1.5 s: it may
+    # stay (the old margin test then forced FASTER into the junction as the green ended)
+    ending = SignalAhead(1.7, "green", switch_in_s=0.0, red_in_s=1.5)
+    assert Maneuver.IDLE in mask(0.0, "green", 1.7, signal_override=ending)
     ends = LaneAhead(True, False, 150.0)
     lanes = (ends, LaneAhead(True), LaneAhead(True, False, 400.0))
     found = mask(10.0, "green", 500.0, lanes_ahead=lanes)

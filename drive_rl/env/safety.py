@@ -159,6 +159,8 @@ def _signal_allows(
     the line before red (``red_in_s``). Green with a red to come: it must cross before that
     red, or else still be able to stop; so the ego does not drive into the yellow's dilemma
     (too near to stop, too far to cross in time)."""
+    if max(speed_mps, target_mps) <= 1e-6:
+        return True  # standing, and staying: it crosses nothing (even within the margin)
     can_stop_later = signal.distance_m >= _stopping_m(max(speed_mps, target_mps), config)
     if signal.state in ("red", "yield"):
         return can_stop_later
@@ -182,6 +184,8 @@ def _gives_way(foe: JunctionFoe, speed_mps: float, target_mps: float, config: Sa
         return True  # it gives way to the ego (or neither must: a merge it has not reached)
     if foe.ego_distance_m <= 0:
         return True  # the ego is in the conflict area (or past it): braking there helps nobody
+    if max(speed_mps, target_mps) <= 1e-6:
+        return True  # standing, and staying
     foe_mps = max(foe.foe_speed_mps, 0.0)
     foe_arrives_s = max(foe.foe_distance_m, 0.0) / foe_mps if foe_mps > 1e-6 else math.inf
     if foe.foe_distance_m <= 0 or foe_mps > 1e-6:
