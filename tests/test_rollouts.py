@@ -204,8 +204,13 @@ def test_an_old_schedules_checkpoint_is_refused_with_one_line(
     config = SMALL["ppo"][1]
     train(_settings(short_scenario, "ppo", 10), config, tmp_path, progress=False)
     state = load_checkpoint(tmp_path / "checkpoints" / "latest.pt")
-    del state["loop"]["rollout"]  # what the lockstep schedule of an earlier drive-rl wrote
+    del state["loop"]["rollout"], state["schedule"]  # what an earlier drive-rl's lockstep wrote
     written = {p: p.read_bytes() for p in tmp_path.rglob("*") if p.is_file()}
-    with pytest.raises(UserError, match="another schedule of rollouts"):
+    refused = r"another schedule \(lockstep/overlapped\) than this run's \(rollouts\)"
+    with pytest.raises(UserError, match=refused):
         train(_settings(short_scenario, "ppo", 20), config, tmp_path, resume=state, progress=False)
     assert {p: p.read_bytes() for p in tmp_path.rglob("*") if p.is_file()} == written
+    assert load_checkpoint(tmp_path / "checkpoints" / "latest.pt")["schedule"] == "rollouts"
+    state["schedule"] = "staggered"  # a checkpoint names its schedule: that one is refused too
+    with pytest.raises(UserError, match=r"another schedule \(staggered\)"):
+        train(_settings(short_scenario, "ppo", 20), config, tmp_path, resume=state, progress=False)

@@ -118,8 +118,8 @@ def test_an_earlier_lockstep_checkpoint_is_refused_with_one_line(
     config = SMALL["dqn"]
     train(_settings(short_scenario, "dqn", 10), config, tmp_path, progress=False)
     state = load_checkpoint(tmp_path / "checkpoints" / "latest.pt")
-    del state["loop"]["in_flight"], state["loop"]["next_group"]
+    del state["loop"]["in_flight"], state["loop"]["next_group"], state["schedule"]
     written = {p: p.read_bytes() for p in tmp_path.rglob("*") if p.is_file()}
-    with pytest.raises(UserError, match="another schedule of staggered envs"):
+    with pytest.raises(UserError, match=r"another schedule .* than this run's \(staggered\)"):
         train(_settings(short_scenario, "dqn", 20), config, tmp_path, resume=state, progress=False)
     assert {p: p.read_bytes() for p in tmp_path.rglob("*") if p.is_file()} == written

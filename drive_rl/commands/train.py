@@ -1,8 +1,9 @@
 """``drive-rl train`` and ``drive-rl quickstart``: flags in, settings and recorders to the
 training layer, results printed.
 
-The work itself is in ``training/train.py`` (training), ``training/evaluate.py`` (evaluation)
-and ``training/loop.py`` (the loop); what a run records (``viz``) is plugged in here.
+The work itself is in ``training/train.py`` and ``training/run.py`` (training),
+``training/evaluate.py`` (evaluation) and ``training/loop.py`` (the loop); what a run records
+(``viz``) is plugged in here.
 """
 
 from __future__ import annotations

@@ -1,17 +1,19 @@
-"""Training A3C: actor-learner processes over shared parameters, and the run around them.
+"""Training A3C: actor-learner processes over shared parameters, as a run's stepper.
 
 A3C cannot go through one ``EpisodeLoop`` stepping every env together: its point is that each
 worker steps its own env and learns whenever its own rollout is done. So each worker process
 runs the one loop itself, over a pool of one in-process env, with an :class:`A3CWorker` agent
 (A2C whose optimiser step lands on the shared parameters, see ``agents/a3c.py``). This process
-keeps the run: it starts the workers, writes the episodes and update windows they report to
-``metrics.jsonl`` (at the run's decision count, summed over workers), evaluates and checkpoints
-on the usual schedule (pausing the workers, so an evaluation sees one policy and a checkpoint
-one consistent set of parameters and moments), and stops them at the budget or on a signal.
+starts the workers and hands what they report (episodes, update statistics; at the run's
+decision count, summed over workers) to the run (``run.Run``), which evaluates, checkpoints,
+logs and stops as for every agent; it pauses the workers for an evaluation (one policy) and a
+checkpoint (one consistent set of parameters and moments).
 
 Resume: the checkpoint holds the shared network, Adam's moments, the counters and the training
 window; the workers start new episodes (generation g + 1 of their seeds). Not bit-reproducible:
 see ``agents/a3c.py``. Training episodes are not recorded (evaluation episodes are).
+
+``train.train`` is where an asynchronous agent is handed to :func:`start_asynchronous`.
 """
 
 from __future__ import annotations
@@ -22,17 +24,15 @@ import queue
 import signal
 import time
 from collections.abc import Iterator
-from dataclasses import asdict, dataclass
-from pathlib import Path
+from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
-
-from drive_rl.training.checkpoint import save_checkpoint
-from drive_rl.training.evaluate import evaluate, summary_line
-from drive_rl.training.loop import EnvPool, EpisodeLoop, start_workers_early, train_seed
-from drive_rl.training.progress import Progress
-from drive_rl.training.rundir import JsonlSink, truncate_metrics, write_config, write_json
+from drive_rl.config import Scenario
+from drive_rl.training.forkserver import start_workers_early
+from drive_rl.training.loop import EpisodeLoop
+from drive_rl.training.pool import EnvPool
+from drive_rl.training.run import Advance, Run
+from drive_rl.training.seeds import train_seed
 
 PAUSE_TIMEOUT_S = 120.0
 """How long a pause waits for every worker to finish its rollout before it gives up."""
@@ -59,7 +59,7 @@ def _worker_seed_plan(run_seed: int, env: int, _index: int, k: int) -> tuple[int
 
 def _worker_main(
     worker: int,
-    scenario_text: str,
+    scenario: Scenario,
     config: Any,
     run_seed: int,
     generation: int,
@@ -75,10 +75,8 @@ def _worker_main(
 
     from drive_rl.agents.a3c import A3CWorker
     from drive_rl.env.driving_env import env_spaces
-    from drive_rl.traffic.scenario import load_scenario
 
     torch.set_num_threads(1)
-    scenario = load_scenario(scenario_text)
     decisions, stop, paused = channels.decisions, channels.stop, channels.paused
     idle = channels.idle[worker]
     seed = int(train_seed(run_seed, generation * _WORKER_ENV_BASE + worker, 0))  # the agent's
@@ -125,7 +123,7 @@ class _Workers:
     def __init__(
         self,
         agent: Any,
-        scenario_text: str,
+        scenario: Scenario,
         config: Any,
         run_seed: int,
         generation: int,
@@ -135,12 +133,11 @@ class _Workers:
         import torch.multiprocessing as mp
 
         from drive_rl.agents.a3c import optimizer_moments
-        from drive_rl.traffic.scenario import load_scenario
 
         # forkserver, as the env pools: a worker is forked from a process that imported the
         # simulator already, and inherits none of this one's threads (start_workers_early
         # starts it with the simulator preloaded and stop signals ignored)
-        start_workers_early(load_scenario(scenario_text), 2)
+        start_workers_early(scenario, 2)
         context = mp.get_context("forkserver")
         self.channels = _Channels(
             decisions=context.Value("q", start_decisions),
@@ -157,7 +154,7 @@ class _Workers:
                 target=_worker_main,
                 args=(
                     w,
-                    scenario_text,
+                    scenario,
                     config,
                     run_seed,
                     generation,
@@ -227,204 +224,85 @@ class _Workers:
                 process.join(timeout=5)
 
 
-def train_asynchronous(
-    settings: Any,
-    agent_config: Any,
-    run_dir: Path,
-    resume: dict[str, Any] | None,
-    progress: bool,
-    stop: list[str],
-    outputs: Any = None,
-) -> Any:
-    """``train()`` for an asynchronous agent (A3C); the same run directory and results.
-    ``outputs``: train's ``RunOutputs`` (evaluation recordings, curves, the picture), or None."""
+class A3CStepper:
+    """The actor-learners as a run's stepper (``run.Stepper``): the workers' reports are its
+    steps; its state the shared network and moments, the counters and each worker's updates."""
+
+    schedule = "asynchronous"
+
+    def __init__(
+        self, agent: Any, workers: _Workers, episodes: int, generation: int, updates: list[int]
+    ) -> None:
+        self.agent = agent
+        self.workers = workers
+        self.episodes = episodes
+        self.generation = generation
+        self.updates = updates  # rollouts each worker applied, over the whole run
+
+    @property
+    def decisions(self) -> int:
+        return self.workers.decisions
+
+    def advance(self) -> Advance:
+        reports = self.workers.reports(0.2)
+        self.workers.check_alive()
+        return self._advance(reports)
+
+    def finish(self) -> Advance:
+        self.workers.stop()
+        return self._advance(self.workers.reports(0.0))
+
+    def _advance(self, reports: list[tuple[str, int, dict[str, float]]]) -> Advance:
+        out = Advance()
+        for kind, worker, values in reports:
+            if kind == "episode":
+                line = {"episode": self.episodes, "worker": worker, **values}
+                out.episodes.append((self.workers.decisions, line))
+                self.episodes += 1
+            else:
+                self.updates[worker] += 1
+                out.stats.append(values)
+        return out
+
+    def paused(self) -> contextlib.AbstractContextManager[None]:
+        return self.workers.paused()
+
+    def checkpoint_state(self) -> tuple[dict[str, Any], dict[str, Any]]:
+        decisions = self.workers.decisions
+        self.agent.decisions, self.agent.updates = decisions, sum(self.updates)
+        loop = {
+            "decisions": decisions,
+            "episodes": self.episodes,
+            "generation": self.generation,
+            "worker_updates": list(self.updates),
+        }
+        return self.agent.state_dict(), loop
+
+    def take_restarts(self) -> list[dict[str, Any]]:
+        return []  # a worker that dies ends the run (check_alive)
+
+    def close(self) -> None:
+        self.workers.stop()
+
+
+def start_asynchronous(run: Run) -> A3CStepper:
+    """The shared agent (restored from the checkpoint, if any) and its actor-learners."""
     from drive_rl.agents.a3c import A3C
     from drive_rl.env.driving_env import env_spaces
-    from drive_rl.traffic.scenario import load_scenario
-    from drive_rl.training.train import Interrupted, TrainResult, run_config_tables
 
-    recorder_factory = getattr(outputs, "episode_recorder", None)
-    run_curves = getattr(outputs, "run_curves", None)
-    plot = getattr(outputs, "plot_learning_curve", None)
-
-    settings.check()
-    scenario = load_scenario(settings.scenario)
-    write_config(run_dir / "config.toml", run_config_tables(settings, agent_config))
-    agent = A3C(*env_spaces(scenario), agent_config, settings.seed)
-    counters = {
-        "next_eval": settings.eval_every or settings.steps,
-        "next_checkpoint": settings.checkpoint_every,
-        "next_log": settings.log_every,
-        "last_eval": -1,
-    }
-    window: dict[str, list[float]] = {}
+    settings, config, resume = run.settings, run.agent_config, run.resume
+    agent = A3C(*env_spaces(run.scenario), config, settings.seed)
     start, episodes, generation = 0, 0, 0
-    updates = [0] * agent_config.workers  # rollouts each worker applied, over the whole run
+    updates = [0] * config.workers
     if resume is not None:
-        truncate_metrics(run_dir / "metrics.jsonl", int(resume["loop"]["decisions"]))
         agent.load_state_dict(resume["agent_state"])
         start = int(resume["loop"]["decisions"])
         episodes = int(resume["loop"]["episodes"])
         generation = int(resume["loop"]["generation"]) + 1
         saved = [int(u) for u in resume["loop"]["worker_updates"]]
         updates[: len(saved)] = saved[: len(updates)]
-        counters.update({k: int(v) for k, v in resume["train"]["counters"].items()})
-        window = {k: [float(x) for x in v] for k, v in resume["train"]["window"].items()}
     agent.share_memory()
-    sinks: list[Any] = [JsonlSink(run_dir / "metrics.jsonl")]
-    if run_curves is not None:
-        sinks.append(run_curves(run_dir / "train.rrd"))  # (a resume's starts from here on)
-    eval_pool: EnvPool | None = None
     workers = _Workers(
-        agent,
-        settings.scenario,
-        agent_config,
-        settings.seed,
-        generation,
-        settings.steps,
-        start,
+        agent, run.scenario, config, settings.seed, generation, settings.steps, start
     )
-    bar = Progress(settings.steps, start=start, enabled=progress)
-    final_eval: dict[str, Any] | None = None
-
-    def write(kind: str, step: int, values: dict[str, float]) -> None:
-        for s in sinks:
-            s.write(kind, step, values)
-
-    def take_reports(wait_s: float) -> None:
-        nonlocal episodes
-        for kind, worker, values in workers.reports(wait_s):
-            if kind == "episode":
-                write(
-                    "episode", workers.decisions, {"episode": episodes, "worker": worker, **values}
-                )
-                episodes += 1
-                bar.episode(values)
-            else:
-                updates[worker] += 1
-                for key, value in values.items():
-                    window.setdefault(key, []).append(value)
-
-    def close_sinks() -> None:
-        while sinks:
-            sinks.pop().close()
-
-    def draw() -> None:
-        if plot is not None:
-            try:
-                plot(run_dir)
-            except Exception as error:  # a picture must never lose a finished run
-                print(f"drive-rl: learning curve not drawn: {error}")
-
-    def checkpoint(step_file: bool) -> Path:
-        decisions = workers.decisions
-        agent.decisions, agent.updates = decisions, sum(updates)
-        folder = run_dir / "checkpoints"
-        latest = folder / "latest.pt"
-        paths = [folder / f"step-{decisions}.pt", latest] if step_file else [latest]
-        save_checkpoint(
-            paths,
-            {
-                "agent": settings.agent,
-                "agent_config": asdict(agent_config),
-                "scenario": settings.scenario,
-                "settings": asdict(settings),
-                "agent_state": agent.state_dict(),
-                "loop": {
-                    "decisions": decisions,
-                    "episodes": episodes,
-                    "generation": generation,
-                    "worker_updates": list(updates),
-                },
-                "train": {"counters": dict(counters), "window": window},
-            },
-        )
-        return latest
-
-    def run_evaluation() -> dict[str, Any]:
-        nonlocal eval_pool
-        if eval_pool is None:
-            eval_pool = EnvPool(scenario, 1)
-        decisions = workers.decisions
-        hooks = []
-        if recorder_factory is not None:
-            hooks.append(
-                recorder_factory(run_dir / "episodes", 1, scenario.name, f"eval-step-{decisions}")
-            )
-        try:
-            result = evaluate(
-                agent, eval_pool, settings.eval_episodes, settings.eval_seed, hooks, name="a3c"
-            )
-        finally:
-            for hook in hooks:
-                hook.close()
-        data = {
-            "step": decisions,
-            "scenario": scenario.name,
-            "first_seed": settings.eval_seed,
-            **result.as_dict(),
-        }
-        write_json(run_dir / "eval" / f"step-{decisions}.json", data)
-        line = summary_line(result.metrics)
-        write("eval", decisions, line)
-        bar.evaluation(decisions, line["return"], line["collision"])
-        counters["last_eval"] = decisions
-        return data
-
-    try:
-        while workers.decisions < settings.steps and not stop:
-            take_reports(0.2)
-            workers.check_alive()
-            decisions = workers.decisions
-            if decisions >= counters["next_log"]:
-                if window:
-                    write("update", decisions, {k: float(np.mean(v)) for k, v in window.items()})
-                window = {}
-                while counters["next_log"] <= decisions:
-                    counters["next_log"] += settings.log_every
-            if (
-                settings.eval_every
-                and settings.eval_episodes
-                and decisions >= counters["next_eval"]
-                and decisions < settings.steps
-            ):
-                with workers.paused():
-                    run_evaluation()
-                while counters["next_eval"] <= decisions:
-                    counters["next_eval"] += settings.eval_every
-            if decisions >= counters["next_checkpoint"]:
-                while counters["next_checkpoint"] <= decisions:
-                    counters["next_checkpoint"] += settings.checkpoint_every
-                with workers.paused():
-                    checkpoint(step_file=True)
-            bar.update(decisions)
-        if stop:
-            with workers.paused():
-                latest = checkpoint(step_file=False)
-            workers.stop()
-            bar.close(workers.decisions)
-            close_sinks()
-            draw()
-            raise Interrupted(stop[0], latest)
-        workers.stop()
-        take_reports(0.0)
-        if window:
-            write("update", workers.decisions, {k: float(np.mean(v)) for k, v in window.items()})
-            window = {}
-        decisions = workers.decisions
-        if settings.eval_episodes and counters["last_eval"] != decisions:
-            final_eval = run_evaluation()
-        while settings.eval_every and counters["next_eval"] <= decisions:
-            counters["next_eval"] += settings.eval_every
-        while counters["next_checkpoint"] <= decisions:
-            counters["next_checkpoint"] += settings.checkpoint_every
-        checkpoint(step_file=True)
-        bar.close(decisions)
-        close_sinks()
-        draw()
-        return TrainResult(run_dir, decisions, episodes, final_eval)
-    finally:
-        workers.stop()
-        close_sinks()
-        if eval_pool is not None:
-            eval_pool.close()
+    return A3CStepper(agent, workers, episodes, generation, updates)

@@ -17,6 +17,8 @@ from drive_rl.training.schedule import Schedule, StepResult, step_transition
 
 
 class Lockstep(Schedule):
+    name: ClassVar[str] = "lockstep"
+
     def step(self) -> StepResult:
         loop = self.loop
         out = loop.agent.act(loop.obs, loop.mask, explore=loop.explore)
@@ -43,6 +45,7 @@ class Overlapped(Lockstep):
     """Lockstep whose learner sees step t while the envs simulate step t+1; a checkpoint keeps
     the step not yet learned from (``pending``)."""
 
+    name: ClassVar[str] = "overlapped"
     state_keys: ClassVar[tuple[str, ...]] = ("pending",)
 
     def __init__(self, loop: Any) -> None:

@@ -5,7 +5,7 @@ hand the agent the transition with the TRUE next observation (the final one at a
 end), feed the hooks, reset ended envs. Truncation (time limit) and termination (crash,
 off-road, route end) are kept apart for the agent. The loop keeps the per-episode bookkeeping
 (slots, seeds, metrics, hooks); the schedule decides how the envs are played (lockstep,
-overlapped, staggered, rollouts played in the workers; see :func:`choose_schedule`).
+overlapped, staggered, rollouts played in the workers; which one: ``plan.schedule_plan``).
 
 The pool (``pool.EnvPool``) is reset only by the loop, with seeds a seed plan chooses
 (``seeds.py``), so every episode is reproducible from ``(seed, actions)`` alone. That is what
@@ -29,8 +29,6 @@ from drive_rl.agents.base import (
     ActOutput,
     Agent,
     EpisodeSeededAgent,
-    OffPolicyAgent,
-    RolloutAgent,
     Transition,
     mask_width,
     plain_action,
@@ -40,6 +38,7 @@ from drive_rl.env.metrics import EpisodeMetrics
 from drive_rl.training.forkserver import start_workers_early, uses_workers
 from drive_rl.training.hooks import EpisodeHook
 from drive_rl.training.lockstep import Lockstep, Overlapped
+from drive_rl.training.plan import plays_rollouts, schedule_plan
 from drive_rl.training.pool import EnvPool
 from drive_rl.training.pool_interface import Pool
 from drive_rl.training.rollouts import WorkerRollouts
@@ -72,41 +71,33 @@ __all__ = [  # the loop's names, and those its callers have always imported from
 ]
 
 
-def plays_rollouts(agent: object) -> bool:
-    """Whether training ``agent`` (an instance, or its class: the protocols' members are class
-    attributes) plays its rollouts in the envs' workers (A2C, PPO)."""
-    return isinstance(agent, RolloutAgent) and not isinstance(agent, OffPolicyAgent)
-
-
 def training_pool(scenario: Scenario, n_envs: int, agent: object) -> EnvPool:
-    """The pool training ``agent`` (an instance or its class) uses. An off-policy agent on
-    several envs gets two groups, so the loop can stagger them; a rollout agent that acts in
-    the workers gets a group per env where they are worker processes, so no worker waits for
-    another between chunks; others lockstep."""
-    if plays_rollouts(agent):
-        workers = uses_workers(scenario, n_envs)
-        return EnvPool(scenario, n_envs, groups=n_envs if workers else 1)
-    off_policy = isinstance(agent, OffPolicyAgent)
-    groups = 2 if off_policy and n_envs > 1 else 1
-    return EnvPool(scenario, n_envs, groups=groups)
+    """The local pool training ``agent`` (an instance or its class) uses, in the groups of its
+    schedule plan (``plan.schedule_plan``)."""
+    plan = schedule_plan(agent, n_envs, uses_workers(scenario, n_envs))
+    return EnvPool(scenario, n_envs, groups=plan.groups)
+
+
+_SCHEDULES: dict[str, type[Schedule]] = {
+    cls.name: cls for cls in (Lockstep, Overlapped, Staggered, WorkerRollouts)
+}
 
 
 def choose_schedule(loop: EpisodeLoop) -> Schedule:
-    """The schedule for the loop's agent and pool: an off-policy learner is staggered on a pool
-    of several groups, overlapped on worker envs in one, else lockstep; a rollout agent plays
-    its rollouts in the workers; everything else (REINFORCE, evaluation) goes in lockstep."""
-    several_groups = len(loop.pool.group_envs) > 1
-    if loop.learn and isinstance(loop.agent, OffPolicyAgent):
-        if several_groups:
-            return Staggered(loop)
-        return Overlapped(loop) if loop.pool.workers else Lockstep(loop)
-    if loop.learn and plays_rollouts(loop.agent):
-        return WorkerRollouts(loop)
-    if several_groups:
+    """The schedule the plan (``plan.schedule_plan``) gives the loop's agent on its pool; the
+    pool must be split into the plan's groups."""
+    pool = loop.pool
+    plan = schedule_plan(loop.agent, pool.n_envs, pool.workers, learn=loop.learn)
+    if len(pool.group_envs) != plan.groups:
+        if plan.groups == 1:
+            raise ValueError(
+                "a pool of several groups is for training an off-policy or a rollout agent"
+            )
         raise ValueError(
-            "a pool of several groups is for training an off-policy or a rollout agent"
+            f"the {plan.name} schedule plays {plan.groups} groups, the pool has "
+            f"{len(pool.group_envs)}"
         )
-    return Lockstep(loop)
+    return _SCHEDULES[plan.name](loop)
 
 
 @dataclass

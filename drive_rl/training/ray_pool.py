@@ -32,9 +32,10 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from drive_rl.agents.base import Action, OffPolicyAgent, as_actions, plain_action
+from drive_rl.agents.base import Action, as_actions, plain_action
 from drive_rl.config import Scenario
 from drive_rl.errors import UserError
+from drive_rl.training.plan import schedule_plan
 from drive_rl.training.pool_interface import Pool, StepData
 from drive_rl.training.recovery import MAX_FAILURES, Recovery, step_limit_s
 from drive_rl.types import RoadGeometry
@@ -446,15 +447,10 @@ class RayEnvs:
         connect(address)
 
     def training_pool(self, scenario: Scenario, n_envs: int, agent: object) -> Pool:
-        """The groups of ``loop.training_pool`` with every env remote (an off-policy agent on
-        several envs staggers two groups, a rollout agent gets a group per env), so that the
-        schedule, and the run, are those of local workers."""
-        from drive_rl.training.loop import plays_rollouts
-
-        if plays_rollouts(agent):
-            return RayPool(scenario, n_envs, groups=n_envs)
-        groups = 2 if isinstance(agent, OffPolicyAgent) and n_envs > 1 else 1
-        return RayPool(scenario, n_envs, groups=groups)
+        """The groups of the agent's schedule plan with every env remote (``plan.py``), so that
+        the schedule, and the run, are those of local workers."""
+        plan = schedule_plan(agent, n_envs, workers=True)
+        return RayPool(scenario, n_envs, groups=plan.groups)
 
     def pool(self, scenario: Scenario, n_envs: int) -> Pool:
         # an evaluation runs while the training actors wait: its actors reserve no CPU

@@ -114,6 +114,7 @@ def play_chunk(env: PoolEnv, actor: NumpyActor, seeds: SeedPlan, plan: ChunkPlan
 class WorkerRollouts(Schedule):
     """The parent side: chunks sent, collected and turned into the agent's full-width steps."""
 
+    name: ClassVar[str] = "rollouts"
     state_keys: ClassVar[tuple[str, ...]] = ("rollout",)
 
     def __init__(self, loop: Any) -> None:

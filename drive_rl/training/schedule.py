@@ -45,6 +45,8 @@ class Schedule:
     rebuilt every env from a checkpoint's loop state, whose ``state_keys`` entries this schedule
     wrote (``state_dict``)."""
 
+    name: ClassVar[str] = ""
+    """The schedule plan's name for it (``plan.schedule_plan``), kept in checkpoints."""
     state_keys: ClassVar[tuple[str, ...]] = ()
     """The checkpoint entries this schedule writes beside the loop's own."""
     other_keys: ClassVar[tuple[str, ...]] = ("in_flight", "rollout")

@@ -17,6 +17,7 @@ from drive_rl.training.schedule import Schedule, StepResult, step_transition
 
 
 class Staggered(Schedule):
+    name: ClassVar[str] = "staggered"
     state_keys: ClassVar[tuple[str, ...]] = ("in_flight", "next_group")
 
     def __init__(self, loop: Any) -> None:
