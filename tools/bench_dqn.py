@@ -145,8 +145,7 @@ def _sb3(steps: int, seed: int, eval_episodes: int) -> dict:
 def _baseline(name: str, eval_episodes: int, scenario_name: str = "highway") -> dict:
     import gymnasium as gym
 
-    from drive_rl.agents.baselines import ego_driver_for
-    from drive_rl.agents.registry import get_baseline
+    from drive_rl.agents.registry import ego_driver_for, get_baseline
     from drive_rl.traffic.scenario import load_scenario
     from drive_rl.training.evaluate import evaluate_on
 

@@ -92,7 +92,7 @@ def train_once(scenario: str, agent: str, decisions: int, remote: Any) -> dict[s
     from drive_rl.traffic.scenario import load_scenario
 
     config = resolve_config(config_cls, agent, load_scenario(scenario).name, None, [])
-    from drive_rl.training.pool_interface import LocalEnvs
+    from drive_rl.training.local_pools import LocalEnvs
 
     clock = Clock()
     pools = TimedPools(remote or LocalEnvs())

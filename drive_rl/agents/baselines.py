@@ -113,12 +113,3 @@ class RandomPolicy(_Fixed):
         for env, rng_state in state["rngs"].items():
             self.rngs[int(env)] = np.random.default_rng()
             self.rngs[int(env)].bit_generator.state = rng_state
-
-
-def ego_driver_for(policy: str) -> str:
-    """Who drives the ego for a baseline: ``simulator`` for ``rule``, else ``policy``."""
-    from drive_rl.agents.registry import BASELINE_NAMES, get_baseline
-
-    if policy not in BASELINE_NAMES:
-        return "policy"
-    return str(getattr(get_baseline(policy), "ego_driver", "policy"))

@@ -49,6 +49,14 @@ def get_baseline(name: str) -> Any:
     return getattr(baselines, _BASELINES[name])
 
 
+def ego_driver_for(policy: str) -> str:
+    """Who drives the ego for a policy: ``simulator`` for the ``rule`` baseline, else
+    ``policy`` (a baseline class's ``ego_driver``)."""
+    if policy not in BASELINE_NAMES:
+        return "policy"
+    return str(getattr(get_baseline(policy), "ego_driver", "policy"))
+
+
 def get_agent(name: str) -> tuple[type, Any]:
     """``(ConfigDataclass, AgentClass)`` for an agent name; an unknown name is a UserError."""
     if name not in _AGENTS:

@@ -147,7 +147,7 @@ def evaluate_policies(
     """``shield``: "off" evaluates without the scenario's shield, "on" with it (its settings,
     or the defaults where it has none); None: as the scenario says."""
 
-    from drive_rl.agents.baselines import ego_driver_for
+    from drive_rl.agents.registry import ego_driver_for
     from drive_rl.env.driving_env import env_spaces
     from drive_rl.traffic.checks import validate_scenario
     from drive_rl.training.evaluate import check_eval_seeds, evaluate_on

@@ -25,6 +25,7 @@ from __future__ import annotations
 import numpy as np
 
 from drive_rl.config import ObservationConfig
+from drive_rl.env.ego_frame import ego_frame
 from drive_rl.errors import ScenarioError
 from drive_rl.types import TrafficSnapshot
 
@@ -49,8 +50,6 @@ def speed_index(snapshot: TrafficSnapshot, config: ObservationConfig) -> int:
 def lane_times_to_collision(snapshot: TrafficSnapshot, config: ObservationConfig) -> np.ndarray:
     """(3,) time to collision [s] in the lanes to the left, own, to the right (inf: none closes;
     0 for a lane that does not exist or a vehicle alongside)."""
-    from drive_rl.env.observation import ego_frame
-
     ego = snapshot.ego
     ttc = np.full(LANES, np.inf)
     if ego.lane_index <= 0:

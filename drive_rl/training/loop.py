@@ -33,10 +33,10 @@ from drive_rl.agents.base import (
     mask_width,
     plain_action,
 )
-from drive_rl.config import Scenario
 from drive_rl.env.metrics import EpisodeMetrics
-from drive_rl.training.forkserver import start_workers_early, uses_workers
+from drive_rl.training.forkserver import start_workers_early
 from drive_rl.training.hooks import EpisodeHook
+from drive_rl.training.local_pools import training_pool
 from drive_rl.training.lockstep import Lockstep, Overlapped
 from drive_rl.training.plan import plays_rollouts, schedule_plan
 from drive_rl.training.pool import EnvPool
@@ -69,13 +69,6 @@ __all__ = [  # the loop's names, and those its callers have always imported from
     "training_pool",
     "training_seeds",
 ]
-
-
-def training_pool(scenario: Scenario, n_envs: int, agent: object) -> EnvPool:
-    """The local pool training ``agent`` (an instance or its class) uses, in the groups of its
-    schedule plan (``plan.schedule_plan``)."""
-    plan = schedule_plan(agent, n_envs, uses_workers(scenario, n_envs))
-    return EnvPool(scenario, n_envs, groups=plan.groups)
 
 
 _SCHEDULES: dict[str, type[Schedule]] = {

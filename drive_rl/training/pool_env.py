@@ -2,8 +2,8 @@
 
 ``PoolEnv`` wraps a ``DrivingEnv`` with what the pool calls on it by name: its index (so one
 call can address one env), a replay of an episode's actions (exact resume), the worker's part
-of a rollout (``rollouts.play_chunk``), its road geometry. ``make_env`` builds one; it is what
-worker processes unpickle.
+of a rollout (:func:`play_chunk`, for ``rollouts.WorkerRollouts``), its road geometry.
+``make_env`` builds one; it is what worker processes unpickle.
 
 No torch here: the workers import this module, and they need only the env (and the numpy actor).
 """
@@ -12,15 +12,16 @@ from __future__ import annotations
 
 import os
 import signal
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 import numpy as np
 
+from drive_rl.agents.actor import sample_inverse_cdf
 from drive_rl.agents.base import Action
 from drive_rl.config import Scenario
 from drive_rl.errors import UserError
-from drive_rl.training.rollouts import Chunk, ChunkPlan, play_chunk
 from drive_rl.types import RoadGeometry
 
 if TYPE_CHECKING:
@@ -161,3 +162,74 @@ def quiet_worker(*args: Any) -> None:
         _async_worker(*args)
     except (EOFError, ConnectionError):
         os._exit(0)
+
+
+ChunkPlan = tuple[int, np.ndarray, bool]
+"""One env's part of a chunk: (the running episode's number for that env (seed plan), the
+chunk's uniforms (T,), whether step infos carry snapshots)."""
+
+
+@dataclass
+class Chunk:
+    """One env's part of a rollout played in its worker (:func:`play_chunk`): per decision t
+    the arrays of a ``Transition`` row, the acting probabilities and the step info;
+    ``resets[t]``: (seed, counted, reset info) where the episode ended at t and the next began.
+    ``episode_of_env``, ``end_obs``, ``end_mask``: the running episode and where it stands
+    after the chunk."""
+
+    obs: np.ndarray  # (T, D)
+    mask: np.ndarray  # (T, A)
+    unsafe: np.ndarray  # (T, A): what a shield judged unsafe at obs (none without one)
+    actions: np.ndarray  # (T,)
+    probs: np.ndarray  # (T, A)
+    rewards: np.ndarray  # (T,)
+    next_obs: np.ndarray  # (T, D)
+    next_mask: np.ndarray  # (T, A)
+    terminated: np.ndarray  # (T,)
+    truncated: np.ndarray  # (T,)
+    infos: list[dict[str, Any]] = field(default_factory=list)
+    resets: dict[int, tuple[int, bool, dict[str, Any]]] = field(default_factory=dict)
+    episode_of_env: int = 0
+    end_obs: np.ndarray | None = None
+    end_mask: np.ndarray | None = None
+
+
+def play_chunk(env: PoolEnv, actor: NumpyActor, seeds: SeedPlan, plan: ChunkPlan) -> Chunk:
+    """Play ``len(uniforms)`` decisions of a rollout in ``env`` (the worker side), acting with
+    ``actor``: step t samples with ``uniforms[t]``; an ended episode is reset at once with the
+    seed plan's seed for this env's next episode."""
+    episode_of_env, uniforms, snapshots = plan
+    steps = len(uniforms)
+    obs, mask, unsafe = env.last_obs, env.last_mask, env.last_unsafe
+    obs_size, n_actions = int(np.size(obs)), len(mask)
+    chunk = Chunk(
+        obs=np.zeros((steps, obs_size), np.float32),
+        mask=np.zeros((steps, n_actions), bool),
+        unsafe=np.zeros((steps, n_actions), bool),
+        actions=np.zeros(steps, np.int64),
+        probs=np.zeros((steps, n_actions), np.float32),
+        rewards=np.zeros(steps, np.float32),
+        next_obs=np.zeros((steps, obs_size), np.float32),
+        next_mask=np.zeros((steps, n_actions), bool),
+        terminated=np.zeros(steps, bool),
+        truncated=np.zeros(steps, bool),
+    )
+    for t in range(steps):
+        chunk.obs[t], chunk.mask[t] = np.reshape(obs, -1), mask
+        if unsafe is not None:
+            chunk.unsafe[t] = unsafe
+        chunk.probs[t] = actor.probs(chunk.obs[t], chunk.mask[t])
+        chunk.actions[t] = sample_inverse_cdf(chunk.probs[t], float(uniforms[t]))
+        obs, reward, terminated, truncated, info = env.step(int(chunk.actions[t]))
+        chunk.rewards[t], chunk.terminated[t], chunk.truncated[t] = reward, terminated, truncated
+        chunk.next_obs[t], chunk.next_mask[t] = np.reshape(obs, -1), info["action_mask"]
+        chunk.infos.append(info)
+        if terminated or truncated:
+            episode_of_env += 1
+            seed, counted = seeds(env.index, episode_of_env)
+            _, reset_info = env.reset(seed=seed, options={"info_snapshot": snapshots})
+            chunk.resets[t] = (seed, counted, reset_info)
+        obs, mask, unsafe = env.last_obs, env.last_mask, env.last_unsafe
+    chunk.episode_of_env = episode_of_env
+    chunk.end_obs, chunk.end_mask = np.reshape(obs, -1), np.asarray(mask, bool)
+    return chunk

@@ -1,8 +1,8 @@
 """What the loop and its schedules need from a pool of environments, and where pools come from.
 
 :class:`Pool` is the interface: ``pool.EnvPool`` fills it with local worker processes,
-``ray_pool.RayPool`` with Ray actors. :class:`PoolMaker` picks one for a run (``LocalEnvs`` by
-default, ``ray_pool.RayEnvs`` with ``--ray``).
+``ray_pool.RayPool`` with Ray actors. A :class:`PoolMaker` builds them for a run
+(``local_pools.LocalEnvs`` by default, ``ray_pool.RayEnvs`` with ``--ray``). Interfaces only.
 """
 
 from __future__ import annotations
@@ -74,7 +74,7 @@ class Pool(Protocol):
 
 
 class PoolMaker(Protocol):
-    """Where a run's envs live: :class:`LocalEnvs` (worker processes on this machine) or
+    """Where a run's envs live: ``local_pools.LocalEnvs`` (worker processes on this machine) or
     ``ray_pool.RayEnvs`` (Ray actors)."""
 
     def training_pool(self, scenario: Scenario, n_envs: int, agent: object) -> Pool:
@@ -84,17 +84,3 @@ class PoolMaker(Protocol):
     def pool(self, scenario: Scenario, n_envs: int) -> Pool:
         """A pool for evaluation (lockstep, one group)."""
         ...
-
-
-class LocalEnvs:
-    """The default: local pools (``loop.training_pool``, ``pool.EnvPool``)."""
-
-    def training_pool(self, scenario: Scenario, n_envs: int, agent: object) -> Pool:
-        from drive_rl.training.loop import training_pool  # the loop imports this module
-
-        return training_pool(scenario, n_envs, agent)
-
-    def pool(self, scenario: Scenario, n_envs: int) -> Pool:
-        from drive_rl.training.pool import EnvPool  # it imports this module
-
-        return EnvPool(scenario, n_envs)

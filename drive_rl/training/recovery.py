@@ -28,7 +28,7 @@ from drive_rl.config import Scenario
 from drive_rl.errors import UserError
 
 if TYPE_CHECKING:
-    from drive_rl.training.rollouts import Chunk
+    from drive_rl.training.pool_env import Chunk
 
 STEP_LIMIT_ENV = "DRIVE_RL_STEP_LIMIT_S"
 """The environment variable that sets the wait limit for one answer of a worker [s]: shorter

@@ -11,104 +11,31 @@ with the new policy. No simulator waits for the parent's acting, and the chunkin
 envs live) changes nothing: in-process envs give the same run. A checkpoint keeps the rollout's
 uniforms and the decisions of it done; a resume plays the chunks then in flight again.
 
-Both sides live here: :func:`play_chunk` runs in the worker (no torch: workers import this
-module), :class:`WorkerRollouts` in the parent.
+The worker side, ``pool_env.play_chunk``, lives below this module (the workers import no
+schedule); :class:`WorkerRollouts`, the parent side, here.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
-from drive_rl.agents.actor import NumpyActor, sample_inverse_cdf
+from drive_rl.agents.actor import NumpyActor
 from drive_rl.agents.base import ActOutput, Transition
+from drive_rl.training.pool_env import Chunk
 from drive_rl.training.schedule import Finished, Schedule, StepResult
 
 if TYPE_CHECKING:
     from drive_rl.agents.base import RolloutAgent
-    from drive_rl.training.pool_env import PoolEnv
-    from drive_rl.training.seeds import SeedPlan
 
 CHUNK_STEPS = 128
 """Decisions per env in one chunk of a rollout played in the workers: a stop signal, the
 progress bar and periodic checkpoints wait for at most this many (about a second on highway)."""
 
-ChunkPlan = tuple[int, np.ndarray, bool]
-"""One env's part of a chunk: (the running episode's number for that env (seed plan), the
-chunk's uniforms (T,), whether step infos carry snapshots)."""
-
-
-@dataclass
-class Chunk:
-    """One env's part of a rollout played in its worker (:func:`play_chunk`): per decision t
-    the arrays of a ``Transition`` row, the acting probabilities and the step info;
-    ``resets[t]``: (seed, counted, reset info) where the episode ended at t and the next began.
-    ``episode_of_env``, ``end_obs``, ``end_mask``: the running episode and where it stands
-    after the chunk."""
-
-    obs: np.ndarray  # (T, D)
-    mask: np.ndarray  # (T, A)
-    unsafe: np.ndarray  # (T, A): what a shield judged unsafe at obs (none without one)
-    actions: np.ndarray  # (T,)
-    probs: np.ndarray  # (T, A)
-    rewards: np.ndarray  # (T,)
-    next_obs: np.ndarray  # (T, D)
-    next_mask: np.ndarray  # (T, A)
-    terminated: np.ndarray  # (T,)
-    truncated: np.ndarray  # (T,)
-    infos: list[dict[str, Any]] = field(default_factory=list)
-    resets: dict[int, tuple[int, bool, dict[str, Any]]] = field(default_factory=dict)
-    episode_of_env: int = 0
-    end_obs: np.ndarray | None = None
-    end_mask: np.ndarray | None = None
-
-
 _ROW_ARRAYS: tuple[str, ...] = ("obs", "mask", "unsafe", "actions", "probs", "rewards")
 _ROW_ARRAYS += ("next_obs", "next_mask", "terminated", "truncated")
-
-
-def play_chunk(env: PoolEnv, actor: NumpyActor, seeds: SeedPlan, plan: ChunkPlan) -> Chunk:
-    """Play ``len(uniforms)`` decisions of a rollout in ``env`` (the worker side), acting with
-    ``actor``: step t samples with ``uniforms[t]``; an ended episode is reset at once with the
-    seed plan's seed for this env's next episode."""
-    episode_of_env, uniforms, snapshots = plan
-    steps = len(uniforms)
-    obs, mask, unsafe = env.last_obs, env.last_mask, env.last_unsafe
-    obs_size, n_actions = int(np.size(obs)), len(mask)
-    chunk = Chunk(
-        obs=np.zeros((steps, obs_size), np.float32),
-        mask=np.zeros((steps, n_actions), bool),
-        unsafe=np.zeros((steps, n_actions), bool),
-        actions=np.zeros(steps, np.int64),
-        probs=np.zeros((steps, n_actions), np.float32),
-        rewards=np.zeros(steps, np.float32),
-        next_obs=np.zeros((steps, obs_size), np.float32),
-        next_mask=np.zeros((steps, n_actions), bool),
-        terminated=np.zeros(steps, bool),
-        truncated=np.zeros(steps, bool),
-    )
-    for t in range(steps):
-        chunk.obs[t], chunk.mask[t] = np.reshape(obs, -1), mask
-        if unsafe is not None:
-            chunk.unsafe[t] = unsafe
-        chunk.probs[t] = actor.probs(chunk.obs[t], chunk.mask[t])
-        chunk.actions[t] = sample_inverse_cdf(chunk.probs[t], float(uniforms[t]))
-        obs, reward, terminated, truncated, info = env.step(int(chunk.actions[t]))
-        chunk.rewards[t], chunk.terminated[t], chunk.truncated[t] = reward, terminated, truncated
-        chunk.next_obs[t], chunk.next_mask[t] = np.reshape(obs, -1), info["action_mask"]
-        chunk.infos.append(info)
-        if terminated or truncated:
-            episode_of_env += 1
-            seed, counted = seeds(env.index, episode_of_env)
-            _, reset_info = env.reset(seed=seed, options={"info_snapshot": snapshots})
-            chunk.resets[t] = (seed, counted, reset_info)
-        obs, mask, unsafe = env.last_obs, env.last_mask, env.last_unsafe
-    chunk.episode_of_env = episode_of_env
-    chunk.end_obs, chunk.end_mask = np.reshape(obs, -1), np.asarray(mask, bool)
-    return chunk
 
 
 class WorkerRollouts(Schedule):

@@ -26,7 +26,8 @@ from drive_rl.config import Scenario
 from drive_rl.training.checkpoint import WallClockDue, save_checkpoint
 from drive_rl.training.evaluate import evaluate, summary_line
 from drive_rl.training.hooks import EpisodeHook, MetricsSink, RunOutputs
-from drive_rl.training.pool_interface import LocalEnvs, Pool, PoolMaker
+from drive_rl.training.local_pools import LocalEnvs
+from drive_rl.training.pool_interface import Pool, PoolMaker
 from drive_rl.training.progress import Progress
 from drive_rl.training.rundir import JsonlSink, write_json
 from drive_rl.training.settings import TrainSettings

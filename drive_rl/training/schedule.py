@@ -16,7 +16,6 @@ import numpy as np
 from drive_rl.agents.base import ActOutput, Transition, as_actions
 
 if TYPE_CHECKING:
-    from drive_rl.training.loop import EpisodeLoop
     from drive_rl.training.pool_interface import StepData
 
 
@@ -52,7 +51,9 @@ class Schedule:
     other_keys: ClassVar[tuple[str, ...]] = ("in_flight", "rollout")
     """Entries only some schedule writes: a checkpoint with another schedule's is refused."""
 
-    def __init__(self, loop: EpisodeLoop) -> None:
+    def __init__(self, loop: Any) -> None:
+        # loop: the ``loop.EpisodeLoop`` (which imports the schedules: naming its type here
+        # would make the two modules import each other)
         self.loop = loop
 
     def start(self) -> None:

@@ -23,7 +23,7 @@ from drive_rl.types import Maneuver
 from drive_rl.viz.markings import lane_markings, nearest_lanes
 
 if TYPE_CHECKING:
-    from drive_rl.viz.recording import EpisodeBuffer
+    from drive_rl.viz.episode import EpisodeBuffer
 
 MARKINGS_MARGIN_M = 150.0
 """Lane lines are drawn this far around where the ego went [m]."""
