@@ -14,14 +14,14 @@ import argparse
 import os
 from pathlib import Path
 
-SEED_MAX = 2**32 - 1
-"""Seeds are 0 .. 2^32 - 1 (numpy's ``SeedSequence`` words, ``torch.manual_seed``)."""
+from drive_rl.limits import ENVS_MAX, SEED_MAX
+
 COUNT_MAX = 10**12
 """Steps, episodes and intervals above this are typing mistakes, not budgets."""
 ENVS_PER_CORE = 4
 """``--envs`` is at most this many per core (at least 8) unless ``--force-envs``: each env is a
 worker process of about 100 MB (``--envs 1000`` once started 70 of them and 7 GB in 8 s)."""
-ENVS_HARD_MAX = 512
+ENVS_HARD_MAX = ENVS_MAX
 """Even with ``--force-envs``."""
 
 

@@ -14,10 +14,9 @@ from collections.abc import Callable, Sequence
 from drive_rl import arguments as bounds
 from drive_rl.agents.registry import AGENT_NAMES, BASELINE_NAMES
 from drive_rl.errors import UserError
+from drive_rl.limits import DEFAULT_TRAIN_STEPS, EXIT_INTERRUPTED
 
 EXIT_USER_ERROR = 2
-EXIT_INTERRUPTED = 130
-DEFAULT_TRAIN_STEPS = 20_000
 
 
 class _Parser(argparse.ArgumentParser):

@@ -34,6 +34,7 @@ from gymnasium import spaces
 from torch import nn
 
 from drive_rl.agents.base import ActOutput, Transition, earlier_checkpoint
+from drive_rl.agents.exploration import explore_masked, linear_epsilon
 from drive_rl.agents.networks import NETWORKS, attention_rows, body
 from drive_rl.errors import UserError
 from drive_rl.spaces import VehicleRows
@@ -338,10 +339,7 @@ class DQN:
     # --- acting --------------------------------------------------------------------------------
     def epsilon(self) -> float:
         c = self.config
-        if c.epsilon_decay_steps == 0:
-            return c.epsilon_end
-        fraction = min(1.0, self.decisions / c.epsilon_decay_steps)
-        return c.epsilon_start + fraction * (c.epsilon_end - c.epsilon_start)
+        return linear_epsilon(c.epsilon_start, c.epsilon_end, c.epsilon_decay_steps, self.decisions)
 
     def act(self, obs: np.ndarray, mask: np.ndarray, *, explore: bool) -> ActOutput:
         with torch.no_grad():
@@ -349,12 +347,7 @@ class DQN:
         greedy = masked_argmax(q, torch.as_tensor(mask, dtype=torch.bool)).numpy()
         actions = greedy.astype(np.int64)
         if explore:
-            b = len(actions)
-            explore_now = self.rng.random(b) < self.epsilon()  # (B,)
-            pick = self.rng.random(b)  # (B,) uniform choice among the available maneuvers
-            for i in np.flatnonzero(explore_now):
-                available = np.flatnonzero(mask[i]) if mask[i].any() else np.arange(self.n_actions)
-                actions[i] = available[int(pick[i] * len(available))]
+            explore_masked(actions, mask, self.epsilon(), self.rng)
         return ActOutput(actions=actions, extras={"q_values": q.numpy().astype(np.float32)})
 
     # --- learning ------------------------------------------------------------------------------

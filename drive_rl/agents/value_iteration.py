@@ -34,6 +34,7 @@ import numpy as np
 from gymnasium import spaces
 
 from drive_rl.agents.base import ActOutput, Transition
+from drive_rl.agents.exploration import explore_masked, linear_epsilon
 from drive_rl.agents.tabular import masked_greedy, state_indices, table_shape
 from drive_rl.errors import UserError
 
@@ -179,10 +180,7 @@ class ValueIteration:
     # --- acting --------------------------------------------------------------------------------
     def epsilon(self) -> float:
         c = self.config
-        if c.epsilon_decay_steps == 0:
-            return c.epsilon_end
-        fraction = min(1.0, self.decisions / c.epsilon_decay_steps)
-        return c.epsilon_start + fraction * (c.epsilon_end - c.epsilon_start)
+        return linear_epsilon(c.epsilon_start, c.epsilon_end, c.epsilon_decay_steps, self.decisions)
 
     def policy(self) -> np.ndarray:
         """(S,) the greedy maneuver of each state under the last solution (unmasked)."""
@@ -193,12 +191,7 @@ class ValueIteration:
         q = self.q[states]  # (B, A)
         actions = masked_greedy(q, np.asarray(mask, bool)).astype(np.int64)
         if explore:
-            b = len(actions)
-            explore_now = self.rng.random(b) < self.epsilon()  # (B,)
-            pick = self.rng.random(b)  # (B,)
-            for i in np.flatnonzero(explore_now):
-                available = np.flatnonzero(mask[i]) if mask[i].any() else np.arange(self.n_actions)
-                actions[i] = available[int(pick[i] * len(available))]
+            explore_masked(actions, mask, self.epsilon(), self.rng)
         return ActOutput(actions=actions, extras={"q_values": q.astype(np.float32)})
 
     # --- learning ------------------------------------------------------------------------------

@@ -33,12 +33,12 @@ from pathlib import Path
 from typing import Any
 
 from drive_rl.errors import UserError
+from drive_rl.limits import EXIT_INTERRUPTED
 
 BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks.toml"
 PRESETS = Path(__file__).resolve().parents[1] / "presets"
 SB3_AGENTS = ("sb3-dqn", "sb3-ppo")
 EVAL_ENVS = 2  # evaluation envs (--envs): the two cores of the reference machine
-EXIT_INTERRUPTED = 130
 
 # The small table (README's): (metric key, column title, format)
 SUMMARY_COLUMNS = (

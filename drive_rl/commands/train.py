@@ -19,8 +19,8 @@ from drive_rl.commands.evaluate import Candidate, evaluate_policies
 from drive_rl.commands.recording import recording_outputs
 from drive_rl.commands.table import format_table
 from drive_rl.errors import UserError
+from drive_rl.limits import EXIT_INTERRUPTED
 
-EXIT_INTERRUPTED = 130
 QUICKSTART_STEPS = 4_000
 """Decisions the quickstart trains for: about 40 s on 2 cores (training, evaluation, recordings)."""
 QUICKSTART_EVAL_EPISODES = 10

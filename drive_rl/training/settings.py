@@ -6,10 +6,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from drive_rl.errors import UserError
+from drive_rl.limits import DEFAULT_TRAIN_STEPS, ENVS_MAX, SEED_MAX
 from drive_rl.training.evaluate import DEFAULT_EVAL_SEED, check_eval_seeds
-
-SEED_MAX = 2**32 - 1
-ENVS_MAX = 512
 
 
 @dataclass(frozen=True)
@@ -18,7 +16,7 @@ class TrainSettings:
     """Scenario name (shipped) or path to a scenario file or folder."""
     agent: str = "dqn"
     """Agent name (see ``agents/registry.py``)."""
-    steps: int = 20_000
+    steps: int = DEFAULT_TRAIN_STEPS
     """Decisions to train for, summed over environments."""
     seed: int = 0
     """Seeds the agent and every training episode."""
