@@ -167,14 +167,13 @@ def final_metrics(run_dir: Path) -> dict[str, float] | None:
 
 
 def bootstrap_interval(values: list[float], seed: int = 0) -> tuple[float, float, float]:
-    """Mean and 95 % percentile-bootstrap interval of the mean over ``values`` (seeds)."""
-    data = np.asarray(values, np.float64)
-    if len(data) == 1:
-        return float(data[0]), float(data[0]), float(data[0])
-    rng = np.random.default_rng(seed)
-    means = data[rng.integers(0, len(data), (BOOTSTRAP_RESAMPLES, len(data)))].mean(axis=1)
-    low, high = np.percentile(means, [2.5, 97.5])
-    return float(data.mean()), float(low), float(high)
+    """Mean and 95 % percentile-bootstrap interval of the mean over ``values`` (one per seed):
+    ``env/intervals.py``'s bootstrap over seeds, each seed one value."""
+    from drive_rl.env.intervals import BootstrapConfig, seed_interval
+
+    config = BootstrapConfig(resamples=BOOTSTRAP_RESAMPLES, seed=seed)
+    interval = seed_interval([[value] for value in values], config)
+    return float(interval["mean"]), float(interval["seed_low"]), float(interval["seed_high"])  # type: ignore[arg-type]
 
 
 def sweep_command(args: argparse.Namespace) -> int:
