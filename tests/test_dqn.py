@@ -269,3 +269,20 @@ def test_a_replay_buffer_of_an_earlier_drive_rl_is_refused_with_one_line() -> No
     del state["buffer"]["next_unsafe"]  # an earlier drive-rl's buffer had no shield judgement
     with pytest.raises(UserError, match=r"earlier drive-rl.*next_unsafe"):
         agent.load_state_dict(state)
+
+
+def test_the_sb3_peer_takes_our_dqn_hyperparameters() -> None:
+    from drive_rl.agents.peers import sb3_dqn_kwargs
+
+    assert sb3_dqn_kwargs() == {  # the highway-env documentation's, as presets/dqn.toml
+        "policy_kwargs": {"net_arch": [256, 256]},
+        "learning_rate": 5e-4,
+        "buffer_size": 15_000,
+        "learning_starts": 200,
+        "batch_size": 32,
+        "gamma": 0.8,
+        "train_freq": 1,
+        "gradient_steps": 1,
+        "target_update_interval": 50,
+    }
+    assert sb3_dqn_kwargs(DQNConfig(gamma=0.9, hidden=(64,)))["policy_kwargs"] == {"net_arch": [64]}

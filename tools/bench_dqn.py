@@ -2,9 +2,10 @@
 
 Same env (drive-rl's ``highway`` scenario: highway-fast-v0's configuration, drive-rl's shared
 observation and normalised reward), same budget of decisions, same evaluation (the one loop,
-greedy, on held-out seeds 10000..). SB3 uses the highway-env documentation's hyperparameters:
-MlpPolicy [256, 256], lr 5e-4, buffer 15000, learning_starts 200, batch 32, gamma 0.8,
-train_freq 1, target_update_interval 50 (SB3's default exploration: 1.0 -> 0.05 over 10 %).
+greedy, on held-out seeds 10000..). SB3 takes our DQNConfig's hyperparameters
+(``agents/peers.py``), the highway-env documentation's: MlpPolicy [256, 256], lr 5e-4, buffer
+15000, learning_starts 200, batch 32, gamma 0.8, train_freq 1, target_update_interval 50 (SB3's
+default exploration: 1.0 -> 0.05 over 10 %).
 
 Targets (issue 4): collision rate <= 15 %, mean speed above IDLE's, return above always-SLOWER's;
 at least as good as SB3 on collision rate and return, and at least 1.5x faster in wall-clock.
@@ -105,6 +106,7 @@ def _sb3(steps: int, seed: int, eval_episodes: int) -> dict:
     from stable_baselines3 import DQN as SB3DQN
     from stable_baselines3.common.logger import Logger
 
+    from drive_rl.agents.peers import sb3_dqn_kwargs
     from drive_rl.env.driving_env import DrivingEnv
     from drive_rl.traffic.scenario import load_scenario
     from drive_rl.training.evaluate import evaluate_on
@@ -113,22 +115,7 @@ def _sb3(steps: int, seed: int, eval_episodes: int) -> dict:
     scenario = load_scenario(SCENARIO)  # a shield replaces SB3's unsafe picks (it has no mask)
     t0, cpu0 = time.perf_counter(), time.process_time()  # as ours: env and agent built, trained
     env = DrivingEnv(scenario)
-    model = SB3DQN(
-        "MlpPolicy",
-        env,
-        policy_kwargs={"net_arch": [256, 256]},
-        learning_rate=5e-4,
-        buffer_size=15_000,
-        learning_starts=200,
-        batch_size=32,
-        gamma=0.8,
-        train_freq=1,
-        gradient_steps=1,
-        target_update_interval=50,
-        verbose=0,
-        seed=seed,
-        device="cpu",
-    )
+    model = SB3DQN("MlpPolicy", env, **sb3_dqn_kwargs(), verbose=0, seed=seed, device="cpu")
     model.set_logger(Logger(folder=None, output_formats=[]))  # no SB3-* folder left in /tmp
     model.learn(total_timesteps=steps)
     train_s, train_cpu_s = time.perf_counter() - t0, time.process_time() - cpu0

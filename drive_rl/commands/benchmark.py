@@ -270,20 +270,9 @@ def _train_sb3(entry: AgentEntry, seed: int, run_dir: Path, scenario_name: str) 
     )
     common: dict[str, Any] = {"verbose": 0, "seed": seed, "device": "cpu"}
     if entry.agent == "sb3-dqn":
-        model: Any = DQN(
-            "MlpPolicy",
-            env,
-            policy_kwargs={"net_arch": [256, 256]},
-            learning_rate=5e-4,
-            buffer_size=15_000,
-            learning_starts=200,
-            batch_size=32,
-            gamma=0.8,
-            train_freq=1,
-            gradient_steps=1,
-            target_update_interval=50,
-            **common,
-        )
+        from drive_rl.agents.peers import sb3_dqn_kwargs
+
+        model: Any = DQN("MlpPolicy", env, **sb3_dqn_kwargs(), **common)
     else:
         model = PPO(
             "MlpPolicy",
