@@ -85,7 +85,7 @@ class EnvTrace:
         self.seed, self.actions, self.snapshots = seed, [], snapshots
 
     def played(self, chunk: Chunk, snapshots: bool) -> None:
-        """A rollout chunk played in the worker (``rollouts.play_chunk``): its actions, and the
+        """A rollout chunk played in the worker (``pool_env.play_chunk``): its actions, and the
         episodes it began in place (``chunk.resets``)."""
         for t, action in enumerate(chunk.actions):
             self.actions.append(int(action))
