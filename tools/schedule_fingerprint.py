@@ -97,7 +97,9 @@ def _runs() -> dict[str, tuple[str, str, int, int, Any]]:
     }
 
 
-def _digest(value: Any) -> str:
+def _digest(value: Any, folder: Path | None = None) -> str:
+    """A short SHA-256 of ``value``; ``folder`` written as ``<folder>`` in strings (the scenario's
+    path is part of a checkpoint's settings: runs in two temporary folders compare equal)."""
     import numpy as np
     import torch
 
@@ -119,6 +121,8 @@ def _digest(value: Any) -> str:
         elif isinstance(x, np.ndarray):
             h.update(f"A{x.dtype}{x.shape}".encode())
             h.update(np.ascontiguousarray(x).tobytes())
+        elif isinstance(x, str) and folder is not None:
+            h.update(repr(x.replace(str(folder), "<folder>")).encode())
         else:
             h.update(repr(x).encode())
 
@@ -158,13 +162,15 @@ def _record_one(name: str, folder: Path) -> dict[str, Any]:
     middle = load_checkpoint(run / "checkpoints" / "latest.pt")
     train(settings(steps), config, run, resume=middle, progress=False)
     lines = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
-    out: dict[str, Any] = {"metrics": [_digest(line) for line in lines]}
+    out: dict[str, Any] = {"metrics": [_digest(line, folder) for line in lines]}
     out["metric_kinds"] = [line["kind"] for line in lines]
     for pt in sorted((run / "checkpoints").glob("*.pt")):
         state = load_checkpoint(pt)
-        out[f"checkpoints/{pt.name}"] = {key: _digest(value) for key, value in state.items()}
+        out[f"checkpoints/{pt.name}"] = {
+            key: _digest(value, folder) for key, value in state.items()
+        }
     for js in sorted((run / "eval").glob("*.json")):
-        out[f"eval/{js.name}"] = _digest(json.loads(js.read_text()))
+        out[f"eval/{js.name}"] = _digest(json.loads(js.read_text()), folder)
     return out
 
 
@@ -176,10 +182,7 @@ def record(out: Path, only: list[str] | None) -> None:
     for name in _runs():
         if only and name not in only:
             continue
-        # one fixed folder: the scenario's path is part of the checkpoint's settings
-        folder = Path(tempfile.gettempdir()) / "schedule-fingerprint"
-        shutil.rmtree(folder, ignore_errors=True)
-        folder.mkdir()
+        folder = Path(tempfile.mkdtemp(prefix="schedule-fingerprint-"))
         try:
             results[name] = _record_one(name, folder)
         finally:
