@@ -23,6 +23,8 @@ def test_ci_runs_exactly_the_readme_test_command():
     readme = (root / "README.md").read_text(encoding="utf-8")
     block = readme.split("```bash\n", 1)[1].split("```", 1)[0]
     commands = [line for line in block.splitlines() if line and not line.startswith("#")]
-    ci = (root / ".ci" / "run").read_text(encoding="utf-8").strip().splitlines()[-1]
-    assert commands[1] == ci
-    assert "HOME=$(mktemp -d)" in ci and "slow or not slow" in ci  # a fresh home, slow tests too
+    ci = (root / ".ci" / "run").read_text(encoding="utf-8").strip().splitlines()
+    assert commands[1] in ci  # README's test command, as written
+    assert "HOME=$(mktemp -d)" in commands[1]  # a fresh home
+    # and the slow tests after it, with a fresh home too
+    assert any("HOME=$(mktemp -d)" in line and "-m slow" in line for line in ci)

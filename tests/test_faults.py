@@ -315,6 +315,7 @@ def test_sigterm_to_scenario_check_stops_it_and_its_sumo_child(tmp_path: Path) -
             os.kill(pid, signal.SIGKILL)
 
 
+@pytest.mark.slow  # 16 s: two commands started and stopped
 def test_sigterm_to_eval_and_replay_stops_them_in_one_line(
     tmp_path: Path,
     straight_dqn: tuple[Path, list[dict[str, Any]]],

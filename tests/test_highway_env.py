@@ -250,8 +250,8 @@ def test_vectorised_neighbour_search_returns_what_highway_env_returns(name: str)
     "name, driver",
     [
         ("highway", "policy"),
-        ("highway-dense", "policy"),
-        ("highway", "simulator"),
+        pytest.param("highway-dense", "policy", marks=pytest.mark.slow),  # 13 s
+        pytest.param("highway", "simulator", marks=pytest.mark.slow),  # 7 s
         ("merge", "policy"),
         ("roundabout", "policy"),
     ],

@@ -54,6 +54,7 @@ def test_bench_recording_runs() -> None:
     assert "every=1" in out and "sumo-highway" in out
 
 
+@pytest.mark.slow  # 9 s
 def test_bench_sumo_runs() -> None:
     out = _run(str(TOOLS / "bench_sumo.py"), "--decisions", "10", "--runs", "1")
     assert "DrivingEnv" in out and "AsyncVectorEnv 2 envs" in out

@@ -281,7 +281,10 @@ def test_sigterm_while_the_workers_start_still_leaves_a_checkpoint(
 
 
 # the forkserver starting, the workers starting, the first decisions
-@pytest.mark.parametrize("delay_s", [0.0, 0.08, 0.3])
+@pytest.mark.parametrize(
+    "delay_s",
+    [pytest.param(0.0, marks=pytest.mark.slow), 0.08, pytest.param(0.3, marks=pytest.mark.slow)],
+)
 def test_group_sigterm_while_the_workers_start_stops_cleanly_and_resumes(
     short_scenario: Path, tmp_path: Path, delay_s: float
 ) -> None:
