@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Callable, Sequence
+from typing import Any
 
 from drive_rl import arguments as bounds
 from drive_rl.agents.registry import AGENT_NAMES, BASELINE_NAMES
@@ -377,7 +378,19 @@ class Terminated(KeyboardInterrupt):
     line. ``train`` replaces it with its own handler while it trains (a checkpoint first)."""
 
 
-def _terminated(signum: int, frame: object) -> None:
+def _terminated(signum: int, frame: Any) -> None:
+    # An exception raised inside a finaliser (``__del__``, run by the garbage collector wherever
+    # the main thread happens to be; rerun's RecordingStream has one) is printed as "Exception
+    # ignored" and swallowed: the command then ran to its end and exited 0. There the signal is
+    # sent again a moment later instead, when the finaliser has returned.
+    while frame is not None:
+        if frame.f_code.co_name == "__del__":
+            import os
+            import threading
+
+            threading.Timer(0.05, os.kill, (os.getpid(), signum)).start()
+            return
+        frame = frame.f_back
     raise Terminated
 
 
