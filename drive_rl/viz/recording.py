@@ -26,6 +26,7 @@ have ``steps + 1`` rows, the per-decision ones (reward, action, extras) ``steps`
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 import zlib
@@ -176,10 +177,23 @@ def episode_stream(buffer: EpisodeBuffer, recording_id: str) -> tuple[rr.Recordi
 
     rec = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id)
     sink = rr.binary_stream(recording=rec)
-    extra = next((name for name in EXTRA_KEYS if name in buffer.extras), None)
-    rec.send_blueprint(episode_blueprint(extra))
-    send_episode(rec, buffer)
+    try:
+        extra = next((name for name in EXTRA_KEYS if name in buffer.extras), None)
+        rec.send_blueprint(episode_blueprint(extra))
+        send_episode(rec, buffer)
+    except BaseException:
+        drop_stream(rec, sink)
+        raise
     return rec, sink
+
+
+def drop_stream(rec: rr.RecordingStream, sink: Any) -> None:
+    """Drain and close an in-memory stream that will not be written (a signal stopped the
+    command): dropped with unread bytes, rerun prints a warning at exit, after the command's
+    one line."""
+    with contextlib.suppress(Exception):
+        sink.read(flush=True)
+    rec.disconnect()
 
 
 def send_episode(rec: rr.RecordingStream, buffer: EpisodeBuffer) -> None:
@@ -348,7 +362,11 @@ def send_episode(rec: rr.RecordingStream, buffer: EpisodeBuffer) -> None:
 def write_episode(path: Path, buffer: EpisodeBuffer, recording_id: str | None = None) -> Path:
     """Write one finished episode to ``path`` (atomically); returns ``path``."""
     rec, sink = episode_stream(buffer, recording_id or path.stem)
-    data = sink.read(flush=True)
+    try:
+        data = sink.read(flush=True)
+    except BaseException:
+        drop_stream(rec, sink)
+        raise
     rec.disconnect()
     write_atomic(path, data or b"")
     return path
@@ -450,16 +468,20 @@ class RunRecording:
 
         rec = rr.RecordingStream(APPLICATION_ID, recording_id=self.recording_id)
         sink = rr.binary_stream(recording=rec)
-        rec.send_blueprint(run_blueprint())
-        for entity, (steps, points) in sorted(self._series.items()):
-            values = np.asarray(points, dtype=float)
-            finite = np.isfinite(values)  # inf (e.g. min_ttc_s of a lone ego) is not a point
-            rec.send_columns(
-                entity,
-                indexes=[rr.TimeColumn("step", sequence=np.asarray(steps)[finite])],
-                columns=rr.Scalars.columns(scalars=values[finite]),
-            )
-        data = sink.read(flush=True)
+        try:
+            rec.send_blueprint(run_blueprint())
+            for entity, (steps, points) in sorted(self._series.items()):
+                values = np.asarray(points, dtype=float)
+                finite = np.isfinite(values)  # inf (e.g. min_ttc_s of a lone ego) is not a point
+                rec.send_columns(
+                    entity,
+                    indexes=[rr.TimeColumn("step", sequence=np.asarray(steps)[finite])],
+                    columns=rr.Scalars.columns(scalars=values[finite]),
+                )
+            data = sink.read(flush=True)
+        except BaseException:
+            drop_stream(rec, sink)
+            raise
         rec.disconnect()
         self.path.parent.mkdir(parents=True, exist_ok=True)
         write_atomic(self.path, data or b"", fsync=True)
