@@ -60,6 +60,11 @@ def test_bench_sumo_runs() -> None:
     assert "DrivingEnv" in out and "AsyncVectorEnv 2 envs" in out
 
 
+def test_profile_sumo_names_where_a_decision_goes() -> None:
+    out = _run(str(TOOLS / "profile_sumo.py"), "--decisions", "5", "--top", "5")
+    assert "ms per decision" in out and "simulation_step" in out and "by cumulative" in out
+
+
 def test_bench_dqn_speed_only_runs(tmp_path: Path) -> None:
     out = _run(
         str(TOOLS / "bench_dqn.py"),
