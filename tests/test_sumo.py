@@ -403,3 +403,36 @@ def test_no_sentinel_reaches_the_snapshot_or_observation(name, sumo_env):
         obs, _r, terminated, truncated, info = env.step(int(action))
         if terminated or truncated:
             obs, info = env.reset()
+
+
+def _episode_digest(env: DrivingEnv, seed: int, decisions: int) -> str:
+    """sha256 of every snapshot (its repr: floats to the last bit), reward and observation of
+    ``decisions`` seeded random picks, episodes reset as they end."""
+    import hashlib
+
+    digest = hashlib.sha256()
+    rng = np.random.default_rng(seed)
+    obs, info = env.reset(seed=seed)
+    digest.update(repr(info["snapshot"]).encode() + obs.tobytes())
+    for _ in range(decisions):
+        obs, reward, terminated, truncated, info = env.step(int(rng.integers(0, 5)))
+        digest.update(repr((info["snapshot"], reward, terminated, truncated)).encode())
+        digest.update(obs.tobytes())
+        if terminated or truncated:
+            obs, info = env.reset()
+            digest.update(repr(info["snapshot"]).encode() + obs.tobytes())
+    return digest.hexdigest()[:16]
+
+
+# Recorded on main before the backend read SUMO through subscriptions (eclipse-sumo 1.28,
+# this machine): a faster backend must drive the very same episodes.
+_DIGESTS = {
+    "sumo-arterial": "8baef31ba9b807f4",
+    "sumo-grid": "f412963a7caa3835",
+    "sumo-highway": "386af5e1471c99f8",
+}
+
+
+@pytest.mark.parametrize("name", sorted(_DIGESTS))
+def test_episodes_are_the_recorded_ones_bit_for_bit(name, sumo_env):
+    assert _episode_digest(sumo_env(name), 3, 120) == _DIGESTS[name]
