@@ -3,7 +3,9 @@
     .venv/bin/python tools/profile_sumo.py [--scenario sumo-highway] [--decisions 500]
         [--top 25] [--sort tottime|cumulative] [--resets] [--out profile.pstats]
 
-Resets the env (not profiled unless ``--resets``), then profiles ``--decisions`` calls of
+First, unprofiled, the split of a decision's CPU time: inside SUMO's ``simulation.step`` and
+everything else (the backend's reads and Python, observation, reward, info), per decision.
+Then resets the env (not profiled unless ``--resets``), and profiles ``--decisions`` calls of
 ``env.step`` with a seeded random policy over maneuvers (an episode that ends is reset, and that
 reset is profiled only with ``--resets``). Prints the total, the time per decision, and the top
 functions by self time (``tottime``, where the time is spent) and by cumulative time (which of
@@ -28,6 +30,44 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 
+def split(scenario: str, decisions: int, seed: int) -> tuple[float, float, float]:
+    """CPU seconds per decision (all of ``env.step``, in ``simulation.step``) and wall seconds
+    per decision of ``env.step``, resets not counted: no profiler, one wrapper on the step."""
+    import numpy as np
+
+    from drive_rl.env.driving_env import DrivingEnv
+    from drive_rl.traffic.sumo import _libsumo
+
+    simulation = _libsumo().simulation
+    step = simulation.step
+    in_sumo = [0.0]
+
+    def timed_step(*args: float) -> None:
+        start = time.process_time()
+        step(*args)
+        in_sumo[0] += time.process_time() - start
+
+    env = DrivingEnv(scenario)
+    rng = np.random.default_rng(seed)
+    env.reset(seed=seed)
+    cpu = wall = sumo = 0.0
+    simulation.step = timed_step
+    try:
+        for _ in range(decisions):
+            in_sumo[0] = 0.0
+            w0, c0 = time.perf_counter(), time.process_time()
+            _obs, _r, terminated, truncated, _info = env.step(int(rng.integers(0, 5)))
+            cpu += time.process_time() - c0
+            wall += time.perf_counter() - w0
+            sumo += in_sumo[0]
+            if terminated or truncated:
+                env.reset()
+    finally:
+        simulation.step = step
+        env.close()
+    return cpu / decisions, sumo / decisions, wall / decisions
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenario", default="sumo-highway")
@@ -43,6 +83,12 @@ def main() -> None:
 
     from drive_rl.env.driving_env import DrivingEnv
 
+    cpu, sumo, wall = split(args.scenario, args.decisions, args.seed)
+    print(
+        f"unprofiled, per decision: {1000 * cpu:.3f} ms CPU = {1000 * sumo:.3f} in SUMO's "
+        f"simulation.step + {1000 * (cpu - sumo):.3f} the rest ({(cpu - sumo) / cpu:.0%}); "
+        f"{1000 * wall:.3f} ms wall; load average {_load()}"
+    )
     env = DrivingEnv(args.scenario)
     rng = np.random.default_rng(args.seed)
     env.reset(seed=args.seed)
@@ -62,7 +108,7 @@ def main() -> None:
     elapsed = time.perf_counter() - start
     env.close()
 
-    load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
+    load = _load()
     print(
         f"scenario {args.scenario}: {args.decisions} decisions, {resets} resets "
         f"({'profiled' if args.resets else 'not profiled'}); {elapsed:.2f} s wall under the "
@@ -79,6 +125,10 @@ def main() -> None:
         body = text.getvalue()
         print(f"\n--- top {args.top} by {key} ---")
         print(body[body.find("   ncalls") :].rstrip())
+
+
+def _load() -> str:
+    return ", ".join(f"{x:.1f}" for x in os.getloadavg())
 
 
 if __name__ == "__main__":

@@ -191,6 +191,9 @@ class SumoBackend:
         self._programs: dict[tuple[str, str], list[tuple[float, str]]] = {}  # phases per program
         self._signal_phases: dict[str, tuple[float, ...]] | None = None
         self._route_edge_lengths: dict[str, float] = {}
+        self._lane_segments: dict[str, tuple[float, float, list[tuple[float, float]]]] = {}
+        # Junction foes feed only the shield (env/safety.py): without one, nobody reads them.
+        self._wants_foes = scenario.safety.shield
 
     def _reset_episode_state(self) -> None:
         self._target_index = 0
@@ -229,7 +232,18 @@ class SumoBackend:
             self._shift_signals(ls, seed)
         self._insert_ego(ls)
         c = ls.constants
-        ls.vehicle.subscribe(EGO_ID, [c.VAR_ROAD_ID, c.VAR_LANE_INDEX, c.VAR_SPEED, c.VAR_DISTANCE])
+        # What _advance reads every SUMO step, and the snapshot once a period, in one query.
+        ls.vehicle.subscribe(
+            EGO_ID,
+            [
+                c.VAR_ROAD_ID,
+                c.VAR_LANE_INDEX,
+                c.VAR_SPEED,
+                c.VAR_DISTANCE,
+                c.VAR_LANEPOSITION,
+                c.VAR_ROUTE_INDEX,
+            ],
+        )
         snapshot = self._snapshot(ls, events=())
         self._last = snapshot
         return snapshot
@@ -571,21 +585,25 @@ class SumoBackend:
             self._lanes[lane_id] = found
         return found
 
-    def _lane_heading_rad(
-        self, length_m: float, shape: list[tuple[float, float]], position_m: float
-    ) -> float:
-        if len(shape) < 2:
+    def _lane_heading_rad(self, ls: Any, lane_id: str, position_m: float) -> float:
+        """The heading of the lane's shape where the ego is along it (its segments' lengths and
+        headings worked out once per lane)."""
+        segments = self._lane_segments.get(lane_id)
+        if segments is None:
+            length_m, shape, _limit = self._lane(ls, lane_id)
+            pairs = list(itertools.pairwise(shape))
+            total = sum(math.dist(a, b) for a, b in pairs) or 1.0
+            pieces = [(math.dist(a, b), math.atan2(b[1] - a[1], b[0] - a[0])) for a, b in pairs]
+            segments = self._lane_segments[lane_id] = (total, max(length_m, 1e-9), pieces)
+        total, length_m, pieces = segments
+        if not pieces:
             return 0.0
-        segments = list(itertools.pairwise(shape))
-        total = sum(math.dist(a, b) for a, b in segments) or 1.0
-        along = position_m * total / max(length_m, 1e-9)  # SUMO lengths may differ from shapes
-        for a, b in segments:
-            piece = math.dist(a, b)
+        along = position_m * total / length_m  # SUMO lengths may differ from shapes
+        for piece, heading in pieces:
             if along <= piece:
-                return math.atan2(b[1] - a[1], b[0] - a[0])
+                return heading
             along -= piece
-        a, b = segments[-1]
-        return math.atan2(b[1] - a[1], b[0] - a[0])
+        return pieces[-1][1]
 
     def _lane_after_junction(self, ls: Any, lane_id: str) -> str | None:
         """The first normal lane an internal (junction) lane leads to, looked up once."""
@@ -617,52 +635,52 @@ class SumoBackend:
         period = period or _Period()
         c = ls.constants
         vehicle = ls.vehicle
-        variables = [
-            c.VAR_POSITION,
-            c.VAR_ANGLE,
-            c.VAR_SPEED,
-            c.VAR_LANE_INDEX,
-            c.VAR_ROAD_ID,
-            c.VAR_LENGTH,
-            c.VAR_WIDTH,
-        ]
+        variables = _context_variables(c)
+        pos_v, angle_v, speed_v, lane_v, road_v, length_v, width_v = variables
         radius = self.section.neighbour_radius_m
         # One batched query for the ego and its neighbours, computed now and dropped again, so
-        # SUMO does not recompute it on every step in between.
+        # SUMO does not recompute it on every step in between (a persistent context
+        # subscription would be evaluated at every SUMO step of the period).
         vehicle.subscribeContext(EGO_ID, c.CMD_GET_VEHICLE_VARIABLE, radius, variables)
         found = vehicle.getContextSubscriptionResults(EGO_ID)
         vehicle.unsubscribeContext(EGO_ID, c.CMD_GET_VEHICLE_VARIABLE, radius)
+        ego_values = found.pop(EGO_ID, None)
+        if ego_values is None:
+            raise RuntimeError("the ego is missing from its own context subscription")
+        lane_counts = self._lane_counts
         others = []
-        ego_state: VehicleState | None = None
-        ego_values: dict[int, Any] | None = None
         for vehicle_id, values in found.items():
-            x, y = values[c.VAR_POSITION]
-            speed = values[c.VAR_SPEED]
+            x, y = values[pos_v]
+            speed = values[speed_v]
             if not (abs(x) < _SENTINEL and abs(y) < _SENTINEL and abs(speed) < _SENTINEL):
                 continue
-            road = values[c.VAR_ROAD_ID]
-            count = self._lane_count(ls, road)
-            state = VehicleState(
-                vehicle_id=vehicle_id,
-                x_m=x,
-                y_m=y,
-                heading_rad=math.radians(90.0 - values[c.VAR_ANGLE]),
-                speed_mps=speed,
-                lane_index=max(0, count - 1 - values[c.VAR_LANE_INDEX]),
-                length_m=values[c.VAR_LENGTH],
-                width_m=values[c.VAR_WIDTH],
+            road = values[road_v]
+            count = lane_counts.get(road)
+            if count is None:
+                count = self._lane_count(ls, road)
+            others.append(
+                VehicleState(
+                    vehicle_id,
+                    x,
+                    y,
+                    math.radians(90.0 - values[angle_v]),
+                    speed,
+                    max(0, count - 1 - values[lane_v]),
+                    values[length_v],
+                    values[width_v],
+                )
             )
-            if vehicle_id == EGO_ID:
-                ego_state, ego_values = state, values
-            else:
-                others.append(state)
-        if ego_state is None or ego_values is None:
+        x, y = ego_values[pos_v]
+        speed = ego_values[speed_v]
+        if not (abs(x) < _SENTINEL and abs(y) < _SENTINEL and abs(speed) < _SENTINEL):
             raise RuntimeError("the ego is missing from its own context subscription")
-        road = ego_values[c.VAR_ROAD_ID]
-        lane_id = f"{road}_{ego_values[c.VAR_LANE_INDEX]}"
+        road = ego_values[road_v]
+        sumo_lane = ego_values[lane_v]
+        lane_id = f"{road}_{sumo_lane}"
         lane_count = self._lane_count(ls, road)
-        lane_index = ego_state.lane_index
-        if road.startswith(":"):
+        lane_index = max(0, lane_count - 1 - sumo_lane)
+        in_junction = road.startswith(":")
+        if in_junction:
             # Inside a junction the lane is a one-off connector; report the lane it leads to,
             # so lane index and count do not flicker for the observation and the reward.
             leads_to = self._lane_after_junction(ls, lane_id)
@@ -670,26 +688,27 @@ class SumoBackend:
                 next_road, _, next_index = leads_to.rpartition("_")
                 lane_count = self._lane_count(ls, next_road)
                 lane_index = max(0, lane_count - 1 - int(next_index))
-        position_m = vehicle.getLanePosition(EGO_ID)
-        length_m, shape, speed_limit_mps = self._lane(ls, lane_id)
+        ego_now = vehicle.getSubscriptionResults(EGO_ID)
+        position_m = ego_now[c.VAR_LANEPOSITION]
+        length_m, _shape, speed_limit_mps = self._lane(ls, lane_id)
         # The period's mean acceleration: SUMO's own value is only its last step's.
-        acceleration = (ego_state.speed_mps - self._speed_before_mps) / (
+        acceleration = (speed - self._speed_before_mps) / (
             self.steps_per_decision * self.section.step_length_s
         )
         ego_state = VehicleState(
             vehicle_id="ego",
-            x_m=ego_state.x_m,
-            y_m=ego_state.y_m,
-            heading_rad=ego_state.heading_rad,
-            speed_mps=ego_state.speed_mps,
+            x_m=x,
+            y_m=y,
+            heading_rad=math.radians(90.0 - ego_values[angle_v]),
+            speed_mps=speed,
             lane_index=lane_index,
-            length_m=ego_state.length_m,
-            width_m=ego_state.width_m,
+            length_m=ego_values[length_v],
+            width_m=ego_values[width_v],
             acceleration_mps2=acceleration if abs(acceleration) < _SENTINEL else 0.0,
         )
-        if not road.startswith(":") and length_m - position_m < _LANE_END_M:
+        if not in_junction and length_m - position_m < _LANE_END_M:
             edges = self.inputs.ego_edges
-            index = vehicle.getRouteIndex(EGO_ID)
+            index = ego_now[c.VAR_ROUTE_INDEX]
             if 0 <= index < len(edges) - 1 and self._is_dead_end(ls, lane_id, edges[index + 1]):
                 events = (*events, "lane_ended")
         speeds = self.target_speeds_mps
@@ -697,23 +716,32 @@ class SumoBackend:
             available: tuple[Maneuver, ...] = (Maneuver.IDLE,)
             target_speed = min(speeds[-1], speed_limit_mps)
         else:
+            target = self._target_index
             available = tuple(
                 m
                 for m, ok in (
-                    (Maneuver.LANE_LEFT, ego_state.lane_index > 0),
+                    (Maneuver.LANE_LEFT, lane_index > 0),
                     (Maneuver.IDLE, True),
-                    (Maneuver.LANE_RIGHT, ego_state.lane_index < lane_count - 1),
-                    (Maneuver.FASTER, self._target_index < len(speeds) - 1),
-                    (Maneuver.SLOWER, self._target_index > 0),
+                    (Maneuver.LANE_RIGHT, lane_index < lane_count - 1),
+                    (Maneuver.FASTER, target < len(speeds) - 1),
+                    (Maneuver.SLOWER, target > 0),
                 )
                 if ok
             )
-            target_speed = speeds[self._target_index]
-        distance = vehicle.getDistance(EGO_ID)
+            target_speed = speeds[target]
+        distance = ego_now[c.VAR_DISTANCE]
         signal = _next_signal(vehicle.getNextTLS(EGO_ID))
-        now_s = ls.simulation.getTime()
-        switch_in_s = 0.0 if signal is None else ls.trafficlight.getNextSwitch(signal[0]) - now_s
-        switch_in_s = max(0.0, switch_in_s)
+        signal_ahead = None
+        if signal is not None:
+            now_s = ls.simulation.getTime()
+            switch_in_s = max(0.0, ls.trafficlight.getNextSwitch(signal[0]) - now_s)
+            signal_ahead = SignalAhead(
+                distance_m=max(0.0, signal[2]),
+                state=_SIGNAL_STATES.get(signal[3], "off"),
+                switch_in_s=switch_in_s,
+                signal_id=signal[0],
+                red_in_s=self._red_in_s(ls, signal, switch_in_s),
+            )
         return TrafficSnapshot(
             time_s=self._episode_time_s(ls),
             ego=ego_state,
@@ -726,25 +754,17 @@ class SumoBackend:
             distance_m=distance if abs(distance) < _SENTINEL else 0.0,
             target_speed_mps=target_speed,
             speed_limit_mps=speed_limit_mps,
-            lane_heading_rad=self._lane_heading_rad(length_m, shape, position_m),
+            lane_heading_rad=self._lane_heading_rad(ls, lane_id, position_m),
             lane_changed=period.lane_changed,
             events=events,
             lanes_ahead=self._lanes_ahead(ls, lane_id, road, position_m),
-            signal=None
-            if signal is None
-            else SignalAhead(
-                distance_m=max(0.0, signal[2]),
-                state=_SIGNAL_STATES.get(signal[3], "off"),
-                switch_in_s=switch_in_s,
-                signal_id=signal[0],
-                red_in_s=self._red_in_s(ls, signal, switch_in_s),
-            ),
-            junction_distance_m=0.0 if road.startswith(":") else max(0.0, length_m - position_m),
-            junction_foes=self._junction_foes(ls),
+            signal=signal_ahead,
+            junction_distance_m=0.0 if in_junction else max(0.0, length_m - position_m),
+            junction_foes=self._junction_foes(ls) if self._wants_foes else (),
             route_length_m=self._route_length_m,
             ran_red_light=period.ran_red_light,
             emergency_brake=period.emergency_brake,
-            signals=self._signal_lights(ls, ego_state),
+            signals=self._signal_lights(ls, x, y),
         )
 
     def _lanes_ahead(
@@ -851,7 +871,7 @@ class SumoBackend:
             self._programs[key] = phases
         return phases
 
-    def _signal_lights(self, ls: Any, ego: VehicleState) -> tuple[SignalLight, ...]:
+    def _signal_lights(self, ls: Any, x_m: float, y_m: float) -> tuple[SignalLight, ...]:
         """Every signal head within the neighbour radius, at its stop line (for drawing)."""
         if self._signal_heads is None:
             self._signal_heads = {}
@@ -870,7 +890,7 @@ class SumoBackend:
         radius = self.section.neighbour_radius_m
         lights = []
         for tls, (cx, cy) in self._signal_centres.items():
-            if math.hypot(cx - ego.x_m, cy - ego.y_m) > radius:
+            if math.hypot(cx - x_m, cy - y_m) > radius:
                 continue
             state = ls.trafficlight.getRedYellowGreenState(tls)
             for index, x, y in self._signal_heads[tls]:
@@ -888,6 +908,18 @@ class _Period:
     ran_red_light: bool = False
     emergency_brake: bool = False
     events: list[str] = dataclasses.field(default_factory=list)
+
+
+_CONTEXT: list[int] = []
+
+
+def _context_variables(c: Any) -> list[int]:
+    """What the snapshot reads of the ego and each neighbour (position, angle, speed, lane
+    index, road, length, width), as libsumo's variable ids (looked up once)."""
+    if not _CONTEXT:
+        names = ("POSITION", "ANGLE", "SPEED", "LANE_INDEX", "ROAD_ID", "LENGTH", "WIDTH")
+        _CONTEXT.extend(getattr(c, f"VAR_{name}") for name in names)
+    return _CONTEXT
 
 
 def _next_signal(upcoming: Any) -> tuple[str, int, float, str] | None:
