@@ -247,11 +247,11 @@ from pathlib import Path
 if __name__ == "__main__":
     from drive_rl.config import parse_scenario
     from drive_rl.errors import UserError
-    from drive_rl.training.pool import EnvPool
+    from drive_rl.training.local_pool import LocalPool
 
     # past every check of the parent (built here, not read from a file): the workers refuse it
     data = {"name": "x", "backend": "highway", "highway": {"env_id": "parking-v0"}}
-    pool = EnvPool(parse_scenario(data, Path("x.toml")), 2)
+    pool = LocalPool(parse_scenario(data, Path("x.toml")), 2)
     try:
         pool.reset({0: 1, 1: 2})
     except UserError as error:

@@ -131,10 +131,10 @@ def test_a_killed_sumo_worker_is_replaced(tmp_path: Path) -> None:
 def test_a_worker_that_keeps_dying_stops_the_run_with_one_line(short_scenario: Path) -> None:
     from drive_rl.traffic.scenario import load_scenario
     from drive_rl.training import recovery as recovery_module
-    from drive_rl.training.pool import EnvPool
+    from drive_rl.training.local_pool import LocalPool
     from drive_rl.training.recovery import WorkerFailed
 
-    pool = EnvPool(load_scenario(short_scenario), 2, groups=2)
+    pool = LocalPool(load_scenario(short_scenario), 2, groups=2)
     try:
         pool.reset({0: 1, 1: 2})
         start_workers = pool._new_workers
@@ -212,9 +212,9 @@ def test_a_full_disk_stops_with_one_line_and_the_run_resumes(
 
 def test_a_replayed_episode_keeps_the_snapshots_a_recorder_asked_for(short_scenario: Path) -> None:
     from drive_rl.traffic.scenario import load_scenario
-    from drive_rl.training.pool import EnvPool
+    from drive_rl.training.local_pool import LocalPool
 
-    pool = EnvPool(load_scenario(short_scenario), 2, groups=2)
+    pool = LocalPool(load_scenario(short_scenario), 2, groups=2)
     try:
         pool.reset({0: 1, 1: 2}, snapshots={0: False, 1: True})
         pool.step([1, 1])
@@ -235,7 +235,7 @@ def test_a_hung_worker_is_taken_for_lost_after_the_wait_limit(
     the default, stalled every env of a run for 5 minutes)."""
     from drive_rl.errors import UserError
     from drive_rl.traffic.scenario import load_scenario
-    from drive_rl.training.pool import EnvPool
+    from drive_rl.training.local_pool import LocalPool
     from drive_rl.training.recovery import step_limit_s
 
     for bad in ("abc", "0", "-5", "nan", "inf"):
@@ -243,7 +243,7 @@ def test_a_hung_worker_is_taken_for_lost_after_the_wait_limit(
         with pytest.raises(UserError, match="DRIVE_RL_STEP_LIMIT_S="):
             step_limit_s()
     monkeypatch.setenv("DRIVE_RL_STEP_LIMIT_S", "1")
-    pool = EnvPool(load_scenario(short_scenario), 2, groups=2)
+    pool = LocalPool(load_scenario(short_scenario), 2, groups=2)
     try:
         pool.reset({0: 1, 1: 2})
         pool.step([1, 1])

@@ -186,9 +186,9 @@ def test_actors_on_both_nodes_one_killed_and_the_same_run_as_local(
 ) -> None:
     from conftest import assert_same_run
 
-    from drive_rl.training.ray_pool import RayEnvs
+    from drive_rl.training.ray_pool import RayPoolMaker
 
-    class Watched(RayEnvs):  # keeps the pools it makes, for the hook and the placement check
+    class Watched(RayPoolMaker):  # keeps the pools it makes, for the hook and the placement check
         pools: list[Any] = []  # noqa: RUF012
 
         def training_pool(self, scenario: Any, n_envs: int, agent: object) -> Any:

@@ -25,8 +25,8 @@ from drive_rl.agents.actor import sample_inverse_cdf
 from drive_rl.agents.actor_critic import A2C, PPO, A2CConfig, PPOConfig, sample_masked
 from drive_rl.traffic.scenario import load_scenario
 from drive_rl.training.checkpoint import load_checkpoint
-from drive_rl.training.loop import EpisodeLoop, training_pool
-from drive_rl.training.pool import EnvPool
+from drive_rl.training.local_pool import LocalPool, training_pool
+from drive_rl.training.loop import EpisodeLoop
 from drive_rl.training.seeds import training_seeds
 from drive_rl.training.train import TrainSettings, train
 
@@ -80,7 +80,7 @@ def test_inverse_cdf_samples_as_the_torch_sampler_and_never_a_masked_maneuver() 
             assert p[sample_inverse_cdf(p, x)] > 0
 
 
-def _train_loop(pool: EnvPool, name: str, decisions: int) -> tuple[str, list[int]]:
+def _train_loop(pool: LocalPool, name: str, decisions: int) -> tuple[str, list[int]]:
     cls, config = SMALL[name]
     agent = cls(pool.observation_space, pool.action_space, config, 3)
     loop = EpisodeLoop(pool, agent, training_seeds(3), explore=True, learn=True)
@@ -101,7 +101,7 @@ def test_where_the_envs_live_and_the_chunking_change_nothing(
     states = []
     for workers, chunk in ((True, 128), (False, 128), (True, 3)):
         monkeypatch.setattr(rollouts_module, "CHUNK_STEPS", chunk)
-        pool = EnvPool(scenario, 2, workers=workers, groups=2 if workers else 1)
+        pool = LocalPool(scenario, 2, workers=workers, groups=2 if workers else 1)
         try:
             state, _ = _train_loop(pool, name, 48)
         finally:

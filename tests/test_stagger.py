@@ -19,7 +19,7 @@ from conftest import assert_same_run
 from drive_rl.agents.dqn import DQNConfig
 from drive_rl.traffic.scenario import load_scenario
 from drive_rl.training.checkpoint import load_checkpoint
-from drive_rl.training.pool import EnvPool
+from drive_rl.training.local_pool import LocalPool
 from drive_rl.training.train import TrainSettings, train
 
 SMALL = {
@@ -49,7 +49,7 @@ def test_two_groups_step_like_one_vector(short_scenario: Path) -> None:
     actions = np.random.default_rng(0).integers(0, 5, (12, 2))
     results = []
     for groups in (1, 2):
-        pool = EnvPool(scenario, 2, groups=groups)
+        pool = LocalPool(scenario, 2, groups=groups)
         try:
             obs, _ = pool.reset({0: 11, 1: 12})
             rows = [obs]
@@ -93,9 +93,9 @@ def test_a_worker_pool_builds_no_simulator_in_the_parent() -> None:
     code = (
         "import sys, numpy as np\n"
         "from drive_rl.traffic.scenario import load_scenario\n"
-        "from drive_rl.training.pool import EnvPool\n"
+        "from drive_rl.training.local_pool import LocalPool\n"
         "if __name__ == '__main__':\n"
-        "    pool = EnvPool(load_scenario('highway'), 2, groups=2)\n"
+        "    pool = LocalPool(load_scenario('highway'), 2, groups=2)\n"
         "    pool.reset({0: 1, 1: 2})\n"
         "    pool.step(np.array([1, 1]))\n"
         "    pool.close()\n"

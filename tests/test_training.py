@@ -18,8 +18,8 @@ from conftest import main_cli
 from drive_rl.agents.dqn import DQNConfig
 from drive_rl.traffic.scenario import load_scenario
 from drive_rl.training.checkpoint import load_checkpoint
+from drive_rl.training.local_pool import LocalPool
 from drive_rl.training.loop import EpisodeLoop
-from drive_rl.training.pool import EnvPool
 from drive_rl.training.seeds import TRAIN_SEED_BASE, train_seed
 from drive_rl.training.train import TrainSettings, train
 
@@ -123,7 +123,7 @@ def test_loop_passes_the_true_final_observation(short_scenario: Path) -> None:
             pass
 
     agent = Recorder()
-    pool = EnvPool(scenario, 1)
+    pool = LocalPool(scenario, 1)
     try:
         loop = EpisodeLoop(pool, agent, lambda i, k: (100 + k, True), explore=True, learn=True)
         loop.start()
@@ -165,7 +165,7 @@ def test_step_infos_carry_snapshots_only_for_episodes_a_hook_keeps(short_scenari
             pass
 
     hook = KeepsEven()
-    pool = EnvPool(load_scenario(short_scenario), 2)  # worker processes: infos cross a pipe
+    pool = LocalPool(load_scenario(short_scenario), 2)  # worker processes: infos cross a pipe
     try:
         agent = Idle(pool.observation_space, pool.action_space)
         seeds = lambda i, k: (100 + 2 * k + i, True)  # noqa: E731

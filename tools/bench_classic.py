@@ -5,7 +5,7 @@ A correctness check, not a feature: on the driving tasks there is no published s
 agents against; on CartPole-v1 and Pendulum-v1 there is. Our agents train through the one loop
 (``EpisodeLoop`` and its schedules, what ``drive-rl train`` runs, without checkpoints and logs)
 on a thin :class:`ClassicPool`: gymnasium envs in-process behind the ``Pool`` interface, each in
-a ``PoolEnv`` whose infos carry what the loop reads (an all-true action mask for a discrete
+a ``WorkerEnv`` whose infos carry what the loop reads (an all-true action mask for a discrete
 task, none for a continuous one; zero driving metrics). Hyperparameters are the zoo's for the
 task (``ZOO`` below, its ``hyperparams/*.yml``), mapped onto our config fields; SB3 trains with
 the same ones. Both are then evaluated greedily through the same loop on the same held-out
@@ -33,11 +33,11 @@ import numpy as np
 from drive_rl.agents.base import Action, ActOutput, mask_width
 from drive_rl.agents.registry import get_agent
 from drive_rl.config import Scenario
+from drive_rl.training.local_pool import env_info
 from drive_rl.training.loop import EpisodeLoop, run_episodes
-from drive_rl.training.pool import env_info
-from drive_rl.training.pool_env import PoolEnv
 from drive_rl.training.pool_interface import StepData
 from drive_rl.training.seeds import evaluation_seeds, training_seeds
+from drive_rl.training.worker_env import WorkerEnv
 
 EVAL_SEED = 1_000
 """Held-out evaluation episodes reset with seeds EVAL_SEED.. (training seeds lie above 2^31)."""
@@ -77,7 +77,7 @@ class ClassicInfo(gym.Wrapper):
         obs, reward, terminated, truncated, info = self.env.step(action)
         return np.asarray(obs, np.float32), float(reward), terminated, truncated, self._info(info)
 
-    def road(self) -> Any:  # PoolEnv.road_geometry's: a classic task has no road
+    def road(self) -> Any:  # WorkerEnv.road_geometry's: a classic task has no road
         return None
 
 
@@ -90,7 +90,7 @@ class ClassicPool:
         self.n_envs = n_envs
         self.workers = False
         self.group_envs = [list(range(n_envs))]
-        fns = [lambda i=i: PoolEnv(ClassicInfo(gym.make(env_id)), i) for i in range(n_envs)]
+        fns = [lambda i=i: WorkerEnv(ClassicInfo(gym.make(env_id)), i) for i in range(n_envs)]
         mode = gym.vector.AutoresetMode.DISABLED
         self.vector = gym.vector.SyncVectorEnv(fns, autoreset_mode=mode)
         self.observation_space = self.vector.single_observation_space

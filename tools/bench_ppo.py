@@ -9,7 +9,7 @@ Targets for PPO: collision rate <= 15 %, mean speed above IDLE's, return above a
 against SB3's PPO (same env, budget and number of envs): at least as good on collision rate and
 return, and at least 1.5x faster in wall-clock training time.
 
-Our agents train through the one training loop (``EnvPool`` + ``EpisodeLoop``, what
+Our agents train through the one training loop (``LocalPool`` + ``EpisodeLoop``, what
 ``drive-rl train`` runs, without its checkpoints and logs) with the shipped presets. SB3's PPO
 trains on the same ``DrivingEnv`` with highway-env's documented PPO settings ([256, 256], lr 5e-4,
 batch 64, 10 epochs, rollout 768 decisions over all envs) and our PPO's discount for the scenario
@@ -76,7 +76,8 @@ def _train_ours(args: argparse.Namespace) -> dict[str, Any]:
     from drive_rl.env.driving_env import env_spaces
     from drive_rl.traffic.scenario import load_scenario
     from drive_rl.training.forkserver import start_workers_early
-    from drive_rl.training.loop import EpisodeLoop, training_pool
+    from drive_rl.training.local_pool import training_pool
+    from drive_rl.training.loop import EpisodeLoop
     from drive_rl.training.seeds import training_seeds
 
     start, start_cpu = time.perf_counter(), time.process_time()

@@ -92,10 +92,10 @@ def train_once(scenario: str, agent: str, decisions: int, remote: Any) -> dict[s
     from drive_rl.traffic.scenario import load_scenario
 
     config = resolve_config(config_cls, agent, load_scenario(scenario).name, None, [])
-    from drive_rl.training.local_pools import LocalEnvs
+    from drive_rl.training.local_pool import LocalPoolMaker
 
     clock = Clock()
-    pools = TimedPools(remote or LocalEnvs())
+    pools = TimedPools(remote or LocalPoolMaker())
     with tempfile.TemporaryDirectory() as folder:
         started = time.perf_counter()
         train(
@@ -120,7 +120,7 @@ def call_overhead_ms(scenario: str, calls: int) -> dict[str, float]:
     import ray
 
     from drive_rl.traffic.scenario import load_scenario
-    from drive_rl.training.pool import EnvPool
+    from drive_rl.training.local_pool import LocalPool
     from drive_rl.training.ray_pool import RayPool
 
     loaded = load_scenario(scenario)
@@ -134,7 +134,7 @@ def call_overhead_ms(scenario: str, calls: int) -> dict[str, float]:
         ray_ms = (time.perf_counter() - started) / calls * 1e3
     finally:
         pool.close()
-    local = EnvPool(loaded, 1, workers=True)
+    local = LocalPool(loaded, 1, workers=True)
     try:
         vector = local.vectors[0]
         vector.get_attr("index")  # type: ignore[attr-defined]
@@ -157,9 +157,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", type=Path, default=None, help="also write the results here")
     args = parser.parse_args(argv)
 
-    from drive_rl.training.ray_pool import RayEnvs
+    from drive_rl.training.ray_pool import RayPoolMaker
 
-    remote = RayEnvs(args.ray)
+    remote = RayPoolMaker(args.ray)
     rows = []
     for scenario in args.scenarios:
         for agent in args.agents:

@@ -231,7 +231,7 @@ def _run_all(args: argparse.Namespace, todo: list) -> Any:
     if not todo:
         return
     if args.ray is not None:
-        from drive_rl.training.ray_pool import connect
+        from drive_rl.training.ray_cluster import connect
 
         connect(args.ray)
         import ray

@@ -261,14 +261,14 @@ def _remote_envs(args: argparse.Namespace, agent: str) -> Any:
         return None
     from drive_rl.agents.base import AsynchronousAgent
     from drive_rl.agents.registry import get_agent
-    from drive_rl.training.ray_pool import RayEnvs
+    from drive_rl.training.ray_pool import RayPoolMaker
 
     if isinstance(get_agent(agent)[1], AsynchronousAgent):
         raise UserError(
             f"--ray: {agent} runs its own actor-learner processes on this machine; "
             "train it without --ray"
         )
-    return RayEnvs(args.ray)
+    return RayPoolMaker(args.ray)
 
 
 def _stopped_line(stopped: Any, run_dir: Path) -> str:

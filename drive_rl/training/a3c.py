@@ -29,8 +29,8 @@ from typing import Any
 
 from drive_rl.config import Scenario
 from drive_rl.training.forkserver import start_workers_early
+from drive_rl.training.local_pool import LocalPool
 from drive_rl.training.loop import EpisodeLoop
-from drive_rl.training.pool import EnvPool
 from drive_rl.training.run import Advance, Run
 from drive_rl.training.seeds import train_seed
 
@@ -84,7 +84,7 @@ def _worker_main(
         *env_spaces(scenario), config, seed, shared_net, moments, decisions_total=decisions
     )
     env = generation * _WORKER_ENV_BASE + worker
-    pool = EnvPool(scenario, 1, workers=False)
+    pool = LocalPool(scenario, 1, workers=False)
     loop = EpisodeLoop(
         pool,
         agent,

@@ -15,8 +15,8 @@ from drive_rl.config import Scenario
 from drive_rl.env.metrics import aggregate
 from drive_rl.errors import UserError
 from drive_rl.training.hooks import EpisodeHook
+from drive_rl.training.local_pool import LocalPool
 from drive_rl.training.loop import EpisodeLoop, run_episodes
-from drive_rl.training.pool import EnvPool
 from drive_rl.training.pool_interface import Pool
 from drive_rl.training.seeds import TRAIN_SEED_BASE, evaluation_seeds
 
@@ -78,7 +78,7 @@ def evaluate_on(
 ) -> EvalResult:
     """As :func:`evaluate`, with a pool of its own, closed afterwards."""
     check_eval_seeds(first_seed, episodes)
-    pool = EnvPool(scenario, max(1, min(n_envs, episodes)), ego_driver=ego_driver)
+    pool = LocalPool(scenario, max(1, min(n_envs, episodes)), ego_driver=ego_driver)
     try:
         return evaluate(agent, pool, episodes, first_seed, hooks, name)
     finally:

@@ -37,7 +37,7 @@ def preload_in_forkserver(backend: str) -> None:
     if simulator:
         modules += [
             "__main__",  # a worker that finds the main module loaded does not import it again
-            "drive_rl.training.pool_env",
+            "drive_rl.training.worker_env",
             "drive_rl.env.driving_env",
             *simulator,
         ]

@@ -7,7 +7,7 @@ off-road, route end) are kept apart for the agent. The loop keeps the per-episod
 (slots, seeds, metrics, hooks); the schedule decides how the envs are played (lockstep,
 overlapped, staggered, rollouts played in the workers; which one: ``plan.schedule_plan``).
 
-The pool (``pool.EnvPool``) is reset only by the loop, with seeds a seed plan chooses
+The pool (``pool_interface.Pool``) is reset only by the loop, with seeds a seed plan chooses
 (``seeds.py``), so every episode is reproducible from ``(seed, actions)`` alone. That is what
 makes ``--resume`` exact even mid-episode: the checkpoint keeps each env's reset seed and the
 actions since, and ``Pool.replay`` rebuilds the state by stepping them again (both simulators
@@ -36,10 +36,8 @@ from drive_rl.agents.base import (
 from drive_rl.env.metrics import EpisodeMetrics
 from drive_rl.training.forkserver import start_workers_early
 from drive_rl.training.hooks import EpisodeHook
-from drive_rl.training.local_pools import training_pool
 from drive_rl.training.lockstep import Lockstep, Overlapped
 from drive_rl.training.plan import plays_rollouts, schedule_plan
-from drive_rl.training.pool import EnvPool
 from drive_rl.training.pool_interface import Pool
 from drive_rl.training.rollouts import WorkerRollouts
 from drive_rl.training.schedule import Finished, Schedule, StepResult
@@ -55,7 +53,6 @@ from drive_rl.training.staggered import Staggered
 
 __all__ = [  # the loop's names, and those its callers have always imported from here
     "TRAIN_SEED_BASE",
-    "EnvPool",
     "EpisodeLoop",
     "Finished",
     "Pool",
@@ -66,7 +63,6 @@ __all__ = [  # the loop's names, and those its callers have always imported from
     "run_episodes",
     "start_workers_early",
     "train_seed",
-    "training_pool",
     "training_seeds",
 ]
 

@@ -1,8 +1,9 @@
 """What the loop and its schedules need from a pool of environments, and where pools come from.
 
-:class:`Pool` is the interface: ``pool.EnvPool`` fills it with local worker processes,
-``ray_pool.RayPool`` with Ray actors. A :class:`PoolMaker` builds them for a run
-(``local_pools.LocalEnvs`` by default, ``ray_pool.RayEnvs`` with ``--ray``). Interfaces only.
+:class:`Pool` is the interface: ``local_pool.LocalPool`` fills it with local worker processes,
+``ray_pool.RayPool`` with Ray actors (both on ``pool.BasePool``). A :class:`PoolMaker` builds
+them for a run (``local_pool.LocalPoolMaker`` by default, ``ray_pool.RayPoolMaker`` with
+``--ray``). Interfaces only.
 """
 
 from __future__ import annotations
@@ -50,7 +51,7 @@ class Pool(Protocol):
     def step_wait(self, group: int | None = None) -> StepData: ...
 
     def call_async(self, group: int, name: str, *args: Any) -> None:
-        """Start ``PoolEnv.name(*args)`` on every env of ``group``."""
+        """Start ``WorkerEnv.name(*args)`` on every env of ``group``."""
         ...
 
     def call_wait(self, group: int) -> list[Any]: ...
@@ -74,8 +75,8 @@ class Pool(Protocol):
 
 
 class PoolMaker(Protocol):
-    """Where a run's envs live: ``local_pools.LocalEnvs`` (worker processes on this machine) or
-    ``ray_pool.RayEnvs`` (Ray actors)."""
+    """Where a run's envs live: ``local_pool.LocalPoolMaker`` (worker processes on this
+    machine) or ``ray_pool.RayPoolMaker`` (Ray actors)."""
 
     def training_pool(self, scenario: Scenario, n_envs: int, agent: object) -> Pool:
         """The pool training ``agent`` (an instance or its class) uses."""

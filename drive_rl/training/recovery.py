@@ -1,4 +1,4 @@
-"""Worker faults, shared by every pool (the local ``pool.EnvPool``, ``ray_pool.RayPool``).
+"""Worker faults, shared by every pool (``pool.BasePool``: the local pool and the Ray pool).
 
 Worker faults. An env worker that dies (a SUMO segfault, ``kill -9``, the OOM killer) or does not
 answer within ``WAIT_LIMIT_S`` is replaced, and its env is brought back to where it stood
@@ -28,7 +28,7 @@ from drive_rl.config import Scenario
 from drive_rl.errors import UserError
 
 if TYPE_CHECKING:
-    from drive_rl.training.pool_env import Chunk
+    from drive_rl.training.worker_env import Chunk
 
 STEP_LIMIT_ENV = "DRIVE_RL_STEP_LIMIT_S"
 """The environment variable that sets the wait limit for one answer of a worker [s]: shorter
@@ -85,7 +85,7 @@ class EnvTrace:
         self.seed, self.actions, self.snapshots = seed, [], snapshots
 
     def played(self, chunk: Chunk, snapshots: bool) -> None:
-        """A rollout chunk played in the worker (``pool_env.play_chunk``): its actions, and the
+        """A rollout chunk played in the worker (``worker_env.play_chunk``): its actions, and the
         episodes it began in place (``chunk.resets``)."""
         for t, action in enumerate(chunk.actions):
             self.actions.append(int(action))

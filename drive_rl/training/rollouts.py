@@ -11,7 +11,7 @@ with the new policy. No simulator waits for the parent's acting, and the chunkin
 envs live) changes nothing: in-process envs give the same run. A checkpoint keeps the rollout's
 uniforms and the decisions of it done; a resume plays the chunks then in flight again.
 
-The worker side, ``pool_env.play_chunk``, lives below this module (the workers import no
+The worker side, ``worker_env.play_chunk``, lives below this module (the workers import no
 schedule); :class:`WorkerRollouts`, the parent side, here.
 """
 
@@ -24,8 +24,8 @@ import numpy as np
 
 from drive_rl.agents.actor import NumpyActor
 from drive_rl.agents.base import ActOutput, Transition
-from drive_rl.training.pool_env import Chunk
 from drive_rl.training.schedule import Finished, Schedule, StepResult
+from drive_rl.training.worker_env import Chunk
 
 if TYPE_CHECKING:
     from drive_rl.agents.base import RolloutAgent

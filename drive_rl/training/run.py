@@ -26,7 +26,7 @@ from drive_rl.config import Scenario
 from drive_rl.training.checkpoint import WallClockDue, save_checkpoint
 from drive_rl.training.evaluate import evaluate, summary_line
 from drive_rl.training.hooks import EpisodeHook, MetricsSink, RunOutputs
-from drive_rl.training.local_pools import LocalEnvs
+from drive_rl.training.local_pool import LocalPoolMaker
 from drive_rl.training.pool_interface import Pool, PoolMaker
 from drive_rl.training.progress import Progress
 from drive_rl.training.rundir import JsonlSink, write_json
@@ -117,7 +117,7 @@ class Run:
         self.progress = progress
         self.stop = stop
         self.outputs = outputs
-        self.pools: PoolMaker = remote or LocalEnvs()
+        self.pools: PoolMaker = remote or LocalPoolMaker()
         self.counters = {
             "next_eval": settings.eval_every or settings.steps,
             "next_checkpoint": settings.checkpoint_every,

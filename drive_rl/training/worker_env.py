@@ -1,6 +1,6 @@
 """One environment as it lives in a pool, in a worker process or in-process.
 
-``PoolEnv`` wraps a ``DrivingEnv`` with what the pool calls on it by name: its index (so one
+``WorkerEnv`` wraps a ``DrivingEnv`` with what the pool calls on it by name: its index (so one
 call can address one env), a replay of an episode's actions (exact resume), the worker's part
 of a rollout (:func:`play_chunk`, for ``rollouts.WorkerRollouts``), its road geometry.
 ``make_env`` builds one; it is what worker processes unpickle.
@@ -29,7 +29,7 @@ if TYPE_CHECKING:
     from drive_rl.training.seeds import SeedPlan
 
 
-class PoolEnv(gym.Wrapper):
+class WorkerEnv(gym.Wrapper):
     """A DrivingEnv that knows its index in the pool, so ``call`` can address one env."""
 
     def __init__(self, env: gym.Env, index: int) -> None:
@@ -145,7 +145,7 @@ def make_env(
         if multiprocessing.parent_process() is None:
             raise  # in-process: it reaches the CLI as it is
         return FailedStart(scenario, error)
-    return PoolEnv(env, index)
+    return WorkerEnv(env, index)
 
 
 def quiet_worker(*args: Any) -> None:
@@ -194,7 +194,7 @@ class Chunk:
     end_mask: np.ndarray | None = None
 
 
-def play_chunk(env: PoolEnv, actor: NumpyActor, seeds: SeedPlan, plan: ChunkPlan) -> Chunk:
+def play_chunk(env: WorkerEnv, actor: NumpyActor, seeds: SeedPlan, plan: ChunkPlan) -> Chunk:
     """Play ``len(uniforms)`` decisions of a rollout in ``env`` (the worker side), acting with
     ``actor``: step t samples with ``uniforms[t]``; an ended episode is reset at once with the
     seed plan's seed for this env's next episode."""
