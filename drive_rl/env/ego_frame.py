@@ -21,18 +21,33 @@ class EgoFrame(NamedTuple):
     length_m: np.ndarray  # (M,)
 
 
+_last: list[tuple[TrafficSnapshot, EgoFrame]] = []
+"""The last snapshot's frame: the observation, the shield and a continuous command's limit all
+measure from the same one within a decision."""
+
+
 def ego_frame(snapshot: TrafficSnapshot) -> EgoFrame:
+    """The snapshot's other vehicles in the ego's frame (worked out once per snapshot: the
+    arrays are shared, read them only)."""
+    if _last and _last[0][0] is snapshot:
+        return _last[0][1]
     ego, others = snapshot.ego, snapshot.others
-    pos = np.array([(o.x_m, o.y_m) for o in others]).reshape(-1, 2)  # (M, 2)
-    heading = np.array([o.heading_rad for o in others])  # (M,)
-    speed = np.array([o.speed_mps for o in others])  # (M,)
+    # one array of the others' columns, each row contiguous (as separate arrays were)
+    columns = (
+        np.array([(o.x_m, o.y_m, o.heading_rad, o.speed_mps, o.length_m) for o in others])
+        .reshape(-1, 5)
+        .T.copy()
+    )
+    x, y, heading, speed, length = columns
     cos_e, sin_e = np.cos(ego.heading_rad), np.sin(ego.heading_rad)
-    rel = pos - (ego.x_m, ego.y_m)
-    return EgoFrame(
-        dx=rel[:, 0] * cos_e + rel[:, 1] * sin_e,
-        dy=-rel[:, 0] * sin_e + rel[:, 1] * cos_e,
+    rel_x, rel_y = x - ego.x_m, y - ego.y_m
+    frame = EgoFrame(
+        dx=rel_x * cos_e + rel_y * sin_e,
+        dy=-rel_x * sin_e + rel_y * cos_e,
         forward_mps=speed * np.cos(heading - ego.heading_rad),
         heading=heading,
         speed=speed,
-        length_m=np.array([o.length_m for o in others]),
+        length_m=length,
     )
+    _last[:] = [(snapshot, frame)]
+    return frame

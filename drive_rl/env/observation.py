@@ -30,6 +30,8 @@ network learn car following and gap acceptance within a few thousand decisions.
 
 from __future__ import annotations
 
+import functools
+import math
 from typing import NamedTuple
 
 import numpy as np
@@ -45,6 +47,7 @@ VEHICLE_FEATURES = 7
 LANE_SLOTS = 6  # (left, own, right) x (ahead, behind)
 SLOT_FEATURES = 4
 _FREE_SLOT = (0.0, 1.0, 0.0, 0.0)  # presence, gap, relative speed, closing rate
+_FREE_SLOTS = np.tile(_FREE_SLOT, LANE_SLOTS)  # read only
 
 
 ROUTE_LANE_FEATURES = 9  # (left, own, right) x (present, continues, distance)
@@ -61,6 +64,7 @@ def _road_size(config: ObservationConfig) -> int:
     )
 
 
+@functools.cache
 def observation_size(config: ObservationConfig) -> int:
     if config.kind != "kinematics":
         return ttc_grid.state_count(config)  # another kind: refused there
@@ -92,7 +96,7 @@ def observe(snapshot: TrafficSnapshot, config: ObservationConfig) -> np.ndarray:
     slots_at = EGO_FEATURES + VEHICLE_FEATURES * config.vehicles
     road_at = slots_at + (LANE_SLOTS * SLOT_FEATURES if config.lane_slots else 0)
     if config.lane_slots:
-        obs[slots_at:road_at] = np.tile(_FREE_SLOT, LANE_SLOTS)
+        obs[slots_at:road_at] = _FREE_SLOTS
     obs[road_at:] = road_ahead(snapshot, config)
 
     if snapshot.others:
@@ -101,27 +105,24 @@ def observe(snapshot: TrafficSnapshot, config: ObservationConfig) -> np.ndarray:
         seen = np.flatnonzero(np.isfinite(distance) & (distance <= config.range_m))
         nearest = seen[np.argsort(distance[seen], kind="stable")][: config.vehicles]
         dh = frame.heading[nearest] - ego.heading_rad
-        vx = frame.speed[nearest] * np.cos(dh) - ego.speed_mps  # relative, ego frame
-        vy = frame.speed[nearest] * np.sin(dh)
-        rows = np.stack(
-            [
-                np.ones(len(nearest)),
-                dx[nearest] / config.range_m,
-                dy[nearest] / config.lateral_range_m,
-                vx / v_max,
-                vy / v_max,
-                np.cos(dh),
-                np.sin(dh),
-            ],
-            axis=1,
-        )  # (K, 7)
-        obs[EGO_FEATURES : EGO_FEATURES + rows.size] = rows.ravel()
+        cos_dh, sin_dh = np.cos(dh), np.sin(dh)
+        speed = frame.speed[nearest]
+        rows = obs[EGO_FEATURES : EGO_FEATURES + VEHICLE_FEATURES * len(nearest)]
+        rows = rows.reshape(len(nearest), VEHICLE_FEATURES)  # (K, 7), a view into obs
+        rows[:, 0] = 1.0
+        rows[:, 1] = dx[nearest] / config.range_m
+        rows[:, 2] = dy[nearest] / config.lateral_range_m
+        rows[:, 3] = (speed * cos_dh - ego.speed_mps) / v_max  # relative, ego frame
+        rows[:, 4] = speed * sin_dh / v_max
+        rows[:, 5] = cos_dh
+        rows[:, 6] = sin_dh
         if config.lane_slots:
-            neighbours = _neighbours(frame, ego.length_m, config.lane_width_m, config.range_m)
+            neighbours = lane_neighbours(snapshot, config.lane_width_m, config.range_m)
             obs[slots_at:road_at] = _lane_slots(neighbours, ego.speed_mps, config)
-    # Never let a simulator's sentinel or a NaN reach the policy.
-    np.nan_to_num(obs, copy=False, nan=0.0, posinf=1.0, neginf=-1.0)
-    return np.clip(obs, -1.0, 1.0).astype(np.float32)
+    # Never let a simulator's sentinel or a NaN reach the policy: +-inf clip to +-1, NaN is 0.
+    np.clip(obs, -1.0, 1.0, out=obs)
+    obs[np.isnan(obs)] = 0.0
+    return obs.astype(np.float32)
 
 
 class Neighbour(NamedTuple):
@@ -139,31 +140,54 @@ def lane_neighbours(
     offset in the ego's heading frame, so this means the same on every backend."""
     if not snapshot.others:
         return (None,) * LANE_SLOTS
-    return _neighbours(ego_frame(snapshot), snapshot.ego.length_m, lane_width_m, range_m)
+    if (
+        _last_slots
+        and _last_slots[0][0] is snapshot
+        and _last_slots[0][1] == (lane_width_m, range_m)
+    ):
+        return _last_slots[0][2]
+    found = _neighbours(ego_frame(snapshot), snapshot.ego.length_m, lane_width_m, range_m)
+    _last_slots[:] = [(snapshot, (lane_width_m, range_m), found)]
+    return found
+
+
+_last_slots: list[tuple[TrafficSnapshot, tuple[float, float], tuple[Neighbour | None, ...]]] = []
+"""The last snapshot's lane slots: the observation and the shield read the same ones."""
 
 
 def _neighbours(
     frame: EgoFrame, ego_length_m: float, lane_width_m: float, range_m: float
 ) -> tuple[Neighbour | None, ...]:
-    lane = np.rint(-frame.dy / lane_width_m)  # -1 left, 0 own lane, +1 right
-    gap = np.abs(frame.dx) - 0.5 * (frame.length_m + ego_length_m)  # bumper to bumper
-    slots: list[Neighbour | None] = []
-    for offset, ahead in ((o, a) for o in (-1.0, 0.0, 1.0) for a in (True, False)):
-        side = frame.dx > 0 if ahead else frame.dx <= 0
-        candidates = np.flatnonzero((lane == offset) & side & np.isfinite(gap) & (gap < range_m))
-        if candidates.size == 0:
-            slots.append(None)
+    # In plain Python over the few vehicles around (the same arithmetic as numpy's: the lane is
+    # rounded half to even as np.rint, ties in distance go to the first vehicle as np.argmin).
+    best: list[tuple[float, float, float] | None] = [None] * LANE_SLOTS  # (|dx|, gap, forward)
+    slot_of = {-1.0: 0, 0.0: 2, 1.0: 4}  # -1 left, 0 own lane, +1 right; + 1 behind
+    for dx, dy, length, forward in zip(
+        frame.dx.tolist(),
+        frame.dy.tolist(),
+        frame.length_m.tolist(),
+        frame.forward_mps.tolist(),
+        strict=True,
+    ):
+        offset = -dy / lane_width_m
+        gap = abs(dx) - 0.5 * (length + ego_length_m)  # bumper to bumper
+        if not (math.isfinite(offset) and math.isfinite(gap) and gap < range_m):
             continue
-        j = candidates[np.argmin(np.abs(frame.dx[candidates]))]
-        slots.append(Neighbour(max(float(gap[j]), 0.0), float(frame.forward_mps[j])))
-    return tuple(slots)
+        lane = round(offset)
+        if lane not in slot_of:
+            continue
+        slot = slot_of[lane] + (0 if dx > 0 else 1)
+        held = best[slot]
+        if held is None or abs(dx) < held[0]:
+            best[slot] = (abs(dx), gap, forward)
+    return tuple(None if b is None else Neighbour(max(b[1], 0.0), b[2]) for b in best)
 
 
 def _lane_slots(
     neighbours: tuple[Neighbour | None, ...], ego_speed_mps: float, config: ObservationConfig
 ) -> np.ndarray:
     """The (6 x 4) lane-slot block, flattened."""
-    out = np.tile(np.asarray(_FREE_SLOT), (LANE_SLOTS, 1))
+    out = _FREE_SLOTS.reshape(LANE_SLOTS, SLOT_FEATURES).copy()
     for slot, neighbour in enumerate(neighbours):
         if neighbour is None:
             continue

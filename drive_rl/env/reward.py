@@ -7,6 +7,8 @@ comparable with the literature (always-SLOWER scores about 21 of 30 on highway-f
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from drive_rl.config import RewardConfig
@@ -30,12 +32,17 @@ def reward_terms(
     progress = (snapshot.distance_m - previous.distance_m) / max(hi * decision_period_s, 1e-9)
     return {
         "collision": float(snapshot.crashed),
-        "high_speed": float(np.clip((forward_speed - lo) / (hi - lo), 0.0, 1.0)),
+        "high_speed": _unit(float((forward_speed - lo) / (hi - lo))),
         "right_lane": ego.lane_index / max(snapshot.lane_count - 1, 1),
         "lane_change": float(snapshot.lane_changed),
-        "progress": float(np.clip(progress, 0.0, 1.0)),
+        "progress": _unit(progress),
         "infraction": 0.0,
     }
+
+
+def _unit(value: float) -> float:
+    """``value`` clipped to [0, 1] (NaN stays NaN, as with np.clip)."""
+    return min(max(value, 0.0), 1.0)
 
 
 def total_reward(terms: dict[str, float], config: RewardConfig, *, on_road: bool) -> float:
@@ -64,8 +71,14 @@ def weighted_terms(
 
 
 def _normalisation_range(weights: dict[str, float]) -> tuple[float, float]:
+    return _range_of(tuple(weights.items()))
+
+
+@functools.cache
+def _range_of(items: tuple[tuple[str, float], ...]) -> tuple[float, float]:
     """(worst, best) step reward: every positive term at 1, or the worst case and every other
     negative term at 1."""
+    weights = dict(items)
     best = sum(max(w, 0.0) for n, w in weights.items() if n not in _WORST_CASES)
     worst = min(0.0, *(weights[n] for n in _WORST_CASES)) + sum(
         min(w, 0.0) for n, w in weights.items() if n not in _WORST_CASES
