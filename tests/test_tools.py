@@ -56,7 +56,15 @@ def test_bench_recording_runs() -> None:
 
 @pytest.mark.slow  # 9 s
 def test_bench_sumo_runs() -> None:
-    out = _run(str(TOOLS / "bench_sumo.py"), "--decisions", "10", "--runs", "1")
+    out = _run(
+        str(TOOLS / "bench_sumo.py"),
+        "--decisions",
+        "10",
+        "--runs",
+        "1",
+        "--scenario",
+        "sumo-highway",
+    )
     assert "DrivingEnv" in out and "AsyncVectorEnv 2 envs" in out
 
 

@@ -1,8 +1,11 @@
 """Benchmark: SUMO DrivingEnv against a raw libsumo loop doing the same work, and more.
 
-    .venv/bin/python tools/bench_sumo.py [--scenario sumo-highway] [--decisions 300] [--runs 5]
+    .venv/bin/python tools/bench_sumo.py [--scenario sumo-highway sumo-arterial] [--decisions 300]
+        [--runs 5]
 
-Prints, as medians of ``--runs`` runs (each in a fresh process, so libsumo starts clean):
+Prints, per scenario, as medians of ``--runs`` runs (each in a fresh process, so libsumo starts
+clean; the parts interleaved run by run, so drift in the machine's load hits all alike), with
+the load average:
 
 1. raw libsumo: the same ``sumo`` command line, warm-up and ego insertion as the backend; per
    decision: issue the command (changeLane / setSpeed), step SUMO one decision period checking
@@ -10,7 +13,9 @@ Prints, as medians of ``--runs`` runs (each in a fresh process, so libsumo start
    context subscription. This is the floor a hand-written loop gets.
 2. SUMO DrivingEnv: ``env.step`` (backend, observation, reward, info), the same maneuvers.
    Episode resets are not timed (they are SUMO warm-ups).
-3. gymnasium ``AsyncVectorEnv`` with 1 and with 2 workers on the SUMO scenario.
+3. gymnasium ``AsyncVectorEnv`` with 1 and with 2 workers on the SUMO scenario, as the training
+   pool runs them: step infos without the snapshot (``info_snapshot`` off: only an env whose
+   episode is recorded sends it, which the pool asks for per episode).
 4. highway-env DrivingEnv (``--highway-scenario``) decisions/s beside it.
 
 Not a test: figures depend on the machine and on what else runs on it.
@@ -157,10 +162,20 @@ def _make_env(name: str):
     def make():
         import sys
 
+        import gymnasium as gym
+
         sys.path.insert(0, str(REPO))
         from drive_rl.env.driving_env import DrivingEnv
 
-        return DrivingEnv(name)
+        class NoSnapshots(gym.Wrapper):
+            """Every episode's step infos without the snapshot (also gymnasium's autoresets)."""
+
+            def reset(self, *, seed=None, options=None):
+                return self.env.reset(
+                    seed=seed, options={**(options or {}), "info_snapshot": False}
+                )
+
+        return NoSnapshots(DrivingEnv(name))
 
     return make
 
@@ -181,7 +196,9 @@ def bench_vector(scenario_name: str, workers: int, decisions: int, seed: int) ->
     return {"decisions_per_s": per_env * workers / elapsed}
 
 
-def _in_subprocess(kind: str, args: argparse.Namespace, seed: int, workers: int = 1) -> dict:
+def _in_subprocess(
+    kind: str, args: argparse.Namespace, scenario: str, seed: int, workers: int = 1
+) -> dict:
     """One measurement in a fresh interpreter: libsumo allows one simulation per process."""
     command = [
         sys.executable,
@@ -189,7 +206,7 @@ def _in_subprocess(kind: str, args: argparse.Namespace, seed: int, workers: int 
         "--one",
         kind,
         "--scenario",
-        args.scenario,
+        scenario,
         "--highway-scenario",
         args.highway_scenario,
         "--decisions",
@@ -205,7 +222,7 @@ def _in_subprocess(kind: str, args: argparse.Namespace, seed: int, workers: int 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--scenario", default="sumo-highway")
+    parser.add_argument("--scenario", nargs="+", default=["sumo-highway", "sumo-arterial"])
     parser.add_argument("--highway-scenario", default="highway")
     parser.add_argument("--decisions", type=int, default=300)
     parser.add_argument("--runs", type=int, default=5)
@@ -215,37 +232,50 @@ def main() -> None:
     args = parser.parse_args()
 
     if args.one is not None:
+        (scenario,) = args.scenario
         if args.one == "raw":
-            result = bench_raw(args.scenario, args.decisions, args.seed)
+            result = bench_raw(scenario, args.decisions, args.seed)
         elif args.one == "env":
-            result = bench_env(args.scenario, args.decisions, args.seed)
+            result = bench_env(scenario, args.decisions, args.seed)
         elif args.one == "vector":
-            result = bench_vector(args.scenario, args.workers, args.decisions, args.seed)
+            result = bench_vector(scenario, args.workers, args.decisions, args.seed)
         else:
             result = bench_env(args.highway_scenario, args.decisions, args.seed)
         print(json.dumps(result))
         return
+    for scenario in args.scenario:
+        _report(scenario, args)
+    highway = [
+        _in_subprocess("highway", args, args.highway_scenario, args.seed + run)
+        for run in range(max(1, args.runs // 2))
+    ]
+    print(
+        f"highway-env {args.highway_scenario}: "
+        f"{statistics.median(r['decisions_per_s'] for r in highway):.0f} decisions/s "
+        "(DrivingEnv, same loop)"
+    )
+
+
+def _report(scenario: str, args: argparse.Namespace) -> None:
+    """Measure the SUMO parts on ``scenario`` and print them."""
 
     rows: dict[str, list[dict]] = {"raw": [], "env": [], "vector1": [], "vector2": []}
     for run in range(args.runs):  # interleaved, so drift in machine load hits all alike
         seed = args.seed + run
-        rows["raw"].append(_in_subprocess("raw", args, seed))
-        rows["env"].append(_in_subprocess("env", args, seed))
-        rows["vector1"].append(_in_subprocess("vector", args, seed, workers=1))
-        rows["vector2"].append(_in_subprocess("vector", args, seed, workers=2))
-    highway = [
-        _in_subprocess("highway", args, args.seed + run) for run in range(max(1, args.runs // 2))
-    ]
+        rows["raw"].append(_in_subprocess("raw", args, scenario, seed))
+        rows["env"].append(_in_subprocess("env", args, scenario, seed))
+        rows["vector1"].append(_in_subprocess("vector", args, scenario, seed, workers=1))
+        rows["vector2"].append(_in_subprocess("vector", args, scenario, seed, workers=2))
 
-    def median(kind: str, key: str = "decisions_per_s", source: list | None = None) -> float:
-        return statistics.median(r[key] for r in (source if source is not None else rows[kind]))
+    def median(kind: str, key: str = "decisions_per_s") -> float:
+        return statistics.median(r[key] for r in rows[kind])
 
     raw, env = median("raw"), median("env")
     raw_cpu, env_cpu = median("raw", "decisions_per_cpu_s"), median("env", "decisions_per_cpu_s")
     one, two = median("vector1"), median("vector2")
     load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
     print(
-        f"scenario {args.scenario}: {args.decisions} decisions per run, median of {args.runs}; "
+        f"scenario {scenario}: {args.decisions} decisions per run, median of {args.runs}; "
         f"{os.cpu_count()} CPUs, load average {load}"
     )
     print(
@@ -267,10 +297,6 @@ def main() -> None:
     )
     print(f"  AsyncVectorEnv 1 env  {one:8.0f} decisions/s")
     print(f"  AsyncVectorEnv 2 envs {two:8.0f} decisions/s  = {two / one:.2f}x one worker")
-    print(
-        f"  highway-env {args.highway_scenario}: "
-        f"{median('', source=highway):.0f} decisions/s (DrivingEnv, same loop)"
-    )
 
 
 if __name__ == "__main__":

@@ -1,9 +1,12 @@
 """Benchmark: episode resets and decisions/s on a signalised SUMO network, against raw libsumo.
 
     .venv/bin/python tools/bench_sumo_resets.py [--scenario sumo-grid] [--warmup-s 300]
-        [--resets 20] [--decisions 600]
+        [--resets 40] [--decisions 1000] [--runs 5]
 
-Side by side, each part in a fresh process (libsumo starts clean), medians:
+Side by side, each part in a fresh process (libsumo starts clean), ``--runs`` times with the
+parts interleaved run by run (drift in the machine's load hits all alike); printed: the median
+of the runs with their range, wall time and per CPU-second (which other load on the machine
+changes less), and the load average before and after:
 
 1. raw libsumo, the usual way: ``simulation.load`` with a new seed, then the whole warm-up
    (``sumo.warmup_s`` of traffic), per reset. What drive-rl did before saved warm-ups, and what
@@ -22,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 import subprocess
 import sys
@@ -58,14 +62,18 @@ def raw_resets(scenario_name: str, resets: int) -> dict:
     assert section is not None
     inputs = prepare(scenario)
     ls.start(inputs.sumo_args(0, section.step_length_s))
-    times = []
+    times, cpu = [], []
     for seed in range(resets):
-        start = time.perf_counter()
+        start, cpu_start = time.perf_counter(), time.process_time()
         ls.simulation.load(inputs.sumo_args(seed, section.step_length_s)[1:])
         ls.simulation.step(inputs.begin_s + section.warmup_s)
         times.append(time.perf_counter() - start)
+        cpu.append(time.process_time() - cpu_start)
     ls.close()
-    return {"reset_ms": 1000 * statistics.median(times)}
+    return {
+        "reset_ms": 1000 * statistics.median(times),
+        "reset_cpu_ms": 1000 * statistics.median(cpu),
+    }
 
 
 def drive_rl_resets(scenario_name: str, resets: int) -> dict:
@@ -79,13 +87,18 @@ def drive_rl_resets(scenario_name: str, resets: int) -> dict:
     for slot in range(slots):
         backend.reset(slot)
     making_s = time.perf_counter() - start
-    times = []
+    times, cpu = [], []
     for seed in range(slots, slots + resets):
-        start = time.perf_counter()
+        start, cpu_start = time.perf_counter(), time.process_time()
         backend.reset(seed)
         times.append(time.perf_counter() - start)
+        cpu.append(time.process_time() - cpu_start)
     backend.close()
-    return {"reset_ms": 1000 * statistics.median(times), "making_states_s": making_s}
+    return {
+        "reset_ms": 1000 * statistics.median(times),
+        "reset_cpu_ms": 1000 * statistics.median(cpu),
+        "making_states_s": making_s,
+    }
 
 
 def env_decisions(scenario_name: str, decisions: int) -> dict:
@@ -100,15 +113,19 @@ def env_decisions(scenario_name: str, decisions: int) -> dict:
     rng = np.random.default_rng(0)
     env.reset(seed=0)
     resets = 0
-    start = time.perf_counter()
+    start, cpu_start = time.perf_counter(), time.process_time()
     for _ in range(decisions):
         _obs, _r, terminated, truncated, _info = env.step(int(rng.integers(0, 5)))
         if terminated or truncated:
             env.reset()
             resets += 1
-    elapsed = time.perf_counter() - start
+    elapsed, cpu = time.perf_counter() - start, time.process_time() - cpu_start
     env.close()
-    return {"decisions_per_s": decisions / elapsed, "resets": resets}
+    return {
+        "decisions_per_s": decisions / elapsed,
+        "decisions_per_cpu_s": decisions / cpu,
+        "resets": resets,
+    }
 
 
 def raw_decisions(scenario_name: str, decisions: int) -> dict:
@@ -138,8 +155,8 @@ def raw_decisions(scenario_name: str, decisions: int) -> dict:
             ls.simulation.step()
 
     reset()
-    in_episode = 0
-    start = time.perf_counter()
+    in_episode = resets = 0
+    start, cpu_start = time.perf_counter(), time.process_time()
     for _ in range(decisions):
         for _ in range(steps):
             ls.simulation.step()
@@ -154,9 +171,14 @@ def raw_decisions(scenario_name: str, decisions: int) -> dict:
         if gone or in_episode >= scenario.episode.max_decisions:
             reset()
             in_episode = 0
-    elapsed = time.perf_counter() - start
+            resets += 1
+    elapsed, cpu = time.perf_counter() - start, time.process_time() - cpu_start
     ls.close()
-    return {"decisions_per_s": decisions / elapsed}
+    return {
+        "decisions_per_s": decisions / elapsed,
+        "decisions_per_cpu_s": decisions / cpu,
+        "resets": resets,
+    }
 
 
 PARTS = {
@@ -171,8 +193,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenario", default="sumo-grid")
     parser.add_argument("--warmup-s", type=float, help="replace the scenario's warm-up [s]")
-    parser.add_argument("--resets", type=int, default=20)
-    parser.add_argument("--decisions", type=int, default=600)
+    parser.add_argument("--resets", type=int, default=40)
+    parser.add_argument("--decisions", type=int, default=1000)
+    parser.add_argument("--runs", type=int, default=5)
     parser.add_argument("--part", choices=sorted(PARTS), help=argparse.SUPPRESS)
     args = parser.parse_args()
     global WARMUP_S
@@ -181,29 +204,56 @@ def main() -> None:
         count = args.resets if args.part.endswith("resets") else args.decisions
         print(json.dumps(PARTS[args.part](args.scenario, count)))
         return
-    results = {}
-    for part in PARTS:
-        done = subprocess.run(
-            [sys.executable, __file__, "--part", part, "--scenario", args.scenario,
-             "--resets", str(args.resets), "--decisions", str(args.decisions),
-             *(["--warmup-s", str(args.warmup_s)] if args.warmup_s is not None else [])],
-            capture_output=True, text=True, check=True,
-        )  # fmt: skip
-        results[part] = json.loads(done.stdout.strip().splitlines()[-1])
-    raw, ours = results["raw_resets"]["reset_ms"], results["drive_rl_resets"]["reset_ms"]
+    load_before = _load()
+    results: dict[str, list[dict]] = {part: [] for part in PARTS}
+    for _run in range(args.runs):
+        for part in PARTS:
+            done = subprocess.run(
+                [sys.executable, __file__, "--part", part, "--scenario", args.scenario,
+                 "--resets", str(args.resets), "--decisions", str(args.decisions),
+                 *(["--warmup-s", str(args.warmup_s)] if args.warmup_s is not None else [])],
+                capture_output=True, text=True, check=True,
+            )  # fmt: skip
+            results[part].append(json.loads(done.stdout.strip().splitlines()[-1]))
+
+    def figure(part: str, key: str) -> tuple[float, str]:
+        values = sorted(r[key] for r in results[part])
+        return statistics.median(values), f"{values[0]:.0f}-{values[-1]:.0f}"
+
     warmup = f", warm-up {args.warmup_s:g} s" if args.warmup_s is not None else ""
-    print(f"scenario {args.scenario}{warmup}")
-    print(f"reset, raw libsumo (load + warm-up): {raw:8.1f} ms")
     print(
-        f"reset, drive-rl (saved warm-up):     {ours:8.1f} ms  ({raw / ours:.1f}x faster; making "
-        f"the states once: {results['drive_rl_resets']['making_states_s']:.1f} s)"
+        f"scenario {args.scenario}{warmup}: medians of {args.runs} runs (range), "
+        f"{args.resets} resets and {args.decisions} decisions per run; {os.cpu_count()} CPUs, "
+        f"load average before {load_before}, after {_load()}"
     )
-    env, floor = results["env_decisions"], results["raw_decisions"]
+    raw, raw_range = figure("raw_resets", "reset_ms")
+    ours, ours_range = figure("drive_rl_resets", "reset_ms")
+    raw_cpu, _ = figure("raw_resets", "reset_cpu_ms")
+    ours_cpu, _ = figure("drive_rl_resets", "reset_cpu_ms")
+    making, _ = figure("drive_rl_resets", "making_states_s")
+    print(f"reset, raw libsumo (load + warm-up): {raw:8.1f} ms ({raw_range}), CPU {raw_cpu:.1f} ms")
     print(
-        f"decisions/s with resets: DrivingEnv {env['decisions_per_s']:.0f} "
-        f"({env['resets']} resets), raw libsumo {floor['decisions_per_s']:.0f} "
-        f"({env['decisions_per_s'] / floor['decisions_per_s']:.2f}x)"
+        f"reset, drive-rl (saved warm-up):     {ours:8.1f} ms ({ours_range}), CPU {ours_cpu:.1f} "
+        f"ms  ({raw / ours:.1f}x faster; making the states once: {making:.1f} s)"
     )
+    env, env_range = figure("env_decisions", "decisions_per_s")
+    floor, floor_range = figure("raw_decisions", "decisions_per_s")
+    env_cpu, _ = figure("env_decisions", "decisions_per_cpu_s")
+    floor_cpu, _ = figure("raw_decisions", "decisions_per_cpu_s")
+    resets, _ = figure("env_decisions", "resets")
+    floor_resets, _ = figure("raw_decisions", "resets")
+    print(
+        f"decisions/s with resets: DrivingEnv {env:.0f} ({env_range}; {resets:.0f} resets), "
+        f"raw libsumo {floor:.0f} ({floor_range}; {floor_resets:.0f} resets) = {env / floor:.2f}x"
+    )
+    print(
+        f"  per CPU-second: DrivingEnv {env_cpu:.0f}, raw libsumo {floor_cpu:.0f} "
+        f"= {env_cpu / floor_cpu:.2f}x"
+    )
+
+
+def _load() -> str:
+    return ", ".join(f"{x:.1f}" for x in os.getloadavg())
 
 
 if __name__ == "__main__":
