@@ -216,9 +216,12 @@ def main() -> None:
             )  # fmt: skip
             results[part].append(json.loads(done.stdout.strip().splitlines()[-1]))
 
-    def figure(part: str, key: str) -> tuple[float, str]:
+    def median(part: str, key: str) -> float:
+        return statistics.median(r[key] for r in results[part])
+
+    def spread(part: str, key: str) -> str:
         values = sorted(r[key] for r in results[part])
-        return statistics.median(values), f"{values[0]:.0f}-{values[-1]:.0f}"
+        return f"{values[0]:.0f}-{values[-1]:.0f}"
 
     warmup = f", warm-up {args.warmup_s:g} s" if args.warmup_s is not None else ""
     print(
@@ -226,26 +229,30 @@ def main() -> None:
         f"{args.resets} resets and {args.decisions} decisions per run; {os.cpu_count()} CPUs, "
         f"load average before {load_before}, after {_load()}"
     )
-    raw, raw_range = figure("raw_resets", "reset_ms")
-    ours, ours_range = figure("drive_rl_resets", "reset_ms")
-    raw_cpu, _ = figure("raw_resets", "reset_cpu_ms")
-    ours_cpu, _ = figure("drive_rl_resets", "reset_cpu_ms")
-    making, _ = figure("drive_rl_resets", "making_states_s")
-    print(f"reset, raw libsumo (load + warm-up): {raw:8.1f} ms ({raw_range}), CPU {raw_cpu:.1f} ms")
+    raw, ours = median("raw_resets", "reset_ms"), median("drive_rl_resets", "reset_ms")
     print(
-        f"reset, drive-rl (saved warm-up):     {ours:8.1f} ms ({ours_range}), CPU {ours_cpu:.1f} "
-        f"ms  ({raw / ours:.1f}x faster; making the states once: {making:.1f} s)"
+        f"reset, raw libsumo (load + warm-up): {raw:8.1f} ms ({spread('raw_resets', 'reset_ms')}), "
+        f"CPU {median('raw_resets', 'reset_cpu_ms'):.1f} ms"
     )
-    env, env_range = figure("env_decisions", "decisions_per_s")
-    floor, floor_range = figure("raw_decisions", "decisions_per_s")
-    env_cpu, _ = figure("env_decisions", "decisions_per_cpu_s")
-    floor_cpu, _ = figure("raw_decisions", "decisions_per_cpu_s")
-    resets, _ = figure("env_decisions", "resets")
-    floor_resets, _ = figure("raw_decisions", "resets")
     print(
-        f"decisions/s with resets: DrivingEnv {env:.0f} ({env_range}; {resets:.0f} resets), "
-        f"raw libsumo {floor:.0f} ({floor_range}; {floor_resets:.0f} resets) = {env / floor:.2f}x"
+        f"reset, drive-rl (saved warm-up):     {ours:8.1f} ms "
+        f"({spread('drive_rl_resets', 'reset_ms')}), "
+        f"CPU {median('drive_rl_resets', 'reset_cpu_ms'):.1f} ms  ({raw / ours:.1f}x faster; "
+        f"making the states once: {median('drive_rl_resets', 'making_states_s'):.1f} s)"
     )
+    env, floor = (
+        median("env_decisions", "decisions_per_s"),
+        median("raw_decisions", "decisions_per_s"),
+    )
+    print(
+        f"decisions/s with resets: DrivingEnv {env:.0f} "
+        f"({spread('env_decisions', 'decisions_per_s')}; "
+        f"{median('env_decisions', 'resets'):.0f} resets), raw libsumo {floor:.0f} "
+        f"({spread('raw_decisions', 'decisions_per_s')}; "
+        f"{median('raw_decisions', 'resets'):.0f} resets) = {env / floor:.2f}x"
+    )
+    env_cpu = median("env_decisions", "decisions_per_cpu_s")
+    floor_cpu = median("raw_decisions", "decisions_per_cpu_s")
     print(
         f"  per CPU-second: DrivingEnv {env_cpu:.0f}, raw libsumo {floor_cpu:.0f} "
         f"= {env_cpu / floor_cpu:.2f}x"
