@@ -138,9 +138,15 @@ class TrafficSnapshot:
     signals: tuple[SignalLight, ...] = ()  # signal heads near the ego, for drawing
 
     def action_mask(self) -> np.ndarray:
-        mask = np.zeros(N_MANEUVERS, dtype=bool)
-        mask[[int(m) for m in self.available]] = True
-        return mask
+        mask = _MASKS.get(self.available)
+        if mask is None:
+            mask = _MASKS[self.available] = np.zeros(N_MANEUVERS, dtype=bool)
+            mask[[int(m) for m in self.available]] = True
+        return mask.copy()
+
+
+_MASKS: dict[tuple[Maneuver, ...], np.ndarray] = {}
+"""The mask of each tuple of available maneuvers, made once (a snapshot hands out copies)."""
 
 
 @dataclass(frozen=True, slots=True)

@@ -188,12 +188,12 @@ def bench_vector(scenario_name: str, workers: int, decisions: int, seed: int) ->
     envs.reset(seed=seed)
     rng = np.random.default_rng(seed)
     per_env = decisions // workers
-    start = time.perf_counter()
+    start, cpu_start = time.perf_counter(), time.process_time()
     for _ in range(per_env):
         envs.step(rng.integers(0, 5, size=workers))
-    elapsed = time.perf_counter() - start
+    elapsed, cpu = time.perf_counter() - start, time.process_time() - cpu_start
     envs.close()
-    return {"decisions_per_s": per_env * workers / elapsed}
+    return {"decisions_per_s": per_env * workers / elapsed, "parent_cpu_ms": 1000 * cpu / per_env}
 
 
 def _in_subprocess(
@@ -295,8 +295,12 @@ def _report(scenario: str, args: argparse.Namespace) -> None:
         f"  per CPU-second (independent of other load): raw {raw_cpu:.0f}, "
         f"DrivingEnv {env_cpu:.0f} decisions/s = {env_cpu / raw_cpu:.2f}x raw"
     )
-    print(f"  AsyncVectorEnv 1 env  {one:8.0f} decisions/s")
-    print(f"  AsyncVectorEnv 2 envs {two:8.0f} decisions/s  = {two / one:.2f}x one worker")
+    parent1, parent2 = median("vector1", "parent_cpu_ms"), median("vector2", "parent_cpu_ms")
+    print(f"  AsyncVectorEnv 1 env  {one:8.0f} decisions/s  (parent CPU {parent1:.2f} ms a step)")
+    print(
+        f"  AsyncVectorEnv 2 envs {two:8.0f} decisions/s  = {two / one:.2f}x one worker  "
+        f"(parent CPU {parent2:.2f} ms a step)"
+    )
 
 
 if __name__ == "__main__":

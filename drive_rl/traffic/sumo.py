@@ -520,9 +520,19 @@ class SumoBackend:
         period_s = self.steps_per_decision * step_s
         reach_m = (speed + self.section.max_accel_mps2 * period_s) * period_s + 1.0
         watch_signal = signal is not None and signal[2] <= reach_m
+        # (the calls of every SUMO step bound once: this loop runs 5-10 times a decision)
+        sumo_step, colliding = simulation.step, simulation.getCollidingVehiclesIDList
+        teleporting, arrived = simulation.getStartingTeleportIDList, simulation.getArrivedIDList
+        results = vehicle.getSubscriptionResults
+        road_v, lane_v, speed_v, odometer_v = (
+            c.VAR_ROAD_ID,
+            c.VAR_LANE_INDEX,
+            c.VAR_SPEED,
+            c.VAR_DISTANCE,
+        )
         for _ in range(self.steps_per_decision):
-            simulation.step()
-            if EGO_ID in simulation.getCollidingVehiclesIDList():
+            sumo_step()
+            if EGO_ID in colliding():
                 period.crashed = True
                 others = [
                     hit.victim if hit.collider == EGO_ID else hit.collider
@@ -531,24 +541,24 @@ class SumoBackend:
                 ]
                 period.events.append("collision" + (f" with {others[0]}" if others else ""))
                 break
-            if EGO_ID in simulation.getStartingTeleportIDList():
+            if EGO_ID in teleporting():
                 period.events.append("teleported")
                 self._ego_gone = True
                 break
-            if EGO_ID in simulation.getArrivedIDList():
+            if EGO_ID in arrived():
                 period.events.append("arrived")
                 self._ego_gone = True
                 break
-            ego = vehicle.getSubscriptionResults(EGO_ID)
+            ego = results(EGO_ID)
             if not ego:
                 period.events.append("removed")
                 self._ego_gone = True
                 break
-            new_road, new_lane = ego[c.VAR_ROAD_ID], ego[c.VAR_LANE_INDEX]
+            new_road, new_lane = ego[road_v], ego[lane_v]
             if new_road == road and new_lane != lane:
                 period.lane_changed = True
             road, lane = new_road, new_lane
-            new_speed, new_odometer = ego[c.VAR_SPEED], ego[c.VAR_DISTANCE]
+            new_speed, new_odometer = ego[speed_v], ego[odometer_v]
             if speed - new_speed > max_drop:
                 period.emergency_brake = True
             driven_m = new_odometer - odometer
