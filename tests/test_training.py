@@ -268,7 +268,10 @@ def test_sigterm_while_the_workers_start_still_leaves_a_checkpoint(
     Sent to the parent only: one sent to the whole group in the first milliseconds of the
     forkserver kills it before it can ignore the signal (a known, narrow race; see the notes)."""
     run_dir = tmp_path / "run"
-    proc = _train_for_long(short_scenario, run_dir, 2)
+    # one evaluation episode and no recordings: the resume below evaluates and records nothing else
+    proc = _train_for_long(
+        short_scenario, run_dir, 2, "--eval-episodes", "1", "--record-every", "0"
+    )
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and not (run_dir / "config.toml").is_file():
         time.sleep(0.01)
