@@ -3,7 +3,8 @@
 The session fixture starts a head (``ray start --head``) and joins a second node
 (``ray start --address``), one CPU each, and stops both at the end. One training run with
 ``--ray``'s pool puts its two env actors on both nodes, loses one (SIGKILL) mid-training, and
-must still equal the same run on local workers: same seed, same metrics.
+must still equal the same run on local workers: same seed, same metrics. A stopped (SIGSTOP)
+actor is replaced after the wait limit and a back-off, and SIGTERM ends a wait on one.
 """
 
 from __future__ import annotations
@@ -201,6 +202,7 @@ def test_actors_on_both_nodes_one_killed_and_the_same_run_as_local(
     assert len(set(remote.pools[0].nodes)) == 2  # one actor on each node
     restarts = [r for r in killed if r["kind"] == "worker_restart"]
     assert len(restarts) == 1 and restarts[0]["envs"] == [1], killed
+    assert restarts[0]["retry_delay_s"] == 1.0  # the back-off after a first failure
     local_dir, local = straight_dqn  # the same run on local workers
     assert [r for r in killed if r["kind"] != "worker_restart"] == local
     assert_same_run(local_dir, tmp_path / "ray")
@@ -239,3 +241,91 @@ def test_actors_that_cannot_be_placed_are_one_line_and_a_signal_ends_the_wait(
     finally:
         timer.cancel()
         signal.signal(signal.SIGTERM, previous)
+
+
+def _stop_actor(pool: Any, stopped: list[int]) -> None:
+    """SIGSTOP the (only) env actor of ``pool``; its pid noted for SIGCONT at the end."""
+    stopped.append(pool.pids[0])
+    os.kill(stopped[-1], signal.SIGSTOP)
+
+
+def _resume_and_close(pool: Any, stopped: list[int]) -> None:
+    for pid in stopped:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(pid, signal.SIGCONT)
+    pool.close()
+
+
+def test_sigterm_ends_a_wait_on_a_hung_actor_within_seconds(
+    ray_cluster: str, short_scenario: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """An actor stopped with SIGSTOP, its step awaited for up to 60 s: SIGTERM (after the
+    handler that was there ran: train's marks the run as stopping) leaves the answer the grace
+    (here 1 s), then the wait ends in one line. Before, it ran to its 60 s."""
+    import threading
+
+    import numpy as np
+
+    from drive_rl.errors import UserError
+    from drive_rl.traffic.scenario import load_scenario
+    from drive_rl.training import ray_pool
+
+    monkeypatch.setattr(ray_pool, "STOP_GRACE_S", 1.0)
+    pool = ray_pool.RayPool(load_scenario(short_scenario), 1, wait_limit_s=60.0)
+    stopped: list[int] = []
+    seen: list[int] = []
+    previous = signal.signal(signal.SIGTERM, lambda number, frame: seen.append(number))
+    timer = threading.Timer(1.0, os.kill, (os.getpid(), signal.SIGTERM))
+    try:
+        pool.reset({0: 7})
+        _stop_actor(pool, stopped)
+        t0 = time.monotonic()
+        timer.start()
+        with pytest.raises(
+            UserError, match=r"stopped by SIGTERM while waiting on env actor\(s\) 0"
+        ):
+            pool.step(np.array([1]))
+        assert time.monotonic() - t0 < 10 and seen == [signal.SIGTERM]
+    finally:
+        timer.cancel()
+        signal.signal(signal.SIGTERM, previous)
+        _resume_and_close(pool, stopped)
+
+
+@pytest.mark.slow  # 15 s: a new actor is placed (a killed one's restart line: by default)
+def test_a_hung_actor_is_replaced_after_the_wait_limit_and_a_back_off(
+    ray_cluster: str, short_scenario: Path
+) -> None:
+    """An actor stopped with SIGSTOP does not answer its step within the (here 2 s) wait limit:
+    the pool kills it, backs off (1 s after a first failure in a row), places a new actor,
+    replays the episode and steps again, as an unbroken pool would; one restart record."""
+    import numpy as np
+
+    from drive_rl.traffic.scenario import load_scenario
+    from drive_rl.training.local_pool import LocalPool
+    from drive_rl.training.ray_pool import RayPool
+
+    scenario = load_scenario(short_scenario)
+    pool = RayPool(scenario, 1, wait_limit_s=2.0)
+    stopped: list[int] = []
+    try:
+        pool.reset({0: 7})
+        pool.step(np.array([3]))
+        _stop_actor(pool, stopped)
+        t0 = time.monotonic()
+        obs, rewards, *_ = pool.step(np.array([1]))
+        assert time.monotonic() - t0 >= 3.0  # the wait limit, then the back-off
+        (restart,) = pool.take_restarts()
+        assert restart["envs"] == [0] and "did not answer within 2 s" in restart["reason"]
+        assert restart["retry_delay_s"] == 1.0 and restart["failures_in_a_row"] == 1
+        assert restart["replayed_decisions"] == 1 and pool.pids[0] not in stopped
+    finally:
+        _resume_and_close(pool, stopped)
+    local = LocalPool(scenario, 1)
+    try:
+        local.reset({0: 7})
+        local.step(np.array([3]))
+        local_obs, local_rewards, *_ = local.step(np.array([1]))
+    finally:
+        local.close()
+    assert np.array_equal(obs, local_obs) and np.array_equal(rewards, local_rewards)

@@ -9,12 +9,17 @@ builds the env itself (no live object is pickled), then resets, steps and runs t
 by name (``WorkerEnv``: rollout chunks, replays, road geometry). :class:`RayPool` only sends
 and collects; ``pool.BasePool`` does the rest.
 
-Faults: actors are created with ``max_restarts`` (Ray starts a dead one again, on any node
-that has room) and no task retries: the pool itself rebuilds a restarted actor's env by
-replaying its episode's seed and actions, then sends the operation again (``recovery.Recovery``,
-the same bookkeeping as the local pool), so nothing of a broken step reaches the learner.
-Every wait is bounded (``WAIT_LIMIT_S``, or ``$DRIVE_RL_STEP_LIMIT_S``); an actor that does not
-answer in time is killed and restarted. ``MAX_FAILURES`` in a row stop the run with one line.
+Faults: an actor that dies (its process killed, its node lost) or does not answer within the
+wait limit (``WAIT_LIMIT_S``, or ``$DRIVE_RL_STEP_LIMIT_S``) is killed and replaced by a new one,
+on any node that has room, after a back-off that grows with the failures in a row
+(``recovery.retry_delay_s``: 1 s, then 2 s; ``MAX_FAILURES`` in a row stop the run with one
+line). Ray restarts nothing itself (no ``max_restarts``, no task retries): the pool rebuilds the
+new actor's env by replaying its episode's seed and actions, then sends the operation again
+(``recovery.Recovery``, the same bookkeeping as the local pool), so nothing of a broken step
+reaches the learner. Each restart is a ``worker_restart`` line in metrics.jsonl, as on local
+workers. Every wait is bounded, and SIGTERM or Ctrl-C ends it within seconds: the actors'
+answers get ``STOP_GRACE_S`` more (a step in flight finishes and the run stops at its clean
+point), then the wait ends with one line.
 
 Ray is an optional dependency (``pip install drive-rl[ray]``), imported only here and in
 ``ray_cluster.py``, when used.
@@ -22,7 +27,9 @@ Ray is an optional dependency (``pip install drive-rl[ray]``), imported only her
 
 from __future__ import annotations
 
+import math
 import os
+import signal
 import time
 from typing import Any
 
@@ -39,6 +46,9 @@ from drive_rl.training.recovery import MAX_FAILURES
 
 START_LIMIT_S = 120.0
 """The longest the pool waits for its actors to be placed and their envs built [s]."""
+
+STOP_GRACE_S = 5.0
+"""After SIGTERM or Ctrl-C, how much longer the pool waits for its actors' answers [s]."""
 
 
 class EnvActor:
@@ -107,23 +117,20 @@ class RayPool(BasePool):
             raise ValueError(f"{groups} groups of {n_envs} envs")
         super().__init__(scenario, n_envs, groups, wait_limit_s)
         self.observation_space, self.action_space = env_spaces(scenario)
-        actor_cls = ray.remote(num_cpus=cpus_per_env, max_restarts=-1, max_task_retries=0)(EnvActor)
-        self.actors: list[Any] = [
-            actor_cls.remote(str(scenario.path), i, ego_driver)  # type: ignore[attr-defined]
-            for i in range(n_envs)
-        ]
+        # no restarts by Ray: the pool replaces a lost actor itself, after its back-off
+        self._actor_cls = ray.remote(num_cpus=cpus_per_env, max_restarts=0, max_task_retries=0)(
+            EnvActor
+        )
+        self._ego_driver = ego_driver
+        self.actors: list[Any] = [self._new_actor(i) for i in range(n_envs)]
         self._refs: dict[int, dict[int, Any]] = {}  # each group's answers in flight, by env
+        self._signalled: tuple[str, float] | None = None  # the first stop signal seen, and when
         refs = [actor.place.remote() for actor in self.actors]
         try:
-            with signals_end_the_wait() as signals:  # seen within a second, not after 120 s
-                deadline = time.monotonic() + START_LIMIT_S
-                while True:
-                    ready, _ = ray.wait(refs, num_returns=len(refs), timeout=1.0)
-                    if signals:
-                        raise WaitEnded
-                    if len(ready) == len(refs) or time.monotonic() > deadline:
-                        break
-            places = ray.get(refs, timeout=max(0.1, deadline - time.monotonic()))
+            _, late = self._wait(refs, START_LIMIT_S)  # a signal seen within a second
+            if late:
+                raise ray.exceptions.GetTimeoutError
+            places = ray.get(refs, timeout=self.wait_limit_s)
         except WaitEnded:
             self.close()
             raise UserError(f"--ray: stopped while {n_envs} env actors were being placed") from None
@@ -138,10 +145,8 @@ class RayPool(BasePool):
         self.pids: list[int] = [pid for _, pid in places]  # (when restarted, no longer)
 
     def close(self) -> None:
-        import ray
-
         for actor in getattr(self, "actors", []):
-            ray.kill(actor, no_restart=True)
+            _kill(actor)
         self._ops.clear()
         self._refs.clear()
 
@@ -151,17 +156,25 @@ class RayPool(BasePool):
         self._refs[g] = {i: self._submit(g, i, op) for i in self._addressed(g, op)}
 
     def _answer(self, g: int, op: Op) -> Any:
-        """Each addressed env's answer; an actor lost meanwhile is restarted (by Ray), its
-        episode replayed and the operation sent to it again."""
+        """Each addressed env's answer; an actor lost meanwhile is replaced, its episode
+        replayed and the operation sent to it again."""
         refs = self._refs.pop(g)
         results: dict[int, Any] = {}
-        while True:
-            got, lost = self._gather({i: r for i, r in refs.items() if i not in results})
-            results.update(got)
-            if not lost:
-                break
-            self._recover(g, lost)
-            refs = {i: self._submit(g, i, op) for i in lost}
+        try:
+            while True:
+                got, lost = self._gather({i: r for i, r in refs.items() if i not in results})
+                results.update(got)
+                if not lost:
+                    break
+                self._recover(g, lost)
+                refs = {i: self._submit(g, i, op) for i in lost}
+        except WaitEnded as ended:
+            waiting = ", ".join(map(str, sorted(set(refs) - set(results))))
+            raise UserError(
+                f"--ray: stopped by {ended} while waiting on env actor(s) {waiting} of scenario "
+                f"{self.scenario.name} (no answer, or still being replaced, {STOP_GRACE_S:g} s "
+                "after the signal); the last periodic checkpoint, if any, stays resumable"
+            ) from None
         rows = [results[i] for i in self._addressed(g, op)]
         if op.kind == "reset":
             return [(obs, _plain(info)) for obs, info in rows]
@@ -198,7 +211,7 @@ class RayPool(BasePool):
         import ray
 
         by_ref = {ref: i for i, ref in refs.items()}
-        ready, late = ray.wait(list(by_ref), num_returns=len(by_ref), timeout=self.wait_limit_s)
+        ready, late = self._wait(list(by_ref), self.wait_limit_s, STOP_GRACE_S)
         got: dict[int, Any] = {}
         lost: dict[int, str] = {}
         for ref in ready:
@@ -215,17 +228,19 @@ class RayPool(BasePool):
         for ref in late:
             i = by_ref[ref]
             lost[i] = f"(actor {i}) did not answer within {self.wait_limit_s:.0f} s"
-            ray.kill(self.actors[i], no_restart=False)  # Ray starts it again
         return got, lost
 
     def _recover(self, g: int, lost: dict[int, str]) -> None:
-        """Count the failure, wait for Ray to restart each lost actor, replay its episode."""
+        """Count the failure, back off, replace each lost actor, replay its episode."""
         while lost:
             envs = sorted(lost)
-            self.recovery.failed(g, envs, lost[envs[0]])  # WorkerFailed at the limit
+            delay_s = self.recovery.failed(g, envs, lost[envs[0]], backs_off=True)  # or stops
+            for i in envs:
+                _kill(self.actors[i])  # a hung one too: its CPU is free for the next
+            self._wait([], delay_s)
             again: dict[int, str] = {}
             for i in envs:
-                reason = self._await_restart(i)
+                reason = self._replace(i)
                 if reason is not None:
                     again[i] = reason
                     continue
@@ -236,24 +251,63 @@ class RayPool(BasePool):
                     again.update(bad)
             lost = again
 
-    def _await_restart(self, i: int) -> str | None:
-        """Wait (bounded) until Ray has actor i running again; why not, or None."""
+    def _replace(self, i: int) -> str | None:
+        """A new actor for env i, placed within ``START_LIMIT_S``; why not, or None."""
         import ray
 
-        deadline = time.monotonic() + START_LIMIT_S
-        while True:
-            left = deadline - time.monotonic()
-            if left <= 0:
-                return f"(actor {i}) not restarted within {START_LIMIT_S:.0f} s"
-            try:
-                self.nodes[i], self.pids[i] = ray.get(self.actors[i].place.remote(), timeout=left)
-                return None
-            except ray.exceptions.ActorUnavailableError:  # restarting: ask again shortly
-                time.sleep(0.2)
-            except ray.exceptions.GetTimeoutError:
-                return f"(actor {i}) not restarted within {START_LIMIT_S:.0f} s"
-            except ray.exceptions.RayActorError as error:
-                return f"(actor {i}) died again: {first_line(error)}"
+        self.actors[i] = self._new_actor(i)
+        ref = self.actors[i].place.remote()
+        ready, _ = self._wait([ref], START_LIMIT_S)
+        if not ready:
+            return f"(actor {i}) not placed again within {START_LIMIT_S:.0f} s"
+        try:
+            self.nodes[i], self.pids[i] = ray.get(ref, timeout=self.wait_limit_s)
+        except (ray.exceptions.RayActorError, ray.exceptions.GetTimeoutError) as error:
+            return f"(actor {i}) died again: {first_line(error)}"
+        return None
+
+    def _new_actor(self, i: int) -> Any:
+        """Env i's actor (its env built from the scenario's path)."""
+        return self._actor_cls.remote(str(self.scenario.path), i, self._ego_driver)  # type: ignore[attr-defined]
+
+    def _wait(self, refs: list[Any], limit_s: float, grace_s: float = 0.0) -> tuple[list, list]:
+        """``ray.wait`` for every one of ``refs`` (none: a pause), at most ``limit_s``, in
+        slices of a second; the answers and the refs still late. After SIGTERM or Ctrl-C (the
+        handler that was there, train's, has marked the run as stopping), answers still come
+        for ``grace_s`` from the signal, then the wait ends (:class:`WaitEnded`, with the
+        signal's name); the signal counts for every later wait of this pool too."""
+        import ray
+
+        ready: list[Any] = []
+        late = list(refs)
+        deadline = time.monotonic() + limit_s
+        with signals_end_the_wait() as signals:
+            while True:
+                if signals and self._signalled is None:
+                    self._signalled = (signal.Signals(signals[0]).name, time.monotonic())
+                stop_by = math.inf if self._signalled is None else self._signalled[1] + grace_s
+                slice_s = max(
+                    0.0, min(1.0, deadline - time.monotonic(), stop_by - time.monotonic())
+                )
+                if late:
+                    done, late = ray.wait(late, num_returns=len(late), timeout=slice_s)
+                    ready += done
+                    if not late:
+                        return ready, late
+                else:
+                    time.sleep(min(0.2, slice_s))
+                now = time.monotonic()
+                if now >= stop_by and self._signalled is not None:
+                    raise WaitEnded(self._signalled[0])
+                if now >= deadline:
+                    return ready, late
+
+
+def _kill(actor: Any) -> None:
+    """Kill ``actor`` for good (Ray starts no other in its place)."""
+    import ray
+
+    ray.kill(actor, no_restart=True)
 
 
 class RayPoolMaker:

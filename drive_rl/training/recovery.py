@@ -60,6 +60,16 @@ MAX_FAILURES = 3
 """Failures of one group's workers in a row (died, hung, or lost again while being rebuilt)
 after which the run stops with one line."""
 
+FIRST_RETRY_DELAY_S = 1.0
+"""How long a pool that backs off (``ray_pool.RayPool``: a node may be overloaded or going
+away) waits before it replaces a worker after its first failure in a row; each further failure
+in a row doubles it (1 s, 2 s, then ``MAX_FAILURES`` stops the run)."""
+
+
+def retry_delay_s(failures_in_a_row: int) -> float:
+    """The back-off before the replacement that follows ``failures_in_a_row`` failures [s]."""
+    return FIRST_RETRY_DELAY_S * 2.0 ** (failures_in_a_row - 1)
+
 
 class WorkerLost(Exception):
     """An env worker died or did not answer in time; the pool replaces it (never reaches the
@@ -136,19 +146,20 @@ class Recovery:
             if self.traces[i].seed is not None
         }
 
-    def failed(self, group: int, envs: list[int], reason: str) -> None:
+    def failed(self, group: int, envs: list[int], reason: str, backs_off: bool = False) -> float:
         """Count a failure of ``group``'s workers: a record and a line on stderr; the run stops
-        (:class:`WorkerFailed`) at ``MAX_FAILURES`` in a row."""
+        (:class:`WorkerFailed`) at ``MAX_FAILURES`` in a row. ``backs_off``: the pool waits
+        :func:`retry_delay_s` before the replacement; that delay [s] (else 0), in the record."""
         self.failures[group] += 1
         replayed = sum(len(self.traces[i].actions) for i in envs if self.traces[i].seed is not None)
-        self.records.append(
-            {
-                "envs": list(envs),
-                "reason": reason,
-                "failures_in_a_row": self.failures[group],
-                "replayed_decisions": replayed,
-            }
-        )
+        delay_s = retry_delay_s(self.failures[group]) if backs_off else 0.0
+        record = {
+            "envs": list(envs),
+            "reason": reason,
+            "failures_in_a_row": self.failures[group],
+            "replayed_decisions": replayed,
+        }
+        self.records.append({**record, "retry_delay_s": delay_s} if backs_off else record)
         which = f"env{'s' if len(envs) > 1 else ''} {', '.join(map(str, envs))}"
         if self.failures[group] >= MAX_FAILURES:
             raise WorkerFailed(
@@ -156,11 +167,13 @@ class Recovery:
                 f"{self.failures[group]} times in a row (last: {reason}); stopping (resume from "
                 "the last checkpoint once the cause is fixed)"
             )
+        when = f" in {delay_s:g} s" if delay_s else ""
         print(
             f"drive-rl: scenario {self.scenario_name}: the worker of {which} {reason}; "
-            f"restarting it and replaying its episode ({replayed} decisions)",
+            f"restarting it{when} and replaying its episode ({replayed} decisions)",
             file=sys.stderr,
         )
+        return delay_s
 
     def succeeded(self, group: int) -> None:
         self.failures[group] = 0
