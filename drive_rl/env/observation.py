@@ -102,8 +102,8 @@ def observe(snapshot: TrafficSnapshot, config: ObservationConfig) -> np.ndarray:
     if snapshot.others:
         frame = ego_frame(snapshot)
         dx, dy, distance = frame.dx, frame.dy, np.hypot(frame.dx, frame.dy)
-        seen = np.flatnonzero(np.isfinite(distance) & (distance <= config.range_m))
-        nearest = seen[np.argsort(distance[seen], kind="stable")][: config.vehicles]
+        seen = (np.isfinite(distance) & (distance <= config.range_m)).nonzero()[0]
+        nearest = seen[distance[seen].argsort(kind="stable")][: config.vehicles]
         dh = frame.heading[nearest] - ego.heading_rad
         cos_dh, sin_dh = np.cos(dh), np.sin(dh)
         speed = frame.speed[nearest]
@@ -120,7 +120,7 @@ def observe(snapshot: TrafficSnapshot, config: ObservationConfig) -> np.ndarray:
             neighbours = lane_neighbours(snapshot, config.lane_width_m, config.range_m)
             obs[slots_at:road_at] = _lane_slots(neighbours, ego.speed_mps, config)
     # Never let a simulator's sentinel or a NaN reach the policy: +-inf clip to +-1, NaN is 0.
-    np.clip(obs, -1.0, 1.0, out=obs)
+    np.minimum(np.maximum(obs, -1.0, out=obs), 1.0, out=obs)  # np.clip, without its wrapper
     obs[np.isnan(obs)] = 0.0
     return obs.astype(np.float32)
 
@@ -187,20 +187,21 @@ def _lane_slots(
     neighbours: tuple[Neighbour | None, ...], ego_speed_mps: float, config: ObservationConfig
 ) -> np.ndarray:
     """The (6 x 4) lane-slot block, flattened."""
-    out = _FREE_SLOTS.reshape(LANE_SLOTS, SLOT_FEATURES).copy()
+    out: list[float] = []
     for slot, neighbour in enumerate(neighbours):
         if neighbour is None:
+            out += _FREE_SLOT
             continue
         ahead = slot % 2 == 0
         relative = neighbour.forward_mps - ego_speed_mps  # > 0: it pulls away / comes up
         closing = -relative if ahead else relative
-        out[slot] = (
+        out += (
             1.0,
             neighbour.gap_m / config.range_m,
             relative / config.max_speed_mps,
             max(closing, 0.0) / max(neighbour.gap_m, 1.0),  # 1/s: 1 = a collision within 1 s
         )
-    return out.ravel()
+    return np.array(out)
 
 
 def road_ahead(snapshot: TrafficSnapshot, config: ObservationConfig) -> np.ndarray:
