@@ -160,12 +160,7 @@ def _a_loop(component: list[str], graph: dict[str, set[str]]) -> list[str]:
             return path[path.index(nxt) :]
 
 
-KNOWN_LOOPS: list[list[str]] = [
-    # a scenario check checks each member of a mix and each generated map with the same pass,
-    # and a generated map is checked when first built: a recursion through three modules (to
-    # go: pass the check in as a function)
-    ["drive_rl.traffic.checks", "drive_rl.traffic.generated", "drive_rl.traffic.maps"],
-]
+KNOWN_LOOPS: list[list[str]] = []
 """Loops not mended yet. The test fails on any other, and on one of these once it is gone
 (then delete its entry): this list only shrinks."""
 

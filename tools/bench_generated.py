@@ -1,6 +1,7 @@
 """Time the generated maps of a family, stage by stage, in a fresh cache folder: netgenerate,
-randomTrips (with duarouter), the ego's route, and the validation pass (``checks.check``: sumo
-runs the warm-up and an episode); then a reset on a map already built and a map switch.
+randomTrips (with duarouter), the ego's route, and the validation pass
+(``map_check.check_map``: sumo runs the warm-up and an episode); then a reset on a map already
+built and a map switch.
 
     .venv/bin/python tools/bench_generated.py [--scenario sumo-generated-urban] [--maps 6]
 """
@@ -27,7 +28,7 @@ def main() -> int:
     with tempfile.TemporaryDirectory(prefix="bench-maps-") as cache:
         os.environ["DRIVE_RL_CACHE"] = cache
         from drive_rl.env.driving_env import DrivingEnv
-        from drive_rl.traffic import checks, generated
+        from drive_rl.traffic import generated, map_check
         from drive_rl.traffic.scenario import load_scenario
 
         family = load_scenario(args.scenario)
@@ -53,7 +54,7 @@ def main() -> int:
 
         generated.run_tool = timed("netgenerate + randomTrips", generated.run_tool)  # type: ignore[assignment]
         generated.ego_route = timed("ego route", generated.ego_route)  # type: ignore[assignment]
-        checks.check = timed("validation pass", checks.check)  # type: ignore[assignment]
+        map_check.check_map = timed("validation pass", map_check.check_map)  # type: ignore[assignment]
         totals = []
         for map_seed in range(args.maps):
             t0 = time.perf_counter()

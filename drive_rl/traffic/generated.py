@@ -280,10 +280,10 @@ def _checked_map(family: Scenario, plan: MapRecipe) -> Scenario:
     if refused.is_file():
         raise ScenarioError(refused.read_text().strip())
     if not checked.is_file():
-        from drive_rl.traffic.checks import check
+        from drive_rl.traffic.map_check import check_map
 
         try:
-            check(concrete)
+            check_map(concrete)
         except ScenarioError as error:
             _remember(refused, f"{where}: {error}")
             raise ScenarioError(f"{where}: {error}") from None

@@ -19,7 +19,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from drive_rl.config import HELD_OUT_MAP_SEED, TRAIN_SEED_BASE, Scenario
-from drive_rl.traffic.checks import CheckedScenario
 
 
 @dataclass(frozen=True)
@@ -70,29 +69,3 @@ def episode_map(scenario: Scenario, seed: int) -> EpisodeMap:
 
     map_seed = map_seed_for(member, seed)
     return EpisodeMap(map_scenario(member, map_seed), map_seed)
-
-
-def check_maps(scenario: Scenario) -> CheckedScenario:
-    """The validation pass of a mix (every member) or of a generated family (its first training
-    map and its first held-out map; every other map is checked when an episode first draws it)."""
-    from drive_rl.traffic.checks import check
-
-    if scenario.mix:
-        lines = [f"ok: mix {scenario.name} ({scenario.path}):"]
-        for member in scenario.mix:
-            checked = check(member.scenario)
-            lines.append(f"  weight {member.weight:g}: {checked.summary}")
-        return CheckedScenario(scenario, "\n".join(lines))
-    from drive_rl.traffic.generated import map_scenario
-
-    assert scenario.sumo is not None and scenario.sumo.generate is not None
-    generate = scenario.sumo.generate
-    lines = [
-        f"ok: {scenario.name} ({scenario.path}): generated maps, {generate.maps} for training "
-        f"(map seeds 0..{generate.maps - 1}), {generate.held_out_maps} held out (map seeds "
-        f"{HELD_OUT_MAP_SEED}..{HELD_OUT_MAP_SEED + generate.held_out_maps - 1})"
-    ]
-    for map_seed in (0, HELD_OUT_MAP_SEED):
-        concrete = map_scenario(scenario, map_seed)  # built and checked by the same pass
-        lines.append(f"  {concrete.description}: checked")
-    return CheckedScenario(scenario, "\n".join(lines))
