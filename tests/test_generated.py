@@ -20,7 +20,7 @@ from drive_rl.errors import ScenarioError
 from drive_rl.traffic.generated import EGO_FILE, NET_FILE, ROUTE_FILE, map_scenario
 from drive_rl.traffic.maps import map_seed_for, member_for
 from drive_rl.traffic.scenario import load_scenario
-from drive_rl.training.checkpoint import load_checkpoint
+from drive_rl.training.checkpoint import load_checkpoint, save_checkpoint
 from drive_rl.training.seeds import train_seed
 from drive_rl.training.train import TrainSettings, train
 
@@ -197,8 +197,18 @@ def test_eval_refuses_a_checkpoint_trained_with_another_observation(
     )
     done = main_cli("eval", str(run_dir), "--scenario", str(other), "--episodes", "1")
     assert done.returncode == 2, done.stderr
-    assert "observation.max_speed_mps: 20.0 here, 40.0 in short-highway" in done.stderr
+    assert f"observation.max_speed_mps: 20.0 here, 40.0 in {scenario}" in done.stderr
     assert len(done.stderr.strip().splitlines()) == 1
+    # judged by the checkpoint's own record: its training scenario's file need not be there
+    # (a checkpoint copied from another machine)
+    state = load_checkpoint(run_dir / "checkpoints" / "latest.pt")
+    assert state["observation"]["max_speed_mps"] == 40.0
+    state["scenario"] = str(tmp_path / "elsewhere" / "short.toml")
+    copied = tmp_path / "copied" / "checkpoints" / "latest.pt"
+    save_checkpoint([copied], state)
+    done = main_cli("eval", str(copied), "--scenario", str(other), "--episodes", "1")
+    assert done.returncode == 2, done.stderr
+    assert "observation.max_speed_mps: 20.0 here, 40.0 in " in done.stderr, done.stderr
 
 
 def test_signal_phases_vary_with_the_episode_seed_on_a_hand_written_network() -> None:

@@ -109,22 +109,44 @@ def _masked_in_training(scenario_text: str) -> bool:
 def refuse_other_observation(candidate: Candidate, scenario: Any) -> None:
     """Refuse, in one line naming the key, a checkpoint whose training scenario observed the
     road otherwise than ``scenario`` does (normalisation, slots, road fields): its inputs would
-    mean something else. A training scenario no longer found is not judged."""
+    mean something else. The checkpoint's own record of its observation settings is judged;
+    an older checkpoint without one by its training scenario, if that is still found."""
     from drive_rl.config import observation_mismatch
     from drive_rl.traffic.scenario import load_scenario
 
-    if candidate.state is None or not candidate.scenario:
+    if candidate.state is None:
         return
-    try:
-        trained = load_scenario(candidate.scenario)
-    except UserError:  # no longer there (a checkpoint from another machine): nothing to say
+    trained = _trained_observation(candidate.state.get("observation"))
+    where = candidate.scenario or candidate.source
+    if trained is None and candidate.scenario:
+        try:
+            loaded = load_scenario(candidate.scenario)
+        except UserError:  # no longer there (a checkpoint from another machine): nothing to say
+            return
+        trained, where = loaded.observation, loaded.name
+    if trained is None:
         return
-    differs = observation_mismatch(trained.observation, scenario.observation, trained.name)
+    differs = observation_mismatch(trained, scenario.observation, where)
     if differs is not None:
         raise UserError(
             f"{candidate.source}: trained with another observation than {scenario.name}'s: "
             f"{differs} (the policy's inputs would mean something else)"
         )
+
+
+def _trained_observation(recorded: Any) -> Any:
+    """The ObservationConfig a checkpoint records (None for one written before it did)."""
+    import dataclasses
+
+    from drive_rl.config import ObservationConfig
+
+    if not isinstance(recorded, dict):
+        return None
+    known = {f.name for f in dataclasses.fields(ObservationConfig)}
+    values: dict[str, Any] = {
+        k: tuple(v) if isinstance(v, list) else v for k, v in recorded.items() if k in known
+    }
+    return ObservationConfig(**values)
 
 
 def _learned_the_shield(state: dict[str, Any] | None) -> bool:

@@ -252,6 +252,9 @@ class Run:
                 "schedule": stepper.schedule,
                 "agent_config": asdict(self.agent_config),
                 "scenario": self.settings.scenario,
+                # what the policy's inputs mean, so that eval on another scenario (or on another
+                # machine, where the training scenario's file is not) can refuse a mismatch
+                "observation": asdict(self.scenario.observation),
                 "settings": asdict(self.settings),
                 "agent_state": agent_state,
                 "loop": loop_state,
