@@ -85,6 +85,7 @@ def cache_dir() -> Path:
     return (Path(xdg) if xdg else Path.home() / ".cache") / "drive-rl"
 
 
+@functools.cache  # (it looks the file up on disk: once per process, not at every reset)
 def sumo_binary(name: str) -> str:
     import sumolib
 
