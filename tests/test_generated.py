@@ -177,6 +177,47 @@ def test_a_mix_draws_its_maps_by_the_seed_plan_and_resumes_bit_for_bit(tmp_path:
     assert played == drawn and any(drawn) and not all(drawn)
 
 
+def test_each_recorded_episode_of_a_mix_gets_the_road_of_its_own_map(tmp_path: Path) -> None:
+    """What a recorder draws: the road of the map the episode drives on, not of the env's first
+    (worker processes: the road crosses a pipe in the reset info when the map changed)."""
+    from drive_rl.agents.baselines import Idle
+    from drive_rl.training.local_pool import LocalPool
+    from drive_rl.training.loop import EpisodeLoop
+
+    class Roads:
+        def __init__(self) -> None:
+            self.seen: list[tuple[str, int]] = []
+
+        def keeps(self, episode: int) -> bool:
+            return episode != 1  # one not kept: its map's road is not sent, the next must be
+
+        def episode_start(self, env_index, episode, road, info):  # type: ignore[no-untyped-def]
+            self.seen.append((info["map"], len(road.lanes)))
+
+        def step(self, *args):  # type: ignore[no-untyped-def]
+            pass
+
+        def episode_end(self, *args):  # type: ignore[no-untyped-def]
+            pass
+
+        def close(self) -> None:
+            pass
+
+    hook = Roads()
+    pool = LocalPool(load_scenario(_write_mix(tmp_path)), 2)
+    try:
+        agent = Idle(pool.observation_space, pool.action_space)
+        seeds = lambda i, k: (300 + 2 * k + i, True)  # noqa: E731
+        loop = EpisodeLoop(pool, agent, seeds, explore=False, learn=False, hooks=[hook])
+        loop.start()
+        while len(hook.seen) < 10:
+            loop.step()
+    finally:
+        pool.close()
+    assert {name for name, _ in hook.seen} == {"zero", "paid"}, hook.seen  # both maps met
+    assert all(lanes == {"zero": 2, "paid": 3}[name] for name, lanes in hook.seen), hook.seen
+
+
 def test_a_mix_of_other_observations_is_refused_in_one_line_by_the_cli() -> None:
     done = run_cli("train", "--scenario", "sumo-arterial,highway", "--steps", "1", timeout=120)
     assert done.returncode == 2, done.stderr

@@ -61,6 +61,7 @@ class DrivingEnv(gym.Env[np.ndarray, Any]):
         self.episode_scenario = self.scenario
         """The plain scenario of this episode: its reward, outcomes and shield settings apply."""
         self.map_seed: int | None = None
+        self._road_sent: tuple[str, int | None] | None = None  # the map whose road an info carried
         """The generated map of this episode, if any."""
         if backend is None and not self.has_maps:
             from drive_rl.traffic.factory import make_backend
@@ -119,6 +120,12 @@ class DrivingEnv(gym.Env[np.ndarray, Any]):
         if self.has_maps:
             info["map"] = self.episode_scenario.name
             info["map_seed"] = self.map_seed
+            drawn = (self.episode_scenario.name, self.map_seed)
+            if self._info_snapshot and drawn != self._road_sent:
+                # a kept episode (one a recorder draws) on another map than the road sent last:
+                # its road travels with the reset info (the pool's road of this env is that
+                # of the map it was on when first asked)
+                info["road"], self._road_sent = self.road(), drawn
         return self._observe(), info
 
     def _drive_on(self, episode: EpisodeMap) -> None:

@@ -50,6 +50,7 @@ from drive_rl.training.seeds import (
     training_seeds,
 )
 from drive_rl.training.staggered import Staggered
+from drive_rl.types import RoadGeometry
 
 __all__ = [  # the loop's names, and those its callers have always imported from here
     "TRAIN_SEED_BASE",
@@ -126,6 +127,7 @@ class EpisodeLoop:
         self.explore = explore
         self.learn = learn
         self.hooks = list(hooks)
+        self._roads: list[RoadGeometry] | None = None  # each env's road, for the hooks
         self.decision_period_s = pool.scenario.episode.decision_period_s
         self.decisions = 0  # decisions taken, summed over envs
         self.episodes = 0  # episodes started (the global episode numbering)
@@ -229,11 +231,17 @@ class EpisodeLoop:
 
     def announce_starts(self, started: Started) -> None:
         """The hooks hear of the episodes ``started`` (counted ones) with their reset infos."""
-        roads = self.pool.roads() if self.hooks and started else []
+        if not (self.hooks and started):
+            return
+        if self._roads is None:
+            self._roads = list(self.pool.roads())
         for i, info in started:
+            road = info.pop("road", None)  # a scenario with maps: this episode's map's road
+            if road is not None:
+                self._roads[i] = road
             if self.slots[i].counted:
                 for hook in self.hooks:
-                    hook.episode_start(i, self.slots[i].episode, roads[i], info)
+                    hook.episode_start(i, self.slots[i].episode, self._roads[i], info)
 
     def after_step(
         self, envs: list[int], out: ActOutput, t: Transition, infos: list[dict[str, Any]]
