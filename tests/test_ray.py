@@ -243,6 +243,26 @@ def test_actors_that_cannot_be_placed_are_one_line_and_a_signal_ends_the_wait(
         signal.signal(signal.SIGTERM, previous)
 
 
+def test_an_actor_builds_its_env_from_the_scenario_this_process_holds(
+    ray_cluster: str, short_scenario: Path
+) -> None:
+    """Not from its file again: an override made here (as eval's ``--shield``) reaches the
+    actor, and a file gone since (or changed, or relative to another folder) is not read. Before,
+    an actor loaded the scenario's path: no shield, and a file not found."""
+    from drive_rl.config import with_safety
+    from drive_rl.traffic.scenario import load_scenario
+    from drive_rl.training.ray_pool import RayPool
+
+    scenario = with_safety(load_scenario(short_scenario), shield=True)
+    short_scenario.unlink()
+    pool = RayPool(scenario, 1)
+    try:
+        _, infos = pool.reset({0: 7})
+        assert infos[0] is not None and "unsafe_mask" in infos[0]  # the shield judges
+    finally:
+        pool.close()
+
+
 def _stop_actor(pool: Any, stopped: list[int]) -> None:
     """SIGSTOP the (only) env actor of ``pool``; its pid noted for SIGCONT at the end."""
     stopped.append(pool.pids[0])

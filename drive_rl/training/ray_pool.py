@@ -4,8 +4,10 @@
 actor process, so libsumo's one-simulation-per-process rule holds on every node) and every
 schedule plays them as it plays local workers: the same groups, the same seeds, the same
 operations in the same order, so a run gives the same metrics with and without ``--ray``
-(tested). Only plain data travels: an actor gets the scenario's file path and its env index and
-builds the env itself (no live object is pickled), then resets, steps and runs the pool's calls
+(tested). Only plain data travels: an actor gets the scenario (frozen dataclasses, as a local
+worker does; so an override made in this process, such as eval's ``--shield off``, and a path
+relative to this process's folder reach it as they are) and its env index and builds the env
+itself (no live object is pickled), then resets, steps and runs the pool's calls
 by name (``WorkerEnv``: rollout chunks, replays, road geometry). :class:`RayPool` only sends
 and collects; ``pool.BasePool`` does the rest.
 
@@ -52,15 +54,14 @@ STOP_GRACE_S = 5.0
 
 
 class EnvActor:
-    """One env of a pool, in a Ray actor process: built from the scenario's path and its index."""
+    """One env of a pool, in a Ray actor process: built from the scenario and its index."""
 
-    def __init__(self, scenario_path: str, index: int, ego_driver: str) -> None:
-        from drive_rl.traffic.scenario import load_scenario
+    def __init__(self, scenario: Scenario, index: int, ego_driver: str) -> None:
         from drive_rl.training.worker_env import make_env
 
         self.error: UserError | None = None
         try:
-            self.env: Any = make_env(load_scenario(scenario_path), index, ego_driver)
+            self.env: Any = make_env(scenario, index, ego_driver)
         except UserError as error:  # raised on first use: one line in the trainer, no restarts
             self.error = error
 
@@ -267,8 +268,8 @@ class RayPool(BasePool):
         return None
 
     def _new_actor(self, i: int) -> Any:
-        """Env i's actor (its env built from the scenario's path)."""
-        return self._actor_cls.remote(str(self.scenario.path), i, self._ego_driver)  # type: ignore[attr-defined]
+        """Env i's actor (its env built from the scenario)."""
+        return self._actor_cls.remote(self.scenario, i, self._ego_driver)  # type: ignore[attr-defined]
 
     def _wait(self, refs: list[Any], limit_s: float, grace_s: float = 0.0) -> tuple[list, list]:
         """``ray.wait`` for every one of ``refs`` (none: a pause), at most ``limit_s``, in
