@@ -188,6 +188,7 @@ class SumoBackend:
         self._after_junction: dict[str, str | None] = {}
         self._signal_heads: dict[str, list[tuple[int, float, float]]] | None = None
         self._signal_centres: dict[str, tuple[float, float]] = {}
+        self._lights: dict[tuple[str, str], tuple[SignalLight, ...]] = {}
         self._programs: dict[tuple[str, str], list[tuple[float, str]]] = {}  # phases per program
         self._signal_phases: dict[str, tuple[float, ...]] | None = None
         self._route_edge_lengths: dict[str, float] = {}
@@ -898,14 +899,20 @@ class SumoBackend:
                     ys = [h[2] for h in heads.values()]
                     self._signal_centres[tls] = (sum(xs) / len(xs), sum(ys) / len(ys))
         radius = self.section.neighbour_radius_m
-        lights = []
+        lights: list[SignalLight] = []
         for tls, (cx, cy) in self._signal_centres.items():
             if math.hypot(cx - x_m, cy - y_m) > radius:
                 continue
             state = ls.trafficlight.getRedYellowGreenState(tls)
-            for index, x, y in self._signal_heads[tls]:
-                char = state[index] if index < len(state) else "o"
-                lights.append(SignalLight(x, y, _SIGNAL_STATES.get(char, "off")))
+            shown = self._lights.get((tls, state))
+            if shown is None:  # the heads of one signal in one state, made once
+                shown = self._lights[(tls, state)] = tuple(
+                    SignalLight(
+                        x, y, _SIGNAL_STATES.get(state[i] if i < len(state) else "o", "off")
+                    )
+                    for i, x, y in self._signal_heads[tls]
+                )
+            lights += shown
         return tuple(lights)
 
 
