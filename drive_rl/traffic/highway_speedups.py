@@ -45,6 +45,7 @@ def speed_up(road: Any) -> None:
 
 # --- lane coordinates -------------------------------------------------------------------------
 _REMEMBERED = 4096  # positions per lane before the memory starts again
+_FLOAT64 = np.dtype(np.float64)
 
 
 def _remember_lane_coordinates(network: Any) -> None:
@@ -68,7 +69,8 @@ def _remembering(local_coordinates: Any) -> Any:
     memory: dict[bytes, tuple[float, float]] = {}
 
     def remembered(position: Any) -> tuple[float, float]:
-        if type(position) is not np.ndarray or position.dtype != np.float64:
+        # (an equal dtype that is not numpy's own float64 object only skips the memory)
+        if type(position) is not np.ndarray or position.dtype is not _FLOAT64:
             return local_coordinates(position)
         key = position.tobytes()
         found = memory.get(key)
@@ -158,8 +160,8 @@ def _vectorise_neighbour_search(road: Any) -> None:
         frame[0] += 1
         projected.clear()
 
-    def project(lane: Any, n: int) -> tuple[np.ndarray, np.ndarray]:
-        """Every vehicle's longitudinal coordinate on ``lane`` (N,), and whether it is on it."""
+    def project(lane: Any, n: int) -> list[tuple[float, int]]:
+        """The vehicles on ``lane``: (longitudinal coordinate, index in road order), road order."""
         key = (id(lane), n)  # the road's lanes live as long as the road
         if key not in projected:
             if ("positions", n) not in projected:
@@ -169,7 +171,9 @@ def _vectorise_neighbour_search(road: Any) -> None:
             on = (np.abs(delta @ lane.direction_lateral) <= lane.width / 2 + 1) & (
                 (s_v >= -lane.VEHICLE_LENGTH) & (s_v < lane.length + lane.VEHICLE_LENGTH)
             )
-            projected[key] = (s_v, on)
+            # plain floats (exact copies of the float64s): a query then compares a few numbers
+            # in Python instead of paying numpy's dispatch on (N,) arrays
+            projected[key] = [(float(s_v[i]), int(i)) for i in np.flatnonzero(on)]
         return projected[key]
 
     def neighbour_vehicles(vehicle: Any, lane_index: Any = None) -> tuple[Any, Any]:
@@ -180,20 +184,20 @@ def _vectorise_neighbour_search(road: Any) -> None:
         vehicles = road.vehicles
         if type(lane) is not StraightLane or road.objects or len(vehicles) < 2:
             return original(vehicle, lane_index)
-        s_v, on_lane = project(lane, len(vehicles))
-        on = on_lane.copy()
-        for i, v in enumerate(vehicles):  # identity, not equality: ``vehicles.index`` compares
-            if v is vehicle:
-                on[i] = False
-                break
+        on_lane = project(lane, len(vehicles))
         # the querying vehicle's own coordinate as highway-env computes it (one np.dot)
         s = float(np.dot(vehicle.position - lane.start, lane.direction))
-        ahead = np.where(on & (s_v >= s), s_v, np.inf)
-        behind = np.where(on & (s_v < s), s_v, -np.inf)
-        j = len(ahead) - 1 - int(np.argmin(ahead[::-1]))  # the last of equals, as highway-env
-        k = int(np.argmax(behind))  # the first of equals
-        front = vehicles[j] if np.isfinite(ahead[j]) else None
-        rear = vehicles[k] if np.isfinite(behind[k]) else None
+        front = rear = None
+        s_front, s_rear = np.inf, -np.inf
+        for s_i, i in on_lane:  # road order; identity, not equality (``vehicles.index`` compares)
+            other = vehicles[i]
+            if other is vehicle:
+                continue
+            if s_i >= s:
+                if s_i <= s_front and s_i != np.inf:  # <=: the last of equals, as highway-env
+                    s_front, front = s_i, other
+            elif s_i < s and s_i > s_rear:  # >: the first of equals (a NaN s: neither)
+                s_rear, rear = s_i, other
         return front, rear
 
     road.step = counted_step
