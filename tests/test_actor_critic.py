@@ -412,3 +412,23 @@ def test_the_shield_term_moves_the_policy_off_what_the_shield_masked(coef: float
         assert everywhere[:, 3].max() < 0.02
     else:  # never trained: where the other logits have not grown, it keeps a good share
         assert everywhere[:, 3].max() > 0.1
+
+
+def test_the_sb3_peer_takes_our_ppo_hyperparameters() -> None:
+    """SB3's PPO built from ``sb3_ppo_kwargs`` of the shipped highway preset holds our values
+    (a keyword SB3 does not know would fail here), and highway-env's documented example keeps
+    its 64 * 12 decisions per rollout over the envs."""
+    import gymnasium as gym
+    from stable_baselines3 import PPO as SB3PPO
+
+    from drive_rl.agents.peers import highway_env_docs_ppo_kwargs, sb3_ppo_kwargs
+    from drive_rl.training.presets import resolve_config
+
+    config = resolve_config(PPOConfig, "ppo", "highway")
+    model = SB3PPO("MlpPolicy", gym.make("CartPole-v1"), **sb3_ppo_kwargs(config), device="cpu")
+    assert (model.n_steps, model.batch_size, model.n_epochs) == (768, 64, 10)
+    assert (model.gamma, model.gae_lambda, model.ent_coef) == (config.gamma, 0.95, 0.01)
+    assert model.vf_coef == config.value_coef / 2 and model.max_grad_norm == 0.5
+    assert model.policy.net_arch == {"pi": [256, 256], "vf": [256, 256]}
+    assert highway_env_docs_ppo_kwargs(2)["n_steps"] == 384
+    assert highway_env_docs_ppo_kwargs(1)["gamma"] == 0.8

@@ -73,18 +73,40 @@ def test_profile_sumo_names_where_a_decision_goes() -> None:
     assert "ms per decision" in out and "simulation_step" in out and "by cumulative" in out
 
 
-def test_bench_dqn_speed_only_runs(tmp_path: Path) -> None:
-    out = _run(
-        str(TOOLS / "bench_dqn.py"),
-        "--speed-only",
-        "--steps", "20",
-        "--seeds", "0",
-        "--envs", "1",
-        "--skip-sb3",
-        "--set", "learning_starts=5",
-        "--json", str(tmp_path / "speed.json"),
+def test_bench_train_counts_the_cpu_of_processes_that_outlive_the_command() -> None:
+    """A worker left behind by the timed command (as a forkserver's are) is waited for and its
+    CPU seconds counted: the command exits at once, its orphan spins for 0.5 CPU seconds."""
+    orphan = "import time\nt = time.process_time()\nwhile time.process_time() - t < 0.5: pass"
+    command = [
+        sys.executable,
+        "-c",
+        f"import subprocess, sys; subprocess.Popen([sys.executable, '-c', {orphan!r}])",
+    ]
+    probe = (  # in a process of its own: a sub-reaper pytest would collect other tests' orphans
+        "import runpy, sys; tool = runpy.run_path(sys.argv[1]); "
+        f"wall, cpu = tool['timed']({command!r}); print(wall, cpu)"
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", probe, str(TOOLS / "bench_train.py")],
+        capture_output=True, text=True, timeout=60, check=True,
     )  # fmt: skip
-    assert "seed 0: ours" in out and (tmp_path / "speed.json").exists()
+    wall, cpu = map(float, done.stdout.split())
+    assert cpu >= 0.5 and wall < cpu + 5
+
+
+@pytest.mark.slow  # two whole training commands, each its own process (about 15 s)
+def test_bench_train_times_whole_commands(tmp_path: Path) -> None:
+    import json
+
+    figures = tmp_path / "train.json"
+    out = _run(
+        str(TOOLS / "bench_train.py"),
+        "--agents", "dqn", "--peers", "raw", "--repeats", "1", "--steps-dqn", "30",
+        "--json", str(figures),
+    )  # fmt: skip
+    assert "sb3 dqn raw" in out and "per CPU second" in out and "load" in out
+    runs = json.loads(figures.read_text())["runs"]
+    assert {"drive-rl dqn ours", "sb3 dqn raw"} == set(runs)
 
 
 def test_bench_dqn_runs_on_the_shielded_scenario_with_both_baseline_sets(tmp_path: Path) -> None:

@@ -14,9 +14,11 @@ at least as good as SB3 on collision rate and return, and at least 1.5x faster i
     .venv/bin/python tools/bench_dqn.py --steps 2000 --seeds 0 --eval-episodes 5   # a smoke run
     .venv/bin/python tools/bench_dqn.py --scenario highway-intervene --eval-scenario highway
 
-Training wall-clock excludes evaluation and one-off imports for both (ours: ``drive-rl train``'s
-own code path from building the env pool and agent to the last checkpoint, with metrics.jsonl,
-recordings off; SB3: building its env and model, then ``model.learn``). One torch thread each.
+Training speed of whole commands against SB3 as users run it: tools/bench_train.py. The
+training wall-clock here excludes evaluation and one-off imports for both (ours: ``drive-rl
+train``'s own code path from building the env pool and agent to the last checkpoint, with
+metrics.jsonl, recordings off; SB3: building its env and model, then ``model.learn``). One torch
+thread each.
 """
 
 from __future__ import annotations
@@ -184,12 +186,6 @@ def main() -> int:
         "highway-intervene, evaluate on highway",
     )
     parser.add_argument("--json", default="/tmp/bench_dqn.json")
-    parser.add_argument(
-        "--speed-only",
-        action="store_true",
-        help="train both for --steps (ours with --envs, SB3 with one env); wall-clock and "
-        "CPU seconds of this process (worker processes not counted), no evaluation",
-    )
     args = parser.parse_args()
     global SCENARIO, EVAL_SCENARIO
     SCENARIO = args.scenario
@@ -198,22 +194,6 @@ def main() -> int:
 
     torch.set_num_threads(1)
     _warm_imports()
-    if args.speed_only:
-        speed: dict[str, Any] = {"steps": args.steps, "envs": args.envs}
-        for seed in args.seeds:
-            ours = _ours(args.steps, seed, args.envs, 0, args.set)
-            line = f"seed {seed}: ours {ours['train_s']:.1f} s wall, {ours['train_cpu_s']:.1f} CPU"
-            speed[f"seed {seed}"] = {"ours": ours}
-            if not args.skip_sb3:
-                sb3 = _sb3(args.steps, seed, 0)
-                speed[f"seed {seed}"]["sb3"] = sb3
-                line += (
-                    f"; sb3 {sb3['train_s']:.1f} s wall, {sb3['train_cpu_s']:.1f} s CPU; "
-                    f"wall ratio sb3/ours {sb3['train_s'] / ours['train_s']:.2f}"
-                )
-            print(line, flush=True)
-        Path(args.json).write_text(json.dumps(speed, indent=2))
-        return 0
     report: dict[str, Any] = {
         "steps": args.steps,
         "seeds": args.seeds,

@@ -11,11 +11,12 @@ return, and at least 1.5x faster in wall-clock training time.
 
 Our agents train through the one training loop (``LocalPool`` + ``EpisodeLoop``, what
 ``drive-rl train`` runs, without its checkpoints and logs) with the shipped presets. SB3's PPO
-trains on the same ``DrivingEnv`` with highway-env's documented PPO settings ([256, 256], lr 5e-4,
-batch 64, 10 epochs, rollout 768 decisions over all envs) and our PPO's discount for the scenario
-(the shipped presets and ``--set``: gamma 0.9 on ``highway``, the docs' 0.8 elsewhere), so the
-two differ in their implementations, not in the task's horizon. Every policy is then
-evaluated greedily through the same loop on the same held-out seeds. Training time counts
+trains on the same ``DrivingEnv`` with our PPO's hyperparameters for the scenario (the shipped
+presets and ``--set``, turned into SB3's keywords by ``agents/peers.sb3_ppo_kwargs``: [256, 256],
+lr 5e-4, minibatches of 64, 10 epochs, 768 decisions per env per rollout, entropy 0.01, gamma 0.9
+on ``highway``; before 2026-12-20 its rollout was 768 decisions over all envs and its entropy
+SB3's 0), so the two differ in their implementations, not in the task's horizon. Every policy is
+then evaluated greedily through the same loop on the same held-out seeds. Training time counts
 building the envs and the agent as well as learning, for both.
 
 Each (algorithm, seed) runs in a process of its own and writes ``OUT/<algorithm>-s<seed>.json``;
@@ -141,6 +142,7 @@ def _train_sb3(args: argparse.Namespace) -> dict[str, Any]:
     from stable_baselines3.common.logger import Logger
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
+    from drive_rl.agents.peers import sb3_ppo_kwargs
     from drive_rl.env.driving_env import DrivingEnv
 
     start, start_cpu = time.perf_counter(), time.process_time()
@@ -153,21 +155,8 @@ def _train_sb3(args: argparse.Namespace) -> dict[str, Any]:
         vec_env_cls=SubprocVecEnv if subproc else DummyVecEnv,
         vec_env_kwargs={"start_method": "forkserver"} if subproc else None,
     )
-    batch_size = 64  # highway-env's documented PPO example
-    gamma = _our_config("ppo", args).gamma  # the same horizon as ours, whatever the preset says
-    model = PPO(
-        "MlpPolicy",
-        vec,
-        policy_kwargs={"net_arch": {"pi": [256, 256], "vf": [256, 256]}},
-        n_steps=max(batch_size * 12 // args.envs, 2),
-        batch_size=batch_size,
-        n_epochs=10,
-        learning_rate=5e-4,
-        gamma=gamma,
-        seed=args.seed,
-        device="cpu",
-        verbose=0,
-    )
+    config = _our_config("ppo", args)  # SB3 gets our hyperparameters (agents/peers.py)
+    model = PPO("MlpPolicy", vec, **sb3_ppo_kwargs(config), seed=args.seed, device="cpu", verbose=0)
     model.set_logger(Logger(folder=None, output_formats=[]))  # no SB3-* folder left in /tmp
     model.learn(total_timesteps=args.steps)
     returns = [float(e["r"]) for e in model.ep_info_buffer or []]
@@ -181,7 +170,7 @@ def _train_sb3(args: argparse.Namespace) -> dict[str, Any]:
         "train_s": train_s,
         "train_cpu_s": train_cpu_s,
         "train_returns": returns,
-        "config": f"highway-env docs PPO, gamma {gamma}",
+        "config": f"sb3_ppo_kwargs of {config!r}",
         "metrics": _evaluate(_SB3Policy(model), args),
     }
 
