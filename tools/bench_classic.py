@@ -2,14 +2,14 @@
 rl-baselines3-zoo's published mean and Stable-Baselines3's run of the same budget here.
 
 A correctness check, not a feature: on the driving tasks there is no published score to hold our
-agents against; on CartPole-v1 and Pendulum-v1 there is. Our agents train through the one loop
-(``EpisodeLoop`` and its schedules, what ``drive-rl train`` runs, without checkpoints and logs)
-on a thin :class:`ClassicPool`: gymnasium envs in-process behind the ``Pool`` interface, each in
-a ``WorkerEnv`` whose infos carry what the loop reads (an all-true action mask for a discrete
-task, none for a continuous one; zero driving metrics). Hyperparameters are the zoo's for the
-task (``ZOO`` below, its ``hyperparams/*.yml``), mapped onto our config fields; SB3 trains with
-the same ones. Both are then evaluated greedily through the same loop on the same held-out
-seeds (``EVAL_SEED``..).
+agents against; on CartPole-v1, Pendulum-v1 and LunarLander-v3 (box2d, in the ``dev`` extra)
+there is. Our agents train through the one loop (``EpisodeLoop`` and its schedules, what
+``drive-rl train`` runs, without checkpoints and logs) on a thin :class:`ClassicPool`: gymnasium
+envs in-process behind the ``Pool`` interface, each in a ``WorkerEnv`` whose infos carry what the
+loop reads (an all-true action mask for a discrete task, none for a continuous one; zero driving
+metrics). Hyperparameters are the zoo's for the task (``ROWS`` below, from its
+``hyperparams/*.yml``), mapped onto our config fields; SB3 trains with the same ones. Both are
+then evaluated greedily through the same loop on the same held-out seeds (``EVAL_SEED``..).
 
     nice -n 10 .venv/bin/python tools/bench_classic.py                 # every row, one seed
     nice -n 10 .venv/bin/python tools/bench_classic.py --only cartpole-dqn pendulum-td3
@@ -194,6 +194,44 @@ PENDULUM_SB3 = {
     "policy_kwargs": {"net_arch": [256, 256]},
 }
 
+# zoo dqn.yml, in SB3's names; LunarLander is its LunarLander-v2 row (v3 mends bugs of v2)
+# fmt: off
+CARTPOLE_DQN = {
+    "learning_rate": 2.3e-3, "batch_size": 64, "buffer_size": 100_000, "learning_starts": 1_000,
+    "gamma": 0.99, "target_update_interval": 10, "train_freq": 256, "gradient_steps": 128,
+    "exploration_fraction": 0.16, "exploration_final_eps": 0.04,
+    "policy_kwargs": {"net_arch": [256, 256]},
+}
+LUNARLANDER_DQN = {
+    "learning_rate": 6.3e-4, "batch_size": 128, "buffer_size": 50_000, "learning_starts": 0,
+    "gamma": 0.99, "target_update_interval": 250, "train_freq": 4, "gradient_steps": -1,
+    "exploration_fraction": 0.12, "exploration_final_eps": 0.1,
+    "policy_kwargs": {"net_arch": [256, 256]},
+}
+# fmt: on
+
+
+def dqn_fields(sb3: dict[str, Any], steps: int) -> dict[str, Any]:
+    """Our DQN config fields for SB3's DQN arguments over a budget of ``steps`` (one env)."""
+    gradient_steps = sb3["gradient_steps"]
+    return {
+        "hidden": tuple(sb3["policy_kwargs"]["net_arch"]),
+        "lr": sb3["learning_rate"],
+        "batch_size": sb3["batch_size"],
+        "buffer_size": sb3["buffer_size"],
+        "learning_starts": sb3["learning_starts"],
+        "gamma": sb3["gamma"],
+        "target_update_every": sb3["target_update_interval"],
+        "train_every": sb3["train_freq"],
+        # -1: as many gradient steps as decisions since the last round
+        "gradient_steps": sb3["train_freq"] if gradient_steps == -1 else gradient_steps,
+        "epsilon_start": 1.0,
+        "epsilon_end": sb3["exploration_final_eps"],
+        "epsilon_decay_steps": int(sb3["exploration_fraction"] * steps),
+        "double": False,  # SB3's DQN is not double DQN
+    }
+
+
 ROWS = {
     "cartpole-dqn": Row(
         "CartPole-v1",
@@ -201,34 +239,8 @@ ROWS = {
         50_000,
         475.0,
         500.0,
-        ours={  # zoo dqn.yml CartPole-v1 (SB3's DQN is not double)
-            "hidden": (256, 256),
-            "lr": 2.3e-3,
-            "batch_size": 64,
-            "buffer_size": 100_000,
-            "learning_starts": 1_000,
-            "gamma": 0.99,
-            "target_update_every": 10,
-            "train_every": 256,
-            "gradient_steps": 128,
-            "epsilon_start": 1.0,
-            "epsilon_end": 0.04,
-            "epsilon_decay_steps": 8_000,  # exploration_fraction 0.16 of 50k
-            "double": False,
-        },
-        sb3={
-            "learning_rate": 2.3e-3,
-            "batch_size": 64,
-            "buffer_size": 100_000,
-            "learning_starts": 1_000,
-            "gamma": 0.99,
-            "target_update_interval": 10,
-            "train_freq": 256,
-            "gradient_steps": 128,
-            "exploration_fraction": 0.16,
-            "exploration_final_eps": 0.04,
-            "policy_kwargs": {"net_arch": [256, 256]},
-        },
+        ours=dqn_fields(CARTPOLE_DQN, 50_000),
+        sb3=CARTPOLE_DQN,
     ),
     "cartpole-ppo": Row(
         "CartPole-v1",
@@ -278,6 +290,42 @@ ROWS = {
         None,  # the zoo has no REINFORCE
         ours={"hidden": (64, 64), "gamma": 0.99, "entropy_coef": 0.0},
     ),
+    "lunarlander-dqn": Row(
+        "LunarLander-v3",
+        "dqn",
+        100_000,
+        154.0,  # reported as measured: the zoo's own mean is the reference, not a target
+        154.0,
+        ours=dqn_fields(LUNARLANDER_DQN, 100_000),
+        sb3=LUNARLANDER_DQN,
+    ),
+    "lunarlander-ppo": Row(
+        "LunarLander-v3",
+        "ppo",
+        1_000_000,
+        242.0,
+        242.0,
+        envs=16,
+        ours={  # zoo ppo.yml LunarLander; the rest SB3's defaults (lr 3e-4, clip 0.2, 64 x 64)
+            "hidden": (64, 64),
+            "n_steps": 1024,
+            "minibatch_size": 64,
+            "gae_lambda": 0.98,
+            "gamma": 0.999,
+            "n_epochs": 4,
+            "entropy_coef": 0.01,
+            "lr": 3e-4,
+            "clip_range": 0.2,
+        },
+        sb3={
+            "n_steps": 1024,
+            "batch_size": 64,
+            "gae_lambda": 0.98,
+            "gamma": 0.999,
+            "n_epochs": 4,
+            "ent_coef": 0.01,
+        },
+    ),
     "pendulum-ddpg": Row(
         "Pendulum-v1", "ddpg", 20_000, -200.0, -152.0, ours=PENDULUM_OFF_POLICY, sb3=PENDULUM_SB3
     ),
@@ -297,8 +345,11 @@ def _scaled(row: Row, steps: int) -> dict[str, Any]:
     return ours
 
 
-def train_ours(row: Row, steps: int, seed: int) -> tuple[Any, float]:
-    """Our agent trained for ``steps`` decisions through the one loop; and the seconds it took."""
+def train_ours(
+    row: Row, steps: int, seed: int, time_limit_s: float | None = None
+) -> tuple[Any, float, int]:
+    """Our agent trained for ``steps`` decisions through the one loop, or until ``time_limit_s``
+    of training have passed; the seconds it took and the decisions it made."""
     config_cls, agent_cls = get_agent(row.agent)
     started = time.perf_counter()
     pool = ClassicPool(row.task, row.envs)
@@ -307,10 +358,11 @@ def train_ours(row: Row, steps: int, seed: int) -> tuple[Any, float]:
     )
     loop = EpisodeLoop(pool, agent, training_seeds(seed), explore=True, learn=True)
     loop.start()
-    while loop.decisions < steps:
+    limit = float("inf") if time_limit_s is None else time_limit_s
+    while loop.decisions < steps and time.perf_counter() - started < limit:
         loop.step()
     pool.close()
-    return agent, time.perf_counter() - started
+    return agent, time.perf_counter() - started, loop.decisions
 
 
 def evaluate_policy(agent: Any, task: str, episodes: int = EVAL_EPISODES) -> list[float]:
@@ -348,9 +400,13 @@ class SB3Policy:
         pass
 
 
-def train_sb3(row: Row, steps: int, seed: int) -> tuple[SB3Policy, float]:
+def train_sb3(
+    row: Row, steps: int, seed: int, time_limit_s: float | None = None
+) -> tuple[SB3Policy, float, int]:
+    """SB3's run of the row, cut as ours is by ``time_limit_s``."""
     import stable_baselines3 as sb3
     import torch
+    from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.noise import NormalActionNoise
 
@@ -365,13 +421,26 @@ def train_sb3(row: Row, steps: int, seed: int) -> tuple[SB3Policy, float]:
             kwargs["learning_starts"] = max(1, int(kwargs["learning_starts"] * steps / row.steps))
     cls = {"dqn": sb3.DQN, "ppo": sb3.PPO, "a2c": sb3.A2C, "ddpg": sb3.DDPG, "td3": sb3.TD3}
     model = cls[row.agent]("MlpPolicy", env, seed=seed, verbose=0, **kwargs)
-    model.learn(total_timesteps=steps)
+    limit = float("inf") if time_limit_s is None else time_limit_s
+
+    class TimeLimit(BaseCallback):
+        def _on_step(self) -> bool:  # False ends learn() at once
+            return time.perf_counter() - started < limit
+
+    model.learn(total_timesteps=steps, callback=TimeLimit())
     env.close()
     discrete = isinstance(env.action_space, gym.spaces.Discrete)
-    return SB3Policy(model, discrete), time.perf_counter() - started
+    return SB3Policy(model, discrete), time.perf_counter() - started, int(model.num_timesteps)
 
 
-def check(name: str, steps: int | None, seed: int, ours: bool, with_sb3: bool) -> dict[str, Any]:
+def check(
+    name: str,
+    steps: int | None,
+    seed: int,
+    ours: bool,
+    with_sb3: bool,
+    time_limit_s: float | None = None,
+) -> dict[str, Any]:
     row = ROWS[name]
     budget = steps or row.steps
     result: dict[str, Any] = {
@@ -387,11 +456,12 @@ def check(name: str, steps: int | None, seed: int, ours: bool, with_sb3: bool) -
     for who, trainer in trainers.items():
         if trainer is None or (who == "sb3" and not row.sb3):
             continue
-        policy, seconds = trainer(row, budget, seed)
+        policy, seconds, trained = trainer(row, budget, seed, time_limit_s)
         returns = evaluate_policy(policy, row.task)
         result[who] = float(np.mean(returns))
         result[f"{who}_std"] = float(np.std(returns))
         result[f"{who}_train_s"] = round(seconds, 1)
+        result[f"{who}_steps"] = trained  # below the budget where the time limit cut it
     return result
 
 
@@ -406,8 +476,11 @@ def table(results: list[dict[str, Any]]) -> str:
         sb3 = f"{r['sb3']:.1f} ± {r['sb3_std']:.1f}" if "sb3" in r else "-"
         zoo = "-" if r["zoo"] is None else f"{r['zoo']:.0f}"
         met = "yes" if r["ours"] >= r["target"] else "no"
+        steps = f"{r.get('ours_steps', r['steps']):,}"  # what a time limit left of the budget
+        if r.get("sb3_steps", r.get("ours_steps")) != r.get("ours_steps"):
+            steps += f" (SB3 {r['sb3_steps']:,})"
         lines.append(
-            f"| {r['task']} | {r['agent']} | {r['steps']:,} | {r['ours']:.1f} ± "
+            f"| {r['task']} | {r['agent']} | {steps} | {r['ours']:.1f} ± "
             f"{r['ours_std']:.1f} | {sb3} | {zoo} | >= {r['target']:.0f} | {met} | "
             f"{r['ours_train_s']:.0f} | {r.get('sb3_train_s', '-')} |"
         )
@@ -422,10 +495,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-sb3", action="store_true", help="skip SB3's run")
     parser.add_argument("--sb3-only", action="store_true", help="only SB3's run")
     parser.add_argument("--out", type=Path, default=None, help="append one JSON line per row")
+    parser.add_argument(
+        "--time-limit-s",
+        type=float,
+        default=None,
+        help="end each training run after this many seconds (its steps are then reported)",
+    )
     args = parser.parse_args(argv)
     results = []
     for name in args.only:
-        result = check(name, args.steps, args.seed, not args.sb3_only, not args.no_sb3)
+        result = check(
+            name, args.steps, args.seed, not args.sb3_only, not args.no_sb3, args.time_limit_s
+        )
         results.append(result)
         print(json.dumps(result), flush=True)
         if args.out is not None:
