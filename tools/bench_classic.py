@@ -476,9 +476,10 @@ def table(results: list[dict[str, Any]]) -> str:
         sb3 = f"{r['sb3']:.1f} ± {r['sb3_std']:.1f}" if "sb3" in r else "-"
         zoo = "-" if r["zoo"] is None else f"{r['zoo']:.0f}"
         met = "yes" if r["ours"] >= r["target"] else "no"
-        steps = f"{r.get('ours_steps', r['steps']):,}"  # what a time limit left of the budget
-        if r.get("sb3_steps", r.get("ours_steps")) != r.get("ours_steps"):
-            steps += f" (SB3 {r['sb3_steps']:,})"
+        steps = f"{r['steps']:,}"
+        for who, name in (("ours", "ours"), ("sb3", "SB3")):  # what a time limit left of it
+            if r.get(f"{who}_steps", r["steps"]) < r["steps"]:
+                steps += f", {name} cut at {r[f'{who}_steps']:,}"
         lines.append(
             f"| {r['task']} | {r['agent']} | {steps} | {r['ours']:.1f} ± "
             f"{r['ours_std']:.1f} | {sb3} | {zoo} | >= {r['target']:.0f} | {met} | "
