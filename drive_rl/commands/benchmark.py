@@ -274,17 +274,10 @@ def _train_sb3(entry: AgentEntry, seed: int, run_dir: Path, scenario_name: str) 
 
         model: Any = DQN("MlpPolicy", env, **sb3_dqn_kwargs(), **common)
     else:
-        model = PPO(
-            "MlpPolicy",
-            env,
-            policy_kwargs={"net_arch": {"pi": [256, 256], "vf": [256, 256]}},
-            n_steps=768,
-            batch_size=64,
-            n_epochs=10,
-            learning_rate=5e-4,
-            gamma=0.8,
-            **common,
-        )
+        from drive_rl.agents.peers import highway_env_docs_ppo_kwargs
+
+        # highway-env's documented PPO on one env (a rollout of 768 decisions), as before
+        model = PPO("MlpPolicy", env, **highway_env_docs_ppo_kwargs(1), **common)
     model.set_logger(Logger(folder=None, output_formats=[]))  # no SB3-* folder left in /tmp
     model.learn(total_timesteps=entry.steps)
     env.sink.close()
