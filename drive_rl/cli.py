@@ -432,5 +432,31 @@ def main(argv: Sequence[str] | None = None) -> int:
     return int(code or 0)
 
 
+def run() -> None:
+    """The process's entry point (the ``drive-rl`` script, ``python -m drive_rl``): :func:`main`,
+    then an exit without the interpreter's teardown of its modules, which takes 1-3 s after a
+    command has done everything (torch's and highway-env's modules; measured 1.2-2.7 s on an
+    idle 2-core machine, more under load, and a SIGTERM'd run looked as if it did not stop).
+    What a normal exit does that matters is done first: other non-daemon threads are joined,
+    the atexit handlers run (multiprocessing's children, Ray's shutdown, rerun's flush) and
+    stdout and stderr are flushed. Every file a command writes is closed by the command itself
+    (atomic writes, sinks closed in ``finally``), so no buffer is left to the teardown.
+    ``SystemExit`` from the parser (``--help``, a usage error) leaves the normal way."""
+    import atexit
+    import contextlib
+    import os
+    import threading
+
+    code = main()
+    for thread in threading.enumerate():
+        if thread is not threading.main_thread() and not thread.daemon:
+            thread.join()
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(OSError, ValueError):  # a closed pipe: nothing can reach it
+            stream.flush()
+    os._exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    run()
