@@ -394,6 +394,23 @@ def _terminated(signum: int, frame: Any) -> None:
     raise Terminated
 
 
+def _stop_again_when_swallowed(unraisable: Any) -> None:
+    """``sys.unraisablehook``: Ctrl-C or SIGTERM raised where Python cannot raise (a weakref
+    callback, such as the import system's module locks, or a finaliser the frame check above
+    missed) is swallowed there, and the command ran to its end (seen once in 150 signals at
+    random moments). The same signal is sent again a moment later instead. Anything else goes
+    to Python's own hook."""
+    if unraisable.exc_type is not None and issubclass(unraisable.exc_type, KeyboardInterrupt):
+        import os
+        import signal
+        import threading
+
+        signum = signal.SIGTERM if issubclass(unraisable.exc_type, Terminated) else signal.SIGINT
+        threading.Timer(0.05, os.kill, (os.getpid(), signum)).start()
+        return
+    sys.__unraisablehook__(unraisable)
+
+
 def _keep_torch_out_of_the_temp_folder() -> None:
     """torch makes ``$TMPDIR/torchinductor_$USER`` when an optimizer is built (fused Adam), and
     leaves it: every run would leave one in the temp folder. Its place is drive-rl's cache
@@ -412,6 +429,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         previous = signal.signal(signal.SIGTERM, _terminated)
     except ValueError:  # not the main thread: no handlers there
         previous = None
+    else:
+        previous_hook, sys.unraisablehook = sys.unraisablehook, _stop_again_when_swallowed
     try:
         args = build_parser().parse_args(argv)
         _check_together(args)
@@ -429,6 +448,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     finally:
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
+            sys.unraisablehook = previous_hook
     return int(code or 0)
 
 

@@ -315,6 +315,58 @@ def test_sigterm_to_scenario_check_stops_it_and_its_sumo_child(tmp_path: Path) -
             os.kill(pid, signal.SIGKILL)
 
 
+_TOOL_LOOP = """
+import signal, sys
+from drive_rl.cli import Terminated, _stop_again_when_swallowed, _terminated
+from drive_rl.errors import ScenarioError
+from drive_rl.traffic.sumo_files import run_tool
+signal.signal(signal.SIGTERM, _terminated)
+sys.unraisablehook = _stop_again_when_swallowed
+print("ready", flush=True)
+try:
+    while True:
+        try:
+            run_tool(["sleep", "30"], "a tool", timeout_s=0.003)
+        except ScenarioError:
+            pass
+except Terminated:
+    sys.exit(130)
+"""
+
+
+def test_sigterm_at_any_moment_of_a_tool_run_stops_it_with_its_child(tmp_path: Path) -> None:
+    """The CI failure above, made likely: a tool started and killed (its time limit) every few
+    ms, SIGTERM at spread moments. It landed inside ``Popen()`` after the fork, or inside
+    ``kill()`` before the kill, 4-6 times in 60 before, and the child ran on; or in a weakref
+    callback of the import system, where it was swallowed and the process ran on (1 in 150)."""
+    import subprocess
+    import sys
+    import time
+
+    for trial in range(8):
+        loop = subprocess.Popen(
+            [sys.executable, "-c", _TOOL_LOOP],
+            cwd=tmp_path,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            start_new_session=True,
+        )
+        try:
+            assert loop.stdout is not None and loop.stdout.readline() == "ready\n"
+            time.sleep(0.01 + 0.025 * trial)
+            loop.send_signal(signal.SIGTERM)
+            _, err = loop.communicate(timeout=20)
+            assert loop.returncode == 130, err
+            time.sleep(0.05)
+            assert _group(loop.pid) == [], f"trial {trial}: a child left"
+        finally:
+            for pid, _ in _group(loop.pid):
+                os.kill(pid, signal.SIGKILL)
+            if loop.returncode is None:
+                loop.kill()
+
+
 @pytest.mark.slow  # 16 s: two commands started and stopped
 def test_sigterm_to_eval_and_replay_stops_them_in_one_line(
     tmp_path: Path,

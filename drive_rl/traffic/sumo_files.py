@@ -24,9 +24,12 @@ import hashlib
 import itertools
 import os
 import re
+import signal
 import subprocess
 import sys
 import tempfile
+import threading
+import time
 import xml.parsers.expat
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
@@ -349,6 +352,33 @@ def first_sumo_error(output: str) -> str:
     return tail or "failed without a message"
 
 
+class _StopSignalsHeld:
+    """SIGINT and SIGTERM held back (recorded, not raised) until :meth:`release`, while a tool
+    runs: one raised inside ``Popen()`` after the fork, or inside ``kill()`` before the signal
+    was sent, left the child to no one (an orphaned ``sumo`` ran on; seen in CI). A signal mask
+    cannot do this: a process-wide signal goes to another thread that does not block it, and
+    the main thread's handler runs all the same. Python's handlers run only in the main
+    thread, so elsewhere nothing is raised and nothing is held."""
+
+    def __init__(self) -> None:
+        self.caught: list[int] = []
+        self.previous: dict[int, Any] = {}
+        if threading.current_thread() is threading.main_thread():
+            for signum in (signal.SIGINT, signal.SIGTERM):
+                self.previous[signum] = signal.signal(signum, self._hold)
+
+    def _hold(self, signum: int, frame: Any) -> None:
+        self.caught.append(signum)
+
+    def release(self) -> None:
+        """The handlers back, then what arrived meanwhile raised through them."""
+        for signum, handler in self.previous.items():
+            signal.signal(signum, handler)
+        self.previous = {}
+        for signum in self.caught:
+            signal.raise_signal(signum)
+
+
 def run_tool(
     args: Sequence[str], what: str, timeout_s: float = 600.0, inputs: Sequence[Path] = ()
 ) -> str:
@@ -359,22 +389,33 @@ def run_tool(
     env = dict(os.environ)
     env.setdefault("SUMO_HOME", str(Path(sumo_binary("sumo")).resolve().parents[1]))
     with tempfile.TemporaryDirectory(prefix="drive-rl-sumo-") as scratch:
+        held = _StopSignalsHeld()
         try:
-            done = subprocess.run(
+            process = subprocess.Popen(
                 list(args),
                 cwd=scratch,
                 env=env,
-                capture_output=True,
+                stdin=subprocess.DEVNULL,
+                stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE,
                 text=True,
-                timeout=timeout_s,
-                check=False,
             )
-        except subprocess.TimeoutExpired:
-            raise ScenarioError(
-                f"{what}: {Path(args[0]).name} took more than {timeout_s:.0f} s"
-            ) from None
-    output = done.stdout + "\n" + done.stderr
-    if done.returncode != 0:
+            deadline = time.monotonic() + timeout_s
+            while True:  # in slices, so a held Ctrl-C or SIGTERM is seen within 0.1 s
+                try:
+                    stdout, stderr = process.communicate(timeout=0.1)
+                    break
+                except subprocess.TimeoutExpired:
+                    if held.caught or time.monotonic() > deadline:
+                        process.kill()
+                        process.communicate()
+                        break
+        finally:
+            held.release()  # what was held is raised now, the tool gone
+        if process.returncode < 0 and time.monotonic() > deadline:
+            raise ScenarioError(f"{what}: {Path(args[0]).name} took more than {timeout_s:g} s")
+    output = stdout + "\n" + stderr
+    if process.returncode != 0:
         message = first_sumo_error(output)
         if inputs and not any(str(p) in message for p in inputs):
             # Many of SUMO's messages name no file; say which ones it was reading.
