@@ -24,6 +24,7 @@ import itertools
 import json
 import subprocess
 import sys
+import threading
 import time
 import tomllib
 from concurrent.futures import ThreadPoolExecutor
@@ -122,38 +123,63 @@ def trial_command(args: argparse.Namespace, run_dir: Path, setting: dict[str, st
     return command
 
 
-def _run_trial(command: list[str], running: set[Any] | None = None) -> tuple[int, str]:
+class _Trials:
+    """The trial processes running now, for the sweep to stop them. ``start`` and ``stop`` share
+    a lock: a trial started by its thread just as the sweep stops is stopped too (before, one
+    started in that moment was missed and the sweep waited for its whole run)."""
+
+    def __init__(self) -> None:
+        self.lock = threading.Lock()
+        self.running: set[Any] = set()
+        self.stopped = False
+
+    def start(self, command: list[str]) -> Any:
+        with self.lock:
+            if self.stopped:
+                return None
+            process = subprocess.Popen(
+                [sys.executable, "-m", "drive_rl", *command],
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.PIPE,
+                text=True,
+            )
+            self.running.add(process)
+            return process
+
+    def done(self, process: Any) -> None:
+        with self.lock:
+            self.running.discard(process)
+
+    def stop(self) -> None:
+        """Ctrl-C or SIGTERM to the sweep: each running trial gets SIGTERM (it checkpoints and
+        stops, as ``train`` does), then a bounded wait; the sweep run again resumes them."""
+        with self.lock:
+            self.stopped = True
+            running = list(self.running)
+        for process in running:
+            with contextlib.suppress(ProcessLookupError):
+                process.terminate()
+        deadline = time.monotonic() + TRIAL_STOP_S
+        for process in running:
+            try:
+                process.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                process.kill()
+
+
+def _run_trial(command: list[str], trials: _Trials | None = None) -> tuple[int, str]:
     """One trial as a ``drive-rl train`` process: its exit code and last line of stderr.
-    ``running``: where the process is kept while it runs, for the sweep to stop it."""
-    process = subprocess.Popen(
-        [sys.executable, "-m", "drive_rl", *command],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    if running is not None:
-        running.add(process)
+    ``trials``: where the process is kept while it runs, for the sweep to stop it."""
+    trials = trials or _Trials()
+    process = trials.start(command)
+    if process is None:
+        return EXIT_STOPPED, "stopped before it started"
     try:
         _, err = process.communicate()
     finally:
-        if running is not None:
-            running.discard(process)
+        trials.done(process)
     lines = err.strip().splitlines()
     return process.returncode, lines[-1] if lines else ""
-
-
-def _stop_trials(running: set[Any]) -> None:
-    """Ctrl-C or SIGTERM to the sweep: each running trial gets SIGTERM (it checkpoints and
-    stops, as ``train`` does), then a bounded wait; the sweep run again resumes them."""
-    for process in list(running):
-        with contextlib.suppress(ProcessLookupError):
-            process.terminate()
-    deadline = time.monotonic() + TRIAL_STOP_S
-    for process in list(running):
-        try:
-            process.wait(timeout=max(0.1, deadline - time.monotonic()))
-        except subprocess.TimeoutExpired:
-            process.kill()
 
 
 def final_metrics(run_dir: Path) -> dict[str, float] | None:
@@ -249,11 +275,11 @@ def _run_all(args: argparse.Namespace, todo: list) -> Any:
                 ray.cancel(ref)
             raise
         return
-    running: set[Any] = set()
+    trials = _Trials()
     executor = ThreadPoolExecutor(max_workers=max(1, args.jobs))
     futures: dict[Any, Any] = {}
     try:
-        futures = {executor.submit(_run_trial, c, running): trial for trial, c in todo}
+        futures = {executor.submit(_run_trial, c, trials): trial for trial, c in todo}
         from concurrent.futures import as_completed
 
         for future in as_completed(futures):
@@ -261,7 +287,7 @@ def _run_all(args: argparse.Namespace, todo: list) -> Any:
     except KeyboardInterrupt:
         for future in futures:
             future.cancel()  # the trials not started yet
-        _stop_trials(running)
+        trials.stop()
         raise
     finally:
         executor.shutdown(wait=True, cancel_futures=True)
