@@ -368,3 +368,41 @@ def test_no_lane_change_inside_a_junction_into_a_lane_that_ends(make_env):
         if terminated or truncated:
             break
     assert inside >= 2 and info["outcome"] == "route_completed", info["snapshot"].events
+
+
+def _contact_at_a_junction(env: DrivingEnv, ego_link: str) -> tuple[dict, EpisodeMetrics]:
+    """The ego (IDLE) and a car on the crossing road reach junction j together; the crossing
+    car's links hold priority green, the ego's are ``ego_link``."""
+    _obs, info = env.reset(seed=0)
+    metrics = EpisodeMetrics(env.scenario.episode.decision_period_s)
+    ls = _libsumo()
+    links = ls.trafficlight.getControlledLinks("j")
+    state = "".join(ego_link if link[0][0] == "a_j_0" else "G" for link in links)
+    ls.vehicle.add("cross", "cross", departPos="0", departSpeed="13.89")
+    for _ in range(30):
+        ls.trafficlight.setRedYellowGreenState("j", state)
+        _obs, reward, terminated, _tr, info = env.step(IDLE)
+        metrics.add(reward, info, terminated=terminated, truncated=_tr)
+        if terminated:
+            break
+    assert terminated and ls.vehicle.getLaneID(EGO_ID).startswith(":j")
+    return info, metrics
+
+
+def test_a_contact_between_two_links_with_priority_is_a_junction_contact_not_a_collision(
+    make_env,
+):
+    # Both links priority green: SUMO's right of way orders no conflict between them (as for
+    # the overlapping internal lanes of a cluster junction). Before: a collision.
+    env = make_env(str(DATA / "sumo_junction_contact"))
+    info, metrics = _contact_at_a_junction(env, "G")
+    assert info["outcome"] == "junction_contact" and not info["crashed"]
+    assert info["infractions"] == ["junction_contact"] and info["rewards"]["infraction"] == 0.0
+    assert "junction_contact with cross" in info["snapshot"].events and not info["success"]
+    summary = metrics.summary()
+    assert summary["outcome_junction_contact"] == 1.0 and summary["collision"] == 0.0
+    assert summary["outcome_collision"] == 0.0 and summary["infractions"] == 0.0
+    # The ego's link had to give way (a minor green): the driver's collision, as before.
+    info, metrics = _contact_at_a_junction(env, "g")
+    assert info["outcome"] == "collision" and info["crashed"]
+    assert metrics.summary()["outcome_junction_contact"] == 0.0

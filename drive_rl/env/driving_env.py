@@ -15,7 +15,14 @@ from drive_rl.config import Scenario
 from drive_rl.env.command import IntentLatch, acceleration_limit, command_space, read_command
 from drive_rl.env.metrics import time_to_collision_s
 from drive_rl.env.observation import observation_size, observe, vehicle_rows
-from drive_rl.env.outcomes import Outcome, StallClock, ends_episode, episode_success, infractions
+from drive_rl.env.outcomes import (
+    NOT_INFRACTIONS,
+    Outcome,
+    StallClock,
+    ends_episode,
+    episode_success,
+    infractions,
+)
 from drive_rl.env.reward import TERMS, reward_terms, total_reward, weighted_terms
 from drive_rl.env.safety import fallback, safe_mask
 from drive_rl.env.teacher import intervene_probability, split_seed
@@ -177,7 +184,7 @@ class DrivingEnv(gym.Env[np.ndarray, Any]):
         found = infractions(snapshot, stalled=self._stall_clock.stalled(snapshot))
         config = scenario.reward
         terms = reward_terms(snapshot, previous, scenario.episode.decision_period_s, config)
-        terms["infraction"] = float(any(o != Outcome.COLLISION for o in found))
+        terms["infraction"] = float(any(o not in NOT_INFRACTIONS for o in found))
         self._infraction_steps += int(terms["infraction"])
         reward = total_reward(terms, config, on_road=not snapshot.off_road)
         if shielded:

@@ -15,7 +15,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from drive_rl.env.outcomes import OUTCOMES, Outcome
+from drive_rl.env.outcomes import NOT_INFRACTIONS, OUTCOMES
 from drive_rl.env.score import DEFAULT_SPEED_LIMIT_MPS, SCORE_KEYS, driving_score
 from drive_rl.types import TrafficSnapshot
 
@@ -129,7 +129,7 @@ class EpisodeMetrics:
         self.unsafe_picks += int(info.get("unsafe_pick", False))
         self.distance_m = float(info["distance_m"])
         self.crashed = bool(info["crashed"])
-        found = [o for o in info.get("infractions", ()) if o != Outcome.COLLISION]
+        found = [o for o in info.get("infractions", ()) if o not in NOT_INFRACTIONS]
         self.infractions += int(bool(found))
         self.red_lights += int(bool(info.get("ran_red_light", False)))
         self.emergency_brakes += int(bool(info.get("emergency_brake", False)))

@@ -10,6 +10,9 @@ outcome            when                                                         
 =================  ================================================================  ========
 route_completed    the ego reached the end of its route                              yes
 collision          physical contact with another vehicle (SUMO: minGap not counted)  no
+junction_contact   SUMO: contact in a junction between two links that both had       no
+                   priority (the right of way orders no conflict: the network's
+                   geometry, not the driver's collision; not an infraction)
 red_light          the ego's front crossed a stop line on red (``terminate``)        no
 lane_ended         the ego ran out of a lane that does not continue on its route     no
 off_road           the ego left the road (highway-env)                               no
@@ -37,6 +40,7 @@ from drive_rl.types import TrafficSnapshot
 class Outcome(StrEnum):
     ROUTE_COMPLETED = "route_completed"
     COLLISION = "collision"
+    JUNCTION_CONTACT = "junction_contact"
     RED_LIGHT = "red_light"
     LANE_ENDED = "lane_ended"
     OFF_ROAD = "off_road"
@@ -48,6 +52,8 @@ class Outcome(StrEnum):
 OUTCOMES = tuple(Outcome)
 INFRACTIONS = (Outcome.RED_LIGHT, Outcome.LANE_ENDED, Outcome.STALLED)
 """The outcomes a scenario may turn into a penalty instead of an end (``[outcomes]``)."""
+NOT_INFRACTIONS = (Outcome.COLLISION, Outcome.JUNCTION_CONTACT)
+"""Outcomes of a step that neither cost ``reward.infraction`` nor count as infractions."""
 
 
 def infractions(snapshot: TrafficSnapshot, stalled: bool) -> tuple[Outcome, ...]:
@@ -55,6 +61,8 @@ def infractions(snapshot: TrafficSnapshot, stalled: bool) -> tuple[Outcome, ...]
     found = []
     if snapshot.crashed:
         found.append(Outcome.COLLISION)
+    if any(event.startswith("junction_contact") for event in snapshot.events):
+        found.append(Outcome.JUNCTION_CONTACT)
     if snapshot.ran_red_light:
         found.append(Outcome.RED_LIGHT)
     if "lane_ended" in snapshot.events:

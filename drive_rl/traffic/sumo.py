@@ -25,6 +25,10 @@ What the snapshot reports (``env/outcomes.py`` turns it into an episode's outcom
 - ``crashed``: the ego is in ``simulation.getCollidingVehiclesIDList()`` after any SUMO step
   (``--collision.action warn`` so SUMO does not teleport the crash away;
   ``--collision.mingap-factor 0`` so only contact counts, not a gap below minGap).
+- ``events`` ``junction_contact``: instead of ``crashed``, when each of the ego's contacts is
+  SUMO's junction check between two vehicles inside a junction whose links both hold priority
+  (``G``, or ``M`` without a signal): the right of way orders no conflict between them, as for
+  the overlapping internal lanes of a cluster junction (docs/road-rules.md).
 - ``ran_red_light``: the ego's front crossed the stop line of a link that was red (``r``/``u``).
 - ``emergency_brake``: in some SUMO step the ego slowed by more than ``max_decel_mps2`` allows
   (SUMO stops a vehicle at the end of a lane whatever its speed); never hidden.
@@ -534,13 +538,15 @@ class SumoBackend:
         for _ in range(self.steps_per_decision):
             sumo_step()
             if EGO_ID in colliding():
-                period.crashed = True
-                others = [
-                    hit.victim if hit.collider == EGO_ID else hit.collider
-                    for hit in simulation.getCollisions()
-                    if EGO_ID in (hit.collider, hit.victim)
-                ]
-                period.events.append("collision" + (f" with {others[0]}" if others else ""))
+                hits = [h for h in simulation.getCollisions() if EGO_ID in (h.collider, h.victim)]
+                others = [hit.victim if hit.collider == EGO_ID else hit.collider for hit in hits]
+                # A contact inside a junction between two links that both hold priority is
+                # one SUMO's right of way does not treat as a conflict (overlapping internal
+                # lanes of a cluster junction): its own kind, not the driver's collision.
+                geometry = bool(hits) and all(self._junction_geometry_contact(ls, h) for h in hits)
+                kind = "junction_contact" if geometry else "collision"
+                period.crashed = not geometry
+                period.events.append(kind + (f" with {others[0]}" if others else ""))
                 break
             if EGO_ID in teleporting():
                 period.events.append("teleported")
@@ -631,6 +637,41 @@ class SumoBackend:
                     break
             self._after_junction[lane_id] = found
         return self._after_junction[lane_id]
+
+    def _junction_geometry_contact(self, ls: Any, hit: Any) -> bool:
+        """Whether a contact is SUMO's junction check (``--collision.check-junctions``) between
+        two vehicles inside a junction whose links both hold priority at that moment (``G``,
+        or ``M`` without a signal): the right of way lets both go, so it orders no conflict
+        between them and the contact is the network's geometry, not a driver's fault. A link
+        that had to give way, a red or yellow, or a vehicle not inside the junction: a
+        collision. Looked up only when a contact happens."""
+        if hit.type != "junction":
+            return False
+        return all(
+            self._link_state(ls, vehicle_id) in _PRIORITY_LINK_STATES
+            for vehicle_id in (hit.collider, hit.victim)
+        )
+
+    def _link_state(self, ls: Any, vehicle_id: str) -> str | None:
+        """The state now (``lane.getLinks``) of the link a vehicle inside a junction drives
+        on, found from the edge before the junction; None outside one."""
+        lane_id = ls.vehicle.getLaneID(vehicle_id)
+        if not lane_id.startswith(":"):
+            return None
+        route, index = ls.vehicle.getRoute(vehicle_id), ls.vehicle.getRouteIndex(vehicle_id)
+        if not 0 <= index < len(route):
+            return None
+        edge = route[index]  # in a junction, still the edge before it
+        for lane_index in range(ls.edge.getLaneNumber(edge)):
+            for link in ls.lane.getLinks(f"{edge}_{lane_index}"):
+                via = link[4]
+                for _ in range(4):  # the link's internal lanes, through its via-lanes
+                    if via == lane_id:
+                        return str(link[5])
+                    if not via.startswith(":"):
+                        break
+                    via = ls.lane.getLinks(via)[0][0] if ls.lane.getLinks(via) else ""
+        return None
 
     def _is_dead_end(self, ls: Any, lane_id: str, next_edge: str) -> bool:
         key = (lane_id, next_edge)
@@ -914,6 +955,10 @@ class SumoBackend:
                 )
             lights += shown
         return tuple(lights)
+
+
+_PRIORITY_LINK_STATES = ("G", "M")
+"""Link states that give way to no one: priority green, and a major link without a signal."""
 
 
 @dataclasses.dataclass
