@@ -84,6 +84,28 @@ def _group_alive(pgid: int) -> bool:
     return True
 
 
+def _token_env(folder: Path) -> dict[str, str]:
+    """The environment of a fresh machine's cluster (docs/cluster.md): token auth, the token
+    made by ``ray get-auth-token --generate`` under ``folder`` as HOME, read through
+    ``RAY_AUTH_TOKEN_PATH``."""
+    env = {**os.environ, "HOME": str(folder), "RAY_AUTH_MODE": "token"}
+    env["RAY_USAGE_STATS_ENABLED"] = "0"
+    env.pop("RAY_AUTH_TOKEN_PATH", None)
+    env.pop("RAY_AUTH_TOKEN", None)
+    subprocess.run(
+        [RAY, "get-auth-token", "--generate"], check=True, capture_output=True, timeout=60, env=env
+    )
+    token = folder / ".ray" / "auth_token"
+    assert token.is_file()
+    env["RAY_AUTH_TOKEN_PATH"] = str(token)
+    return env
+
+
+def _head_command(port: int, common: list[str]) -> list[str]:
+    head = [RAY, "start", "--head", "--node-ip-address", "127.0.0.1", "--port", str(port)]
+    return [*head, "--include-dashboard", "false", *common]
+
+
 @pytest.fixture(scope="session")
 def ray_cluster() -> Iterator[str]:
     """A head and a second node on 127.0.0.1, one CPU each; the driver connected.
@@ -103,17 +125,10 @@ def ray_cluster() -> Iterator[str]:
     saved = {key: os.environ.get(key) for key in keys}
     os.environ.pop("RAY_AUTH_TOKEN", None)
     os.environ.update({"RAY_AUTH_MODE": "token", "RAY_USAGE_STATS_ENABLED": "0"})
-    env = {**os.environ, "HOME": str(folder)}
-    env.pop("RAY_AUTH_TOKEN_PATH", None)
-    subprocess.run(
-        [RAY, "get-auth-token", "--generate"], check=True, capture_output=True, timeout=60, env=env
-    )
-    token = folder / ".ray" / "auth_token"
-    assert token.is_file()
-    env["RAY_AUTH_TOKEN_PATH"] = os.environ["RAY_AUTH_TOKEN_PATH"] = str(token)
+    env = _token_env(folder)
+    os.environ["RAY_AUTH_TOKEN_PATH"] = env["RAY_AUTH_TOKEN_PATH"]
     common = ["--num-cpus", "1", "--disable-usage-stats", "--temp-dir", str(folder)]
-    head = [RAY, "start", "--head", "--node-ip-address", "127.0.0.1", "--port", str(port)]
-    head += ["--include-dashboard", "false", *common]
+    head = _head_command(port, common)
     second = [RAY, "start", "--address", address, "--node-ip-address", "127.0.0.1", *common]
     nodes: list[subprocess.Popen] = []
     try:
@@ -349,3 +364,47 @@ def test_a_hung_actor_is_replaced_after_the_wait_limit_and_a_back_off(
     finally:
         local.close()
     assert np.array_equal(obs, local_obs) and np.array_equal(rewards, local_rewards)
+
+
+@pytest.mark.slow  # 50-70 s: a head of its own started, killed under a run, the run resumed
+def test_a_head_lost_mid_run_stops_it_in_one_line_and_it_resumes(tmp_path: Path) -> None:
+    """``drive-rl train --ray HOST:PORT``, then the head's whole node killed (GCS, raylet, the
+    actors). Before, Ray's core worker ended the trainer 60 s later with a C++ log line and
+    exit code 1; now the pool sees the head gone (an actor lost, or a wait past 5 s), the run
+    stops in one line, and its last checkpoint resumes on local workers."""
+    from conftest import run_cli, write_short_scenario
+
+    scenario = write_short_scenario(tmp_path)
+    folder = Path(tempfile.mkdtemp(prefix="drive-rl-ray-"))
+    env = _token_env(folder)
+    port = _free_port()
+    common = ["--num-cpus", "2", "--disable-usage-stats", "--temp-dir", str(folder)]
+    head = _ray_node(_head_command(port, common), env, folder / "head.log")
+    run = tmp_path / "run"
+    train = None
+    try:
+        args = ["train", "--scenario", str(scenario), "--agent", "dqn", "--envs", "2"]
+        args += ["--steps", "400", "--checkpoint-every", "50", "--eval-every", "0"]
+        args += ["--record-every", "0", "--ray", f"127.0.0.1:{port}", "--out", str(run)]
+        train = subprocess.Popen(
+            [sys.executable, "-m", "drive_rl", *args], env=env, stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE, text=True,
+        )  # fmt: skip
+        deadline = time.monotonic() + 120
+        while not (run / "checkpoints" / "step-100.pt").exists():
+            assert train.poll() is None and time.monotonic() < deadline, "no checkpoint"
+            time.sleep(0.2)
+        os.killpg(head.pid, signal.SIGKILL)
+        _, err = train.communicate(timeout=90)
+        lines = err.strip().splitlines()
+        assert train.returncode == 2 and "Traceback" not in err, err[-2000:]
+        assert lines[-1].startswith(f"drive-rl: error: --ray: the Ray head 127.0.0.1:{port} "), err
+    finally:
+        if train is not None and train.poll() is None:
+            train.kill()
+        _stop(head)
+        shutil.rmtree(folder, ignore_errors=True)
+    done = run_cli("train", "--resume", str(run), cwd=tmp_path)  # on local workers
+    assert done.returncode == 0, done.stderr[-2000:]
+    records = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    assert max(r["step"] for r in records if r["kind"] == "episode") >= 395

@@ -18,6 +18,9 @@ from typing import Any
 
 from drive_rl.errors import UserError
 
+_head: str | None = None
+"""HOST:PORT of the head's GCS as :func:`connect` reached it."""
+
 
 def connect(address: str | None) -> None:
     """Join a Ray cluster (``auto``, ``HOST:PORT`` or ``ray://HOST:PORT``), or, with no address
@@ -42,12 +45,51 @@ def connect(address: str | None) -> None:
             )
         else:
             ray.init(address=address, **quiet)  # type: ignore[arg-type]
+        _remember_head(address)
     except (ConnectionError, RuntimeError, ValueError) as error:
         first = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
         hint = ""
         if "token" in str(error).lower():
             hint = " (copy the head's token file, see docs/cluster.md, and set RAY_AUTH_MODE=token)"
         raise UserError(f"--ray {address}: cannot join the Ray cluster: {first}{hint}") from None
+
+
+def _remember_head(address: str | None) -> None:
+    """The head as this process reached it, for :func:`check_head`: Ray names its node by the
+    machine's address even when told 127.0.0.1, and a private cluster's GCS listens on
+    loopback too. Through Ray Client (``ray://``) no GCS address is known: nothing is checked."""
+    global _head
+    if address is not None and "://" in address:
+        return
+    import ray
+
+    gcs = ray.get_runtime_context().gcs_address
+    if address in (None, "", "local"):
+        _head = f"127.0.0.1:{gcs.rpartition(':')[2]}"
+    elif address == "auto":
+        _head = gcs
+    else:
+        _head = address
+
+
+def check_head(timeout_s: float = 2.0) -> None:
+    """Stop the run in one line when the cluster's head (its GCS) cannot be reached. Ray itself
+    waits 60 s for a lost head, then ends the whole process with a C++ log line and exit code
+    1; a pool that asks this when an actor fails stops first, with its checkpoints intact."""
+    import socket
+
+    if _head is None:
+        return
+    address = _head
+    host, _, port = address.rpartition(":")
+    try:
+        with socket.create_connection((host, int(port)), timeout=timeout_s):
+            return
+    except (OSError, ValueError):
+        raise UserError(
+            f"--ray: the Ray head {address} does not answer (stopped, or its machine lost); "
+            "stopping (resume from the last checkpoint with drive-rl train --resume)"
+        ) from None
 
 
 def _private_ray_folder() -> str:

@@ -21,10 +21,9 @@ new actor's env by replaying its episode's seed and actions, then sends the oper
 reaches the learner. Each restart is a ``worker_restart`` line in metrics.jsonl, as on local
 workers. Every wait is bounded, and SIGTERM or Ctrl-C ends it within seconds: the actors'
 answers get ``STOP_GRACE_S`` more (a step in flight finishes and the run stops at its clean
-point), then the wait ends with one line.
-
-Ray is an optional dependency (``pip install drive-rl[ray]``), imported only here and in
-``ray_cluster.py``, when used.
+point), then the wait ends with one line. A lost head (``ray_cluster.check_head``, at a failure
+and every ``HEAD_CHECK_S`` of a wait) stops the run in one line. Ray is an optional dependency
+(``pip install drive-rl[ray]``), imported only here and in ``ray_cluster.py``, when used.
 """
 
 from __future__ import annotations
@@ -40,6 +39,7 @@ import numpy as np
 from drive_rl.agents.base import Action, plain_action
 from drive_rl.config import Scenario
 from drive_rl.errors import UserError
+from drive_rl.training import ray_cluster
 from drive_rl.training.plan import schedule_plan
 from drive_rl.training.pool import BasePool, Op
 from drive_rl.training.pool_interface import Pool
@@ -48,6 +48,7 @@ from drive_rl.training.recovery import MAX_FAILURES
 
 START_LIMIT_S = 120.0
 """The longest the pool waits for its actors to be placed and their envs built [s]."""
+HEAD_CHECK_S = 5.0  # how often a wait checks that the head still answers [s]
 
 STOP_GRACE_S = 5.0
 """After SIGTERM or Ctrl-C, how much longer the pool waits for its actors' answers [s]."""
@@ -234,6 +235,7 @@ class RayPool(BasePool):
     def _recover(self, g: int, lost: dict[int, str]) -> None:
         """Count the failure, back off, replace each lost actor, replay its episode."""
         while lost:
+            ray_cluster.check_head()  # a lost head: one line now, not Ray's exit in 60 s
             envs = sorted(lost)
             delay_s = self.recovery.failed(g, envs, lost[envs[0]], backs_off=True)  # or stops
             for i in envs:
@@ -282,8 +284,12 @@ class RayPool(BasePool):
         ready: list[Any] = []
         late = list(refs)
         deadline = time.monotonic() + limit_s
+        head_checked = time.monotonic()
         with signals_end_the_wait() as signals:
             while True:
+                if late and time.monotonic() - head_checked > HEAD_CHECK_S:
+                    ray_cluster.check_head()  # Ray sees its head lost 30-60 s late
+                    head_checked = time.monotonic()
                 if signals and self._signalled is None:
                     self._signalled = (signal.Signals(signals[0]).name, time.monotonic())
                 stop_by = math.inf if self._signalled is None else self._signalled[1] + grace_s
