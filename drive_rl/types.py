@@ -7,11 +7,14 @@ above ``traffic/`` ever touches a simulator API (SMARTS' ``Provider -> ProviderS
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+import operator
+from dataclasses import dataclass, field, fields
 from enum import IntEnum
-from typing import Protocol
+from typing import Protocol, TypeVar
 
 import numpy as np
+
+_T = TypeVar("_T")
 
 
 class Maneuver(IntEnum):
@@ -26,11 +29,27 @@ class Maneuver(IntEnum):
 
 N_MANEUVERS = len(Maneuver)
 
+
+def _pickled_by_values(cls: type[_T]) -> type[_T]:
+    """Pickle ``cls`` as (class, field values): the dataclass's own pickling of a slots class
+    looks its fields up by name (``dataclasses.fields``) for every object on both sides, most of
+    what a step info carrying a snapshot cost the pool's pipes (a worker sends one per decision
+    where a recorder may want it). The object unpickled is the same: ``cls(*values)``."""
+    values = operator.attrgetter(*(f.name for f in fields(cls)))  # type: ignore[arg-type]
+
+    def __reduce__(self: _T) -> tuple[type[_T], tuple]:
+        return cls, values(self)
+
+    cls.__reduce__ = __reduce__  # type: ignore[assignment, method-assign]
+    return cls
+
+
 EGO_DRIVERS = ("policy", "simulator")
 """Who drives the ego: the policy's maneuvers, or the simulator's own driver model (the ``rule``
 baseline: IDM + MOBIL in highway-env, SUMO's car-following and lane-change models)."""
 
 
+@_pickled_by_values
 @dataclass(frozen=True, slots=True)
 class VehicleState:
     """One vehicle in the world frame."""
@@ -53,6 +72,7 @@ class VehicleState:
         )
 
 
+@_pickled_by_values
 @dataclass(frozen=True, slots=True)
 class LaneAhead:
     """A lane beside the ego (or its own) as the ego's route sees it."""
@@ -68,6 +88,7 @@ NO_LANE = LaneAhead()
 OPEN_LANE = LaneAhead(present=True)
 
 
+@_pickled_by_values
 @dataclass(frozen=True, slots=True)
 class SignalAhead:
     """The next traffic signal on the ego's route, as its driver sees it."""
@@ -82,6 +103,7 @@ class SignalAhead:
     in the program) [s]."""
 
 
+@_pickled_by_values
 @dataclass(frozen=True, slots=True)
 class JunctionFoe:
     """A vehicle whose path crosses or merges with the ego's in a junction ahead (SUMO's
@@ -98,6 +120,7 @@ class JunctionFoe:
     foe_yields: bool  # it must give way to the ego
 
 
+@_pickled_by_values
 @dataclass(frozen=True, slots=True)
 class SignalLight:
     """One signal head (a controlled link's stop line) near the ego, for drawing."""
@@ -107,6 +130,7 @@ class SignalLight:
     state: str  # "red", "yellow", "green", "yield" or "off"
 
 
+@_pickled_by_values
 @dataclass(frozen=True, slots=True)
 class TrafficSnapshot:
     """What a backend reports after reset or after one decision period."""
@@ -149,6 +173,7 @@ _MASKS: dict[tuple[Maneuver, ...], np.ndarray] = {}
 """The mask of each tuple of available maneuvers, made once (a snapshot hands out copies)."""
 
 
+@_pickled_by_values
 @dataclass(frozen=True, slots=True)
 class Lane:
     """A lane centre line as a polyline in the world frame, for drawing."""
@@ -158,6 +183,7 @@ class Lane:
     width_m: float = 4.0
 
 
+@_pickled_by_values
 @dataclass(frozen=True, slots=True)
 class RoadGeometry:
     lanes: tuple[Lane, ...]

@@ -25,7 +25,7 @@ import numpy as np
 from drive_rl.agents.actor import NumpyActor
 from drive_rl.agents.base import ActOutput, Transition
 from drive_rl.training.schedule import Finished, Schedule, StepResult
-from drive_rl.training.worker_env import Chunk
+from drive_rl.training.worker_env import Chunk, PackedSnapshot
 
 if TYPE_CHECKING:
     from drive_rl.agents.base import RolloutAgent
@@ -107,8 +107,9 @@ class WorkerRollouts(Schedule):
         assert self.uniforms is not None
         first, end = span
         snapshots = bool(self.loop.hooks)  # which episodes a hook keeps is known only here
+        packed = self.loop.pool.workers  # a chunk in a pipe: its snapshots go as bytes
         plans = {
-            i: (self.chunk_episode_of_env[i], self.uniforms[first:end, i], snapshots)
+            i: (self.chunk_episode_of_env[i], self.uniforms[first:end, i], snapshots, packed)
             for i in self.loop.pool.group_envs[group]
         }
         # (episodes reset in a rollout carry the fade's stage at its start: env/teacher.py)
@@ -142,6 +143,9 @@ class WorkerRollouts(Schedule):
             self._new_rollout()
         return result
 
+    def _kept(self, episode: int) -> bool:
+        return any(hook.keeps(episode) for hook in self.loop.hooks)
+
     def _take_chunks(self, chunks: list[Chunk]) -> StepResult:
         """The chunks of every env (env order) as the full-width steps they are: hooks,
         metrics, new episodes and the agent's ``observe``, step by step."""
@@ -174,6 +178,13 @@ class WorkerRollouts(Schedule):
                     loop.open_slot(i, loop.slots[i].episode_of_env + 1, seed, counted)
                     started.append((i, info))
             infos = [chunk.infos[t] for chunk in chunks]
+            for slot, info in zip(played_in, infos, strict=True):
+                packed = info.get("snapshot")
+                if isinstance(packed, PackedSnapshot):
+                    if slot.counted and slot.hooked and self._kept(slot.episode):
+                        info["snapshot"] = packed.unpack()
+                    else:
+                        del info["snapshot"]  # no hook reads it (``EpisodeHook.keeps``)
             finished += loop.record_step(envs, played_in, out, transition, infos, started)
             stats = loop.agent.observe(transition) or stats
             self.steps_done += 1

@@ -11,6 +11,7 @@ No torch here: the workers import this module, and they need only the env (and t
 from __future__ import annotations
 
 import os
+import pickle
 import signal
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
@@ -164,9 +165,22 @@ def quiet_worker(*args: Any) -> None:
         os._exit(0)
 
 
-ChunkPlan = tuple[int, np.ndarray, bool]
+@dataclass(frozen=True)
+class PackedSnapshot:
+    """A step info's snapshot as a worker sends it in a chunk: pickled there, unpickled by the
+    parent only for the steps of an episode a hook keeps (one in ``record_every``); the rest
+    cross the pipe as bytes, with no object built on either side of it for each vehicle."""
+
+    data: bytes
+
+    def unpack(self) -> Any:
+        return pickle.loads(self.data)
+
+
+ChunkPlan = tuple[int, np.ndarray, bool, bool]
 """One env's part of a chunk: (the running episode's number for that env (seed plan), the
-chunk's uniforms (T,), whether step infos carry snapshots)."""
+chunk's uniforms (T,), whether step infos carry snapshots, whether they carry them packed
+(:class:`PackedSnapshot`: the env lives in another process than the loop))."""
 
 
 @dataclass
@@ -187,7 +201,7 @@ class Chunk:
     next_mask: np.ndarray  # (T, A)
     terminated: np.ndarray  # (T,)
     truncated: np.ndarray  # (T,)
-    infos: list[dict[str, Any]] = field(default_factory=list)
+    infos: list[dict[str, Any]] = field(default_factory=list)  # snapshots: PackedSnapshot
     resets: dict[int, tuple[int, bool, dict[str, Any]]] = field(default_factory=dict)
     episode_of_env: int = 0
     end_obs: np.ndarray | None = None
@@ -198,7 +212,7 @@ def play_chunk(env: WorkerEnv, actor: NumpyActor, seeds: SeedPlan, plan: ChunkPl
     """Play ``len(uniforms)`` decisions of a rollout in ``env`` (the worker side), acting with
     ``actor``: step t samples with ``uniforms[t]``; an ended episode is reset at once with the
     seed plan's seed for this env's next episode."""
-    episode_of_env, uniforms, snapshots = plan
+    episode_of_env, uniforms, snapshots, packed = plan
     steps = len(uniforms)
     obs, mask, unsafe = env.last_obs, env.last_mask, env.last_unsafe
     obs_size, n_actions = int(np.size(obs)), len(mask)
@@ -223,6 +237,10 @@ def play_chunk(env: WorkerEnv, actor: NumpyActor, seeds: SeedPlan, plan: ChunkPl
         obs, reward, terminated, truncated, info = env.step(int(chunk.actions[t]))
         chunk.rewards[t], chunk.terminated[t], chunk.truncated[t] = reward, terminated, truncated
         chunk.next_obs[t], chunk.next_mask[t] = np.reshape(obs, -1), info["action_mask"]
+        if packed and "snapshot" in info:  # unpacked only where a hook keeps the episode
+            info["snapshot"] = PackedSnapshot(
+                pickle.dumps(info["snapshot"], pickle.HIGHEST_PROTOCOL)
+            )
         chunk.infos.append(info)
         if terminated or truncated:
             episode_of_env += 1
