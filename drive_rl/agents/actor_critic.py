@@ -45,6 +45,7 @@ from drive_rl.agents.networks import (
     numpy_linear,
     orthogonal_init,
 )
+from drive_rl.agents.optim import adam, adam_step
 from drive_rl.errors import UserError
 from drive_rl.spaces import VehicleRows
 
@@ -379,7 +380,7 @@ class _ActorCriticAgent:
         self.net = PolicyValueNet(
             self.obs_size, self.n_actions, config.hidden, self.generator, rows
         )
-        self.optimizer = torch.optim.Adam(self.net.parameters(), lr=config.lr, eps=1e-5, fused=True)
+        self.optimizer = adam(self.net.parameters(), lr=config.lr, eps=1e-5, fused=True)
         self.decisions = 0  # transitions observed
         self.updates = 0  # gradient updates done (rollouts or episode batches)
 
@@ -445,7 +446,7 @@ class _ActorCriticAgent:
         norm = nn.utils.clip_grad_norm_(self.net.parameters(), self.config.max_grad_norm)
         for group in self.optimizer.param_groups:  # from decisions, so a resume continues it
             group["lr"] = self.learning_rate()
-        self.optimizer.step()
+        adam_step(self.optimizer)
         return float(norm)
 
     def state_dict(self) -> dict[str, Any]:
