@@ -1,22 +1,30 @@
 """Benchmark: episode resets and decisions/s on a signalised SUMO network, against raw libsumo.
 
     .venv/bin/python tools/bench_sumo_resets.py [--scenario sumo-grid] [--warmup-s 300]
-        [--resets 40] [--decisions 1000] [--runs 5]
+        [--resets 40] [--decisions 1000] [--episode-decisions 100] [--runs 5]
 
 Side by side, each part in a fresh process (libsumo starts clean), ``--runs`` times with the
 parts interleaved run by run (drift in the machine's load hits all alike); printed: the median
 of the runs with their range, wall time and per CPU-second (which other load on the machine
-changes less), and the load average before and after:
+changes less), and the load average before and after each run:
 
 1. raw libsumo, the usual way: ``simulation.load`` with a new seed, then the whole warm-up
    (``sumo.warmup_s`` of traffic), per reset. What drive-rl did before saved warm-ups, and what
    sumo-rl and hand-written loops do.
-2. drive-rl's ``SumoBackend.reset``: a reload from one of ``sumo.warmup_states`` saved warm-ups
-   (once each are made) plus 0-9 s of traffic. Reported: the median reset once the states exist,
-   and what making them cost.
-3. decisions/s of the SUMO ``DrivingEnv`` with a random policy over maneuvers, resets included
-   (episodes end as they end: crash, red light, time limit), beside a raw libsumo loop that steps
-   the same decision periods with a context subscription per decision and the same reset.
+2. raw libsumo, the floor of a reset from a saved warm-up: ``simulation.load`` with the seed and
+   ``--load-state`` of one of ``sumo.warmup_states`` saved warm-ups, the seed's 0-9 s more
+   traffic, the ego added and stepped until it departs (what drive-rl's reset must do at least).
+3. drive-rl's ``SumoBackend.reset``: the same reload plus what drive-rl adds (signal shift, the
+   ego's modes, subscriptions, the first snapshot); the same seeds as part 2. Making the saved
+   states (once per worker) is reported apart and not timed in the resets.
+4. decisions/s of the SUMO ``DrivingEnv`` with a seeded random policy over maneuvers, resets
+   included (episodes end as they end: crash, red light, time limit, or are reset after
+   ``--episode-decisions``, so a run has resets enough to weigh). The episodes it played
+   (backend seed and decisions of each) are written down, and
+5. a raw libsumo loop plays the very same episodes: per episode the same reload as part 2 with
+   that seed, then as many decision periods of SUMO steps, a context subscription read per
+   decision. Both sides play the same resets and decisions, in every run (the env part is
+   seeded, and its episodes are checked to be the same in each run).
 
 Not a test: figures depend on the machine and on what else runs on it.
 """
@@ -29,6 +37,7 @@ import os
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -37,6 +46,8 @@ sys.path.insert(0, str(REPO))
 
 
 WARMUP_S: float | None = None  # --warmup-s: the scenario's warm-up replaced
+EPISODE_DECISIONS = 100  # --episode-decisions: an episode still running after these is reset
+EXTRA_TRAFFIC_S = 10  # as drive_rl.traffic.sumo.EXTRA_TRAFFIC_S (imported late: keep it light)
 
 
 def _scenario(name: str):
@@ -52,7 +63,21 @@ def _scenario(name: str):
     return scenario
 
 
-def raw_resets(scenario_name: str, resets: int) -> dict:
+def _timed(samples: list[float], cpu: list[float]):
+    """A context that appends the wall and CPU seconds of its block."""
+    import contextlib
+
+    @contextlib.contextmanager
+    def block():
+        start, cpu_start = time.perf_counter(), time.process_time()
+        yield
+        samples.append(time.perf_counter() - start)
+        cpu.append(time.process_time() - cpu_start)
+
+    return block()
+
+
+def raw_resets(scenario_name: str, count: int, _plan: str) -> dict:
     import libsumo as ls
 
     from drive_rl.traffic.sumo_files import prepare
@@ -62,13 +87,12 @@ def raw_resets(scenario_name: str, resets: int) -> dict:
     assert section is not None
     inputs = prepare(scenario)
     ls.start(inputs.sumo_args(0, section.step_length_s))
-    times, cpu = [], []
-    for seed in range(resets):
-        start, cpu_start = time.perf_counter(), time.process_time()
-        ls.simulation.load(inputs.sumo_args(seed, section.step_length_s)[1:])
-        ls.simulation.step(inputs.begin_s + section.warmup_s)
-        times.append(time.perf_counter() - start)
-        cpu.append(time.process_time() - cpu_start)
+    times: list[float] = []
+    cpu: list[float] = []
+    for seed in range(count):
+        with _timed(times, cpu):
+            ls.simulation.load(inputs.sumo_args(seed, section.step_length_s)[1:])
+            ls.simulation.step(inputs.begin_s + section.warmup_s)
     ls.close()
     return {
         "reset_ms": 1000 * statistics.median(times),
@@ -76,7 +100,93 @@ def raw_resets(scenario_name: str, resets: int) -> dict:
     }
 
 
-def drive_rl_resets(scenario_name: str, resets: int) -> dict:
+class _RawReload:
+    """Raw libsumo with saved warm-ups: the floor of drive-rl's reset (same reload, same more
+    traffic, the ego added), nothing of drive-rl's on top."""
+
+    def __init__(self, scenario_name: str) -> None:
+        import libsumo as ls
+
+        from drive_rl.traffic.sumo_files import prepare
+
+        self.ls = ls
+        self.scenario = _scenario(scenario_name)
+        self.section = self.scenario.sumo
+        assert self.section is not None
+        self.inputs = prepare(self.scenario)
+        self.steps = round(self.scenario.episode.decision_period_s / self.section.step_length_s)
+        self.dir = tempfile.mkdtemp(prefix="bench-raw-warmups-")
+        self.states: list[str] = []
+        ls.start(self.inputs.sumo_args(0, self.section.step_length_s))
+        for slot in range(self.section.warmup_states):  # made once, as drive-rl does: not timed
+            ls.simulation.load(self.inputs.sumo_args(slot, self.section.step_length_s)[1:])
+            ls.simulation.step(self.inputs.begin_s + self.section.warmup_s)
+            self.states.append(os.path.join(self.dir, f"warmup-{slot}.xml"))
+            ls.simulation.saveState(self.states[-1])
+
+    def reset(self, seed: int) -> None:
+        from drive_rl.traffic.sumo_files import EGO_ID, EGO_ROUTE_ID
+
+        ls, slots = self.ls, len(self.states)
+        args = self.inputs.sumo_args(seed, self.section.step_length_s)[1:]
+        ls.simulation.load([*args, "--load-state", self.states[seed % slots]])
+        extra_s = (seed // slots) % EXTRA_TRAFFIC_S
+        if extra_s:
+            ls.simulation.step(ls.simulation.getTime() + extra_s)
+        ls.route.add(EGO_ROUTE_ID, list(self.inputs.ego_edges))
+        speed = str(
+            min(
+                self.section.ego_depart_speed_mps,
+                ls.lane.getMaxSpeed(f"{self.inputs.ego_edges[0]}_0"),
+            )
+        )
+        ls.vehicle.add(EGO_ID, EGO_ROUTE_ID, departLane="best", departSpeed=speed)
+        while EGO_ID not in ls.simulation.getDepartedIDList():
+            ls.simulation.step()
+
+    def decide(self) -> None:
+        """One decision period of SUMO steps, then the ego's surroundings read once."""
+        from drive_rl.traffic.sumo_files import EGO_ID
+
+        ls, c = self.ls, self.ls.constants
+        for _ in range(self.steps):
+            ls.simulation.step()
+        if EGO_ID in ls.vehicle.getIDList():
+            radius = self.section.neighbour_radius_m
+            ls.vehicle.subscribeContext(
+                EGO_ID, c.CMD_GET_VEHICLE_VARIABLE, radius, [c.VAR_POSITION, c.VAR_SPEED]
+            )
+            ls.vehicle.getContextSubscriptionResults(EGO_ID)
+            ls.vehicle.unsubscribeContext(EGO_ID, c.CMD_GET_VEHICLE_VARIABLE, radius)
+
+    def close(self) -> None:
+        import shutil
+
+        self.ls.close()
+        shutil.rmtree(self.dir, ignore_errors=True)
+
+
+def _reset_seeds(slots: int, count: int) -> range:
+    """Seeds of the timed resets: after the slots (whose first use makes the states), so each
+    reset loads a saved one, and with every amount of more traffic."""
+    return range(slots, slots + count)
+
+
+def raw_reloads(scenario_name: str, count: int, _plan: str) -> dict:
+    raw = _RawReload(scenario_name)
+    times: list[float] = []
+    cpu: list[float] = []
+    for seed in _reset_seeds(len(raw.states), count):
+        with _timed(times, cpu):
+            raw.reset(seed)
+    raw.close()
+    return {
+        "reset_ms": 1000 * statistics.median(times),
+        "reset_cpu_ms": 1000 * statistics.median(cpu),
+    }
+
+
+def drive_rl_resets(scenario_name: str, count: int, _plan: str) -> dict:
     from drive_rl.traffic.sumo import SumoBackend
 
     scenario = _scenario(scenario_name)
@@ -87,12 +197,11 @@ def drive_rl_resets(scenario_name: str, resets: int) -> dict:
     for slot in range(slots):
         backend.reset(slot)
     making_s = time.perf_counter() - start
-    times, cpu = [], []
-    for seed in range(slots, slots + resets):
-        start, cpu_start = time.perf_counter(), time.process_time()
-        backend.reset(seed)
-        times.append(time.perf_counter() - start)
-        cpu.append(time.process_time() - cpu_start)
+    times: list[float] = []
+    cpu: list[float] = []
+    for seed in _reset_seeds(slots, count):
+        with _timed(times, cpu):
+            backend.reset(seed)
     backend.close()
     return {
         "reset_ms": 1000 * statistics.median(times),
@@ -101,90 +210,75 @@ def drive_rl_resets(scenario_name: str, resets: int) -> dict:
     }
 
 
-def env_decisions(scenario_name: str, decisions: int) -> dict:
+def env_decisions(scenario_name: str, decisions: int, plan: str) -> dict:
+    """The env's decisions; the episodes it played go to ``plan`` (JSON: [seed, decisions] per
+    episode, the first one's reset untimed)."""
     import numpy as np
 
     from drive_rl.env.driving_env import DrivingEnv
 
     env = DrivingEnv(_scenario(scenario_name))
-    assert env.scenario.sumo is not None
+    assert env.scenario.sumo is not None and env.backend is not None
     for slot in range(env.scenario.sumo.warmup_states):  # made once per worker: not timed
         env.backend.reset(slot)
+    episodes: list[list[int]] = []
+    backend_reset = env.backend.reset
+
+    def reset_and_note(seed: int):  # the backend seeds the env draws, for the raw side
+        episodes.append([seed, 0])
+        return backend_reset(seed)
+
+    env.backend.reset = reset_and_note  # type: ignore[method-assign]
     rng = np.random.default_rng(0)
     env.reset(seed=0)
-    resets = 0
-    start, cpu_start = time.perf_counter(), time.process_time()
-    for _ in range(decisions):
-        _obs, _r, terminated, truncated, _info = env.step(int(rng.integers(0, 5)))
-        if terminated or truncated:
-            env.reset()
-            resets += 1
-    elapsed, cpu = time.perf_counter() - start, time.process_time() - cpu_start
+    times: list[float] = []
+    cpu: list[float] = []
+    with _timed(times, cpu):
+        for done in range(decisions):
+            _obs, _r, terminated, truncated, _info = env.step(int(rng.integers(0, 5)))
+            episodes[-1][1] += 1
+            ended = terminated or truncated or episodes[-1][1] >= EPISODE_DECISIONS
+            if ended and done < decisions - 1:
+                env.reset()
     env.close()
+    Path(plan).write_text(json.dumps(episodes))
     return {
-        "decisions_per_s": decisions / elapsed,
-        "decisions_per_cpu_s": decisions / cpu,
-        "resets": resets,
+        "decisions_per_s": decisions / times[0],
+        "decisions_per_cpu_s": decisions / cpu[0],
+        "resets": len(episodes) - 1,
+        "episodes": episodes,
     }
 
 
-def raw_decisions(scenario_name: str, decisions: int) -> dict:
-    """The floor: SUMO stepping the same decision periods, a context subscription per decision,
-    episodes of the scenario's length, each reset by a reload of one saved state."""
-    import libsumo as ls
-
-    from drive_rl.traffic.sumo_files import EGO_ID, EGO_ROUTE_ID, prepare
-
-    scenario = _scenario(scenario_name)
-    section = scenario.sumo
-    assert section is not None
-    inputs = prepare(scenario)
-    steps = round(scenario.episode.decision_period_s / section.step_length_s)
-    args = inputs.sumo_args(0, section.step_length_s)
-    ls.start(args)
-    ls.simulation.step(inputs.begin_s + section.warmup_s)
-    state = str(Path("/tmp") / "bench-raw-warmup.xml")
-    ls.simulation.saveState(state)
-    c = ls.constants
-
-    def reset() -> None:
-        ls.simulation.load([*args[1:], "--load-state", state])
-        ls.route.add(EGO_ROUTE_ID, list(inputs.ego_edges))
-        ls.vehicle.add(EGO_ID, EGO_ROUTE_ID, departLane="best", departSpeed="10")
-        while EGO_ID not in ls.simulation.getDepartedIDList():
-            ls.simulation.step()
-
-    reset()
-    in_episode = resets = 0
-    start, cpu_start = time.perf_counter(), time.process_time()
-    for _ in range(decisions):
-        for _ in range(steps):
-            ls.simulation.step()
-        gone = EGO_ID not in ls.vehicle.getIDList()
-        if not gone:
-            ls.vehicle.subscribeContext(
-                EGO_ID, c.CMD_GET_VEHICLE_VARIABLE, 120.0, [c.VAR_POSITION, c.VAR_SPEED]
-            )
-            ls.vehicle.getContextSubscriptionResults(EGO_ID)
-            ls.vehicle.unsubscribeContext(EGO_ID, c.CMD_GET_VEHICLE_VARIABLE, 120.0)
-        in_episode += 1
-        if gone or in_episode >= scenario.episode.max_decisions:
-            reset()
-            in_episode = 0
-            resets += 1
-    elapsed, cpu = time.perf_counter() - start, time.process_time() - cpu_start
-    ls.close()
+def raw_decisions(scenario_name: str, decisions: int, plan: str) -> dict:
+    """The floor: the env's episodes (``plan``) replayed with raw libsumo, reset as in part 2,
+    each decision a period of SUMO steps and one context subscription."""
+    episodes = json.loads(Path(plan).read_text())
+    assert sum(n for _seed, n in episodes) == decisions, "the plan is of another --decisions"
+    raw = _RawReload(scenario_name)
+    raw.reset(episodes[0][0])
+    times: list[float] = []
+    cpu: list[float] = []
+    with _timed(times, cpu):
+        for index, (_seed, count) in enumerate(episodes):
+            if index:
+                raw.reset(episodes[index][0])
+            for _ in range(count):
+                raw.decide()
+    raw.close()
     return {
-        "decisions_per_s": decisions / elapsed,
-        "decisions_per_cpu_s": decisions / cpu,
-        "resets": resets,
+        "decisions_per_s": decisions / times[0],
+        "decisions_per_cpu_s": decisions / cpu[0],
+        "resets": len(episodes) - 1,
+        "episodes": episodes,
     }
 
 
 PARTS = {
     "raw_resets": raw_resets,
+    "raw_reloads": raw_reloads,
     "drive_rl_resets": drive_rl_resets,
-    "env_decisions": env_decisions,
+    "env_decisions": env_decisions,  # before raw_decisions: it writes the episodes to replay
     "raw_decisions": raw_decisions,
 }
 
@@ -196,25 +290,41 @@ def main() -> None:
     parser.add_argument("--resets", type=int, default=40)
     parser.add_argument("--decisions", type=int, default=1000)
     parser.add_argument("--runs", type=int, default=5)
+    parser.add_argument(
+        "--episode-decisions",
+        type=int,
+        default=100,
+        help="reset an episode still running after this many decisions (default %(default)s)",
+    )
     parser.add_argument("--part", choices=sorted(PARTS), help=argparse.SUPPRESS)
+    parser.add_argument("--plan", help=argparse.SUPPRESS)
     args = parser.parse_args()
-    global WARMUP_S
-    WARMUP_S = args.warmup_s
+    global WARMUP_S, EPISODE_DECISIONS
+    WARMUP_S, EPISODE_DECISIONS = args.warmup_s, args.episode_decisions
     if args.part:  # one part, in this (fresh) process
-        count = args.resets if args.part.endswith("resets") else args.decisions
-        print(json.dumps(PARTS[args.part](args.scenario, count)))
+        count = args.decisions if args.part.endswith("decisions") else args.resets
+        print(json.dumps(PARTS[args.part](args.scenario, count, args.plan)))
         return
-    load_before = _load()
+    loads = [_load()]
     results: dict[str, list[dict]] = {part: [] for part in PARTS}
-    for _run in range(args.runs):
-        for part in PARTS:
-            done = subprocess.run(
-                [sys.executable, __file__, "--part", part, "--scenario", args.scenario,
-                 "--resets", str(args.resets), "--decisions", str(args.decisions),
-                 *(["--warmup-s", str(args.warmup_s)] if args.warmup_s is not None else [])],
-                capture_output=True, text=True, check=True,
-            )  # fmt: skip
-            results[part].append(json.loads(done.stdout.strip().splitlines()[-1]))
+    with tempfile.TemporaryDirectory(prefix="bench-sumo-resets-") as tmp:
+        plan = str(Path(tmp) / "episodes.json")
+        for _run in range(args.runs):
+            for part in PARTS:
+                done = subprocess.run(
+                    [sys.executable, __file__, "--part", part, "--scenario", args.scenario,
+                     "--resets", str(args.resets), "--decisions", str(args.decisions),
+                     "--plan", plan, "--episode-decisions", str(args.episode_decisions),
+                     *(["--warmup-s", str(args.warmup_s)] if args.warmup_s is not None else [])],
+                    capture_output=True, text=True, check=True,
+                )  # fmt: skip
+                results[part].append(json.loads(done.stdout.strip().splitlines()[-1]))
+            loads.append(_load())
+    played = {
+        json.dumps(r["episodes"]) for p in ("env_decisions", "raw_decisions") for r in results[p]
+    }
+    if len(played) != 1:
+        sys.exit("the env played other episodes in another run: not deterministic")
 
     def median(part: str, key: str) -> float:
         return statistics.median(r[key] for r in results[part])
@@ -223,39 +333,53 @@ def main() -> None:
         values = sorted(r[key] for r in results[part])
         return f"{values[0]:.0f}-{values[-1]:.0f}"
 
+    def ratios(key: str) -> str:
+        """Median and range of the run-by-run ratio env / raw (each run's pair ran back to back)."""
+        paired = sorted(
+            e[key] / r[key]
+            for e, r in zip(results["env_decisions"], results["raw_decisions"], strict=True)
+        )
+        return f"{statistics.median(paired):.2f}x ({paired[0]:.2f}-{paired[-1]:.2f})"
+
     warmup = f", warm-up {args.warmup_s:g} s" if args.warmup_s is not None else ""
     print(
         f"scenario {args.scenario}{warmup}: medians of {args.runs} runs (range), "
-        f"{args.resets} resets and {args.decisions} decisions per run; {os.cpu_count()} CPUs, "
-        f"load average before {load_before}, after {_load()}"
+        f"{args.resets} resets and {args.decisions} decisions per run (episodes of at most "
+        f"{args.episode_decisions}); {os.cpu_count()} CPUs, "
+        f"load average (1, 5, 15 min) before and after each run: {' | '.join(loads)}"
     )
-    raw, ours = median("raw_resets", "reset_ms"), median("drive_rl_resets", "reset_ms")
+    full, floor = median("raw_resets", "reset_ms"), median("raw_reloads", "reset_ms")
+    ours = median("drive_rl_resets", "reset_ms")
     print(
-        f"reset, raw libsumo (load + warm-up): {raw:8.1f} ms ({spread('raw_resets', 'reset_ms')}), "
+        f"reset, raw libsumo (load + warm-up):        {full:8.1f} ms "
+        f"({spread('raw_resets', 'reset_ms')}), "
         f"CPU {median('raw_resets', 'reset_cpu_ms'):.1f} ms"
     )
     print(
-        f"reset, drive-rl (saved warm-up):     {ours:8.1f} ms "
+        f"reset, raw libsumo (load of a saved state): {floor:8.1f} ms "
+        f"({spread('raw_reloads', 'reset_ms')}), CPU {median('raw_reloads', 'reset_cpu_ms'):.1f} ms"
+    )
+    print(
+        f"reset, drive-rl (saved warm-up):            {ours:8.1f} ms "
         f"({spread('drive_rl_resets', 'reset_ms')}), "
-        f"CPU {median('drive_rl_resets', 'reset_cpu_ms'):.1f} ms  ({raw / ours:.1f}x faster; "
-        f"making the states once: {median('drive_rl_resets', 'making_states_s'):.1f} s)"
+        f"CPU {median('drive_rl_resets', 'reset_cpu_ms'):.1f} ms  ({full / ours:.1f}x faster than "
+        "load + warm-up; making the states once: "
+        f"{median('drive_rl_resets', 'making_states_s'):.1f} s)"
     )
-    env, floor = (
-        median("env_decisions", "decisions_per_s"),
-        median("raw_decisions", "decisions_per_s"),
+    episodes = results["env_decisions"][0]["episodes"]
+    print(
+        f"decisions/s with resets (the same {len(episodes) - 1} resets and {args.decisions} "
+        "decisions on both sides): DrivingEnv {median('env_decisions', 'decisions_per_s'):.0f} "
+        f"({spread('env_decisions', 'decisions_per_s')}), raw libsumo "
+        f"{median('raw_decisions', 'decisions_per_s'):.0f} "
+        f"({spread('raw_decisions', 'decisions_per_s')}) "
+        f"= {ratios('decisions_per_s')} run by run"
     )
     print(
-        f"decisions/s with resets: DrivingEnv {env:.0f} "
-        f"({spread('env_decisions', 'decisions_per_s')}; "
-        f"{median('env_decisions', 'resets'):.0f} resets), raw libsumo {floor:.0f} "
-        f"({spread('raw_decisions', 'decisions_per_s')}; "
-        f"{median('raw_decisions', 'resets'):.0f} resets) = {env / floor:.2f}x"
-    )
-    env_cpu = median("env_decisions", "decisions_per_cpu_s")
-    floor_cpu = median("raw_decisions", "decisions_per_cpu_s")
-    print(
-        f"  per CPU-second: DrivingEnv {env_cpu:.0f}, raw libsumo {floor_cpu:.0f} "
-        f"= {env_cpu / floor_cpu:.2f}x"
+        f"  per CPU-second: DrivingEnv {median('env_decisions', 'decisions_per_cpu_s'):.0f} "
+        f"({spread('env_decisions', 'decisions_per_cpu_s')}), raw libsumo "
+        f"{median('raw_decisions', 'decisions_per_cpu_s'):.0f} "
+        f"({spread('raw_decisions', 'decisions_per_cpu_s')}) = {ratios('decisions_per_cpu_s')}"
     )
 
 

@@ -225,8 +225,10 @@ class SumoBackend:
             slot, extra_s = seed % slots, (seed // slots) % EXTRA_TRAFFIC_S
             state = self._saved_warmup(ls, slot)
             # A reload that starts from the state (``--load-state``), not ``loadState`` into the
-            # running simulation: that keeps internal state of the vehicles it replaces (lane
-            # change and junction bookkeeping) and the same state then drives on differently.
+            # running simulation (which skips the network's re-parse, about half of a reset):
+            # even with SUMO's random streams put in the state file as this reload seeds them,
+            # the traffic differs from the first step on, or from the first vehicle a flow
+            # inserts after a reload without state (tools/check_sumo_loadstate.py).
             # The random streams are not saved with it: libsumo counts their draws over the whole
             # process, so a saved count would depend on what ran before. The reload seeds them
             # from the episode's seed instead, so the traffic after the warm-up differs by seed.
