@@ -369,7 +369,7 @@ def main() -> None:
     episodes = results["env_decisions"][0]["episodes"]
     print(
         f"decisions/s with resets (the same {len(episodes) - 1} resets and {args.decisions} "
-        "decisions on both sides): DrivingEnv {median('env_decisions', 'decisions_per_s'):.0f} "
+        f"decisions on both sides): DrivingEnv {median('env_decisions', 'decisions_per_s'):.0f} "
         f"({spread('env_decisions', 'decisions_per_s')}), raw libsumo "
         f"{median('raw_decisions', 'decisions_per_s'):.0f} "
         f"({spread('raw_decisions', 'decisions_per_s')}) "
