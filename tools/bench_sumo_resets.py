@@ -172,18 +172,24 @@ def _reset_seeds(slots: int, count: int) -> range:
     return range(slots, slots + count)
 
 
-def raw_reloads(scenario_name: str, count: int, _plan: str) -> dict:
-    raw = _RawReload(scenario_name)
+def _time_resets(reset, seeds: range) -> dict:
+    """The median wall and CPU milliseconds of ``reset(seed)`` over ``seeds``."""
     times: list[float] = []
     cpu: list[float] = []
-    for seed in _reset_seeds(len(raw.states), count):
+    for seed in seeds:
         with _timed(times, cpu):
-            raw.reset(seed)
-    raw.close()
+            reset(seed)
     return {
         "reset_ms": 1000 * statistics.median(times),
         "reset_cpu_ms": 1000 * statistics.median(cpu),
     }
+
+
+def raw_reloads(scenario_name: str, count: int, _plan: str) -> dict:
+    raw = _RawReload(scenario_name)
+    timed = _time_resets(raw.reset, _reset_seeds(len(raw.states), count))
+    raw.close()
+    return timed
 
 
 def drive_rl_resets(scenario_name: str, count: int, _plan: str) -> dict:
@@ -197,17 +203,9 @@ def drive_rl_resets(scenario_name: str, count: int, _plan: str) -> dict:
     for slot in range(slots):
         backend.reset(slot)
     making_s = time.perf_counter() - start
-    times: list[float] = []
-    cpu: list[float] = []
-    for seed in _reset_seeds(slots, count):
-        with _timed(times, cpu):
-            backend.reset(seed)
+    timed = _time_resets(backend.reset, _reset_seeds(slots, count))
     backend.close()
-    return {
-        "reset_ms": 1000 * statistics.median(times),
-        "reset_cpu_ms": 1000 * statistics.median(cpu),
-        "making_states_s": making_s,
-    }
+    return {**timed, "making_states_s": making_s}
 
 
 def env_decisions(scenario_name: str, decisions: int, plan: str) -> dict:
