@@ -102,6 +102,14 @@ def lane_markings(road: RoadGeometry) -> tuple[list[np.ndarray], list[np.ndarray
     return solid, dashed
 
 
+@functools.lru_cache(maxsize=8)
+def dash_starts(road: RoadGeometry) -> np.ndarray:
+    """The first point of each of ``lane_markings(road)``'s dashes, (K, 2): a recording draws
+    the dashes near its episode only, picked in one comparison (highway-env's road has a few
+    thousand)."""
+    return np.array([dash[0] for dash in lane_markings(road)[1]], dtype=float).reshape(-1, 2)
+
+
 def nearest_lanes(positions: np.ndarray, road: RoadGeometry) -> list[int]:
     """For each (x, y): the index in ``road.lanes`` of the lane whose centre line is nearest."""
     lanes = list(road.lanes)

@@ -20,7 +20,7 @@ import numpy as np
 import rerun as rr
 
 from drive_rl.types import Maneuver
-from drive_rl.viz.markings import lane_markings, nearest_lanes
+from drive_rl.viz.markings import dash_starts, lane_markings, nearest_lanes
 
 if TYPE_CHECKING:
     from drive_rl.viz.episode import EpisodeBuffer
@@ -106,7 +106,9 @@ def send_annotations(
             ego[:, :2].min(axis=0) - MARKINGS_MARGIN_M,
             ego[:, :2].max(axis=0) + MARKINGS_MARGIN_M,
         )
-        dashes = [d for d in dashes if np.all((d[0] >= low) & (d[0] <= high))]
+        starts = dash_starts(buffer.road)  # (K, 2)
+        inside = np.all((starts >= low) & (starts <= high), axis=1)  # (K,)
+        dashes = [dashes[k] for k in np.flatnonzero(inside)]
     if edges:
         rec.log(
             "world/markings/edges",
