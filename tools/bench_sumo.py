@@ -13,10 +13,13 @@ the load average:
    context subscription. This is the floor a hand-written loop gets.
 2. SUMO DrivingEnv: ``env.step`` (backend, observation, reward, info), the same maneuvers.
    Episode resets are not timed (they are SUMO warm-ups).
-3. gymnasium ``AsyncVectorEnv`` with 1 and with 2 workers on the SUMO scenario, as the training
-   pool runs them: step infos without the snapshot (``info_snapshot`` off: only an env whose
-   episode is recorded sends it, which the pool asks for per episode).
-4. highway-env DrivingEnv (``--highway-scenario``) decisions/s beside it.
+3. gymnasium ``AsyncVectorEnv`` with 1 and with 2 workers on the SUMO scenario, in lockstep
+   (every step waits for both; a reset in one stalls the other): step infos without the
+   snapshot (``info_snapshot`` off: only an env whose episode is recorded sends it, which the
+   pool asks for per episode).
+4. the training pool with 1 and with 2 workers as PPO / A2C run it (``bench_pool``): each worker
+   plays its own rollout chunks, resets included, while the parent collects.
+5. highway-env DrivingEnv (``--highway-scenario``) decisions/s beside it.
 
 Not a test: figures depend on the machine and on what else runs on it.
 """
@@ -196,6 +199,44 @@ def bench_vector(scenario_name: str, workers: int, decisions: int, seed: int) ->
     return {"decisions_per_s": per_env * workers / elapsed, "parent_cpu_ms": 1000 * cpu / per_env}
 
 
+def bench_pool(scenario_name: str, workers: int, decisions: int, seed: int) -> dict:
+    """The training pool as PPO and A2C use it (``training/rollouts.py``): a ``LocalPool`` of
+    ``workers`` SUMO workers, each playing its own rollout chunks (``CHUNK_STEPS`` decisions,
+    acting with a numpy policy, its episodes reset where they end), the parent sending and
+    collecting them: no worker waits for another's reset."""
+    import numpy as np
+
+    from drive_rl.agents.actor import NumpyMLP
+    from drive_rl.traffic.scenario import load_scenario
+    from drive_rl.training.local_pool import LocalPool
+    from drive_rl.training.rollouts import CHUNK_STEPS
+    from drive_rl.training.seeds import training_seeds
+
+    pool = LocalPool(load_scenario(scenario_name), workers, workers=True)
+    seeds = training_seeds(seed)
+    pool.reset({i: seeds(i, 0)[0] for i in range(workers)}, dict.fromkeys(range(workers), False))
+    obs_size, n_actions = int(np.prod(pool.observation_space.shape)), int(pool.action_space.n)
+    rng = np.random.default_rng(seed)
+    actor = NumpyMLP(
+        weights=tuple(
+            rng.normal(0, 0.1, s).astype(np.float32) for s in [(obs_size, 64), (64, n_actions)]
+        ),
+        biases=(np.zeros(64, np.float32), np.zeros(n_actions, np.float32)),
+    )
+    episode_of_env, left = [0] * workers, decisions // workers
+    start, cpu_start = time.perf_counter(), time.process_time()
+    while left > 0:
+        steps = min(CHUNK_STEPS, left)
+        plans = {i: (episode_of_env[i], rng.random(steps), False, True) for i in range(workers)}
+        pool.call_async(0, "rollout_chunk", actor, seeds, plans)
+        episode_of_env = [chunk.episode_of_env for chunk in pool.call_wait(0)]
+        left -= steps
+    elapsed, cpu = time.perf_counter() - start, time.process_time() - cpu_start
+    pool.close()
+    played = (decisions // workers) * workers
+    return {"decisions_per_s": played / elapsed, "parent_cpu_ms": 1000 * cpu * workers / played}
+
+
 def _in_subprocess(
     kind: str, args: argparse.Namespace, scenario: str, seed: int, workers: int = 1
 ) -> dict:
@@ -239,6 +280,8 @@ def main() -> None:
             result = bench_env(scenario, args.decisions, args.seed)
         elif args.one == "vector":
             result = bench_vector(scenario, args.workers, args.decisions, args.seed)
+        elif args.one == "pool":
+            result = bench_pool(scenario, args.workers, args.decisions, args.seed)
         else:
             result = bench_env(args.highway_scenario, args.decisions, args.seed)
         print(json.dumps(result))
@@ -259,13 +302,16 @@ def main() -> None:
 def _report(scenario: str, args: argparse.Namespace) -> None:
     """Measure the SUMO parts on ``scenario`` and print them."""
 
-    rows: dict[str, list[dict]] = {"raw": [], "env": [], "vector1": [], "vector2": []}
+    rows: dict[str, list[dict]] = {name: [] for name in ("raw", "env", "vector1", "vector2")}
+    rows.update(pool1=[], pool2=[])
     for run in range(args.runs):  # interleaved, so drift in machine load hits all alike
         seed = args.seed + run
         rows["raw"].append(_in_subprocess("raw", args, scenario, seed))
         rows["env"].append(_in_subprocess("env", args, scenario, seed))
         rows["vector1"].append(_in_subprocess("vector", args, scenario, seed, workers=1))
         rows["vector2"].append(_in_subprocess("vector", args, scenario, seed, workers=2))
+        rows["pool1"].append(_in_subprocess("pool", args, scenario, seed, workers=1))
+        rows["pool2"].append(_in_subprocess("pool", args, scenario, seed, workers=2))
 
     def median(kind: str, key: str = "decisions_per_s") -> float:
         return statistics.median(r[key] for r in rows[kind])
@@ -300,6 +346,13 @@ def _report(scenario: str, args: argparse.Namespace) -> None:
     print(
         f"  AsyncVectorEnv 2 envs {two:8.0f} decisions/s  = {two / one:.2f}x one worker  "
         f"(parent CPU {parent2:.2f} ms a step)"
+    )
+    pool1, pool2 = median("pool1"), median("pool2")
+    print(
+        f"  training pool, rollout chunks: 1 worker {pool1:.0f}, 2 workers {pool2:.0f} "
+        f"decisions/s = {pool2 / pool1:.2f}x one (parent CPU "
+        f"{median('pool1', 'parent_cpu_ms'):.2f} / {median('pool2', 'parent_cpu_ms'):.2f} ms a "
+        "decision)"
     )
 
 
