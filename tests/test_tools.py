@@ -65,7 +65,7 @@ def test_bench_sumo_runs() -> None:
         "--scenario",
         "sumo-highway",
     )
-    assert "DrivingEnv" in out and "AsyncVectorEnv 2 envs" in out
+    assert "DrivingEnv" in out and "AsyncVectorEnv 2 envs" in out and "training pool" in out
 
 
 def test_profile_sumo_names_where_a_decision_goes() -> None:
