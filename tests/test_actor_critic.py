@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 import pytest
 import torch
-from conftest import main_cli, write_short_scenario
+from conftest import main_cli, plain, write_short_scenario
 from gymnasium import spaces
 
 from drive_rl.agents.actor_critic import (
@@ -432,3 +432,30 @@ def test_the_sb3_peer_takes_our_ppo_hyperparameters() -> None:
     assert model.policy.net_arch == {"pi": [256, 256], "vf": [256, 256]}
     assert highway_env_docs_ppo_kwargs(2)["n_steps"] == 384
     assert highway_env_docs_ppo_kwargs(1)["gamma"] == 0.8
+
+
+def test_adam_without_the_compiler_steps_as_torchs_adam_bit_for_bit() -> None:
+    """``agents/optim.py`` steps Adam without the wrappers that import ``torch._dynamo``: after
+    a few steps on the same gradients, the parameters and the optimizer's state equal torch's
+    own ``step()``'s exactly; an optimizer with a step hook takes torch's own path."""
+    from drive_rl.agents.optim import adam, adam_step
+
+    torch.manual_seed(0)
+    ours_net = torch.nn.Sequential(torch.nn.Linear(4, 8), torch.nn.Tanh(), torch.nn.Linear(8, 2))
+    torchs_net = copy.deepcopy(ours_net)
+    ours = adam(ours_net.parameters(), lr=1e-2, eps=1e-5)
+    torchs = torch.optim.Adam(torchs_net.parameters(), lr=1e-2, eps=1e-5)
+    for step in range(4):
+        x = torch.randn(16, 4, generator=torch.Generator().manual_seed(step))
+        for net, optimizer in ((ours_net, ours), (torchs_net, torchs)):
+            optimizer.zero_grad()
+            net(x).square().mean().backward()
+        adam_step(ours)
+        torchs.step()
+    for a, b in zip(ours_net.parameters(), torchs_net.parameters(), strict=True):
+        assert torch.equal(a, b)
+    assert plain(ours.state_dict()) == plain(torchs.state_dict())
+    called: list[int] = []
+    ours.register_step_post_hook(lambda *args: called.append(1))
+    adam_step(ours)
+    assert called == [1]
