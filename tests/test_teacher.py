@@ -127,6 +127,8 @@ def test_training_fades_the_interventions_to_none_and_resumes_exactly(tmp_path: 
     assert late and sum(e["shield_interventions"] for e in late) == 0
     assert sum(e["unsafe_picks"] for e in late) > 0
     assert sum(e["shield_interventions"] for e in early) > 0
+    # the share of decisions at which it could intervene: all at first, none after the fade
+    assert episodes[0]["shield_active"] == 1.0 and all(e["shield_active"] == 0 for e in late)
     # stopped at 80 decisions and resumed: the same run, bit for bit
     _train(scenario, split, resume=load_checkpoint(straight / "checkpoints" / "step-80.pt"))
     a = load_checkpoint(straight / "checkpoints" / "latest.pt")

@@ -33,6 +33,7 @@ METRIC_KEYS = (
     "rms_jerk_mps3",
     "shield_interventions",
     "unsafe_picks",
+    "shield_active",
     "route_completion",
     "infractions",
     "red_lights",
@@ -108,6 +109,7 @@ class EpisodeMetrics:
     lane_changes: int = 0
     shield_interventions: int = 0  # maneuvers the safety shield replaced
     unsafe_picks: int = 0  # picks that failed the shield's checks, replaced or (judging) not
+    shield_active: int = 0  # decisions at which the shield could intervene (a teacher fades)
     distance_m: float = 0.0
     crashed: bool = False
     finished: bool = False
@@ -127,6 +129,7 @@ class EpisodeMetrics:
         self.lane_changes += int(info["lane_changed"])
         self.shield_interventions += int(info.get("shield_intervened", False))
         self.unsafe_picks += int(info.get("unsafe_pick", False))
+        self.shield_active += int(info.get("shield_active", False))
         self.distance_m = float(info["distance_m"])
         self.crashed = bool(info["crashed"])
         found = [o for o in info.get("infractions", ()) if o not in NOT_INFRACTIONS]
@@ -179,6 +182,9 @@ class EpisodeMetrics:
             "rms_jerk_mps3": float(np.sqrt(np.mean(jerk**2))),
             "shield_interventions": float(self.shield_interventions),
             "unsafe_picks": float(self.unsafe_picks),
+            # the share of the decisions: with ``mask = true`` a teacher's masking replaces
+            # nothing (no intervention), so this is where its fade shows
+            "shield_active": self.shield_active / len(self.rewards) if self.rewards else 0.0,
             "route_completion": route_completion,
             "infractions": float(self.infractions),
             "red_lights": float(self.red_lights),
