@@ -35,7 +35,10 @@ def _pickled_by_values(cls: type[_T]) -> type[_T]:
     looks its fields up by name (``dataclasses.fields``) for every object on both sides, most of
     what a step info carrying a snapshot cost the pool's pipes (a worker sends one per decision
     where a recorder may want it). The object unpickled is the same: ``cls(*values)``."""
-    values = operator.attrgetter(*(f.name for f in fields(cls)))  # type: ignore[arg-type]
+    names = [f.name for f in fields(cls)]  # type: ignore[arg-type]
+    if len(names) < 2:  # attrgetter of one name gives the value, not a tuple of values
+        raise TypeError(f"{cls.__name__}: pickled by values needs two fields or more")
+    values = operator.attrgetter(*names)
 
     def __reduce__(self: _T) -> tuple[type[_T], tuple]:
         return cls, values(self)

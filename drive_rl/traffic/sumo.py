@@ -672,7 +672,8 @@ class SumoBackend:
                         return str(link[5])
                     if not via.startswith(":"):
                         break
-                    via = ls.lane.getLinks(via)[0][0] if ls.lane.getLinks(via) else ""
+                    onward = ls.lane.getLinks(via)
+                    via = onward[0][0] if onward else ""
         return None
 
     def _is_dead_end(self, ls: Any, lane_id: str, next_edge: str) -> bool:

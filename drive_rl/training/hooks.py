@@ -59,6 +59,11 @@ class EpisodeHook(Protocol):
     def close(self) -> None: ...
 
 
+def any_keeps(hooks: list[EpisodeHook], episode: int) -> bool:
+    """Whether some hook keeps ``episode``'s steps (then its infos carry snapshots)."""
+    return any(hook.keeps(episode) for hook in hooks)
+
+
 class MetricsSink(Protocol):
     """Training curves: the run directory's metrics.jsonl and the run-level recording take these."""
 

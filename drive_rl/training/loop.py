@@ -35,7 +35,7 @@ from drive_rl.agents.base import (
 )
 from drive_rl.env.metrics import EpisodeMetrics
 from drive_rl.training.forkserver import start_workers_early
-from drive_rl.training.hooks import EpisodeHook
+from drive_rl.training.hooks import EpisodeHook, any_keeps
 from drive_rl.training.lockstep import Lockstep, Overlapped
 from drive_rl.training.plan import plays_rollouts, schedule_plan
 from drive_rl.training.pool_interface import Pool
@@ -192,7 +192,7 @@ class EpisodeLoop:
         plan = {i: seeds(i, episode) for i, episode in episode_of_env.items()}
         episode_numbers = {i: self.episodes + order for order, i in enumerate(plan)}
         snapshots = {
-            i: counted and any(hook.keeps(episode_numbers[i]) for hook in self.hooks)
+            i: counted and any_keeps(self.hooks, episode_numbers[i])
             for i, (_, counted) in plan.items()
         }
         obs, infos = self.pool.reset({i: seed for i, (seed, _) in plan.items()}, snapshots)

@@ -24,6 +24,7 @@ import numpy as np
 
 from drive_rl.agents.actor import NumpyActor
 from drive_rl.agents.base import ActOutput, Transition
+from drive_rl.training.hooks import any_keeps
 from drive_rl.training.schedule import Finished, Schedule, StepResult
 from drive_rl.training.worker_env import Chunk, PackedSnapshot
 
@@ -143,9 +144,6 @@ class WorkerRollouts(Schedule):
             self._new_rollout()
         return result
 
-    def _kept(self, episode: int) -> bool:
-        return any(hook.keeps(episode) for hook in self.loop.hooks)
-
     def _take_chunks(self, chunks: list[Chunk]) -> StepResult:
         """The chunks of every env (env order) as the full-width steps they are: hooks,
         metrics, new episodes and the agent's ``observe``, step by step."""
@@ -181,7 +179,7 @@ class WorkerRollouts(Schedule):
             for slot, info in zip(played_in, infos, strict=True):
                 packed = info.get("snapshot")
                 if isinstance(packed, PackedSnapshot):
-                    if slot.counted and slot.hooked and self._kept(slot.episode):
+                    if slot.counted and slot.hooked and any_keeps(self.loop.hooks, slot.episode):
                         info["snapshot"] = packed.unpack()
                     else:
                         del info["snapshot"]  # no hook reads it (``EpisodeHook.keeps``)
