@@ -252,6 +252,35 @@ def test_eval_refuses_a_checkpoint_trained_with_another_observation(
     assert "observation.max_speed_mps: 20.0 here, 40.0 in " in done.stderr, done.stderr
 
 
+def test_resume_refuses_a_scenario_whose_observation_changed_since_the_run_began(
+    tmp_path: Path,
+) -> None:
+    """The scenario file edited after training (another ``max_speed_mps``: the network still
+    fits, its inputs would mean something else): one line naming the key, nothing written.
+    Before, the run resumed silently and its next checkpoint recorded the new setting."""
+    from conftest import write_short_scenario
+
+    scenario, run_dir = write_short_scenario(tmp_path), tmp_path / "run"
+    done = main_cli(
+        "train", "--scenario", str(scenario), "--agent", "dqn", "--steps", "6", "--out",
+        str(run_dir), "--eval-every", "0", "--eval-episodes", "0", "--record-every", "0",
+        "--no-progress", "--set", "hidden=[8]", "--set", "learning_starts=2",
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    written = {p: p.read_bytes() for p in run_dir.rglob("*") if p.is_file()}
+    scenario.write_text(
+        scenario.read_text().replace(
+            "[highway]", "[observation]\nmax_speed_mps = 20.0\n\n[highway]"
+        )
+    )
+    done = main_cli("train", "--resume", str(run_dir), "--steps", "12", "--no-progress")
+    assert done.returncode == 2, done.stderr
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in done.stderr, done.stderr
+    assert "observation.max_speed_mps: 20.0 here, 40.0 in the checkpoint" in lines[0], lines
+    assert {p: p.read_bytes() for p in run_dir.rglob("*") if p.is_file()} == written
+
+
 def test_signal_phases_vary_with_the_episode_seed_on_a_hand_written_network() -> None:
     """Two episodes from the same saved warm-up (seed modulo warmup_states) and the same extra
     traffic meet the signals at other phases: the shift drawn from the seed; the same seed

@@ -258,24 +258,56 @@ def test_actors_that_cannot_be_placed_are_one_line_and_a_signal_ends_the_wait(
         signal.signal(signal.SIGTERM, previous)
 
 
-def test_an_actor_builds_its_env_from_the_scenario_this_process_holds(
-    ray_cluster: str, short_scenario: Path
+def test_an_actor_plays_the_mix_this_process_resolved_with_its_override(
+    ray_cluster: str, tmp_path: Path
 ) -> None:
-    """Not from its file again: an override made here (as eval's ``--shield``) reaches the
-    actor, and a file gone since (or changed, or relative to another folder) is not read. Before,
-    an actor loaded the scenario's path: no shield, and a file not found."""
+    """A mix resolved here, with the shield switched on in memory (as eval's ``--shield``), its
+    files gone since: the actor's episodes play the member each seed draws, with the shield, and
+    the same observations and rewards as the same mix in this process (a run under ``--ray``
+    trains on what a local run trains on). Before, an actor loaded the scenario's path: no
+    shield, and a file not found."""
+    import numpy as np
+    from test_generated import _write_mix
+
     from drive_rl.config import with_safety
+    from drive_rl.env.driving_env import DrivingEnv
+    from drive_rl.traffic.maps import member_for
     from drive_rl.traffic.scenario import load_scenario
     from drive_rl.training.ray_pool import RayPool
 
-    scenario = with_safety(load_scenario(short_scenario), shield=True)
-    short_scenario.unlink()
-    pool = RayPool(scenario, 1)
+    mix = with_safety(load_scenario(_write_mix(tmp_path)), shield=True)
+    for file in tmp_path.glob("*.toml"):
+        file.unlink()
+    drawn = {member_for(mix, seed).name: seed for seed in range(40, 0, -1)}
+    seeds, actions = [drawn["zero"], drawn["paid"]], [3, 0, 1]  # an episode of each member
+    remote: list[list[tuple[Any, Any, float]]] = []  # per episode: (map, observation, reward)
+    pool = RayPool(mix, 1)
     try:
-        _, infos = pool.reset({0: 7})
-        assert infos[0] is not None and "unsafe_mask" in infos[0]  # the shield judges
+        for seed in seeds:
+            obs, infos = pool.reset({0: seed})
+            assert infos[0] is not None and "unsafe_mask" in infos[0]  # the shield judges
+            remote.append([(infos[0]["map"], obs[0], 0.0)])
+            for action in actions:
+                obs, rewards, *_ = pool.step(np.array([action]))
+                remote[-1].append((None, obs[0], float(rewards[0])))
     finally:
         pool.close()
+    here: list[list[tuple[Any, Any, float]]] = []
+    env = DrivingEnv(mix)
+    try:
+        for seed in seeds:
+            first, info = env.reset(seed=seed)
+            here.append([(info["map"], first, 0.0)])
+            for action in actions:
+                step = env.step(action)
+                here[-1].append((None, step[0], float(np.float32(step[1]))))
+    finally:
+        env.close()
+    assert [episode[0][0] for episode in remote] == ["zero", "paid"]
+    for a, b in zip(remote, here, strict=True):
+        for (map_a, obs_a, reward_a), (map_b, obs_b, reward_b) in zip(a, b, strict=True):
+            assert map_a == map_b and np.array_equal(obs_a, obs_b) and reward_a == reward_b
+    assert any(reward != 0.0 for _, _, reward in remote[1])  # the paid member pays
 
 
 def _stop_actor(pool: Any, stopped: list[int]) -> None:

@@ -113,10 +113,11 @@ def refuse_other_observation(candidate: Candidate, scenario: Any) -> None:
     an older checkpoint without one by its training scenario, if that is still found."""
     from drive_rl.config import observation_mismatch
     from drive_rl.traffic.scenario import load_scenario
+    from drive_rl.training.checkpoint import recorded_observation
 
     if candidate.state is None:
         return
-    trained = _trained_observation(candidate.state.get("observation"))
+    trained = recorded_observation(candidate.state)
     where = candidate.scenario or candidate.source
     if trained is None and candidate.scenario:
         try:
@@ -132,21 +133,6 @@ def refuse_other_observation(candidate: Candidate, scenario: Any) -> None:
             f"{candidate.source}: trained with another observation than {scenario.name}'s: "
             f"{differs} (the policy's inputs would mean something else)"
         )
-
-
-def _trained_observation(recorded: Any) -> Any:
-    """The ObservationConfig a checkpoint records (None for one written before it did)."""
-    import dataclasses
-
-    from drive_rl.config import ObservationConfig
-
-    if not isinstance(recorded, dict):
-        return None
-    known = {f.name for f in dataclasses.fields(ObservationConfig)}
-    values: dict[str, Any] = {
-        k: tuple(v) if isinstance(v, list) else v for k, v in recorded.items() if k in known
-    }
-    return ObservationConfig(**values)
 
 
 def _learned_the_shield(state: dict[str, Any] | None) -> bool:

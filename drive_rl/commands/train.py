@@ -112,6 +112,8 @@ def train_command(args: argparse.Namespace) -> int:
         config_cls, agent_cls = get_agent(settings.agent)
         config = config_from_dict(config_cls, state["agent_config"], str(args.resume))
         resume: dict[str, Any] | None = state
+        if unstarted is None:
+            _refuse_changed_observation(scenario, state, checkpoint)
         if unstarted is None and not isinstance(agent_cls, AsynchronousAgent):  # (A3C: its own)
             _check_checkpoint_fits(agent_cls, config, scenario, state, checkpoint)
         if unstarted is not None:
@@ -232,6 +234,26 @@ def _check_checkpoint_fits(
 
     agent = agent_cls(*env_spaces(scenario), config, 0)
     check_fits(agent, state["agent_state"], checkpoint)
+
+
+def _refuse_changed_observation(scenario: Any, state: dict[str, Any], checkpoint: Path) -> None:
+    """Before the run directory is touched: one line when the scenario file, edited since the
+    run began, observes the road otherwise than the checkpoint records (a tensor shape may still
+    fit, but the policy's inputs would mean something else, e.g. another ``max_speed_mps``)."""
+    from drive_rl.config import observation_mismatch
+    from drive_rl.training.checkpoint import recorded_observation
+
+    trained = recorded_observation(state)  # None: a checkpoint older than the record
+    differs = (
+        None
+        if trained is None
+        else observation_mismatch(trained, scenario.observation, "the checkpoint")
+    )
+    if differs is not None:
+        raise UserError(
+            f"{checkpoint}: {scenario.path}: the observation changed since the run began: "
+            f"{differs}; put the setting back to resume, or train a new run"
+        )
 
 
 def _check_saved_settings(run_dir: Path) -> None:

@@ -235,3 +235,20 @@ def check_fits(agent: Any, state: dict[str, Any], source: str | Path) -> None:
     found = first_mismatch(agent.state_dict(), state)
     if found is not None:
         raise UserError(f"{source}: does not fit the agent built from its configuration: {found}")
+
+
+def recorded_observation(state: dict[str, Any]) -> Any:
+    """The ``ObservationConfig`` a checkpoint records its policy was trained with (``run.py``
+    writes it), or None for one written before checkpoints did."""
+    import dataclasses
+
+    from drive_rl.config import ObservationConfig
+
+    recorded = state.get("observation")
+    if not isinstance(recorded, dict):
+        return None
+    known = {f.name for f in dataclasses.fields(ObservationConfig)}
+    values: dict[str, Any] = {
+        k: tuple(v) if isinstance(v, list) else v for k, v in recorded.items() if k in known
+    }
+    return ObservationConfig(**values)
