@@ -226,6 +226,20 @@ def test_a_mix_of_other_observations_is_refused_in_one_line_by_the_cli() -> None
     assert "observation.max_speed_mps: 40.0 here, 20.0 in sumo-arterial" in lines[0]
 
 
+def test_a_bad_entry_of_a_mix_on_the_command_line_is_named_as_written(tmp_path: Path) -> None:
+    """Before, train turned every entry into a path of the current folder first: an empty one
+    read as ``./scenario.toml``, an unknown name as ``/that/folder/NAME``."""
+    for given, said in (
+        ("highway,", "scenario list 'highway,': an empty entry"),
+        ("highway,no-such-map", "unknown scenario 'no-such-map' (shipped: "),
+    ):
+        done = main_cli("train", "--scenario", given, "--steps", "1", "--out", str(tmp_path / "r"))
+        assert done.returncode == 2, done.stderr
+        lines = done.stderr.strip().splitlines()
+        assert len(lines) == 1 and said in lines[0], lines
+        assert not (tmp_path / "r").exists()
+
+
 def test_eval_refuses_a_checkpoint_trained_with_another_observation(
     trained_run: tuple[Path, Path], tmp_path: Path
 ) -> None:

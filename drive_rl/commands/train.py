@@ -29,17 +29,19 @@ QUICKSTART_PRESET = Path(__file__).resolve().parents[1] / "presets" / "dqn-quick
 
 def _scenario_argument(text: str) -> str:
     """A shipped name stays a name; a path, or the name of one in ./scenarios, becomes an
-    absolute path, so a run resumes from anywhere."""
+    absolute path, so a run resumes from anywhere. Anything else stays as given, so that the
+    scenario's loading names it as the user wrote it (an empty entry of a list too: ``Path("")``
+    is the current folder)."""
     from drive_rl.traffic.scenario import local_scenario, scenario_paths
 
-    if Path(text).exists():
+    if text and Path(text).exists():
         return str(Path(text).resolve())
     if "," in text:  # a mix of scenarios: each entry as one
         return ",".join(_scenario_argument(entry.strip()) for entry in text.split(","))
     if text in scenario_paths():
         return text
-    local = local_scenario(text)  # ./scenarios/NAME, as `drive-rl scenario new` writes it
-    return str(local if local is not None else Path(text).resolve())
+    local = local_scenario(text) if text else None  # ./scenarios/NAME (`drive-rl scenario new`)
+    return str(local) if local is not None else text
 
 
 # --- train ------------------------------------------------------------------------------------
