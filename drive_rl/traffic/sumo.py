@@ -207,6 +207,14 @@ class SumoBackend:
         self._ego_gone = False
         self._route_length_m = 0.0
         self._speed_before_mps = 0.0  # the ego's speed at the start of the period
+        # What the last snapshot read after its SUMO step, which nothing changes before the
+        # next one: the ego's subscription and the next signal (``_advance`` starts from them).
+        self._ego_now: dict[int, Any] = {}
+        self._next_tls: tuple[str, int, float, str] | None = None
+        # ``vehicle.getBestLanes`` per lane the ego was on this episode: how far each lane of
+        # that edge reaches along the route is fixed by the network and the route (SUMO
+        # recomputes it only when the ego's edge changes); only its occupancy moves.
+        self._best_lanes: dict[str, dict[str, Any]] = {}
 
     # --- the TrafficBackend contract ---------------------------------------------------------
     def reset(self, seed: int) -> TrafficSnapshot:
@@ -515,22 +523,27 @@ class SumoBackend:
         vehicle = ls.vehicle
         c = ls.constants
         period = _Period()
-        ego = vehicle.getSubscriptionResults(EGO_ID)
+        ego = self._ego_now  # the last snapshot's: nothing moved since
         road, lane = ego.get(c.VAR_ROAD_ID), ego.get(c.VAR_LANE_INDEX)
         speed, odometer = ego.get(c.VAR_SPEED, 0.0), ego.get(c.VAR_DISTANCE, 0.0)
         self._speed_before_mps = speed
         step_s = self.section.step_length_s
         max_drop = self.section.max_decel_mps2 * step_s + _DECEL_TOLERANCE_MPS
-        signal = _next_signal(vehicle.getNextTLS(EGO_ID))
+        signal = self._next_tls
         # A stop line farther than the ego can get this period cannot be crossed in it: then
         # the signal is not looked up step by step (most periods, on most roads).
         period_s = self.steps_per_decision * step_s
         reach_m = (speed + self.section.max_accel_mps2 * period_s) * period_s + 1.0
         watch_signal = signal is not None and signal[2] <= reach_m
-        # (the calls of every SUMO step bound once: this loop runs 5-10 times a decision)
-        sumo_step, colliding = simulation.step, simulation.getCollidingVehiclesIDList
-        teleporting, arrived = simulation.getStartingTeleportIDList, simulation.getArrivedIDList
-        results = vehicle.getSubscriptionResults
+        # (the calls of every SUMO step bound once, libsumo's compiled functions themselves
+        # where its Python wrapper adds nothing: this loop runs 5-10 times a decision)
+        native = ls.libsumo._libsumo
+        sumo_step = native.simulation_step
+        if ls._stepManager._stepListeners:  # someone's step listeners: libsumo's own step
+            sumo_step = simulation.step
+        colliding = native.simulation_getCollidingVehiclesIDList
+        teleporting = native.simulation_getStartingTeleportIDList
+        results = native.vehicle_getSubscriptionResults
         road_v, lane_v, speed_v, odometer_v = (
             c.VAR_ROAD_ID,
             c.VAR_LANE_INDEX,
@@ -554,13 +567,10 @@ class SumoBackend:
                 period.events.append("teleported")
                 self._ego_gone = True
                 break
-            if EGO_ID in arrived():
-                period.events.append("arrived")
-                self._ego_gone = True
-                break
             ego = results(EGO_ID)
-            if not ego:
-                period.events.append("removed")
+            if not ego:  # SUMO drops the subscription of a vehicle that left: arrived?
+                arrived = EGO_ID in simulation.getArrivedIDList()
+                period.events.append("arrived" if arrived else "removed")
                 self._ego_gone = True
                 break
             new_road, new_lane = ego[road_v], ego[lane_v]
@@ -582,6 +592,10 @@ class SumoBackend:
                 period.ran_red_light = True
                 period.events.append(f"red light {signal[0]}")
             signal = upcoming
+        else:  # a whole period: what the snapshot would read again after the last step
+            period.ego_now = ego
+            if watch_signal:
+                period.next_tls, period.next_tls_read = signal, True
         return period
 
     # --- snapshots -------------------------------------------------------------------------
@@ -743,7 +757,10 @@ class SumoBackend:
                 next_road, _, next_index = leads_to.rpartition("_")
                 lane_count = self._lane_count(ls, next_road)
                 lane_index = max(0, lane_count - 1 - int(next_index))
-        ego_now = vehicle.getSubscriptionResults(EGO_ID)
+        ego_now = period.ego_now
+        if ego_now is None:
+            ego_now = vehicle.getSubscriptionResults(EGO_ID)
+        self._ego_now = ego_now
         position_m = ego_now[c.VAR_LANEPOSITION]
         length_m, _shape, speed_limit_mps = self._lane(ls, lane_id)
         # The period's mean acceleration: SUMO's own value is only its last step's.
@@ -785,7 +802,10 @@ class SumoBackend:
             )
             target_speed = speeds[target]
         distance = ego_now[c.VAR_DISTANCE]
-        signal = _next_signal(vehicle.getNextTLS(EGO_ID))
+        signal = period.next_tls
+        if not period.next_tls_read:
+            signal = _next_signal(vehicle.getNextTLS(EGO_ID))
+        self._next_tls = signal
         signal_ahead = None
         if signal is not None:
             now_s = ls.simulation.getTime()
@@ -828,7 +848,10 @@ class SumoBackend:
         """Left, own and right lane along the route (``vehicle.getBestLanes``): how far the ego
         can drive in each before it must have left it, and whether that reaches the route's
         end. In a junction the lanes are those of the edge it leads to."""
-        best = {entry[0]: entry for entry in ls.vehicle.getBestLanes(EGO_ID)}
+        best = self._best_lanes.get(lane_id)
+        if best is None:
+            best = {entry[0]: entry for entry in ls.vehicle.getBestLanes(EGO_ID)}
+            self._best_lanes[lane_id] = best
         in_junction = road.startswith(":")
         if in_junction:
             lane_id = self._lane_after_junction(ls, lane_id) or lane_id
@@ -973,6 +996,10 @@ class _Period:
     ran_red_light: bool = False
     emergency_brake: bool = False
     events: list[str] = dataclasses.field(default_factory=list)
+    # read after the period's last step (None: the snapshot reads them itself)
+    ego_now: dict[int, Any] | None = None
+    next_tls: tuple[str, int, float, str] | None = None
+    next_tls_read: bool = False
 
 
 _CONTEXT: list[int] = []
