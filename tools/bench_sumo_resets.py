@@ -19,12 +19,13 @@ changes less), and the load average before and after each run:
    states (once per worker) is reported apart and not timed in the resets.
 4. decisions/s of the SUMO ``DrivingEnv`` with a seeded random policy over maneuvers, resets
    included (episodes end as they end: crash, red light, time limit, or are reset after
-   ``--episode-decisions``, so a run has resets enough to weigh). The episodes it played
-   (backend seed and decisions of each) are written down, and
-5. a raw libsumo loop plays the very same episodes: per episode the same reload as part 2 with
-   that seed, then as many decision periods of SUMO steps, a context subscription read per
-   decision. Both sides play the same resets and decisions, in every run (the env part is
-   seeded, and its episodes are checked to be the same in each run).
+   ``--episode-decisions``, so a run has resets enough to weigh), and
+5. a raw libsumo loop playing the very same episodes: per episode the same reload as part 2
+   with that seed, then as many decision periods of SUMO steps, a context subscription read
+   per decision. Parts 4 and 5 run paired: two fresh processes taking turns episode by
+   episode (the env plays one, then the raw loop the same one), so the machine's other load
+   hits both alike; both sides play the same resets and decisions, in every run (the env part
+   is seeded, and its episodes are checked to be the same in each run).
 
 Not a test: figures depend on the machine and on what else runs on it.
 """
@@ -39,6 +40,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
@@ -77,7 +79,7 @@ def _timed(samples: list[float], cpu: list[float]):
     return block()
 
 
-def raw_resets(scenario_name: str, count: int, _plan: str) -> dict:
+def raw_resets(scenario_name: str, count: int) -> dict:
     import libsumo as ls
 
     from drive_rl.traffic.sumo_files import prepare
@@ -185,14 +187,14 @@ def _time_resets(reset, seeds: range) -> dict:
     }
 
 
-def raw_reloads(scenario_name: str, count: int, _plan: str) -> dict:
+def raw_reloads(scenario_name: str, count: int) -> dict:
     raw = _RawReload(scenario_name)
     timed = _time_resets(raw.reset, _reset_seeds(len(raw.states), count))
     raw.close()
     return timed
 
 
-def drive_rl_resets(scenario_name: str, count: int, _plan: str) -> dict:
+def drive_rl_resets(scenario_name: str, count: int) -> dict:
     from drive_rl.traffic.sumo import SumoBackend
 
     scenario = _scenario(scenario_name)
@@ -208,9 +210,14 @@ def drive_rl_resets(scenario_name: str, count: int, _plan: str) -> dict:
     return {**timed, "making_states_s": making_s}
 
 
-def env_decisions(scenario_name: str, decisions: int, plan: str) -> dict:
-    """The env's decisions; the episodes it played go to ``plan`` (JSON: [seed, decisions] per
-    episode, the first one's reset untimed)."""
+_ANSWER = "episode "  # the paired sides' answer lines start with it
+
+
+def env_decisions(scenario_name: str, decisions: int) -> None:
+    """The env's side of the paired decisions (``_paired_decisions``): per line on stdin (the
+    most decisions the episode may have), one episode with a seeded random policy over
+    maneuvers, reset first (the first reset untimed); per episode a line on stdout: the backend
+    seed it was reset with, its decisions, wall and CPU seconds."""
     import numpy as np
 
     from drive_rl.env.driving_env import DrivingEnv
@@ -219,66 +226,123 @@ def env_decisions(scenario_name: str, decisions: int, plan: str) -> dict:
     assert env.scenario.sumo is not None and env.backend is not None
     for slot in range(env.scenario.sumo.warmup_states):  # made once per worker: not timed
         env.backend.reset(slot)
-    episodes: list[list[int]] = []
+    seeds: list[int] = []
     backend_reset = env.backend.reset
 
     def reset_and_note(seed: int):  # the backend seeds the env draws, for the raw side
-        episodes.append([seed, 0])
+        seeds.append(seed)
         return backend_reset(seed)
 
     env.backend.reset = reset_and_note  # type: ignore[method-assign]
     rng = np.random.default_rng(0)
     env.reset(seed=0)
-    times: list[float] = []
-    cpu: list[float] = []
-    with _timed(times, cpu):
-        for done in range(decisions):
-            _obs, _r, terminated, truncated, _info = env.step(int(rng.integers(0, 5)))
-            episodes[-1][1] += 1
-            ended = terminated or truncated or episodes[-1][1] >= EPISODE_DECISIONS
-            if ended and done < decisions - 1:
+    first = True
+    for line in sys.stdin:
+        most = int(line)
+        times: list[float] = []
+        cpu: list[float] = []
+        played = 0
+        with _timed(times, cpu):
+            if not first:
                 env.reset()
+            while played < most:
+                _obs, _r, terminated, truncated, _info = env.step(int(rng.integers(0, 5)))
+                played += 1
+                if terminated or truncated or played >= EPISODE_DECISIONS:
+                    break
+        first = False
+        print(_ANSWER + json.dumps([seeds[-1], played, times[0], cpu[0]]), flush=True)
     env.close()
-    Path(plan).write_text(json.dumps(episodes))
-    return {
-        "decisions_per_s": decisions / times[0],
-        "decisions_per_cpu_s": decisions / cpu[0],
-        "resets": len(episodes) - 1,
-        "episodes": episodes,
-    }
 
 
-def raw_decisions(scenario_name: str, decisions: int, plan: str) -> dict:
-    """The floor: the env's episodes (``plan``) replayed with raw libsumo, reset as in part 2,
-    each decision a period of SUMO steps and one context subscription."""
-    episodes = json.loads(Path(plan).read_text())
-    assert sum(n for _seed, n in episodes) == decisions, "the plan is of another --decisions"
+def raw_decisions(scenario_name: str, decisions: int) -> None:
+    """The floor's side of the paired decisions: per line on stdin (an episode the env played:
+    its backend seed and decisions), the same reload as part 2 with that seed (the first one
+    untimed), then as many decision periods of SUMO steps and a context subscription each;
+    per episode a line on stdout: its decisions, wall and CPU seconds."""
     raw = _RawReload(scenario_name)
-    raw.reset(episodes[0][0])
-    times: list[float] = []
-    cpu: list[float] = []
-    with _timed(times, cpu):
-        for index, (_seed, count) in enumerate(episodes):
-            if index:
-                raw.reset(episodes[index][0])
+    first = True
+    for line in sys.stdin:
+        seed, count = json.loads(line)
+        if first:
+            raw.reset(seed)
+        times: list[float] = []
+        cpu: list[float] = []
+        with _timed(times, cpu):
+            if not first:
+                raw.reset(seed)
             for _ in range(count):
                 raw.decide()
+        first = False
+        print(_ANSWER + json.dumps([seed, count, times[0], cpu[0]]), flush=True)
     raw.close()
-    return {
-        "decisions_per_s": decisions / times[0],
-        "decisions_per_cpu_s": decisions / cpu[0],
-        "resets": len(episodes) - 1,
-        "episodes": episodes,
-    }
+
+
+def _paired_decisions(args: argparse.Namespace) -> tuple[dict, dict]:
+    """The env's and the raw loop's decisions with resets, in two fresh processes taking turns
+    episode by episode: the env plays one, then the raw loop the very same one (its seed, as
+    many decisions), so what else runs on the machine hits both sides alike, at the scale of
+    an episode (before, each side ran whole in its own process, seconds apart, and a run's
+    ratio moved with the load in between: 0.35x-0.91x on the same tree)."""
+
+    def start(part: str) -> subprocess.Popen:
+        return subprocess.Popen(
+            [sys.executable, __file__, "--part", part, "--scenario", args.scenario,
+             "--decisions", str(args.decisions), "--episode-decisions",
+             str(args.episode_decisions),
+             *(["--warmup-s", str(args.warmup_s)] if args.warmup_s is not None else [])],
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, bufsize=1,
+        )  # fmt: skip
+
+    def ask(side: subprocess.Popen, line: str) -> list:
+        assert side.stdin is not None and side.stdout is not None
+        side.stdin.write(line + "\n")
+        side.stdin.flush()
+        while True:  # (libsumo's first import prints a note on stdout: not an answer)
+            answer = side.stdout.readline()
+            if not answer:
+                sys.exit(f"a side of the paired decisions ended early (exit {side.wait()})")
+            if answer.startswith(_ANSWER):
+                return json.loads(answer[len(_ANSWER) :])
+
+    env, raw = start("env_decisions"), start("raw_decisions")
+    episodes: list[list[int]] = []
+    totals = {"env": [0.0, 0.0], "raw": [0.0, 0.0]}
+    left = args.decisions
+    while left > 0:
+        seed, played, wall, cpu = ask(env, str(left))
+        totals["env"][0] += wall
+        totals["env"][1] += cpu
+        _seed, _played, wall, cpu = ask(raw, json.dumps([seed, played]))
+        totals["raw"][0] += wall
+        totals["raw"][1] += cpu
+        episodes.append([seed, played])
+        left -= played
+    for side in (env, raw):
+        assert side.stdin is not None
+        side.stdin.close()
+        if side.wait() != 0:
+            sys.exit("a side of the paired decisions failed")
+    results = tuple(
+        {
+            "decisions_per_s": args.decisions / totals[name][0],
+            "decisions_per_cpu_s": args.decisions / totals[name][1],
+            "resets": len(episodes) - 1,
+            "episodes": episodes,
+        }
+        for name in ("env", "raw")
+    )
+    return results[0], results[1]
 
 
 PARTS = {
     "raw_resets": raw_resets,
     "raw_reloads": raw_reloads,
     "drive_rl_resets": drive_rl_resets,
-    "env_decisions": env_decisions,  # before raw_decisions: it writes the episodes to replay
+    "env_decisions": env_decisions,  # the paired decisions' two sides (_paired_decisions)
     "raw_decisions": raw_decisions,
 }
+_RESET_PARTS = ("raw_resets", "raw_reloads", "drive_rl_resets")
 
 
 def main() -> None:
@@ -294,42 +358,44 @@ def main() -> None:
         default=100,
         help="reset an episode still running after this many decisions (default %(default)s)",
     )
+    parser.add_argument(
+        "--decisions-only",
+        action="store_true",
+        help="only parts 4 and 5, the paired decisions/s with resets (no reset timings)",
+    )
     parser.add_argument("--part", choices=sorted(PARTS), help=argparse.SUPPRESS)
-    parser.add_argument("--plan", help=argparse.SUPPRESS)
     args = parser.parse_args()
     global WARMUP_S, EPISODE_DECISIONS
     WARMUP_S, EPISODE_DECISIONS = args.warmup_s, args.episode_decisions
     if args.part:  # one part, in this (fresh) process
         count = args.decisions if args.part.endswith("decisions") else args.resets
-        print(json.dumps(PARTS[args.part](args.scenario, count, args.plan)))
+        result = PARTS[args.part](args.scenario, count)
+        if result is not None:  # (the paired sides answer episode by episode)
+            print(json.dumps(result))
         return
     loads = [_load()]
     results: dict[str, list[dict]] = {part: [] for part in PARTS}
-    with tempfile.TemporaryDirectory(prefix="bench-sumo-resets-") as tmp:
-        plan = str(Path(tmp) / "episodes.json")
-        for _run in range(args.runs):
-            for part in PARTS:
-                done = subprocess.run(
-                    [sys.executable, __file__, "--part", part, "--scenario", args.scenario,
-                     "--resets", str(args.resets), "--decisions", str(args.decisions),
-                     "--plan", plan, "--episode-decisions", str(args.episode_decisions),
-                     *(["--warmup-s", str(args.warmup_s)] if args.warmup_s is not None else [])],
-                    capture_output=True, text=True, check=True,
-                )  # fmt: skip
-                results[part].append(json.loads(done.stdout.strip().splitlines()[-1]))
-            loads.append(_load())
+    for _run in range(args.runs):
+        for part in () if args.decisions_only else _RESET_PARTS:
+            done = subprocess.run(
+                [sys.executable, __file__, "--part", part, "--scenario", args.scenario,
+                 "--resets", str(args.resets), "--decisions", str(args.decisions),
+                 "--episode-decisions", str(args.episode_decisions),
+                 *(["--warmup-s", str(args.warmup_s)] if args.warmup_s is not None else [])],
+                capture_output=True, text=True, check=True,
+            )  # fmt: skip
+            results[part].append(json.loads(done.stdout.strip().splitlines()[-1]))
+        env, raw = _paired_decisions(args)
+        results["env_decisions"].append(env)
+        results["raw_decisions"].append(raw)
+        loads.append(_load())
     played = {
         json.dumps(r["episodes"]) for p in ("env_decisions", "raw_decisions") for r in results[p]
     }
     if len(played) != 1:
         sys.exit("the env played other episodes in another run: not deterministic")
 
-    def median(part: str, key: str) -> float:
-        return statistics.median(r[key] for r in results[part])
-
-    def spread(part: str, key: str) -> str:
-        values = sorted(r[key] for r in results[part])
-        return f"{values[0]:.0f}-{values[-1]:.0f}"
+    median, spread = _summaries(results)
 
     def ratios(key: str) -> str:
         """Median and range of the run-by-run ratio env / raw (each run's pair ran back to back)."""
@@ -346,6 +412,30 @@ def main() -> None:
         f"{args.episode_decisions}); {os.cpu_count()} CPUs, "
         f"load average (1, 5, 15 min) before and after each run: {' | '.join(loads)}"
     )
+    if not args.decisions_only:
+        _print_resets(args, results)
+    episodes = results["env_decisions"][0]["episodes"]
+    print(
+        f"decisions/s with resets (the same {len(episodes) - 1} resets and {args.decisions} "
+        f"decisions on both sides): DrivingEnv {median('env_decisions', 'decisions_per_s'):.0f} "
+        f"({spread('env_decisions', 'decisions_per_s')}), raw libsumo "
+        f"{median('raw_decisions', 'decisions_per_s'):.0f} "
+        f"({spread('raw_decisions', 'decisions_per_s')}) "
+        f"= {ratios('decisions_per_s')} run by run"
+    )
+    print(
+        f"  per CPU-second: DrivingEnv {median('env_decisions', 'decisions_per_cpu_s'):.0f} "
+        f"({spread('env_decisions', 'decisions_per_cpu_s')}), raw libsumo "
+        f"{median('raw_decisions', 'decisions_per_cpu_s'):.0f} "
+        f"({spread('raw_decisions', 'decisions_per_cpu_s')}) = {ratios('decisions_per_cpu_s')}"
+    )
+
+
+def _print_resets(args: argparse.Namespace, results: dict[str, list[dict]]) -> None:
+    """The reset rows (parts 1-3)."""
+
+    median, spread = _summaries(results)
+
     full, floor = median("raw_resets", "reset_ms"), median("raw_reloads", "reset_ms")
     ours = median("drive_rl_resets", "reset_ms")
     print(
@@ -364,21 +454,21 @@ def main() -> None:
         "load + warm-up; making the states once: "
         f"{median('drive_rl_resets', 'making_states_s'):.1f} s)"
     )
-    episodes = results["env_decisions"][0]["episodes"]
-    print(
-        f"decisions/s with resets (the same {len(episodes) - 1} resets and {args.decisions} "
-        f"decisions on both sides): DrivingEnv {median('env_decisions', 'decisions_per_s'):.0f} "
-        f"({spread('env_decisions', 'decisions_per_s')}), raw libsumo "
-        f"{median('raw_decisions', 'decisions_per_s'):.0f} "
-        f"({spread('raw_decisions', 'decisions_per_s')}) "
-        f"= {ratios('decisions_per_s')} run by run"
-    )
-    print(
-        f"  per CPU-second: DrivingEnv {median('env_decisions', 'decisions_per_cpu_s'):.0f} "
-        f"({spread('env_decisions', 'decisions_per_cpu_s')}), raw libsumo "
-        f"{median('raw_decisions', 'decisions_per_cpu_s'):.0f} "
-        f"({spread('raw_decisions', 'decisions_per_cpu_s')}) = {ratios('decisions_per_cpu_s')}"
-    )
+
+
+def _summaries(
+    results: dict[str, list[dict]],
+) -> tuple[Callable[[str, str], float], Callable[[str, str], str]]:
+    """``median(part, key)`` and ``spread(part, key)`` ("low-high") over a part's runs."""
+
+    def median(part: str, key: str) -> float:
+        return statistics.median(r[key] for r in results[part])
+
+    def spread(part: str, key: str) -> str:
+        values = sorted(r[key] for r in results[part])
+        return f"{values[0]:.0f}-{values[-1]:.0f}"
+
+    return median, spread
 
 
 def _load() -> str:

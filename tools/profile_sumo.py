@@ -24,6 +24,7 @@ import os
 import pstats
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
@@ -38,20 +39,26 @@ def split(scenario: str, decisions: int, seed: int) -> tuple[float, float, float
     from drive_rl.env.driving_env import DrivingEnv
     from drive_rl.traffic.sumo import _libsumo
 
-    simulation = _libsumo().simulation
-    step = simulation.step
+    ls = _libsumo()
+    # the backend steps through libsumo's compiled function (traffic/sumo.py's _advance),
+    # resets through its Python wrapper: both timed
+    native = ls.libsumo._libsumo
+    simulation, step, native_step = ls.simulation, ls.simulation.step, native.simulation_step
     in_sumo = [0.0]
 
-    def timed_step(*args: float) -> None:
-        start = time.process_time()
-        step(*args)
-        in_sumo[0] += time.process_time() - start
+    def timed(function: Callable[[float], None]) -> Callable[..., None]:
+        def timed_step(*args: float) -> None:
+            start = time.process_time()
+            function(*args)
+            in_sumo[0] += time.process_time() - start
+
+        return timed_step
 
     env = DrivingEnv(scenario)
     rng = np.random.default_rng(seed)
     env.reset(seed=seed)
     cpu = wall = sumo = 0.0
-    simulation.step = timed_step
+    simulation.step, native.simulation_step = timed(step), timed(native_step)
     try:
         for _ in range(decisions):
             in_sumo[0] = 0.0
@@ -63,7 +70,7 @@ def split(scenario: str, decisions: int, seed: int) -> tuple[float, float, float
             if terminated or truncated:
                 env.reset()
     finally:
-        simulation.step = step
+        simulation.step, native.simulation_step = step, native_step
         env.close()
     return cpu / decisions, sumo / decisions, wall / decisions
 
