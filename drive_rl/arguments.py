@@ -55,6 +55,14 @@ def seed(text: str) -> int:
     return value
 
 
+def scenario(text: str) -> str:
+    """A scenario name, path or comma-separated mix; an empty one is refused (it would otherwise
+    read as "no --scenario" and train on the default)."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError(f"{text!r}: an empty scenario (a name, a path or a list)")
+    return text
+
+
 def envs(text: str) -> int:
     value = _integer(text)
     if not 1 <= value <= ENVS_HARD_MAX:

@@ -111,7 +111,12 @@ def _quickstart(args: argparse.Namespace) -> int | None:
 def _add_train(sub: argparse._SubParsersAction) -> None:
     train = sub.add_parser("train", help="train a policy")
     # defaults None: with --resume the run's own values apply, and a conflicting flag is an error
-    train.add_argument("--scenario", default=None, help="scenario name or path (default: highway)")
+    train.add_argument(
+        "--scenario",
+        type=bounds.scenario,
+        default=None,
+        help="scenario name or path (default: highway)",
+    )
     train.add_argument("--agent", default=None, choices=AGENT_NAMES, help="default: dqn")
     train.add_argument(
         "--steps",
@@ -184,7 +189,10 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         help="a baseline policy (repeatable)",
     )
     evaluate.add_argument(
-        "--scenario", default=None, help="default: the checkpoint's scenario, else highway"
+        "--scenario",
+        type=bounds.scenario,
+        default=None,
+        help="default: the checkpoint's scenario, else highway",
     )
     evaluate.add_argument("--episodes", type=bounds.count, default=20)
     evaluate.add_argument(
@@ -214,7 +222,7 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     evaluate.set_defaults(handler=_eval)
 
     quick = sub.add_parser("quickstart", help="the main job: train, evaluate, record")
-    quick.add_argument("--scenario", default="highway")
+    quick.add_argument("--scenario", type=bounds.scenario, default="highway")
     quick.add_argument("--steps", type=bounds.count, default=None, help="default: 4000")
     quick.add_argument("--seed", type=bounds.seed, default=0)
     quick.add_argument("--out", type=bounds.output_dir, default=None)
@@ -244,7 +252,9 @@ def _sweep(args: argparse.Namespace) -> int | None:
 
 def _add_sweep(sub: argparse._SubParsersAction) -> None:
     sweep = sub.add_parser("sweep", help="train a grid of settings x seeds, then one table")
-    sweep.add_argument("--scenario", default="highway", help="scenario name or path")
+    sweep.add_argument(
+        "--scenario", type=bounds.scenario, default="highway", help="scenario name or path"
+    )
     sweep.add_argument("--agent", default="dqn", choices=AGENT_NAMES)
     sweep.add_argument("--seeds", default="0-4", help="0-4 or 0,2,7 (default 0-4)")
     sweep.add_argument(
@@ -285,7 +295,10 @@ def _add_replay(sub: argparse._SubParsersAction) -> None:
         help="run this checkpoint (file or run directory) fresh and record it",
     )
     replay.add_argument(
-        "--scenario", default=None, help="with --checkpoint: scenario (default: the checkpoint's)"
+        "--scenario",
+        type=bounds.scenario,
+        default=None,
+        help="with --checkpoint: scenario (default: the checkpoint's)",
     )
     replay.add_argument("--episodes", type=bounds.count, default=1, help="with --checkpoint")
     replay.add_argument(

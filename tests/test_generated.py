@@ -238,6 +238,13 @@ def test_a_bad_entry_of_a_mix_on_the_command_line_is_named_as_written(tmp_path: 
         lines = done.stderr.strip().splitlines()
         assert len(lines) == 1 and said in lines[0], lines
         assert not (tmp_path / "r").exists()
+    # an empty --scenario read as "none given" and trained on the default, highway
+    for command in (("train", "--steps", "1", "--out", str(tmp_path / "r")), ("eval",), ("sweep",)):
+        done = main_cli(command[0], "--scenario", " ", *command[1:])
+        assert done.returncode == 2, done.stderr
+        assert "argument --scenario: ' ': an empty scenario" in done.stderr.strip(), done.stderr
+        assert len(done.stderr.strip().splitlines()) == 1
+        assert not (tmp_path / "r").exists()
 
 
 def test_eval_refuses_a_checkpoint_trained_with_another_observation(
