@@ -129,12 +129,26 @@ def _inline_closest_lane_search(network: Any) -> None:
         # per lane heading: equal headings give equal angles (0.0 and -0.0 are one key, and
         # ``heading - h`` then differs at most in a zero's sign, which ``x + np.pi`` loses)
         angles: dict[Any, Any] = {}
+        # the position's floats, for lanes whose local_coordinates are _float_local_coordinates
+        xy = (
+            position.tolist()
+            if type(position) is np.ndarray
+            and position.dtype is _FLOAT64
+            and position.shape == _SHAPE2
+            else None
+        )
         for _from, ends in network.graph.items():
             for _to, row in ends.items():
                 for _id, lane in enumerate(row):
                     if type(lane) is not StraightLane:
                         return original(position, heading)
-                    s, r = lane.local_coordinates(position)
+                    frame = getattr(lane.local_coordinates, "frame", None)
+                    if frame is not None and xy is not None:
+                        d0, d1 = xy[0] - frame[1], xy[1] - frame[2]
+                        s = 0.0 + ((0.0 + d0 * frame[3]) + d1 * frame[4])
+                        r = 0.0 + ((0.0 + d0 * frame[5]) + d1 * frame[6])
+                    else:
+                        s, r = lane.local_coordinates(position)
                     h = lane.heading  # StraightLane.heading_at(s)
                     angle = angles.get(h)
                     if angle is None:  # abs() of a numpy float is np.abs
@@ -396,10 +410,11 @@ def _float_frame(road: Any, frames: dict[int, _Frame]) -> None:
     slow_steering = _clone(ControlledVehicle.steering_control)
 
     def plain(vehicle: Any) -> bool:
-        """Reads as a highway-env Vehicle: its velocity, direction, lane distance."""
+        """A highway-env Vehicle read as one: its velocity, direction, lane distance."""
         kind = type(vehicle)
         return (
-            kind.velocity is Vehicle.velocity
+            isinstance(vehicle, Vehicle)
+            and kind.velocity is Vehicle.velocity
             and kind.direction is RoadObject.direction
             and kind.lane_distance_to is RoadObject.lane_distance_to
         )
@@ -418,21 +433,35 @@ def _float_frame(road: Any, frames: dict[int, _Frame]) -> None:
         self: Any, ego_vehicle: Any, front_vehicle: Any = None, rear_vehicle: Any = None
     ) -> Any:
         """``IDMVehicle.acceleration`` (and ``desired_gap``, projected) in floats."""
-        if not ego_vehicle or not isinstance(ego_vehicle, Vehicle):
+        if not ego_vehicle:
             return 0
-        kinds = (type(ego_vehicle), type(front_vehicle))
-        for kind, vehicle in zip(kinds, (ego_vehicle, front_vehicle), strict=True):
-            if vehicle is None:
-                continue
+        kind = type(ego_vehicle)
+        known = plain_types.get(kind)
+        if known is None:
+            known = plain_types[kind] = plain(ego_vehicle)
+        if not known:  # (not a Vehicle at all: highway-env's answer, 0)
+            return slow_acceleration(self, ego_vehicle, front_vehicle, rear_vehicle)
+        if front_vehicle is not None:
+            kind = type(front_vehicle)
             known = plain_types.get(kind)
             if known is None:
-                known = plain_types[kind] = plain(vehicle)
+                known = plain_types[kind] = plain(front_vehicle)
             if not known:
                 return slow_acceleration(self, ego_vehicle, front_vehicle, rear_vehicle)
         ego_target_speed = getattr(ego_vehicle, "target_speed", 0)
         lane = ego_vehicle.lane
         if lane and lane.speed_limit is not None:
-            ego_target_speed = _clip(ego_target_speed, 0, lane.speed_limit)
+            limit = lane.speed_limit
+            if type(ego_target_speed) is float and type(limit) in _REAL:  # np.clip, as _clip
+                ego_target_speed = (
+                    0
+                    if ego_target_speed < 0
+                    else limit
+                    if ego_target_speed > limit
+                    else ego_target_speed
+                )
+            else:
+                ego_target_speed = _clip(ego_target_speed, 0, limit)
         delta = self.DELTA
         ratio = max(ego_vehicle.speed, 0) / abs(_not_zero(ego_target_speed))
         if type(delta) is not float or not 3.0 < delta < 5.0 or not ratio < 1e30:
@@ -530,15 +559,57 @@ def _float_frame(road: Any, frames: dict[int, _Frame]) -> None:
         self.speed += action["acceleration"] * dt
         self.on_state_update()
 
+    def idm_act(self: Any, action: Any = None) -> None:
+        """``IDMVehicle.act`` with its clips in floats (the callees are this frame's)."""
+        if self.crashed:
+            return
+        action = {}
+        target_lane = network.get_lane(self.target_lane_index)  # follow_road, when it acts
+        frame = frames.get(id(target_lane))
+        position = self.position
+        if frame is None or frame[0] is not target_lane or type(position) is not np.ndarray:
+            self.follow_road()
+        else:
+            p0, p1 = position.tolist()
+            s = _dot2(p0 - frame[1], p1 - frame[2], frame[3], frame[4])  # after_end
+            if s > target_lane.length - target_lane.VEHICLE_LENGTH / 2:
+                self.follow_road()
+        if self.enable_lane_change:
+            self.change_lane_policy()
+        steering = self.steering_control(self.target_lane_index)
+        high = self.MAX_STEERING_ANGLE
+        action["steering"] = -high if steering < -high else high if steering > high else steering
+        front_vehicle, rear_vehicle = self.road.neighbour_vehicles(self, self.lane_index)
+        acceleration = self.acceleration(
+            ego_vehicle=self, front_vehicle=front_vehicle, rear_vehicle=rear_vehicle
+        )
+        if self.lane_index != self.target_lane_index:
+            front_vehicle, rear_vehicle = self.road.neighbour_vehicles(self, self.target_lane_index)
+            target_idm_acceleration = self.acceleration(
+                ego_vehicle=self, front_vehicle=front_vehicle, rear_vehicle=rear_vehicle
+            )
+            acceleration = min(acceleration, target_idm_acceleration)
+        high = self.ACC_MAX
+        if type(acceleration) is float and type(high) in _REAL:
+            acceleration = (
+                -high if acceleration < -high else high if acceleration > high else acceleration
+            )
+        else:
+            acceleration = _clip(acceleration, -high, high)
+        action["acceleration"] = acceleration
+        self.action = action  # Vehicle.act
+
     for vehicle in road.vehicles:
         kind = type(vehicle)
-        if not plain(vehicle):
+        if not plain(vehicle) or vehicle.road is not road:
             continue
         if (
             getattr(kind, "acceleration", None) is IDMVehicle.acceleration
             and getattr(kind, "desired_gap", None) is IDMVehicle.desired_gap
         ):
             vehicle.acceleration = types.MethodType(acceleration, vehicle)
+        if kind.act is IDMVehicle.act and kind.follow_road is ControlledVehicle.follow_road:
+            vehicle.act = types.MethodType(idm_act, vehicle)
         if getattr(kind, "steering_control", None) is ControlledVehicle.steering_control:
             vehicle.steering_control = types.MethodType(steering_control, vehicle)
         if (
