@@ -321,6 +321,46 @@ def _two_segment_network() -> object:
     )
 
 
+def test_float_frame_keeps_idm_traffic_bit_identical_on_a_tilted_road() -> None:
+    """The frame in Python floats (highway_speedups) against highway-env's numpy: IDM and MOBIL
+    traffic on tilted lanes (so every np.dot rounds), close enough to change lanes, collide
+    and cross onto the next road; every vehicle's state after every frame, as float64."""
+    from highway_env.road.road import Road
+    from highway_env.vehicle.behavior import IDMVehicle
+
+    from drive_rl.traffic.highway_speedups import _floats_match_numpy, speed_up
+
+    def states(fast: bool) -> list:
+        road = Road(_two_segment_network(), np_random=np.random.default_rng(0))
+        for i in range(9):
+            lane = road.network.get_lane(("a", "b", i % 3))
+            position = lane.position(9.0 * i + 40.0, 0.3 * (i % 2))
+            speed = 18.0 + 1.5 * (i % 4)
+            road.vehicles.append(IDMVehicle(road, position, lane.heading + 0.02 * (i % 3), speed))
+        lane = road.network.get_lane(("a", "b", 2))
+        for s_m, speed in ((20.0, 30.0), (26.0, 2.0)):  # too close to brake: a crash
+            road.vehicles.append(IDMVehicle(road, lane.position(s_m, 0.0), lane.heading, speed))
+        if fast:
+            speed_up(road)
+            installed = all("step" in vars(v) and "act" in vars(v) for v in road.vehicles)
+            assert installed == _floats_match_numpy()
+        out = []
+        for _ in range(100):
+            road.act()
+            road.step(1 / 15)
+            out.append(
+                [
+                    (*v.position, v.heading, v.speed, v.lane_index, v.target_lane_index, v.crashed)
+                    for v in road.vehicles
+                ]
+            )
+        assert any(v.crashed for v in road.vehicles)
+        assert any(v.lane_index[0] == "b" for v in road.vehicles)
+        return out
+
+    assert states(fast=True) == states(fast=False)
+
+
 def _lane_search_cases(network: object) -> list:
     """Positions and headings for the closest-lane search: random ones (on the lanes, beside
     them, before and beyond their ends, any heading), points exactly between two lanes and
