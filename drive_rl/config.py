@@ -161,6 +161,12 @@ class SafetyConfig:
     before a vehicle it must give way to (or one already in it) arrives, or arrives this long
     after it has left; else the ego must still be able to stop before the conflict area, as
     before a red stop line; 0: not checked [s]."""
+    yield_green: str = "stop"
+    """A green that must give way (SUMO's ``g``, e.g. a left turn across oncoming traffic), in
+    the stop-line check: "stop" judges it as red (the ego waits for a protected phase, which a
+    generated grid's left turns may never get: the ego then waits until it stalls); "give_way"
+    judges it as green, so the junction check (``junction_gap_s`` > 0, which it needs) decides
+    by the traffic the ego must give way to."""
     lane_end_m: float = field(default=0.0, metadata=_range(0.0, 5000.0))
     """A lane change into a lane that does not continue on the ego's route and ends within this
     distance fails (it leads to a lane-ended outcome); 0: not checked [m]."""
@@ -205,6 +211,7 @@ class SafetyConfig:
 
 INFRACTION_ACTIONS = ("terminate", "penalty")
 TEACHER_FADES = ("none", "linear", "exponential")
+YIELD_GREENS = ("stop", "give_way")
 SUCCESS_RULES = ("distance", "route")
 
 
@@ -704,6 +711,18 @@ def parse_scenario(data: dict[str, Any], path: Path) -> Scenario:
         raise ScenarioError(
             f"{path}: safety.teacher_fade: {safety.teacher_fade!r} is not one of "
             + ", ".join(TEACHER_FADES)
+        )
+    if safety.yield_green not in YIELD_GREENS:
+        raise ScenarioError(
+            f"{path}: safety.yield_green: {safety.yield_green!r} is not one of "
+            + ", ".join(YIELD_GREENS)
+        )
+    if safety.yield_green == "give_way" and not (
+        safety.junction_gap_s > 0 and safety.signal_decel_mps2 > 0
+    ):
+        raise ScenarioError(
+            f"{path}: safety.yield_green: 'give_way' needs the junction check "
+            "(safety.junction_gap_s > 0 and safety.signal_decel_mps2 > 0) to judge who goes first"
         )
     action = sections.get("action", ActionConfig())
     if action.kind not in ACTION_KINDS:

@@ -219,6 +219,8 @@ def test_shield_off_changes_nothing() -> None:
         ("[safety]\nshield = 1\n", "safety.shield: expected true or false"),
         ("[safety]\nttc_s = -1.0\n", "safety.ttc_s: -1.0 is out of range"),
         ("[safety]\nheadway = 1.0\n", "headway"),
+        ('[safety]\nyield_green = "go"\n', "safety.yield_green: 'go' is not one of stop, give_way"),
+        ('[safety]\nyield_green = "give_way"\n', "needs the junction check"),
     ],
 )
 def test_bad_safety_keys_name_file_and_key(tmp_path: Path, text: str, message: str) -> None:
@@ -455,3 +457,28 @@ def test_the_junction_check_judges_foes_ahead_and_not_those_behind() -> None:
     # the ego in the conflict area, or past it: nothing to brake for (and no error)
     assert judged(ego_distance_m=-1.0, ego_exit_m=6.0) == set(ALL)
     assert judged(ego_distance_m=-9.0, ego_exit_m=-1.0) == set(ALL)
+
+
+def test_a_green_that_gives_way_is_judged_by_the_junction_check_with_give_way() -> None:
+    """Generated grids' left turns may show only ``g`` (green, give way): judged as red, the
+    ego waited through every such green until it stalled (DQN with shield_margin 3 on held-out
+    generated maps: 34 % stalled); ``yield_green = "give_way"`` lets the oncoming traffic
+    decide, through the junction check."""
+    from drive_rl.types import JunctionFoe, SignalAhead
+
+    stop = SafetyConfig(shield=True, faster_gain_mps=5.0, signal_decel_mps2=3.5, junction_gap_s=2.0)
+    give_way = dataclasses.replace(stop, yield_green="give_way")
+    ego = VehicleState("ego", 0.0, 0.0, 0.0, 0.0, lane_index=1)  # standing 4 m before the line
+    signal = SignalAhead(4.0, "yield", switch_in_s=10.0, red_in_s=13.0)
+
+    def judged(config: SafetyConfig, *foes: JunctionFoe) -> set[Maneuver]:
+        s = TrafficSnapshot(0.0, ego, (), ALL, lane_count=3, signal=signal, junction_foes=foes)
+        return passing(s, config)
+
+    assert Maneuver.FASTER not in judged(stop)  # waits for a protected phase that never comes
+    assert Maneuver.FASTER in judged(give_way)  # no oncoming traffic: it turns
+    oncoming = JunctionFoe("foe", 6.0, 14.0, 40.0, 48.0, 12.0, ego_yields=True, foe_yields=False)
+    assert Maneuver.FASTER not in judged(give_way, oncoming)  # it gives way to it
+    red = dataclasses.replace(signal, state="red")
+    s = TrafficSnapshot(0.0, ego, (), ALL, lane_count=3, signal=red)
+    assert Maneuver.FASTER not in passing(s, give_way)  # a red stays a red

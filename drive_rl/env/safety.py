@@ -16,8 +16,8 @@ gap and time-to-collision check per maneuver, on the lane slots of ``env/observa
                                leads to, kept for ``signal_reaction_s``, the ego can still stop
                                before a red stop line (a yellow one: if it can stop for it now,
                                else it must cross before red; a green that must give way counts
-                               as red; a green that turns red before the ego would cross: it
-                               must still be able to stop)
+                               as red unless ``yield_green = "give_way"``; a green that turns
+                               red before the ego would cross: it must still be able to stop)
     lane ends (``lane_end_m`` > 0): no lane change into a lane that ends on the route within it
     junctions (``junction_gap_s`` > 0): a vehicle that has the right of way over the ego's path
                                ahead (or is on it already): the ego clears the conflict area
@@ -153,8 +153,9 @@ def _signal_allows(
 ) -> bool:
     """Whether a maneuver heading for ``target_mps`` keeps the stop line of ``signal``.
 
-    Red (and a green that must give way: the shield sees no vehicles inside a junction, so it
-    waits for a protected phase): it must still be able to stop before the line. Yellow: if
+    Red (and a green that must give way, with ``yield_green = "stop"``: it waits for a
+    protected phase; with "give_way" such a green is judged as green, and the junction check
+    judges the traffic it gives way to): it must still be able to stop before the line. Yellow: if
     the ego can still stop comfortably at its speed now it must stop; if not, it must cross
     the line before red (``red_in_s``). Green with a red to come: it must cross before that
     red, or else still be able to stop; so the ego does not drive into the yellow's dilemma
@@ -162,14 +163,14 @@ def _signal_allows(
     if max(speed_mps, target_mps) <= 1e-6:
         return True  # standing, and staying: it crosses nothing (even within the margin)
     can_stop_later = signal.distance_m >= _stopping_m(max(speed_mps, target_mps), config)
-    if signal.state in ("red", "yield"):
+    if signal.state == "red" or (signal.state == "yield" and config.yield_green == "stop"):
         return can_stop_later
     if signal.state == "yellow":
         braking_m = speed_mps**2 / (2.0 * config.signal_decel_mps2) + config.signal_margin_m
         if signal.distance_m >= braking_m:
             return can_stop_later
         return _time_to_line_s(signal.distance_m, speed_mps, target_mps, config) < signal.red_in_s
-    if signal.state == "green" and math.isfinite(signal.red_in_s):
+    if signal.state in ("green", "yield") and math.isfinite(signal.red_in_s):
         crosses = _time_to_line_s(signal.distance_m, speed_mps, target_mps, config)
         return crosses < signal.red_in_s or can_stop_later
     return True
