@@ -1,0 +1,107 @@
+"""Why do a checkpoint's episodes fail? Drive it greedily with the scenario's shield only judging
+(it replaces nothing, so the traffic is that of ``--shield off``) and print, for every episode
+that did not complete its route, its signal timeline, its maneuvers and its last decisions with
+what the judge said of each (docs/generalisation.md, "Why the episodes fail").
+
+    .venv/bin/python tools/why_episodes_fail.py RUN --scenario sumo-arterial --episodes 25
+
+Each decision line: time [s], the pick, U where the judge failed it, the maneuvers it failed
+(L I R F S), ego speed and target speed [m/s], lane, own-lane leader (gap [m], speed [m/s]),
+signal (state, stop-line distance [m], next switch [s], red in [s]), junction distance [m],
+route lanes (present, continues, metres left) and junction foes. The timelines: the signal's
+state per decision (G: green, g: a green that gives way, y: yellow, r: red, -: none), the
+pick (upper case: the ego stood) and x where the judge failed FASTER.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections import Counter
+from typing import Any
+
+_NAMES = ("LL", "ID", "LR", "FA", "SL")
+_STATE = {"green": "G", "yield": "g", "yellow": "y", "red": "r"}
+
+
+def _decision(snapshot: Any, info: dict[str, Any], action: int, observation: Any) -> tuple:
+    from drive_rl.env.observation import lane_neighbours
+
+    own = lane_neighbours(snapshot, observation.lane_width_m, observation.range_m)[2]
+    signal = snapshot.signal
+    unsafe = info["unsafe_mask"]
+    return (
+        round(snapshot.time_s, 1),
+        _NAMES[action],
+        "U" if unsafe[action] else ".",
+        "".join(_NAMES[k][0] if unsafe[k] else "-" for k in range(len(_NAMES))),
+        round(snapshot.ego.speed_mps, 1),
+        round(snapshot.target_speed_mps, 1),
+        snapshot.ego.lane_index,
+        None if own is None else (round(own.gap_m, 1), round(own.forward_mps, 1)),
+        None
+        if signal is None
+        else (
+            _STATE[signal.state],
+            round(signal.distance_m, 1),
+            signal.switch_in_s,
+            signal.red_in_s,
+        ),
+        round(snapshot.junction_distance_m),
+        tuple(
+            (int(x.present), int(x.continues), int(min(999.0, x.distance_m)))
+            for x in snapshot.lanes_ahead
+        ),
+        len(snapshot.junction_foes),
+    )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("target", help="a checkpoint file or run directory")
+    parser.add_argument("--scenario", required=True)
+    parser.add_argument("--episodes", type=int, default=25)
+    parser.add_argument("--seed", type=int, default=10000, help="first evaluation seed")
+    parser.add_argument("--last", type=int, default=8, help="decisions shown per failed episode")
+    args = parser.parse_args()
+
+    from drive_rl.commands.evaluate import build_policy, find_candidates
+    from drive_rl.config import with_safety
+    from drive_rl.env.driving_env import DrivingEnv, env_spaces
+    from drive_rl.traffic.checks import validate_scenario
+
+    scenario = with_safety(validate_scenario(args.scenario), shield=True, intervene=False)
+    candidate = find_candidates([args.target], [])[0]
+    agent = build_policy(candidate, env_spaces(scenario), args.seed)
+    env = DrivingEnv(scenario)
+    outcomes: Counter[str] = Counter()
+    try:
+        for seed in range(args.seed, args.seed + args.episodes):
+            obs, info = env.reset(seed=seed)
+            history: list[tuple] = []
+            done = False
+            while not done:
+                action = int(
+                    agent.act(obs[None], info["action_mask"][None], explore=False).actions[0]
+                )
+                history.append(_decision(env._snapshot, info, action, scenario.observation))
+                obs, _, terminated, truncated, info = env.step(action)
+                done = terminated or truncated
+            outcomes[info["outcome"]] += 1
+            if info["outcome"] == "route_completed":
+                continue
+            print(f"=== seed {seed} map {env.map_seed} {info['outcome']} at {history[-1][0]} s")
+            print("    signal:", "".join(h[8][0] if h[8] else "-" for h in history))
+            print(
+                "    picks: ", "".join(h[1][0] if h[4] < 0.1 else h[1][0].lower() for h in history)
+            )
+            print("    judge: ", "".join("x" if h[3][3] == "F" else "." for h in history))
+            for line in history[-args.last :]:
+                print("   ", line)
+    finally:
+        env.close()
+    print(json.dumps(outcomes))
+
+
+if __name__ == "__main__":
+    main()
