@@ -13,6 +13,8 @@ the load average:
    context subscription. This is the floor a hand-written loop gets.
 2. SUMO DrivingEnv: ``env.step`` (backend, observation, reward, info), the same maneuvers.
    Episode resets are not timed (they are SUMO warm-ups).
+   Parts 1 and 2 run paired (``bench_paired``): two fresh processes taking turns, 25 decisions
+   at a time, so the machine's other load hits both alike.
 3. gymnasium ``AsyncVectorEnv`` with 1 and with 2 workers on the SUMO scenario, in lockstep
    (every step waits for both; a reset in one stalls the other): step infos without the
    snapshot (``info_snapshot`` off: only an env whose episode is recorded sends it, which the
@@ -34,6 +36,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
@@ -45,120 +48,205 @@ def _actions(n: int, seed: int) -> list[int]:
     return [int(a) for a in np.random.default_rng(seed).integers(0, 5, size=n)]
 
 
-def bench_raw(scenario_name: str, decisions: int, seed: int) -> dict:
-    import libsumo as ls
+class RawLoop:
+    """The raw libsumo loop (part 1), played chunk by chunk (``play``)."""
 
-    from drive_rl.traffic.scenario import load_scenario
-    from drive_rl.traffic.sumo_files import EGO_ID, EGO_ROUTE_ID, EGO_TYPE_ID, prepare
+    def __init__(self, scenario_name: str, seed: int) -> None:
+        import libsumo as ls
 
-    scenario = load_scenario(scenario_name)
-    section = scenario.sumo
-    assert section is not None
-    inputs = prepare(scenario)
-    steps = round(scenario.episode.decision_period_s / section.step_length_s)
-    ls.start(inputs.sumo_args(seed, section.step_length_s))
-    ls.simulation.step(section.warmup_s)
-    ls.vehicletype.copy("DEFAULT_VEHTYPE", EGO_TYPE_ID)
-    ls.route.add(EGO_ROUTE_ID, list(inputs.ego_edges))
-    ls.vehicle.add(
-        EGO_ID,
-        EGO_ROUTE_ID,
-        typeID=EGO_TYPE_ID,
-        departLane="best",
-        departSpeed=repr(section.ego_depart_speed_mps),
-    )
-    while EGO_ID not in ls.simulation.getDepartedIDList():
-        ls.simulation.step()
-    ls.vehicle.setLaneChangeMode(EGO_ID, 0)
-    ls.vehicle.setSpeedMode(EGO_ID, 6)
-    c = ls.constants
-    variables = [
-        c.VAR_POSITION,
-        c.VAR_ANGLE,
-        c.VAR_SPEED,
-        c.VAR_LANE_INDEX,
-        c.VAR_ROAD_ID,
-        c.VAR_LENGTH,
-        c.VAR_WIDTH,
-    ]
-    speeds = section.target_speeds_mps
-    target = 1
-    vehicles = []
-    seen = 0
-    actions = _actions(decisions, seed)
-    start = time.perf_counter()
-    cpu_start = time.process_time()
-    for action in actions:
-        road = ls.vehicle.getRoadID(EGO_ID)
-        lane = ls.vehicle.getLaneIndex(EGO_ID)
-        lanes = ls.edge.getLaneNumber(road) if road else 1  # "" while being inserted
-        if action == 0 and lane < lanes - 1:
-            ls.vehicle.changeLane(EGO_ID, lane + 1, 1.0)
-        elif action == 2 and lane > 0:
-            ls.vehicle.changeLane(EGO_ID, lane - 1, 1.0)
-        elif action in (3, 4):
-            target = max(0, min(len(speeds) - 1, target + (1 if action == 3 else -1)))
-            ls.vehicle.setSpeed(EGO_ID, speeds[target])
-        for _ in range(steps):
+        from drive_rl.traffic.scenario import load_scenario
+        from drive_rl.traffic.sumo_files import EGO_ID, EGO_ROUTE_ID, EGO_TYPE_ID, prepare
+
+        scenario = load_scenario(scenario_name)
+        section = scenario.sumo
+        assert section is not None
+        self.ls, self.section = ls, section
+        inputs = prepare(scenario)
+        self.steps = round(scenario.episode.decision_period_s / section.step_length_s)
+        ls.start(inputs.sumo_args(seed, section.step_length_s))
+        ls.simulation.step(section.warmup_s)
+        ls.vehicletype.copy("DEFAULT_VEHTYPE", EGO_TYPE_ID)
+        ls.route.add(EGO_ROUTE_ID, list(inputs.ego_edges))
+        ls.vehicle.add(
+            EGO_ID,
+            EGO_ROUTE_ID,
+            typeID=EGO_TYPE_ID,
+            departLane="best",
+            departSpeed=repr(section.ego_depart_speed_mps),
+        )
+        while EGO_ID not in ls.simulation.getDepartedIDList():
             ls.simulation.step()
-            _ = EGO_ID in ls.simulation.getCollidingVehiclesIDList()
-            _ = EGO_ID in ls.simulation.getStartingTeleportIDList()
-            _ = EGO_ID in ls.simulation.getArrivedIDList()
-        if EGO_ID not in ls.vehicle.getIDList():  # arrived: a new ego, as an env reset would
-            ls.vehicle.add(EGO_ID, EGO_ROUTE_ID, typeID=EGO_TYPE_ID, departLane="best")
-            while EGO_ID not in ls.simulation.getDepartedIDList():
+        ls.vehicle.setLaneChangeMode(EGO_ID, 0)
+        ls.vehicle.setSpeedMode(EGO_ID, 6)
+        c = ls.constants
+        self.variables = [
+            c.VAR_POSITION,
+            c.VAR_ANGLE,
+            c.VAR_SPEED,
+            c.VAR_LANE_INDEX,
+            c.VAR_ROAD_ID,
+            c.VAR_LENGTH,
+            c.VAR_WIDTH,
+        ]
+        self.target = 1
+        self.vehicles: list[int] = []
+        self.seen = 0
+
+    def play(self, actions: list[int]) -> None:
+        from drive_rl.traffic.sumo_files import EGO_ID, EGO_ROUTE_ID, EGO_TYPE_ID
+
+        ls, section, c = self.ls, self.section, self.ls.constants
+        speeds = section.target_speeds_mps
+        for action in actions:
+            road = ls.vehicle.getRoadID(EGO_ID)
+            lane = ls.vehicle.getLaneIndex(EGO_ID)
+            lanes = ls.edge.getLaneNumber(road) if road else 1  # "" while being inserted
+            if action == 0 and lane < lanes - 1:
+                ls.vehicle.changeLane(EGO_ID, lane + 1, 1.0)
+            elif action == 2 and lane > 0:
+                ls.vehicle.changeLane(EGO_ID, lane - 1, 1.0)
+            elif action in (3, 4):
+                step = 1 if action == 3 else -1
+                self.target = max(0, min(len(speeds) - 1, self.target + step))
+                ls.vehicle.setSpeed(EGO_ID, speeds[self.target])
+            for _ in range(self.steps):
                 ls.simulation.step()
-            continue
-        ls.vehicle.subscribeContext(
-            EGO_ID, c.CMD_GET_VEHICLE_VARIABLE, section.neighbour_radius_m, variables
-        )
-        found = ls.vehicle.getContextSubscriptionResults(EGO_ID)
-        ls.vehicle.unsubscribeContext(
-            EGO_ID, c.CMD_GET_VEHICLE_VARIABLE, section.neighbour_radius_m
-        )
-        seen += len(found) - 1
-        vehicles.append(ls.vehicle.getIDCount())
-    elapsed = time.perf_counter() - start
-    cpu = time.process_time() - cpu_start
-    ls.close()
-    return {
-        "decisions_per_s": decisions / elapsed,
-        "decisions_per_cpu_s": decisions / cpu,
-        "vehicles": statistics.mean(vehicles),
-        "neighbours": seen / max(len(vehicles), 1),
-    }
+                _ = EGO_ID in ls.simulation.getCollidingVehiclesIDList()
+                _ = EGO_ID in ls.simulation.getStartingTeleportIDList()
+                _ = EGO_ID in ls.simulation.getArrivedIDList()
+            if EGO_ID not in ls.vehicle.getIDList():  # arrived: a new ego, as an env reset would
+                ls.vehicle.add(EGO_ID, EGO_ROUTE_ID, typeID=EGO_TYPE_ID, departLane="best")
+                while EGO_ID not in ls.simulation.getDepartedIDList():
+                    ls.simulation.step()
+                continue
+            radius = section.neighbour_radius_m
+            ls.vehicle.subscribeContext(EGO_ID, c.CMD_GET_VEHICLE_VARIABLE, radius, self.variables)
+            found = ls.vehicle.getContextSubscriptionResults(EGO_ID)
+            ls.vehicle.unsubscribeContext(EGO_ID, c.CMD_GET_VEHICLE_VARIABLE, radius)
+            self.seen += len(found) - 1
+            self.vehicles.append(ls.vehicle.getIDCount())
+
+    def close(self) -> dict:
+        self.ls.close()
+        return {
+            "vehicles": statistics.mean(self.vehicles),
+            "neighbours": self.seen / max(len(self.vehicles), 1),
+        }
 
 
-def bench_env(scenario_name: str, decisions: int, seed: int) -> dict:
-    from drive_rl.env.driving_env import DrivingEnv
+class EnvLoop:
+    """SUMO DrivingEnv (part 2), played chunk by chunk (``play``); its resets timed apart."""
 
-    env = DrivingEnv(scenario_name)
-    t0 = time.perf_counter()
-    _obs, info = env.reset(seed=seed)
-    reset_s = [time.perf_counter() - t0]
+    def __init__(self, scenario_name: str, seed: int) -> None:
+        from drive_rl.env.driving_env import DrivingEnv
+
+        self.env = DrivingEnv(scenario_name)
+        t0 = time.perf_counter()
+        self.env.reset(seed=seed)
+        self.reset_s = [time.perf_counter() - t0]
+        self.neighbours: list[int] = []
+
+    def play(self, actions: list[int]) -> float:
+        """The chunk's decisions; returns the seconds its resets took (inside the chunk)."""
+        resets_s = 0.0
+        for action in actions:
+            _obs, _r, terminated, truncated, info = self.env.step(action)
+            self.neighbours.append(len(info["snapshot"].others))
+            if terminated or truncated:
+                t0 = time.perf_counter()
+                self.env.reset()
+                self.reset_s.append(time.perf_counter() - t0)
+                resets_s += self.reset_s[-1]
+        return resets_s
+
+    def close(self) -> dict:
+        self.env.close()
+        return {
+            "neighbours": statistics.mean(self.neighbours),
+            "reset_s": statistics.median(self.reset_s),
+            "episodes": len(self.reset_s),
+            "resets_s": sum(self.reset_s[1:]),
+        }
+
+
+def bench_highway(scenario_name: str, decisions: int, seed: int) -> dict:
+    """highway-env DrivingEnv's decisions/s (part 5), its resets not counted."""
+    loop = EnvLoop(scenario_name, seed)
+    start = time.perf_counter()
+    resets_s = loop.play(_actions(decisions, seed))
+    elapsed = time.perf_counter() - start - resets_s
+    loop.close()
+    return {"decisions_per_s": decisions / elapsed}
+
+
+CHUNK = 25
+"""Decisions per turn of the paired raw loop and env (``bench_paired``)."""
+_ANSWER = "chunk "  # the paired sides' answer lines start with it
+
+
+def serve_side(kind: str, scenario_name: str, decisions: int, seed: int) -> None:
+    """One side of ``bench_paired`` in this process: per line on stdin (a chunk's first and
+    last decision), those decisions of the seeded action sequence, then a line with the wall and
+    CPU seconds they took (an env's resets in it not counted); at the end the side's counts."""
+    side = RawLoop(scenario_name, seed) if kind == "raw" else EnvLoop(scenario_name, seed)
     actions = _actions(decisions, seed)
-    timed = 0.0
-    cpu = 0.0
-    vehicles = []
-    for action in actions:
-        t0, c0 = time.perf_counter(), time.process_time()
-        _obs, _r, terminated, truncated, info = env.step(action)
-        timed += time.perf_counter() - t0
-        cpu += time.process_time() - c0
-        vehicles.append(len(info["snapshot"].others))
-        if terminated or truncated:
-            t0 = time.perf_counter()
-            _obs, info = env.reset()
-            reset_s.append(time.perf_counter() - t0)
-    env.close()
-    return {
-        "decisions_per_s": decisions / timed,
-        "decisions_per_cpu_s": decisions / cpu,
-        "neighbours": statistics.mean(vehicles),
-        "reset_s": statistics.median(reset_s),
-        "episodes": len(reset_s),
-        "with_resets_per_s": decisions / (timed + sum(reset_s[1:])),
-    }
+    for line in sys.stdin:
+        first, last = (int(x) for x in line.split())
+        start, cpu_start = time.perf_counter(), time.process_time()
+        resets_s = side.play(actions[first:last])
+        wall, cpu = time.perf_counter() - start, time.process_time() - cpu_start
+        resets_s = resets_s or 0.0
+        print(_ANSWER + json.dumps([wall - resets_s, cpu, resets_s]), flush=True)
+    print(_ANSWER + json.dumps(side.close()), flush=True)
+
+
+def bench_paired(args: argparse.Namespace, scenario: str, seed: int) -> tuple[dict, dict]:
+    """Parts 1 and 2 paired: two fresh processes taking turns, ``CHUNK`` decisions at a time
+    (the raw loop's, then the env's), so what else runs on the machine hits both alike (before,
+    each ran whole in its own process, seconds apart, and their ratio moved with the load in
+    between). An env's resets are timed apart (its CPU seconds include them: a reset is a few
+    per cent of a run's)."""
+
+    def start(kind: str) -> subprocess.Popen:
+        command = [sys.executable, __file__, "--one", kind, "--scenario", scenario,
+                   "--decisions", str(args.decisions), "--seed", str(seed)]  # fmt: skip
+        return subprocess.Popen(
+            command, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, cwd=REPO
+        )
+
+    def ask(side: subprocess.Popen, line: str | None) -> Any:
+        assert side.stdin is not None and side.stdout is not None
+        if line is None:
+            side.stdin.close()
+        else:
+            side.stdin.write(line + "\n")
+            side.stdin.flush()
+        while True:  # (libsumo's first import prints a note on stdout: not an answer)
+            answer = side.stdout.readline()
+            if not answer:
+                sys.exit(f"a side of the paired run ended early (exit {side.wait()})")
+            if answer.startswith(_ANSWER):
+                return json.loads(answer[len(_ANSWER) :])
+
+    sides = {"raw": start("raw"), "env": start("env")}
+    totals = {kind: [0.0, 0.0] for kind in sides}
+    for first in range(0, args.decisions, CHUNK):
+        for kind, side in sides.items():
+            wall, cpu, _resets_s = ask(side, f"{first} {min(first + CHUNK, args.decisions)}")
+            totals[kind][0] += wall
+            totals[kind][1] += cpu
+    found = {}
+    for kind, side in sides.items():
+        found[kind] = ask(side, None)
+        if side.wait() != 0:
+            sys.exit(f"the {kind} side of the paired run failed")
+        wall, cpu = totals[kind]
+        found[kind].update(
+            decisions_per_s=args.decisions / wall, decisions_per_cpu_s=args.decisions / cpu
+        )
+    env = found["env"]
+    env["with_resets_per_s"] = args.decisions / (totals["env"][0] + env["resets_s"])
+    return found["raw"], env
 
 
 def _make_env(name: str):
@@ -274,16 +362,15 @@ def main() -> None:
 
     if args.one is not None:
         (scenario,) = args.scenario
-        if args.one == "raw":
-            result = bench_raw(scenario, args.decisions, args.seed)
-        elif args.one == "env":
-            result = bench_env(scenario, args.decisions, args.seed)
-        elif args.one == "vector":
+        if args.one in ("raw", "env"):
+            serve_side(args.one, scenario, args.decisions, args.seed)
+            return
+        if args.one == "vector":
             result = bench_vector(scenario, args.workers, args.decisions, args.seed)
         elif args.one == "pool":
             result = bench_pool(scenario, args.workers, args.decisions, args.seed)
         else:
-            result = bench_env(args.highway_scenario, args.decisions, args.seed)
+            result = bench_highway(args.highway_scenario, args.decisions, args.seed)
         print(json.dumps(result))
         return
     for scenario in args.scenario:
@@ -306,8 +393,9 @@ def _report(scenario: str, args: argparse.Namespace) -> None:
     rows.update(pool1=[], pool2=[])
     for run in range(args.runs):  # interleaved, so drift in machine load hits all alike
         seed = args.seed + run
-        rows["raw"].append(_in_subprocess("raw", args, scenario, seed))
-        rows["env"].append(_in_subprocess("env", args, scenario, seed))
+        raw, env = bench_paired(args, scenario, seed)
+        rows["raw"].append(raw)
+        rows["env"].append(env)
         rows["vector1"].append(_in_subprocess("vector", args, scenario, seed, workers=1))
         rows["vector2"].append(_in_subprocess("vector", args, scenario, seed, workers=2))
         rows["pool1"].append(_in_subprocess("pool", args, scenario, seed, workers=1))
