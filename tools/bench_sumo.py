@@ -36,10 +36,11 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Any
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
+
+from tools.paired import answer, ask  # noqa: E402  (after the path)
 
 
 def _actions(n: int, seed: int) -> list[int]:
@@ -181,7 +182,6 @@ def bench_highway(scenario_name: str, decisions: int, seed: int) -> dict:
 
 CHUNK = 25
 """Decisions per turn of the paired raw loop and env (``bench_paired``)."""
-_ANSWER = "chunk "  # the paired sides' answer lines start with it
 
 
 def serve_side(kind: str, scenario_name: str, decisions: int, seed: int) -> None:
@@ -196,8 +196,8 @@ def serve_side(kind: str, scenario_name: str, decisions: int, seed: int) -> None
         resets_s = side.play(actions[first:last])
         wall, cpu = time.perf_counter() - start, time.process_time() - cpu_start
         resets_s = resets_s or 0.0
-        print(_ANSWER + json.dumps([wall - resets_s, cpu, resets_s]), flush=True)
-    print(_ANSWER + json.dumps(side.close()), flush=True)
+        answer([wall - resets_s, cpu, resets_s])
+    answer(side.close())
 
 
 def bench_paired(args: argparse.Namespace, scenario: str, seed: int) -> tuple[dict, dict]:
@@ -213,20 +213,6 @@ def bench_paired(args: argparse.Namespace, scenario: str, seed: int) -> tuple[di
         return subprocess.Popen(
             command, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, cwd=REPO
         )
-
-    def ask(side: subprocess.Popen, line: str | None) -> Any:
-        assert side.stdin is not None and side.stdout is not None
-        if line is None:
-            side.stdin.close()
-        else:
-            side.stdin.write(line + "\n")
-            side.stdin.flush()
-        while True:  # (libsumo's first import prints a note on stdout: not an answer)
-            answer = side.stdout.readline()
-            if not answer:
-                sys.exit(f"a side of the paired run ended early (exit {side.wait()})")
-            if answer.startswith(_ANSWER):
-                return json.loads(answer[len(_ANSWER) :])
 
     sides = {"raw": start("raw"), "env": start("env")}
     totals = {kind: [0.0, 0.0] for kind in sides}

@@ -46,6 +46,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from tools.paired import answer, ask  # noqa: E402  (after the path)
 
 WARMUP_S: float | None = None  # --warmup-s: the scenario's warm-up replaced
 EPISODE_DECISIONS = 100  # --episode-decisions: an episode still running after these is reset
@@ -210,9 +211,6 @@ def drive_rl_resets(scenario_name: str, count: int) -> dict:
     return {**timed, "making_states_s": making_s}
 
 
-_ANSWER = "episode "  # the paired sides' answer lines start with it
-
-
 def env_decisions(scenario_name: str, decisions: int) -> None:
     """The env's side of the paired decisions (``_paired_decisions``): per line on stdin (the
     most decisions the episode may have), one episode with a seeded random policy over
@@ -251,7 +249,7 @@ def env_decisions(scenario_name: str, decisions: int) -> None:
                 if terminated or truncated or played >= EPISODE_DECISIONS:
                     break
         first = False
-        print(_ANSWER + json.dumps([seeds[-1], played, times[0], cpu[0]]), flush=True)
+        answer([seeds[-1], played, times[0], cpu[0]])
     env.close()
 
 
@@ -274,7 +272,7 @@ def raw_decisions(scenario_name: str, decisions: int) -> None:
             for _ in range(count):
                 raw.decide()
         first = False
-        print(_ANSWER + json.dumps([seed, count, times[0], cpu[0]]), flush=True)
+        answer([seed, count, times[0], cpu[0]])
     raw.close()
 
 
@@ -293,17 +291,6 @@ def _paired_decisions(args: argparse.Namespace) -> tuple[dict, dict]:
              *(["--warmup-s", str(args.warmup_s)] if args.warmup_s is not None else [])],
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, bufsize=1,
         )  # fmt: skip
-
-    def ask(side: subprocess.Popen, line: str) -> list:
-        assert side.stdin is not None and side.stdout is not None
-        side.stdin.write(line + "\n")
-        side.stdin.flush()
-        while True:  # (libsumo's first import prints a note on stdout: not an answer)
-            answer = side.stdout.readline()
-            if not answer:
-                sys.exit(f"a side of the paired decisions ended early (exit {side.wait()})")
-            if answer.startswith(_ANSWER):
-                return json.loads(answer[len(_ANSWER) :])
 
     env, raw = start("env_decisions"), start("raw_decisions")
     episodes: list[list[int]] = []
