@@ -93,7 +93,8 @@ class RawLoop:
         self.vehicles: list[int] = []
         self.seen = 0
 
-    def play(self, actions: list[int]) -> None:
+    def play(self, actions: list[int]) -> tuple[float, float]:
+        """The chunk's decisions (a new ego where one arrived, timed with them): no resets."""
         from drive_rl.traffic.sumo_files import EGO_ID, EGO_ROUTE_ID, EGO_TYPE_ID
 
         ls, section, c = self.ls, self.section, self.ls.constants
@@ -126,6 +127,7 @@ class RawLoop:
             ls.vehicle.unsubscribeContext(EGO_ID, c.CMD_GET_VEHICLE_VARIABLE, radius)
             self.seen += len(found) - 1
             self.vehicles.append(ls.vehicle.getIDCount())
+        return 0.0, 0.0
 
     def close(self) -> dict:
         self.ls.close()
@@ -147,18 +149,19 @@ class EnvLoop:
         self.reset_s = [time.perf_counter() - t0]
         self.neighbours: list[int] = []
 
-    def play(self, actions: list[int]) -> float:
-        """The chunk's decisions; returns the seconds its resets took (inside the chunk)."""
-        resets_s = 0.0
+    def play(self, actions: list[int]) -> tuple[float, float]:
+        """The chunk's decisions; returns the wall and CPU seconds its resets took in it."""
+        resets_s = resets_cpu_s = 0.0
         for action in actions:
             _obs, _r, terminated, truncated, info = self.env.step(action)
             self.neighbours.append(len(info["snapshot"].others))
             if terminated or truncated:
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.process_time()
                 self.env.reset()
                 self.reset_s.append(time.perf_counter() - t0)
                 resets_s += self.reset_s[-1]
-        return resets_s
+                resets_cpu_s += time.process_time() - c0
+        return resets_s, resets_cpu_s
 
     def close(self) -> dict:
         self.env.close()
@@ -174,7 +177,7 @@ def bench_highway(scenario_name: str, decisions: int, seed: int) -> dict:
     """highway-env DrivingEnv's decisions/s (part 5), its resets not counted."""
     loop = EnvLoop(scenario_name, seed)
     start = time.perf_counter()
-    resets_s = loop.play(_actions(decisions, seed))
+    resets_s, _cpu_s = loop.play(_actions(decisions, seed))
     elapsed = time.perf_counter() - start - resets_s
     loop.close()
     return {"decisions_per_s": decisions / elapsed}
@@ -187,16 +190,16 @@ CHUNK = 25
 def serve_side(kind: str, scenario_name: str, decisions: int, seed: int) -> None:
     """One side of ``bench_paired`` in this process: per line on stdin (a chunk's first and
     last decision), those decisions of the seeded action sequence, then a line with the wall and
-    CPU seconds they took (an env's resets in it not counted); at the end the side's counts."""
+    CPU seconds they took (an env's resets in it not counted) and its resets' wall seconds; at
+    the end the side's counts."""
     side = RawLoop(scenario_name, seed) if kind == "raw" else EnvLoop(scenario_name, seed)
     actions = _actions(decisions, seed)
     for line in sys.stdin:
         first, last = (int(x) for x in line.split())
         start, cpu_start = time.perf_counter(), time.process_time()
-        resets_s = side.play(actions[first:last])
+        resets = side.play(actions[first:last])
         wall, cpu = time.perf_counter() - start, time.process_time() - cpu_start
-        resets_s = resets_s or 0.0
-        answer([wall - resets_s, cpu, resets_s])
+        answer([wall - resets[0], cpu - resets[1], resets[0]])
     answer(side.close())
 
 
@@ -204,8 +207,7 @@ def bench_paired(args: argparse.Namespace, scenario: str, seed: int) -> tuple[di
     """Parts 1 and 2 paired: two fresh processes taking turns, ``CHUNK`` decisions at a time
     (the raw loop's, then the env's), so what else runs on the machine hits both alike (before,
     each ran whole in its own process, seconds apart, and their ratio moved with the load in
-    between). An env's resets are timed apart (its CPU seconds include them: a reset is a few
-    per cent of a run's)."""
+    between). An env's resets are timed apart, wall and CPU."""
 
     def start(kind: str) -> subprocess.Popen:
         command = [sys.executable, __file__, "--one", kind, "--scenario", scenario,
