@@ -21,7 +21,7 @@ TOOLS = Path(__file__).resolve().parents[1] / "tools"
 
 def _run(script: str, *args: str, timeout: float = 240.0) -> str:
     """``python tools/X.py ARGS``: its standard output; a failure shows its standard error."""
-    if Path(script).name == "bench_sumo.py":
+    if Path(script).name in ("bench_sumo.py", "bench_sumo_resets.py"):  # fresh processes
         done = subprocess.run(
             [sys.executable, script, *args],
             capture_output=True,
@@ -66,6 +66,17 @@ def test_bench_sumo_runs() -> None:
         "sumo-highway",
     )
     assert "DrivingEnv" in out and "AsyncVectorEnv 2 envs" in out and "training pool" in out
+
+
+@pytest.mark.slow  # 27 s at load 10
+def test_bench_sumo_resets_pairs_the_same_episodes() -> None:
+    out = _run(
+        str(TOOLS / "bench_sumo_resets.py"),
+        *("--warmup-s", "20", "--runs", "1", "--resets", "2"),
+        *("--decisions", "20", "--episode-decisions", "8"),
+    )
+    # both sides played the env's episodes (20 decisions, reset after 8: 2 resets), paired
+    assert "the same 2 resets and 20 decisions on both sides" in out and "per CPU-second" in out
 
 
 def test_profile_sumo_names_where_a_decision_goes() -> None:
