@@ -84,6 +84,13 @@ def test_profile_sumo_names_where_a_decision_goes() -> None:
     assert "ms per decision" in out and "simulation_step" in out and "by cumulative" in out
 
 
+def test_profile_highway_names_where_a_decision_goes() -> None:
+    out = _run(
+        str(TOOLS / "profile_highway.py"), "--decisions", "5", "--repeats", "1", "--top", "5"
+    )
+    assert "ms CPU a decision" in out and "_simulate" in out and "cumulative" in out
+
+
 def test_bench_train_counts_the_cpu_of_processes_that_outlive_the_command() -> None:
     """A worker left behind by the timed command (as a forkserver's are) is waited for and its
     CPU seconds counted: the command exits at once, its orphan spins for 0.5 CPU seconds."""
