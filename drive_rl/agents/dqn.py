@@ -36,6 +36,7 @@ from torch import nn
 from drive_rl.agents.base import ActOutput, Transition, earlier_checkpoint
 from drive_rl.agents.exploration import explore_masked, linear_epsilon
 from drive_rl.agents.networks import NETWORKS, attention_rows, body
+from drive_rl.agents.optim import adam, adam_step
 from drive_rl.errors import UserError
 from drive_rl.spaces import VehicleRows
 
@@ -326,7 +327,7 @@ class DQN:
         self.q_target = QNetwork(self.obs_dim, self.n_actions, config.hidden, config.dueling, rows)
         self.q_target.load_state_dict(self.q.state_dict())
         self.q_target.requires_grad_(False)
-        self.optimizer = torch.optim.Adam(self.q.parameters(), lr=config.lr, fused=True)
+        self.optimizer = adam(self.q.parameters(), lr=config.lr, fused=True)
         self.buffer = ReplayBuffer(config.buffer_size, self.obs_dim, self.n_actions)
         self.priorities = SumTree(config.buffer_size) if config.prioritized else None
         self.decisions = 0  # decisions observed, summed over environments
@@ -464,7 +465,7 @@ class DQN:
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         nn.utils.clip_grad_norm_(self.q.parameters(), c.max_grad_norm)
-        self.optimizer.step()
+        adam_step(self.optimizer)
         self.updates += 1
         if c.tau < 1.0:
             with torch.no_grad():
