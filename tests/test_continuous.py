@@ -4,6 +4,7 @@ threshold changes lane once, no change into a missing lane; the shield's clip of
 
 from __future__ import annotations
 
+import dataclasses
 import shutil
 from pathlib import Path
 
@@ -16,7 +17,7 @@ from drive_rl.env.command import acceleration_limit
 from drive_rl.env.driving_env import DrivingEnv
 from drive_rl.errors import ScenarioError
 from drive_rl.traffic.scenario import load_scenario
-from drive_rl.types import Maneuver, SignalAhead, TrafficSnapshot, VehicleState
+from drive_rl.types import JunctionFoe, Maneuver, SignalAhead, TrafficSnapshot, VehicleState
 
 CONTINUOUS = '\n[action]\nkind = "continuous"\nmax_accel_mps2 = 2.0\nmax_decel_mps2 = 4.0\n'
 
@@ -119,6 +120,31 @@ def test_the_shield_clips_the_acceleration_to_what_keeps_the_gap_and_the_stop_li
     a = limit(_snapshot(None, red))
     assert a < 0 and 25 + a / 2 + (25 + a) ** 2 / 6 + 2 == pytest.approx(120.0, abs=1e-4)
     assert limit(_snapshot(None, SignalAhead(distance_m=150.0, state="green"))) == 2.0
+
+
+def test_the_limit_judges_a_give_way_green_and_junction_traffic_as_the_maneuver_shield() -> None:
+    obs, action = ObservationConfig(), ActionConfig(kind="continuous")
+    give_way = SignalAhead(distance_m=60.0, state="yield", red_in_s=30.0)
+    stop = SafetyConfig(shield=True, signal_decel_mps2=3.0, junction_gap_s=1.0)
+    judged = dataclasses.replace(stop, yield_green="give_way")
+    # "stop": a give-way green is a red; 60 m at 25 m/s is too near to stop: the hardest braking
+    assert acceleration_limit(_snapshot(None, give_way), stop, obs, action, 1.0) == -4.0
+    # "give_way" and nobody to give way to: a green, the full acceleration
+    assert acceleration_limit(_snapshot(None, give_way), judged, obs, action, 1.0) == 2.0
+    # an oncoming car with the right of way reaches the conflict area (70-80 m ahead) 2.8 s from
+    # now: no acceleration lets the ego pass 1 s before it, come 1 s after it, or stop before it
+    ego = VehicleState("ego", 0.0, 0.0, 0.0, 25.0, 1)
+
+    def at(foe_distance_m: float) -> TrafficSnapshot:
+        foe = JunctionFoe(
+            "v9", 70.0, 80.0, foe_distance_m, foe_distance_m + 10.0, 30.0, True, False
+        )
+        return TrafficSnapshot(0.0, ego, (), tuple(Maneuver), signal=give_way, junction_foes=(foe,))
+
+    assert acceleration_limit(at(84.0), judged, obs, action, 1.0) == -4.0
+    assert acceleration_limit(at(84.0), stop, obs, action, 1.0) == -4.0
+    # the same car 300 m away (10 s): the ego is through 6 s before it, at full acceleration
+    assert acceleration_limit(at(300.0), judged, obs, action, 1.0) == 2.0
 
 
 def test_a_recording_shows_the_command_over_time(env: DrivingEnv, tmp_path: Path) -> None:

@@ -15,7 +15,9 @@ what a backend carries out. Pure functions of the command and a snapshot, shared
   shield, keeps the lane (and stays armed).
 * With a shield, :func:`acceleration_limit` clips the acceleration to what keeps the gap to the
   own-lane leader at the end of the period (``min_gap_m + headway_s * speed``, the leader
-  keeping its speed) and, with stop-line checks, what still stops before a red stop line.
+  keeping its speed) and, with stop-line checks, what still stops before a red stop line
+  (a green that must give way as the maneuver shield judges it, ``yield_green``), and with the
+  junction check what keeps clear of the traffic the ego gives way to.
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ import numpy as np
 
 from drive_rl.config import ActionConfig, ObservationConfig, SafetyConfig
 from drive_rl.env.observation import lane_neighbours
+from drive_rl.env.safety import gives_way
 from drive_rl.errors import UserError
 from drive_rl.types import Maneuver, TrafficSnapshot
 
@@ -97,10 +100,12 @@ def acceleration_limit(
     speed = snapshot.ego.speed_mps
     leader = lane_neighbours(snapshot, observation.lane_width_m, observation.range_m)[_OWN_LEADER]
     signal = snapshot.signal
-    must_stop = (
-        safety.signal_decel_mps2 > 0
-        and signal is not None
-        and signal.state in ("red", "yield", "yellow")
+    # a green that must give way stops the ego as a red does unless ``yield_green = "give_way"``,
+    # where the junction check below judges the traffic it gives way to (as the maneuver shield)
+    stops_at = ("red", "yellow", "yield") if safety.yield_green == "stop" else ("red", "yellow")
+    must_stop = safety.signal_decel_mps2 > 0 and signal is not None and signal.state in stops_at
+    foes = (
+        snapshot.junction_foes if safety.junction_gap_s > 0 and safety.signal_decel_mps2 > 0 else ()
     )
 
     def keeps(acceleration: float) -> bool:
@@ -118,7 +123,10 @@ def acceleration_limit(
                 return True
             if travelled + braking + safety.signal_margin_m > signal.distance_m:
                 return False
-        return True
+        # the maneuver shield's junction rule at the speed the period ends at; not monotone in
+        # the acceleration (passing before a foe needs speed), but the bisection below keeps a
+        # passing lower bound, so what it returns passes
+        return all(gives_way(foe, speed, end_speed, safety) for foe in foes)
 
     low, high = -action.max_decel_mps2, action.max_accel_mps2
     if keeps(high):

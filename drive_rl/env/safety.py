@@ -129,7 +129,7 @@ def safe_mask(
     if config.junction_gap_s > 0 and config.signal_decel_mps2 > 0 and snapshot.junction_foes:
         for maneuver, target_mps in heading_for:
             passes[maneuver] &= all(
-                _gives_way(foe, speed, target_mps, config) for foe in snapshot.junction_foes
+                gives_way(foe, speed, target_mps, config) for foe in snapshot.junction_foes
             )
     mask = available & passes
     if not mask.any():
@@ -176,7 +176,7 @@ def _signal_allows(
     return True
 
 
-def _gives_way(foe: JunctionFoe, speed_mps: float, target_mps: float, config: SafetyConfig) -> bool:
+def gives_way(foe: JunctionFoe, speed_mps: float, target_mps: float, config: SafetyConfig) -> bool:
     """Whether a maneuver heading for ``target_mps`` keeps clear of ``foe``'s path: a vehicle
     the ego must give way to, or one that is already in the conflict area, has it first. The
     ego passes before it (out of the area ``junction_gap_s`` before it arrives), after it
