@@ -450,6 +450,26 @@ def observation_mismatch(
     return None
 
 
+def decision_mismatch(
+    trained_period_s: float,
+    trained: ActionConfig,
+    period_s: float,
+    other: ActionConfig,
+    where: str = "",
+) -> str | None:
+    """The first decision setting in which a scenario (``period_s``, ``other``) differs from
+    what a policy was trained with: the decision period (a maneuver or a command is held that
+    long, its returns discounted per decision) and the action (its kind, a command's bounds), as
+    ``KEY: A here, B in WHERE``; else None."""
+    if period_s != trained_period_s:
+        return f"episode.decision_period_s: {period_s} here, {trained_period_s} in {where}".rstrip()
+    for item in dataclasses.fields(ActionConfig):
+        a, b = getattr(trained, item.name), getattr(other, item.name)
+        if a != b:
+            return f"action.{item.name}: {b!r} here, {a!r} in {where}".rstrip()
+    return None
+
+
 def make_mix(
     name: str, path: Path, description: str, members: list[tuple[Scenario, float]]
 ) -> Scenario:
@@ -466,23 +486,15 @@ def make_mix(
         differs = observation_mismatch(first.observation, scenario.observation, first.name)
         if differs is not None:
             raise ScenarioError(f"{path}: mix: scenario {scenario.name}: {differs}")
-        if scenario.action != first.action:
-            differs = next(
-                f.name
-                for f in dataclasses.fields(first.action)
-                if getattr(first.action, f.name) != getattr(scenario.action, f.name)
-            )
-            raise ScenarioError(
-                f"{path}: mix: scenario {scenario.name}: action.{differs}: "
-                f"{getattr(scenario.action, differs)!r} here, "
-                f"{getattr(first.action, differs)!r} in {first.name}"
-            )
-        if scenario.episode.decision_period_s != first.episode.decision_period_s:
-            raise ScenarioError(
-                f"{path}: mix: scenario {scenario.name}: episode.decision_period_s: "
-                f"{scenario.episode.decision_period_s} here, "
-                f"{first.episode.decision_period_s} in {first.name}"
-            )
+        differs = decision_mismatch(
+            first.episode.decision_period_s,
+            first.action,
+            scenario.episode.decision_period_s,
+            scenario.action,
+            first.name,
+        )
+        if differs is not None:
+            raise ScenarioError(f"{path}: mix: scenario {scenario.name}: {differs}")
     backend = "sumo" if any(s.backend == "sumo" for s, _ in members) else "highway"
     return Scenario(
         name=name,

@@ -271,6 +271,15 @@ def test_eval_refuses_a_checkpoint_trained_with_another_observation(
     done = main_cli("eval", str(copied), "--scenario", str(other), "--episodes", "1")
     assert done.returncode == 2, done.stderr
     assert "observation.max_speed_mps: 20.0 here, 40.0 in " in done.stderr, done.stderr
+    # the same observation, another decision period: each maneuver held a fifth as long
+    halved = tmp_path / "halved.toml"
+    halved.write_text(
+        scenario.read_text().replace("decision_period_s = 1.0", "decision_period_s = 0.2")
+    )
+    done = main_cli("eval", str(copied), "--scenario", str(halved), "--episodes", "1")
+    assert done.returncode == 2, done.stderr
+    assert len(done.stderr.strip().splitlines()) == 1, done.stderr
+    assert "episode.decision_period_s: 0.2 here, 1.0 in " in done.stderr, done.stderr
 
 
 def test_resume_refuses_a_scenario_whose_observation_changed_since_the_run_began(
@@ -279,7 +288,7 @@ def test_resume_refuses_a_scenario_whose_observation_changed_since_the_run_began
     """The scenario file edited after training (another ``max_speed_mps``: the network still
     fits, its inputs would mean something else): one line naming the key, nothing written.
     Before, the run resumed silently and its next checkpoint recorded the new setting."""
-    from conftest import write_short_scenario
+    from conftest import SHORT_SCENARIO, write_short_scenario
 
     scenario, run_dir = write_short_scenario(tmp_path), tmp_path / "run"
     done = main_cli(
@@ -299,6 +308,14 @@ def test_resume_refuses_a_scenario_whose_observation_changed_since_the_run_began
     lines = done.stderr.strip().splitlines()
     assert len(lines) == 1 and "Traceback" not in done.stderr, done.stderr
     assert "observation.max_speed_mps: 20.0 here, 40.0 in the checkpoint" in lines[0], lines
+    assert {p: p.read_bytes() for p in run_dir.rglob("*") if p.is_file()} == written
+    # the observation put back, the decision period changed: refused as well
+    scenario.write_text(
+        SHORT_SCENARIO.replace("decision_period_s = 1.0", "decision_period_s = 0.2")
+    )
+    done = main_cli("train", "--resume", str(run_dir), "--steps", "12", "--no-progress")
+    assert done.returncode == 2, done.stderr
+    assert "episode.decision_period_s: 0.2 here, 1.0 in the checkpoint" in done.stderr
     assert {p: p.read_bytes() for p in run_dir.rglob("*") if p.is_file()} == written
 
 

@@ -108,31 +108,44 @@ def _masked_in_training(scenario_text: str) -> bool:
 
 def refuse_other_observation(candidate: Candidate, scenario: Any) -> None:
     """Refuse, in one line naming the key, a checkpoint whose training scenario observed the
-    road otherwise than ``scenario`` does (normalisation, slots, road fields): its inputs would
-    mean something else. The checkpoint's own record of its observation settings is judged;
-    an older checkpoint without one by its training scenario, if that is still found."""
-    from drive_rl.config import observation_mismatch
+    road otherwise than ``scenario`` does (normalisation, slots, road fields: its inputs would
+    mean something else), or decided otherwise (the decision period, the action: its outputs
+    would). The checkpoint's own record of its settings is judged; an older checkpoint without
+    one by its training scenario, if that is still found."""
+    from drive_rl.config import decision_mismatch, observation_mismatch
     from drive_rl.traffic.scenario import load_scenario
-    from drive_rl.training.checkpoint import recorded_observation
+    from drive_rl.training.checkpoint import recorded_decision, recorded_observation
 
     if candidate.state is None:
         return
-    trained = recorded_observation(candidate.state)
+    trained, decided = recorded_observation(candidate.state), recorded_decision(candidate.state)
     where = candidate.scenario or candidate.source
-    if trained is None and candidate.scenario:
+    if (trained is None or decided is None) and candidate.scenario:
         try:
             loaded = load_scenario(candidate.scenario)
         except UserError:  # no longer there (a checkpoint from another machine): nothing to say
-            return
-        trained, where = loaded.observation, loaded.name
-    if trained is None:
-        return
-    differs = observation_mismatch(trained, scenario.observation, where)
+            loaded = None
+        if loaded is not None:
+            if trained is None:
+                trained, where = loaded.observation, loaded.name
+            if decided is None:
+                decided = (loaded.episode.decision_period_s, loaded.action)
+    differs = trained and observation_mismatch(trained, scenario.observation, where)
     if differs is not None:
         raise UserError(
             f"{candidate.source}: trained with another observation than {scenario.name}'s: "
             f"{differs} (the policy's inputs would mean something else)"
         )
+    if decided is not None:
+        period_s, action = decided
+        differs = decision_mismatch(
+            period_s, action, scenario.episode.decision_period_s, scenario.action, where
+        )
+        if differs is not None:
+            raise UserError(
+                f"{candidate.source}: trained to decide otherwise than {scenario.name} asks: "
+                f"{differs} (the policy's decisions would mean something else)"
+            )
 
 
 def _learned_the_shield(state: dict[str, Any] | None) -> bool:

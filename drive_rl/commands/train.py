@@ -241,9 +241,10 @@ def _check_checkpoint_fits(
 def _refuse_changed_observation(scenario: Any, state: dict[str, Any], checkpoint: Path) -> None:
     """Before the run directory is touched: one line when the scenario file, edited since the
     run began, observes the road otherwise than the checkpoint records (a tensor shape may still
-    fit, but the policy's inputs would mean something else, e.g. another ``max_speed_mps``)."""
-    from drive_rl.config import observation_mismatch
-    from drive_rl.training.checkpoint import recorded_observation
+    fit, but the policy's inputs would mean something else, e.g. another ``max_speed_mps``), or
+    decides otherwise (another decision period or action)."""
+    from drive_rl.config import decision_mismatch, observation_mismatch
+    from drive_rl.training.checkpoint import recorded_decision, recorded_observation
 
     trained = recorded_observation(state)  # None: a checkpoint older than the record
     differs = (
@@ -251,9 +252,14 @@ def _refuse_changed_observation(scenario: Any, state: dict[str, Any], checkpoint
         if trained is None
         else observation_mismatch(trained, scenario.observation, "the checkpoint")
     )
+    decided = recorded_decision(state)
+    if differs is None and decided is not None:
+        differs = decision_mismatch(
+            *decided, scenario.episode.decision_period_s, scenario.action, "the checkpoint"
+        )
     if differs is not None:
         raise UserError(
-            f"{checkpoint}: {scenario.path}: the observation changed since the run began: "
+            f"{checkpoint}: {scenario.path}: the scenario changed since the run began: "
             f"{differs}; put the setting back to resume, or train a new run"
         )
 

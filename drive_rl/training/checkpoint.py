@@ -252,3 +252,18 @@ def recorded_observation(state: dict[str, Any]) -> Any:
         k: tuple(v) if isinstance(v, list) else v for k, v in recorded.items() if k in known
     }
     return ObservationConfig(**values)
+
+
+def recorded_decision(state: dict[str, Any]) -> tuple[float, Any] | None:
+    """(decision period [s], ``ActionConfig``) a checkpoint records its policy was trained
+    with (``run.py`` writes them), or None for one written before checkpoints did."""
+    import dataclasses
+
+    from drive_rl.config import ActionConfig
+
+    recorded = state.get("decision")
+    if not isinstance(recorded, dict) or not isinstance(recorded.get("action"), dict):
+        return None
+    known = {f.name for f in dataclasses.fields(ActionConfig)}
+    action = ActionConfig(**{k: v for k, v in recorded["action"].items() if k in known})
+    return float(recorded["decision_period_s"]), action

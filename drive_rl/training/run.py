@@ -255,6 +255,11 @@ class Run:
                 # what the policy's inputs mean, so that eval on another scenario (or on another
                 # machine, where the training scenario's file is not) can refuse a mismatch
                 "observation": asdict(self.scenario.observation),
+                # and what its decisions mean: how long one is held, what it may ask for
+                "decision": {
+                    "decision_period_s": self.scenario.episode.decision_period_s,
+                    "action": asdict(self.scenario.action),
+                },
                 "settings": asdict(self.settings),
                 "agent_state": agent_state,
                 "loop": loop_state,
