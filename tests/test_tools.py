@@ -179,3 +179,39 @@ def test_bench_classic_trains_our_agents_on_the_classic_tasks_tiny(tmp_path: Pat
     assert all(np.isfinite(r["ours"]) and np.isfinite(r["sb3"]) for r in rows)
     assert rows[0]["ours"] >= 9 and rows[2]["ours"] < 0  # CartPole's floor, Pendulum's sign
     assert "| CartPole-v1 | dqn | 400 |" in printed
+
+
+def test_why_episodes_fail_counts_oncoming_cars_at_greens_that_give_way() -> None:
+    """``--yield-greens``: a decision within M metres of a ``g`` counts; a car ahead heading the
+    other way is oncoming (one behind, or going the ego's way, is not); a junction foe the ego
+    must give way to is what the judge would act on (docs/generalisation.md)."""
+    from collections import Counter
+
+    from drive_rl.types import JunctionFoe, Maneuver, SignalAhead, TrafficSnapshot, VehicleState
+
+    tool = runpy.run_path(str(TOOLS / "why_episodes_fail.py"))  # its functions, main not run
+    ego = VehicleState("ego", 0.0, 0.0, 0.0, 10.0, lane_index=1)
+    others = (
+        VehicleState("oncoming", 50.0, 3.5, np.pi - 0.1, 12.0, lane_index=0),
+        VehicleState("ahead", 30.0, 0.0, 0.0, 10.0, lane_index=1),
+        VehicleState("passed", -20.0, 3.5, np.pi, 12.0, lane_index=0),
+    )
+    foe = JunctionFoe("oncoming", 40.0, 48.0, 30.0, 38.0, 12.0, ego_yields=True, foe_yields=False)
+
+    def counted(
+        state: str, distance_m: float, *foes: JunctionFoe, cars: tuple = others
+    ) -> Counter[str]:
+        signal = SignalAhead(distance_m, state)
+        s = TrafficSnapshot(0.0, ego, cars, tuple(Maneuver), signal=signal, junction_foes=foes)
+        counts: Counter[str] = Counter()
+        tool["_count_yield_green"](s, 60.0, counts)
+        return counts
+
+    assert counted("yield", 40.0) == Counter(
+        decisions=1, with_oncoming=1, oncoming_but_no_foe_to_yield_to=1
+    )
+    assert counted("yield", 40.0, foe) == Counter(
+        decisions=1, with_oncoming=1, foes_listed=1, foes_to_yield_to=1
+    )
+    assert counted("yield", 40.0, cars=others[1:]) == Counter(decisions=1)
+    assert counted("green", 40.0) == Counter() and counted("yield", 80.0) == Counter()
