@@ -36,7 +36,7 @@ from torch import nn
 from drive_rl.agents.base import ActOutput, Transition, earlier_checkpoint
 from drive_rl.agents.exploration import explore_masked, linear_epsilon
 from drive_rl.agents.networks import NETWORKS, attention_rows, body
-from drive_rl.agents.optim import adam, adam_step
+from drive_rl.agents.optim import adam, adam_step, clip_grad_norm
 from drive_rl.errors import UserError
 from drive_rl.spaces import VehicleRows
 
@@ -150,13 +150,43 @@ class QNetwork(nn.Module):
         self.dueling = dueling
         self.advantage = nn.Linear(width, n_actions)
         self.value = nn.Linear(width, 1) if dueling else None
+        self._layers = _plain_layers(self.body, self.advantage) if not dueling else None
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        if self._layers is not None:  # the MLP's own calls, without nn.Module's per-call work
+            z = obs
+            for weight, bias, relu in self._layers:
+                z = nn.functional.linear(z, weight, bias)  # what nn.Linear calls
+                if relu:
+                    z = torch.relu(z)  # what nn.ReLU calls
+            return z  # (B, A)
         z = self.body(obs)  # (B, H)
         a = self.advantage(z)  # (B, A)
         if self.value is None:
             return a
         return self.value(z) + a - a.mean(dim=1, keepdim=True)  # (B, A)
+
+
+def _plain_layers(
+    body: nn.Module, head: nn.Linear
+) -> list[tuple[torch.Tensor, torch.Tensor | None, bool]] | None:
+    """(weight, bias, ReLU after it) of each Linear of an MLP body (Linear and ReLU modules in
+    a Sequential) and then of the head; None for any other body. A network's forward is about
+    3 us of Python per module call (hooks, dispatch) beside some 20 us of arithmetic for a
+    decision's single row; with these, the same ``linear`` and ``relu`` calls on the same
+    parameters (``load_state_dict`` copies into them in place) skip it."""
+    if not isinstance(body, nn.Sequential):
+        return None
+    layers: list[tuple[torch.Tensor, torch.Tensor | None, bool]] = []
+    for module in body:
+        if isinstance(module, nn.Linear):
+            layers.append((module.weight, module.bias, False))
+        elif isinstance(module, nn.ReLU) and not module.inplace and layers and not layers[-1][2]:
+            weight, bias, _ = layers[-1]
+            layers[-1] = (weight, bias, True)
+        else:
+            return None
+    return [*layers, (head.weight, head.bias, False)]
 
 
 class ReplayBuffer:
@@ -327,7 +357,8 @@ class DQN:
         self.q_target = QNetwork(self.obs_dim, self.n_actions, config.hidden, config.dueling, rows)
         self.q_target.load_state_dict(self.q.state_dict())
         self.q_target.requires_grad_(False)
-        self.optimizer = adam(self.q.parameters(), lr=config.lr, fused=True)
+        self._parameters = list(self.q.parameters())  # the optimizer's one group, in its order
+        self.optimizer = adam(self._parameters, lr=config.lr, fused=True)
         self.buffer = ReplayBuffer(config.buffer_size, self.obs_dim, self.n_actions)
         self.priorities = SumTree(config.buffer_size) if config.prioritized else None
         self.decisions = 0  # decisions observed, summed over environments
@@ -462,9 +493,10 @@ class DQN:
             acted_in = batch["discount"] > 0  # a crash's final state is never acted in
             mask, unsafe = batch["next_mask"], batch["next_unsafe"]
             loss = loss + shield_margin_loss(q_next_online, mask, unsafe, acted_in, c.shield_margin)
-        self.optimizer.zero_grad(set_to_none=True)
+        for p in self._parameters:  # optimizer.zero_grad(set_to_none=True), without its Python
+            p.grad = None
         loss.backward()
-        nn.utils.clip_grad_norm_(self.q.parameters(), c.max_grad_norm)
+        clip_grad_norm(self._parameters, c.max_grad_norm)
         adam_step(self.optimizer)
         self.updates += 1
         if c.tau < 1.0:

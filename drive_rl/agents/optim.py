@@ -53,6 +53,35 @@ def adam_step(optimizer: torch.optim.Adam) -> None:
         _RAW_ADAM_STEP(optimizer)
 
 
+def clip_grad_norm(parameters: list[torch.nn.Parameter], max_norm: float) -> None:
+    """``torch.nn.utils.clip_grad_norm_(parameters, max_norm)`` (the 2-norm over all
+    gradients): for gradients on one device in one dtype, torch's own foreach calls in its
+    order (per-tensor norms, the norm of their stack, the clamped coefficient multiplied in),
+    without its per-call grouping and checks (a third of a small network's clip); anything
+    else goes to torch's function."""
+    grads = [p.grad for p in parameters if p.grad is not None]
+    if not grads:
+        return
+    first = grads[0]
+    if (
+        any(
+            g.device != first.device
+            or g.dtype != first.dtype
+            or g.is_sparse
+            or g.layout != first.layout
+            for g in grads
+        )
+        or first.device.type != "cpu"
+    ):
+        torch.nn.utils.clip_grad_norm_(parameters, max_norm)
+        return
+    with torch.no_grad():
+        norms = torch._foreach_norm(grads, 2.0)
+        total_norm = torch.linalg.vector_norm(torch.stack(norms), 2.0)
+        coefficient = torch.clamp(float(max_norm) / (total_norm + 1e-6), max=1.0)
+        torch._foreach_mul_(grads, coefficient)
+
+
 def _has_step_hooks(optimizer: torch.optim.Optimizer) -> bool:
     from torch.optim import optimizer as module
 
