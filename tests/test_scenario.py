@@ -81,6 +81,28 @@ def test_unknown_highway_config_key_is_refused(tmp_path: Path) -> None:
         DrivingEnv(load_scenario_file(path))
 
 
+def test_highway_defaults_from_the_cache_are_the_envs_own(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A parent checks a scenario against highway-env's ``default_config()`` as the cache
+    keeps it (written by the first check, keyed by highway-env's source) without importing
+    highway-env: the same dict for every env; an unreadable entry is computed and written
+    again."""
+    import json
+
+    from drive_rl.traffic.highway import HIGHWAY_ENV_IDS
+    from drive_rl.traffic.highway_limits import _class_defaults, cached_highway_defaults
+
+    monkeypatch.setenv("DRIVE_RL_CACHE", str(tmp_path))
+    for env_id in HIGHWAY_ENV_IDS:
+        first = cached_highway_defaults(env_id)  # computed, written
+        (entry,) = (tmp_path / "highway-defaults").glob(f"{env_id}-*.json")
+        assert cached_highway_defaults(env_id) == first == _class_defaults(env_id)
+    entry.write_text("{not json", encoding="utf-8")
+    assert cached_highway_defaults(env_id) == _class_defaults(env_id)
+    assert json.loads(entry.read_text(encoding="utf-8")) == _class_defaults(env_id)
+
+
 def test_mistyped_highway_config_value_is_refused(tmp_path: Path) -> None:
     from drive_rl.env.driving_env import DrivingEnv
 

@@ -87,17 +87,29 @@ def test_staggered_resume_equals_an_unbroken_run(
     assert_same_run(straight, split)
 
 
-def test_a_worker_pool_builds_no_simulator_in_the_parent() -> None:
+def test_a_worker_pool_builds_no_simulator_in_the_parent(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     """gymnasium builds one env in the parent only to read its spaces; ours builds the spaces
-    alone, so a training parent never imports highway-env (nor starts a simulator)."""
+    alone, and the scenario check reads highway-env's defaults from the cache, so a training
+    parent never imports highway-env (nor starts a simulator). An off-policy learner's
+    workers run at a lower priority than it (they wait on it)."""
+    from drive_rl.traffic.highway_limits import cached_highway_defaults
+    from drive_rl.training.local_pool import LEARNER_FIRST_NICENESS
+
+    monkeypatch.setenv("DRIVE_RL_CACHE", str(tmp_path))
+    cached_highway_defaults("highway-fast-v0")  # the entry a first check writes
     code = (
-        "import sys, numpy as np\n"
-        "from drive_rl.traffic.scenario import load_scenario\n"
-        "from drive_rl.training.local_pool import LocalPool\n"
+        "import os, sys, numpy as np\n"
+        "from drive_rl.traffic.checks import validate_scenario\n"
+        "from drive_rl.training.local_pool import training_pool\n"
+        "from drive_rl.agents.dqn import DQN\n"
         "if __name__ == '__main__':\n"
-        "    pool = LocalPool(load_scenario('highway'), 2, groups=2)\n"
+        "    pool = training_pool(validate_scenario('highway'), 2, DQN)\n"
         "    pool.reset({0: 1, 1: 2})\n"
         "    pool.step(np.array([1, 1]))\n"
+        "    workers = [p.pid for v in pool.vectors for p in v.processes]\n"
+        "    print([os.getpriority(os.PRIO_PROCESS, pid) - os.nice(0) for pid in workers])\n"
         "    pool.close()\n"
         "    print('highway_env' in sys.modules)\n"
     )
@@ -105,7 +117,9 @@ def test_a_worker_pool_builds_no_simulator_in_the_parent() -> None:
         [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=False
     )
     assert result.returncode == 0, result.stderr
-    assert result.stdout.strip() == "False"
+    niceness, imported = result.stdout.strip().splitlines()
+    assert niceness == str([LEARNER_FIRST_NICENESS] * 2)
+    assert imported == "False"
 
 
 def test_an_earlier_lockstep_checkpoint_is_refused_with_one_line(

@@ -51,7 +51,6 @@ _TRAIN_OVERRIDES = ("checkpoint_every", "eval_every", "eval_episodes", "record_e
 def train_command(args: argparse.Namespace) -> int:
     from drive_rl.agents.base import AsynchronousAgent
     from drive_rl.agents.registry import get_agent
-    from drive_rl.traffic.checks import validate_scenario
     from drive_rl.training.checkpoint import remove_stale_temp_files
     from drive_rl.training.presets import config_from_dict, resolve_config
     from drive_rl.training.rundir import (
@@ -110,7 +109,8 @@ def train_command(args: argparse.Namespace) -> int:
             overrides["steps"] = args.steps
         settings = settings_from_checkpoint(state, **overrides)
         settings.check()  # a run's config.toml is a file the user may have edited
-        scenario = validate_scenario(settings.scenario)  # it may have changed since the run began
+        # it may have changed since the run began
+        scenario = _checked_scenario(settings, remote=getattr(args, "ray", None) is not None)
         config_cls, agent_cls = get_agent(settings.agent)
         config = config_from_dict(config_cls, state["agent_config"], str(args.resume))
         resume: dict[str, Any] | None = state
@@ -144,7 +144,8 @@ def train_command(args: argparse.Namespace) -> int:
             **overrides,
         )
         settings.check()
-        scenario = validate_scenario(settings.scenario)  # every check, before anything exists
+        # every check, before anything exists
+        scenario = _checked_scenario(settings, remote=getattr(args, "ray", None) is not None)
         config_cls, _ = get_agent(settings.agent)
         config = resolve_config(config_cls, settings.agent, scenario.name, args.preset, args.set)
         check_network_memory(config, scenario)  # before torch tries (and the run dir exists)
@@ -184,6 +185,22 @@ def train_command(args: argparse.Namespace) -> int:
         print(format_table({settings.agent: result.final_eval["metrics"]}))
     print(f"run directory: {run_dir}")
     return 0
+
+
+def _checked_scenario(settings: Any, *, remote: bool) -> Any:
+    """The run's scenario, checked (``validate_scenario``). Where the run will put its envs in
+    local worker processes (not ``remote``: Ray's), their forkserver starts first, so that it
+    imports the simulator (about a second for highway-env) on the other core while this process
+    checks the scenario (highway-env's defaults: as long) and imports torch, instead of after
+    both; it is the one the run's pools then use (``forkserver.start_workers_early``)."""
+    from drive_rl.traffic.checks import validate_scenario
+    from drive_rl.traffic.scenario import load_scenario
+    from drive_rl.training.forkserver import start_workers_early
+
+    scenario = load_scenario(settings.scenario)  # the file read; a bad one refused here as before
+    if not remote:
+        start_workers_early(scenario, settings.envs)
+    return validate_scenario(scenario)
 
 
 NETWORK_COPIES = 8
@@ -320,7 +337,6 @@ def _stopped_line(stopped: Any, run_dir: Path) -> str:
 
 def quickstart_command(args: argparse.Namespace) -> int:
     from drive_rl.agents.registry import get_agent
-    from drive_rl.traffic.checks import validate_scenario
     from drive_rl.traffic.scenario import load_scenario
     from drive_rl.training.presets import resolve_config
     from drive_rl.training.rundir import new_run_dir, write_json
@@ -339,7 +355,7 @@ def quickstart_command(args: argparse.Namespace) -> int:
         record_every=50,
     )
     settings.check()
-    scenario = validate_scenario(settings.scenario)
+    scenario = _checked_scenario(settings, remote=False)
     config_cls, _ = get_agent("dqn")
     config = resolve_config(config_cls, "dqn", scenario.name, str(QUICKSTART_PRESET))
     run_dir = new_run_dir(args.out, scenario.name, "dqn", settings.seed)

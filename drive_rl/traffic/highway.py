@@ -58,12 +58,9 @@ def validate_highway_config(section: HighwaySection, scenario: Scenario) -> dict
             f"{where}: highway.env_id: {section.env_id!r} is not one of "
             + ", ".join(HIGHWAY_ENV_IDS)
         )
-    gym = _import_highway_env()
-    env_cls = gym.spec(section.env_id).entry_point
-    module_name, cls_name = str(env_cls).split(":")
-    import importlib
+    from drive_rl.traffic.highway_limits import highway_defaults
 
-    defaults = getattr(importlib.import_module(module_name), cls_name).default_config()
+    defaults = highway_defaults(section.env_id)
     for key, value in section.config.items():
         if key not in defaults:
             raise ScenarioError(

@@ -48,6 +48,7 @@ class LocalPool(BasePool):
         workers: bool | None = None,
         groups: int = 1,
         wait_limit_s: float | None = None,
+        worker_niceness: int = 0,
     ) -> None:
         if n_envs < 1:
             raise ValueError("n_envs must be at least 1")
@@ -55,7 +56,8 @@ class LocalPool(BasePool):
             workers = uses_workers(scenario, n_envs)
         pid = os.getpid() if workers else None
         self._fns = [
-            functools.partial(make_env, scenario, i, ego_driver, pid) for i in range(n_envs)
+            functools.partial(make_env, scenario, i, ego_driver, pid, worker_niceness)
+            for i in range(n_envs)
         ]
         if groups < 1 or groups > n_envs or (groups > 1 and not workers):
             raise ValueError(f"{groups} groups need at least as many envs in worker processes")
@@ -272,11 +274,21 @@ def env_info(infos: dict[str, Any], i: int) -> dict[str, Any]:
     return out
 
 
+LEARNER_FIRST_NICENESS = 5
+"""Added to the nice value of the workers of an off-policy learner's staggered or overlapped
+pool: the parent acts for them and learns in between, so every worker waits on it, and with the
+three processes sharing two cores as equals the parent got two thirds of one and the simulators
+waited for it. One level of 5 (a third of the weight) gives it a core whenever it can run; the
+workers get the rest. Scheduling only: the same numbers in the same order."""
+
+
 def training_pool(scenario: Scenario, n_envs: int, agent: object) -> LocalPool:
     """The local pool training ``agent`` (an instance or its class) uses, in the groups of its
-    schedule plan (``plan.schedule_plan``)."""
+    schedule plan (``plan.schedule_plan``); an off-policy learner's workers yield to it
+    (:data:`LEARNER_FIRST_NICENESS`)."""
     plan = schedule_plan(agent, n_envs, uses_workers(scenario, n_envs))
-    return LocalPool(scenario, n_envs, groups=plan.groups)
+    niceness = LEARNER_FIRST_NICENESS if plan.name in ("staggered", "overlapped") else 0
+    return LocalPool(scenario, n_envs, groups=plan.groups, worker_niceness=niceness)
 
 
 class LocalPoolMaker:

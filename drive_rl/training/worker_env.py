@@ -122,11 +122,16 @@ class FailedStart(SpacesOnly):
 
 
 def make_env(
-    scenario: Scenario, index: int, ego_driver: str = "policy", pool_pid: int | None = None
+    scenario: Scenario,
+    index: int,
+    ego_driver: str = "policy",
+    pool_pid: int | None = None,
+    niceness: int = 0,
 ) -> gym.Env:
     """One environment of a pool (module level, so worker processes can unpickle it).
     ``pool_pid``: the process creating a worker pool; called there, only the spaces are built
-    (no simulator in the parent, no highway-env or libsumo import there)."""
+    (no simulator in the parent, no highway-env or libsumo import there). ``niceness``: added
+    to a worker process's nice value (``LocalPool``'s ``worker_niceness``)."""
     import multiprocessing
 
     if pool_pid == os.getpid():
@@ -139,6 +144,8 @@ def make_env(
         # may decide when to stop (it finishes the step, checkpoints, then closes us).
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        if niceness:
+            os.nice(niceness)
 
     try:
         env = DrivingEnv(scenario, ego_driver=ego_driver)
