@@ -78,22 +78,36 @@ def test_episodes_switch_maps_in_one_process_and_replay_bit_for_bit(
     family = env.scenario
     on_map = {map_seed_for(family, train_seed(0, 0, k)): train_seed(0, 0, k) for k in range(20)}
     seeds = [on_map[0], on_map[1], on_map[0]]  # a map, another one (a libsumo reload), again
-    runs = []
     try:
-        for seed in seeds:
-            obs, info = env.reset(seed=seed)
-            trace = [obs]
-            for action in [3, 1, 1, 4, 1, 3, 1, 1]:
-                obs, _reward, terminated, truncated, _info = env.step(action)
-                trace.append(obs)
-                if terminated or truncated:
-                    break
-            runs.append((info["map_seed"], np.array(trace)))
+        runs = [_drive(env, seed) for seed in seeds]
     finally:
         env.close()
     assert [map_seed for map_seed, _ in runs] == [0, 1, 0]
     assert not np.array_equal(runs[0][1][0], runs[1][1][0])  # another road, another start
     assert np.array_equal(runs[0][1], runs[2][1])  # after another map, the same episode again
+    # a warm-up of a generated map is saved once beside its files, for every later backend
+    # (another worker, another run): a new one loads it, simulates none, drives the same episode
+    folder = map_scenario(family, 0).folder
+    assert any(p.name.startswith("warmup-") for p in folder.iterdir())
+    fresh = DrivingEnv(str(TINY))
+    try:
+        again = _drive(fresh, seeds[0])
+        assert fresh.backend.warmups_simulated == 0  # type: ignore[union-attr]
+    finally:
+        fresh.close()
+    assert np.array_equal(again[1], runs[0][1])
+
+
+def _drive(env: DrivingEnv, seed: int) -> tuple[int, np.ndarray]:
+    """An episode's map seed and its observations over a few fixed maneuvers."""
+    obs, info = env.reset(seed=seed)
+    trace = [obs]
+    for action in [3, 1, 1, 4, 1, 3, 1, 1]:
+        obs, _reward, terminated, truncated, _info = env.step(action)
+        trace.append(obs)
+        if terminated or truncated:
+            break
+    return info["map_seed"], np.array(trace)
 
 
 def test_a_bad_generator_key_is_one_line_naming_it(tmp_path: Path) -> None:

@@ -250,6 +250,16 @@ def map_scenario(family: Scenario, map_seed: int) -> Scenario:
     )
 
 
+def map_folder(scenario: Scenario) -> Path | None:
+    """The cache folder of a generated map's files where ``scenario`` is one (``map_scenario``),
+    else None. Its files are content-addressed: never changed once the folder is in place."""
+    folder = scenario.path.parent
+    generated = cache_dir() / "generated"
+    if folder.parent != generated or not (folder / EGO_FILE).is_file():
+        return None
+    return folder
+
+
 def _checked_map(family: Scenario, plan: MapRecipe) -> Scenario:
     sumo = family.sumo
     assert sumo is not None

@@ -73,11 +73,15 @@ import numpy as np
 
 from drive_rl.config import Scenario
 from drive_rl.errors import ScenarioError
+from drive_rl.traffic.generated import map_folder
 from drive_rl.traffic.sumo_files import (
     EGO_ID,
     EGO_ROUTE_ID,
     EGO_TYPE_ID,
     SumoInputs,
+    _digest,
+    _sumo_version,
+    _write_cached,
     prepare,
     read_net,
     run_tool,
@@ -101,6 +105,9 @@ INSERT_TIMEOUT_S = 60.0
 EXTRA_TRAFFIC_S = 10
 """A reset from a saved warm-up runs ``(seed // warmup_states) % EXTRA_TRAFFIC_S`` s more traffic,
 so episodes from one saved state still differ [s]."""
+WARMUP_VERSION = b"warmup-1"
+"""Part of a shared warm-up's name (``SumoBackend._saved_warmup``): bump it when what a warm-up
+runs changes."""
 _SPEED_MODE_POLICY = 0b01110  # max acceleration, max deceleration, right of way; no safe speed,
 # no braking for red lights (the policy's to obey, and a red light crossed is reported)
 _LANE_CHANGE_MODE_POLICY = 0  # no own lane changes, no safety checks on requested ones
@@ -110,6 +117,27 @@ _SIGNAL_STATES = {"r": "red", "u": "red", "y": "yellow", "Y": "yellow", "g": "yi
 # ("g": green that gives way to a prioritised stream, such as a left turn across oncoming traffic;
 # "s": green turn arrow after a stop, "o"/"O": signal off: the ego's link has no red to run)
 _DECEL_TOLERANCE_MPS = 1e-3  # rounding of SUMO's speeds within one step
+
+_MAP_FACTS = (
+    "inputs",
+    "_shared_warmups",
+    "_warmup_files",
+    "_net",
+    "_road",
+    "_lane_counts",
+    "_lanes",
+    "_dead_end",
+    "_after_junction",
+    "_signal_heads",
+    "_signal_centres",
+    "_lights",
+    "_programs",
+    "_signal_phases",
+    "_route_edge_lengths",
+    "_lane_segments",
+)
+"""What ``SumoBackend`` knows of one map that no episode changes: its checked inputs, and what was
+looked up once on its network (lanes, links, signal programs and heads, the route's edges)."""
 
 _live: weakref.ReferenceType[SumoBackend] | None = None
 """The process's live backend: libsumo has exactly one simulation per process."""
@@ -149,6 +177,8 @@ class SumoBackend:
         self.ego_driver = ego_driver
         self._state_dir: str | None = None  # saved warm-ups, one file per map and slot
         self._map_numbers: dict[Path, int] = {}  # the maps this backend drove on, numbered
+        # per map driven on: its scenario, and its inputs and static facts (``_MAP_FACTS``)
+        self._map_facts: dict[Path, tuple[Scenario, dict[str, Any]]] = {}
         self.warmups_simulated = 0  # warm-ups run so far (the rest were loaded from a saved one)
         self._closed = False
         self._started = False
@@ -167,6 +197,8 @@ class SumoBackend:
 
     def _set_scenario(self, scenario: Scenario) -> None:
         assert scenario.sumo is not None
+        if hasattr(self, "scenario"):
+            self._keep_map_facts()
         self.scenario = scenario
         self.section = scenario.sumo
         step_s = self.section.step_length_s
@@ -177,12 +209,25 @@ class SumoBackend:
                 f"{scenario.path}: episode.decision_period_s: {period_s} is not "
                 f"a whole number of sumo.step_length_s ({step_s})"
             )
-        self.inputs: SumoInputs = prepare(scenario)
         self._map_number = self._map_numbers.setdefault(scenario.path, len(self._map_numbers))
         speeds = self.section.target_speeds_mps
         self.target_speeds_mps: tuple[float, ...] = (
             (0.0, *speeds) if self.section.can_stop and speeds[0] > 0.0 else speeds
         )
+        # Junction foes feed only the shield (env/safety.py): without one, nobody reads them.
+        self._wants_foes = scenario.safety.shield
+        kept = self._map_facts.get(scenario.path)
+        if kept is not None and kept[0] == scenario:
+            # Back on a map driven before (a generated family, a mix): its checked inputs and
+            # the static network facts looked up on it, as they were left. Checking and reading
+            # the files again (``prepare``: sumolib parses the whole network) was a third of a
+            # reset on a generated grid, and the facts are the network's, not the episode's.
+            self.__dict__.update(kept[1])
+            return
+        self.inputs: SumoInputs = prepare(scenario)
+        # where this map's warm-ups are shared with other workers and runs (``_saved_warmup``)
+        self._shared_warmups: Path | None = map_folder(scenario)
+        self._warmup_files: dict[int, Path] = {}
         self._net: Any = None
         self._road: RoadGeometry | None = None
         # Static facts of the network, looked up once through libsumo and kept.
@@ -197,8 +242,14 @@ class SumoBackend:
         self._signal_phases: dict[str, tuple[float, ...]] | None = None
         self._route_edge_lengths: dict[str, float] = {}
         self._lane_segments: dict[str, tuple[float, float, list[tuple[float, float]]]] = {}
-        # Junction foes feed only the shield (env/safety.py): without one, nobody reads them.
-        self._wants_foes = scenario.safety.shield
+        self._map_facts[scenario.path] = (scenario, {})
+
+    def _keep_map_facts(self) -> None:
+        """Keep the current map's inputs and static facts for a later episode on it (the lazily
+        filled dicts are kept as they are; what is set on first use is taken now)."""
+        kept = self._map_facts.get(self.scenario.path)
+        if kept is not None and kept[0] == self.scenario:
+            kept[1].update({name: self.__dict__[name] for name in _MAP_FACTS})
 
     def _reset_episode_state(self) -> None:
         self._target_index = 0
@@ -298,14 +349,34 @@ class SumoBackend:
             ls.simulation.step(self.inputs.begin_s + self.section.warmup_s)
 
     def _saved_warmup(self, ls: Any, slot: int) -> Path:
-        """The state file of warm-up ``slot``, simulated and saved on first use."""
-        if self._state_dir is None:
-            self._state_dir = tempfile.mkdtemp(prefix="drive-rl-warmups-")
-        path = Path(self._state_dir) / f"warmup-{self._map_number}-{slot}.xml"
+        """The state file of warm-up ``slot``, simulated and saved on first use.
+
+        A generated map's warm-ups are kept beside its files in the cache folder, under the
+        digest of the SUMO command line that simulates them (files, SUMO seed = slot, options)
+        and of the warm-up's length: every worker of a run, and every later run, loads the one
+        saved first instead of simulating its own (on a generated grid that was 32 maps x 4
+        slots of 120 s per worker, about half a second each). A warm-up is a function of those
+        inputs alone: the state SUMO saves after it is the same byte for byte whatever ran
+        before in the process (SUMO reseeds on each load; its header comment, the time of
+        day, aside), and it holds no random stream (see ``reset``). Other scenarios' files may
+        change between runs: their warm-ups stay in a folder of this backend's."""
+        shared = self._shared_warmups
+        if shared is not None:
+            path = self._warmup_files.get(slot)
+            if path is None:
+                args = self.inputs.sumo_args(slot, self.section.step_length_s)
+                warmup = repr((args, self.section.warmup_s)).encode()
+                key = [WARMUP_VERSION, _sumo_version().encode(), warmup]
+                path = self._warmup_files[slot] = shared / f"warmup-{_digest(key)}.xml"
+        else:
+            if self._state_dir is None:
+                self._state_dir = tempfile.mkdtemp(prefix="drive-rl-warmups-")
+            path = Path(self._state_dir) / f"warmup-{self._map_number}-{slot}.xml"
         if not path.is_file():
             self._load(ls, slot)
             self._warm_up(ls)
-            ls.simulation.saveState(str(path))
+            # written whole or not at all: another worker may load it as soon as it is there
+            _write_cached(path, lambda tmp: ls.simulation.saveState(str(tmp)))
         return path
 
     def _shift_signals(self, ls: Any, seed: int) -> None:
