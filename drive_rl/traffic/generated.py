@@ -251,13 +251,18 @@ def map_scenario(family: Scenario, map_seed: int) -> Scenario:
 
 
 def map_folder(scenario: Scenario) -> Path | None:
-    """The cache folder of a generated map's files where ``scenario`` is one (``map_scenario``),
-    else None. Its files are content-addressed: never changed once the folder is in place."""
+    """The cache folder of a generated map's files where ``scenario`` is one that passed the
+    validation pass with its settings (``map_scenario``), else None. Its files are
+    content-addressed: never changed once the folder is in place."""
     folder = scenario.path.parent
-    generated = cache_dir() / "generated"
-    if folder.parent != generated or not (folder / EGO_FILE).is_file():
+    if folder.parent != cache_dir() / "generated":
         return None
-    return folder
+    return folder if (folder / f"checked-{_settings(scenario)}").is_file() else None
+
+
+def _settings(concrete: Scenario) -> str:
+    """The digest of a map scenario's settings that its validation mark is named by."""
+    return _digest([repr((concrete.sumo, concrete.episode)).encode()])
 
 
 def _checked_map(family: Scenario, plan: MapRecipe) -> Scenario:
@@ -285,7 +290,7 @@ def _checked_map(family: Scenario, plan: MapRecipe) -> Scenario:
         ),
     )
     # The same validation pass as a hand-written scenario, once per map and family settings.
-    settings = _digest([repr((concrete.sumo, concrete.episode)).encode()])
+    settings = _settings(concrete)
     checked, refused = folder / f"checked-{settings}", folder / f"failed-{settings}"
     if refused.is_file():
         raise ScenarioError(refused.read_text().strip())

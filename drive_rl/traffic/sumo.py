@@ -224,9 +224,11 @@ class SumoBackend:
             # reset on a generated grid, and the facts are the network's, not the episode's.
             self.__dict__.update(kept[1])
             return
-        self.inputs: SumoInputs = prepare(scenario)
-        # where this map's warm-ups are shared with other workers and runs (``_saved_warmup``)
+        # A generated map's folder: its files were checked when it was built and never change
+        # (``prepare``), and its warm-ups are shared with other workers and runs there
+        # (``_saved_warmup``).
         self._shared_warmups: Path | None = map_folder(scenario)
+        self.inputs: SumoInputs = prepare(scenario, checked=self._shared_warmups is not None)
         self._warmup_files: dict[int, Path] = {}
         self._net: Any = None
         self._road: RoadGeometry | None = None

@@ -698,9 +698,15 @@ class SumoInputs:
         return args
 
 
-def prepare(scenario: Scenario) -> SumoInputs:
+def prepare(scenario: Scenario, checked: bool = False) -> SumoInputs:
     """Check every file of a SUMO scenario and work out its ``sumo`` inputs; raises
-    :class:`ScenarioError` naming the file (and line) at the first problem."""
+    :class:`ScenarioError` naming the file (and line) at the first problem.
+
+    ``checked``: the files passed these checks before and cannot have changed since (a
+    generated map, in its content-addressed folder, checked once when it was built: see
+    ``generated.map_scenario``), and the scenario names its routes and the ego's edges: only the
+    inputs are worked out, without reading the network (sumolib's parse of it is most of a
+    map switch's cost in a new worker)."""
     sumo = scenario.sumo
     assert sumo is not None, "not a SUMO scenario"
     source = scenario.path
@@ -728,11 +734,16 @@ def prepare(scenario: Scenario) -> SumoInputs:
         additional.append(scenario.resolve(relative, f"sumo.additional[{i}]"))
     if not net_path.is_file():
         raise ScenarioError(f"{source}: sumo.net: no such file {net_path}")
+    options = options + check_extra_args(sumo, source)
+    if checked and routes and sumo.ego_edges and sumo.ego_route is None:
+        edges = sumo.ego_edges
+        return SumoInputs(
+            net_path, tuple(routes), tuple(additional), options, edges, dropped, begin_s or 0.0
+        )
     for i, path in enumerate(routes):
         refuse_output_elements(path, f"{source}: sumo.routes[{i}]")
     for i, path in enumerate(additional):
         refuse_output_elements(path, f"{source}: sumo.additional[{i}]")
-    options = options + check_extra_args(sumo, source)
     net = read_net(net_path)
     check_route_edges(routes, net)
     edges = ego_route(scenario, net, routes)
