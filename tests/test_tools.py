@@ -21,7 +21,8 @@ TOOLS = Path(__file__).resolve().parents[1] / "tools"
 
 def _run(script: str, *args: str, timeout: float = 240.0) -> str:
     """``python tools/X.py ARGS``: its standard output; a failure shows its standard error."""
-    if Path(script).name in ("bench_sumo.py", "bench_sumo_resets.py"):  # fresh processes
+    # these compare fresh processes
+    if Path(script).name in ("bench_sumo.py", "bench_sumo_resets.py", "bench_sumo_train.py"):
         done = subprocess.run(
             [sys.executable, script, *args],
             capture_output=True,
@@ -66,6 +67,15 @@ def test_bench_sumo_runs() -> None:
         "sumo-highway",
     )
     assert "DrivingEnv" in out and "AsyncVectorEnv 2 envs" in out and "training pool" in out
+
+
+@pytest.mark.slow  # a whole training command, three times
+def test_bench_sumo_train_runs_the_command_and_compares_its_metrics() -> None:
+    out = _run(
+        str(TOOLS / "bench_sumo_train.py"),
+        *("--scenario", "sumo-highway", "--envs", "1", "--steps", "20"),
+    )
+    assert "decisions/s" in out and "metrics.jsonl identical across the runs" in out
 
 
 @pytest.mark.slow  # 27 s at load 10
