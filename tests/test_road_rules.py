@@ -406,3 +406,53 @@ def test_a_contact_between_two_links_with_priority_is_a_junction_contact_not_a_c
     info, metrics = _contact_at_a_junction(env, "g")
     assert info["outcome"] == "collision" and info["crashed"]
     assert metrics.summary()["outcome_junction_contact"] == 0.0
+
+
+def test_the_judge_sees_the_oncoming_traffic_a_green_that_gives_way_yields_to(make_env, tmp_path):
+    """``yield_green = "give_way"`` leaves a green that gives way (``g``) to the junction check,
+    but at ``sumo-arterial``'s left turn ``vehicle.getJunctionFoes`` lists no oncoming car (the
+    connection has an internal waiting position): the teacher let the ego turn into the
+    oncoming stream (4 of the 7 arterial collisions classified, docs/generalisation.md). Now
+    the cars on and entering the internal lanes that cross the turn are foes the ego gives way
+    to, and the shielded ego, as fast as the shield lets it, completes its route."""
+    import math
+    import shutil
+
+    folder = tmp_path / "arterial-give-way"
+    shutil.copytree(Path(__file__).resolve().parents[1] / "scenarios" / "sumo-arterial", folder)
+    toml = folder / "scenario.toml"
+    toml.write_text(
+        toml.read_text().replace(
+            "\njunction_gap_s = 2.0", '\nyield_green = "give_way"\njunction_gap_s = 2.0'
+        )
+    )
+    env = make_env(str(folder))
+    assert env.scenario.safety.yield_green == "give_way"
+    oncoming_seen = 0
+    for seed in (10000, 10001):
+        _obs, info = env.reset(seed=seed)
+        terminated = truncated = False
+        while not (terminated or truncated):
+            snapshot = info["snapshot"]
+            signal, ego = snapshot.signal, snapshot.ego
+            if signal is not None and signal.state == "yield" and signal.distance_m < 60.0:
+                heading = (math.cos(ego.heading_rad), math.sin(ego.heading_rad))
+                oncoming = [
+                    v
+                    for v in snapshot.others
+                    if math.cos(v.heading_rad - ego.heading_rad) < -0.85
+                    and 0
+                    < (v.x_m - ego.x_m) * heading[0]
+                    + (v.y_m - ego.y_m) * heading[1]
+                    - signal.distance_m
+                    < 60.0  # beyond the stop line: not through the junction yet
+                ]
+                if oncoming:
+                    oncoming_seen += 1
+                    yields_to = {f.vehicle_id for f in snapshot.junction_foes if f.ego_yields}
+                    assert {v.vehicle_id for v in oncoming} & yields_to, (seed, snapshot.time_s)
+            mask = info["action_mask"]  # the fastest maneuver the shield lets through
+            action = next(a for a in (FASTER, IDLE, SLOWER) if mask[a])
+            _obs, _r, terminated, truncated, info = env.step(action)
+        assert info["outcome"] == "route_completed", (seed, info["snapshot"].events)
+    assert oncoming_seen >= 3

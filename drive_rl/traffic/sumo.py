@@ -135,6 +135,7 @@ _MAP_FACTS = (
     "_signal_phases",
     "_route_edge_lengths",
     "_lane_segments",
+    "_feeders",
 )
 """What ``SumoBackend`` knows of one map that no episode changes: its checked inputs, and what was
 looked up once on its network (lanes, links, signal programs and heads, the route's edges)."""
@@ -216,6 +217,9 @@ class SumoBackend:
         )
         # Junction foes feed only the shield (env/safety.py): without one, nobody reads them.
         self._wants_foes = scenario.safety.shield
+        # ...and with ``yield_green = "give_way"`` also the oncoming traffic of a green that
+        # gives way, which ``getJunctionFoes`` does not list (``_yield_foes``).
+        self._wants_yield_foes = self._wants_foes and scenario.safety.yield_green == "give_way"
         kept = self._map_facts.get(scenario.path)
         if kept is not None and kept[0] == scenario:
             # Back on a map driven before (a generated family, a mix): its checked inputs and
@@ -244,6 +248,7 @@ class SumoBackend:
         self._signal_phases: dict[str, tuple[float, ...]] | None = None
         self._route_edge_lengths: dict[str, float] = {}
         self._lane_segments: dict[str, tuple[float, float, list[tuple[float, float]]]] = {}
+        self._feeders: dict[str, tuple[tuple[str, str], ...]] = {}
         self._map_facts[scenario.path] = (scenario, {})
 
     def _keep_map_facts(self) -> None:
@@ -908,7 +913,7 @@ class SumoBackend:
             lanes_ahead=self._lanes_ahead(ls, lane_id, road, position_m),
             signal=signal_ahead,
             junction_distance_m=0.0 if in_junction else max(0.0, length_m - position_m),
-            junction_foes=self._junction_foes(ls) if self._wants_foes else (),
+            junction_foes=self._junction_foes(ls, signal_ahead) if self._wants_foes else (),
             route_length_m=self._route_length_m,
             ran_red_light=period.ran_red_light,
             emergency_brake=period.emergency_brake,
@@ -950,17 +955,27 @@ class SumoBackend:
             found.append(LaneAhead(True, continues, math.inf if continues else left_m))
         return found[0], found[1], found[2]
 
-    def _junction_foes(self, ls: Any) -> tuple[JunctionFoe, ...]:
+    def _junction_foes(self, ls: Any, signal: SignalAhead | None) -> tuple[JunctionFoe, ...]:
         """Vehicles approaching a conflict with the ego's path in the junctions within the
         neighbour radius (``vehicle.getJunctionFoes``): crossing and merging streams, signalised
-        or not, the ones the ego's lane slots never show (they come from the side)."""
+        or not, the ones the ego's lane slots never show (they come from the side); with
+        ``yield_green = "give_way"`` at a green that gives way, the traffic it yields to."""
         found = []
+        if (
+            self._wants_yield_foes
+            and signal is not None
+            and signal.state == "yield"
+            and signal.distance_m <= self.section.neighbour_radius_m
+        ):
+            found.extend(self._yield_foes(ls, signal.distance_m))
         for foe in ls.vehicle.getJunctionFoes(EGO_ID, self.section.neighbour_radius_m):
             foe_id, ego_m, foe_m, ego_exit_m, foe_exit_m = foe[:5]
             ego_yields, foe_yields = bool(foe[7]), bool(foe[8])
             values = (ego_m, foe_m, ego_exit_m, foe_exit_m)
             if any(abs(v) >= _SENTINEL for v in values):
                 continue
+            if any(f.vehicle_id == foe_id for f in found):
+                continue  # listed by both: SUMO's own geometry
             speed = float(ls.vehicle.getSpeed(foe_id))
             found.append(
                 JunctionFoe(
@@ -975,6 +990,75 @@ class SumoBackend:
                 )
             )
         return tuple(found)
+
+    def _yield_foes(self, ls: Any, line_m: float) -> list[JunctionFoe]:
+        """The traffic a green that gives way (``g``, ``line_m`` ahead) yields to, which
+        ``vehicle.getJunctionFoes`` does not list (SUMO 1.28: at a left turn with an internal
+        waiting position, not one oncoming car, docs/generalisation.md): the vehicles on the
+        internal lanes that cross the ego's connection (``lane.getInternalFoes``) and those about
+        to enter one from its incoming lane on a prioritised green (``G``). The conflict area is
+        taken whole: for the ego its connection's internal lanes, from the stop line on; for a
+        foe its internal lane. The ego gives way to each (``ego_yields``)."""
+        link = next(iter(ls.vehicle.getNextLinks(EGO_ID)), None)
+        if link is None or link[5] != "g" or not link[4]:
+            return []
+        via = [str(link[4])]
+        while len(via) < 4:  # an internal waiting position splits the connection in parts
+            onward = ls.lane.getLinks(via[-1])
+            if not onward or not onward[0][4]:
+                break
+            via.append(str(onward[0][4]))
+        ego_exit_m = line_m + sum(self._lane(ls, lane)[0] for lane in via)
+        found: list[JunctionFoe] = []
+        for incoming, foe_lane in self._feeding(ls, via):
+            foe_length_m, length_m = self._lane(ls, foe_lane)[0], self._lane(ls, incoming)[0]
+            if not any(o[4] == foe_lane and o[5] == "G" for o in ls.lane.getLinks(incoming)):
+                continue  # that stream has no green now (or must give way itself)
+            candidates = [
+                (v, -float(ls.vehicle.getLanePosition(v)))
+                for v in ls.lane.getLastStepVehicleIDs(foe_lane)
+            ]
+            for vehicle in ls.lane.getLastStepVehicleIDs(incoming):
+                ahead = next(iter(ls.vehicle.getNextLinks(vehicle)), None)
+                if ahead is not None and ahead[4] == foe_lane:  # it takes that connection
+                    distance_m = length_m - float(ls.vehicle.getLanePosition(vehicle))
+                    candidates.append((vehicle, distance_m))
+            for vehicle, distance_m in candidates:
+                if vehicle == EGO_ID or any(f.vehicle_id == vehicle for f in found):
+                    continue
+                speed = float(ls.vehicle.getSpeed(vehicle))
+                found.append(
+                    JunctionFoe(
+                        str(vehicle),
+                        line_m,
+                        ego_exit_m,
+                        distance_m,
+                        distance_m + foe_length_m,
+                        speed if abs(speed) < _SENTINEL else 0.0,
+                        True,
+                        False,
+                    )
+                )
+        return found
+
+    def _feeding(self, ls: Any, via: list[str]) -> tuple[tuple[str, str], ...]:
+        """(incoming lane, internal lane) of every connection of the junction whose internal
+        lane crosses one of ``via`` (the network's, cached per connection; which of them has a
+        green is read when asked)."""
+        cached = self._feeders.get(via[0])
+        if cached is not None:
+            return cached
+        crossing = {str(f) for lane in via for f in ls.lane.getInternalFoes(lane)}
+        junction = via[0][1:].rsplit("_", 2)[0]  # an internal lane is :JUNCTION_LINK_LANE
+        feeders = []
+        for edge in ls.junction.getIncomingEdges(junction):
+            for index in range(int(ls.edge.getLaneNumber(edge))):
+                incoming = f"{edge}_{index}"
+                for onward in ls.lane.getLinks(incoming):
+                    if str(onward[4]) in crossing:
+                        feeders.append((incoming, str(onward[4])))
+        self._feeders[via[0]] = tuple(feeders)
+        return self._feeders[via[0]]
 
     def _lane_beyond_junction(self, ls: Any, edge: str, lane_id: str) -> LaneAhead:
         """A lane of the edge after the junction the ego is in: absent, or whether it leads on
