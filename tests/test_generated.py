@@ -17,9 +17,10 @@ from drive_rl.agents.dqn import DQNConfig
 from drive_rl.config import HELD_OUT_MAP_SEED
 from drive_rl.env.driving_env import DrivingEnv
 from drive_rl.errors import ScenarioError
-from drive_rl.traffic.generated import EGO_FILE, NET_FILE, ROUTE_FILE, map_scenario
+from drive_rl.traffic.generated import EGO_FILE, NET_FILE, ROUTE_FILE, map_folder, map_scenario
 from drive_rl.traffic.maps import map_seed_for, member_for
 from drive_rl.traffic.scenario import load_scenario
+from drive_rl.traffic.sumo_files import prepare
 from drive_rl.training.checkpoint import load_checkpoint, save_checkpoint
 from drive_rl.training.seeds import train_seed
 from drive_rl.training.train import TrainSettings, train
@@ -47,6 +48,9 @@ def test_a_generated_map_is_checked_and_the_same_for_its_seed(
     # the same validation pass as a hand-written scenario ran on it (and left its mark)
     assert any(p.name.startswith("checked-") for p in first.folder.iterdir())
     assert first.sumo is not None and len(first.sumo.ego_edges) >= 3
+    # a checked map is prepared without its network read again, to the same inputs
+    assert map_folder(first) == first.folder
+    assert prepare(first, checked=True) == prepare(first)
     monkeypatch.setenv("DRIVE_RL_CACHE", str(tmp_path))  # built again, from nothing
     again = map_scenario(family, 0)
     assert again.folder.is_relative_to(tmp_path)
