@@ -91,7 +91,7 @@ def test_highway_defaults_from_the_cache_are_the_envs_own(
     import json
 
     from drive_rl.traffic.highway import HIGHWAY_ENV_IDS
-    from drive_rl.traffic.highway_limits import _class_defaults, cached_highway_defaults
+    from drive_rl.traffic.highway_defaults import _class_defaults, cached_highway_defaults
 
     monkeypatch.setenv("DRIVE_RL_CACHE", str(tmp_path))
     for env_id in HIGHWAY_ENV_IDS:

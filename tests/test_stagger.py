@@ -94,7 +94,7 @@ def test_a_worker_pool_builds_no_simulator_in_the_parent(
     alone, and the scenario check reads highway-env's defaults from the cache, so a training
     parent never imports highway-env (nor starts a simulator). An off-policy learner's
     workers run at a lower priority than it (they wait on it)."""
-    from drive_rl.traffic.highway_limits import cached_highway_defaults
+    from drive_rl.traffic.highway_defaults import cached_highway_defaults
     from drive_rl.training.local_pool import LEARNER_FIRST_NICENESS
 
     monkeypatch.setenv("DRIVE_RL_CACHE", str(tmp_path))

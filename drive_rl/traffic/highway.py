@@ -13,13 +13,13 @@ frame (x forward, y to the left), so y and heading change sign here; lane 0 stay
 from __future__ import annotations
 
 import math
-import os
 from typing import Any
 
 import numpy as np
 
 from drive_rl.config import HighwaySection, Scenario
 from drive_rl.errors import ScenarioError
+from drive_rl.traffic.highway_defaults import highway_defaults, import_highway_env
 from drive_rl.traffic.highway_speedups import speed_up
 from drive_rl.types import (
     EGO_DRIVERS,
@@ -41,15 +41,6 @@ _OWNED_KEYS = {"policy_frequency", "action", "duration", "controlled_vehicles", 
 _NO_OBSERVATION = {"type": "AttributesObservation", "attributes": []}
 
 
-def _import_highway_env() -> Any:
-    os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
-    os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
-    import gymnasium as gym
-    import highway_env  # noqa: F401  (registers the environments)
-
-    return gym
-
-
 def validate_highway_config(section: HighwaySection, scenario: Scenario) -> dict[str, Any]:
     """Check ``[highway.config]`` against the env's ``default_config()``; the merged config."""
     where = scenario.path
@@ -58,8 +49,6 @@ def validate_highway_config(section: HighwaySection, scenario: Scenario) -> dict
             f"{where}: highway.env_id: {section.env_id!r} is not one of "
             + ", ".join(HIGHWAY_ENV_IDS)
         )
-    from drive_rl.traffic.highway_limits import highway_defaults
-
     defaults = highway_defaults(section.env_id)
     for key, value in section.config.items():
         if key not in defaults:
@@ -112,7 +101,7 @@ class HighwayBackend:
         self.scenario = scenario
         self.ego_driver = ego_driver
         config = validate_highway_config(scenario.highway, scenario)
-        gym = _import_highway_env()
+        gym = import_highway_env()
         # No env checker: it would refuse the empty observation space that drive-rl never reads.
         self._env = gym.make(scenario.highway.env_id, config=config, disable_env_checker=True)
         self._core: Any = self._env.unwrapped
