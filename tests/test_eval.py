@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import runpy
 from pathlib import Path
 
 import pytest
@@ -12,6 +13,7 @@ from conftest import main_cli
 
 from drive_rl.env.metrics import METRIC_KEYS
 
+TOOLS = Path(__file__).resolve().parents[1] / "tools"
 _cli = main_cli  # in-process: what is tested is what the command prints, writes and returns
 
 
@@ -130,3 +132,32 @@ def test_a_preset_with_an_unknown_key_names_the_file_and_the_key(tmp_path: Path)
     assert result.returncode == 2
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and str(preset) in lines[0] and "'gama'" in lines[0], result.stderr
+
+
+def _target_net_policy(*args: str) -> int:
+    """``python tools/target_net_policy.py ARGS`` in this process: its exit status."""
+    tool = runpy.run_path(str(TOOLS / "target_net_policy.py"))
+    return int(tool["main"](list(args)))
+
+
+def test_a_checkpoint_acting_with_its_target_network_evaluates(
+    trained_run, tmp_path: Path, capsys
+) -> None:
+    scenario, run_dir = trained_run
+    source = run_dir / "checkpoints" / "step-20.pt"
+    out = tmp_path / "target.pt"
+    assert _target_net_policy(str(source), str(out)) == 0
+    before = torch.load(source, weights_only=True)["agent_state"]
+    after = torch.load(out, weights_only=True)["agent_state"]
+    # 20 decisions, learning from the 5th, target copied every 50: the two networks differ
+    assert any(not torch.equal(before["q"][k], before["q_target"][k]) for k in before["q"])
+    assert all(torch.equal(after["q"][k], before["q_target"][k]) for k in before["q"])
+    assert all(torch.equal(after["q_target"][k], before["q_target"][k]) for k in before["q"])
+    done = _cli("eval", str(out), "--scenario", str(scenario), "--episodes", "1")
+    assert done.returncode == 0, done.stderr
+    not_dqn = tmp_path / "not-a-checkpoint.pt"
+    not_dqn.write_text("x")
+    capsys.readouterr()
+    assert _target_net_policy(str(not_dqn), str(out)) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(not_dqn) in err[0], err
