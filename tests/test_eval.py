@@ -161,3 +161,23 @@ def test_a_checkpoint_acting_with_its_target_network_evaluates(
     assert _target_net_policy(str(not_dqn), str(out)) == 1
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and str(not_dqn) in err[0], err
+
+
+def test_why_highway_crashes_counts_the_collisions_eval_counts(
+    trained_run, tmp_path: Path, capsys
+) -> None:
+    scenario, run_dir = trained_run
+    checkpoint = str(run_dir / "checkpoints" / "step-10.pt")
+    out = tmp_path / "eval.json"
+    episodes = ("--episodes", "6", "--seed", "10000")
+    done = _cli("eval", checkpoint, "--scenario", str(scenario), *episodes, "--json", str(out))
+    assert done.returncode == 0, done.stderr
+    (result,) = json.loads(out.read_text())["policies"].values()
+    collisions = round(result["metrics"]["collision"]["mean"] * 6)
+    tool = runpy.run_path(str(TOOLS / "why_highway_crashes.py"))
+    capsys.readouterr()
+    assert tool["main"]([checkpoint, "--scenario", str(scenario), *episodes]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    counted, kinds = lines[-1].removeprefix("all ").split(" collisions: ")
+    assert int(counted) == collisions == sum(json.loads(kinds).values())
+    assert len([line for line in lines if " seed " in line]) == collisions

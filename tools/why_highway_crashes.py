@@ -1,0 +1,99 @@
+"""What kind of collisions does a checkpoint drive into on a highway-env scenario? Drive it
+greedily with the scenario's shield only judging (it replaces nothing, so the traffic is that of
+``--shield off``) and sort every collision into one of three kinds, each split by whether the
+judge failed one of the last two picks (docs/generalisation.md, "Steadier learning"):
+
+- a lane change (LANE_LEFT or LANE_RIGHT) among the last two picks;
+- boxed in: SLOWER unavailable (the ego at its lowest target speed, 20 m/s on highway-fast-v0)
+  behind an own-lane leader slower than that target, where the judge's fallback passes IDLE
+  because nothing else is left;
+- in lane otherwise.
+
+    .venv/bin/python tools/why_highway_crashes.py RUN/checkpoints/step-N.pt [MORE ...] \\
+        --scenario highway-teacher --episodes 50 --seed 20000
+
+Prints, per collision, the seed and the last five decisions (pick, U where the judge failed it,
+ego speed [m/s]); per checkpoint and over all of them, the counts as JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections import Counter
+
+_NAMES = ("LL", "ID", "LR", "FA", "SL")
+_LANE_CHANGES = (0, 2)  # Maneuver.LANE_LEFT, Maneuver.LANE_RIGHT
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("targets", nargs="+", help="checkpoint files or run directories")
+    parser.add_argument("--scenario", default="highway-teacher", help="whose shield judges")
+    parser.add_argument("--episodes", type=int, default=50)
+    parser.add_argument("--seed", type=int, default=20000, help="first evaluation seed")
+    args = parser.parse_args(argv)
+
+    from drive_rl.commands.evaluate import build_policy, find_candidates
+    from drive_rl.config import with_safety
+    from drive_rl.env.driving_env import DrivingEnv, env_spaces
+    from drive_rl.traffic.checks import validate_scenario
+    from drive_rl.types import Maneuver
+
+    scenario = with_safety(validate_scenario(args.scenario), shield=True, intervene=False)
+    total: Counter[str] = Counter()
+    for candidate in find_candidates(args.targets, []):
+        agent = build_policy(candidate, env_spaces(scenario), args.seed)
+        env = DrivingEnv(scenario)
+        kinds: Counter[str] = Counter()
+        try:
+            for seed in range(args.seed, args.seed + args.episodes):
+                obs, info = env.reset(seed=seed)
+                picks: list[tuple[int, bool, float]] = []  # (maneuver, judged unsafe, speed)
+                boxed = False
+                done = False
+                while not done:
+                    action = int(
+                        agent.act(obs[None], info["action_mask"][None], explore=False).actions[0]
+                    )
+                    snapshot, ego = env._snapshot, env._snapshot.ego
+                    leaders = [
+                        v
+                        for v in snapshot.others
+                        if v.lane_index == ego.lane_index and 0.0 < v.x_m - ego.x_m < 40.0
+                    ]
+                    leader = min(leaders, key=lambda v: v.x_m, default=None)
+                    boxed = (
+                        Maneuver.SLOWER not in snapshot.available
+                        and leader is not None
+                        and leader.speed_mps < snapshot.target_speed_mps
+                    )
+                    unsafe = info.get("unsafe_mask")
+                    picks.append(
+                        (action, bool(unsafe is not None and unsafe[action]), ego.speed_mps)
+                    )
+                    obs, _, terminated, truncated, info = env.step(action)
+                    done = terminated or truncated
+                if info["outcome"] != "collision":
+                    continue
+                last_two = picks[-2:]
+                if any(a in _LANE_CHANGES for a, _, _ in last_two):
+                    kind = "lane change"
+                elif boxed:
+                    kind = "boxed in at the lowest target speed"
+                else:
+                    kind = "in lane"
+                judged = any(u for _, u, _ in last_two)
+                kinds[f"{kind}, judge {'failed a pick' if judged else 'passed'}"] += 1
+                shown = " ".join(f"{_NAMES[a]}{'U' if u else '.'}{v:.1f}" for a, u, v in picks[-5:])
+                print(f"{candidate.label} seed {seed}: {kind}: {shown}")
+        finally:
+            env.close()
+        print(candidate.label, json.dumps(kinds))
+        total.update(kinds)
+    print("all", sum(total.values()), "collisions:", json.dumps(total))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
