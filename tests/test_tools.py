@@ -225,3 +225,17 @@ def test_why_episodes_fail_counts_oncoming_cars_at_greens_that_give_way() -> Non
     )
     assert counted("yield", 40.0, cars=others[1:]) == Counter(decisions=1)
     assert counted("green", 40.0) == Counter() and counted("yield", 80.0) == Counter()
+
+
+def test_why_episodes_fail_prints_a_decision_on_a_road_without_junctions() -> None:
+    """highway-env has no junctions (``junction_distance_m`` inf): the decision line rounded
+    it and raised OverflowError, so the tool could not run on ``highway``."""
+    from drive_rl.config import ObservationConfig
+    from drive_rl.types import Maneuver, TrafficSnapshot, VehicleState
+
+    tool = runpy.run_path(str(TOOLS / "why_episodes_fail.py"))
+    ego = VehicleState("ego", 0.0, 0.0, 0.0, 25.0, lane_index=1)
+    snapshot = TrafficSnapshot(0.0, ego, (), tuple(Maneuver))
+    info = {"unsafe_mask": np.zeros(len(Maneuver), dtype=bool)}
+    line = tool["_decision"](snapshot, info, int(Maneuver.IDLE), ObservationConfig())
+    assert line[1] == "ID" and line[9] == 9999

@@ -55,7 +55,7 @@ def _decision(snapshot: Any, info: dict[str, Any], action: int, observation: Any
             signal.switch_in_s,
             signal.red_in_s,
         ),
-        round(snapshot.junction_distance_m),
+        round(min(9999.0, snapshot.junction_distance_m)),  # inf: no junction (highway-env)
         tuple(
             (int(x.present), int(x.continues), int(min(999.0, x.distance_m)))
             for x in snapshot.lanes_ahead
