@@ -219,6 +219,11 @@ def test_recorder_keeps_every_kth_episode_and_never_overwrites(tmp_path: Path) -
         again.episode_start(0, 4, env.road(), info)
         _, reward, _, _, info = env.step(1)
         again.step(0, 1, float(reward), info, {})
+        # ...and the next decision cut short between its appends (the stop signal raised in
+        # add_state): its reward and pick are in, its state is not; the recording drops it
+        _, reward, _, _, info = env.step(1)
+        with pytest.raises(KeyError):
+            again.step(0, 1, float(reward), {k: v for k, v in info.items() if k != "snapshot"}, {})
         again.close()
     finally:
         env.close()

@@ -48,6 +48,26 @@ class EpisodeBuffer:
     def steps(self) -> int:
         return len(self.reward)
 
+    def trim(self) -> None:
+        """Drop what a decision cut short left behind (a stop signal raised between its
+        appends): every list back to the last whole decision (``events`` is appended last) and
+        the states up to it, so a ``-partial`` recording is as consistent as a whole one."""
+        n = len(self.events)
+        states = n + 1
+        per_state: tuple[list[Any], ...] = (self.time_s, self.ego, self.speed_mps, self.ttc_s,
+                                            self.maneuver, self.vehicle_counts, self.masks,
+                                            self.signal_counts)  # fmt: skip
+        for values in per_state:
+            del values[states:]
+        del self.vehicles[sum(self.vehicle_counts) :]
+        del self.vehicle_speeds[sum(self.vehicle_counts) :]
+        del self.signals[sum(self.signal_counts) :]
+        del self.reward[n:], self.picks[n:], self.commands[n:]
+        for terms in self.terms.values():
+            del terms[n:]
+        for extras in self.extras.values():
+            del extras[n:]
+
     def add_state(self, info: dict[str, Any], maneuver: int) -> None:
         snapshot: TrafficSnapshot = info["snapshot"]
         ego = snapshot.ego

@@ -425,6 +425,7 @@ class EpisodeRecorder:
     def close(self) -> None:
         """Episodes cut short (Ctrl-C, SIGTERM handled by the loop) are saved as ``-partial``."""
         for buffer in self._buffers.values():
+            buffer.trim()  # a decision the stop cut short is not one
             if buffer.steps > 0:
                 self._write(buffer, "-partial")
         self._buffers.clear()
