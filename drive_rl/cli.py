@@ -404,7 +404,15 @@ def _terminated(signum: int, frame: Any) -> None:
             threading.Timer(0.05, os.kill, (os.getpid(), signum)).start()
             return
         frame = frame.f_back
+    _STOP["raised"] = True
     raise Terminated
+
+
+# Set once a stop has been raised: from then on an error inside a finaliser is a consequence of
+# the stop (an object the signal cut short in its ``__init__``, such as a rerun RecordingStream
+# without its ``inner``, fails in its ``__del__`` when the traceback lets it go) and is not
+# printed after the command's one line. Seen once in CI, in a SIGTERM'd eval that was recording.
+_STOP = {"raised": False}
 
 
 def _stop_again_when_swallowed(unraisable: Any) -> None:
@@ -420,6 +428,8 @@ def _stop_again_when_swallowed(unraisable: Any) -> None:
 
         signum = signal.SIGTERM if issubclass(unraisable.exc_type, Terminated) else signal.SIGINT
         threading.Timer(0.05, os.kill, (os.getpid(), signum)).start()
+        return
+    if _STOP["raised"]:
         return
     sys.__unraisablehook__(unraisable)
 
@@ -438,6 +448,7 @@ def _keep_torch_out_of_the_temp_folder() -> None:
 def main(argv: Sequence[str] | None = None) -> int:
     import signal
 
+    _STOP["raised"] = False
     try:
         previous = signal.signal(signal.SIGTERM, _terminated)
     except ValueError:  # not the main thread: no handlers there
@@ -453,13 +464,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"drive-rl: error: {error}", file=sys.stderr)
         return EXIT_USER_ERROR
     except Terminated:
+        _STOP["raised"] = True
         print("drive-rl: stopped (SIGTERM)", file=sys.stderr)
         return EXIT_INTERRUPTED
     except KeyboardInterrupt:
+        _STOP["raised"] = True
         print("drive-rl: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
     finally:
         if previous is not None:
+            if _STOP["raised"]:
+                import gc
+
+                gc.collect()  # what the stop cut short is let go while the hook above holds
             signal.signal(signal.SIGTERM, previous)
             sys.unraisablehook = previous_hook
     return int(code or 0)

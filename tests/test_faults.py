@@ -367,6 +367,50 @@ def test_sigterm_at_any_moment_of_a_tool_run_stops_it_with_its_child(tmp_path: P
                 loop.kill()
 
 
+_HALF_BUILT = """
+import argparse, os, signal, sys, time
+from drive_rl import cli
+
+class HalfBuilt:  # as rerun's RecordingStream: its finaliser reads what its __init__ sets last
+    def __init__(self):
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(5)
+        self.inner = 1
+
+    def __del__(self):
+        self.inner
+
+def command(args):
+    HalfBuilt()
+    return 0
+
+parser = argparse.ArgumentParser()
+parser.set_defaults(handler=command, command="half-built")
+cli.build_parser = lambda: parser
+sys.exit(cli.main([]))
+"""
+
+
+def test_a_stop_inside_an_init_whose_finaliser_then_fails_still_says_one_line(
+    tmp_path: Path,
+) -> None:
+    """The CI failure of a SIGTERM'd eval that was recording: the signal landed inside rerun's
+    ``RecordingStream.__init__``; the half-built stream's ``__del__`` raised AttributeError
+    when the traceback let it go, and Python printed its "Exception ignored" after the line."""
+    import subprocess
+    import sys
+
+    done = subprocess.run(
+        [sys.executable, "-c", _HALF_BUILT],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert done.returncode == 130
+    assert done.stderr.strip() == "drive-rl: stopped (SIGTERM)", done.stderr
+
+
 @pytest.mark.slow  # 16 s: two commands started and stopped
 def test_sigterm_to_eval_and_replay_stops_them_in_one_line(
     tmp_path: Path,
