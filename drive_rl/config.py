@@ -101,6 +101,19 @@ class RewardConfig:
     """Weight of a step with an infraction other than a collision (a red light run, a lane run
     out of, stalled), whether it ends the episode or only costs; like ``collision`` it is the
     worst case of the normalisation."""
+    overspeed: float = 0.0
+    """Weight of the step's speed above the limit where the ego is, over ``overspeed_mps``
+    (term 0 within the limit, 1 at ``overspeed_mps`` above it or more): the driving score's
+    speed-limit factor (env/score.py) as a reward; 0: not rewarded."""
+    overspeed_mps: float = field(default=2.23, metadata=_range(0.0, 50.0, open_lo=True))
+    """Overspeed that takes the overspeed term to 1 (the score's ``max_overspeed_mps``) [m/s]."""
+    short_headway: float = 0.0
+    """Weight of a short time gap to the leader in the ego's lane: term ``1 - gap / (speed x
+    short_headway_s)`` where that is positive (gap bumper to bumper, the ego's speed), 0 when
+    standing; a cost before the rear-end, where the collision term comes too late. 0: not
+    rewarded."""
+    short_headway_s: float = field(default=1.0, metadata=_range(0.0, 10.0, open_lo=True))
+    """Time gap to the leader below which the short_headway term is above 0 [s]."""
     speed_range_mps: tuple[float, float] = (20.0, 30.0)
     """Forward speeds mapped linearly to a high_speed term of 0 and 1 [m/s]."""
     normalize: bool = True

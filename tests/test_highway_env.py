@@ -104,6 +104,8 @@ def test_observation_stays_in_space_for_whole_episodes(name: str) -> None:
                 "lane_change",
                 "progress",
                 "infraction",
+                "overspeed",
+                "short_headway",
             }
             assert np.isfinite(reward)
             done = terminated or truncated

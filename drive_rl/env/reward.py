@@ -8,13 +8,23 @@ comparable with the literature (always-SLOWER scores about 21 of 30 on highway-f
 from __future__ import annotations
 
 import functools
+import math
 
 import numpy as np
 
 from drive_rl.config import RewardConfig
 from drive_rl.types import TrafficSnapshot
 
-TERMS = ("collision", "high_speed", "right_lane", "lane_change", "progress", "infraction")
+TERMS = (
+    "collision",
+    "high_speed",
+    "right_lane",
+    "lane_change",
+    "progress",
+    "infraction",
+    "overspeed",
+    "short_headway",
+)
 _WORST_CASES = ("collision", "infraction")  # each alone is the worst step, not their sum
 
 
@@ -37,7 +47,31 @@ def reward_terms(
         "lane_change": float(snapshot.lane_changed),
         "progress": _unit(progress),
         "infraction": 0.0,
+        "overspeed": _unit(
+            max(ego.speed_mps - snapshot.speed_limit_mps, 0.0) / config.overspeed_mps
+        ),
+        "short_headway": _short_headway(snapshot, config.short_headway_s),
     }
+
+
+def _short_headway(snapshot: TrafficSnapshot, headway_s: float, half_lane_m: float = 2.0) -> float:
+    """``1 - gap / (speed x headway_s)`` to the nearest vehicle ahead within half a lane of the
+    ego's heading line (``metrics.time_to_collision_s``' geometry), clipped to [0, 1]; 0 when
+    the ego stands or nothing is ahead."""
+    ego = snapshot.ego
+    if ego.speed_mps <= 0.1:
+        return 0.0
+    cos_e, sin_e = math.cos(ego.heading_rad), math.sin(ego.heading_rad)
+    nearest = math.inf
+    for other in snapshot.others:
+        rx, ry = other.x_m - ego.x_m, other.y_m - ego.y_m
+        dx = rx * cos_e + ry * sin_e
+        if dx <= 0.0 or abs(-rx * sin_e + ry * cos_e) > half_lane_m:
+            continue
+        nearest = min(nearest, max(dx - (ego.length_m + other.length_m) / 2.0, 0.0))
+    if not math.isfinite(nearest):
+        return 0.0
+    return _unit(1.0 - nearest / (ego.speed_mps * headway_s))
 
 
 def _unit(value: float) -> float:

@@ -1,0 +1,99 @@
+"""The reward's opt-in terms against the driving score's factors: overspeed and a short headway
+(env/reward.py), on built snapshots and on a real libsumo episode."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import pytest
+
+from drive_rl.config import RewardConfig, load_scenario_file
+from drive_rl.env.driving_env import DrivingEnv
+from drive_rl.env.reward import reward_terms, total_reward
+from drive_rl.errors import ScenarioError
+from drive_rl.traffic.scenario import load_scenario
+from drive_rl.types import Maneuver, TrafficSnapshot, VehicleState
+
+
+def _snapshot(speed: float, limit: float, leader_gap_m: float | None) -> TrafficSnapshot:
+    ego = VehicleState("ego", 0.0, 0.0, 0.0, speed, 0)
+    others = (
+        () if leader_gap_m is None else (VehicleState("a", leader_gap_m + 5.0, 0.5, 0.0, 0, 0),)
+    )
+    return TrafficSnapshot(
+        time_s=1.0, ego=ego, others=others, available=(Maneuver.IDLE,), speed_limit_mps=limit
+    )
+
+
+def test_overspeed_and_short_headway_terms() -> None:
+    config = RewardConfig(overspeed=-1.0, short_headway=-0.5, short_headway_s=1.5, normalize=False)
+    before = _snapshot(10.0, 13.89, None)
+    # 1.115 m/s over the limit: half of the score's 2.23; 11.25 m at 15 m/s: half of 1.5 s
+    terms = reward_terms(_snapshot(15.005, 13.89, 7.5 * 1.5005), before, 1.0, config)
+    assert terms["overspeed"] == pytest.approx(0.5)
+    assert terms["short_headway"] == pytest.approx(0.5)
+    assert reward_terms(_snapshot(30.0, 13.89, 0.0), before, 1.0, config)["overspeed"] == 1.0
+    within = reward_terms(_snapshot(13.0, 13.89, 50.0), before, 1.0, config)
+    assert within["overspeed"] == 0.0 and within["short_headway"] == 0.0  # 3.8 s of gap
+    assert reward_terms(_snapshot(0.0, 13.89, 0.0), before, 1.0, config)["short_headway"] == 0.0
+    behind = _snapshot(10.0, 13.89, None)
+    behind = dataclasses.replace(behind, others=(VehicleState("b", -8.0, 0.0, 0.0, 9.0, 0),))
+    assert reward_terms(behind, before, 1.0, config)["short_headway"] == 0.0  # behind: none
+    # weighted as any other term; at weight 0 (the default) the reward is the one before
+    terms = reward_terms(_snapshot(15.005, 13.89, 7.5 * 1.5005), before, 1.0, config)
+    off = RewardConfig(**{**dataclasses.asdict(config), "overspeed": 0.0, "short_headway": 0.0})
+    assert total_reward(terms, off, on_road=True) - total_reward(
+        terms, config, on_road=True
+    ) == pytest.approx(0.5 + 0.25)
+
+
+@pytest.mark.parametrize(
+    ("line", "key"),
+    [
+        ("overspeed_mps = 0.0", "reward.overspeed_mps"),
+        ("short_headway_s = -1", "reward.short_headway_s"),
+    ],
+)
+def test_bad_values_are_refused_in_one_line(tmp_path: Path, line: str, key: str) -> None:
+    path = tmp_path / "scenario.toml"
+    path.write_text(
+        'name = "t"\nbackend = "highway"\n[highway]\nenv_id = "highway-fast-v0"\n'
+        f"[reward]\n{line}\n"
+    )
+    with pytest.raises(ScenarioError) as error:
+        load_scenario_file(path)
+    assert str(path) in str(error.value) and key in str(error.value)
+    assert "\n" not in str(error.value)
+
+
+def test_a_real_sumo_episode_pays_what_the_terms_say(tmp_path_factory, monkeypatch) -> None:
+    """sumo-arterial with both terms weighted: each step's reward is the default reward plus the
+    weighted terms, and the overspeed term is the ego's speed over the limit it reports."""
+    monkeypatch.setenv("DRIVE_RL_CACHE", str(tmp_path_factory.getbasetemp() / "drive-rl-cache"))
+    scenario = load_scenario("sumo-arterial")
+    weighted = dataclasses.replace(
+        scenario,
+        reward=dataclasses.replace(scenario.reward, overspeed=-1.0, short_headway=-0.5),
+        safety=dataclasses.replace(scenario.safety, shield=False),
+    )
+    env = DrivingEnv(weighted)
+    try:
+        env.reset(seed=3)
+        paid = {"overspeed": 0.0, "short_headway": 0.0}
+        for _ in range(30):
+            _, reward, terminated, truncated, info = env.step(int(Maneuver.FASTER))
+            terms = info["rewards"]
+            over = max(info["speed_mps"] - info["speed_limit_mps"], 0.0) / 2.23
+            assert terms["overspeed"] == pytest.approx(min(over, 1.0), abs=1e-9)
+            default = total_reward(terms, scenario.reward, on_road=True)
+            assert reward == pytest.approx(
+                default - terms["overspeed"] - 0.5 * terms["short_headway"], abs=1e-9
+            )
+            for name in paid:
+                paid[name] += terms[name]
+            if terminated or truncated:
+                break
+        assert paid["overspeed"] > 0.0  # 14 m/s on the arterial's 13.89 m/s, at least
+    finally:
+        env.close()
