@@ -149,6 +149,7 @@ class TrafficSnapshot:
     distance_m: float = 0.0  # distance travelled along the road since reset
     target_speed_mps: float = 0.0
     speed_limit_mps: float = 30.0
+    lowest_speed_mps: float = 0.0  # the lowest speed the ego keeps by choice; 0: it can stop
     lane_heading_rad: float = 0.0  # heading of the ego's lane where the ego is
     lane_changed: bool = False  # the ego completed or started a lane change this period
     events: tuple[str, ...] = field(default=())  # e.g. "teleported", "removed"

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -72,6 +73,78 @@ def test_nothing_passing_keeps_the_longitudinal_fallback() -> None:
     mask = np.zeros(5, bool)
     mask[[Maneuver.LANE_RIGHT, Maneuver.IDLE]] = True
     assert fallback(mask) == Maneuver.IDLE
+
+
+def test_the_slow_leader_trap_leaves_only_the_open_lane() -> None:
+    """At the lowest target speed (20 m/s) behind a 17 m/s leader 25 m ahead: the old judge
+    passes keeping the lane until nothing else is left; with ``trap_horizon_s`` (the gap closes
+    in 7.7 s at 20 m/s) only the open lane passes, and a lane holding such a leader is none."""
+    lead = VehicleState("lead", 30.0, 0.0, 0.0, 17.0, lane_index=1)
+    trapped = dataclasses.replace(snapshot(lead, speed=20.0), lowest_speed_mps=20.0)
+    assert passing(trapped) == set(ALL)
+    horizon = dataclasses.replace(SAFETY, trap_horizon_s=10.0)
+    assert passing(trapped, horizon) == {Maneuver.LANE_LEFT, Maneuver.LANE_RIGHT}
+    left_slow = VehicleState("left", 40.0, 4.0, 0.0, 16.0, lane_index=0)
+    both = dataclasses.replace(trapped, others=(lead, left_slow))
+    assert passing(both, horizon) == {Maneuver.LANE_RIGHT}
+    # Nothing open (a car alongside each side): the checks as before; far or no faster: none.
+    beside = (VehicleState("l", 0.5, 4.0, 0.0, 20.0, 0), VehicleState("r", 0.5, -4.0, 0.0, 20.0, 2))
+    boxed = dataclasses.replace(trapped, others=(lead, *beside))
+    assert passing(boxed, horizon) == passing(boxed) == set(ALL) - {0, 2}
+    far = dataclasses.replace(trapped, others=(dataclasses.replace(lead, x_m=40.0),))
+    assert passing(far, horizon) == set(ALL)
+    assert passing(dataclasses.replace(trapped, lowest_speed_mps=0.0), horizon) == set(ALL)
+
+
+def _drive_into_the_trap(trap_horizon_s: float) -> tuple[bool, list[Maneuver]]:
+    """Real highway-env (highway-teacher's road and judge): the ego at its lowest target speed
+    (20 m/s) in the right lane, a 17 m/s leader 30 m ahead, the middle lane open now but a
+    column at 23 m/s coming up in it from 30 m back. A driver keeping to the judge (IDLE where
+    it passes, else the shield's fallback) for 20 decisions: crashed, and its picks."""
+    from highway_env.vehicle.behavior import IDMVehicle
+
+    from drive_rl.traffic.highway import HighwayBackend
+    from drive_rl.traffic.highway_speedups import speed_up
+
+    scenario = load_scenario("highway-teacher")
+    safety = dataclasses.replace(scenario.safety, trap_horizon_s=trap_horizon_s)
+    backend = HighwayBackend(scenario)
+    try:
+        backend.reset(seed=0)
+        road, ego = backend._core.road, backend._core.vehicle
+
+        def lane(i: int) -> Any:  # highway-env's lane
+            return road.network.get_lane(("0", "1", i))
+
+        def car(i: int, s_m: float, speed: float) -> IDMVehicle:
+            return IDMVehicle(
+                road, lane(i).position(s_m, 0.0), lane(i).heading_at(s_m), speed,
+                target_lane_index=("0", "1", i), target_speed=speed, enable_lane_change=False,
+            )  # fmt: skip
+
+        ego.lane_index = ego.target_lane_index = ("0", "1", 2)
+        ego.lane, ego.position, ego.heading = lane(2), lane(2).position(100.0, 0.0), 0.0
+        ego.speed, ego.speed_index, ego.target_speed = 20.0, 0, float(ego.target_speeds[0])
+        column = [car(1, 70.0 - 12.0 * k, 23.0) for k in range(8)]
+        road.vehicles[:] = [ego, car(2, 135.0, 17.0), *column]
+        speed_up(road)
+        snapshot, picks = backend._snapshot(lane_changed=False), []
+        for _ in range(20):
+            mask = safe_mask(snapshot, safety, scenario.observation)
+            picks.append(Maneuver.IDLE if mask[Maneuver.IDLE] else fallback(mask))
+            snapshot = backend.step(picks[-1])
+            if snapshot.crashed:
+                break
+        return snapshot.crashed, picks
+    finally:
+        backend.close()
+
+
+def test_the_trap_judge_leaves_the_lane_before_it_closes_on_highway_env() -> None:
+    before, picks = _drive_into_the_trap(0.0)
+    assert before and set(picks) == {Maneuver.IDLE}  # the old judge passes IDLE into the crash
+    after, picks = _drive_into_the_trap(10.0)
+    assert not after and picks[0] == Maneuver.LANE_LEFT and len(picks) == 20
 
 
 def test_shield_replaces_what_an_unmasked_policy_picks_on_highway_env() -> None:

@@ -9,6 +9,11 @@ judge failed one of the last two picks (docs/generalisation.md, "Steadier learni
   because nothing else is left;
 - in lane otherwise.
 
+``--approach K`` also counts the collisions where the judge failed one of the last K picks
+(the approach: a judge with ``trap_horizon_s`` fails keeping the lane while a lane is still
+open), and at how many decisions of all the episodes the judge passed only lane changes
+(every available keep-lane maneuver failed, one lane change passed: what the trap check asks).
+
     .venv/bin/python tools/why_highway_crashes.py RUN/checkpoints/step-N.pt [MORE ...] \\
         --scenario highway-teacher --episodes 50 --seed 20000
 
@@ -32,6 +37,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--scenario", default="highway-teacher", help="whose shield judges")
     parser.add_argument("--episodes", type=int, default=50)
     parser.add_argument("--seed", type=int, default=20000, help="first evaluation seed")
+    parser.add_argument(
+        "--approach", type=int, default=10, help="decisions before a collision for the approach"
+    )
     args = parser.parse_args(argv)
 
     from drive_rl.commands.evaluate import build_policy, find_candidates
@@ -42,6 +50,7 @@ def main(argv: list[str] | None = None) -> int:
 
     scenario = with_safety(validate_scenario(args.scenario), shield=True, intervene=False)
     total: Counter[str] = Counter()
+    decisions = leave_lane = 0
     for candidate in find_candidates(args.targets, []):
         agent = build_policy(candidate, env_spaces(scenario), args.seed)
         env = DrivingEnv(scenario)
@@ -69,6 +78,10 @@ def main(argv: list[str] | None = None) -> int:
                         and leader.speed_mps < snapshot.target_speed_mps
                     )
                     unsafe = info.get("unsafe_mask")
+                    decisions += 1
+                    if unsafe is not None:
+                        passing = snapshot.action_mask() & ~unsafe
+                        leave_lane += bool(passing.any() and not passing[[1, 3, 4]].any())
                     picks.append(
                         (action, bool(unsafe is not None and unsafe[action]), ego.speed_mps)
                     )
@@ -85,13 +98,17 @@ def main(argv: list[str] | None = None) -> int:
                     kind = "in lane"
                 judged = any(u for _, u, _ in last_two)
                 kinds[f"{kind}, judge {'failed a pick' if judged else 'passed'}"] += 1
+                if any(u for _, u, _ in picks[-args.approach :]):
+                    kinds[f"{kind}, judge failed one of the last {args.approach} picks"] += 1
                 shown = " ".join(f"{_NAMES[a]}{'U' if u else '.'}{v:.1f}" for a, u, v in picks[-5:])
                 print(f"{candidate.label} seed {seed}: {kind}: {shown}")
         finally:
             env.close()
         print(candidate.label, json.dumps(kinds))
         total.update(kinds)
-    print("all", sum(total.values()), "collisions:", json.dumps(total))
+    collisions = sum(n for k, n in total.items() if ", judge failed one" not in k)
+    print("all", collisions, "collisions:", json.dumps(total))
+    print(f"the judge passed only lane changes at {leave_lane} of {decisions} decisions")
     return 0
 
 

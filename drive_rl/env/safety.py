@@ -8,7 +8,7 @@ gap and time-to-collision check per maneuver, on the lane slots of ``env/observa
 
     keep lane (IDLE, FASTER):  own-lane leader  gap >= min_gap + headway_s * speed,  TTC >= ttc_s
                                (FASTER at speed + faster_gain_mps)
-    SLOWER:                    always passes (the longitudinal fallback)
+    SLOWER:                    passes (the longitudinal fallback; but see the trap below)
     change lane to the side:   that lane's leader and follower, both checks each, and a gap
                                >= min_gap + lane_change_headway_s * the rear one's speed, plus
                                (``brake_decel_mps2`` > 0) the braking-leader distance of RSS
@@ -19,6 +19,10 @@ gap and time-to-collision check per maneuver, on the lane slots of ``env/observa
                                as red unless ``yield_green = "give_way"``; a green that turns
                                red before the ego would cross: it must still be able to stop)
     lane ends (``lane_end_m`` > 0): no lane change into a lane that ends on the route within it
+    slow-leader trap (``trap_horizon_s`` > 0): an own-lane leader slower than the ego's lowest
+                               speed (``snapshot.lowest_speed_mps``), reached within that time
+                               at it: only the passing lane changes into a lane without such a
+                               leader pass, if there is one (SLOWER fails then too)
     junctions (``junction_gap_s`` > 0): a vehicle that has the right of way over the ego's path
                                ahead (or is on it already): the ego clears the conflict area
                                that long before it, comes that long after it, or can still stop
@@ -131,6 +135,18 @@ def safe_mask(
             passes[maneuver] &= all(
                 gives_way(foe, speed, target_mps, config) for foe in snapshot.junction_foes
             )
+    if config.trap_horizon_s > 0 and _trap_ahead(own, snapshot.lowest_speed_mps, config):
+        changes = ((Maneuver.LANE_LEFT, _LEFT), (Maneuver.LANE_RIGHT, _RIGHT))
+        escapes = [
+            maneuver
+            for maneuver, lead in changes
+            if available[maneuver]
+            and passes[maneuver]
+            and not _trap_ahead(slots[lead], snapshot.lowest_speed_mps, config)
+        ]
+        if escapes:  # leave while a lane is open: later nothing avoids the leader
+            passes[:] = False
+            passes[escapes] = True
     mask = available & passes
     if not mask.any():
         for maneuver in (Maneuver.SLOWER, Maneuver.IDLE):
@@ -140,6 +156,15 @@ def safe_mask(
         else:
             mask = available.copy()
     return mask
+
+
+def _trap_ahead(leader: Neighbour | None, lowest_mps: float, config: SafetyConfig) -> bool:
+    """Whether ``leader`` is slower than the lowest speed the ego keeps and the gap would close
+    to ``min_gap_m`` within ``trap_horizon_s`` even at that speed."""
+    if leader is None or leader.forward_mps >= lowest_mps:
+        return False
+    closing = lowest_mps - leader.forward_mps
+    return leader.gap_m - config.min_gap_m < closing * config.trap_horizon_s
 
 
 def _stopping_m(speed_mps: float, config: SafetyConfig) -> float:

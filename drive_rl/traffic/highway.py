@@ -193,6 +193,14 @@ class HighwayBackend:
         core.controlled_vehicles[0] = driver
 
     # --- snapshots -------------------------------------------------------------------------
+    def _lowest_speed_mps(self, ego: Any) -> float:
+        """The lowest target speed a maneuver sets (SLOWER goes no lower); 0 where the ego
+        brakes to any speed (a continuous command) or the simulator drives it."""
+        speeds = getattr(ego, "target_speeds", None)
+        if self.ego_driver != "policy" or self.scenario.action.continuous or speeds is None:
+            return 0.0
+        return float(speeds[0])
+
     def _vehicle_id(self, vehicle: Any) -> str:
         """A stable id per vehicle and episode (highway-env vehicles have none of their own)."""
         key = id(vehicle)  # the road keeps every vehicle alive for the whole episode
@@ -226,6 +234,7 @@ class HighwayBackend:
             distance_m=self._distance_m,
             target_speed_mps=float(ego.target_speed),
             speed_limit_mps=float(ego.lane.speed_limit or ego.target_speeds[-1]),
+            lowest_speed_mps=self._lowest_speed_mps(ego),
             lane_heading_rad=-float(
                 ego.lane.heading_at(ego.lane.local_coordinates(ego.position)[0])
             ),
