@@ -436,3 +436,48 @@ _DIGESTS = {
 @pytest.mark.parametrize("name", sorted(_DIGESTS))
 def test_episodes_are_the_recorded_ones_bit_for_bit(name, sumo_env):
     assert _episode_digest(sumo_env(name), 3, 120) == _DIGESTS[name]
+
+
+_KILLED_WORKER = """
+import sys, time
+from drive_rl.env.driving_env import DrivingEnv
+env = DrivingEnv(sys.argv[1])
+env.reset(seed=0)  # saves its warm-up in a folder of its own
+print(env.backend._state_dir, flush=True)
+time.sleep(60)
+"""
+
+
+def test_a_killed_workers_saved_warmups_go_with_the_next_backend(sumo_env, tmp_path, monkeypatch):
+    """A SUMO worker killed with SIGKILL never closes its backend: its folder of saved warm-ups
+    names its pid, and the next backend to make one removes it (not a live process's, not one
+    of the older name without a pid)."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import tempfile
+
+    scenario = str(DATA / "sumo_lanechange")
+    env = {**os.environ, "TMPDIR": str(tmp_path)}
+    worker = subprocess.Popen(
+        [sys.executable, "-c", _KILLED_WORKER, scenario], stdout=subprocess.PIPE, text=True, env=env
+    )
+    assert worker.stdout is not None
+    killed = Path(worker.stdout.readline().strip())
+    os.kill(worker.pid, signal.SIGKILL)
+    worker.wait()
+    assert killed.parent == tmp_path and killed.name.startswith(f"drive-rl-warmups-{worker.pid}-")
+    assert any(killed.iterdir())
+    live = tmp_path / f"drive-rl-warmups-{os.getpid()}-keep"
+    legacy = tmp_path / "drive-rl-warmups-k3x9q2ab"
+    for folder in (live, legacy):
+        folder.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    backend = sumo_env(scenario)
+    backend.reset(seed=0)
+    own = Path(backend.backend._state_dir)
+    assert not killed.exists() and live.is_dir() and legacy.is_dir()
+    assert own.parent == tmp_path and own.name.startswith(f"drive-rl-warmups-{os.getpid()}-")
+    backend.close()
+    assert not own.exists()

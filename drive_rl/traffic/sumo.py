@@ -377,7 +377,7 @@ class SumoBackend:
                 path = self._warmup_files[slot] = shared / f"warmup-{_digest(key)}.xml"
         else:
             if self._state_dir is None:
-                self._state_dir = tempfile.mkdtemp(prefix="drive-rl-warmups-")
+                self._state_dir = warmup_folder()
             path = Path(self._state_dir) / f"warmup-{self._map_number}-{slot}.xml"
         if not path.is_file():
             self._load(ls, slot)
@@ -1138,6 +1138,35 @@ class SumoBackend:
                 )
             lights += shown
         return tuple(lights)
+
+
+WARMUPS_PREFIX = "drive-rl-warmups-"
+"""A backend's own saved warm-ups live in ``<tmp>/drive-rl-warmups-<pid>-<random>``."""
+
+
+def warmup_folder() -> str:
+    """A new folder for this process's saved warm-ups (removed at ``close``), after removing
+    those of processes that are gone: a worker killed with SIGKILL never closes its backend,
+    and its folder names its pid, so the next backend to make one can tell it is stale. A pid
+    that another process has since taken keeps its folder until that one ends too; folders of
+    the older name without a pid are left alone (their owner cannot be told)."""
+    root = Path(tempfile.gettempdir())
+    for folder in root.glob(f"{WARMUPS_PREFIX}*-*"):
+        owner = folder.name[len(WARMUPS_PREFIX) :].partition("-")[0]
+        if owner.isdigit() and not _alive(int(owner)):
+            shutil.rmtree(folder, ignore_errors=True)
+    return tempfile.mkdtemp(prefix=f"{WARMUPS_PREFIX}{os.getpid()}-", dir=root)
+
+
+def _alive(pid: int) -> bool:
+    """Whether process ``pid`` exists (one of another user's counts)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
 
 
 _PRIORITY_LINK_STATES = ("G", "M")
