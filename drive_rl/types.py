@@ -164,6 +164,7 @@ class TrafficSnapshot:
     ran_red_light: bool = False  # the ego's front crossed a stop line on red
     emergency_brake: bool = False  # a speed drop beyond max_decel (forced by the simulator)
     signals: tuple[SignalLight, ...] = ()  # signal heads near the ego, for drawing
+    # (a step's are left out where no step info of the episode is drawn: ``drawn_steps``)
 
     def action_mask(self) -> np.ndarray:
         mask = _MASKS.get(self.available)
@@ -196,6 +197,10 @@ class RoadGeometry:
 
 class TrafficBackend(Protocol):
     """A traffic simulator as seen by drive-rl: three methods and the road to draw."""
+
+    drawn_steps: bool
+    """Whether anything draws the step snapshots of this episode (their ``signals``, which
+    only drawing reads, may be left out otherwise); set by the env, True unless it says."""
 
     def reset(self, seed: int) -> TrafficSnapshot: ...
 

@@ -290,6 +290,33 @@ def test_a_recording_shows_signals_the_route_and_how_the_episode_ended(make_env,
     assert events["TextLog:text"][-1] == ["red light; episode ended: red light (no success)"]
 
 
+def test_signal_heads_are_looked_up_only_for_steps_that_may_be_drawn(make_env):
+    """A step's signal heads are for drawing only: an episode whose step infos carry no
+    snapshot leaves them out, and drives the very same (observations, rewards, infos); its
+    reset snapshot, which every reset info carries, keeps them, as a pool asking for the
+    snapshots mid-episode gets them from the next step on."""
+    runs = {}
+    for drawn in (True, False):
+        env = make_env(str(SIGNAL))
+        obs, info = env.reset(seed=0, options={"info_snapshot": drawn})
+        heads = [len(info["snapshot"].signals)]
+        trace = [obs.tobytes()]
+        for _ in range(6):
+            obs, reward, terminated, truncated, info = env.step(IDLE)
+            heads.append(len(env.unwrapped._snapshot.signals))
+            info.pop("snapshot", None)
+            trace.append(repr((obs.tobytes(), reward, terminated, truncated, sorted(info.items()))))
+        if not drawn:
+            env._info_snapshot = True  # as a pool sets it on a restarted worker's env
+            env.step(IDLE)
+            heads.append(len(env.unwrapped._snapshot.signals))
+        env.close()
+        runs[drawn] = (trace, heads)
+    assert runs[True][0] == runs[False][0]
+    assert all(n > 0 for n in runs[True][1])
+    assert runs[False][1][0] > 0 and runs[False][1][1:-1] == [0] * 6 and runs[False][1][-1] > 0
+
+
 def _rgb(packed: int) -> list[int]:
     """Rerun stores a colour as one 0xRRGGBBAA integer."""
     return [(packed >> 24) & 255, (packed >> 16) & 255, (packed >> 8) & 255]

@@ -84,10 +84,22 @@ class DrivingEnv(gym.Env[np.ndarray, Any]):
         self._intervene_p = 1.0  # how likely it is to, at each step of this episode
         self._teacher_rng = np.random.default_rng(0)
         self._decisions = 0
-        self._info_snapshot = True
+        self._snapshot_in_infos = True
         self._stall_clock = StallClock(self.scenario.outcomes)
         self._infraction_steps = 0  # steps of this episode with an infraction (not a collision)
         self._latch = IntentLatch()  # the continuous command's lane-change hysteresis
+
+    @property
+    def _info_snapshot(self) -> bool:
+        """Whether this episode's step infos carry the snapshot (a recorder draws them)."""
+        return self._snapshot_in_infos
+
+    @_info_snapshot.setter
+    def _info_snapshot(self, wanted: bool) -> None:
+        # (a pool may ask for them mid-episode: a restarted worker's replayed episode)
+        self._snapshot_in_infos = wanted
+        if self.backend is not None:
+            self.backend.drawn_steps = wanted
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
@@ -116,6 +128,7 @@ class DrivingEnv(gym.Env[np.ndarray, Any]):
         # Whether the fading shield intervenes at each step: drawn from the episode's own
         # generator (never from np_random, whose draws pick the next episodes' traffic).
         self._teacher_rng = np.random.default_rng([backend_seed, 0x7EAC4E])
+        self.backend.drawn_steps = self._info_snapshot  # no step info carries a snapshot
         self._snapshot = self.backend.reset(backend_seed)
         self._decisions = 0
         self._stall_clock.reset(self._snapshot)

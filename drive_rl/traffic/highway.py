@@ -94,6 +94,8 @@ def validate_highway_config(section: HighwaySection, scenario: Scenario) -> dict
 class HighwayBackend:
     """One highway-env environment, stepped one decision period at a time."""
 
+    drawn_steps = True  # (its snapshots carry no signal heads either way)
+
     def __init__(self, scenario: Scenario, ego_driver: str = "policy") -> None:
         assert scenario.highway is not None
         if ego_driver not in EGO_DRIVERS:

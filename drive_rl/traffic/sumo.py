@@ -181,6 +181,9 @@ class SumoBackend:
         # per map driven on: its scenario, and its inputs and static facts (``_MAP_FACTS``)
         self._map_facts: dict[Path, tuple[Scenario, dict[str, Any]]] = {}
         self.warmups_simulated = 0  # warm-ups run so far (the rest were loaded from a saved one)
+        # The signal heads around the ego are for drawing only: a step's are looked up only
+        # where its snapshot may be drawn (a reset's always: its info always carries it).
+        self.drawn_steps = True
         self._closed = False
         self._started = False
         self._pid = os.getpid()
@@ -317,7 +320,7 @@ class SumoBackend:
                 c.VAR_ROUTE_INDEX,
             ],
         )
-        snapshot = self._snapshot(ls, events=())
+        snapshot = self._snapshot(ls, events=(), drawn=True)
         self._last = snapshot
         return snapshot
 
@@ -452,7 +455,7 @@ class SumoBackend:
                 emergency_brake=period.emergency_brake,
             )
         else:
-            snapshot = self._snapshot(ls, events=events, period=period)
+            snapshot = self._snapshot(ls, events=events, period=period, drawn=self.drawn_steps)
         self._last = snapshot
         return snapshot
 
@@ -777,7 +780,7 @@ class SumoBackend:
         return dead
 
     def _snapshot(
-        self, ls: Any, *, events: tuple[str, ...], period: _Period | None = None
+        self, ls: Any, *, events: tuple[str, ...], drawn: bool, period: _Period | None = None
     ) -> TrafficSnapshot:
         period = period or _Period()
         c = ls.constants
@@ -917,7 +920,7 @@ class SumoBackend:
             route_length_m=self._route_length_m,
             ran_red_light=period.ran_red_light,
             emergency_brake=period.emergency_brake,
-            signals=self._signal_lights(ls, x, y),
+            signals=self._signal_lights(ls, x, y) if drawn else (),
         )
 
     def _lanes_ahead(
