@@ -15,10 +15,13 @@ import functools
 import multiprocessing.connection
 import os
 import time
+from copy import deepcopy
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
+from gymnasium.vector.async_vector_env import AsyncState
+from gymnasium.vector.utils import concatenate
 
 from drive_rl.config import Scenario
 from drive_rl.training.forkserver import preload_in_forkserver, uses_workers
@@ -125,6 +128,8 @@ class LocalPool(BasePool):
             return [(rows[k], env_info(infos, k)) for k, i in enumerate(members) if i in named]
         if op.kind == "step":
             obs, rewards, terminated, truncated, infos = result
+            if isinstance(infos, list):  # one env's, as it sent it (``_step_answers``)
+                return result
             per_env = [env_info(infos, k) for k in range(len(members))]
             return obs, rewards, terminated, truncated, per_env
         return result
@@ -151,7 +156,7 @@ class LocalPool(BasePool):
             if op.kind == "reset":
                 return vector.reset_wait()
             if op.kind == "step":
-                return vector.step_wait()
+                return _step_answers(vector) if vector.num_envs == 1 else vector.step_wait()
             return vector.call_wait()
         except _LOST as error:
             raise WorkerLost(_lost_reason(vector, error)) from None
@@ -199,6 +204,45 @@ def _reset_arguments(members: list[int], op: Op) -> dict[str, Any]:
     mask = np.array([i in seeds for i in members], bool)
     seed_list: list[int | None] = [seeds.get(i) for i in members]
     return {"seed": seed_list, "options": {"reset_mask": mask, "info_snapshots": wanted}}
+
+
+def _step_answers(
+    vector: gym.vector.AsyncVectorEnv,
+) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray, list[dict[str, Any]]]:
+    """The step of a one-env ``vector`` as gymnasium's ``step_wait`` gives it, but its info as
+    :func:`env_info` would take it back out of the batched infos, without batching it first:
+    for a staggered learner's one-env groups, gymnasium's merge of every info key into arrays
+    and the split back were about a third of a millisecond of the parent's per step. The same
+    values: a numpy scalar as its Python number (``.item()``, as the split gives it), the
+    rest as sent (one env: no array of another env's type to cast it to)."""
+    (pipe,) = vector.parent_pipes
+    if vector._state != AsyncState.WAITING_STEP:
+        raise gym.error.NoAsyncCallError("no step in flight", AsyncState.WAITING_STEP.value)
+    answer, success = pipe.recv()
+    vector._raise_if_errors([success])
+    vector._state = AsyncState.DEFAULT
+    obs, reward, terminated, truncated, info = answer
+    observations: Any = vector.observations  # the worker wrote it there (shared memory)
+    if not vector.shared_memory:
+        observations = concatenate(vector.single_observation_space, [obs], observations)
+    return (
+        deepcopy(observations) if vector.copy else observations,
+        np.array([reward], dtype=np.float64),
+        np.array([terminated], dtype=np.bool_),
+        np.array([truncated], dtype=np.bool_),
+        [_as_split(info)],
+    )
+
+
+def _as_split(info: dict[str, Any]) -> dict[str, Any]:
+    """One env's info as :func:`env_info` gives it back from gymnasium's batched infos."""
+    out: dict[str, Any] = {}
+    for key, value in info.items():
+        if isinstance(value, dict):
+            out[key] = _as_split(value)
+        else:
+            out[key] = value.item() if isinstance(value, np.generic) else value
+    return out
 
 
 def _await_answers(vector: gym.vector.AsyncVectorEnv, limit_s: float) -> None:
