@@ -40,7 +40,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from tools.paired import answer, ask  # noqa: E402  (after the path)
+from tools.paired import answer, ask, cpu_s  # noqa: E402  (after the path)
 
 
 def _actions(n: int, seed: int) -> list[int]:
@@ -300,6 +300,8 @@ def bench_pool(scenario_name: str, workers: int, decisions: int, seed: int) -> d
         biases=(np.zeros(64, np.float32), np.zeros(n_actions, np.float32)),
     )
     episode_of_env, left = [0] * workers, decisions // workers
+    pids = [p.pid for p in pool.vectors[0].processes]  # type: ignore[attr-defined]
+    worker_start = [cpu_s(pid) for pid in pids]
     start, cpu_start = time.perf_counter(), time.process_time()
     while left > 0:
         steps = min(CHUNK_STEPS, left)
@@ -308,9 +310,17 @@ def bench_pool(scenario_name: str, workers: int, decisions: int, seed: int) -> d
         episode_of_env = [chunk.episode_of_env for chunk in pool.call_wait(0)]
         left -= steps
     elapsed, cpu = time.perf_counter() - start, time.process_time() - cpu_start
+    worker_cpu = [cpu_s(pid) - s for pid, s in zip(pids, worker_start, strict=True)]
     pool.close()
-    played = (decisions // workers) * workers
-    return {"decisions_per_s": played / elapsed, "parent_cpu_ms": 1000 * cpu * workers / played}
+    per_worker = decisions // workers
+    played = per_worker * workers
+    return {
+        "decisions_per_s": played / elapsed,
+        "parent_cpu_ms": 1000 * cpu * workers / played,
+        # each worker's CPU per decision it played, and the share of the wall time it ran
+        "worker_cpu_ms": [1000 * c / per_worker for c in worker_cpu],
+        "worker_busy": [c / elapsed for c in worker_cpu],
+    }
 
 
 def _in_subprocess(

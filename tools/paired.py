@@ -8,6 +8,7 @@ turn (``ask``), so what else runs on the machine hits both sides alike, at the s
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from typing import Any
@@ -35,3 +36,11 @@ def ask(side: subprocess.Popen, line: str | None) -> Any:
             sys.exit(f"a side of the paired benchmark ended early (exit {side.wait()})")
         if reply.startswith(_ANSWER):
             return json.loads(reply[len(_ANSWER) :])
+
+
+def cpu_s(pid: int) -> float:
+    """A process's CPU seconds so far, user + system (``/proc/<pid>/stat``; Linux): what it ran,
+    whatever else the machine runs, unlike its wall time."""
+    with open(f"/proc/{pid}/stat") as stat:
+        fields = stat.read().rpartition(")")[2].split()  # after the command's name
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
