@@ -405,6 +405,20 @@ def test_no_sentinel_reaches_the_snapshot_or_observation(name, sumo_env):
             obs, info = env.reset()
 
 
+_ADDED_SINCE = {"lowest_speed_mps": 0.0}
+"""Snapshot fields added after the digests were recorded, and the value a SUMO backend gives
+them: at that value a field says nothing the recorded episodes lacked, so it is left out of
+the repr hashed (any other value changes the digest)."""
+
+
+def _as_recorded(snapshot) -> str:
+    """The snapshot's repr as it was when the digests were recorded (floats to the last bit)."""
+    text = repr(snapshot)
+    for name, value in _ADDED_SINCE.items():
+        text = text.replace(f", {name}={value!r}", "", 1)
+    return text
+
+
 def _episode_digest(env: DrivingEnv, seed: int, decisions: int) -> str:
     """sha256 of every snapshot (its repr: floats to the last bit), reward and observation of
     ``decisions`` seeded random picks, episodes reset as they end."""
@@ -413,14 +427,15 @@ def _episode_digest(env: DrivingEnv, seed: int, decisions: int) -> str:
     digest = hashlib.sha256()
     rng = np.random.default_rng(seed)
     obs, info = env.reset(seed=seed)
-    digest.update(repr(info["snapshot"]).encode() + obs.tobytes())
+    digest.update(_as_recorded(info["snapshot"]).encode() + obs.tobytes())
     for _ in range(decisions):
         obs, reward, terminated, truncated, info = env.step(int(rng.integers(0, 5)))
-        digest.update(repr((info["snapshot"], reward, terminated, truncated)).encode())
+        parts = [_as_recorded(info["snapshot"]), *map(repr, (reward, terminated, truncated))]
+        digest.update(f"({', '.join(parts)})".encode())  # as the tuple's repr was
         digest.update(obs.tobytes())
         if terminated or truncated:
             obs, info = env.reset()
-            digest.update(repr(info["snapshot"]).encode() + obs.tobytes())
+            digest.update(_as_recorded(info["snapshot"]).encode() + obs.tobytes())
     return digest.hexdigest()[:16]
 
 
