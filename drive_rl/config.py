@@ -114,6 +114,10 @@ class RewardConfig:
     rewarded."""
     short_headway_s: float = field(default=1.0, metadata=_range(0.0, 10.0, open_lo=True))
     """Time gap to the leader below which the short_headway term is above 0 [s]."""
+    discomfort: float = 0.0
+    """Weight of a step outside the driving score's comfort bounds (env/score.py, nuPlan's: the
+    ego's acceleration in [-4.05, 2.40] m/s^2 and its change over the step within 4.13 m/s^3):
+    term 1 then, else 0; 0: not rewarded."""
     speed_range_mps: tuple[float, float] = (20.0, 30.0)
     """Forward speeds mapped linearly to a high_speed term of 0 and 1 [m/s]."""
     normalize: bool = True

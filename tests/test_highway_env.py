@@ -106,6 +106,7 @@ def test_observation_stays_in_space_for_whole_episodes(name: str) -> None:
                 "infraction",
                 "overspeed",
                 "short_headway",
+                "discomfort",
             }
             assert np.isfinite(reward)
             done = terminated or truncated

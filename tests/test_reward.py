@@ -1,5 +1,5 @@
-"""The reward's opt-in terms against the driving score's factors: overspeed and a short headway
-(env/reward.py), on built snapshots and on a real libsumo episode."""
+"""The reward's opt-in terms against the driving score's factors: overspeed, a short headway and
+discomfort (env/reward.py), on built snapshots and on a real libsumo episode."""
 
 from __future__ import annotations
 
@@ -11,13 +11,16 @@ import pytest
 from drive_rl.config import RewardConfig, load_scenario_file
 from drive_rl.env.driving_env import DrivingEnv
 from drive_rl.env.reward import reward_terms, total_reward
+from drive_rl.env.score import comfort
 from drive_rl.errors import ScenarioError
 from drive_rl.traffic.scenario import load_scenario
 from drive_rl.types import Maneuver, TrafficSnapshot, VehicleState
 
 
-def _snapshot(speed: float, limit: float, leader_gap_m: float | None) -> TrafficSnapshot:
-    ego = VehicleState("ego", 0.0, 0.0, 0.0, speed, 0)
+def _snapshot(
+    speed: float, limit: float, leader_gap_m: float | None, accel: float = 0.0
+) -> TrafficSnapshot:
+    ego = VehicleState("ego", 0.0, 0.0, 0.0, speed, 0, acceleration_mps2=accel)
     others = (
         () if leader_gap_m is None else (VehicleState("a", leader_gap_m + 5.0, 0.5, 0.0, 0, 0),)
     )
@@ -40,6 +43,21 @@ def test_overspeed_and_short_headway_terms() -> None:
     behind = _snapshot(10.0, 13.89, None)
     behind = dataclasses.replace(behind, others=(VehicleState("b", -8.0, 0.0, 0.0, 9.0, 0),))
     assert reward_terms(behind, before, 1.0, config)["short_headway"] == 0.0  # behind: none
+    # discomfort: the score's bounds, acceleration [-4.05, 2.40] m/s^2, jerk 4.13 m/s^3
+    for accel, accel_before, expected in [
+        (2.4, 0.0, 0.0),
+        (2.6, 0.0, 1.0),
+        (-4.5, -4.0, 1.0),
+        (-2.0, 2.0, 0.0),
+        (-2.0, 2.2, 1.0),
+    ]:
+        step = reward_terms(
+            _snapshot(10.0, 13.89, None, accel),
+            _snapshot(10.0, 13.89, None, accel_before),
+            1.0,
+            config,
+        )
+        assert step["discomfort"] == expected, (accel, accel_before)
     # weighted as any other term; at weight 0 (the default) the reward is the one before
     terms = reward_terms(_snapshot(15.005, 13.89, 7.5 * 1.5005), before, 1.0, config)
     off = RewardConfig(**{**dataclasses.asdict(config), "overspeed": 0.0, "short_headway": 0.0})
@@ -74,13 +92,16 @@ def test_a_real_sumo_episode_pays_what_the_terms_say(tmp_path_factory, monkeypat
     scenario = load_scenario("sumo-arterial")
     weighted = dataclasses.replace(
         scenario,
-        reward=dataclasses.replace(scenario.reward, overspeed=-1.0, short_headway=-0.5),
+        reward=dataclasses.replace(
+            scenario.reward, overspeed=-1.0, short_headway=-0.5, discomfort=-0.25
+        ),
         safety=dataclasses.replace(scenario.safety, shield=False),
     )
     env = DrivingEnv(weighted)
     try:
         env.reset(seed=3)
-        paid = {"overspeed": 0.0, "short_headway": 0.0}
+        paid = {"overspeed": 0.0, "short_headway": 0.0, "discomfort": 0.0}
+        accel_before = None
         for _ in range(30):
             _, reward, terminated, truncated, info = env.step(int(Maneuver.FASTER))
             terms = info["rewards"]
@@ -88,12 +109,23 @@ def test_a_real_sumo_episode_pays_what_the_terms_say(tmp_path_factory, monkeypat
             assert terms["overspeed"] == pytest.approx(min(over, 1.0), abs=1e-9)
             default = total_reward(terms, scenario.reward, on_road=True)
             assert reward == pytest.approx(
-                default - terms["overspeed"] - 0.5 * terms["short_headway"], abs=1e-9
+                default
+                - terms["overspeed"]
+                - 0.5 * terms["short_headway"]
+                - 0.25 * terms["discomfort"],
+                abs=1e-9,
             )
+            if accel_before is not None:  # the score's comfort of this step, as it counts it
+                pair = [accel_before, info["acceleration_mps2"]]
+                this_step_ok = 2 * comfort(pair, 1.0) - comfort(pair[:1], 1.0)
+                assert terms["discomfort"] == pytest.approx(1.0 - this_step_ok)
+            accel_before = info["acceleration_mps2"]
             for name in paid:
                 paid[name] += terms[name]
             if terminated or truncated:
                 break
-        assert paid["overspeed"] > 0.0  # 14 m/s on the arterial's 13.89 m/s, at least
+        assert (
+            paid["overspeed"] > 0.0 and paid["discomfort"] > 0.0
+        )  # 14 m/s on the arterial's 13.89 m/s, at least
     finally:
         env.close()

@@ -13,6 +13,7 @@ import math
 import numpy as np
 
 from drive_rl.config import RewardConfig
+from drive_rl.env.score import DEFAULT_SCORE
 from drive_rl.types import TrafficSnapshot
 
 TERMS = (
@@ -24,6 +25,7 @@ TERMS = (
     "infraction",
     "overspeed",
     "short_headway",
+    "discomfort",
 )
 _WORST_CASES = ("collision", "infraction")  # each alone is the worst step, not their sum
 
@@ -51,7 +53,19 @@ def reward_terms(
             max(ego.speed_mps - snapshot.speed_limit_mps, 0.0) / config.overspeed_mps
         ),
         "short_headway": _short_headway(snapshot, config.short_headway_s),
+        "discomfort": _discomfort(ego.acceleration_mps2, previous, decision_period_s),
     }
+
+
+def _discomfort(accel: float, previous: TrafficSnapshot, decision_period_s: float) -> float:
+    """1 where the step fails the score's comfort bounds (``score.comfort``), else 0."""
+    bounds = DEFAULT_SCORE
+    jerk = (accel - previous.ego.acceleration_mps2) / decision_period_s
+    comfortable = (
+        bounds.min_accel_mps2 <= accel <= bounds.max_accel_mps2
+        and abs(jerk) <= bounds.max_jerk_mps3
+    )
+    return 0.0 if comfortable else 1.0
 
 
 def _short_headway(snapshot: TrafficSnapshot, headway_s: float, half_lane_m: float = 2.0) -> float:
