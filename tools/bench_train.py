@@ -51,6 +51,9 @@ def sb3_job(agent: str, env_kind: str, steps: int, envs: int, seed: int, out: Pa
 
     from drive_rl.agents.peers import highway_env_docs_ppo_kwargs, sb3_dqn_kwargs, sb3_ppo_kwargs
 
+    # SB3's logger makes a folder in the temp folder (``SB3-<date>``) and leaves it there:
+    # this job's own folder instead, removed with it
+    os.environ["SB3_LOGDIR"] = str(out / "sb3-log")
     raw = env_kind == "raw"
     # "module:id": SubprocVecEnv's forkserver workers import the module that registers the id
     env_id = "highway_env:highway-fast-v0" if raw else "drive_rl:drive_rl/Driving-v0"

@@ -54,7 +54,7 @@ def patch(owner: Any, attribute: str, name: str) -> None:
 
 def install() -> None:
     from drive_rl.agents.dqn import DQN
-    from drive_rl.training import local_pool, run, train
+    from drive_rl.training import local_pool, pool, run, train
     from drive_rl.training.loop import EpisodeLoop
     from drive_rl.viz import curves, recording
 
@@ -64,6 +64,7 @@ def install() -> None:
     patch(local_pool.LocalPoolMaker, "pool", "evaluation pool started")
     patch(EpisodeLoop, "start", "first resets")
     patch(local_pool, "_await_answers", "waits on the workers")
+    patch(pool.BasePool, "reset", "resets (the parent waits)")
     patch(DQN, "act", "act")
     patch(DQN, "observe", "observe (learning)")
     patch(DQN, "_gradient_step", "gradient steps")

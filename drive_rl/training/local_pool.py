@@ -20,16 +20,18 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+from gymnasium.error import AlreadyPendingCallError
 from gymnasium.vector.async_vector_env import AsyncState
-from gymnasium.vector.utils import concatenate
+from gymnasium.vector.utils import concatenate, iterate
 
 from drive_rl.config import Scenario
+from drive_rl.traffic.maps import has_maps
 from drive_rl.training.forkserver import preload_in_forkserver, uses_workers
 from drive_rl.training.plan import schedule_plan
 from drive_rl.training.pool import BasePool, Op
 from drive_rl.training.pool_interface import Pool
 from drive_rl.training.recovery import WorkerLost, exit_reason
-from drive_rl.training.worker_env import make_env, quiet_worker
+from drive_rl.training.worker_env import RESET_KEY, PlannedStep, make_env, quiet_worker
 
 _LOST = (EOFError, ConnectionError)  # what a dead worker's pipe raises (BrokenPipe, reset)
 
@@ -68,6 +70,9 @@ class LocalPool(BasePool):
             preload_in_forkserver(scenario.backend)
         super().__init__(scenario, n_envs, groups, wait_limit_s)
         self.workers = workers
+        # a worker env resets after the step that ended its episode (``PlannedStep``); not on
+        # maps, where the road a reset info carries depends on the snapshot wish at the reset
+        self.plans_resets = workers and not has_maps(scenario)
         self.vectors: list[gym.vector.VectorEnv] = []
         for g in range(groups):
             if workers:
@@ -129,10 +134,36 @@ class LocalPool(BasePool):
         if op.kind == "step":
             obs, rewards, terminated, truncated, infos = result
             if isinstance(infos, list):  # one env's, as it sent it (``_step_answers``)
-                return result
-            per_env = [env_info(infos, k) for k in range(len(members))]
+                per_env = infos
+            else:
+                per_env = [env_info(infos, k) for k in range(len(members))]
+            if len(op.args) > 1:  # planned: the resets the envs did after it
+                for i, info in zip(members, per_env, strict=True):
+                    reset = info.pop(RESET_KEY, None)
+                    if reset is not None:
+                        self._prepared[i] = reset
             return obs, rewards, terminated, truncated, per_env
         return result
+
+    def _prepared_answer(
+        self, g: int, envs: list[int], seeds: dict[int, int]
+    ) -> list[tuple[Any, dict[str, Any]]] | None:
+        if any(self._prepared.get(i, (None,))[0] != seeds[i] for i in envs):
+            return None
+        vector = self.vectors[g]
+        members = self.group_envs[g]
+        # what gymnasium's reset_wait makes of the named envs' answers (the others answer
+        # nothing): their infos batched, then split again as ``_answer`` does
+        infos: dict[str, Any] = {}
+        for k, i in enumerate(members):
+            if i in envs:
+                infos = vector._add_info(infos, self._prepared[i][2], k)
+        dtype = vector.single_observation_space.dtype
+        return [
+            (np.asarray(self._prepared[i][1], dtype=dtype).reshape(-1), env_info(infos, k))
+            for k, i in enumerate(members)
+            if i in envs
+        ]
 
     def _start(self, g: int, op: Op) -> None:
         vector = self.vectors[g]
@@ -140,6 +171,8 @@ class LocalPool(BasePool):
         try:
             if op.kind == "reset":
                 vector.reset_async(**_reset_arguments(self.group_envs[g], op))
+            elif op.kind == "step" and len(op.args) > 1:
+                _planned_step_async(vector, self.group_envs[g], op)
             elif op.kind == "step":
                 vector.step_async(op.args[0])
             else:
@@ -194,6 +227,25 @@ class LocalPool(BasePool):
             )
         except _LOST as error:
             raise WorkerLost(f"died while starting ({type(error).__name__})") from None
+
+
+def _planned_step_async(vector: gym.vector.AsyncVectorEnv, members: list[int], op: Op) -> None:
+    """``vector.step_async(actions)``, each env's action sent as a ``PlannedStep`` where the
+    step op plans its reset or sets its snapshot wish (gymnasium's worker hands the env's
+    ``step`` whatever it is sent)."""
+    actions, resets, wishes = op.args
+    vector._assert_is_running()
+    if vector._state != AsyncState.DEFAULT:
+        raise AlreadyPendingCallError(
+            f"a planned step while waiting for a pending call to {vector._state.value}",
+            str(vector._state.value),
+        )
+    sent = iterate(vector.action_space, actions)
+    for i, pipe, action in zip(members, vector.parent_pipes, sent, strict=True):
+        if i in resets or i in wishes:
+            action = PlannedStep(action, resets.get(i), wishes.get(i))
+        pipe.send(("step", action))
+    vector._state = AsyncState.WAITING_STEP
 
 
 def _reset_arguments(members: list[int], op: Op) -> dict[str, Any]:

@@ -32,7 +32,10 @@ class Op:
 
     - ``reset``: ``(seeds, wanted)``: the reset seed of each env of the group to reset
       ``{index: seed}``, and whether each env of the pool (by index) keeps snapshots;
-    - ``step``: ``(actions,)``: the group's actions, in env order (``as_actions``);
+    - ``step``: ``(actions,)``: the group's actions, in env order (``as_actions``); or
+      ``(actions, resets, wishes)`` where the pool plans resets (:attr:`BasePool.plans_resets`):
+      ``{index: seed}`` to reset an env with should the step end its episode, ``{index: True}``
+      for an env reset so whose step infos carry their snapshot;
     - ``call``: ``(name, args)``: ``WorkerEnv.name(*args)`` on every env of the group.
     """
 
@@ -50,6 +53,10 @@ class BasePool:
     workers: bool
     observation_space: gym.Space
     action_space: gym.Space
+    plans_resets: bool = False
+    """Whether a step may carry the seeds of the resets that follow it (``step_async``'s
+    ``resets``): the envs reset at once where the step ends an episode, and the loop's
+    :meth:`reset` with those seeds is then answered from what they sent with the step."""
 
     def __init__(
         self, scenario: Scenario, n_envs: int, groups: int, wait_limit_s: float | None
@@ -64,6 +71,9 @@ class BasePool:
         self.recovery = Recovery(scenario, n_envs, groups)
         self._ops: dict[int, Op] = {}  # groups with an operation sent and not yet collected
         self._roads: list[RoadGeometry] | None = None
+        # resets the envs did after a step that ended their episode: index -> (seed, obs, info)
+        self._prepared: dict[int, tuple[int, Any, dict[str, Any]]] = {}
+        self._wishes: dict[int, bool] = {}  # sent with the next step (see ``Op``)
 
     # --- what a subclass does -----------------------------------------------------------------
     def _send(self, g: int, op: Op) -> None:
@@ -78,6 +88,14 @@ class BasePool:
 
     def close(self) -> None:
         raise NotImplementedError
+
+    def _prepared_answer(
+        self, g: int, envs: list[int], seeds: dict[int, int]
+    ) -> list[tuple[Any, dict[str, Any]]] | None:
+        """The answer group g's reset of ``envs`` with ``seeds`` would give, from the resets
+        those envs did after their last step (``_prepared``); None where not all of them did
+        one with these seeds. Only a pool that plans resets has any."""
+        return None
 
     # --- the Pool interface -------------------------------------------------------------------
     @quiet_user_errors  # a worker's UserError: its one line, no traceback above
@@ -97,9 +115,21 @@ class BasePool:
         named: list[tuple[int, list[int]]] = []
         for g, members in enumerate(self.group_envs):
             envs = [i for i in members if i in seeds]
-            if envs:
+            if not envs:
+                continue
+            ready = self._prepared_answer(g, envs, seeds) if self._prepared else None
+            for i in envs:
+                self._prepared.pop(i, None)
+                self._wishes.pop(i, None)
+            if ready is None:
                 self._send(g, Op("reset", ({i: seeds[i] for i in envs}, wanted)))
                 named.append((g, envs))
+                continue
+            for i, (obs, info) in zip(envs, ready, strict=True):  # reset with the last step
+                all_obs[i] = np.reshape(obs, -1)
+                all_infos[i] = info
+                if wanted[i]:  # it reset without the step infos' snapshots
+                    self._wishes[i] = True
         for g, envs in named:
             for i, (obs, info) in zip(envs, self._collect(g), strict=True):
                 all_obs[i] = np.reshape(obs, -1)
@@ -111,21 +141,36 @@ class BasePool:
         self.step_async(actions)
         return self.step_wait()
 
-    def step_async(self, actions: np.ndarray, group: int | None = None) -> None:
+    def step_async(
+        self, actions: np.ndarray, group: int | None = None, resets: dict[int, int] | None = None
+    ) -> None:
         """Start a step of ``group`` (default all envs; ``actions`` for its envs, in order);
-        with workers the simulators run while the caller does other work."""
+        with workers the simulators run while the caller does other work. ``resets``
+        (``{index: seed}``, where :attr:`plans_resets`): the seed each env's next episode will
+        be reset with should this step end the running one."""
+        if resets and not self.plans_resets:
+            raise ValueError("this pool does not plan resets")
         start = 0
         for g in self._groups(group):
-            size = len(self.group_envs[g])
-            self._send(g, Op("step", (as_actions(actions[start : start + size]),)))
+            members = self.group_envs[g]
+            size = len(members)
+            group_actions = as_actions(actions[start : start + size])
             start += size
+            for i in members:
+                self._prepared.pop(i, None)  # a reset not used before the next step: stale
+            plan = {i: resets[i] for i in members if i in resets} if resets else {}
+            wishes = {i: self._wishes.pop(i) for i in members if i in self._wishes}
+            if plan or wishes:
+                self._send(g, Op("step", (group_actions, plan, wishes)))
+            else:
+                self._send(g, Op("step", (group_actions,)))
 
     @quiet_user_errors
     def step_wait(self, group: int | None = None) -> StepData:
         """The results of the step started by ``step_async`` with the same ``group``."""
         parts = []
         for g in self._groups(group):
-            (actions,) = self._ops[g].args
+            actions = self._ops[g].args[0]
             data = self._collect(g)
             done = np.asarray(data[2], bool) | np.asarray(data[3], bool)
             self.recovery.stepped(self.group_envs[g], actions, done)

@@ -46,7 +46,13 @@ class Pool(Protocol):
         self, seeds: dict[int, int], snapshots: dict[int, bool] | None = None
     ) -> tuple[np.ndarray, list[dict[str, Any] | None]]: ...
 
-    def step_async(self, actions: np.ndarray, group: int | None = None) -> None: ...
+    plans_resets: bool
+    """Whether ``step_async`` takes ``resets``: the seed of each env's next episode, for the env
+    to reset with at once should the step end the running one (``pool.BasePool``)."""
+
+    def step_async(
+        self, actions: np.ndarray, group: int | None = None, resets: dict[int, int] | None = None
+    ) -> None: ...
 
     def step_wait(self, group: int | None = None) -> StepData: ...
 

@@ -72,4 +72,24 @@ class Staggered(Schedule):
 
     def _send(self, group: int, out: ActOutput) -> None:
         self.in_flight[group] = out
-        self.loop.pool.step_async(as_actions(out.actions), group)
+        pool = self.loop.pool
+        resets = self._next_seeds(group) if pool.plans_resets else None
+        pool.step_async(as_actions(out.actions), group, resets=resets)
+
+    def _next_seeds(self, group: int) -> dict[int, int]:
+        """The seed each env of ``group`` is reset with should this step end its episode: the
+        seed plan's for its next episode once the loop has taken the decisions it will have
+        when it next collects ``group`` (every group before it in turn, then ``group``, adds
+        its envs' decisions first). The worker resets at once with it, while the loop serves
+        the other groups; the loop's reset (``take_step``) is then answered from it. Where the
+        loop's seed differs after all, the pool resets the env again (the seed decides)."""
+        loop = self.loop
+        groups = loop.pool.group_envs
+        decisions, g = loop.decisions, self.next_group
+        while True:
+            decisions += len(groups[g])
+            if g == group:
+                break
+            g = (g + 1) % len(groups)
+        seeds = loop.seed_plan(decisions)
+        return {i: seeds(i, loop.slots[i].episode_of_env + 1)[0] for i in groups[group]}

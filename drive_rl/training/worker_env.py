@@ -54,9 +54,24 @@ class WorkerEnv(gym.Wrapper):
         return obs, info
 
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict]:
+        if isinstance(action, PlannedStep):  # the pool's step with the reset that may follow it
+            return self._planned_step(action)
         obs, reward, terminated, truncated, info = self.env.step(action)
         self._keep(obs, info)
         return obs, float(reward), terminated, truncated, info
+
+    def _planned_step(self, plan: PlannedStep) -> tuple[Any, float, bool, bool, dict]:
+        """The step, and where it ends the episode the next one's reset at once (with the
+        plan's seed): its (observation, info) travel in the step info under
+        :data:`RESET_KEY`, and the pool serves the loop's reset from them."""
+        if plan.info_snapshot is not None:  # an episode this worker reset ahead of the loop
+            self.env.unwrapped._info_snapshot = plan.info_snapshot  # type: ignore[attr-defined]
+        obs, reward, terminated, truncated, info = self.step(plan.action)
+        if (terminated or truncated) and plan.reset_seed is not None:
+            # its step infos' snapshots: as the loop then wants them (the next step's plan)
+            reset = self.reset(seed=plan.reset_seed, options={"info_snapshot": False})
+            info = {**info, RESET_KEY: (plan.reset_seed, *reset)}
+        return obs, reward, terminated, truncated, info
 
     def _keep(self, obs: Any, info: dict[str, Any]) -> None:
         self.last_obs, self.last_mask = obs, info["action_mask"]
@@ -85,6 +100,25 @@ class WorkerEnv(gym.Wrapper):
 
     def road_geometry(self) -> RoadGeometry:
         return self.env.unwrapped.road()  # type: ignore[attr-defined]
+
+
+RESET_KEY = "drive_rl.reset"
+"""The step-info key of the reset a :class:`PlannedStep` did after ending its episode: (seed,
+observation, reset info). The pool takes it out before anything else sees the info."""
+
+
+@dataclass(frozen=True)
+class PlannedStep:
+    """What the pool sends a worker env for a step instead of the bare action (``LocalPool``,
+    for the staggered schedule): the action; the seed to reset with at once should the step end
+    the episode (None: no reset here), so the reset simulates while the loop serves the other
+    groups instead of the loop waiting for it; whether this episode's step infos carry their
+    snapshot, for an episode the worker reset ahead (None: as it is). Only for a scenario
+    without maps (a map's road travels with a reset info depending on that wish)."""
+
+    action: Any
+    reset_seed: int | None = None
+    info_snapshot: bool | None = None
 
 
 class SpacesOnly(gym.Env):
