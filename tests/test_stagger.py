@@ -137,3 +137,50 @@ def test_an_earlier_lockstep_checkpoint_is_refused_with_one_line(
     with pytest.raises(UserError, match=r"another schedule .* than this run's \(staggered\)"):
         train(_settings(short_scenario, "dqn", 20), config, tmp_path, resume=state, progress=False)
     assert {p: p.read_bytes() for p in tmp_path.rglob("*") if p.is_file()} == written
+
+
+def test_resets_sent_with_the_steps_change_nothing(
+    short_scenario: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A worker env resets right after the step that ends its episode, with the seed the step
+    carried (``PlannedStep``), and the loop's reset is answered from that: the same run, bit
+    for bit, as with every reset asked for and awaited (as on maps), recordings of episodes
+    that began so (their step infos' snapshots sent for) included; every training reset after
+    the first two is served so."""
+    from test_viz_recording import read_entities
+
+    from drive_rl.commands.recording import recording_outputs
+    from drive_rl.training import local_pool
+
+    served: list[bool] = []
+    prepared = local_pool.LocalPool._prepared_answer
+
+    def counted(self: LocalPool, g: int, envs: list[int], seeds: dict[int, int]) -> object:
+        answer = prepared(self, g, envs, seeds)
+        served.append(answer is not None)
+        return answer
+
+    monkeypatch.setattr(local_pool.LocalPool, "_prepared_answer", counted)
+    settings = TrainSettings(**{**_settings(short_scenario, "dqn", 40).__dict__, "record_every": 3})
+    runs = {}
+    for planned in (True, False):
+        if not planned:  # what a pool on maps does: every reset asked for after the step
+            monkeypatch.setattr(local_pool, "has_maps", lambda scenario: True)
+        runs[planned] = tmp_path / str(planned)
+        runs[planned].mkdir()
+        served.clear()
+        outputs = recording_outputs()
+        train(settings, SMALL["dqn"], runs[planned], progress=False, outputs=outputs)
+        if planned:
+            assert len(served) >= 6 and all(served)  # 5-decision episodes: 40 / 5 - 2 resets
+        else:
+            assert served == []
+    assert_same_run(runs[True], runs[False])
+    recordings = sorted(p.name for p in (runs[True] / "episodes").glob("*.rrd"))
+    assert len(recordings) >= 3
+    assert recordings == sorted(p.name for p in (runs[False] / "episodes").glob("*.rrd"))
+    for name in recordings:
+        a, b = (read_entities(runs[p] / "episodes" / name) for p in (True, False))
+        for entities in (a, b):  # when it was written
+            entities["/__properties"].pop("static RecordingInfo:start_time")
+        assert a == b, name
