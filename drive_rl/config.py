@@ -190,10 +190,11 @@ class SafetyConfig:
     trap_horizon_s: float = field(default=0.0, metadata=_range(0.0, 60.0))
     """Look ahead for the slow-leader trap: an own-lane leader slower than the lowest speed the
     ego keeps by choice (highway-env: its lowest target speed; SLOWER goes no lower), whose gap
-    would close to ``min_gap_m`` within this time at that speed, ends in a collision once the
-    lanes beside are taken. While a lane change passes every check into a lane that is no such
-    trap itself, every maneuver but those lane changes fails (SLOWER too), so the judge marks
-    the approach, not only the last decisions where nothing avoids it; 0: not checked [s]."""
+    would close to ``min_gap_m`` within this time at the ego's speed (at least that lowest one),
+    ends in a collision once the lanes beside are taken. While a lane change passes every check
+    into a lane that is no such trap itself (at the lowest speed), every maneuver but those lane
+    changes fails (SLOWER too), so the judge marks the approach, not only the last decisions
+    where nothing avoids it; 0: not checked [s]."""
     mask: bool = True
     """true: failing maneuvers leave the action mask, so masking agents never pick them.
     false: the mask stays the simulator's; a failing pick is still replaced by the fallback,

@@ -78,7 +78,8 @@ def test_nothing_passing_keeps_the_longitudinal_fallback() -> None:
 def test_the_slow_leader_trap_leaves_only_the_open_lane() -> None:
     """At the lowest target speed (20 m/s) behind a 17 m/s leader 25 m ahead: the old judge
     passes keeping the lane until nothing else is left; with ``trap_horizon_s`` (the gap closes
-    in 7.7 s at 20 m/s) only the open lane passes, and a lane holding such a leader is none."""
+    in 7.7 s at 20 m/s) only the open lane passes, and a lane holding such a leader is none; an
+    ego still faster meets it sooner."""
     lead = VehicleState("lead", 30.0, 0.0, 0.0, 17.0, lane_index=1)
     trapped = dataclasses.replace(snapshot(lead, speed=20.0), lowest_speed_mps=20.0)
     assert passing(trapped) == set(ALL)
@@ -93,6 +94,11 @@ def test_the_slow_leader_trap_leaves_only_the_open_lane() -> None:
     assert passing(boxed, horizon) == passing(boxed) == set(ALL) - {0, 2}
     far = dataclasses.replace(trapped, others=(dataclasses.replace(lead, x_m=40.0),))
     assert passing(far, horizon) == set(ALL)
+    # Still at 30 m/s, 60 m behind it (4.6 s at 30 m/s; 20 s at 20 m/s): already the trap.
+    approach = dataclasses.replace(lead, x_m=65.0)
+    fast = dataclasses.replace(trapped, ego=dataclasses.replace(trapped.ego, speed_mps=30.0))
+    fast = dataclasses.replace(fast, others=(approach,))
+    assert passing(fast, horizon) == {Maneuver.LANE_LEFT, Maneuver.LANE_RIGHT}
     assert passing(dataclasses.replace(trapped, lowest_speed_mps=0.0), horizon) == set(ALL)
 
 

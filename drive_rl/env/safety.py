@@ -21,8 +21,9 @@ gap and time-to-collision check per maneuver, on the lane slots of ``env/observa
     lane ends (``lane_end_m`` > 0): no lane change into a lane that ends on the route within it
     slow-leader trap (``trap_horizon_s`` > 0): an own-lane leader slower than the ego's lowest
                                speed (``snapshot.lowest_speed_mps``), reached within that time
-                               at it: only the passing lane changes into a lane without such a
-                               leader pass, if there is one (SLOWER fails then too)
+                               at the ego's speed (at least that lowest one): only the passing
+                               lane changes into a lane without such a leader (reached within it
+                               at the lowest speed) pass, if there is one (SLOWER fails then too)
     junctions (``junction_gap_s`` > 0): a vehicle that has the right of way over the ego's path
                                ahead (or is on it already): the ego clears the conflict area
                                that long before it, comes that long after it, or can still stop
@@ -135,14 +136,15 @@ def safe_mask(
             passes[maneuver] &= all(
                 gives_way(foe, speed, target_mps, config) for foe in snapshot.junction_foes
             )
-    if config.trap_horizon_s > 0 and _trap_ahead(own, snapshot.lowest_speed_mps, config):
+    lowest = snapshot.lowest_speed_mps
+    if config.trap_horizon_s > 0 and _trap_ahead(own, max(speed, lowest), lowest, config):
         changes = ((Maneuver.LANE_LEFT, _LEFT), (Maneuver.LANE_RIGHT, _RIGHT))
         escapes = [
             maneuver
             for maneuver, lead in changes
             if available[maneuver]
             and passes[maneuver]
-            and not _trap_ahead(slots[lead], snapshot.lowest_speed_mps, config)
+            and not _trap_ahead(slots[lead], lowest, lowest, config)
         ]
         if escapes:  # leave while a lane is open: later nothing avoids the leader
             passes[:] = False
@@ -158,12 +160,17 @@ def safe_mask(
     return mask
 
 
-def _trap_ahead(leader: Neighbour | None, lowest_mps: float, config: SafetyConfig) -> bool:
-    """Whether ``leader`` is slower than the lowest speed the ego keeps and the gap would close
-    to ``min_gap_m`` within ``trap_horizon_s`` even at that speed."""
+def _trap_ahead(
+    leader: Neighbour | None, speed_mps: float, lowest_mps: float, config: SafetyConfig
+) -> bool:
+    """Whether ``leader`` is slower than the lowest speed the ego keeps, and the gap would close
+    to ``min_gap_m`` within ``trap_horizon_s`` at ``speed_mps``: the ego's speed now in its own
+    lane (an ego still faster closes sooner, and braking down to the lowest speed takes
+    decisions; SLOWER steps one target speed a decision), the lowest speed in a lane it
+    would change to (it can slow down there first)."""
     if leader is None or leader.forward_mps >= lowest_mps:
         return False
-    closing = lowest_mps - leader.forward_mps
+    closing = speed_mps - leader.forward_mps
     return leader.gap_m - config.min_gap_m < closing * config.trap_horizon_s
 
 
