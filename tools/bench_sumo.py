@@ -148,6 +148,7 @@ class EnvLoop:
         self.env.reset(seed=seed)
         self.reset_s = [time.perf_counter() - t0]
         self.neighbours: list[int] = []
+        self.carried_out: list[int] = []  # the maneuvers the env carried out, in order
 
     def play(self, actions: list[int]) -> tuple[float, float]:
         """The chunk's decisions; returns the wall and CPU seconds its resets took in it."""
@@ -155,6 +156,7 @@ class EnvLoop:
         for action in actions:
             _obs, _r, terminated, truncated, info = self.env.step(action)
             self.neighbours.append(len(info["snapshot"].others))
+            self.carried_out.append(info["maneuver"])  # after the shield, for a replay
             if terminated or truncated:
                 t0, c0 = time.perf_counter(), time.process_time()
                 self.env.reset()
@@ -192,22 +194,30 @@ def serve_side(kind: str, scenario_name: str, decisions: int, seed: int) -> None
     last decision), those decisions of the seeded action sequence, then a line with the wall and
     CPU seconds they took (an env's resets in it not counted) and its resets' wall seconds; at
     the end the side's counts."""
-    side = RawLoop(scenario_name, seed) if kind == "raw" else EnvLoop(scenario_name, seed)
+    side = EnvLoop(scenario_name, seed) if kind == "env" else RawLoop(scenario_name, seed)
     actions = _actions(decisions, seed)
     for line in sys.stdin:
-        first, last = (int(x) for x in line.split())
+        # "first last": those of the seeded actions; "first last m m ...": these (a replay)
+        first, last, *given = (int(x) for x in line.split())
+        chunk = given if given else actions[first:last]
         start, cpu_start = time.perf_counter(), time.process_time()
-        resets = side.play(actions[first:last])
+        resets = side.play(chunk)
         wall, cpu = time.perf_counter() - start, time.process_time() - cpu_start
-        answer([wall - resets[0], cpu - resets[1], resets[0]])
+        carried = side.carried_out[first:last] if isinstance(side, EnvLoop) else []
+        answer([wall - resets[0], cpu - resets[1], resets[0], carried])
     answer(side.close())
 
 
-def bench_paired(args: argparse.Namespace, scenario: str, seed: int) -> tuple[dict, dict]:
+def bench_paired(
+    args: argparse.Namespace, scenario: str, seed: int, replay: bool = False
+) -> tuple[dict, dict, dict | None]:
     """Parts 1 and 2 paired: two fresh processes taking turns, ``CHUNK`` decisions at a time
     (the raw loop's, then the env's), so what else runs on the machine hits both alike (before,
     each ran whole in its own process, seconds apart, and their ratio moved with the load in
-    between). An env's resets are timed apart, wall and CPU."""
+    between). An env's resets are timed apart, wall and CPU. ``replay``: a third process, the
+    raw loop again, plays in each turn the maneuvers the env carried out in it (after its
+    shield, which on a road with signals stops the ego at red lights the seeded raw ego runs),
+    so that both drive alike (part 1b)."""
 
     def start(kind: str) -> subprocess.Popen:
         command = [sys.executable, __file__, "--one", kind, "--scenario", scenario,
@@ -217,10 +227,16 @@ def bench_paired(args: argparse.Namespace, scenario: str, seed: int) -> tuple[di
         )
 
     sides = {"raw": start("raw"), "env": start("env")}
+    if replay:
+        sides["replay"] = start("replay")
     totals = {kind: [0.0, 0.0] for kind in sides}
     for first in range(0, args.decisions, CHUNK):
-        for kind, side in sides.items():
-            wall, cpu, _resets_s = ask(side, f"{first} {min(first + CHUNK, args.decisions)}")
+        span = f"{first} {min(first + CHUNK, args.decisions)}"
+        carried: list[int] = []
+        for kind, side in sides.items():  # the env before the replay of its maneuvers
+            request = f"{span} {' '.join(map(str, carried))}" if kind == "replay" else span
+            wall, cpu, _resets_s, got = ask(side, request)
+            carried = got or carried
             totals[kind][0] += wall
             totals[kind][1] += cpu
     found = {}
@@ -234,7 +250,7 @@ def bench_paired(args: argparse.Namespace, scenario: str, seed: int) -> tuple[di
         )
     env = found["env"]
     env["with_resets_per_s"] = args.decisions / (totals["env"][0] + env["resets_s"])
-    return found["raw"], env
+    return found["raw"], env, found.get("replay")
 
 
 def _make_env(name: str):
@@ -302,12 +318,16 @@ def bench_pool(scenario_name: str, workers: int, decisions: int, seed: int) -> d
     episode_of_env, left = [0] * workers, decisions // workers
     pids = [p.pid for p in pool.vectors[0].processes]  # type: ignore[attr-defined]
     worker_start = [cpu_s(pid) for pid in pids]
+    before, slowest = list(worker_start), 0.0  # each worker's CPU after the last chunk
     start, cpu_start = time.perf_counter(), time.process_time()
     while left > 0:
         steps = min(CHUNK_STEPS, left)
         plans = {i: (episode_of_env[i], rng.random(steps), False, True) for i in range(workers)}
         pool.call_async(0, "rollout_chunk", actor, seeds, plans)
         episode_of_env = [chunk.episode_of_env for chunk in pool.call_wait(0)]
+        after = [cpu_s(pid) for pid in pids]  # every worker waits for the next chunk now
+        slowest += max(a - b for a, b in zip(after, before, strict=True))
+        before = after
         left -= steps
     elapsed, cpu = time.perf_counter() - start, time.process_time() - cpu_start
     worker_cpu = [cpu_s(pid) - s for pid, s in zip(pids, worker_start, strict=True)]
@@ -320,6 +340,10 @@ def bench_pool(scenario_name: str, workers: int, decisions: int, seed: int) -> d
         # each worker's CPU per decision it played, and the share of the wall time it ran
         "worker_cpu_ms": [1000 * c / per_worker for c in worker_cpu],
         "worker_busy": [c / elapsed for c in worker_cpu],
+        # what the chunks' lockstep allows on a machine with a free core per worker: each
+        # chunk takes its slowest worker's CPU (the parent's is negligible), so N workers give
+        # at most (their CPU together) / (the slowest's per chunk, summed) times one
+        "lockstep_bound": sum(worker_cpu) / slowest if slowest > 0 else 1.0,
     }
 
 
@@ -355,12 +379,18 @@ def main() -> None:
     parser.add_argument("--runs", type=int, default=5)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--workers", type=int, default=1)
+    parser.add_argument(
+        "--replay",
+        action="store_true",
+        help="also pair the env with a raw loop replaying the maneuvers it carried out",
+    )
+    parser.add_argument("--only-paired", action="store_true", help="skip parts 3-5")
     parser.add_argument("--one", default=None, help=argparse.SUPPRESS)
     args = parser.parse_args()
 
     if args.one is not None:
         (scenario,) = args.scenario
-        if args.one in ("raw", "env"):
+        if args.one in ("raw", "env", "replay"):
             serve_side(args.one, scenario, args.decisions, args.seed)
             return
         if args.one == "vector":
@@ -373,6 +403,8 @@ def main() -> None:
         return
     for scenario in args.scenario:
         _report(scenario, args)
+    if args.only_paired:
+        return
     highway = [
         _in_subprocess("highway", args, args.highway_scenario, args.seed + run)
         for run in range(max(1, args.runs // 2))
@@ -388,23 +420,27 @@ def _report(scenario: str, args: argparse.Namespace) -> None:
     """Measure the SUMO parts on ``scenario`` and print them."""
 
     rows: dict[str, list[dict]] = {name: [] for name in ("raw", "env", "vector1", "vector2")}
-    rows.update(pool1=[], pool2=[])
+    rows.update(pool1=[], pool2=[], replay=[])
     for run in range(args.runs):  # interleaved, so drift in machine load hits all alike
         seed = args.seed + run
-        raw, env = bench_paired(args, scenario, seed)
+        raw, env, replay = bench_paired(args, scenario, seed, replay=args.replay)
         rows["raw"].append(raw)
         rows["env"].append(env)
+        if replay is not None:
+            rows["replay"].append(replay)
+        if args.only_paired:
+            continue
         rows["vector1"].append(_in_subprocess("vector", args, scenario, seed, workers=1))
         rows["vector2"].append(_in_subprocess("vector", args, scenario, seed, workers=2))
         rows["pool1"].append(_in_subprocess("pool", args, scenario, seed, workers=1))
         rows["pool2"].append(_in_subprocess("pool", args, scenario, seed, workers=2))
 
     def median(kind: str, key: str = "decisions_per_s") -> float:
-        return statistics.median(r[key] for r in rows[kind])
+        values = (r[key] for r in rows[kind])  # a per-worker list: its mean
+        return statistics.median(statistics.mean(v) if isinstance(v, list) else v for v in values)
 
     raw, env = median("raw"), median("env")
     raw_cpu, env_cpu = median("raw", "decisions_per_cpu_s"), median("env", "decisions_per_cpu_s")
-    one, two = median("vector1"), median("vector2")
     load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
     print(
         f"scenario {scenario}: {args.decisions} decisions per run, median of {args.runs}; "
@@ -427,6 +463,16 @@ def _report(scenario: str, args: argparse.Namespace) -> None:
         f"  per CPU-second (independent of other load): raw {raw_cpu:.0f}, "
         f"DrivingEnv {env_cpu:.0f} decisions/s = {env_cpu / raw_cpu:.2f}x raw"
     )
+    if rows["replay"]:
+        replay, replay_cpu = median("replay"), median("replay", "decisions_per_cpu_s")
+        print(
+            f"  raw loop replaying the env's maneuvers (--replay, part 1b) {replay:.0f} "
+            f"decisions/s: DrivingEnv = {env / replay:.2f}x it; per CPU-second {replay_cpu:.0f}: "
+            f"DrivingEnv = {env_cpu / replay_cpu:.2f}x it"
+        )
+    if args.only_paired:
+        return
+    one, two = median("vector1"), median("vector2")
     parent1, parent2 = median("vector1", "parent_cpu_ms"), median("vector2", "parent_cpu_ms")
     print(f"  AsyncVectorEnv 1 env  {one:8.0f} decisions/s  (parent CPU {parent1:.2f} ms a step)")
     print(
@@ -439,6 +485,16 @@ def _report(scenario: str, args: argparse.Namespace) -> None:
         f"decisions/s = {pool2 / pool1:.2f}x one (parent CPU "
         f"{median('pool1', 'parent_cpu_ms'):.2f} / {median('pool2', 'parent_cpu_ms'):.2f} ms a "
         "decision)"
+    )
+    one_cpu = median("pool1", "worker_cpu_ms")
+    two_cpu = statistics.median(c for r in rows["pool2"] for c in r["worker_cpu_ms"])
+    print(
+        f"    CPU per decision (load-independent): 1 worker {one_cpu:.2f} ms, 2 workers "
+        f"{two_cpu:.2f} ms each; share of the wall time each worker ran: 1 worker "
+        f"{median('pool1', 'worker_busy'):.2f}, 2 workers "
+        + " / ".join(f"{b:.2f}" for b in rows["pool2"][len(rows["pool2"]) // 2]["worker_busy"])
+        + f"; the chunks' lockstep allows at most {median('pool2', 'lockstep_bound'):.2f}x one "
+        "worker with a free core each"
     )
 
 
