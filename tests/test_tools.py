@@ -65,8 +65,10 @@ def test_bench_sumo_runs() -> None:
         "1",
         "--scenario",
         "sumo-highway",
+        "--replay",
     )
     assert "DrivingEnv" in out and "AsyncVectorEnv 2 envs" in out and "training pool" in out
+    assert "replaying the env's maneuvers" in out and "the chunks' lockstep allows" in out
 
 
 @pytest.mark.slow  # a whole training command, three times
@@ -76,6 +78,7 @@ def test_bench_sumo_train_runs_the_command_and_compares_its_metrics() -> None:
         *("--scenario", "sumo-highway", "--envs", "1", "--steps", "20"),
     )
     assert "decisions/s" in out and "metrics.jsonl identical across the runs" in out
+    assert "ms a decision: the parent" in out and "workers" in out
 
 
 @pytest.mark.slow  # 27 s at load 10

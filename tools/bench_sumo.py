@@ -1,7 +1,7 @@
 """Benchmark: SUMO DrivingEnv against a raw libsumo loop doing the same work, and more.
 
     .venv/bin/python tools/bench_sumo.py [--scenario sumo-highway sumo-arterial] [--decisions 300]
-        [--runs 5]
+        [--runs 5] [--replay] [--only-paired]
 
 Prints, per scenario, as medians of ``--runs`` runs (each in a fresh process, so libsumo starts
 clean; the parts interleaved run by run, so drift in the machine's load hits all alike), with
@@ -15,12 +15,16 @@ the load average:
    Episode resets are not timed (they are SUMO warm-ups).
    Parts 1 and 2 run paired (``bench_paired``): two fresh processes taking turns, 25 decisions
    at a time, so the machine's other load hits both alike.
+1b. with ``--replay``, beside them: the raw loop replaying in each turn the maneuvers the env
+   carried out in it (after its shield: on a road with signals its ego stops at red lights,
+   which the seeded raw ego runs), so that both drive alike; an extra row.
 3. gymnasium ``AsyncVectorEnv`` with 1 and with 2 workers on the SUMO scenario, in lockstep
    (every step waits for both; a reset in one stalls the other): step infos without the
    snapshot (``info_snapshot`` off: only an env whose episode is recorded sends it, which the
    pool asks for per episode).
 4. the training pool with 1 and with 2 workers as PPO / A2C run it (``bench_pool``): each worker
-   plays its own rollout chunks, resets included, while the parent collects.
+   plays its own rollout chunks, resets included, while the parent collects; with each
+   process's CPU per decision (``/proc``) and the bound the chunks' lockstep sets.
 5. highway-env DrivingEnv (``--highway-scenario``) decisions/s beside it.
 
 Not a test: figures depend on the machine and on what else runs on it.
