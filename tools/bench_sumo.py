@@ -493,7 +493,7 @@ def _report(scenario: str, args: argparse.Namespace) -> None:
     one_cpu = median("pool1", "worker_cpu_ms")
     two_cpu = statistics.median(c for r in rows["pool2"] for c in r["worker_cpu_ms"])
     print(
-        f"    CPU per decision (load-independent): 1 worker {one_cpu:.2f} ms, 2 workers "
+        f"    CPU per decision (steadier than wall time): 1 worker {one_cpu:.2f} ms, 2 workers "
         f"{two_cpu:.2f} ms each; share of the wall time each worker ran: 1 worker "
         f"{median('pool1', 'worker_busy'):.2f}, 2 workers "
         + " / ".join(f"{b:.2f}" for b in rows["pool2"][len(rows["pool2"]) // 2]["worker_busy"])

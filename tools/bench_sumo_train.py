@@ -9,8 +9,8 @@ first with the tree at ``--before``, a checkout of another commit, where given),
 run its wall time, decisions per wall second over the whole command (start-up, the workers'
 first maps and warm-ups, the final one-episode evaluation included: what a user waits for) and
 the load average before and after, and the CPU seconds of each of its processes (the parent,
-its SUMO workers: read from ``/proc`` while it runs), per decision: unlike wall time, that does
-not depend on what else runs on the machine, and it shows which process the run waits for.
+its SUMO workers: read from ``/proc`` while it runs), per decision: steadier than wall
+time under load, and it shows which process the run waits for.
 ``--cold`` deletes the generated maps' shared warm-ups
 (``warmup-*.xml`` in the cache folder) before this tree's run, as on a machine that never
 trained on these maps; a second run of this tree then finds them (warm). The runs' metrics.jsonl

@@ -40,7 +40,8 @@ def ask(side: subprocess.Popen, line: str | None) -> Any:
 
 def cpu_s(pid: int) -> float:
     """A process's CPU seconds so far, user + system (``/proc/<pid>/stat``; Linux): what it ran,
-    whatever else the machine runs, unlike its wall time."""
+    not how long it waited for a core (steadier than wall time under load, not independent of
+    it: the same work's CPU moves 20-60 % at load 6, with caches and cores shared)."""
     with open(f"/proc/{pid}/stat") as stat:
         fields = stat.read().rpartition(")")[2].split()  # after the command's name
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
