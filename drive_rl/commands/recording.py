@@ -28,6 +28,17 @@ def plot_learning_curve(run_dir: Path) -> None:
     plot(run_dir)
 
 
+def warm_up() -> None:
+    """Import the recorders and the picture's matplotlib (``RunOutputs.warm_up``)."""
+    import matplotlib
+
+    import drive_rl.viz.curves
+    import drive_rl.viz.recording  # noqa: F401
+
+    matplotlib.use("Agg")  # as plot_learning_curve does, before pyplot
+    import matplotlib.pyplot
+
+
 def recording_outputs() -> RunOutputs:
     """Episode recordings, ``train.rrd`` and ``learning_curve.png``: what ``drive-rl train``
     writes beside its metrics."""
@@ -35,4 +46,5 @@ def recording_outputs() -> RunOutputs:
         episode_recorder=episode_recorder,
         run_curves=run_curves,
         plot_learning_curve=plot_learning_curve,
+        warm_up=warm_up,
     )

@@ -87,3 +87,7 @@ class RunOutputs:
     """(file) -> a sink of the training curves (``train.rrd``)."""
     plot_learning_curve: Callable[[Path], None] | None = None
     """(run directory) -> draws its ``metrics.jsonl`` as a picture."""
+    warm_up: Callable[[], None] | None = None
+    """Imports what the above will need (rerun, matplotlib: most of a second of CPU): a run
+    calls it in a thread of its own while it waits for its worker envs to start, when it has
+    nothing else to do, instead of when it first records and when it draws."""

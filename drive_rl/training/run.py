@@ -13,7 +13,9 @@ reports): the run writes a checkpoint and stops cleanly (a second Ctrl-C aborts 
 
 from __future__ import annotations
 
+import contextlib
 import json
+import threading
 from collections.abc import Callable
 from contextlib import AbstractContextManager
 from dataclasses import asdict, dataclass, field
@@ -138,6 +140,20 @@ class Run:
             return None
         folder = self.run_dir / "episodes"
         return self.outputs.episode_recorder(folder, every, self.scenario.name, prefix)
+
+    def warm_up_outputs(self) -> None:
+        """Start the outputs' imports (``RunOutputs.warm_up``) in a thread of their own: for
+        while this process waits for its worker envs to start. A failure there is left to the
+        output's own import to report."""
+        warm_up = self.outputs.warm_up
+        if warm_up is None:
+            return
+
+        def quietly() -> None:
+            with contextlib.suppress(Exception):
+                warm_up()
+
+        threading.Thread(target=quietly, name="drive-rl outputs warm-up", daemon=True).start()
 
     def training_hooks(self) -> list[EpisodeHook]:
         """The hooks of the training episodes (closed by the run)."""

@@ -24,6 +24,7 @@ from drive_rl.traffic.scenario import load_scenario
 from drive_rl.training.checkpoint import load_checkpoint
 from drive_rl.training.forkserver import start_workers_early, uses_workers
 from drive_rl.training.hooks import RunOutputs
+from drive_rl.training.local_pool import LocalPoolMaker
 from drive_rl.training.loop import EpisodeLoop
 from drive_rl.training.plan import SchedulePlan, schedule_plan, schedules_of_checkpoint
 from drive_rl.training.pool_interface import PoolMaker
@@ -144,6 +145,8 @@ def _start_loop(run: Run) -> Stepper:
     agent = agent_cls(*env_spaces(scenario), run.agent_config, settings.seed)
     if run.resume is not None:
         agent.load_state_dict(run.resume["agent_state"])
+    if not isinstance(run.pools, LocalPoolMaker) or uses_workers(scenario, settings.envs):
+        run.warm_up_outputs()  # while the workers start (the forkserver imports the simulator)
     pool = run.pools.training_pool(scenario, settings.envs, agent_cls)
     try:
         loop = EpisodeLoop(
