@@ -139,48 +139,79 @@ def test_an_earlier_lockstep_checkpoint_is_refused_with_one_line(
     assert {p: p.read_bytes() for p in tmp_path.rglob("*") if p.is_file()} == written
 
 
-def test_resets_sent_with_the_steps_change_nothing(
-    short_scenario: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
-) -> None:
-    """A worker env resets right after the step that ends its episode, with the seed the step
-    carried (``PlannedStep``), and the loop's reset is answered from that: the same run, bit
-    for bit, as with every reset asked for and awaited (as on maps), recordings of episodes
-    that began so (their step infos' snapshots sent for) included; every training reset after
-    the first two is served so."""
-    from test_viz_recording import read_entities
-
+def _record_planned_and_not(
+    settings: TrainSettings, config: DQNConfig, folder: Path, monkeypatch: pytest.MonkeyPatch
+) -> tuple[Path, Path, list[bool]]:
+    """The run trained with resets planned (the default) and with every reset awaited
+    (``PLAN_RESETS`` off), recordings included; whether each prepared reset was served."""
     from drive_rl.commands.recording import recording_outputs
     from drive_rl.training import local_pool
 
     served: list[bool] = []
     prepared = local_pool.LocalPool._prepared_answer
 
-    def counted(self: LocalPool, g: int, envs: list[int], seeds: dict[int, int]) -> object:
-        answer = prepared(self, g, envs, seeds)
+    def counted(self: LocalPool, g: int, envs: list[int], *args: object) -> object:
+        answer = prepared(self, g, envs, *args)  # type: ignore[arg-type]
         served.append(answer is not None)
         return answer
 
     monkeypatch.setattr(local_pool.LocalPool, "_prepared_answer", counted)
-    settings = TrainSettings(**{**_settings(short_scenario, "dqn", 40).__dict__, "record_every": 3})
-    runs = {}
+    runs = []
     for planned in (True, False):
-        if not planned:  # what a pool on maps does: every reset asked for after the step
-            monkeypatch.setattr(local_pool, "has_maps", lambda scenario: True)
-        runs[planned] = tmp_path / str(planned)
-        runs[planned].mkdir()
-        served.clear()
-        outputs = recording_outputs()
-        train(settings, SMALL["dqn"], runs[planned], progress=False, outputs=outputs)
+        monkeypatch.setattr(local_pool, "PLAN_RESETS", planned)
+        run = folder / ("planned" if planned else "awaited")
+        run.mkdir()
+        train(settings, config, run, progress=False, outputs=recording_outputs())
+        runs.append(run)
         if planned:
-            assert len(served) >= 6 and all(served)  # 5-decision episodes: 40 / 5 - 2 resets
+            served_planned = list(served)
         else:
-            assert served == []
-    assert_same_run(runs[True], runs[False])
-    recordings = sorted(p.name for p in (runs[True] / "episodes").glob("*.rrd"))
-    assert len(recordings) >= 3
-    assert recordings == sorted(p.name for p in (runs[False] / "episodes").glob("*.rrd"))
-    for name in recordings:
-        a, b = (read_entities(runs[p] / "episodes" / name) for p in (True, False))
-        for entities in (a, b):  # when it was written
+            assert served == []  # none prepared: none served
+        served.clear()
+    return runs[0], runs[1], served_planned
+
+
+def _assert_same_recordings(a: Path, b: Path) -> None:
+    from test_viz_recording import read_entities
+
+    names = sorted(p.name for p in (a / "episodes").glob("*.rrd"))
+    assert len(names) >= 3
+    assert names == sorted(p.name for p in (b / "episodes").glob("*.rrd"))
+    for name in names:
+        one, other = (read_entities(run / "episodes" / name) for run in (a, b))
+        for entities in (one, other):  # when it was written
             entities["/__properties"].pop("static RecordingInfo:start_time")
-        assert a == b, name
+        assert one == other, name
+
+
+def test_resets_sent_with_the_steps_change_nothing(
+    short_scenario: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A worker env resets right after the step that ends its episode, with the seed the step
+    carried (``PlannedStep``), and the loop's reset is answered from that: the same run, bit
+    for bit, as with every reset asked for and awaited, recordings of episodes that began so
+    (their step infos' snapshots sent for) included; every training reset after the first two
+    is served so."""
+    settings = TrainSettings(**{**_settings(short_scenario, "dqn", 40).__dict__, "record_every": 3})
+    runs = _record_planned_and_not(settings, SMALL["dqn"], tmp_path, monkeypatch)
+    planned, awaited, served = runs
+    assert len(served) >= 6 and all(served)  # 5-decision episodes: 40 / 5 - 2 resets
+    assert_same_run(planned, awaited)
+    _assert_same_recordings(planned, awaited)
+
+
+def test_resets_sent_with_the_steps_on_maps_change_nothing(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The same on a mix (each episode's map drawn from its seed): a kept episode's reset is
+    asked for again (its reset info carries the road of a map it changed to), the others are
+    served from the step."""
+    from test_generated import _write_mix
+
+    mix = _write_mix(tmp_path)
+    settings = TrainSettings(**{**_settings(mix, "dqn", 40).__dict__, "record_every": 3})
+    runs = _record_planned_and_not(settings, SMALL["dqn"], tmp_path, monkeypatch)
+    planned, awaited, served = runs
+    assert any(served) and not all(served)
+    assert_same_run(planned, awaited)
+    _assert_same_recordings(planned, awaited)

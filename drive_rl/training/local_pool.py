@@ -70,9 +70,9 @@ class LocalPool(BasePool):
             preload_in_forkserver(scenario.backend)
         super().__init__(scenario, n_envs, groups, wait_limit_s)
         self.workers = workers
-        # a worker env resets after the step that ended its episode (``PlannedStep``); not on
-        # maps, where the road a reset info carries depends on the snapshot wish at the reset
-        self.plans_resets = workers and not has_maps(scenario)
+        # a worker env resets after the step that ended its episode (``PlannedStep``)
+        self.plans_resets = workers and PLAN_RESETS
+        self._on_maps = has_maps(scenario)
         self.vectors: list[gym.vector.VectorEnv] = []
         for g in range(groups):
             if workers:
@@ -146,9 +146,13 @@ class LocalPool(BasePool):
         return result
 
     def _prepared_answer(
-        self, g: int, envs: list[int], seeds: dict[int, int]
+        self, g: int, envs: list[int], seeds: dict[int, int], wanted: list[bool]
     ) -> list[tuple[Any, dict[str, Any]]] | None:
         if any(self._prepared.get(i, (None,))[0] != seeds[i] for i in envs):
+            return None
+        if self._on_maps and any(wanted[i] for i in envs):
+            # a kept episode on maps: its reset info carries the road where the map changed,
+            # which a reset without the snapshot wish (the worker's) left out: asked for again
             return None
         vector = self.vectors[g]
         members = self.group_envs[g]
@@ -368,6 +372,11 @@ def env_info(infos: dict[str, Any], i: int) -> dict[str, Any]:
             item = value[i]
             out[key] = item.item() if isinstance(item, np.generic) else item
     return out
+
+
+PLAN_RESETS = True
+"""Whether a pool of worker envs plans resets (``pool.BasePool.plans_resets``): False asks for
+every reset after the step and waits for it, as before (an A/B of the two)."""
 
 
 LEARNER_FIRST_NICENESS = 5

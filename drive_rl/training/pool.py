@@ -90,11 +90,12 @@ class BasePool:
         raise NotImplementedError
 
     def _prepared_answer(
-        self, g: int, envs: list[int], seeds: dict[int, int]
+        self, g: int, envs: list[int], seeds: dict[int, int], wanted: list[bool]
     ) -> list[tuple[Any, dict[str, Any]]] | None:
-        """The answer group g's reset of ``envs`` with ``seeds`` would give, from the resets
-        those envs did after their last step (``_prepared``); None where not all of them did
-        one with these seeds. Only a pool that plans resets has any."""
+        """The answer group g's reset of ``envs`` with ``seeds`` (snapshots ``wanted``, by env
+        index) would give, from the resets those envs did after their last step
+        (``_prepared``); None where not all of them did one with these seeds (or where it
+        would not be the same answer). Only a pool that plans resets has any."""
         return None
 
     # --- the Pool interface -------------------------------------------------------------------
@@ -117,7 +118,7 @@ class BasePool:
             envs = [i for i in members if i in seeds]
             if not envs:
                 continue
-            ready = self._prepared_answer(g, envs, seeds) if self._prepared else None
+            ready = self._prepared_answer(g, envs, seeds, wanted) if self._prepared else None
             for i in envs:
                 self._prepared.pop(i, None)
                 self._wishes.pop(i, None)

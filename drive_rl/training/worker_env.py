@@ -113,8 +113,9 @@ class PlannedStep:
     for the staggered schedule): the action; the seed to reset with at once should the step end
     the episode (None: no reset here), so the reset simulates while the loop serves the other
     groups instead of the loop waiting for it; whether this episode's step infos carry their
-    snapshot, for an episode the worker reset ahead (None: as it is). Only for a scenario
-    without maps (a map's road travels with a reset info depending on that wish)."""
+    snapshot, for an episode the worker reset ahead (None: as it is). The reset is without the
+    snapshot wish; on maps, a kept episode's reset is asked for again (its reset info carries
+    the map's road only with the wish)."""
 
     action: Any
     reset_seed: int | None = None
