@@ -181,3 +181,5 @@ def test_why_highway_crashes_counts_the_collisions_eval_counts(
     counted, kinds = lines[-1].removeprefix("all ").split(" collisions: ")
     assert int(counted) == collisions == sum(json.loads(kinds).values())
     assert len([line for line in lines if " seed " in line]) == collisions
+    marked = json.loads(lines[-2].split(" picks: ")[1])  # the approach (--approach 10)
+    assert sum(marked.values()) <= collisions and lines[-3].endswith(" decisions")

@@ -50,6 +50,7 @@ def main(argv: list[str] | None = None) -> int:
 
     scenario = with_safety(validate_scenario(args.scenario), shield=True, intervene=False)
     total: Counter[str] = Counter()
+    approach: Counter[str] = Counter()  # collisions with a failed pick in the approach
     decisions = leave_lane = 0
     for candidate in find_candidates(args.targets, []):
         agent = build_policy(candidate, env_spaces(scenario), args.seed)
@@ -99,16 +100,16 @@ def main(argv: list[str] | None = None) -> int:
                 judged = any(u for _, u, _ in last_two)
                 kinds[f"{kind}, judge {'failed a pick' if judged else 'passed'}"] += 1
                 if any(u for _, u, _ in picks[-args.approach :]):
-                    kinds[f"{kind}, judge failed one of the last {args.approach} picks"] += 1
+                    approach[kind] += 1
                 shown = " ".join(f"{_NAMES[a]}{'U' if u else '.'}{v:.1f}" for a, u, v in picks[-5:])
                 print(f"{candidate.label} seed {seed}: {kind}: {shown}")
         finally:
             env.close()
         print(candidate.label, json.dumps(kinds))
         total.update(kinds)
-    collisions = sum(n for k, n in total.items() if ", judge failed one" not in k)
-    print("all", collisions, "collisions:", json.dumps(total))
     print(f"the judge passed only lane changes at {leave_lane} of {decisions} decisions")
+    print(f"judge failed one of the last {args.approach} picks:", json.dumps(approach))
+    print("all", sum(total.values()), "collisions:", json.dumps(total))
     return 0
 
 
