@@ -178,8 +178,11 @@ def test_why_highway_crashes_counts_the_collisions_eval_counts(
     capsys.readouterr()
     assert tool["main"]([checkpoint, "--scenario", str(scenario), *episodes]) == 0
     lines = capsys.readouterr().out.strip().splitlines()
-    counted, kinds = lines[-1].removeprefix("all ").split(" collisions: ")
-    assert int(counted) == collisions == sum(json.loads(kinds).values())
+    (total,) = [line for line in lines if line.startswith("all ")]
+    counted, kinds = total.removeprefix("all ").split(" collisions: ")
+    # the approach rows count some of the same collisions again (those the judge failed earlier)
+    kinds_of_each = {k: n for k, n in json.loads(kinds).items() if "one of the last" not in k}
+    assert int(counted) == collisions == sum(kinds_of_each.values())
     assert len([line for line in lines if " seed " in line]) == collisions
     marked = json.loads(lines[-2].split(" picks: ")[1])  # the approach (--approach 10)
     assert sum(marked.values()) <= collisions and lines[-3].endswith(" decisions")
