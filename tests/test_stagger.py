@@ -215,3 +215,28 @@ def test_resets_sent_with_the_steps_on_maps_change_nothing(
     assert any(served) and not all(served)
     assert_same_run(planned, awaited)
     _assert_same_recordings(planned, awaited)
+
+
+def test_the_outputs_warm_up_runs_beside_the_start_and_cannot_fail_a_run(
+    short_scenario: Path, tmp_path: Path
+) -> None:
+    """``RunOutputs.warm_up`` (the recorders' imports) runs in a thread of its own while the
+    workers start; one that raises leaves the run as it would be without it."""
+    import threading
+
+    from drive_rl.training.hooks import RunOutputs
+
+    threads: list[threading.Thread] = []
+
+    def warm_up() -> None:
+        threads.append(threading.current_thread())
+        raise RuntimeError("no viewer here")
+
+    plain, warmed = tmp_path / "plain", tmp_path / "warmed"
+    for run, outputs in ((plain, RunOutputs()), (warmed, RunOutputs(warm_up=warm_up))):
+        run.mkdir()
+        train(
+            _settings(short_scenario, "dqn", 20), SMALL["dqn"], run, progress=False, outputs=outputs
+        )
+    assert len(threads) == 1 and threads[0] is not threading.main_thread()
+    assert_same_run(plain, warmed)
