@@ -245,10 +245,23 @@ _REFUSED_IN_THE_WORKER = """
 from pathlib import Path
 
 if __name__ == "__main__":
+    import sys
+    import threading
+    import warnings
+
     from drive_rl.config import parse_scenario
     from drive_rl.errors import UserError
     from drive_rl.training.local_pool import LocalPool
 
+    stop = threading.Event()
+
+    def importing() -> None:  # as matplotlib's import in the outputs' warm-up thread does
+        while not stop.is_set():
+            with warnings.catch_warnings():
+                stop.wait(0.0005)
+
+    if sys.argv[1:] == ["thread"]:
+        threading.Thread(target=importing, daemon=True).start()
     # past every check of the parent (built here, not read from a file): the workers refuse it
     data = {"name": "x", "backend": "highway", "highway": {"env_id": "parking-v0"}}
     pool = LocalPool(parse_scenario(data, Path("x.toml")), 2)
@@ -257,15 +270,26 @@ if __name__ == "__main__":
     except UserError as error:
         print("refused:", error)
     finally:
+        stop.set()
         pool.close()
 """
 
 
-def test_a_worker_refused_while_starting_reports_one_line_through_the_pool(tmp_path) -> None:
+@pytest.mark.parametrize("beside", ["", "thread"])
+def test_a_worker_refused_while_starting_reports_one_line_through_the_pool(
+    tmp_path, beside: str
+) -> None:
+    """``thread``: another thread enters and leaves ``warnings.catch_warnings`` meanwhile, as
+    the outputs' warm-up does (matplotlib's import): the worker's traceback, which gymnasium
+    logs as a warning, reached stderr in a CI run through the restored warning printer."""
     script = tmp_path / "start.py"
     script.write_text(_REFUSED_IN_THE_WORKER)
     done = subprocess.run(
-        [sys.executable, str(script)], capture_output=True, text=True, timeout=120, check=False
+        [sys.executable, str(script), *([beside] if beside else [])],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
     )
     assert done.returncode == 0, done.stderr
     assert "refused: x.toml: highway.env_id: 'parking-v0' is not one of" in done.stdout

@@ -226,11 +226,41 @@ class LocalPool(BasePool):
         mode = gym.vector.AutoresetMode.DISABLED
         try:
             # forkserver: workers do not inherit the parent's torch threads or simulator state
-            return gym.vector.AsyncVectorEnv(
+            vector = gym.vector.AsyncVectorEnv(
                 fns, context="forkserver", autoreset_mode=mode, worker=quiet_worker
             )
         except _LOST as error:
             raise WorkerLost(f"died while starting ({type(error).__name__})") from None
+        vector._raise_if_errors = functools.partial(_raise_worker_errors, vector)  # type: ignore[method-assign]
+        return vector
+
+
+def _raise_worker_errors(vector: gym.vector.AsyncVectorEnv, successes: Any) -> None:
+    """gymnasium's ``AsyncVectorEnv._raise_if_errors``, but a worker's UserError (a user's
+    mistake found in its start-up, such as an ego that finds no gap) is raised without the
+    worker's traceback logged above it: its one line is the report. gymnasium logs that
+    traceback as a warning, which ``errors.quiet_user_errors`` used to hold back; but warnings
+    are caught per process, not per thread, and the outputs' warm-up thread (matplotlib's import
+    enters ``warnings.catch_warnings`` 33 times) could restore the printing mid-call: the
+    traceback then reached the user (seen once in CI, tests/test_bad_inputs.py). Any other
+    error is logged as gymnasium logs it."""
+    from drive_rl.errors import UserError
+
+    if all(successes):
+        return
+    errors = vector.num_envs - sum(successes)
+    for n in range(errors):
+        index, exctype, value, trace = vector.error_queue.get()
+        if not issubclass(exctype, UserError):
+            gym.logger.error(f"Received the following error from Worker-{index} - Shutting it down")
+            gym.logger.error(f"{trace}")
+        vector.parent_pipes[index].close()
+        vector.parent_pipes[index] = None  # type: ignore[call-overload]  # as gymnasium does
+        if n == errors - 1:
+            if not issubclass(exctype, UserError):
+                gym.logger.error("Raising the last exception back to the main process.")
+            vector._state = AsyncState.DEFAULT
+            raise exctype(value)
 
 
 def _planned_step_async(vector: gym.vector.AsyncVectorEnv, members: list[int], op: Op) -> None:
