@@ -409,12 +409,13 @@ PLAN_RESETS = True
 every reset after the step and waits for it, as before (an A/B of the two)."""
 
 
-LEARNER_FIRST_NICENESS = 5
+LEARNER_FIRST_NICENESS = 0
 """Added to the nice value of the workers of an off-policy learner's staggered or overlapped
-pool: the parent acts for them and learns in between, so every worker waits on it, and with the
-three processes sharing two cores as equals the parent got two thirds of one and the simulators
-waited for it. One level of 5 (a third of the weight) gives it a core whenever it can run; the
-workers get the rest. Scheduling only: the same numbers in the same order."""
+pool (the parent acts for them and learns in between, so every worker waits on it). 0: the
+workers at the parent's priority. +5 was tried (docs/benchmarks.md): idle, the same (DQN 3000
+decisions, three pairs alternating: 18.9 against 19.3 s, medians); with other jobs on the machine
+1.18x slower (57.1 against 48.5 s), the workers then being what waits. Scheduling only: the same
+numbers in the same order."""
 
 
 def training_pool(scenario: Scenario, n_envs: int, agent: object) -> LocalPool:
