@@ -11,13 +11,14 @@ where the ego has a route). ``score`` and its factors ``score_*`` are the drivin
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
 from drive_rl.env.outcomes import NOT_INFRACTIONS, OUTCOMES
 from drive_rl.env.score import DEFAULT_SPEED_LIMIT_MPS, SCORE_KEYS, driving_score
-from drive_rl.types import TrafficSnapshot
+from drive_rl.types import TrafficSnapshot, VehicleState
 
 OUTCOME_KEYS = tuple(f"outcome_{o.value}" for o in OUTCOMES)
 METRIC_KEYS = (
@@ -80,20 +81,30 @@ OPTIONAL_ROWS = (
 """Rows the eval table shows only where some policy's mean is not 0."""
 
 
-def time_to_collision_s(snapshot: TrafficSnapshot, half_lane_m: float = 2.0) -> float:
+def ahead_in_lane(
+    snapshot: TrafficSnapshot, half_lane_m: float = 2.0
+) -> Iterator[tuple[float, VehicleState]]:
+    """(gap [m] bumper to bumper, at least 0; the vehicle) for each vehicle ahead of the ego
+    within ``half_lane_m`` of its heading line: the geometry of the time to collision here and of
+    the reward's short headway."""
     ego = snapshot.ego
     cos_e, sin_e = math.cos(ego.heading_rad), math.sin(ego.heading_rad)
-    best = math.inf
     for other in snapshot.others:
         rx, ry = other.x_m - ego.x_m, other.y_m - ego.y_m
         dx = rx * cos_e + ry * sin_e
         dy = -rx * sin_e + ry * cos_e
         if dx <= 0.0 or abs(dy) > half_lane_m:
             continue
-        gap = dx - (ego.length_m + other.length_m) / 2.0
+        yield max(dx - (ego.length_m + other.length_m) / 2.0, 0.0), other
+
+
+def time_to_collision_s(snapshot: TrafficSnapshot, half_lane_m: float = 2.0) -> float:
+    ego = snapshot.ego
+    best = math.inf
+    for gap, other in ahead_in_lane(snapshot, half_lane_m):
         closing = ego.speed_mps - other.speed_mps * math.cos(other.heading_rad - ego.heading_rad)
         if closing > 1e-6:
-            best = min(best, max(gap, 0.0) / closing)
+            best = min(best, gap / closing)
     return best
 
 

@@ -13,6 +13,7 @@ import math
 import numpy as np
 
 from drive_rl.config import RewardConfig
+from drive_rl.env.metrics import ahead_in_lane
 from drive_rl.env.score import DEFAULT_SCORE
 from drive_rl.types import TrafficSnapshot
 
@@ -70,19 +71,12 @@ def _discomfort(accel: float, previous: TrafficSnapshot, decision_period_s: floa
 
 def _short_headway(snapshot: TrafficSnapshot, headway_s: float, half_lane_m: float = 2.0) -> float:
     """``1 - gap / (speed x headway_s)`` to the nearest vehicle ahead within half a lane of the
-    ego's heading line (``metrics.time_to_collision_s``' geometry), clipped to [0, 1]; 0 when
+    ego's heading line (``metrics.ahead_in_lane``), clipped to [0, 1]; 0 when
     the ego stands or nothing is ahead."""
     ego = snapshot.ego
     if ego.speed_mps <= 0.1:
         return 0.0
-    cos_e, sin_e = math.cos(ego.heading_rad), math.sin(ego.heading_rad)
-    nearest = math.inf
-    for other in snapshot.others:
-        rx, ry = other.x_m - ego.x_m, other.y_m - ego.y_m
-        dx = rx * cos_e + ry * sin_e
-        if dx <= 0.0 or abs(-rx * sin_e + ry * cos_e) > half_lane_m:
-            continue
-        nearest = min(nearest, max(dx - (ego.length_m + other.length_m) / 2.0, 0.0))
+    nearest = min((gap for gap, _ in ahead_in_lane(snapshot, half_lane_m)), default=math.inf)
     if not math.isfinite(nearest):
         return 0.0
     return _unit(1.0 - nearest / (ego.speed_mps * headway_s))
