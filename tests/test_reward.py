@@ -14,7 +14,15 @@ from drive_rl.env.reward import reward_terms, total_reward
 from drive_rl.env.score import comfort
 from drive_rl.errors import ScenarioError
 from drive_rl.traffic.scenario import load_scenario
-from drive_rl.types import Maneuver, TrafficSnapshot, VehicleState
+from drive_rl.types import (
+    OPEN_LANE,
+    JunctionFoe,
+    LaneAhead,
+    Maneuver,
+    SignalAhead,
+    TrafficSnapshot,
+    VehicleState,
+)
 
 
 def _snapshot(
@@ -66,11 +74,50 @@ def test_overspeed_and_short_headway_terms() -> None:
     ) == pytest.approx(0.5 + 0.25)
 
 
+def test_standing_costs_only_where_the_way_ahead_is_free() -> None:
+    config = RewardConfig(standing=-0.3, standing_mps=5.0, standing_free_m=30.0, normalize=False)
+    before = _snapshot(0.0, 13.89, None)
+
+    def standing(snapshot: TrafficSnapshot) -> float:
+        return reward_terms(snapshot, before, 1.0, config)["standing"]
+
+    assert standing(_snapshot(0.0, 13.89, None)) == 1.0  # nothing ahead at all
+    assert standing(_snapshot(2.5, 13.89, None)) == pytest.approx(0.5)
+    assert standing(_snapshot(5.0, 13.89, None)) == 0.0  # at standing_mps: driving
+    assert standing(_snapshot(0.0, 13.89, 20.0)) == 0.0  # a leader 20 m ahead: a queue
+    assert standing(_snapshot(0.0, 13.89, 40.0)) == 1.0  # 40 m: room to close up
+    free = _snapshot(0.0, 13.89, None)
+    for state, distance, expected in [
+        ("red", 10.0, 0.0),
+        ("yellow", 10.0, 0.0),
+        ("yield", 10.0, 0.0),  # a green that gives way: waiting may be the rule
+        ("green", 10.0, 1.0),  # a protected green: nothing to wait for
+        ("red", 50.0, 1.0),  # a red farther than standing_free_m: drive up to it
+    ]:
+        signal = SignalAhead(distance_m=distance, state=state)
+        assert standing(dataclasses.replace(free, signal=signal)) == expected, (state, distance)
+    foe = JunctionFoe("f", 5.0, 15.0, 10.0, 20.0, 8.0, ego_yields=True, foe_yields=False)
+    assert standing(dataclasses.replace(free, junction_foes=(foe,))) == 0.0
+    priority = dataclasses.replace(foe, ego_yields=False, foe_yields=True)
+    assert standing(dataclasses.replace(free, junction_foes=(priority,))) == 1.0
+    ending = LaneAhead(present=True, continues=False, distance_m=12.0)
+    assert standing(dataclasses.replace(free, lanes_ahead=(OPEN_LANE, ending, OPEN_LANE))) == 0.0
+    # weighted as any other term; at weight 0 (the default) the reward is the one before
+    terms = reward_terms(free, before, 1.0, config)
+    off = dataclasses.replace(config, standing=0.0)
+    assert total_reward(terms, off, on_road=True) - total_reward(
+        terms, config, on_road=True
+    ) == pytest.approx(0.3)
+
+
 @pytest.mark.parametrize(
     ("line", "key"),
     [
         ("overspeed_mps = 0.0", "reward.overspeed_mps"),
         ("short_headway_s = -1", "reward.short_headway_s"),
+        ("standing_mps = 0", "reward.standing_mps"),
+        ("standing_free_m = -5.0", "reward.standing_free_m"),
+        ('standing = "yes"', "reward.standing"),
     ],
 )
 def test_bad_values_are_refused_in_one_line(tmp_path: Path, line: str, key: str) -> None:
@@ -86,24 +133,26 @@ def test_bad_values_are_refused_in_one_line(tmp_path: Path, line: str, key: str)
 
 
 def test_a_real_sumo_episode_pays_what_the_terms_say(tmp_path_factory, monkeypatch) -> None:
-    """sumo-arterial with both terms weighted: each step's reward is the default reward plus the
-    weighted terms, and the overspeed term is the ego's speed over the limit it reports."""
+    """sumo-arterial with the terms weighted, driven at the top speed and then to a stop: each
+    step's reward is the default reward plus the weighted terms, the overspeed term is the ego's
+    speed over the limit it reports, and standing costs only below standing_mps."""
     monkeypatch.setenv("DRIVE_RL_CACHE", str(tmp_path_factory.getbasetemp() / "drive-rl-cache"))
     scenario = load_scenario("sumo-arterial")
     weighted = dataclasses.replace(
         scenario,
         reward=dataclasses.replace(
-            scenario.reward, overspeed=-1.0, short_headway=-0.5, discomfort=-0.25
+            scenario.reward, overspeed=-1.0, short_headway=-0.5, discomfort=-0.25, standing=-0.3
         ),
         safety=dataclasses.replace(scenario.safety, shield=False),
     )
     env = DrivingEnv(weighted)
     try:
         env.reset(seed=3)
-        paid = {"overspeed": 0.0, "short_headway": 0.0, "discomfort": 0.0}
+        paid = {"overspeed": 0.0, "short_headway": 0.0, "discomfort": 0.0, "standing": 0.0}
         accel_before = None
-        for _ in range(30):
-            _, reward, terminated, truncated, info = env.step(int(Maneuver.FASTER))
+        for step in range(30):
+            maneuver = Maneuver.FASTER if step < 8 else Maneuver.SLOWER
+            _, reward, terminated, truncated, info = env.step(int(maneuver))
             terms = info["rewards"]
             over = max(info["speed_mps"] - info["speed_limit_mps"], 0.0) / 2.23
             assert terms["overspeed"] == pytest.approx(min(over, 1.0), abs=1e-9)
@@ -112,9 +161,12 @@ def test_a_real_sumo_episode_pays_what_the_terms_say(tmp_path_factory, monkeypat
                 default
                 - terms["overspeed"]
                 - 0.5 * terms["short_headway"]
-                - 0.25 * terms["discomfort"],
+                - 0.25 * terms["discomfort"]
+                - 0.3 * terms["standing"],
                 abs=1e-9,
             )
+            if info["speed_mps"] >= 5.0:
+                assert terms["standing"] == 0.0
             if accel_before is not None:  # the score's comfort of this step, as it counts it
                 pair = [accel_before, info["acceleration_mps2"]]
                 this_step_ok = 2 * comfort(pair, 1.0) - comfort(pair[:1], 1.0)
@@ -127,5 +179,6 @@ def test_a_real_sumo_episode_pays_what_the_terms_say(tmp_path_factory, monkeypat
         assert (
             paid["overspeed"] > 0.0 and paid["discomfort"] > 0.0
         )  # 14 m/s on the arterial's 13.89 m/s, at least
+        assert paid["standing"] > 5.0  # stood on the open road ahead of the first signal
     finally:
         env.close()

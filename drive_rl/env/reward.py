@@ -27,6 +27,7 @@ TERMS = (
     "overspeed",
     "short_headway",
     "discomfort",
+    "standing",
 )
 _WORST_CASES = ("collision", "infraction")  # each alone is the worst step, not their sum
 
@@ -55,6 +56,7 @@ def reward_terms(
         ),
         "short_headway": _short_headway(snapshot, config.short_headway_s),
         "discomfort": _discomfort(ego.acceleration_mps2, previous, decision_period_s),
+        "standing": _standing(snapshot, config.standing_mps, config.standing_free_m),
     }
 
 
@@ -80,6 +82,30 @@ def _short_headway(snapshot: TrafficSnapshot, headway_s: float, half_lane_m: flo
     if not math.isfinite(nearest):
         return 0.0
     return _unit(1.0 - nearest / (ego.speed_mps * headway_s))
+
+
+_HOLDING_SIGNALS = ("red", "yellow", "yield")  # a stop line the ego may have to wait at
+
+
+def _standing(snapshot: TrafficSnapshot, standing_mps: float, free_m: float) -> float:
+    """``1 - speed / standing_mps`` clipped to [0, 1] where the way ahead is free for
+    ``free_m``: no vehicle ahead in the ego's lane (``metrics.ahead_in_lane``), no red, yellow
+    or give-way stop line, no listed junction foe the ego gives way to, its own lane not ending
+    (a lane change to wait for); else 0, since waiting there may be what the rules ask."""
+    ego = snapshot.ego
+    if ego.speed_mps >= standing_mps:
+        return 0.0
+    signal = snapshot.signal
+    if signal is not None and signal.state in _HOLDING_SIGNALS and signal.distance_m < free_m:
+        return 0.0
+    if any(foe.ego_yields for foe in snapshot.junction_foes):
+        return 0.0
+    own = snapshot.lanes_ahead[1]
+    if own.present and not own.continues and own.distance_m < free_m:
+        return 0.0
+    if any(gap < free_m for gap, _ in ahead_in_lane(snapshot)):
+        return 0.0
+    return _unit(1.0 - ego.speed_mps / standing_mps)
 
 
 def _unit(value: float) -> float:
