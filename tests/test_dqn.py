@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from drive_rl.agents.base import Transition
+from drive_rl.agents.base import Transition, config_dict
 from drive_rl.agents.dqn import DQN, DQNConfig, SumTree, masked_argmax
 from drive_rl.errors import UserError
 
@@ -104,6 +104,28 @@ def test_dqn_is_deterministic_for_a_seed() -> None:
         assert torch.equal(pa, pb), name
     c, _ = _train_bandit(seed=4, steps=150)
     assert not torch.equal(a.q.body[0].weight, c.q.body[0].weight)
+
+
+def test_the_learning_rate_decays_linearly_from_its_start_and_is_saved_only_when_set() -> None:
+    decay = replace(TINY, lr=1e-3, lr_decay_start=100, lr_decay_steps=100, lr_end=1e-4)
+    constant = replace(TINY, lr=1e-3)
+    before, _ = _train_bandit(seed=0, steps=100, config=decay)
+    plain, _ = _train_bandit(seed=0, steps=100, config=constant)
+    assert before.optimizer.param_groups[0]["lr"] == pytest.approx(1e-3)
+    assert all(torch.equal(plain.q.state_dict()[k], v) for k, v in before.q.state_dict().items())
+    after, _ = _train_bandit(seed=0, steps=200, config=decay)
+    plain, _ = _train_bandit(seed=0, steps=200, config=constant)
+    assert after.optimizer.param_groups[0]["lr"] == pytest.approx(1e-4)  # what Adam stepped with
+    assert not torch.equal(plain.q.body[0].weight, after.q.body[0].weight)
+    assert plain.optimizer.param_groups[0]["lr"] == 1e-3  # off: never touched
+    for decisions, lr in {0: 1e-3, 100: 1e-3, 150: 5.5e-4, 200: 1e-4, 10_000: 1e-4}.items():
+        after.decisions = decisions
+        assert after.learning_rate() == pytest.approx(lr)
+    # off, the keys are not saved (checkpoints as before they existed); read back, the default
+    assert not {"lr_decay_steps", "lr_decay_start", "lr_end"} & set(config_dict(TINY))
+    assert DQNConfig(**config_dict(TINY)) == TINY
+    assert config_dict(decay)["lr_decay_steps"] == 100 and config_dict(decay)["lr_end"] == 1e-4
+    assert plain.state_dict()["config"] == config_dict(constant)
 
 
 def test_masked_argmax_ignores_unavailable_and_falls_back_when_none() -> None:

@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -68,29 +69,39 @@ def _episode_lines(run_dir: Path) -> list[dict]:
     return [line for line in lines if line["kind"] == "episode"]
 
 
-@pytest.mark.parametrize("envs", [1, 2])
+# the last: DQN's opt-in learning-rate decay (its keys in the checkpoint and config.toml only then)
+DECAYING_DQN = replace(SMALL_DQN, lr_decay_start=16, lr_decay_steps=24, lr_end=1e-5)
+
+
+@pytest.mark.parametrize(
+    ("envs", "config"), [(1, SMALL_DQN), (2, SMALL_DQN), (2, DECAYING_DQN)], ids=["1", "2", "2-lr"]
+)
 def test_train_2k_straight_equals_k_then_resume_k(
-    short_scenario: Path, tmp_path: Path, envs: int
+    short_scenario: Path, tmp_path: Path, envs: int, config: DQNConfig
 ) -> None:
     total = 48
     straight, split = tmp_path / "straight", tmp_path / "split"
     straight.mkdir()
     split.mkdir()
-    train(_settings(short_scenario, total, envs), SMALL_DQN, straight, progress=False)
+    train(_settings(short_scenario, total, envs), config, straight, progress=False)
     # stop where no episode ended, so the resume has to rebuild running episodes
     ends = {line["step"] for line in _episode_lines(straight)}
     k = next(s for s in range(total // 2, total, envs) if s not in ends)
-    train(_settings(short_scenario, k, envs), SMALL_DQN, split, progress=False)
+    train(_settings(short_scenario, k, envs), config, split, progress=False)
     middle = load_checkpoint(split / "checkpoints" / "latest.pt")
     assert middle["loop"]["decisions"] == k
     assert all(slot["actions"] for slot in middle["loop"]["slots"])  # really mid-episode
-    train(_settings(short_scenario, total, envs), SMALL_DQN, split, resume=middle, progress=False)
+    train(_settings(short_scenario, total, envs), config, split, resume=middle, progress=False)
     a = load_checkpoint(straight / "checkpoints" / "latest.pt")
     b = load_checkpoint(split / "checkpoints" / "latest.pt")
     assert a["loop"]["decisions"] == b["loop"]["decisions"] == total
     _assert_same_state(a["agent_state"], b["agent_state"], "agent")
     _assert_same_state(a["loop"], b["loop"], "loop")
     assert _episode_lines(straight) == _episode_lines(split)
+    saved = "lr_decay_steps" in (split / "config.toml").read_text()
+    assert saved == ("lr_decay_steps" in a["agent_config"]) == (config is DECAYING_DQN)
+    if config is DECAYING_DQN:  # decayed to its end over the run, resumed on it
+        assert b["agent_state"]["optimizer"]["param_groups"][0]["lr"] == pytest.approx(1e-5)
 
 
 def test_training_seeds_are_disjoint_from_evaluation_seeds() -> None:

@@ -18,7 +18,7 @@ played in the env workers by a numpy copy of its policy.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from typing import TYPE_CHECKING, Any, NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
@@ -27,6 +27,22 @@ from drive_rl.errors import UserError
 
 if TYPE_CHECKING:
     from drive_rl.agents.actor import NumpyActor
+
+
+SAVED_IF_SET = {"saved_if_set": True}
+"""Field metadata of an agent key added after runs were recorded: :func:`config_dict` leaves it
+out while it holds its default (off), so the checkpoints and ``config.toml`` of every run
+without it stay byte for byte what they were (the schedule fingerprints,
+``tools/schedule_fingerprint.py``); reading them back gives the default again."""
+
+
+def config_dict(config: Any) -> dict[str, Any]:
+    """``dataclasses.asdict(config)`` without the :data:`SAVED_IF_SET` keys at their default."""
+    values = asdict(config)
+    for f in fields(config):
+        if f.metadata.get("saved_if_set") and values[f.name] == f.default:
+            del values[f.name]
+    return values
 
 
 def earlier_checkpoint(what: str) -> UserError:

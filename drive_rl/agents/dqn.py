@@ -25,7 +25,7 @@ Only numpy, torch and gymnasium.spaces here: the agent sees arrays, never the en
 from __future__ import annotations
 
 import os
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -33,7 +33,13 @@ import torch
 from gymnasium import spaces
 from torch import nn
 
-from drive_rl.agents.base import ActOutput, Transition, earlier_checkpoint
+from drive_rl.agents.base import (
+    SAVED_IF_SET,
+    ActOutput,
+    Transition,
+    config_dict,
+    earlier_checkpoint,
+)
 from drive_rl.agents.exploration import explore_masked, linear_epsilon
 from drive_rl.agents.networks import NETWORKS, attention_rows, body
 from drive_rl.agents.optim import adam, adam_step, clip_grad_norm
@@ -51,7 +57,16 @@ class DQNConfig:
     """Widths of the hidden layers of the Q-network (ReLU); ``mlp`` only (ego attention's sizes
     are the paper's)."""
     lr: float = 5e-4
-    """Adam learning rate."""
+    """Adam learning rate (from ``lr_decay_start`` on, see ``lr_decay_steps``)."""
+    lr_decay_steps: int = field(default=0, metadata=SAVED_IF_SET)
+    """Decisions (summed over environments) over which the learning rate falls linearly from
+    ``lr`` to ``lr_end``, from decision ``lr_decay_start`` on; ``lr_end`` after. 0: off (``lr``
+    throughout). E.g. after a teacher's fade: start at its end, so the policy that drives alone
+    settles instead of wandering between checkpoints."""
+    lr_decay_start: int = field(default=0, metadata=SAVED_IF_SET)
+    """The decision at which the learning-rate decay begins."""
+    lr_end: float = field(default=5e-5, metadata=SAVED_IF_SET)
+    """The learning rate at the end of the decay."""
     gamma: float = 0.8
     """Discount factor per decision."""
     batch_size: int = 32
@@ -108,6 +123,9 @@ class DQNConfig:
             "network": self.network in NETWORKS,
             "hidden": all(w > 0 for w in self.hidden) and len(self.hidden) > 0,
             "lr": self.lr > 0,
+            "lr_decay_steps": self.lr_decay_steps >= 0,
+            "lr_decay_start": self.lr_decay_start >= 0,
+            "lr_end": self.lr_end > 0,
             "gamma": 0.0 <= self.gamma <= 1.0,
             "batch_size": self.batch_size > 0,
             "buffer_size": self.buffer_size >= self.batch_size,
@@ -368,6 +386,14 @@ class DQN:
         # n-step: per environment, the last steps not yet stored: (obs, mask, action, reward)
         self._pending: dict[int, list[tuple[np.ndarray, int, float]]] = {}
 
+    def learning_rate(self) -> float:
+        """The learning rate at the current decision (``lr`` unless ``lr_decay_steps``)."""
+        c = self.config
+        if c.lr_decay_steps <= 0:
+            return c.lr
+        fraction = min(1.0, max(0.0, (self.decisions - c.lr_decay_start) / c.lr_decay_steps))
+        return c.lr + fraction * (c.lr_end - c.lr)
+
     # --- acting --------------------------------------------------------------------------------
     def epsilon(self) -> float:
         c = self.config
@@ -414,7 +440,10 @@ class DQN:
                 self.q_target.load_state_dict(self.q.state_dict())
         if not losses:
             return {}
-        return {"loss": float(np.mean(losses)), "epsilon": self.epsilon()}
+        out = {"loss": float(np.mean(losses)), "epsilon": self.epsilon()}
+        if c.lr_decay_steps > 0:  # only then: every other run's metrics stay as they were
+            out["lr"] = self.learning_rate()
+        return out
 
     def _store(
         self,
@@ -495,6 +524,8 @@ class DQN:
             loss = loss + shield_margin_loss(q_next_online, mask, unsafe, acted_in, c.shield_margin)
         for p in self._parameters:  # optimizer.zero_grad(set_to_none=True), without its Python
             p.grad = None
+        if c.lr_decay_steps > 0:  # set from the decision count, so a resume needs nothing more
+            self.optimizer.param_groups[0]["lr"] = self.learning_rate()
         loss.backward()
         clip_grad_norm(self._parameters, c.max_grad_norm)
         adam_step(self.optimizer)
@@ -518,7 +549,7 @@ class DQN:
     # --- checkpoints ---------------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
         return {
-            "config": asdict(self.config),
+            "config": config_dict(self.config),
             "q": self.q.state_dict(),
             "q_target": self.q_target.state_dict(),
             "optimizer": self.optimizer.state_dict(),

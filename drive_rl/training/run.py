@@ -24,6 +24,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from drive_rl.agents.base import config_dict
 from drive_rl.config import Scenario
 from drive_rl.training.checkpoint import WallClockDue, save_checkpoint
 from drive_rl.training.evaluate import evaluate, summary_line
@@ -92,7 +93,7 @@ class Stepper(Protocol):
 
 
 def run_config_tables(settings: TrainSettings, agent_config: Any) -> dict[str, dict[str, Any]]:
-    return {"run": asdict(settings), "agent": asdict(agent_config)}
+    return {"run": asdict(settings), "agent": config_dict(agent_config)}
 
 
 class Run:
@@ -266,7 +267,7 @@ class Run:
             {
                 "agent": self.settings.agent,
                 "schedule": stepper.schedule,
-                "agent_config": asdict(self.agent_config),
+                "agent_config": config_dict(self.agent_config),
                 "scenario": self.settings.scenario,
                 # what the policy's inputs mean, so that eval on another scenario (or on another
                 # machine, where the training scenario's file is not) can refuse a mismatch
