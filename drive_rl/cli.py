@@ -14,10 +14,8 @@ from typing import Any
 
 from drive_rl import arguments as bounds
 from drive_rl.agents.registry import AGENT_NAMES, BASELINE_NAMES
-from drive_rl.errors import UserError
-from drive_rl.limits import DEFAULT_TRAIN_STEPS, EXIT_INTERRUPTED
-
-EXIT_USER_ERROR = 2
+from drive_rl.errors import ONE_LINE_PRINTED, UserError
+from drive_rl.limits import DEFAULT_TRAIN_STEPS, EXIT_INTERRUPTED, EXIT_USER_ERROR
 
 
 class _Parser(argparse.ArgumentParser):
@@ -462,6 +460,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         code = args.handler(args)
     except UserError as error:
         print(f"drive-rl: error: {error}", file=sys.stderr)
+        ONE_LINE_PRINTED.set()
         return EXIT_USER_ERROR
     except Terminated:
         _STOP["raised"] = True

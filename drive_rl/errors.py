@@ -3,11 +3,16 @@
 from __future__ import annotations
 
 import functools
+import threading
 import warnings
 from collections.abc import Callable
 from typing import Any, TypeVar
 
 F = TypeVar("F", bound=Callable[..., Any])
+
+ONE_LINE_PRINTED = threading.Event()
+"""Set once the command line has printed a UserError's line (a watchdog that ends the process
+itself prints it only when this is not set)."""
 
 
 class UserError(Exception):

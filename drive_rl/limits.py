@@ -10,6 +10,8 @@ SEED_MAX = 2**32 - 1
 """Seeds are 0 .. 2^32 - 1 (numpy's ``SeedSequence`` words, ``torch.manual_seed``)."""
 ENVS_MAX = 512
 """The most envs a run may have, even with ``--force-envs`` (each a worker process)."""
+EXIT_USER_ERROR = 2
+"""The exit code of a command that stopped on a user's mistake (or a lost cluster): one line."""
 EXIT_INTERRUPTED = 130
 """The exit code of a command stopped by Ctrl-C or SIGTERM after a clean stop (128 + SIGINT)."""
 DEFAULT_TRAIN_STEPS = 20_000

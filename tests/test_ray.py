@@ -440,3 +440,46 @@ def test_a_head_lost_mid_run_stops_it_in_one_line_and_it_resumes(tmp_path: Path)
     assert done.returncode == 0, done.stderr[-2000:]
     records = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
     assert max(r["step"] for r in records if r["kind"] == "episode") >= 395
+
+
+_HELD_UP = """
+import socket, sys, time
+from drive_rl.training import ray_cluster
+ray_cluster.HEAD_WATCH_S, ray_cluster.HEAD_STOP_WITHIN_S = 0.2, 1.0
+head = socket.create_server(("127.0.0.1", 0))
+address = f"127.0.0.1:{head.getsockname()[1]}"
+ray_cluster.start_head_watch(address, connected=lambda: True)
+time.sleep(0.6)  # the head answers: nothing happens
+print("answered", flush=True)
+head.close()  # the head lost
+if sys.argv[1] == "printed":  # the main thread stops the run in its line, as train does
+    time.sleep(1.0)
+    try:
+        ray_cluster.raise_if_head_lost()
+    except Exception as error:
+        print(f"drive-rl: error: {error}", file=sys.stderr, flush=True)
+        from drive_rl.errors import ONE_LINE_PRINTED
+        ONE_LINE_PRINTED.set()
+    time.sleep(2.0)  # past the watch's 1 s: it must not end the process
+    sys.exit(5)
+time.sleep(60)  # held up where no check of the pool runs (a call into Ray, say)
+"""
+
+
+@pytest.mark.parametrize("main_thread", ["held_up", "printed"])
+def test_the_head_watch_ends_a_held_up_run_in_one_line(main_thread: str) -> None:
+    """The head's watch thread (``ray_cluster._watch_head``) against a real TCP listener that
+    stops listening, as a killed head's GCS port does: a main thread held up anywhere is ended
+    within ``HEAD_STOP_WITHIN_S`` with the one line and exit code 2 (Ray's core worker would end
+    it 60 s after the loss with exit code 1: once seen in CI); a main thread that stops the run
+    in its line itself is left to exit as it does, and the line is not printed twice."""
+    done = subprocess.run(
+        [sys.executable, "-c", _HELD_UP, main_thread], capture_output=True, text=True, timeout=50
+    )
+    lines = done.stderr.strip().splitlines()
+    assert done.stdout.split() == ["answered"], done.stdout
+    assert len(lines) == 1 and lines[0].startswith(
+        "drive-rl: error: --ray: the Ray head 127.0.0.1:"
+    )
+    assert "does not answer" in lines[0], done.stderr
+    assert done.returncode == (2 if main_thread == "held_up" else 5)

@@ -12,7 +12,7 @@ import logging
 import os
 import signal
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -58,7 +58,8 @@ def _remember_head(address: str | None) -> None:
     """The head as this process reached it, for :func:`check_head`: Ray names its node by the
     machine's address even when told 127.0.0.1, and a private cluster's GCS listens on
     loopback too. Through Ray Client (``ray://``) no GCS address is known: nothing is checked."""
-    global _head
+    global _head, _lost
+    _lost = None
     if address is not None and "://" in address:
         return
     import ray
@@ -70,26 +71,103 @@ def _remember_head(address: str | None) -> None:
         _head = gcs
     else:
         _head = address
+    start_head_watch(_head)
+
+
+def start_head_watch(address: str, connected: Callable[[], bool] | None = None) -> None:
+    """Watch the head at ``address`` from a daemon thread (:func:`_watch_head`) while
+    ``connected()`` (by default: while this process is still joined to Ray, and to no other
+    head since)."""
+    import threading
+
+    global _watches
+    _watches += 1
+    if connected is None:
+        import ray
+
+        connected = ray.is_initialized
+    threading.Thread(
+        target=_watch_head, args=(address, _watches, connected), name="drive-rl ray head watch",
+        daemon=True,
+    ).start()  # fmt: skip
+
+
+HEAD_WATCH_S = 1.0
+"""How often the head's watch connects to its GCS port [s]."""
+HEAD_MISSES = 2
+"""Connections refused (or timed out) in a row after which the head counts as lost."""
+HEAD_STOP_WITHIN_S = 15.0
+"""After the head is lost, how long the main thread has to stop the run in its one line before
+the watch ends the process itself, with that line and exit code 2 [s]."""
+
+_lost: str | None = None
+"""The one line of a lost head, once it was seen lost (by :func:`check_head` or the watch)."""
+_watches = 0  # the watches started: an older one ends itself
 
 
 def check_head(timeout_s: float = 2.0) -> None:
     """Stop the run in one line when the cluster's head (its GCS) cannot be reached. Ray itself
     waits 60 s for a lost head, then ends the whole process with a C++ log line and exit code
     1; a pool that asks this when an actor fails stops first, with its checkpoints intact."""
-    import socket
-
     if _head is None:
         return
-    address = _head
+    if _lost is None and not _answers(_head, timeout_s):
+        _mark_lost(_head)
+    raise_if_head_lost()
+
+
+def raise_if_head_lost() -> None:
+    """The lost head's one line (a :class:`UserError`) once the head was seen lost; free."""
+    if _lost is not None:
+        raise UserError(_lost)
+
+
+def _answers(address: str, timeout_s: float) -> bool:
+    import socket
+
     host, _, port = address.rpartition(":")
     try:
         with socket.create_connection((host, int(port)), timeout=timeout_s):
-            return
+            return True
     except (OSError, ValueError):
-        raise UserError(
-            f"--ray: the Ray head {address} does not answer (stopped, or its machine lost); "
-            "stopping (resume from the last checkpoint with drive-rl train --resume)"
-        ) from None
+        return False
+
+
+def _mark_lost(address: str) -> None:
+    global _lost
+    _lost = (
+        f"--ray: the Ray head {address} does not answer (stopped, or its machine lost); "
+        "stopping (resume from the last checkpoint with drive-rl train --resume)"
+    )
+
+
+def _watch_head(address: str, watch: int, connected: Callable[[], bool]) -> None:
+    """A daemon thread's loop: connect to the head every ``HEAD_WATCH_S``; once it is lost,
+    give the main thread ``HEAD_STOP_WITHIN_S`` to stop the run in its line, or end the process.
+
+    The pool's own checks (:func:`raise_if_head_lost` in every wait, :func:`check_head` at an
+    actor's failure) stop a run within seconds where it waits on Ray. This covers the rest:
+    a main thread held up anywhere else would otherwise be ended by Ray's core worker 60 s
+    after the loss, with a C++ line and exit code 1 (seen once in CI, where is not known). Nothing written is lost by the hard exit: metrics.jsonl is flushed line by
+    line and checkpoints are written whole (a file renamed into place), so the last one resumes.
+    """
+    import sys
+
+    from drive_rl.errors import ONE_LINE_PRINTED
+    from drive_rl.limits import EXIT_USER_ERROR
+
+    misses = 0
+    while _lost is None:
+        time.sleep(HEAD_WATCH_S)
+        if watch != _watches or not connected():
+            return  # this process left that cluster (ray.shutdown, another head joined)
+        misses = 0 if _answers(address, HEAD_WATCH_S) else misses + 1
+        if misses >= HEAD_MISSES and _lost is None:
+            _mark_lost(address)
+    if ONE_LINE_PRINTED.wait(HEAD_STOP_WITHIN_S):
+        return  # the main thread stopped the run in its line: its exit is under way
+    print(f"drive-rl: error: {_lost}", file=sys.stderr, flush=True)
+    os._exit(EXIT_USER_ERROR)
 
 
 def _private_ray_folder() -> str:

@@ -21,9 +21,10 @@ new actor's env by replaying its episode's seed and actions, then sends the oper
 reaches the learner. Each restart is a ``worker_restart`` line in metrics.jsonl, as on local
 workers. Every wait is bounded, and SIGTERM or Ctrl-C ends it within seconds: the actors'
 answers get ``STOP_GRACE_S`` more (a step in flight finishes and the run stops at its clean
-point), then the wait ends with one line. A lost head (``ray_cluster.check_head``, at a failure
-and every ``HEAD_CHECK_S`` of a wait) stops the run in one line. Ray is an optional dependency
-(``pip install drive-rl[ray]``), imported only here and in ``ray_cluster.py``, when used.
+point), then the wait ends with one line. A lost head (``ray_cluster``: its watch thread, and
+``check_head`` at a failure and every ``HEAD_CHECK_S`` of a wait) stops the run in one line.
+Ray is an optional dependency (``pip install drive-rl[ray]``), imported only here and in
+``ray_cluster.py``, when used.
 """
 
 from __future__ import annotations
@@ -48,7 +49,7 @@ from drive_rl.training.recovery import MAX_FAILURES
 
 START_LIMIT_S = 120.0
 """The longest the pool waits for its actors to be placed and their envs built [s]."""
-HEAD_CHECK_S = 5.0  # how often a wait checks that the head still answers [s]
+HEAD_CHECK_S = 5.0  # how long a wait goes before it asks the head itself [s]
 
 STOP_GRACE_S = 5.0
 """After SIGTERM or Ctrl-C, how much longer the pool waits for its actors' answers [s]."""
@@ -287,6 +288,8 @@ class RayPool(BasePool):
         head_checked = time.monotonic()
         with signals_end_the_wait() as signals:
             while True:
+                if late:
+                    ray_cluster.raise_if_head_lost()  # as the head's watch saw it (1-2 s)
                 if late and time.monotonic() - head_checked > HEAD_CHECK_S:
                     ray_cluster.check_head()  # Ray sees its head lost 30-60 s late
                     head_checked = time.monotonic()
