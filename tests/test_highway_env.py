@@ -107,6 +107,7 @@ def test_observation_stays_in_space_for_whole_episodes(name: str) -> None:
                 "overspeed",
                 "short_headway",
                 "discomfort",
+                "standing",
             }
             assert np.isfinite(reward)
             done = terminated or truncated
