@@ -408,6 +408,7 @@ def train_sb3(
     import torch
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.logger import Logger
     from stable_baselines3.common.noise import NormalActionNoise
 
     torch.set_num_threads(1)
@@ -421,6 +422,7 @@ def train_sb3(
             kwargs["learning_starts"] = max(1, int(kwargs["learning_starts"] * steps / row.steps))
     cls = {"dqn": sb3.DQN, "ppo": sb3.PPO, "a2c": sb3.A2C, "ddpg": sb3.DDPG, "td3": sb3.TD3}
     model = cls[row.agent]("MlpPolicy", env, seed=seed, verbose=0, **kwargs)
+    model.set_logger(Logger(folder=None, output_formats=[]))  # no SB3-* folder left in /tmp
     limit = float("inf") if time_limit_s is None else time_limit_s
 
     class TimeLimit(BaseCallback):
