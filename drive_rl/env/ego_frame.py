@@ -32,22 +32,26 @@ def ego_frame(snapshot: TrafficSnapshot) -> EgoFrame:
     if _last and _last[0][0] is snapshot:
         return _last[0][1]
     ego, others = snapshot.ego, snapshot.others
-    # one array of the others' columns, each row contiguous (as separate arrays were)
-    columns = (
-        np.array([(o.x_m, o.y_m, o.heading_rad, o.speed_mps, o.length_m) for o in others])
-        .reshape(-1, 5)
-        .T.copy()
-    )
-    x, y, heading, speed, length = columns
-    cos_e, sin_e = np.cos(ego.heading_rad), np.sin(ego.heading_rad)
-    rel_x, rel_y = x - ego.x_m, y - ego.y_m
+    # The rotation in plain Python floats over the few vehicles around (the same operations,
+    # one by one, as numpy's on arrays: IEEE doubles; numpy's call cost on arrays this small
+    # was most of the frame's time); cos stays numpy's.
+    heading_e = ego.heading_rad
+    cos_e, sin_e = float(np.cos(heading_e)), float(np.sin(heading_e))
+    ex, ey = ego.x_m, ego.y_m
+    dx, dy = [], []
+    for other in others:
+        rx, ry = other.x_m - ex, other.y_m - ey
+        dx.append(rx * cos_e + ry * sin_e)
+        dy.append(-rx * sin_e + ry * cos_e)
+    heading = np.array([o.heading_rad for o in others], dtype=np.float64)
+    speed = np.array([o.speed_mps for o in others], dtype=np.float64)
     frame = EgoFrame(
-        dx=rel_x * cos_e + rel_y * sin_e,
-        dy=-rel_x * sin_e + rel_y * cos_e,
-        forward_mps=speed * np.cos(heading - ego.heading_rad),
+        dx=np.array(dx, dtype=np.float64),
+        dy=np.array(dy, dtype=np.float64),
+        forward_mps=speed * np.cos(heading - heading_e),
         heading=heading,
         speed=speed,
-        length_m=length,
+        length_m=np.array([o.length_m for o in others], dtype=np.float64),
     )
     _last[:] = [(snapshot, frame)]
     return frame

@@ -47,7 +47,7 @@ VEHICLE_FEATURES = 7
 LANE_SLOTS = 6  # (left, own, right) x (ahead, behind)
 SLOT_FEATURES = 4
 _FREE_SLOT = (0.0, 1.0, 0.0, 0.0)  # presence, gap, relative speed, closing rate
-_FREE_SLOTS = np.tile(_FREE_SLOT, LANE_SLOTS)  # read only
+_FREE_SLOTS = _FREE_SLOT * LANE_SLOTS
 
 
 ROUTE_LANE_FEATURES = 9  # (left, own, right) x (present, continues, distance)
@@ -83,46 +83,63 @@ def vehicle_rows(config: ObservationConfig) -> VehicleRows | None:
 def observe(snapshot: TrafficSnapshot, config: ObservationConfig) -> np.ndarray:
     if config.kind != "kinematics":
         return ttc_grid.observe_ttc_grid(snapshot, config)
+    # Built as one list of Python floats and made an array once: numpy's per-call cost on a
+    # few dozen values was most of the observation's time. The arithmetic is numpy's own
+    # (IEEE doubles, operation by operation); cos, sin and hypot stay numpy's, on arrays.
     ego = snapshot.ego
-    obs = np.zeros(observation_size(config), dtype=np.float64)
     v_max = config.max_speed_mps
     lanes = max(snapshot.lane_count - 1, 1)
-    obs[0] = ego.speed_mps / v_max
-    obs[1] = snapshot.target_speed_mps / v_max
-    obs[2] = ego.lane_index / lanes if snapshot.lane_count > 1 else 0.0
-    obs[3] = float(Maneuver.LANE_LEFT in snapshot.available)
-    obs[4] = float(Maneuver.LANE_RIGHT in snapshot.available)
-
-    slots_at = EGO_FEATURES + VEHICLE_FEATURES * config.vehicles
-    road_at = slots_at + (LANE_SLOTS * SLOT_FEATURES if config.lane_slots else 0)
-    if config.lane_slots:
-        obs[slots_at:road_at] = _FREE_SLOTS
-    obs[road_at:] = road_ahead(snapshot, config)
-
+    values: list[float] = [
+        ego.speed_mps / v_max,
+        snapshot.target_speed_mps / v_max,
+        ego.lane_index / lanes if snapshot.lane_count > 1 else 0.0,
+        float(Maneuver.LANE_LEFT in snapshot.available),
+        float(Maneuver.LANE_RIGHT in snapshot.available),
+    ]
+    slots: list[float] | tuple[float, ...] = _FREE_SLOTS if config.lane_slots else ()
+    kept = 0
     if snapshot.others:
         frame = ego_frame(snapshot)
         dx, dy, distance = frame.dx, frame.dy, np.hypot(frame.dx, frame.dy)
         seen = (np.isfinite(distance) & (distance <= config.range_m)).nonzero()[0]
         nearest = seen[distance[seen].argsort(kind="stable")][: config.vehicles]
         dh = frame.heading[nearest] - ego.heading_rad
-        cos_dh, sin_dh = np.cos(dh), np.sin(dh)
-        speed = frame.speed[nearest]
-        rows = obs[EGO_FEATURES : EGO_FEATURES + VEHICLE_FEATURES * len(nearest)]
-        rows = rows.reshape(len(nearest), VEHICLE_FEATURES)  # (K, 7), a view into obs
-        rows[:, 0] = 1.0
-        rows[:, 1] = dx[nearest] / config.range_m
-        rows[:, 2] = dy[nearest] / config.lateral_range_m
-        rows[:, 3] = (speed * cos_dh - ego.speed_mps) / v_max  # relative, ego frame
-        rows[:, 4] = speed * sin_dh / v_max
-        rows[:, 5] = cos_dh
-        rows[:, 6] = sin_dh
+        ego_speed, range_m, lateral_m = ego.speed_mps, config.range_m, config.lateral_range_m
+        for x, y, speed, cos_dh, sin_dh in zip(
+            dx[nearest].tolist(),
+            dy[nearest].tolist(),
+            frame.speed[nearest].tolist(),
+            np.cos(dh).tolist(),
+            np.sin(dh).tolist(),
+            strict=True,
+        ):
+            values += (
+                1.0,
+                x / range_m,
+                y / lateral_m,
+                (speed * cos_dh - ego_speed) / v_max,  # relative, ego frame
+                speed * sin_dh / v_max,
+                cos_dh,
+                sin_dh,
+            )
+        kept = len(nearest)
         if config.lane_slots:
             neighbours = lane_neighbours(snapshot, config.lane_width_m, config.range_m)
-            obs[slots_at:road_at] = _lane_slots(neighbours, ego.speed_mps, config)
+            slots = _lane_slots(neighbours, ego.speed_mps, config)
+    if kept < config.vehicles:
+        values += _ABSENT_ROW * (config.vehicles - kept)
+    values += slots
+    values += _road_ahead(snapshot, config)
     # Never let a simulator's sentinel or a NaN reach the policy: +-inf clip to +-1, NaN is 0.
+    # (Rounded to float32 first, then clipped: the same values as clipping the doubles first,
+    # rounding being monotonic and +-1 exact in float32.)
+    obs = np.array(values, dtype=np.float32)
     np.minimum(np.maximum(obs, -1.0, out=obs), 1.0, out=obs)  # np.clip, without its wrapper
     obs[np.isnan(obs)] = 0.0
-    return obs.astype(np.float32)
+    return obs
+
+
+_ABSENT_ROW = (0.0,) * VEHICLE_FEATURES
 
 
 class Neighbour(NamedTuple):
@@ -185,7 +202,7 @@ def _neighbours(
 
 def _lane_slots(
     neighbours: tuple[Neighbour | None, ...], ego_speed_mps: float, config: ObservationConfig
-) -> np.ndarray:
+) -> list[float]:
     """The (6 x 4) lane-slot block, flattened."""
     out: list[float] = []
     for slot, neighbour in enumerate(neighbours):
@@ -201,11 +218,15 @@ def _lane_slots(
             relative / config.max_speed_mps,
             max(closing, 0.0) / max(neighbour.gap_m, 1.0),  # 1/s: 1 = a collision within 1 s
         )
-    return np.array(out)
+    return out
 
 
 def road_ahead(snapshot: TrafficSnapshot, config: ObservationConfig) -> np.ndarray:
     """The road-ahead block (route lanes, signal, junction, speed limit), as configured."""
+    return np.asarray(_road_ahead(snapshot, config), dtype=np.float64)
+
+
+def _road_ahead(snapshot: TrafficSnapshot, config: ObservationConfig) -> list[float]:
     far = config.road_range_m
     parts: list[float] = []
     if config.route_lanes:
@@ -232,4 +253,4 @@ def road_ahead(snapshot: TrafficSnapshot, config: ObservationConfig) -> np.ndarr
         parts.append(min(max(snapshot.junction_distance_m, 0.0) / far, 1.0))
     if config.speed_limit:
         parts.append(snapshot.speed_limit_mps / config.max_speed_mps)
-    return np.asarray(parts, dtype=np.float64)
+    return parts

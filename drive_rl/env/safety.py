@@ -99,7 +99,11 @@ def safe_mask(
 
     Never empty: where nothing passes, the available longitudinal fallback stays (SLOWER,
     else IDLE), since braking is the best a behaviour planner can still ask for."""
-    available = snapshot.action_mask()
+    # (plain Python bools over the five maneuvers, one array at the end: numpy's per-element
+    # reads and writes on a (5,) array cost more than the checks themselves)
+    available = [False] * N_MANEUVERS
+    for m in snapshot.available:
+        available[m] = True
     slots = lane_neighbours(snapshot, observation.lane_width_m, observation.range_m)
     speed = snapshot.ego.speed_mps
     own = slots[_OWN]
@@ -109,7 +113,7 @@ def safe_mask(
             own is None or own.gap_m >= config.min_gap_m + config.headway_s * v
         )
 
-    passes = np.zeros(N_MANEUVERS, dtype=bool)
+    passes = [False] * N_MANEUVERS
     passes[Maneuver.IDLE] = keep_lane_at(speed)
     passes[Maneuver.FASTER] = keep_lane_at(speed + config.faster_gain_mps)
     passes[Maneuver.SLOWER] = True
@@ -118,7 +122,8 @@ def safe_mask(
     if config.lane_end_m > 0:
         for maneuver, lane in ((Maneuver.LANE_LEFT, 0), (Maneuver.LANE_RIGHT, 2)):
             target = snapshot.lanes_ahead[lane]
-            passes[maneuver] &= target.continues or target.distance_m > config.lane_end_m
+            if not (target.continues or target.distance_m > config.lane_end_m):
+                passes[maneuver] = False
     # Every maneuver but SLOWER keeps the target speed (FASTER raises it): the ego gets there,
     # so that is the speed it must be able to stop from, or clear a line or a junction at.
     keep_mps = snapshot.target_speed_mps
@@ -130,12 +135,12 @@ def safe_mask(
     )
     if config.signal_decel_mps2 > 0 and snapshot.signal is not None:
         for maneuver, target_mps in heading_for:
-            passes[maneuver] &= _signal_allows(snapshot.signal, speed, target_mps, config)
+            if not _signal_allows(snapshot.signal, speed, target_mps, config):
+                passes[maneuver] = False
     if config.junction_gap_s > 0 and config.signal_decel_mps2 > 0 and snapshot.junction_foes:
         for maneuver, target_mps in heading_for:
-            passes[maneuver] &= all(
-                gives_way(foe, speed, target_mps, config) for foe in snapshot.junction_foes
-            )
+            if not all(gives_way(foe, speed, target_mps, config) for foe in snapshot.junction_foes):
+                passes[maneuver] = False
     lowest = snapshot.lowest_speed_mps
     if config.trap_horizon_s > 0 and _trap_ahead(own, max(speed, lowest), lowest, config):
         changes = ((Maneuver.LANE_LEFT, _LEFT), (Maneuver.LANE_RIGHT, _RIGHT))
@@ -147,17 +152,16 @@ def safe_mask(
             and not _trap_ahead(slots[lead], lowest, lowest, config)
         ]
         if escapes:  # leave while a lane is open: later nothing avoids the leader
-            passes[:] = False
-            passes[escapes] = True
-    mask = available & passes
-    if not mask.any():
+            passes = [m in escapes for m in range(N_MANEUVERS)]
+    mask = [a and p for a, p in zip(available, passes, strict=True)]
+    if not any(mask):
         for maneuver in (Maneuver.SLOWER, Maneuver.IDLE):
             if available[maneuver]:
                 mask[maneuver] = True
                 break
         else:
-            mask = available.copy()
-    return mask
+            mask = available
+    return np.array(mask, dtype=bool)
 
 
 def _trap_ahead(

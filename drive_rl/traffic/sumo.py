@@ -276,6 +276,7 @@ class SumoBackend:
         # that edge reaches along the route is fixed by the network and the route (SUMO
         # recomputes it only when the ego's edge changes); only its occupancy moves.
         self._best_lanes: dict[str, dict[str, Any]] = {}
+        self._lane_plans: dict[str, tuple[LaneAhead | float, ...]] = {}  # (``_lane_plan``)
 
     # --- the TrafficBackend contract ---------------------------------------------------------
     def reset(self, seed: int) -> TrafficSnapshot:
@@ -888,8 +889,8 @@ class SumoBackend:
             signal = _next_signal(vehicle.getNextTLS(EGO_ID))
         self._next_tls = signal
         signal_ahead = None
+        now_s = ls.simulation.getTime()
         if signal is not None:
-            now_s = ls.simulation.getTime()
             switch_in_s = max(0.0, ls.trafficlight.getNextSwitch(signal[0]) - now_s)
             signal_ahead = SignalAhead(
                 distance_m=max(0.0, signal[2]),
@@ -899,7 +900,7 @@ class SumoBackend:
                 red_in_s=self._red_in_s(ls, signal, switch_in_s),
             )
         return TrafficSnapshot(
-            time_s=self._episode_time_s(ls),
+            time_s=round(now_s - self._depart_time_s, 3),  # as ``_episode_time_s``
             ego=ego_state,
             others=tuple(others),
             available=available,
@@ -929,14 +930,21 @@ class SumoBackend:
         """Left, own and right lane along the route (``vehicle.getBestLanes``): how far the ego
         can drive in each before it must have left it, and whether that reaches the route's
         end. In a junction the lanes are those of the edge it leads to."""
-        best = self._best_lanes.get(lane_id)
-        if best is None:
-            best = {entry[0]: entry for entry in ls.vehicle.getBestLanes(EGO_ID)}
-            self._best_lanes[lane_id] = best
         in_junction = road.startswith(":")
-        if in_junction:
-            lane_id = self._lane_after_junction(ls, lane_id) or lane_id
-            position_m = 0.0
+        if not in_junction:
+            # Off junctions the three lanes follow from the lane alone (its ``getBestLanes``,
+            # kept): worked out once per lane, only the distance left moves with the ego.
+            plan = self._lane_plans.get(lane_id)
+            if plan is None:
+                plan = self._lane_plans[lane_id] = self._lane_plan(ls, lane_id)
+            left, own, right = (
+                LaneAhead(True, False, max(0.0, p - position_m)) if isinstance(p, float) else p
+                for p in plan
+            )
+            return left, own, right
+        best = self._best_lanes_of(ls, lane_id)
+        lane_id = self._lane_after_junction(ls, lane_id) or lane_id
+        position_m = 0.0
         edge, _, index_text = lane_id.rpartition("_")
         # The lanes that reach farthest are the ones that continue (SUMO looks a few edges or
         # about 3 km ahead; a valid route has at least one lane through).
@@ -945,7 +953,7 @@ class SumoBackend:
         for offset in (1, 0, -1):  # SUMO's lane index grows to the left
             neighbour = f"{edge}_{int(index_text) + offset}"
             entry = best.get(neighbour)
-            if entry is None and in_junction and not edge.startswith(":"):
+            if entry is None and not edge.startswith(":"):
                 # Inside a junction getBestLanes lists only the lane the connection leads to;
                 # the lanes beside it on the next edge are read from the network instead.
                 found.append(self._lane_beyond_junction(ls, edge, neighbour))
@@ -957,6 +965,32 @@ class SumoBackend:
             left_m = max(0.0, float(entry[1]) - position_m)
             found.append(LaneAhead(True, continues, math.inf if continues else left_m))
         return found[0], found[1], found[2]
+
+    def _best_lanes_of(self, ls: Any, lane_id: str) -> dict[str, Any]:
+        """``vehicle.getBestLanes`` by lane, read on the ego's first time in ``lane_id``."""
+        best = self._best_lanes.get(lane_id)
+        if best is None:
+            best = {entry[0]: entry for entry in ls.vehicle.getBestLanes(EGO_ID)}
+            self._best_lanes[lane_id] = best
+        return best
+
+    def _lane_plan(self, ls: Any, lane_id: str) -> tuple[LaneAhead | float, ...]:
+        """Left, own and right lane of ``lane_id`` (not a junction's) as ``_lanes_ahead`` gives
+        them: a ``LaneAhead`` where it is the same wherever the ego is on the lane (absent,
+        or continuing), else how far that lane reaches along the route [m]."""
+        best = self._best_lanes_of(ls, lane_id)
+        edge, _, index_text = lane_id.rpartition("_")
+        farthest_m = max((float(entry[1]) for entry in best.values()), default=0.0)
+        plan: list[LaneAhead | float] = []
+        for offset in (1, 0, -1):  # SUMO's lane index grows to the left
+            entry = best.get(f"{edge}_{int(index_text) + offset}")
+            if entry is None:
+                plan.append(NO_LANE)
+            elif float(entry[1]) >= farthest_m - 1.0:
+                plan.append(LaneAhead(True, True, math.inf))
+            else:
+                plan.append(float(entry[1]))
+        return tuple(plan)
 
     def _junction_foes(self, ls: Any, signal: SignalAhead | None) -> tuple[JunctionFoe, ...]:
         """Vehicles approaching a conflict with the ego's path in the junctions within the
