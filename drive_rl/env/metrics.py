@@ -11,7 +11,6 @@ where the ego has a route). ``score`` and its factors ``score_*`` are the drivin
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
@@ -83,19 +82,29 @@ OPTIONAL_ROWS = (
 
 def ahead_in_lane(
     snapshot: TrafficSnapshot, half_lane_m: float = 2.0
-) -> Iterator[tuple[float, VehicleState]]:
+) -> tuple[tuple[float, VehicleState], ...]:
     """(gap [m] bumper to bumper, at least 0; the vehicle) for each vehicle ahead of the ego
     within ``half_lane_m`` of its heading line: the geometry of the time to collision here and of
-    the reward's short headway."""
+    the reward's short headway (worked out once per snapshot: both read the same)."""
+    if _last_ahead and _last_ahead[0][0] is snapshot and _last_ahead[0][1] == half_lane_m:
+        return _last_ahead[0][2]
     ego = snapshot.ego
     cos_e, sin_e = math.cos(ego.heading_rad), math.sin(ego.heading_rad)
+    found = []
     for other in snapshot.others:
         rx, ry = other.x_m - ego.x_m, other.y_m - ego.y_m
         dx = rx * cos_e + ry * sin_e
         dy = -rx * sin_e + ry * cos_e
         if dx <= 0.0 or abs(dy) > half_lane_m:
             continue
-        yield max(dx - (ego.length_m + other.length_m) / 2.0, 0.0), other
+        found.append((max(dx - (ego.length_m + other.length_m) / 2.0, 0.0), other))
+    ahead = tuple(found)
+    _last_ahead[:] = [(snapshot, half_lane_m, ahead)]
+    return ahead
+
+
+_last_ahead: list[tuple[TrafficSnapshot, float, tuple[tuple[float, VehicleState], ...]]] = []
+"""The last snapshot's vehicles ahead in the ego's lane (the info's TTC and the reward's)."""
 
 
 def time_to_collision_s(snapshot: TrafficSnapshot, half_lane_m: float = 2.0) -> float:

@@ -100,23 +100,25 @@ def observe(snapshot: TrafficSnapshot, config: ObservationConfig) -> np.ndarray:
     kept = 0
     if snapshot.others:
         frame = ego_frame(snapshot)
-        dx, dy, distance = frame.dx, frame.dy, np.hypot(frame.dx, frame.dy)
-        seen = (np.isfinite(distance) & (distance <= config.range_m)).nonzero()[0]
-        nearest = seen[distance[seen].argsort(kind="stable")][: config.vehicles]
-        dh = frame.heading[nearest] - ego.heading_rad
-        ego_speed, range_m, lateral_m = ego.speed_mps, config.range_m, config.lateral_range_m
-        for x, y, speed, cos_dh, sin_dh in zip(
-            dx[nearest].tolist(),
-            dy[nearest].tolist(),
-            frame.speed[nearest].tolist(),
-            np.cos(dh).tolist(),
-            np.sin(dh).tolist(),
-            strict=True,
+        # the nearest first, ties in the others' order (numpy's stable argsort, as before)
+        distance = np.hypot(frame.dx, frame.dy).tolist()
+        range_m = config.range_m
+        nearest = sorted(
+            (i for i, d in enumerate(distance) if math.isfinite(d) and d <= range_m),
+            key=distance.__getitem__,
+        )[: config.vehicles]
+        dx, dy = frame.dx.tolist(), frame.dy.tolist()
+        speeds, headings = frame.speed.tolist(), frame.heading.tolist()
+        dh = np.array([headings[i] for i in nearest]) - ego.heading_rad
+        ego_speed, lateral_m = ego.speed_mps, config.lateral_range_m
+        for i, cos_dh, sin_dh in zip(
+            nearest, np.cos(dh).tolist(), np.sin(dh).tolist(), strict=True
         ):
+            speed = speeds[i]
             values += (
                 1.0,
-                x / range_m,
-                y / lateral_m,
+                dx[i] / range_m,
+                dy[i] / lateral_m,
                 (speed * cos_dh - ego_speed) / v_max,  # relative, ego frame
                 speed * sin_dh / v_max,
                 cos_dh,
