@@ -1,7 +1,7 @@
 """Profile SUMO DrivingEnv decisions: where a decision's time goes (cProfile).
 
     .venv/bin/python tools/profile_sumo.py [--scenario sumo-highway] [--decisions 500]
-        [--top 25] [--sort tottime|cumulative] [--resets] [--out profile.pstats]
+        [--top 25] [--sort tottime|cumulative] [--resets] [--out profile.pstats] [--parts]
 
 First, unprofiled, the split of a decision's CPU time: inside SUMO's ``simulation.step`` and
 everything else (the backend's reads and Python, observation, reward, info), per decision.
@@ -12,6 +12,11 @@ functions by self time (``tottime``, where the time is spent) and by cumulative 
 our functions lead to it). libsumo's own calls show as ``{built-in method ...}`` rows: that is
 the time spent inside SUMO.
 
+``--parts``: instead, the env's own per-decision functions (observation, shield, ego frame,
+lane slots, reward terms, time to collision) timed one by one on the snapshots of ``--decisions``
+seeded decisions, their per-snapshot caches cleared before each call: CPU microseconds a call,
+the best of 9 passes (run it with ``PYTHONPATH`` on two trees to compare them).
+
 Not a test: figures depend on the machine and on what else runs on it.
 """
 
@@ -20,6 +25,7 @@ from __future__ import annotations
 import argparse
 import cProfile
 import io
+import math
 import os
 import pstats
 import sys
@@ -75,6 +81,69 @@ def split(scenario: str, decisions: int, seed: int) -> tuple[float, float, float
     return cpu / decisions, sumo / decisions, wall / decisions
 
 
+def parts(scenario: str, decisions: int, seed: int) -> None:
+    """``--parts``: CPU microseconds per call of the env's pure per-decision functions."""
+    import numpy as np
+
+    from drive_rl.env import ego_frame, metrics, observation, reward, safety
+    from drive_rl.env.driving_env import DrivingEnv
+
+    env = DrivingEnv(scenario)
+    rng = np.random.default_rng(seed)
+    env.reset(seed=seed)
+    snapshots = []
+    for _ in range(decisions):
+        _obs, _r, terminated, truncated, info = env.step(int(rng.integers(0, 5)))
+        snapshots.append(info["snapshot"])
+        if terminated or truncated:
+            env.reset()
+    env.close()
+    config = env.scenario
+    obs, period_s = config.observation, config.episode.decision_period_s
+    # (the per-snapshot caches, where the tree has them: an older one may lack some)
+    caches = [
+        getattr(module, name, [])
+        for module, name in (
+            (ego_frame, "_last"),
+            (observation, "_last_slots"),
+            (metrics, "_last_ahead"),
+        )
+    ]
+
+    def timed(call: Callable[..., object]) -> float:
+        best = math.inf
+        for _ in range(9):
+            spent = 0.0
+            for snapshot in snapshots:
+                for cache in caches:
+                    cache.clear()
+                start = time.process_time()
+                call(snapshot)
+                spent += time.process_time() - start
+            best = min(best, spent)
+        return 1e6 * best / len(snapshots)
+
+    rows = {
+        "observe (with the ego frame, lane slots)": lambda s: observation.observe(s, obs),
+        "safe_mask (with the ego frame, lane slots)": lambda s: safety.safe_mask(
+            s, config.safety, obs
+        ),
+        "ego_frame": ego_frame.ego_frame,
+        "lane_neighbours (with the ego frame)": lambda s: observation.lane_neighbours(
+            s, obs.lane_width_m, obs.range_m
+        ),
+        "reward_terms": lambda s: reward.reward_terms(s, snapshots[0], period_s, config.reward),
+        "time_to_collision_s": metrics.time_to_collision_s,
+    }
+    others = sum(len(s.others) for s in snapshots) / len(snapshots)
+    print(
+        f"scenario {scenario}: {len(snapshots)} snapshots, {others:.1f} other vehicles each; "
+        f"CPU us a call (best of 9 passes); load average {_load()}"
+    )
+    for label, call in rows.items():
+        print(f"  {label:44s} {timed(call):8.2f}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenario", default="sumo-highway")
@@ -84,7 +153,13 @@ def main() -> None:
     parser.add_argument("--sort", choices=("tottime", "cumulative", "both"), default="both")
     parser.add_argument("--resets", action="store_true", help="profile episode resets too")
     parser.add_argument("--out", type=Path, help="also write the raw profile (pstats) here")
+    parser.add_argument(
+        "--parts", action="store_true", help="time the env's own functions one by one instead"
+    )
     args = parser.parse_args()
+    if args.parts:
+        parts(args.scenario, args.decisions, args.seed)
+        return
 
     import numpy as np
 
