@@ -95,6 +95,8 @@ def test_bench_sumo_resets_pairs_the_same_episodes() -> None:
 def test_profile_sumo_names_where_a_decision_goes() -> None:
     out = _run(str(TOOLS / "profile_sumo.py"), "--decisions", "5", "--top", "5")
     assert "ms per decision" in out and "simulation_step" in out and "by cumulative" in out
+    parts = _run(str(TOOLS / "profile_sumo.py"), "--parts", "--decisions", "5")
+    assert "CPU us a call" in parts and "safe_mask" in parts and "time_to_collision_s" in parts
 
 
 def test_profile_highway_names_where_a_decision_goes() -> None:
