@@ -223,12 +223,8 @@ def _lane_slots(
     return out
 
 
-def road_ahead(snapshot: TrafficSnapshot, config: ObservationConfig) -> np.ndarray:
-    """The road-ahead block (route lanes, signal, junction, speed limit), as configured."""
-    return np.asarray(_road_ahead(snapshot, config), dtype=np.float64)
-
-
 def _road_ahead(snapshot: TrafficSnapshot, config: ObservationConfig) -> list[float]:
+    """The road-ahead block (route lanes, signal, junction, speed limit), as configured."""
     far = config.road_range_m
     parts: list[float] = []
     if config.route_lanes:
