@@ -148,8 +148,9 @@ def _watch_head(address: str, watch: int, connected: Callable[[], bool]) -> None
     The pool's own checks (:func:`raise_if_head_lost` in every wait, :func:`check_head` at an
     actor's failure) stop a run within seconds where it waits on Ray. This covers the rest:
     a main thread held up anywhere else would otherwise be ended by Ray's core worker 60 s
-    after the loss, with a C++ line and exit code 1 (seen once in CI, where is not known). Nothing written is lost by the hard exit: metrics.jsonl is flushed line by
-    line and checkpoints are written whole (a file renamed into place), so the last one resumes.
+    after the loss, with a C++ line and exit code 1 (seen once in CI, where is not known).
+    Nothing written is lost by the hard exit: metrics.jsonl is flushed line by line and
+    checkpoints are written whole (a file renamed into place), so the last one resumes.
     """
     import sys
 
