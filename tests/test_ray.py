@@ -483,3 +483,52 @@ def test_the_head_watch_ends_a_held_up_run_in_one_line(main_thread: str) -> None
     )
     assert "does not answer" in lines[0], done.stderr
     assert done.returncode == (2 if main_thread == "held_up" else 5)
+
+
+_PRIVATE = """
+import json, os, pathlib
+from drive_rl.training import ray_cluster
+ray_cluster.connect(None)
+import ray
+
+@ray.remote(num_cpus=0)
+def where():
+    return ray.util.get_node_ip_address()
+
+node = ray.nodes()[0]
+ports = {
+    int(ray.get_runtime_context().gcs_address.rpartition(":")[2]),
+    node["NodeManagerPort"], node["ObjectManagerPort"],
+}
+listening = {}
+for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+    for row in pathlib.Path(table).read_text().splitlines()[1:]:
+        local, state = row.split()[1], row.split()[3]
+        host, port = local.split(":")
+        if state == "0A" and int(port, 16) in ports:
+            listening.setdefault(int(port, 16), []).append(host)
+print(json.dumps({
+    "gcs": ray.get_runtime_context().gcs_address, "task": ray.get(where.remote()),
+    "listening": listening, "folder": str(pathlib.Path(os.environ["RAY_AUTH_TOKEN_PATH"]).parent),
+}))
+"""
+_LOOPBACK = {"0100007F", "0000000000000000FFFF00000100007F", "00000000000000000000000001000000"}
+
+
+def test_a_private_cluster_is_on_loopback_only_and_leaves_nothing(tmp_path: Path) -> None:
+    """``--ray`` with no address (``ray_cluster.connect(None)``) on a fresh machine: Ray's own
+    servers (GCS, raylet, object manager) listen on 127.0.0.1 only and a task runs on a node
+    named 127.0.0.1 (before, the machine's own address, listening on every interface); no token
+    is written into the home, and the cluster's folder is gone after the process exits."""
+    home = tmp_path / "home"
+    home.mkdir()
+    env = {k: v for k, v in os.environ.items() if not k.startswith("RAY_")} | {"HOME": str(home)}
+    done = subprocess.run(
+        [sys.executable, "-c", _PRIVATE], capture_output=True, text=True, timeout=120, env=env
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    seen = json.loads(done.stdout.strip().splitlines()[-1])
+    assert seen["gcs"].startswith("127.0.0.1:") and seen["task"] == "127.0.0.1", seen
+    assert len(seen["listening"]) == 3, seen
+    assert all(set(hosts) <= _LOOPBACK for hosts in seen["listening"].values()), seen
+    assert not (home / ".ray").exists() and not Path(seen["folder"]).exists()

@@ -24,7 +24,15 @@ _head: str | None = None
 
 def connect(address: str | None) -> None:
     """Join a Ray cluster (``auto``, ``HOST:PORT`` or ``ray://HOST:PORT``), or, with no address
-    (``local``), start one on this machine bound to 127.0.0.1. Once per process."""
+    (``local``), start one on this machine bound to 127.0.0.1. Once per process.
+
+    Told ``_node_ip_address="127.0.0.1"``, Ray 2.60 still names its node by the machine's own
+    address and its servers listen on every interface, unless ``RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER``
+    is 0 (as on macOS: one node, every Ray process on loopback). A private cluster is one node,
+    so it is set (a value the user set stays) before Ray is imported; a Ray this process imported
+    before keeps its own setting."""
+    if address in (None, "", "local"):
+        os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
     try:
         import ray
     except ImportError:
