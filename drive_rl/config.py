@@ -120,16 +120,16 @@ class RewardConfig:
     term 1 then, else 0; 0: not rewarded."""
     standing: float = 0.0
     """Weight of standing or driving slowly where the way ahead is free: term ``1 - speed /
-    standing_mps`` where that is positive, but 0 while a vehicle is ahead in the ego's lane
-    within ``standing_free_m``, or a red, yellow or give-way signal has its stop line that
-    close, or a junction foe the ego must give way to is listed, or the ego's lane ends that
-    close; a cost of waiting now, where the stall (``outcomes.stall_s``) comes a minute or more
-    later. 0: not rewarded."""
+    standing_mps`` where that is positive, but 0 while the next signal ahead is red or yellow
+    (at any distance), or a vehicle is ahead in the ego's lane within ``standing_free_m``, or a
+    give-way signal has its stop line that close, or a junction foe the ego must give way to is
+    listed, or the ego's lane ends that close; a cost of waiting now, where the stall
+    (``outcomes.stall_s``) comes a minute or more later. 0: not rewarded."""
     standing_mps: float = field(default=5.0, metadata=_range(0.0, 50.0, open_lo=True))
     """Speed at and above which the standing term is 0 [m/s]."""
     standing_free_m: float = field(default=30.0, metadata=_range(0.0, 1000.0, open_lo=True))
-    """How far ahead the way must be free (of a vehicle, a stop line that holds the ego, its
-    lane's end) for the standing term to count [m]."""
+    """How far ahead the way must be free (of a vehicle, a give-way stop line, its lane's end)
+    for the standing term to count [m]."""
     speed_range_mps: tuple[float, float] = (20.0, 30.0)
     """Forward speeds mapped linearly to a high_speed term of 0 and 1 [m/s]."""
     normalize: bool = True

@@ -92,7 +92,9 @@ def test_standing_costs_only_where_the_way_ahead_is_free() -> None:
         ("yellow", 10.0, 0.0),
         ("yield", 10.0, 0.0),  # a green that gives way: waiting may be the rule
         ("green", 10.0, 1.0),  # a protected green: nothing to wait for
-        ("red", 50.0, 1.0),  # a red farther than standing_free_m: drive up to it
+        ("red", 150.0, 0.0),  # a red at any distance: no cost that teaches creeping into it
+        ("yellow", 150.0, 0.0),
+        ("yield", 50.0, 1.0),  # a give-way green farther than standing_free_m: drive up to it
     ]:
         signal = SignalAhead(distance_m=distance, state=state)
         assert standing(dataclasses.replace(free, signal=signal)) == expected, (state, distance)

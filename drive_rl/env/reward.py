@@ -84,19 +84,21 @@ def _short_headway(snapshot: TrafficSnapshot, headway_s: float, half_lane_m: flo
     return _unit(1.0 - nearest / (ego.speed_mps * headway_s))
 
 
-_HOLDING_SIGNALS = ("red", "yellow", "yield")  # a stop line the ego may have to wait at
-
-
 def _standing(snapshot: TrafficSnapshot, standing_mps: float, free_m: float) -> float:
-    """``1 - speed / standing_mps`` clipped to [0, 1] where the way ahead is free for
-    ``free_m``: no vehicle ahead in the ego's lane (``metrics.ahead_in_lane``), no red, yellow
-    or give-way stop line, no listed junction foe the ego gives way to, its own lane not ending
-    (a lane change to wait for); else 0, since waiting there may be what the rules ask."""
+    """``1 - speed / standing_mps`` clipped to [0, 1] where the way ahead is free: no red or
+    yellow signal ahead at any distance (a cost 33 m before a red taught creeping into it:
+    docs/generalisation.md), and for ``free_m`` no vehicle ahead in the ego's lane
+    (``metrics.ahead_in_lane``), no give-way stop line, no listed junction foe the ego gives way
+    to, its own lane not ending (a lane change to wait for); else 0, since waiting there may be
+    what the rules ask."""
     ego = snapshot.ego
     if ego.speed_mps >= standing_mps:
         return 0.0
     signal = snapshot.signal
-    if signal is not None and signal.state in _HOLDING_SIGNALS and signal.distance_m < free_m:
+    if signal is not None and (
+        signal.state in ("red", "yellow")
+        or (signal.state == "yield" and signal.distance_m < free_m)
+    ):
         return 0.0
     if any(foe.ego_yields for foe in snapshot.junction_foes):
         return 0.0
