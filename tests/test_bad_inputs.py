@@ -179,6 +179,27 @@ def test_bad_input_is_refused_in_one_line(
     assert not marker.exists()
 
 
+def test_a_local_scenario_folder_without_its_file_is_named(tmp_path, monkeypatch, capfd) -> None:
+    """``--scenario NAME`` where ./scenarios/NAME/ holds SUMO files but no scenario.toml: the
+    error names that file (before: "unknown scenario 'NAME'" and the shipped list, as if the
+    folder were not there)."""
+    folder = tmp_path / "scenarios" / "half-done"
+    folder.mkdir(parents=True)
+    (folder / "traffic.rou.xml").write_text("<routes/>\n")
+    monkeypatch.chdir(tmp_path)
+    for argv in (
+        ["scenario", "check", "half-done"],
+        ["train", "--scenario", "half-done", *TINY.split()],
+    ):
+        capfd.readouterr()
+        assert main([word.format(tmp=tmp_path) for word in argv]) == 2
+        lines = capfd.readouterr().err.strip().splitlines()
+        assert lines == [
+            f"drive-rl: error: {folder.resolve() / 'scenario.toml'}: no such scenario file"
+        ]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["scenarios"]
+
+
 # --- what a kill leaves for the next run ----------------------------------------------------------
 def _train(*args: str) -> int:
     return main(["train", "--eval-episodes", "0", "--record-every", "0", "--no-progress", *args])

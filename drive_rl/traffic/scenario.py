@@ -82,6 +82,9 @@ def scenario_file(name_or_path: str | Path) -> Path:
     local = local_scenario(text)
     if local is not None:
         return local
+    folder = LOCAL_SCENARIOS / text
+    if Path(text).name == text and text not in ("", ".", "..") and folder.is_dir():
+        return folder.resolve() / SCENARIO_FILE  # read: "no such scenario file", naming it
     known = ", ".join(shipped) or "none"
     raise ScenarioError(
         f"unknown scenario {text!r} (shipped: {known}; none by that name in "

@@ -153,9 +153,51 @@ def iter_xml(path: Path, where: str) -> Iterator[tuple[str, dict[str, str], int]
 _ELEMENTS: dict[tuple[str, int, int], tuple[tuple[str, dict[str, str], int], ...]] = {}
 
 
-def check_xml(path: Path, where: str) -> None:
-    """Refuse broken or DOCTYPE/entity XML without keeping its elements (networks are large)."""
-    _parse_xml(path, where, lambda *_: None)
+def check_xml(path: Path, where: str, roots: Sequence[str] = ()) -> None:
+    """Refuse broken or DOCTYPE/entity XML without keeping its elements (networks are large);
+    with ``roots``, also a file of another known kind (see :func:`check_root`)."""
+    found: list[str] = []
+
+    def on_element(tag: str, _attributes: dict[str, str], _line: int) -> None:
+        if not found:
+            found.append(tag)
+
+    _parse_xml(path, where, on_element)
+    if roots:
+        check_root(path, found[0] if found else "", where, roots)
+
+
+_ROOT_KINDS = {
+    "nodes": "a netconvert node file",
+    "edges": "a netconvert edge file",
+    "connections": "a netconvert connection file",
+    "types": "a netconvert edge-type file",
+    "net": "a SUMO network",
+    "routes": "a route file",
+    "additional": "an additional file",
+    "configuration": "a SUMO configuration",
+    "sumoConfiguration": "a SUMO configuration",
+    "netconvertConfiguration": "a netconvert configuration",
+    "netgenerateConfiguration": "a netgenerate configuration",
+}
+"""Root elements that say what kind of SUMO file a file is; SUMO and netconvert read elements
+by name whatever the root, so a file of another kind is ignored without a word (a node file
+given as routes: no traffic at all)."""
+
+
+def check_root(path: Path, root: str, where: str, accepted: Sequence[str]) -> None:
+    """Refuse a file whose root element marks it as another kind than ``accepted`` (the first
+    is the expected kind); a root element not in ``_ROOT_KINDS`` is left to SUMO."""
+    if root in _ROOT_KINDS and root not in accepted:
+        raise ScenarioError(
+            f"{where}: {path.name} is {_ROOT_KINDS[root]} (root element <{root}>), not "
+            f"{_ROOT_KINDS[accepted[0]]} (<{accepted[0]}>)"
+        )
+
+
+def root_element(path: Path, where: str) -> str:
+    """The tag of the root element of ``path`` ("" for a document without one)."""
+    return next((tag for tag, _, _ in iter_xml(path, where)), "")
 
 
 # --- options -----------------------------------------------------------------------------------
@@ -473,7 +515,7 @@ def compile_network(scenario: Scenario) -> Path:
         if relative is None:
             continue
         path = scenario.resolve(relative, f"sumo.{key}")
-        check_xml(path, f"{scenario.path}: sumo.{key}")
+        check_xml(path, f"{scenario.path}: sumo.{key}", roots=(key,))
         args += [flag, str(path)]
         contents += [flag.encode(), path.read_bytes()]
     binary = sumo_binary("netconvert")
@@ -741,9 +783,13 @@ def prepare(scenario: Scenario, checked: bool = False) -> SumoInputs:
             net_path, tuple(routes), tuple(additional), options, edges, dropped, begin_s or 0.0
         )
     for i, path in enumerate(routes):
-        refuse_output_elements(path, f"{source}: sumo.routes[{i}]")
+        where = f"{source}: sumo.routes[{i}]"
+        refuse_output_elements(path, where)
+        check_root(path, root_element(path, where), where, ("routes", "additional"))
     for i, path in enumerate(additional):
-        refuse_output_elements(path, f"{source}: sumo.additional[{i}]")
+        where = f"{source}: sumo.additional[{i}]"
+        refuse_output_elements(path, where)
+        check_root(path, root_element(path, where), where, ("additional", "routes"))
     net = read_net(net_path)
     check_route_edges(routes, net)
     edges = ego_route(scenario, net, routes)
