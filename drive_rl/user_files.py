@@ -28,9 +28,9 @@ _KINDS = {
 def read_user_text(
     path: Path, kind: str, limit_bytes: int = TEXT_LIMIT_BYTES, error: type = UserError
 ) -> str:
-    """The UTF-8 text of ``path``, a regular file of at most ``limit_bytes``; otherwise an
-    ``error`` (a ``UserError``) naming the file and what is wrong with it. Never blocks: the file
-    is opened non-blocking and checked before a byte is read."""
+    """The UTF-8 text of ``path`` (without a leading byte-order mark), a regular file of at most
+    ``limit_bytes``; otherwise an ``error`` (a ``UserError``) naming the file and what is wrong
+    with it. Never blocks: the file is opened non-blocking and checked before a byte is read."""
     try:
         fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
     except FileNotFoundError:
@@ -51,11 +51,14 @@ def read_user_text(
     if len(data) > limit_bytes:
         raise error(f"{path}: larger than {limit_bytes // 1024} KiB, too large for a {kind}")
     try:
-        return data.decode("utf-8")
+        text = data.decode("utf-8")
     except UnicodeDecodeError as failure:
         raise error(
             f"{path}: cannot read: not UTF-8 text ({failure.reason} at byte {failure.start})"
         ) from None
+    # a byte-order mark, as Windows editors write one: tomllib reads it as "Invalid statement
+    # (at line 1, column 1)"; SUMO's XML readers skip it, so the TOML files do too
+    return text.removeprefix("\ufeff")
 
 
 def check_regular(path: Path, kind: str) -> None:

@@ -27,6 +27,7 @@ from drive_rl.cli import main
 
 DATA = Path(__file__).resolve().parent / "data"
 BAD = DATA / "bad"
+ROOT = DATA.parents[1]
 CASES: list[dict[str, Any]] = tomllib.loads((BAD / "cases.toml").read_text())["case"]
 TINY = "--steps 4 --eval-episodes 0 --record-every 0 --no-progress --out {tmp}/out"
 
@@ -198,6 +199,20 @@ def test_a_local_scenario_folder_without_its_file_is_named(tmp_path, monkeypatch
             f"drive-rl: error: {folder.resolve() / 'scenario.toml'}: no such scenario file"
         ]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["scenarios"]
+
+
+def test_a_scenario_file_with_a_byte_order_mark_is_read(tmp_path) -> None:
+    """A scenario saved by an editor that writes a UTF-8 byte-order mark reads as without one
+    (before: "invalid TOML: Invalid statement (at line 1, column 1)")."""
+    from drive_rl.traffic.scenario import load_scenario
+
+    shipped = ROOT / "scenarios" / "sumo-arterial" / "scenario.toml"
+    folder = tmp_path / "arterial"
+    shutil.copytree(shipped.parent, folder)
+    (folder / "scenario.toml").write_bytes(b"\xef\xbb\xbf" + shipped.read_bytes())
+    marked = load_scenario(folder)
+    plain = load_scenario(shipped.parent)
+    assert (marked.name, marked.sumo, marked.safety) == (plain.name, plain.sumo, plain.safety)
 
 
 # --- what a kill leaves for the next run ----------------------------------------------------------
