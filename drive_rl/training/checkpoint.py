@@ -127,6 +127,11 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
             reason = "weights_only refuses anything but tensors and plain data" + (
                 f": {detail[0][:100]}" if detail else ""
             )
+        if "zip archive" in reason or isinstance(error, EOFError):  # cut short (a copy, a disk)
+            reason = reason.partition(". This is an internal miniz error")[0]  # torch's advice
+            raise UserError(
+                f"{path}: not a drive-rl checkpoint: truncated or damaged ({reason[:120]})"
+            ) from None
         raise UserError(
             f"{path}: not a drive-rl checkpoint (refused to load: {reason[:160]})"
         ) from None
