@@ -783,11 +783,16 @@ def prepare(scenario: Scenario, checked: bool = False) -> SumoInputs:
             net_path, tuple(routes), tuple(additional), options, edges, dropped, begin_s or 0.0
         )
     for i, path in enumerate(routes):
-        where = f"{source}: sumo.routes[{i}]"
+        where = _listed_at(
+            source, sumo.sumocfg, "route-files", "routes", i, len(routes), len(sumo.routes)
+        )
         refuse_output_elements(path, where)
         check_root(path, root_element(path, where), where, ("routes", "additional"))
     for i, path in enumerate(additional):
-        where = f"{source}: sumo.additional[{i}]"
+        where = _listed_at(
+            source, sumo.sumocfg, "additional-files", "additional", i, len(additional),
+            len(sumo.additional),
+        )  # fmt: skip
         refuse_output_elements(path, where)
         check_root(path, root_element(path, where), where, ("additional", "routes"))
     net = read_net(net_path)
@@ -798,6 +803,17 @@ def prepare(scenario: Scenario, checked: bool = False) -> SumoInputs:
     return SumoInputs(
         net_path, tuple(routes), tuple(additional), options, edges, dropped, begin_s or 0.0
     )
+
+
+def _listed_at(
+    source: Path, sumocfg: str | None, option: str, key: str, i: int, n: int, own: int
+) -> str:
+    """Where the ``i``-th of ``n`` route (additional) files was named: the ``.sumocfg``'s option,
+    whose files come first, or the scenario's ``sumo.KEY`` list (the last ``own``)."""
+    first_own = n - own
+    if sumocfg is not None and i < first_own:
+        return f"{source}: sumo.sumocfg {sumocfg}: {option}"
+    return f"{source}: sumo.{key}[{i - first_own}]"
 
 
 # --- what `drive-rl scenario check` runs on top of prepare() -------------------------------------
