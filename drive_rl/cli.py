@@ -443,6 +443,34 @@ def _keep_torch_out_of_the_temp_folder() -> None:
     os.environ.setdefault("TORCHINDUCTOR_CACHE_DIR", str(cache_dir() / "torchinductor"))
 
 
+EXIT_STDOUT_GONE = 128 + 13
+"""The reader of the output went away (``drive-rl scenario list | head -3``): the code of a
+process that SIGPIPE ended, as ``yes | head`` gives, without Python's traceback."""
+
+
+def _stdout_gone() -> bool:
+    """Whether stdout is a pipe whose reader closed it (poll reports an error on its write end);
+    if so, stdout is pointed at /dev/null, so that nothing more (the exit's flush) tries it."""
+    import contextlib
+    import os
+    import select
+
+    try:
+        fd = sys.stdout.fileno()
+        poller = select.poll()
+        poller.register(fd, select.POLLOUT)
+        events = poller.poll(0)
+    except (OSError, ValueError, AttributeError):  # no stdout, or not one with a descriptor
+        return False
+    if not any(event & select.POLLERR for _, event in events):
+        return False
+    with contextlib.suppress(OSError, ValueError):
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, fd)
+        os.close(devnull)
+    return True
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     import signal
 
@@ -470,6 +498,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         _STOP["raised"] = True
         print("drive-rl: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
+    except BrokenPipeError:
+        if not _stdout_gone():
+            raise  # a pipe to a worker, not the reader of the output
+        return EXIT_STDOUT_GONE
     finally:
         if previous is not None:
             if _STOP["raised"]:

@@ -85,3 +85,45 @@ def test_ray_takes_the_same_optional_address_in_train_sweep_and_benchmark() -> N
         assert parser.parse_args([*command, "--ray"]).ray == "local"  # a private Ray
         assert parser.parse_args([*command, "--ray", "127.0.0.1:6390"]).ray == "127.0.0.1:6390"
         assert parser.parse_args(command).ray is None
+
+
+def _into_a_closed_pipe(*args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
+    """The CLI in a process whose stdout is a pipe nobody reads any more (``| head -3`` once
+    head has its lines), unbuffered (``PYTHONUNBUFFERED=1``, as many containers set it), so
+    that the first print meets the closed pipe."""
+    import os
+
+    read_end, write_end = os.pipe()
+    os.close(read_end)
+    try:
+        return subprocess.run(
+            [sys.executable, "-m", "drive_rl", *args],
+            stdout=write_end,
+            stderr=subprocess.PIPE,
+            text=True,
+            cwd=cwd,
+            env={**os.environ, "PYTHONUNBUFFERED": "1", "HOME": str(cwd)},
+            timeout=120,
+            check=False,
+        )
+    finally:
+        os.close(write_end)
+
+
+def test_output_into_a_closed_pipe_stops_without_a_traceback_and_keeps_the_results(
+    tmp_path: Path,
+) -> None:
+    """``drive-rl scenario list | head -3`` printed a BrokenPipeError traceback; ``eval ... |
+    head`` also lost its results file, written after the table. Now: the exit code of a process
+    SIGPIPE ended (141), nothing on stderr, the results written first."""
+    listed = _into_a_closed_pipe("scenario", "list", cwd=tmp_path)
+    assert (listed.returncode, listed.stderr) == (141, "")
+    results = tmp_path / "idle.json"
+    evaluated = _into_a_closed_pipe(
+        "eval", "--policy", "idle", "--episodes", "1", "--json", str(results), cwd=tmp_path
+    )
+    assert (evaluated.returncode, evaluated.stderr.strip()) == (
+        141,
+        "evaluating idle on highway: 1 episodes ...",
+    ), evaluated.stderr
+    assert "idle" in results.read_text()

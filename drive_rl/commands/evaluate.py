@@ -305,13 +305,7 @@ def eval_command(args: argparse.Namespace) -> int:
         Path(args.record) if args.record else None,
         shield=getattr(args, "shield", None),
     )
-    print(format_table({label: r["metrics"] for label, r in report["policies"].items()}))
-    print(f"(shield {report['shield']}, on {report['scenario']})")
     report["settings"] = over_seeds(candidates, report)
-    if report["settings"]:
-        print(
-            "\n" + format_interval_table({k: v["metrics"] for k, v in report["settings"].items()})
-        )
     if json_path is None and run_dirs:  # beside the first run directory, never over a file
         stamp = time.strftime("%Y%m%d-%H%M%S")
         json_path = run_dirs[0] / "eval" / f"cli-{stamp}.json"
@@ -319,8 +313,15 @@ def eval_command(args: argparse.Namespace) -> int:
         while json_path.exists():
             suffix += 1
             json_path = run_dirs[0] / "eval" / f"cli-{stamp}-{suffix}.json"
-    if json_path is not None:
+    if json_path is not None:  # before the tables: an output cut short (`| head`) loses nothing
         write_json(json_path, report)
+    print(format_table({label: r["metrics"] for label, r in report["policies"].items()}))
+    print(f"(shield {report['shield']}, on {report['scenario']})")
+    if report["settings"]:
+        print(
+            "\n" + format_interval_table({k: v["metrics"] for k, v in report["settings"].items()})
+        )
+    if json_path is not None:
         print(f"results: {json_path}")
     else:
         print("(pass --json FILE to keep these results)")
