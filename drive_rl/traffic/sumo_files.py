@@ -590,6 +590,10 @@ def _straight_on(net: Any, start: Any, limit: int = 200) -> list[Any]:
     return edges
 
 
+EGO_VCLASS = "passenger"
+"""The ego's vehicle class: its type is a copy of SUMO's ``DEFAULT_VEHTYPE`` (traffic/sumo.py)."""
+
+
 def ego_route(scenario: Scenario, net: Any, route_files: Sequence[Path]) -> tuple[str, ...]:
     """The ego's edges, checked: known edges, each connected to the next."""
     sumo = scenario.sumo
@@ -622,7 +626,7 @@ def ego_route(scenario: Scenario, net: Any, route_files: Sequence[Path]) -> tupl
             edges = tuple(e.getID() for e in _straight_on(net, start))
         else:
             path, _cost = net.getShortestPath(
-                start, net.getEdge(sumo.ego_end_edge), vClass="passenger"
+                start, net.getEdge(sumo.ego_end_edge), vClass=EGO_VCLASS
             )
             if not path:
                 raise ScenarioError(
@@ -635,11 +639,24 @@ def ego_route(scenario: Scenario, net: Any, route_files: Sequence[Path]) -> tupl
     for name in edges:
         if not net.hasEdge(name):
             raise ScenarioError(f"{source}: {key}: unknown edge {name!r}")
+    for name in edges:
+        edge = net.getEdge(name)
+        if not edge.allows(EGO_VCLASS):
+            allowed = sorted(set().union(*(lane.getPermissions() for lane in edge.getLanes())))
+            shown = ", ".join(allowed[:6]) + (", ..." if len(allowed) > 6 else "")
+            raise ScenarioError(
+                f"{source}: {key}: edge {name!r} is closed to the ego (a {EGO_VCLASS} car): "
+                f"its lanes allow {shown or 'no vehicle class'}"
+            )
     for a, b in itertools.pairwise(edges):
-        if net.getEdge(b) not in net.getEdge(a).getOutgoing():
+        links = net.getEdge(a).getOutgoing().get(net.getEdge(b), [])
+        if not any(
+            c.getFromLane().allows(EGO_VCLASS) and c.getToLane().allows(EGO_VCLASS) for c in links
+        ):
             raise ScenarioError(
                 f"{source}: {key}: the ego's route is not connected: no "
                 f"connection from edge {a!r} to {b!r}"
+                + (f" that a {EGO_VCLASS} car may use" if links else "")
             )
     return tuple(edges)
 

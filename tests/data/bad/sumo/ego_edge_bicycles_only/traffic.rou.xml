@@ -1,0 +1,3 @@
+<routes>
+    <route id="main" edges="ab bc"/>
+</routes>
