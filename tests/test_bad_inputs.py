@@ -330,3 +330,19 @@ def test_a_worker_refused_while_starting_reports_one_line_through_the_pool(
     assert done.returncode == 0, done.stderr
     assert "refused: x.toml: highway.env_id: 'parking-v0' is not one of" in done.stdout
     assert done.stderr.strip() == "", done.stderr
+
+
+def test_resuming_a_run_whose_scenario_file_moved_names_the_run(tmp_path, monkeypatch, capfd):
+    """A run trained on a scenario file that has since moved: the error says it is the run's
+    scenario and how to go on (before: "no such scenario file", as for a mistyped --scenario)."""
+    mine = tmp_path / "mine.toml"
+    mine.write_text((ROOT / "scenarios" / "highway.toml").read_text())
+    monkeypatch.chdir(tmp_path)
+    assert _train("--scenario", str(mine), "--steps", "4", "--out", str(tmp_path / "run")) == 0
+    mine.rename(tmp_path / "moved.toml")
+    capfd.readouterr()
+    assert main(["train", "--resume", str(tmp_path / "run"), "--steps", "8"]) == 2
+    lines = capfd.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("drive-rl: error: "), lines
+    assert f"config.toml: run.scenario: {mine} is gone" in lines[0]
+    assert "put it back there to resume" in lines[0]

@@ -109,6 +109,7 @@ def train_command(args: argparse.Namespace) -> int:
             overrides["steps"] = args.steps
         settings = settings_from_checkpoint(state, **overrides)
         settings.check()  # a run's config.toml is a file the user may have edited
+        _refuse_moved_scenario(settings.scenario, run_dir)
         # it may have changed since the run began
         scenario = _checked_scenario(settings, remote=getattr(args, "ray", None) is not None)
         config_cls, agent_cls = get_agent(settings.agent)
@@ -185,6 +186,19 @@ def train_command(args: argparse.Namespace) -> int:
         print(format_table({settings.agent: result.final_eval["metrics"]}))
     print(f"run directory: {run_dir}")
     return 0
+
+
+def _refuse_moved_scenario(scenario: str, run_dir: Path) -> None:
+    """A run keeps its scenario's absolute path: one moved or deleted since is named as the
+    run's (before: only "no such scenario file", as if the user had mistyped a --scenario)."""
+    for entry in scenario.split(","):
+        path = Path(entry)
+        if path.is_absolute() and not path.exists():
+            raise UserError(
+                f"{run_dir / 'config.toml'}: run.scenario: {path} is gone (moved or deleted "
+                "since the run began); put it back there to resume the run (drive-rl eval RUN "
+                "--scenario ... evaluates its checkpoints elsewhere)"
+            )
 
 
 def _checked_scenario(settings: Any, *, remote: bool) -> Any:
