@@ -495,3 +495,50 @@ def test_workers_of_a_killed_trainer_end_quietly(short_scenario: Path, tmp_path:
     finally:
         for pid, _ in _group(trainer.pid):
             os.kill(pid, signal.SIGKILL)
+
+
+_LIBSUMO_FAILS_IN_THE_WORKER = """
+import functools
+import gymnasium as gym
+import numpy as np
+from drive_rl.training.local_pool import _raise_worker_errors
+from drive_rl.training.worker_env import quiet_worker
+
+
+class Failing(gym.Env):
+    observation_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
+    action_space = gym.spaces.Discrete(2)
+
+    def reset(self, *, seed=None, options=None):
+        import libsumo
+
+        libsumo.vehicle.getSpeed("ego")  # no simulation loaded: libsumo's FatalTraCIError
+
+
+if __name__ == "__main__":
+    vector = gym.vector.AsyncVectorEnv([Failing], context="forkserver", worker=quiet_worker)
+    vector._raise_if_errors = functools.partial(_raise_worker_errors, vector)
+    try:
+        vector.reset(seed=0)
+    except Exception as error:
+        print(type(error).__name__, "|", error)
+    vector.close(terminate=True)
+"""
+
+
+def test_a_libsumo_error_in_a_worker_reaches_the_trainer(tmp_path: Path) -> None:
+    """A real libsumo exception raised in a pool's worker (they hold a SWIG pointer and cannot
+    be pickled): it reaches the trainer as a WorkerError with its type and message. Before, the
+    worker's error queue failed to pickle it and the trainer waited for the report for good."""
+    import subprocess
+    import sys
+
+    script = tmp_path / "fails.py"
+    script.write_text(_LIBSUMO_FAILS_IN_THE_WORKER)
+    done = subprocess.run(
+        [sys.executable, str(script)], capture_output=True, text=True, timeout=60, check=False
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    kind, _, message = done.stdout.strip().splitlines()[-1].partition(" | ")
+    assert kind == "WorkerError", done.stdout
+    assert message == "libsumo.libsumo.FatalTraCIError: A network was not yet constructed."

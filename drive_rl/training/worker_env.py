@@ -201,10 +201,38 @@ def quiet_worker(*args: Any) -> None:
     ``finally``)."""
     from gymnasium.vector.async_vector_env import _async_worker
 
+    index, env_fn, pipe, parent_pipe, shared_memory, error_queue, *rest = args
     try:
-        _async_worker(*args)
+        _async_worker(
+            index, env_fn, pipe, parent_pipe, shared_memory, PicklableErrors(error_queue), *rest
+        )
     except (EOFError, ConnectionError):
         os._exit(0)
+
+
+class WorkerError(RuntimeError):
+    """An env worker's error that could not be sent back as it was (its type and message)."""
+
+
+class PicklableErrors:
+    """A worker's error queue (gymnasium's ``error_queue``), but an error that cannot be
+    pickled is put as a :class:`WorkerError` with its type's name and its message.
+
+    libsumo's exceptions hold a SWIG pointer (``FatalTraCIError``, ``TraCIException``): the
+    queue's feeder thread failed to pickle them, printed that in the worker, and the trainer,
+    told by the pipe that the step failed, waited on the queue for a report that never came
+    (until the pool's step limit, 300 s)."""
+
+    def __init__(self, queue: Any) -> None:
+        self._queue = queue
+
+    def put(self, item: tuple[int, type, Any, str]) -> None:
+        index, kind, value, trace = item
+        try:
+            pickle.dumps((kind, value))
+        except Exception:  # any failure to pickle: sent as text
+            kind, value = WorkerError, f"{kind.__module__}.{kind.__qualname__}: {value}"
+        self._queue.put((index, kind, value, trace))
 
 
 @dataclass(frozen=True)
