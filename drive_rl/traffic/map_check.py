@@ -77,7 +77,7 @@ def _check_sumo_scenario(scenario: Scenario) -> CheckedScenario:
     summary = (
         f"ok: {scenario.name} ({scenario.path}): net {inputs.net.name}, "
         f"{_count(normal_edges, 'edge')}; ego route {_count(len(inputs.ego_edges), 'edge')}, "
-        f"{route_m:.0f} m, {'/'.join(map(str, lanes))} lanes, "
+        f"{route_m:.0f} m, {'/'.join(map(str, lanes))} lane{'' if lanes == [1] else 's'}, "
         f"{_count(signals, 'traffic light')}; {traffic}"
     )
     notes: tuple[str, ...] = ()
