@@ -202,10 +202,9 @@ def quiet_worker(*args: Any) -> None:
     from gymnasium.vector.async_vector_env import _async_worker
 
     index, env_fn, pipe, parent_pipe, shared_memory, error_queue, *rest = args
+    errors: Any = PicklableErrors(error_queue)  # the worker only puts to it
     try:
-        _async_worker(
-            index, env_fn, pipe, parent_pipe, shared_memory, PicklableErrors(error_queue), *rest
-        )
+        _async_worker(index, env_fn, pipe, parent_pipe, shared_memory, errors, *rest)
     except (EOFError, ConnectionError):
         os._exit(0)
 
