@@ -65,6 +65,18 @@ def test_scenario_check_warns_when_the_duration_is_shorter_than_the_route_needs(
     assert not [n for n in enough.notes if n.startswith("warning")]
 
 
+def test_scenario_check_notes_the_road_rules_the_shield_leaves_unchecked(tmp_path: Path) -> None:
+    """A scenario with a signal on the ego's route and no ``[safety]`` section: ``--shield on``
+    would not check its stop line (``signal_decel_mps2 = 0``), and check says so; once the key
+    is set, no note."""
+    bare = check(_signal_copy(tmp_path / "bare", 80.0))
+    (note,) = [n for n in bare.notes if "signal_decel_mps2" in n]
+    assert note.startswith("note: ") and "1 traffic light" in note and "\n" not in note
+    path = _signal_copy(tmp_path / "set", 80.0)
+    path.write_text(path.read_text() + "\n[safety]\nsignal_decel_mps2 = 3.5\n")
+    assert not [n for n in check(path).notes if "signal_decel_mps2" in n]
+
+
 def test_the_random_baseline_plays_the_same_episode_for_a_seed_however_many_run(
     short_scenario: Path,
 ) -> None:

@@ -5,7 +5,10 @@ commands call)."""
 
 from __future__ import annotations
 
+import itertools
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 from drive_rl.config import Scenario
 from drive_rl.errors import ScenarioError
@@ -95,8 +98,40 @@ def _check_sumo_scenario(scenario: Scenario) -> CheckedScenario:
             f"plus up to {red_s:.0f} s of red at its signals ({driving_s + red_s:.0f} s in all); "
             "an episode that meets every red ends at the time limit, no success",
         )
+    notes += _unchecked_road_rules(scenario, signals, _lanes_end(net, inputs.ego_edges))
     notes += (f"success: {_SUCCESS_MEANS[scenario.outcomes.success or 'route']}",)
     return CheckedScenario(scenario, summary, notes)
+
+
+def _lanes_end(net: Any, edges: Sequence[str]) -> bool:
+    """Whether a lane of the ego's route does not lead on along it (a turn-only lane, a lane
+    that ends): a lane change into it ends the episode as "lane ended"."""
+    for here, there in itertools.pairwise(edges):
+        following = net.getEdge(there)
+        for lane in net.getEdge(here).getLanes():
+            if not any(c.getTo() is following for c in lane.getOutgoing()):
+                return True
+    return False
+
+
+def _unchecked_road_rules(scenario: Scenario, signals: int, lanes_end: bool) -> tuple[str, ...]:
+    """Notes on the road rules the shield leaves unchecked at their defaults (0), on a route
+    where they apply: a shield turned on (``--shield on``) then lets the ego run a red light or
+    change into a lane that ends, which a user does not expect of it."""
+    safety = scenario.safety
+    notes: tuple[str, ...] = ()
+    if signals and safety.signal_decel_mps2 == 0:
+        notes += (
+            f"note: {scenario.path}: safety.signal_decel_mps2 = 0: the shield (--shield on) "
+            f"does not check the stop lines of the route's {_count(signals, 'traffic light')} "
+            "(sumo-arterial sets 3.5)",
+        )
+    if lanes_end and safety.lane_end_m == 0:
+        notes += (
+            f"note: {scenario.path}: safety.lane_end_m = 0: the shield (--shield on) does not "
+            "check lane changes into lanes that end on the route (sumo-arterial sets 200)",
+        )
+    return notes
 
 
 _SUCCESS_MEANS = {
