@@ -255,6 +255,16 @@ def test_a_corrupt_newest_checkpoint_falls_back_to_the_previous(trained_run, tmp
     assert "latest.pt is not a complete checkpoint" in capfd.readouterr().err
 
 
+def test_a_runs_checkpoints_folder_names_its_newest_checkpoint(trained_run) -> None:
+    """``drive-rl eval RUN/checkpoints`` is ``eval RUN`` (before: "not a run directory ... (no
+    checkpoints/)", pointing at the very folder that holds them)."""
+    from drive_rl.training.rundir import run_checkpoint
+
+    run_dir, path, state = run_checkpoint(trained_run / "checkpoints")
+    assert run_dir == trained_run and path == run_checkpoint(trained_run)[1]
+    assert state["loop"]["decisions"] == 20
+
+
 def test_default_checkpoint_interval_is_a_tenth_of_a_short_budget(tmp_path) -> None:
     from drive_rl.training.checkpoint import default_checkpoint_every
 

@@ -231,12 +231,15 @@ def run_checkpoint(
     target: str | Path, may_differ: Collection[str] = ()
 ) -> tuple[Path, Path, dict[str, Any]]:
     """``(run directory, checkpoint file, checkpoint)`` for a run directory (its newest complete
-    checkpoint) or a checkpoint file in one's ``checkpoints/``, with the run's ``config.toml``
+    checkpoint; its ``checkpoints/`` folder named instead: the same) or a checkpoint file in one's
+    ``checkpoints/``, with the run's ``config.toml``
     checked against it (``may_differ``: [run] keys it may hold other values for). A file's
     run directory without a ``config.toml`` is accepted: the checkpoint alone decides."""
     from drive_rl.training.checkpoint import load_checkpoint, newest_checkpoint
 
     path = Path(target)
+    if path.is_dir() and path.name == "checkpoints" and not (path / "checkpoints").is_dir():
+        path = path.parent  # RUN/checkpoints names the run's newest checkpoint, as RUN does
     if path.is_dir():
         folder = path / "checkpoints"
         if not folder.is_dir():
