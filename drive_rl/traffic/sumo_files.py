@@ -130,7 +130,25 @@ def _parse_xml(path: Path, where: str, on_element: Any) -> None:
         message = xml.parsers.expat.ErrorString(error.code)
         raise ScenarioError(
             f"{path} line {error.lineno} column {error.offset + 1}: malformed XML: {message}"
+            f"{_not_utf8_hint(path, error.lineno)}"
         ) from None
+
+
+def _not_utf8_hint(path: Path, line: int) -> str:
+    """Why expat found an invalid token, where the line's bytes are not UTF-8 (a file saved as
+    Latin-1 that declares no encoding, which XML then takes for UTF-8); else nothing."""
+    with path.open("rb") as stream:
+        for number, raw in enumerate(stream, 1):
+            if number == line:
+                try:
+                    raw.decode("utf-8")
+                except UnicodeDecodeError as bad:
+                    return (
+                        f" (not UTF-8: byte 0x{raw[bad.start]:02x}; save the file as UTF-8, or "
+                        'declare its encoding: <?xml version="1.0" encoding="ISO-8859-1"?>)'
+                    )
+                return ""
+    return ""
 
 
 def iter_xml(path: Path, where: str) -> Iterator[tuple[str, dict[str, str], int]]:

@@ -1,0 +1,4 @@
+<routes>
+    <!-- Straße nach München -->
+    <route id="main" edges="ab bc"/>
+</routes>
