@@ -68,6 +68,10 @@ class ObservationConfig:
     """Add the distance to the next junction on the route."""
     speed_limit: bool = True
     """Add the speed limit where the ego is."""
+    trap_inputs: bool = False
+    """Add the slow-leader trap (4 inputs, env/observation.py): how much slower than the ego's
+    lowest target speed its leader drives, the time until that gap closes at the lowest speed,
+    and whether each neighbour lane is open. Off: every layout stays as it was."""
     road_range_m: float = field(default=200.0, metadata=_range(0.0, 5000.0, open_lo=True))
     """Normalisation of the distances to a lane's end, a stop line, a junction [m]; farther
     reads 1."""

@@ -19,6 +19,14 @@ Layout (flat, float32, every entry in [-1, 1]):
                             1 = unknown)
       junction (1):         distance to the next junction (1 = none within range)
       speed_limit (1):      the speed limit where the ego is
+    trap (4, with ``trap_inputs``, off by default): the slow-leader trap of a lowest target speed
+                       (``snapshot.lowest_speed_mps``; 0 on SUMO, where these read "no trap"):
+                       how much slower than that lowest speed the own-lane leader drives
+                       (0 = not slower, or none), the time until the gap to it closes at the
+                       lowest speed (/ 10 s; 1 = 10 s or more, or never), and whether the lane to
+                       the left / right is open: present, its leader and follower at least 2 m
+                       and 2 s to collision at the current speeds, its leader not itself such a
+                       slower one within 10 s at the lowest speed
 Distances are normalised by ``range_m`` / ``lateral_range_m`` (road ahead: ``road_range_m``),
 speeds by ``max_speed_mps``. highway-env fills the road ahead where it means something (a
 merge lane that ends) and reads "open road" elsewhere: lanes that continue, no signal, no junction.
@@ -53,6 +61,10 @@ _FREE_SLOTS = _FREE_SLOT * LANE_SLOTS
 ROUTE_LANE_FEATURES = 9  # (left, own, right) x (present, continues, distance)
 SIGNAL_FEATURES = 6
 _SWITCH_SCALE_S = 60.0
+TRAP_FEATURES = 4  # leader's speed below the lowest target, time to close, left open, right open
+_TRAP_SCALE_S = 10.0  # the time to close is read over this, and a lane's leader within it traps
+_OPEN_GAP_M = 2.0  # a neighbour lane is open with its leader and follower this far at least
+_OPEN_TTC_S = 2.0  # ... and this long to collision at the current speeds (highway-teacher's check)
 
 
 def _road_size(config: ObservationConfig) -> int:
@@ -61,6 +73,7 @@ def _road_size(config: ObservationConfig) -> int:
         + SIGNAL_FEATURES * config.traffic_signal
         + int(config.junction)
         + int(config.speed_limit)
+        + TRAP_FEATURES * config.trap_inputs
     )
 
 
@@ -97,6 +110,7 @@ def observe(snapshot: TrafficSnapshot, config: ObservationConfig) -> np.ndarray:
         float(Maneuver.LANE_RIGHT in snapshot.available),
     ]
     slots: list[float] | tuple[float, ...] = _FREE_SLOTS if config.lane_slots else ()
+    neighbours: tuple[Neighbour | None, ...] = (None,) * LANE_SLOTS
     kept = 0
     if snapshot.others:
         frame = ego_frame(snapshot)
@@ -125,13 +139,16 @@ def observe(snapshot: TrafficSnapshot, config: ObservationConfig) -> np.ndarray:
                 sin_dh,
             )
         kept = len(nearest)
-        if config.lane_slots:
+        if config.lane_slots or config.trap_inputs:
             neighbours = lane_neighbours(snapshot, config.lane_width_m, config.range_m)
+        if config.lane_slots:
             slots = _lane_slots(neighbours, ego.speed_mps, config)
     if kept < config.vehicles:
         values += _ABSENT_ROW * (config.vehicles - kept)
     values += slots
     values += _road_ahead(snapshot, config)
+    if config.trap_inputs:
+        values += _trap(snapshot, neighbours, config)
     # Never let a simulator's sentinel or a NaN reach the policy: +-inf clip to +-1, NaN is 0.
     # (Rounded to float32 first, then clipped: the same values as clipping the doubles first,
     # rounding being monotonic and +-1 exact in float32.)
@@ -252,3 +269,32 @@ def _road_ahead(snapshot: TrafficSnapshot, config: ObservationConfig) -> list[fl
     if config.speed_limit:
         parts.append(snapshot.speed_limit_mps / config.max_speed_mps)
     return parts
+
+
+def _trap(
+    snapshot: TrafficSnapshot, neighbours: tuple[Neighbour | None, ...], config: ObservationConfig
+) -> list[float]:
+    """The trap block (see the module's docstring): what a policy needs to leave a lane before a
+    leader slower than the ego's lowest target speed boxes it in (issue 27)."""
+    lowest, speed = snapshot.lowest_speed_mps, snapshot.ego.speed_mps
+    leader = neighbours[2]
+    deficit, closes = 0.0, 1.0
+    if leader is not None and leader.forward_mps < lowest:
+        deficit = (lowest - leader.forward_mps) / config.max_speed_mps
+        closes = min(leader.gap_m / (lowest - leader.forward_mps) / _TRAP_SCALE_S, 1.0)
+    out = [deficit, closes]
+    for maneuver, lead in ((Maneuver.LANE_LEFT, 0), (Maneuver.LANE_RIGHT, 4)):
+        ahead, behind = neighbours[lead], neighbours[lead + 1]
+        open_ = maneuver in snapshot.available
+        if ahead is not None:
+            open_ = open_ and _keeps_clear(ahead.gap_m, speed - ahead.forward_mps)
+            if ahead.forward_mps < lowest:  # a slower one there too: reached at the lowest speed?
+                open_ = open_ and ahead.gap_m >= (lowest - ahead.forward_mps) * _TRAP_SCALE_S
+        if behind is not None:
+            open_ = open_ and _keeps_clear(behind.gap_m, behind.forward_mps - speed)
+        out.append(float(open_))
+    return out
+
+
+def _keeps_clear(gap_m: float, closing_mps: float) -> bool:
+    return gap_m >= _OPEN_GAP_M and (closing_mps <= 0.0 or gap_m / closing_mps >= _OPEN_TTC_S)
