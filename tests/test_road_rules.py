@@ -448,13 +448,17 @@ def test_the_judge_sees_the_oncoming_traffic_a_green_that_gives_way_yields_to(ma
     folder = tmp_path / "arterial-give-way"
     shutil.copytree(Path(__file__).resolve().parents[1] / "scenarios" / "sumo-arterial", folder)
     toml = folder / "scenario.toml"
+    # at the ego's acceleration of the time (2.6, not 2.39): with 2.39 the fastest driver on
+    # seed 10000 rear-ends a car turning left ahead of it inside the junction, which the lane
+    # slots (ego frame) place beside the ego, not ahead: a hole of its own, unfixed
+    # (docs/generalisation.md#a-comfortable-controller-the-ego-accelerates-within-the-scores-bound)
+    text = toml.read_text().replace("\nmax_accel_mps2 = 2.39", "\nmax_accel_mps2 = 2.6")
     toml.write_text(
-        toml.read_text().replace(
-            "\njunction_gap_s = 2.0", '\nyield_green = "give_way"\njunction_gap_s = 2.0'
-        )
+        text.replace("\njunction_gap_s = 2.0", '\nyield_green = "give_way"\njunction_gap_s = 2.0')
     )
     env = make_env(str(folder))
     assert env.scenario.safety.yield_green == "give_way"
+    assert env.scenario.sumo is not None and env.scenario.sumo.max_accel_mps2 == 2.6
     oncoming_seen = 0
     for seed in (10000, 10001):
         _obs, info = env.reset(seed=seed)

@@ -448,9 +448,57 @@ _DIGESTS = {
 }
 
 
+_RECORDED_ACCEL_MPS2 = 2.6
+"""The ego's ``max_accel_mps2`` when the digests were recorded: ``sumo-arterial`` and
+``sumo-grid`` have accelerated within the driving score's comfort bound since (2.39), so the
+digest drives them at the recorded value, a guard of the backend, not of the scenario's value."""
+
+
 @pytest.mark.parametrize("name", sorted(_DIGESTS))
 def test_episodes_are_the_recorded_ones_bit_for_bit(name, sumo_env):
-    assert _episode_digest(sumo_env(name), 3, 120) == _DIGESTS[name]
+    from dataclasses import replace
+
+    from drive_rl.traffic.checks import validate_scenario
+
+    scenario = validate_scenario(name)
+    assert scenario.sumo is not None
+    if scenario.sumo.max_accel_mps2 != _RECORDED_ACCEL_MPS2:
+        sumo = replace(scenario.sumo, max_accel_mps2=_RECORDED_ACCEL_MPS2)
+        scenario = replace(scenario, sumo=sumo)
+    assert _episode_digest(sumo_env(scenario), 3, 120) == _DIGESTS[name]
+
+
+_URBAN = ("sumo-arterial", "sumo-grid", "sumo-generated-teacher", "sumo-generated-grid")
+
+
+@pytest.mark.parametrize("name", [*_URBAN, "sumo-generated-urban"])
+def test_the_urban_ego_accelerates_within_the_scores_comfort_bound(name):
+    """A full acceleration is not a discomfort the score charges: the controller of every urban
+    scenario pulls away at most at the score's bound (nuPlan's 2.40 m/s^2), for every policy."""
+    from drive_rl.env.score import DEFAULT_SCORE
+    from drive_rl.traffic.scenario import load_scenario
+
+    sumo = load_scenario(name).sumo
+    assert sumo is not None
+    assert sumo.max_accel_mps2 <= DEFAULT_SCORE.max_accel_mps2, name
+
+
+@pytest.mark.parametrize("name", ["sumo-arterial", "sumo-grid"])
+def test_pulling_away_is_comfortable_on_the_reported_networks(name, sumo_env):
+    """Real libsumo: FASTER to the top target and SLOWER to a stop, twice: every decision's
+    acceleration within the score's upper bound (with 2.6 m/s^2, a third of them were not)."""
+    from drive_rl.env.score import DEFAULT_SCORE
+
+    env = sumo_env(name)
+    env.reset(seed=3)
+    accelerations = []
+    for k in range(24):
+        maneuver = Maneuver.FASTER if k % 12 < 6 else Maneuver.SLOWER
+        _obs, _r, terminated, truncated, info = env.step(int(maneuver))
+        accelerations.append(info["snapshot"].ego.acceleration_mps2)
+        assert not (terminated or truncated)
+    assert max(accelerations) > 2.0  # it did pull away at full acceleration
+    assert max(accelerations) <= DEFAULT_SCORE.max_accel_mps2
 
 
 _KILLED_WORKER = """
