@@ -31,6 +31,13 @@ from drive_rl.traffic.maps import EpisodeMap, episode_map, has_maps
 from drive_rl.traffic.scenario import load_scenario
 from drive_rl.types import N_MANEUVERS, Maneuver, RoadGeometry, TrafficBackend, TrafficSnapshot
 
+_MANEUVERS = tuple(Maneuver)
+
+
+def _maneuver(index: int) -> Maneuver:
+    """``Maneuver(index)`` without the enum's call cost (an unknown index still raises)."""
+    return _MANEUVERS[index] if 0 <= index < N_MANEUVERS else Maneuver(index)
+
 
 def env_spaces(scenario: Scenario) -> tuple[ObservationBox, gym.spaces.Space]:
     """The observation and action spaces of a ``DrivingEnv`` on ``scenario``; the observation
@@ -182,7 +189,7 @@ class DrivingEnv(gym.Env[np.ndarray, Any]):
             command = [acceleration, float(np.asarray(action, np.float64).reshape(-1)[1])]
             snapshot = self.backend.step(maneuver, acceleration_mps2=acceleration)
         else:
-            maneuver = Maneuver(int(action))
+            maneuver = _maneuver(int(action))
             # The shield replaces a maneuver that fails its checks (picked by a policy that
             # ignores masks, or offered in the mask when the shield only intervenes:
             # ``safety.mask`` off); a shield that only judges (``safety.intervene`` off, or a

@@ -60,6 +60,7 @@ _FREE_SLOTS = _FREE_SLOT * LANE_SLOTS
 
 ROUTE_LANE_FEATURES = 9  # (left, own, right) x (present, continues, distance)
 SIGNAL_FEATURES = 6
+_GREEN_FEATURE = {"green": 1.0, "yield": 0.5}  # the signal block's green entry, by state
 _SWITCH_SCALE_S = 60.0
 TRAP_FEATURES = 4  # leader's speed below the lowest target, time to close, left open, right open
 _TRAP_SCALE_S = 10.0  # the time to close is read over this, and a lane's leader within it traps
@@ -115,14 +116,14 @@ def observe(snapshot: TrafficSnapshot, config: ObservationConfig) -> np.ndarray:
     if snapshot.others:
         frame = ego_frame(snapshot)
         # the nearest first, ties in the others' order (numpy's stable argsort, as before)
-        distance = np.hypot(frame.dx, frame.dy).tolist()
+        dx, dy = frame.dx, frame.dy
+        distance = np.hypot(dx, dy).tolist()
         range_m = config.range_m
         nearest = sorted(
             (i for i, d in enumerate(distance) if math.isfinite(d) and d <= range_m),
             key=distance.__getitem__,
         )[: config.vehicles]
-        dx, dy = frame.dx.tolist(), frame.dy.tolist()
-        speeds, headings = frame.speed.tolist(), frame.heading.tolist()
+        speeds, headings = frame.speed, frame.heading
         dh = np.array([headings[i] for i in nearest]) - ego.heading_rad
         ego_speed, lateral_m = ego.speed_mps, config.lateral_range_m
         for i, cos_dh, sin_dh in zip(
@@ -154,7 +155,9 @@ def observe(snapshot: TrafficSnapshot, config: ObservationConfig) -> np.ndarray:
     # rounding being monotonic and +-1 exact in float32.)
     obs = np.array(values, dtype=np.float32)
     np.minimum(np.maximum(obs, -1.0, out=obs), 1.0, out=obs)  # np.clip, without its wrapper
-    obs[np.isnan(obs)] = 0.0
+    total = sum(values)  # NaN only where one is among them (or both infinities): then look
+    if total != total:
+        obs[np.isnan(obs)] = 0.0
     return obs
 
 
@@ -199,11 +202,7 @@ def _neighbours(
     best: list[tuple[float, float, float] | None] = [None] * LANE_SLOTS  # (|dx|, gap, forward)
     slot_of = {-1.0: 0, 0.0: 2, 1.0: 4}  # -1 left, 0 own lane, +1 right; + 1 behind
     for dx, dy, length, forward in zip(
-        frame.dx.tolist(),
-        frame.dy.tolist(),
-        frame.length_m.tolist(),
-        frame.forward_mps.tolist(),
-        strict=True,
+        frame.dx, frame.dy, frame.length_m, frame.forward_mps, strict=True
     ):
         offset = -dy / lane_width_m
         gap = abs(dx) - 0.5 * (length + ego_length_m)  # bumper to bumper
@@ -261,7 +260,7 @@ def _road_ahead(snapshot: TrafficSnapshot, config: ObservationConfig) -> list[fl
                 min(max(signal.distance_m, 0.0) / far, 1.0),
                 float(signal.state == "red"),
                 float(signal.state == "yellow"),
-                {"green": 1.0, "yield": 0.5}.get(signal.state, 0.0),
+                _GREEN_FEATURE.get(signal.state, 0.0),
                 min(max(signal.switch_in_s, 0.0) / _SWITCH_SCALE_S, 1.0),
             )
     if config.junction:

@@ -59,11 +59,13 @@ def lane_times_to_collision(snapshot: TrafficSnapshot, config: ObservationConfig
     if not snapshot.others:
         return ttc
     frame = ego_frame(snapshot)
+    dx, dy = np.array(frame.dx), np.array(frame.dy)  # (M,) each
+    length, forward = np.array(frame.length_m), np.array(frame.forward_mps)
     ego_speed = snapshot.target_speed_mps or ego.speed_mps
-    lane = np.rint(-frame.dy / config.lane_width_m)  # -1 left, 0 own, +1 right
-    gap = np.abs(frame.dx) - 0.5 * (frame.length_m + ego.length_m)  # bumper to bumper [m]
-    ahead = frame.dx > 0
-    closing = np.where(ahead, ego_speed - frame.forward_mps, frame.forward_mps - ego_speed)
+    lane = np.rint(-dy / config.lane_width_m)  # -1 left, 0 own, +1 right
+    gap = np.abs(dx) - 0.5 * (length + ego.length_m)  # bumper to bumper [m]
+    ahead = dx > 0
+    closing = np.where(ahead, ego_speed - forward, forward - ego_speed)
     with np.errstate(divide="ignore", invalid="ignore"):
         times = np.where(gap <= 0, 0.0, np.where(closing > 0, gap / closing, np.inf))
     times = np.where(np.isfinite(gap), times, np.inf)  # a sentinel position never counts

@@ -117,6 +117,7 @@ _SIGNAL_STATES = {"r": "red", "u": "red", "y": "yellow", "Y": "yellow", "g": "yi
 # ("g": green that gives way to a prioritised stream, such as a left turn across oncoming traffic;
 # "s": green turn arrow after a stop, "o"/"O": signal off: the ego's link has no red to run)
 _DECEL_TOLERANCE_MPS = 1e-3  # rounding of SUMO's speeds within one step
+_RADIANS_PER_DEGREE = math.pi / 180.0  # the factor of math.radians (CPython's degToRad)
 
 _MAP_FACTS = (
     "inputs",
@@ -428,7 +429,9 @@ class SumoBackend:
         ls = _libsumo()
         try:
             if self.ego_driver == "policy":
-                self._apply(ls, Maneuver(maneuver), self._last)
+                if type(maneuver) is not Maneuver:
+                    maneuver = Maneuver(maneuver)
+                self._apply(ls, maneuver, self._last)
                 if acceleration_mps2 is not None:
                     self._hold_acceleration(ls, acceleration_mps2)
             period = self._advance(ls)
@@ -785,16 +788,16 @@ class SumoBackend:
     ) -> TrafficSnapshot:
         period = period or _Period()
         c = ls.constants
-        vehicle = ls.vehicle
+        native = ls.libsumo._libsumo  # (libsumo's compiled calls: its wrappers add nothing)
         variables = _context_variables(c)
         pos_v, angle_v, speed_v, lane_v, road_v, length_v, width_v = variables
         radius = self.section.neighbour_radius_m
         # One batched query for the ego and its neighbours, computed now and dropped again, so
         # SUMO does not recompute it on every step in between (a persistent context
         # subscription would be evaluated at every SUMO step of the period).
-        vehicle.subscribeContext(EGO_ID, c.CMD_GET_VEHICLE_VARIABLE, radius, variables)
-        found = vehicle.getContextSubscriptionResults(EGO_ID)
-        vehicle.unsubscribeContext(EGO_ID, c.CMD_GET_VEHICLE_VARIABLE, radius)
+        native.vehicle_subscribeContext(EGO_ID, c.CMD_GET_VEHICLE_VARIABLE, radius, variables)
+        found = native.vehicle_getContextSubscriptionResults(EGO_ID)
+        native.vehicle_unsubscribeContext(EGO_ID, c.CMD_GET_VEHICLE_VARIABLE, radius)
         ego_values = found.pop(EGO_ID, None)
         if ego_values is None:
             raise RuntimeError("the ego is missing from its own context subscription")
@@ -803,20 +806,26 @@ class SumoBackend:
         for vehicle_id, values in found.items():
             x, y = values[pos_v]
             speed = values[speed_v]
-            if not (abs(x) < _SENTINEL and abs(y) < _SENTINEL and abs(speed) < _SENTINEL):
+            # (chained comparisons: abs(v) < _SENTINEL without the calls; NaN fails both)
+            if not (
+                -_SENTINEL < x < _SENTINEL
+                and -_SENTINEL < y < _SENTINEL
+                and -_SENTINEL < speed < _SENTINEL
+            ):
                 continue
             road = values[road_v]
             count = lane_counts.get(road)
             if count is None:
                 count = self._lane_count(ls, road)
+            lane_index = count - 1 - values[lane_v]
             others.append(
                 VehicleState(
                     vehicle_id,
                     x,
                     y,
-                    math.radians(90.0 - values[angle_v]),
+                    (90.0 - values[angle_v]) * _RADIANS_PER_DEGREE,  # math.radians' own product
                     speed,
-                    max(0, count - 1 - values[lane_v]),
+                    lane_index if lane_index > 0 else 0,
                     values[length_v],
                     values[width_v],
                 )
@@ -841,7 +850,7 @@ class SumoBackend:
                 lane_index = max(0, lane_count - 1 - int(next_index))
         ego_now = period.ego_now
         if ego_now is None:
-            ego_now = vehicle.getSubscriptionResults(EGO_ID)
+            ego_now = native.vehicle_getSubscriptionResults(EGO_ID)
         self._ego_now = ego_now
         position_m = ego_now[c.VAR_LANEPOSITION]
         length_m, _shape, speed_limit_mps = self._lane(ls, lane_id)
@@ -886,12 +895,12 @@ class SumoBackend:
         distance = ego_now[c.VAR_DISTANCE]
         signal = period.next_tls
         if not period.next_tls_read:
-            signal = _next_signal(vehicle.getNextTLS(EGO_ID))
+            signal = _next_signal(native.vehicle_getNextTLS(EGO_ID))
         self._next_tls = signal
         signal_ahead = None
-        now_s = ls.simulation.getTime()
+        now_s = native.simulation_getTime()
         if signal is not None:
-            switch_in_s = max(0.0, ls.trafficlight.getNextSwitch(signal[0]) - now_s)
+            switch_in_s = max(0.0, native.trafficlight_getNextSwitch(signal[0]) - now_s)
             signal_ahead = SignalAhead(
                 distance_m=max(0.0, signal[2]),
                 state=_SIGNAL_STATES.get(signal[3], "off"),
