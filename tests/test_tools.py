@@ -69,6 +69,7 @@ def test_bench_sumo_runs() -> None:
     )
     assert "DrivingEnv" in out and "AsyncVectorEnv 2 envs" in out and "training pool" in out
     assert "replaying the env's maneuvers" in out and "the chunks' lockstep allows" in out
+    assert "the same work as the 1 worker's" in out and "beside a second such process" in out
 
 
 @pytest.mark.slow  # a whole training command, three times

@@ -23,8 +23,11 @@ the load average:
    snapshot (``info_snapshot`` off: only an env whose episode is recorded sends it, which the
    pool asks for per episode).
 4. the training pool with 1 and with 2 workers as PPO / A2C run it (``bench_pool``): each worker
-   plays its own rollout chunks, resets included, while the parent collects; with each
-   process's CPU per decision (``/proc``) and the bound the chunks' lockstep sets.
+   plays its own rollout chunks of ``--decisions`` decisions, resets included, while the parent
+   collects; with each process's CPU per decision (``/proc``; worker 0 plays the same work with
+   1 and 2 workers) and the bound the chunks' lockstep sets.
+4b. the same seeded decisions in a plain DrivingEnv process alone, and beside a second one
+   (``bench_twins``): what the machine itself charges a process for a second one running.
 5. highway-env DrivingEnv (``--highway-scenario``) decisions/s beside it.
 
 Not a test: figures depend on the machine and on what else runs on it.
@@ -310,6 +313,8 @@ def bench_pool(scenario_name: str, workers: int, decisions: int, seed: int) -> d
 
     pool = LocalPool(load_scenario(scenario_name), workers, workers=True)
     seeds = training_seeds(seed)
+    # each worker draws its chunks' random numbers from its own generator and plays
+    # ``decisions``: worker 0's work is the same whatever the number of workers
     pool.reset({i: seeds(i, 0)[0] for i in range(workers)}, dict.fromkeys(range(workers), False))
     obs_size, n_actions = int(np.prod(pool.observation_space.shape)), int(pool.action_space.n)
     rng = np.random.default_rng(seed)
@@ -319,14 +324,17 @@ def bench_pool(scenario_name: str, workers: int, decisions: int, seed: int) -> d
         ),
         biases=(np.zeros(64, np.float32), np.zeros(n_actions, np.float32)),
     )
-    episode_of_env, left = [0] * workers, decisions // workers
+    draws = [np.random.default_rng([seed, i]) for i in range(workers)]
+    episode_of_env, left = [0] * workers, decisions
     pids = [p.pid for p in pool.vectors[0].processes]  # type: ignore[attr-defined]
     worker_start = [cpu_s(pid) for pid in pids]
     before, slowest = list(worker_start), 0.0  # each worker's CPU after the last chunk
     start, cpu_start = time.perf_counter(), time.process_time()
     while left > 0:
         steps = min(CHUNK_STEPS, left)
-        plans = {i: (episode_of_env[i], rng.random(steps), False, True) for i in range(workers)}
+        plans = {
+            i: (episode_of_env[i], draws[i].random(steps), False, True) for i in range(workers)
+        }
         pool.call_async(0, "rollout_chunk", actor, seeds, plans)
         episode_of_env = [chunk.episode_of_env for chunk in pool.call_wait(0)]
         after = [cpu_s(pid) for pid in pids]  # every worker waits for the next chunk now
@@ -336,7 +344,7 @@ def bench_pool(scenario_name: str, workers: int, decisions: int, seed: int) -> d
     elapsed, cpu = time.perf_counter() - start, time.process_time() - cpu_start
     worker_cpu = [cpu_s(pid) - s for pid, s in zip(pids, worker_start, strict=True)]
     pool.close()
-    per_worker = decisions // workers
+    per_worker = decisions
     played = per_worker * workers
     return {
         "decisions_per_s": played / elapsed,
@@ -348,6 +356,61 @@ def bench_pool(scenario_name: str, workers: int, decisions: int, seed: int) -> d
         # chunk takes its slowest worker's CPU (the parent's is negligible), so N workers give
         # at most (their CPU together) / (the slowest's per chunk, summed) times one
         "lockstep_bound": sum(worker_cpu) / slowest if slowest > 0 else 1.0,
+        "episodes": episode_of_env,  # each worker's, in the decisions it played
+    }
+
+
+def serve_twin(scenario_name: str, decisions: int, seed: int) -> None:
+    """Part 4b's one process: a plain SUMO DrivingEnv (no pool, no pipes) ready, then on the
+    parent's word its seeded decisions, resets included, as a pool worker plays them (step infos
+    without the snapshot); answers its CPU seconds for them."""
+    from drive_rl.env.driving_env import DrivingEnv
+
+    env = DrivingEnv(scenario_name)
+    options = {"info_snapshot": False}
+    env.reset(seed=seed, options=options)
+    actions = _actions(decisions, seed)
+    sys.stdin.readline()
+    answer("ready")
+    sys.stdin.readline()  # go
+    cpu_start, episodes = time.process_time(), 0
+    for action in actions:
+        _obs, _r, terminated, truncated, _info = env.step(action)
+        if terminated or truncated:
+            env.reset(options=options)
+            episodes += 1
+    cpu = time.process_time() - cpu_start
+    env.close()
+    answer([cpu, episodes])
+
+
+def bench_twins(scenario_name: str, decisions: int, seed: int, twins: int) -> dict:
+    """Part 4b: the same seeded decisions played by one process alone and, at the same time,
+    by ``twins`` processes that share nothing (the second with the next seed): the CPU the
+    first needs for them. What a second process costs the first on this machine (caches,
+    memory, the host's cores), with no pool, pipes or parent in between: the floor under the
+    training pool's 2 workers, whose worker 0 plays the same work (part 4)."""
+
+    def start(twin_seed: int) -> subprocess.Popen:
+        command = [sys.executable, __file__, "--one", "twin", "--scenario", scenario_name,
+                   "--decisions", str(decisions), "--seed", str(twin_seed)]  # fmt: skip
+        return subprocess.Popen(
+            command, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, cwd=REPO
+        )
+
+    sides = [start(seed + i) for i in range(twins)]
+    for side in sides:
+        ask(side, "ready?")  # each set up (its first reset done) before any plays
+    for side in sides:
+        assert side.stdin is not None
+        side.stdin.write("go\n")
+        side.stdin.flush()
+    found = [ask(side, None) for side in sides]
+    for side in sides:
+        side.wait()
+    return {
+        "cpu_ms": [1000 * cpu / decisions for cpu, _episodes in found],
+        "episodes": [episodes for _cpu, episodes in found],
     }
 
 
@@ -397,6 +460,9 @@ def main() -> None:
         if args.one in ("raw", "env", "replay"):
             serve_side(args.one, scenario, args.decisions, args.seed)
             return
+        if args.one == "twin":
+            serve_twin(scenario, args.decisions, args.seed)
+            return
         if args.one == "vector":
             result = bench_vector(scenario, args.workers, args.decisions, args.seed)
         elif args.one == "pool":
@@ -424,7 +490,7 @@ def _report(scenario: str, args: argparse.Namespace) -> None:
     """Measure the SUMO parts on ``scenario`` and print them."""
 
     rows: dict[str, list[dict]] = {name: [] for name in ("raw", "env", "vector1", "vector2")}
-    rows.update(pool1=[], pool2=[], replay=[])
+    rows.update(pool1=[], pool2=[], replay=[], alone=[], twins=[])
     for run in range(args.runs):  # interleaved, so drift in machine load hits all alike
         seed = args.seed + run
         raw, env, replay = bench_paired(args, scenario, seed, replay=args.replay)
@@ -438,6 +504,8 @@ def _report(scenario: str, args: argparse.Namespace) -> None:
         rows["vector2"].append(_in_subprocess("vector", args, scenario, seed, workers=2))
         rows["pool1"].append(_in_subprocess("pool", args, scenario, seed, workers=1))
         rows["pool2"].append(_in_subprocess("pool", args, scenario, seed, workers=2))
+        rows["alone"].append(bench_twins(scenario, args.decisions, seed, 1))
+        rows["twins"].append(bench_twins(scenario, args.decisions, seed, 2))
 
     def median(kind: str, key: str = "decisions_per_s") -> float:
         values = (r[key] for r in rows[kind])  # a per-worker list: its mean
@@ -492,13 +560,23 @@ def _report(scenario: str, args: argparse.Namespace) -> None:
     )
     one_cpu = median("pool1", "worker_cpu_ms")
     two_cpu = statistics.median(c for r in rows["pool2"] for c in r["worker_cpu_ms"])
+    first_cpu = statistics.median(r["worker_cpu_ms"][0] for r in rows["pool2"])
     print(
         f"    CPU per decision (steadier than wall time): 1 worker {one_cpu:.2f} ms, 2 workers "
-        f"{two_cpu:.2f} ms each; share of the wall time each worker ran: 1 worker "
+        f"{two_cpu:.2f} ms each (worker 0, the same work as the 1 worker's: {first_cpu:.2f} "
+        f"ms = {first_cpu / one_cpu - 1:+.0%}); share of the wall time each worker ran: 1 worker "
         f"{median('pool1', 'worker_busy'):.2f}, 2 workers "
         + " / ".join(f"{b:.2f}" for b in rows["pool2"][len(rows["pool2"]) // 2]["worker_busy"])
         + f"; the chunks' lockstep allows at most {median('pool2', 'lockstep_bound'):.2f}x one "
         "worker with a free core each"
+    )
+    alone = statistics.median(r["cpu_ms"][0] for r in rows["alone"])
+    beside = statistics.median(r["cpu_ms"][0] for r in rows["twins"])
+    print(
+        f"    the same decisions in a plain DrivingEnv process (part 4b, no pool): alone "
+        f"{alone:.2f} ms of CPU a decision, beside a second such process {beside:.2f} ms = "
+        f"{beside / alone - 1:+.0%} (what the machine charges a second process; the pool's "
+        "worker 0 beyond that is the pool's)"
     )
 
 
