@@ -119,6 +119,9 @@ _SIGNAL_STATES = {"r": "red", "u": "red", "y": "yellow", "Y": "yellow", "g": "yi
 _DECEL_TOLERANCE_MPS = 1e-3  # rounding of SUMO's speeds within one step
 _RADIANS_PER_DEGREE = math.pi / 180.0  # the factor of math.radians (CPython's degToRad)
 
+_EgoNow = tuple[str, int, float, float]
+"""The ego's road, SUMO lane index, speed [m/s] and odometer [m] after a SUMO step."""
+
 _MAP_FACTS = (
     "inputs",
     "_shared_warmups",
@@ -270,8 +273,9 @@ class SumoBackend:
         self._route_length_m = 0.0
         self._speed_before_mps = 0.0  # the ego's speed at the start of the period
         # What the last snapshot read after its SUMO step, which nothing changes before the
-        # next one: the ego's subscription and the next signal (``_advance`` starts from them).
-        self._ego_now: dict[int, Any] = {}
+        # next one: the ego's road, lane index, speed and odometer (``_EgoNow``) and the next
+        # signal (``_advance`` starts from them).
+        self._ego_now: _EgoNow = ("", 0, 0.0, 0.0)
         self._next_tls: tuple[str, int, float, str] | None = None
         # ``vehicle.getBestLanes`` per lane the ego was on this episode: how far each lane of
         # that edge reaches along the route is fixed by the network and the route (SUMO
@@ -309,19 +313,6 @@ class SumoBackend:
         if self.section.signal_shift:
             self._shift_signals(ls, seed)
         self._insert_ego(ls)
-        c = ls.constants
-        # What _advance reads every SUMO step, and the snapshot once a period, in one query.
-        ls.vehicle.subscribe(
-            EGO_ID,
-            [
-                c.VAR_ROAD_ID,
-                c.VAR_LANE_INDEX,
-                c.VAR_SPEED,
-                c.VAR_DISTANCE,
-                c.VAR_LANEPOSITION,
-                c.VAR_ROUTE_INDEX,
-            ],
-        )
         snapshot = self._snapshot(ls, events=(), drawn=True)
         self._last = snapshot
         return snapshot
@@ -437,10 +428,9 @@ class SumoBackend:
             period = self._advance(ls)
         except ls.TraCIException:
             # Something outside this backend (a TraCI call, a SUMO rerouter) removed the ego;
-            # libsumo then fails on the ego's subscription. Anything else is a real error.
+            # libsumo then fails on the ego's commands. Anything else is a real error.
             if EGO_ID in ls.vehicle.getIDList():
                 raise
-            ls.vehicle.unsubscribe(EGO_ID)
             period = _Period(events=["removed"])
             self._ego_gone = True
         events = tuple(period.events)
@@ -606,11 +596,8 @@ class SumoBackend:
         """Step SUMO for one decision period, stopping at a crash or when the ego leaves."""
         simulation = ls.simulation
         vehicle = ls.vehicle
-        c = ls.constants
         period = _Period()
-        ego = self._ego_now  # the last snapshot's: nothing moved since
-        road, lane = ego.get(c.VAR_ROAD_ID), ego.get(c.VAR_LANE_INDEX)
-        speed, odometer = ego.get(c.VAR_SPEED, 0.0), ego.get(c.VAR_DISTANCE, 0.0)
+        road, lane, speed, odometer = self._ego_now  # the last snapshot's: nothing moved since
         self._speed_before_mps = speed
         step_s = self.section.step_length_s
         max_drop = self.section.max_decel_mps2 * step_s + _DECEL_TOLERANCE_MPS
@@ -621,20 +608,18 @@ class SumoBackend:
         reach_m = (speed + self.section.max_accel_mps2 * period_s) * period_s + 1.0
         watch_signal = signal is not None and signal[2] <= reach_m
         # (the calls of every SUMO step bound once, libsumo's compiled functions themselves
-        # where its Python wrapper adds nothing: this loop runs 5-10 times a decision)
+        # where its Python wrapper adds nothing: this loop runs 5-10 times a decision). The
+        # ego's four values are read with a getter each, not a variable subscription: SUMO
+        # would evaluate a subscription after every step and libsumo convert its results
+        # (about 20,000 instructions a step, the four getters about 3,000); the same values.
         native = ls.libsumo._libsumo
         sumo_step = native.simulation_step
         if ls._stepManager._stepListeners:  # someone's step listeners: libsumo's own step
             sumo_step = simulation.step
         colliding = native.simulation_getCollidingVehiclesIDList
         teleporting = native.simulation_getStartingTeleportIDList
-        results = native.vehicle_getSubscriptionResults
-        road_v, lane_v, speed_v, odometer_v = (
-            c.VAR_ROAD_ID,
-            c.VAR_LANE_INDEX,
-            c.VAR_SPEED,
-            c.VAR_DISTANCE,
-        )
+        road_of, lane_of = native.vehicle_getRoadID, native.vehicle_getLaneIndex
+        speed_of, odometer_of = native.vehicle_getSpeed, native.vehicle_getDistance
         for _ in range(self.steps_per_decision):
             sumo_step()
             if EGO_ID in colliding():
@@ -652,17 +637,17 @@ class SumoBackend:
                 period.events.append("teleported")
                 self._ego_gone = True
                 break
-            ego = results(EGO_ID)
-            if not ego:  # SUMO drops the subscription of a vehicle that left: arrived?
+            try:
+                new_road, new_lane = road_of(EGO_ID), lane_of(EGO_ID)
+                new_speed, new_odometer = speed_of(EGO_ID), odometer_of(EGO_ID)
+            except ls.TraCIException:  # SUMO knows no ego any more: it left; arrived?
                 arrived = EGO_ID in simulation.getArrivedIDList()
                 period.events.append("arrived" if arrived else "removed")
                 self._ego_gone = True
                 break
-            new_road, new_lane = ego[road_v], ego[lane_v]
             if new_road == road and new_lane != lane:
                 period.lane_changed = True
             road, lane = new_road, new_lane
-            new_speed, new_odometer = ego[speed_v], ego[odometer_v]
             if speed - new_speed > max_drop:
                 period.emergency_brake = True
             driven_m = new_odometer - odometer
@@ -678,7 +663,7 @@ class SumoBackend:
                 period.events.append(f"red light {signal[0]}")
             signal = upcoming
         else:  # a whole period: what the snapshot would read again after the last step
-            period.ego_now = ego
+            period.ego_now = (road, lane, speed, odometer)
             if watch_signal:
                 period.next_tls, period.next_tls_read = signal, True
         return period
@@ -849,10 +834,10 @@ class SumoBackend:
                 lane_count = self._lane_count(ls, next_road)
                 lane_index = max(0, lane_count - 1 - int(next_index))
         ego_now = period.ego_now
-        if ego_now is None:
-            ego_now = native.vehicle_getSubscriptionResults(EGO_ID)
-        self._ego_now = ego_now
-        position_m = ego_now[c.VAR_LANEPOSITION]
+        distance = ego_now[3] if ego_now is not None else native.vehicle_getDistance(EGO_ID)
+        # (the context's road, lane and speed are what the getters read: the same functions)
+        self._ego_now = (road, sumo_lane, speed, distance)
+        position_m = native.vehicle_getLanePosition(EGO_ID)
         length_m, _shape, speed_limit_mps = self._lane(ls, lane_id)
         # The period's mean acceleration: SUMO's own value is only its last step's.
         acceleration = (speed - self._speed_before_mps) / (
@@ -871,7 +856,7 @@ class SumoBackend:
         )
         if not in_junction and length_m - position_m < _LANE_END_M:
             edges = self.inputs.ego_edges
-            index = ego_now[c.VAR_ROUTE_INDEX]
+            index = native.vehicle_getRouteIndex(EGO_ID)
             if 0 <= index < len(edges) - 1 and self._is_dead_end(ls, lane_id, edges[index + 1]):
                 events = (*events, "lane_ended")
         speeds = self.target_speeds_mps
@@ -892,7 +877,6 @@ class SumoBackend:
                 if ok
             )
             target_speed = speeds[target]
-        distance = ego_now[c.VAR_DISTANCE]
         signal = period.next_tls
         if not period.next_tls_read:
             signal = _next_signal(native.vehicle_getNextTLS(EGO_ID))
@@ -1014,7 +998,8 @@ class SumoBackend:
             and signal.distance_m <= self.section.neighbour_radius_m
         ):
             found.extend(self._yield_foes(ls, signal.distance_m))
-        for foe in ls.vehicle.getJunctionFoes(EGO_ID, self.section.neighbour_radius_m):
+        native = ls.libsumo._libsumo  # (as _snapshot's calls)
+        for foe in native.vehicle_getJunctionFoes(EGO_ID, self.section.neighbour_radius_m):
             foe_id, ego_m, foe_m, ego_exit_m, foe_exit_m = foe[:5]
             ego_yields, foe_yields = bool(foe[7]), bool(foe[8])
             values = (ego_m, foe_m, ego_exit_m, foe_exit_m)
@@ -1022,7 +1007,7 @@ class SumoBackend:
                 continue
             if any(f.vehicle_id == foe_id for f in found):
                 continue  # listed by both: SUMO's own geometry
-            speed = float(ls.vehicle.getSpeed(foe_id))
+            speed = float(native.vehicle_getSpeed(foe_id))
             found.append(
                 JunctionFoe(
                     str(foe_id),
@@ -1127,7 +1112,7 @@ class SumoBackend:
         if state in "ru":
             return 0.0
         phases = self._program_phases(ls, tls)
-        current = ls.trafficlight.getPhase(tls)
+        current = ls.libsumo._libsumo.trafficlight_getPhase(tls)  # (as _snapshot's calls)
         if not phases or not 0 <= current < len(phases):
             return math.inf  # a state set from outside (``setRedYellowGreenState``): no program
         red_in_s = switch_in_s
@@ -1141,7 +1126,7 @@ class SumoBackend:
     def _program_phases(self, ls: Any, tls: str) -> list[tuple[float, str]]:
         """(default duration, state) of each phase of the signal's running program, looked up
         once per program."""
-        program = ls.trafficlight.getProgram(tls)
+        program = ls.libsumo._libsumo.trafficlight_getProgram(tls)  # (as _snapshot's calls)
         key = (tls, program)
         phases = self._programs.get(key)
         if phases is None:
@@ -1170,10 +1155,11 @@ class SumoBackend:
                     self._signal_centres[tls] = (sum(xs) / len(xs), sum(ys) / len(ys))
         radius = self.section.neighbour_radius_m
         lights: list[SignalLight] = []
+        state_of = ls.libsumo._libsumo.trafficlight_getRedYellowGreenState  # (as _snapshot's)
         for tls, (cx, cy) in self._signal_centres.items():
             if math.hypot(cx - x_m, cy - y_m) > radius:
                 continue
-            state = ls.trafficlight.getRedYellowGreenState(tls)
+            state = state_of(tls)
             shown = self._lights.get((tls, state))
             if shown is None:  # the heads of one signal in one state, made once
                 shown = self._lights[(tls, state)] = tuple(
@@ -1229,7 +1215,7 @@ class _Period:
     emergency_brake: bool = False
     events: list[str] = dataclasses.field(default_factory=list)
     # read after the period's last step (None: the snapshot reads them itself)
-    ego_now: dict[int, Any] | None = None
+    ego_now: _EgoNow | None = None
     next_tls: tuple[str, int, float, str] | None = None
     next_tls_read: bool = False
 
