@@ -125,7 +125,9 @@ def test_bench_train_counts_the_cpu_of_processes_that_outlive_the_command() -> N
         capture_output=True, text=True, timeout=60, check=True,
     )  # fmt: skip
     wall, cpu = map(float, done.stdout.split())
-    assert cpu >= 0.5 and wall < cpu + 5
+    # (no bound on the wall time beyond the run's timeout: under load the orphan's 0.5 CPU
+    # seconds took 7 s; it cannot take less wall time than CPU on its one thread)
+    assert cpu >= 0.5 and wall >= 0.5
 
 
 @pytest.mark.slow  # two whole training commands, each its own process (about 15 s)
