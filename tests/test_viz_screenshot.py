@@ -109,3 +109,45 @@ def test_replay_screenshot_cli(viewer, episode, tmp_path, monkeypatch) -> None:
     assert_real_png(out, min_width=1000, min_height=600)
     again = main_cli("replay", str(path), "--screenshot", str(out))
     assert again.returncode == 2 and "exists already" in again.stderr
+
+
+@pytest.mark.parametrize("misses", [1, 3])
+def test_a_viewer_that_misses_its_deadline_is_asked_again_then_named(
+    viewer, episode, tmp_path, monkeypatch, misses: int
+) -> None:
+    """Rerun's client gives up on a picture after a fixed deadline, which its software renderer
+    missed at a load average of 20: ``replay --screenshot`` ended in a ``TimeoutError``
+    traceback. Now a missed deadline is asked again; one missed on every try is one line."""
+    import drive_rl.viz.screenshot as screenshot
+
+    class SharedViewer:
+        def __enter__(self):  # type: ignore[no-untyped-def]
+            return viewer
+
+        def __exit__(self, *exc_info: object) -> None:
+            pass
+
+    path, _ = episode
+    if "sumo" in path.parent.name:
+        pytest.skip("the viewer's client is the same for every backend: highway only")
+    real = viewer.client.take_screenshot
+    calls: list[int | None] = []
+
+    def late(view_id: str | None = None, *, max_size: int | None = None) -> bytes:
+        calls.append(max_size)
+        if len(calls) <= misses:  # as the client raises it when its deadline passes
+            raise TimeoutError("Deadline expired before operation could complete")
+        return real(view_id, max_size=max_size)
+
+    monkeypatch.setattr(screenshot, "HeadlessViewer", SharedViewer)
+    monkeypatch.setattr(viewer.client, "take_screenshot", late)
+    out = tmp_path / "late.png"
+    done = main_cli("replay", str(path), "--screenshot", str(out))
+    if misses < screenshot.SCREENSHOT_TRIES:
+        assert done.returncode == 0, done.stderr
+        assert_real_png(out, min_width=1000, min_height=600)
+    else:
+        lines = done.stderr.strip().splitlines()
+        assert done.returncode == 2 and len(lines) == 1, done.stderr
+        assert lines[0].startswith(f"drive-rl: error: {path}: Rerun's headless viewer did not")
+        assert not out.exists()

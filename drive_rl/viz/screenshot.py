@@ -36,6 +36,9 @@ _ENVIRONMENT_WARNINGS = (
 TOASTS_S = 5.0
 """The viewer's start-up notifications cover the top right corner for about this long [s]."""
 _ICD_DIRS = ("/usr/share/vulkan/icd.d", "/etc/vulkan/icd.d", "/usr/local/share/vulkan/icd.d")
+SCREENSHOT_TRIES = 3
+"""Requests for one picture before giving up: the viewer's client has a fixed deadline, which a
+software renderer on a busy machine can miss (seen at a load average of 20)."""
 
 
 def viewer_binary() -> Path:
@@ -157,9 +160,9 @@ class HeadlessViewer:
             view_id = matches[0].view_id
         # Plots fit their axes a few frames after the data arrives: draw once, let the start-up
         # notifications fade, then take the picture that counts.
-        client.take_screenshot(view_id, max_size=64)
+        self._picture(rrd, view_id, max_size=64)
         time.sleep(max(0.5, TOASTS_S - (time.monotonic() - self._started_s)))
-        png = client.take_screenshot(view_id)
+        png = self._picture(rrd, view_id)
         out_png = Path(out_png)
         out_png.parent.mkdir(parents=True, exist_ok=True)
         out_png.write_bytes(png)
@@ -179,6 +182,19 @@ class HeadlessViewer:
                 warnings.append(f"{entry.level} {entry.target}: {entry.message}")
         client.close("all")
         return Screenshot(out_png, tuple(warnings))
+
+    def _picture(self, rrd: Path, view_id: str | None, max_size: int | None = None) -> bytes:
+        """A PNG of the viewer (or one view), asked again when the client's deadline passes."""
+        for _ in range(SCREENSHOT_TRIES):
+            try:
+                return self.client.take_screenshot(view_id, max_size=max_size)
+            except TimeoutError:
+                continue
+        raise UserError(
+            f"{rrd}: Rerun's headless viewer did not draw it in time ({SCREENSHOT_TRIES} tries; "
+            "it draws in software, slowly on a busy machine): try again later, or --save a "
+            ".rrd and open it in a viewer"
+        )
 
     def close(self) -> None:
         if self.process.poll() is None:
