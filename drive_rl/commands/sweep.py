@@ -66,12 +66,18 @@ def parse_grid(sets: list[str]) -> list[dict[str, str]]:
         key, equals, values = entry.partition("=")
         if not equals or not key.strip() or not values.strip():
             raise UserError(f"--set {entry}: give key=value1,value2")
+        if key.strip() in {axis[0][0] for axis in axes}:  # the product would train each twice
+            raise UserError(f"--set {entry}: {key.strip()} is set twice; give its values in one")
         parts = _split_top_level(values)
+        seen: dict[str, str] = {}  # each value as TOML reads it, for repeats like 1e-3,0.001
         for value in parts:
             try:
-                tomllib.loads(f"x = {value}")
+                read = repr(tomllib.loads(f"x = {value}")["x"])
             except tomllib.TOMLDecodeError:
                 raise UserError(f"--set {entry}: {value!r} is not a TOML value") from None
+            if read in seen:
+                raise UserError(f"--set {entry}: {seen[read]} and {value} are the same value")
+            seen[read] = value
         axes.append([(key.strip(), value) for value in parts])
     return [dict(combo) for combo in itertools.product(*axes)] if axes else [{}]
 
