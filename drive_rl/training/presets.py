@@ -69,6 +69,13 @@ def resolve_config(
         values.update(_layer(cls, read_toml(path), path))
     if preset is not None:
         path = Path(preset)
+        shipped = PRESETS_DIR / f"{preset}.toml"
+        if not path.exists() and "/" not in preset and shipped.is_file():  # a shipped name
+            raise UserError(
+                f"{preset}: no such preset file; the shipped preset of that name is {shipped} "
+                "(--preset takes a file; <agent>.toml and <agent>-<scenario>.toml apply by "
+                "themselves)"
+            )
         values.update(_layer(cls, read_toml(path), path))
     if sets:
         data: dict[str, Any] = {}
