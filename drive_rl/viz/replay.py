@@ -44,9 +44,13 @@ def find_recordings(source: str, episode: int | None) -> list[Path]:
             raise UserError("--episode picks from a run directory, not from one .rrd file")
         return [path]
     folder = path / "episodes" if (path / "episodes").is_dir() else path
-    files = sorted(folder.glob("*.rrd"))
+    run_dir = (path / "config.toml").is_file()  # its train.rrd holds curves, not an episode
+    files = sorted(f for f in folder.glob("*.rrd") if not (run_dir and f.parent == path))
     if not files:
-        raise UserError(f"{source}: no episode recordings (.rrd) in {folder}")
+        hint = f"; record some: drive-rl replay --checkpoint {source} --save OUT.rrd"
+        raise UserError(
+            f"{source}: no episode recordings (.rrd) in {folder}" + (hint if run_dir else "")
+        )
     if episode is None:
         return files
     chosen = [f for f in files if episode_number(f) == episode]
