@@ -8,6 +8,7 @@ A :class:`UserError` becomes one line on stderr and exit code 2, never a traceba
 from __future__ import annotations
 
 import argparse
+import errno
 import sys
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -502,6 +503,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         if not _stdout_gone():
             raise  # a pipe to a worker, not the reader of the output
         return EXIT_STDOUT_GONE
+    except OSError as error:
+        if error.errno not in (errno.ENOSPC, errno.EDQUOT):
+            raise
+        where = error.filename or "a file it writes"  # (writes are atomic: no torn file left)
+        print(
+            f"drive-rl: error: {where}: no space left on device; free space and run the "
+            "command again",
+            file=sys.stderr,
+        )
+        ONE_LINE_PRINTED.set()
+        return EXIT_USER_ERROR
     finally:
         if previous is not None:
             if _STOP["raised"]:

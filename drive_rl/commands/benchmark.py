@@ -473,6 +473,7 @@ def benchmark_command(args: argparse.Namespace) -> int:
     from drive_rl.env.intervals import metric_intervals
     from drive_rl.env.metrics import METRIC_KEYS
     from drive_rl.traffic.checks import validate_scenario
+    from drive_rl.training.checkpoint import write_atomic
     from drive_rl.training.evaluate import check_eval_seeds
     from drive_rl.training.rundir import write_json
 
@@ -565,7 +566,7 @@ def benchmark_command(args: argparse.Namespace) -> int:
         f"(This invocation of `drive-rl benchmark {suite.name}`: {wall_s / 60:.1f} min on "
         f"{os.cpu_count()} cores, {load}; runs and evaluations it found done were kept.)\n"
     )
-    (out / "results.md").write_text(markdown, encoding="utf-8")
+    write_atomic(out / "results.md", markdown.encode("utf-8"))  # a full disk: no torn table
     write_json(
         out / "results.json",
         {

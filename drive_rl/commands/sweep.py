@@ -212,6 +212,7 @@ def sweep_command(args: argparse.Namespace) -> int:
     from drive_rl.agents.registry import get_agent
     from drive_rl.traffic.checks import validate_scenario
     from drive_rl.training.presets import resolve_config
+    from drive_rl.training.rundir import write_json
 
     seeds = parse_seeds(args.seeds)
     grid = parse_grid(args.set)
@@ -249,7 +250,7 @@ def sweep_command(args: argparse.Namespace) -> int:
         print("sweep: stopped; run the same command again to continue", file=sys.stderr)
         return EXIT_STOPPED
     report = _report(grid, seeds, out)
-    (out / "sweep.json").write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
+    write_json(out / "sweep.json", report)  # atomic: a full disk leaves no torn file
     print(_table(report))
     picture = _plot(grid, seeds, out)
     print(f"results: {out / 'sweep.json'}" + (f", learning curves: {picture}" if picture else ""))

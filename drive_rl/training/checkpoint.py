@@ -80,7 +80,6 @@ def checkpoint_bytes(payload: dict[str, Any]) -> bytes:
 def write_atomic(path: Path, data: bytes) -> None:
     """Temp file beside the target, fsync, ``os.replace``: a reader sees old or new, never half."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    remove_stale_temp_files(path.parent)
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     try:
         with open(tmp, "wb") as f:
@@ -90,8 +89,8 @@ def write_atomic(path: Path, data: bytes) -> None:
         os.replace(tmp, path)
     except BaseException as error:  # a full disk: no half-written temp file left to fill it
         tmp.unlink(missing_ok=True)
-        if isinstance(error, OSError) and error.filename is None:
-            error.filename = str(path)  # the caller's one line names the file
+        if isinstance(error, OSError):
+            error.filename = str(path)  # the caller's one line names the file, not the temp
         raise
     try:  # the rename itself survives a power cut only once the folder is synced too
         fd = os.open(path.parent, os.O_RDONLY)
@@ -106,6 +105,7 @@ def write_atomic(path: Path, data: bytes) -> None:
 def save_checkpoint(paths: list[Path], payload: dict[str, Any]) -> None:
     data = checkpoint_bytes(payload)
     for path in paths:
+        remove_stale_temp_files(path.parent)  # of a killed write: a full disk keeps them
         write_atomic(path, data)
 
 

@@ -151,8 +151,11 @@ def _json_safe(value: Any) -> Any:
 
 
 def write_json(path: Path, data: Any) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(_json_safe(data), indent=2) + "\n", encoding="utf-8")
+    """Atomically: a full disk leaves no empty or half file (which a rerun would refuse as
+    existing), and the error names ``path``."""
+    from drive_rl.training.checkpoint import write_atomic
+
+    write_atomic(path, (json.dumps(_json_safe(data), indent=2) + "\n").encode("utf-8"))
 
 
 class JsonlSink:

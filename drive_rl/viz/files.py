@@ -18,6 +18,9 @@ def write_atomic(path: Path, data: bytes, *, fsync: bool = False) -> None:
                 file.flush()
                 os.fsync(file.fileno())
         os.replace(tmp, path)
+    except OSError as error:  # a full disk: the one line names the file meant, not the temp
+        error.filename = str(path)
+        raise
     finally:
         if tmp.exists():
             tmp.unlink()

@@ -76,22 +76,28 @@ def save_recordings(files: list[Path], out: Path) -> Path:
     if out.exists():
         raise UserError(f"--save {out}: exists already (choose another name)")
     out.parent.mkdir(parents=True, exist_ok=True)
-    if len(files) == 1:
-        tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
-        shutil.copyfile(files[0], tmp)
+    tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")  # a full disk leaves no torn --save
+    try:
+        if len(files) == 1:
+            shutil.copyfile(files[0], tmp)
+        else:
+            done = subprocess.run(
+                [str(viewer_binary()), "rrd", "merge", *map(str, files), "-o", str(tmp)],
+                capture_output=True,
+                text=True,
+                check=False,
+            )
+            if done.returncode != 0:
+                raise UserError(
+                    f"--save {out}: rerun rrd merge failed: "
+                    + (done.stderr.strip().splitlines() or ["no output"])[-1]
+                )
         os.replace(tmp, out)
-        return out
-    done = subprocess.run(
-        [str(viewer_binary()), "rrd", "merge", *map(str, files), "-o", str(out)],
-        capture_output=True,
-        text=True,
-        check=False,
-    )
-    if done.returncode != 0:
-        raise UserError(
-            f"--save {out}: rerun rrd merge failed: "
-            + (done.stderr.strip().splitlines() or ["no output"])[-1]
-        )
+    except OSError as error:
+        error.filename, error.filename2 = str(out), None  # the one line names the user's file
+        raise
+    finally:
+        tmp.unlink(missing_ok=True)
     return out
 
 
