@@ -36,13 +36,45 @@ def test_bootstrap_interval_holds_the_mean() -> None:
 
 
 def test_a_trial_is_fresh_resumed_or_skipped(tmp_path: Path, trained_run) -> None:  # type: ignore[no-untyped-def]
-    args = argparse.Namespace(scenario="highway", agent="dqn", steps=20, envs=1, eval_episodes=1)
+    scenario, run_dir = trained_run  # 20 decisions done
+    args = argparse.Namespace(
+        scenario=str(scenario), agent="dqn", steps=20, envs=1, eval_episodes=1
+    )
     fresh = trial_command(args, tmp_path / "new", {"lr": "0.001"}, 3)
     assert fresh is not None and fresh[:2] == ["train", "--scenario"] and "lr=0.001" in fresh
-    _, run_dir = trained_run  # 20 decisions done
     assert trial_command(args, run_dir, {}, 1) is None
     args.steps = 30
     assert trial_command(args, run_dir, {}, 1)[:3] == ["train", "--resume", str(run_dir)]
+
+
+@pytest.mark.parametrize(
+    "given, named",
+    [
+        (["--agent", "ppo"], "trained with agent = 'dqn', this sweep's trial has agent = 'ppo'"),
+        (["--scenario", "merge"], "this sweep's trial has scenario = 'merge'"),
+        (["--envs", "2"], "trained with envs = 1, this sweep's trial has envs = 2"),
+    ],
+)
+def test_a_sweep_into_a_folder_of_other_trials_is_refused(
+    trained_run, tmp_path: Path, given: list[str], named: str
+) -> None:
+    """A second sweep of another agent, scenario or env count into the same --out: before, it
+    took the first sweep's finished runs for its own trials ("1 already done") and tabulated
+    their results as its own."""
+    import shutil
+
+    from conftest import main_cli
+
+    scenario, run_dir = trained_run
+    out = tmp_path / "sweep"
+    shutil.copytree(run_dir, out / "default" / "s1")
+    argv = ["sweep", "--scenario", str(scenario), "--seeds", "1", "--steps", "20"]
+    assert main_cli(*argv, "--out", str(out)).returncode == 0  # the same trial: done, kept
+    done = main_cli(*argv, *given, "--out", str(out))
+    lines = done.stderr.strip().splitlines()
+    assert done.returncode == 2 and len(lines) == 1, done.stderr
+    assert lines[0].startswith(f"drive-rl: error: {out / 'default' / 's1'}: ") and named in lines[0]
+    assert lines[0].endswith("give the sweep another --out")
 
 
 @pytest.mark.slow

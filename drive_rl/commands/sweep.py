@@ -107,6 +107,7 @@ def setting_label(setting: dict[str, str]) -> str:
 def trial_command(args: argparse.Namespace, run_dir: Path, setting: dict[str, str], seed: int):
     """The ``drive-rl train`` arguments of one trial: fresh, resumed, or None when finished."""
     from drive_rl.training.checkpoint import newest_checkpoint
+    from drive_rl.training.presets import read_toml
 
     common = ["--no-progress"]
     if (run_dir / "checkpoints").is_dir():
@@ -114,11 +115,17 @@ def trial_command(args: argparse.Namespace, run_dir: Path, setting: dict[str, st
             _, state = newest_checkpoint(run_dir / "checkpoints")
         except UserError:
             state = None
+        if state is not None:
+            _check_same_trial(
+                args, run_dir, setting, seed, state["settings"], state["agent_config"]
+            )
         if state is not None and int(state["loop"]["decisions"]) >= args.steps:
             return None
         if state is not None:
             return ["train", "--resume", str(run_dir), "--steps", str(args.steps), *common]
     if (run_dir / "config.toml").is_file():  # started, no checkpoint yet: from its config
+        tables = read_toml(run_dir / "config.toml", "run configuration")
+        _check_same_trial(args, run_dir, setting, seed, tables.get("run"), tables.get("agent"))
         return ["train", "--resume", str(run_dir), "--steps", str(args.steps), *common]
     command = ["train", "--scenario", args.scenario, "--agent", args.agent, "--seed", str(seed)]
     command += ["--steps", str(args.steps), "--envs", str(args.envs), "--out", str(run_dir)]
@@ -127,6 +134,38 @@ def trial_command(args: argparse.Namespace, run_dir: Path, setting: dict[str, st
     for key, value in setting.items():
         command += ["--set", f"{key}={value}"]
     return command
+
+
+def _check_same_trial(
+    args: argparse.Namespace,
+    run_dir: Path,
+    setting: dict[str, str],
+    seed: int,
+    saved: Any,
+    agent_config: Any,
+) -> None:
+    """A run already in a trial's folder is that trial: same scenario, agent, seed, envs and
+    --set values; else a UserError (before: a sweep of another agent or scenario into the same
+    --out counted the old runs as its own trials, done, and tabulated their results)."""
+    from drive_rl.training.rundir import same_value
+
+    saved, agent_config = saved or {}, agent_config or {}
+    wanted: dict[str, Any] = {
+        "scenario": args.scenario,
+        "agent": args.agent,
+        "seed": seed,
+        "envs": args.envs,
+    }
+    differs = [(key, value, saved.get(key)) for key, value in wanted.items()]
+    for key, text in setting.items():
+        value = tomllib.loads(f"x = {text}")["x"]
+        differs.append((key, value, agent_config.get(key)))
+    for key, value, held in differs:
+        if not same_value(value, held):
+            raise UserError(
+                f"{run_dir}: trained with {key} = {held!r}, this sweep's trial has {key} = "
+                f"{value!r}; give the sweep another --out"
+            )
 
 
 class _Trials:
@@ -210,6 +249,7 @@ def bootstrap_interval(values: list[float], seed: int = 0) -> tuple[float, float
 
 def sweep_command(args: argparse.Namespace) -> int:
     from drive_rl.agents.registry import get_agent
+    from drive_rl.commands.train import scenario_argument
     from drive_rl.traffic.checks import validate_scenario
     from drive_rl.training.presets import resolve_config
     from drive_rl.training.rundir import write_json
@@ -221,9 +261,7 @@ def sweep_command(args: argparse.Namespace) -> int:
     for setting in grid:
         sets = [f"{key}={value}" for key, value in setting.items()]
         resolve_config(config_cls, args.agent, scenario.name, None, sets)
-    args.scenario = (
-        str(Path(args.scenario).resolve()) if Path(args.scenario).exists() else args.scenario
-    )
+    args.scenario = scenario_argument(args.scenario)  # as train keeps it in a run
     out = Path(args.out or f"runs/sweep-{Path(args.scenario).stem}-{args.agent}")
     trials = [
         (setting, seed, out / setting_label(setting) / f"s{seed}")

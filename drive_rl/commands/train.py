@@ -27,7 +27,7 @@ QUICKSTART_EVAL_EPISODES = 10
 QUICKSTART_PRESET = Path(__file__).resolve().parents[1] / "presets" / "dqn-quickstart.toml"
 
 
-def _scenario_argument(text: str) -> str:
+def scenario_argument(text: str) -> str:
     """A shipped name stays a name; a path, or the name of one in ./scenarios, becomes an
     absolute path, so a run resumes from anywhere. Anything else stays as given, so that the
     scenario's loading names it as the user wrote it (an empty entry of a list too: ``Path("")``
@@ -37,7 +37,7 @@ def _scenario_argument(text: str) -> str:
     if text and Path(text).exists():
         return str(Path(text).resolve())
     if "," in text:  # a mix of scenarios: each entry as one
-        return ",".join(_scenario_argument(entry.strip()) for entry in text.split(","))
+        return ",".join(scenario_argument(entry.strip()) for entry in text.split(","))
     if text in scenario_paths():
         return text
     local = local_scenario(text) if text else None  # ./scenarios/NAME (`drive-rl scenario new`)
@@ -94,7 +94,7 @@ def train_command(args: argparse.Namespace) -> int:
         for key in ("scenario", "agent", "seed", "envs"):
             given = getattr(args, key)
             if key == "scenario" and given is not None:
-                given = _scenario_argument(given)
+                given = scenario_argument(given)
             if given is not None and given != saved[key]:
                 raise UserError(
                     f"--{key} {given}: the run {run_dir} was trained with "
@@ -137,7 +137,7 @@ def train_command(args: argparse.Namespace) -> int:
                 return 0
     else:
         settings = TrainSettings(
-            scenario=_scenario_argument(args.scenario or "highway"),
+            scenario=scenario_argument(args.scenario or "highway"),
             agent=args.agent or "dqn",
             steps=args.steps if args.steps is not None else TrainSettings.steps,
             seed=args.seed if args.seed is not None else 0,
@@ -358,7 +358,7 @@ def quickstart_command(args: argparse.Namespace) -> int:
 
     steps = args.steps if args.steps is not None else QUICKSTART_STEPS
     settings = TrainSettings(
-        scenario=_scenario_argument(args.scenario),
+        scenario=scenario_argument(args.scenario),
         agent="dqn",
         steps=steps,
         seed=args.seed,

@@ -257,9 +257,10 @@ def run_checkpoint(
     return run_dir, path, state
 
 
-def _same(a: Any, b: Any) -> bool:
+def same_value(a: Any, b: Any) -> bool:
+    """Equal as a config value: lists and tuples alike, 1 and 1.0 alike, True only as True."""
     if isinstance(a, list | tuple) and isinstance(b, list | tuple):
-        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b, strict=True))
+        return len(a) == len(b) and all(same_value(x, y) for x, y in zip(a, b, strict=True))
     if isinstance(a, bool) or isinstance(b, bool):
         return a is b
     if isinstance(a, int | float) and isinstance(b, int | float):
@@ -318,7 +319,7 @@ def check_run_config(
                     f"{config}: {table}.{key} is missing (the checkpoint {checkpoint.name} has "
                     f"{_shown(value)}); put it back"
                 )
-            if value is None or not _same(given[key], value):
+            if value is None or not same_value(given[key], value):
                 if table == "run" and key in RESUME_FLAGS:
                     flag = "--" + key.replace("_", "-")
                     how = f"pass {flag} {_shown(given[key])} to use it, or put back {_shown(value)}"
