@@ -265,6 +265,25 @@ def test_a_runs_checkpoints_folder_names_its_newest_checkpoint(trained_run) -> N
     assert state["loop"]["decisions"] == 20
 
 
+def test_train_resume_takes_a_runs_checkpoints_folder_as_eval_does(trained_run, tmp_path) -> None:
+    """``train --resume RUN/checkpoints`` continues RUN, as ``eval RUN/checkpoints`` evaluates
+    it (both through ``rundir.run_checkpoint``); a stopped run's folder before its first
+    checkpoint too (``checkpoints/`` then holds nothing: its ``config.toml`` is the run)."""
+    from drive_rl.training.checkpoint import load_checkpoint
+
+    run = tmp_path / "run"
+    shutil.copytree(trained_run, run)
+    assert _train("--resume", str(run / "checkpoints"), "--steps", "30") == 0
+    assert load_checkpoint(run / "checkpoints" / "latest.pt")["loop"]["decisions"] == 30
+    assert not (run / "checkpoints" / "checkpoints").exists()
+    unstarted = tmp_path / "unstarted"
+    unstarted.mkdir()
+    shutil.copy(trained_run / "config.toml", unstarted / "config.toml")
+    (unstarted / "checkpoints").mkdir()
+    assert _train("--resume", str(unstarted / "checkpoints"), "--steps", "10") == 0
+    assert load_checkpoint(unstarted / "checkpoints" / "latest.pt")["loop"]["decisions"] == 10
+
+
 def test_default_checkpoint_interval_is_a_tenth_of_a_short_budget(tmp_path) -> None:
     from drive_rl.training.checkpoint import default_checkpoint_every
 

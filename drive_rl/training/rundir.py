@@ -230,6 +230,14 @@ def truncate_metrics(path: Path, step: int) -> None:
 
 
 # --- a run's config.toml against its checkpoint -------------------------------------------------
+def named_run(path: Path) -> Path:
+    """The run a path names: RUN for ``RUN/checkpoints`` (the folder named instead of the run:
+    the run, for eval and train --resume alike), else the path itself."""
+    if path.is_dir() and path.name == "checkpoints" and not (path / "checkpoints").is_dir():
+        return path.parent
+    return path
+
+
 def run_checkpoint(
     target: str | Path, may_differ: Collection[str] = ()
 ) -> tuple[Path, Path, dict[str, Any]]:
@@ -240,9 +248,7 @@ def run_checkpoint(
     run directory without a ``config.toml`` is accepted: the checkpoint alone decides."""
     from drive_rl.training.checkpoint import load_checkpoint, newest_checkpoint
 
-    path = Path(target)
-    if path.is_dir() and path.name == "checkpoints" and not (path / "checkpoints").is_dir():
-        path = path.parent  # RUN/checkpoints names the run's newest checkpoint, as RUN does
+    path = named_run(Path(target))
     if path.is_dir():
         folder = path / "checkpoints"
         if not folder.is_dir():

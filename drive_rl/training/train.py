@@ -29,7 +29,7 @@ from drive_rl.training.loop import EpisodeLoop
 from drive_rl.training.plan import SchedulePlan, schedule_plan, schedules_of_checkpoint
 from drive_rl.training.pool_interface import PoolMaker
 from drive_rl.training.run import Advance, Run, Stepper, TrainResult, run_config_tables
-from drive_rl.training.rundir import truncate_metrics, write_config
+from drive_rl.training.rundir import named_run, truncate_metrics, write_config
 from drive_rl.training.seeds import training_seeds
 from drive_rl.training.settings import ENVS_MAX, SEED_MAX, TrainSettings
 from drive_rl.training.stops import Interrupted, stop_on_signals
@@ -183,7 +183,7 @@ def unstarted_run(path: str | Path) -> tuple[Path, dict[str, Any]] | None:
     """A run directory that never wrote a checkpoint (stopped or killed before its first) but
     has its ``config.toml``: its saved settings and agent configuration, to train it from
     decision 0. None for anything else."""
-    run_dir = Path(path)
+    run_dir = named_run(Path(path))
     config = run_dir / "config.toml"
     if not run_dir.is_dir() or any((run_dir / "checkpoints").glob("*.pt")):
         return None  # a step-N.pt without latest.pt: a full disk between the two writes
