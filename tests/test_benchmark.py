@@ -87,6 +87,48 @@ def test_benchmark_trains_evaluates_and_resumes(tmp_path: Path, monkeypatch) -> 
     assert "95 % bootstrap interval" in evaluated.stdout
 
 
+ONE_RUN = """
+[one]
+description = "one DQN seed on 5-decision episodes"
+scenario = "{scenario}"
+seeds = [0]
+eval_episodes = 1
+eval_seed = 20000
+
+[[one.agents]]
+agent = "dqn"
+steps = {steps}
+set = ["hidden={hidden}", "buffer_size=100", "batch_size=8", "learning_starts=5"]
+"""
+
+
+def test_a_run_of_other_settings_in_the_suites_folder_is_refused(
+    tmp_path: Path, monkeypatch
+) -> None:
+    """A suite whose file changed a hyperparameter, or lowered a budget, since its runs were
+    trained into the same --out: before, the runs were kept (or resumed) as they were and
+    reported under the suite's new settings."""
+    scenario = write_short_scenario(tmp_path)
+    path = tmp_path / "benchmarks.toml"
+    monkeypatch.setattr(benchmark, "BENCHMARKS", path)
+    out = tmp_path / "bench"
+    run = out / "runs" / "dqn-s0"
+    for steps, hidden, named in [
+        (10, "[16]", None),
+        (10, "[32]", "trained with hidden = (16,), the suite's run has hidden = (32,)"),
+        (5, "[16]", "trained 10 decisions, beyond the suite's 5"),
+    ]:
+        path.write_text(ONE_RUN.format(scenario=scenario, steps=steps, hidden=hidden))
+        done = main_cli("benchmark", "one", "--out", str(out), "--envs", "1")
+        if named is None:
+            assert done.returncode == 0, done.stderr
+            continue
+        lines = [line for line in done.stderr.splitlines() if line.startswith("drive-rl:")]
+        assert done.returncode == 2 and lines == [
+            f"drive-rl: error: {run}: {named}; give the benchmark another --out"
+        ], done.stderr
+
+
 def test_shipped_suites_load_and_bad_keys_name_the_file(tmp_path: Path) -> None:
     suites = benchmark.load_suites()
     assert {"quick", "highway"} <= set(suites)

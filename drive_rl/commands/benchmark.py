@@ -28,7 +28,7 @@ import os
 import sys
 import time
 import tomllib
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -192,6 +192,8 @@ def _train_drive_rl(
     from drive_rl.training.checkpoint import default_checkpoint_every
 
     started = run_dir.is_dir() and any(run_dir.iterdir())
+    if started:
+        _check_suites_run(entry, seed, run_dir, scenario)
     args = argparse.Namespace(
         scenario=None if started else scenario,
         agent=None if started else entry.agent,
@@ -211,6 +213,52 @@ def _train_drive_rl(
     )
     with contextlib.redirect_stdout(sys.stderr):  # its table and lines: progress, not results
         return train_command(args)
+
+
+def _check_suites_run(entry: AgentEntry, seed: int, run_dir: Path, scenario: str) -> None:
+    """A run already in a suite's run folder is the suite's: trained on its scenario with its
+    agent, seed, envs and hyperparameters, for no more than its budget; else a UserError
+    (before: another suite's run in the same --out, or one trained further, was resumed or kept
+    as it was and reported under this suite's budget and preset)."""
+    from drive_rl.agents.registry import get_agent
+    from drive_rl.commands.train import scenario_argument
+    from drive_rl.traffic.scenario import load_scenario
+    from drive_rl.training.presets import config_from_dict, read_toml, resolve_config
+    from drive_rl.training.rundir import metrics_records, same_value
+
+    config = run_dir / "config.toml"
+    if not config.is_file():
+        raise UserError(f"{run_dir}: not a run directory of this suite (no config.toml)")
+    tables = read_toml(config, "run configuration")
+    saved = tables.get("run") or {}
+    preset = None if entry.preset is None else str(PRESETS / f"{entry.preset}.toml")
+    config_cls, _ = get_agent(entry.agent)
+    name = load_scenario(scenario).name  # the presets' <agent>-<scenario name>.toml, as train
+    wanted = resolve_config(config_cls, entry.agent, name, preset, list(entry.set))
+    differs = [
+        (key, saved.get(key), value)
+        for key, value in (
+            ("scenario", scenario_argument(scenario)),
+            ("agent", entry.agent),
+            ("seed", seed),
+            ("envs", entry.envs),
+        )
+    ]
+    if saved.get("agent") == entry.agent:  # its hyperparameters, defaults filled in as train does
+        held = config_from_dict(config_cls, tables.get("agent") or {}, str(config))
+        differs += [(f.name, getattr(held, f.name), getattr(wanted, f.name)) for f in fields(held)]
+    for key, held_value, value in differs:
+        if not same_value(held_value, value):
+            raise UserError(
+                f"{run_dir}: trained with {key} = {held_value!r}, the suite's run has {key} = "
+                f"{value!r}; give the benchmark another --out"
+            )
+    done = max(metrics_records(run_dir / "metrics.jsonl"), default=0)
+    if done > entry.steps:
+        raise UserError(
+            f"{run_dir}: trained {done} decisions, beyond the suite's {entry.steps}; give the "
+            "benchmark another --out"
+        )
 
 
 def _episode_logged(env: Any, path: Path, decision_period_s: float) -> Any:
