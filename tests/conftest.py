@@ -9,8 +9,9 @@ import io
 import os
 import subprocess
 import sys
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -145,3 +146,30 @@ def assert_same_run(straight: Path, split: Path) -> None:
     lines = [(straight / "metrics.jsonl").read_text(), (split / "metrics.jsonl").read_text()]
     episodes = [[x for x in t.splitlines() if '"episode"' in x] for t in lines]
     assert episodes[0] == episodes[1]
+
+
+def place_in_the_trap(backend: Any, others: Callable[[Callable[..., Any]], list[Any]]) -> None:
+    """On a reset real highway-env backend (highway-teacher's road): the ego at its lowest
+    target speed (20 m/s) in the right lane at 100 m, and the vehicles ``others(car)`` builds
+    with ``car(lane, s_m, speed)`` (IDM, keeping their lane), then highway-env's own speed-ups.
+    The scene of the slow-leader trap tests (test_safety, test_trap_inputs)."""
+    from highway_env.vehicle.behavior import IDMVehicle
+
+    from drive_rl.traffic.highway_speedups import speed_up
+
+    road, ego = backend._core.road, backend._core.vehicle
+
+    def lane(i: int) -> Any:  # highway-env's lane
+        return road.network.get_lane(("0", "1", i))
+
+    def car(i: int, s_m: float, speed: float) -> Any:
+        return IDMVehicle(
+            road, lane(i).position(s_m, 0.0), lane(i).heading_at(s_m), speed,
+            target_lane_index=("0", "1", i), target_speed=speed, enable_lane_change=False,
+        )  # fmt: skip
+
+    ego.lane_index = ego.target_lane_index = ("0", "1", 2)
+    ego.lane, ego.position, ego.heading = lane(2), lane(2).position(100.0, 0.0), 0.0
+    ego.speed, ego.speed_index, ego.target_speed = 20.0, 0, float(ego.target_speeds[0])
+    road.vehicles[:] = [ego, *others(car)]
+    speed_up(road)

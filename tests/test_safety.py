@@ -4,11 +4,10 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pytest
-from conftest import main_cli
+from conftest import main_cli, place_in_the_trap
 
 from drive_rl.config import ObservationConfig, SafetyConfig
 from drive_rl.env.safety import fallback, safe_mask
@@ -107,33 +106,17 @@ def _drive_into_the_trap(trap_horizon_s: float) -> tuple[bool, list[Maneuver]]:
     (20 m/s) in the right lane, a 17 m/s leader 30 m ahead, the middle lane open now but a
     column at 23 m/s coming up in it from 30 m back. A driver keeping to the judge (IDLE where
     it passes, else the shield's fallback) for 20 decisions: crashed, and its picks."""
-    from highway_env.vehicle.behavior import IDMVehicle
-
     from drive_rl.traffic.highway import HighwayBackend
-    from drive_rl.traffic.highway_speedups import speed_up
 
     scenario = load_scenario("highway-teacher")
     safety = dataclasses.replace(scenario.safety, trap_horizon_s=trap_horizon_s)
     backend = HighwayBackend(scenario)
     try:
         backend.reset(seed=0)
-        road, ego = backend._core.road, backend._core.vehicle
-
-        def lane(i: int) -> Any:  # highway-env's lane
-            return road.network.get_lane(("0", "1", i))
-
-        def car(i: int, s_m: float, speed: float) -> IDMVehicle:
-            return IDMVehicle(
-                road, lane(i).position(s_m, 0.0), lane(i).heading_at(s_m), speed,
-                target_lane_index=("0", "1", i), target_speed=speed, enable_lane_change=False,
-            )  # fmt: skip
-
-        ego.lane_index = ego.target_lane_index = ("0", "1", 2)
-        ego.lane, ego.position, ego.heading = lane(2), lane(2).position(100.0, 0.0), 0.0
-        ego.speed, ego.speed_index, ego.target_speed = 20.0, 0, float(ego.target_speeds[0])
-        column = [car(1, 70.0 - 12.0 * k, 23.0) for k in range(8)]
-        road.vehicles[:] = [ego, car(2, 135.0, 17.0), *column]
-        speed_up(road)
+        place_in_the_trap(
+            backend,
+            lambda car: [car(2, 135.0, 17.0), *(car(1, 70.0 - 12.0 * k, 23.0) for k in range(8))],
+        )
         snapshot, picks = backend._snapshot(lane_changed=False), []
         for _ in range(20):
             mask = safe_mask(snapshot, safety, scenario.observation)

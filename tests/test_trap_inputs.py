@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from conftest import main_cli
+from conftest import main_cli, place_in_the_trap
 
 from drive_rl.env.driving_env import DrivingEnv
 from drive_rl.env.observation import TRAP_FEATURES, observation_size, observe
@@ -50,30 +50,14 @@ def _trap_on_highway_env(column: bool) -> Any:
     """Real highway-env (highway-teacher's road): the ego at its lowest target speed (20 m/s) in
     the right lane, a 17 m/s leader 30 m ahead (25 m bumper to bumper); the middle lane free, or
     (``column``) a car at 23 m/s in it 8 m behind the ego. The snapshot."""
-    from highway_env.vehicle.behavior import IDMVehicle
-
     from drive_rl.traffic.highway import HighwayBackend
-    from drive_rl.traffic.highway_speedups import speed_up
 
     backend = HighwayBackend(load_scenario("highway-teacher"))
     try:
         backend.reset(seed=0)
-        road, ego = backend._core.road, backend._core.vehicle
-
-        def lane(i: int) -> Any:
-            return road.network.get_lane(("0", "1", i))
-
-        def car(i: int, s_m: float, speed: float) -> IDMVehicle:
-            return IDMVehicle(
-                road, lane(i).position(s_m, 0.0), lane(i).heading_at(s_m), speed,
-                target_lane_index=("0", "1", i), target_speed=speed, enable_lane_change=False,
-            )  # fmt: skip
-
-        ego.lane_index = ego.target_lane_index = ("0", "1", 2)
-        ego.lane, ego.position, ego.heading = lane(2), lane(2).position(100.0, 0.0), 0.0
-        ego.speed, ego.speed_index, ego.target_speed = 20.0, 0, float(ego.target_speeds[0])
-        road.vehicles[:] = [ego, car(2, 130.0, 17.0), *([car(1, 92.0, 23.0)] if column else [])]
-        speed_up(road)
+        place_in_the_trap(
+            backend, lambda car: [car(2, 130.0, 17.0), *([car(1, 92.0, 23.0)] if column else [])]
+        )
         return backend._snapshot(lane_changed=False)
     finally:
         backend.close()
