@@ -224,7 +224,7 @@ def _check_suites_run(entry: AgentEntry, seed: int, run_dir: Path, scenario: str
     from drive_rl.commands.train import scenario_argument
     from drive_rl.traffic.scenario import load_scenario
     from drive_rl.training.presets import config_from_dict, read_toml, resolve_config
-    from drive_rl.training.rundir import metrics_records, same_value
+    from drive_rl.training.rundir import metrics_records, refuse_another_run
 
     config = run_dir / "config.toml"
     if not config.is_file():
@@ -247,12 +247,7 @@ def _check_suites_run(entry: AgentEntry, seed: int, run_dir: Path, scenario: str
     if saved.get("agent") == entry.agent:  # its hyperparameters, defaults filled in as train does
         held = config_from_dict(config_cls, tables.get("agent") or {}, str(config))
         differs += [(f.name, getattr(held, f.name), getattr(wanted, f.name)) for f in fields(held)]
-    for key, held_value, value in differs:
-        if not same_value(held_value, value):
-            raise UserError(
-                f"{run_dir}: trained with {key} = {held_value!r}, the suite's run has {key} = "
-                f"{value!r}; give the benchmark another --out"
-            )
+    refuse_another_run(run_dir, differs, "the suite's run", "benchmark")
     done = max(metrics_records(run_dir / "metrics.jsonl"), default=0)
     if done > entry.steps:
         raise UserError(

@@ -147,7 +147,7 @@ def _check_same_trial(
     """A run already in a trial's folder is that trial: same scenario, agent, seed, envs and
     --set values; else a UserError (before: a sweep of another agent or scenario into the same
     --out counted the old runs as its own trials, done, and tabulated their results)."""
-    from drive_rl.training.rundir import same_value
+    from drive_rl.training.rundir import refuse_another_run
 
     saved, agent_config = saved or {}, agent_config or {}
     wanted: dict[str, Any] = {
@@ -156,16 +156,11 @@ def _check_same_trial(
         "seed": seed,
         "envs": args.envs,
     }
-    differs = [(key, value, saved.get(key)) for key, value in wanted.items()]
+    differs = [(key, saved.get(key), value) for key, value in wanted.items()]
     for key, text in setting.items():
         value = tomllib.loads(f"x = {text}")["x"]
-        differs.append((key, value, agent_config.get(key)))
-    for key, value, held in differs:
-        if not same_value(value, held):
-            raise UserError(
-                f"{run_dir}: trained with {key} = {held!r}, this sweep's trial has {key} = "
-                f"{value!r}; give the sweep another --out"
-            )
+        differs.append((key, agent_config.get(key), value))
+    refuse_another_run(run_dir, differs, "this sweep's trial", "sweep")
 
 
 class _Trials:

@@ -274,6 +274,19 @@ def same_value(a: Any, b: Any) -> bool:
     return bool(a == b)
 
 
+def refuse_another_run(
+    run_dir: Path, differs: list[tuple[str, Any, Any]], whose: str, command: str
+) -> None:
+    """A run found where ``command`` (a sweep, a benchmark) puts one of its own must be that
+    one: the first ``(key, held, wanted)`` whose values differ is a UserError naming both."""
+    for key, held, wanted in differs:
+        if not same_value(held, wanted):
+            raise UserError(
+                f"{run_dir}: trained with {key} = {held!r}, {whose} has {key} = "
+                f"{wanted!r}; give the {command} another --out"
+            )
+
+
 def check_run_config(
     run_dir: Path,
     state: dict[str, Any],
