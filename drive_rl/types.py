@@ -125,6 +125,18 @@ class JunctionFoe:
 
 @_pickled_by_values
 @dataclass(frozen=True, slots=True)
+class RouteLeader:
+    """The vehicle ahead of the ego along the lanes its route takes (SUMO's
+    ``vehicle.getLeader``), through a junction included: where a turn bends both paths, the
+    ego's heading frame (the lane slots of ``env/observation.py``) can place it beside the ego."""
+
+    vehicle_id: str
+    gap_m: float  # the ego's front bumper to its rear bumper, along the ego's lanes [m]
+    speed_mps: float  # along its own lane
+
+
+@_pickled_by_values
+@dataclass(frozen=True, slots=True)
 class SignalLight:
     """One signal head (a controlled link's stop line) near the ego, for drawing."""
 
@@ -159,6 +171,9 @@ class TrafficSnapshot:
     signal: SignalAhead | None = None
     junction_distance_m: float = math.inf  # to the next junction on the route [m]
     junction_foes: tuple[JunctionFoe, ...] = ()  # vehicles crossing the ego's path ahead
+    route_leader: RouteLeader | None = None
+    """The leader along the route's lanes, where a backend reads one (SUMO: in a junction or
+    approaching one, for the shield); None: none there, or not read."""
     route_length_m: float = 0.0  # the ego's route from where it entered; 0: an open road
     # --- what happened during the period ---
     ran_red_light: bool = False  # the ego's front crossed a stop line on red

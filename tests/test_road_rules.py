@@ -448,17 +448,15 @@ def test_the_judge_sees_the_oncoming_traffic_a_green_that_gives_way_yields_to(ma
     folder = tmp_path / "arterial-give-way"
     shutil.copytree(Path(__file__).resolve().parents[1] / "scenarios" / "sumo-arterial", folder)
     toml = folder / "scenario.toml"
-    # at the ego's acceleration of the time (2.6, not 2.39): with 2.39 the fastest driver on
-    # seed 10000 rear-ends a car turning left ahead of it inside the junction, which the lane
-    # slots (ego frame) place beside the ego, not ahead: a hole of its own, unfixed
-    # (docs/generalisation.md#a-comfortable-controller-the-ego-accelerates-within-the-scores-bound)
-    text = toml.read_text().replace("\nmax_accel_mps2 = 2.39", "\nmax_accel_mps2 = 2.6")
+    # (at the scenario's 2.39 m/s^2: seed 10000 also needs the route's leader in the turn,
+    # test_the_shield_keeps_behind_a_car_that_turns_ahead_of_the_ego)
+    text = toml.read_text()
     toml.write_text(
         text.replace("\njunction_gap_s = 2.0", '\nyield_green = "give_way"\njunction_gap_s = 2.0')
     )
     env = make_env(str(folder))
     assert env.scenario.safety.yield_green == "give_way"
-    assert env.scenario.sumo is not None and env.scenario.sumo.max_accel_mps2 == 2.6
+    assert env.scenario.sumo is not None and env.scenario.sumo.max_accel_mps2 == 2.39
     oncoming_seen = 0
     for seed in (10000, 10001):
         _obs, info = env.reset(seed=seed)
@@ -487,3 +485,31 @@ def test_the_judge_sees_the_oncoming_traffic_a_green_that_gives_way_yields_to(ma
             _obs, _r, terminated, truncated, info = env.step(action)
         assert info["outcome"] == "route_completed", (seed, info["snapshot"].events)
     assert oncoming_seen >= 3
+
+
+def test_the_shield_keeps_behind_a_car_that_turns_ahead_of_the_ego(make_env):
+    """A slow car ahead turns left at a junction, as the ego's route does. The lane slots tell
+    lanes apart in the ego's heading frame, so a car some 25 degrees into the turn sits beside
+    the ego there, and the fastest driver the shield let through ran into it (at
+    ``sumo-arterial``'s left turn too, seed 10000 of the give-way test). The backend now reports
+    the leader along the ego's route lanes (``vehicle.getLeader``), and the shield keeps its
+    distance to it where the slots miss it: the same driver follows the car round the turn."""
+    from drive_rl.env.observation import lane_neighbours
+
+    env = make_env(str(DATA / "sumo_turn_leader"))
+    observation = env.scenario.observation
+    _obs, info = env.reset(seed=0)
+    missed_by_the_slots = 0
+    terminated = truncated = False
+    while not (terminated or truncated):
+        snapshot = info["snapshot"]
+        leader = snapshot.route_leader
+        slots = lane_neighbours(snapshot, observation.lane_width_m, observation.range_m)
+        if leader is not None and slots[2] is None:  # the own lane's leader slot is empty
+            missed_by_the_slots += 1
+            assert leader.vehicle_id == "turner" and leader.gap_m > 0.0
+        mask = info["action_mask"]  # the fastest maneuver the shield lets through
+        action = next(a for a in (FASTER, IDLE, SLOWER) if mask[a])
+        _obs, _r, terminated, truncated, info = env.step(action)
+    assert info["outcome"] == "route_completed", info["snapshot"].events
+    assert missed_by_the_slots >= 1

@@ -7,6 +7,7 @@ libsumo has one simulation per process, so every test closes its env before the 
 from __future__ import annotations
 
 import math
+import re
 import warnings
 from pathlib import Path
 
@@ -411,12 +412,18 @@ them: at that value a field says nothing the recorded episodes lacked, so it is 
 the repr hashed (any other value changes the digest)."""
 
 
+_READ_SINCE = re.compile(r", route_leader=(?:None|RouteLeader\([^)]*\))")
+"""A snapshot field added since that the backend fills where it reads it (the leader along the
+route's lanes, for the shield), left out of the repr hashed whatever it holds: what the shield
+made of it shows in every later snapshot, hashed all the same."""
+
+
 def _as_recorded(snapshot) -> str:
     """The snapshot's repr as it was when the digests were recorded (floats to the last bit)."""
     text = repr(snapshot)
     for name, value in _ADDED_SINCE.items():
         text = text.replace(f", {name}={value!r}", "", 1)
-    return text
+    return _READ_SINCE.sub("", text, count=1)
 
 
 def _episode_digest(env: DrivingEnv, seed: int, decisions: int) -> str:

@@ -7,7 +7,9 @@ reasonable autonomous lane changing using reinforcement learning"; Alshiekh et a
 gap and time-to-collision check per maneuver, on the lane slots of ``env/observation.py``.
 
     keep lane (IDLE, FASTER):  own-lane leader  gap >= min_gap + headway_s * speed,  TTC >= ttc_s
-                               (FASTER at speed + faster_gain_mps)
+                               (FASTER at speed + faster_gain_mps); and the same for the
+                               leader along the route's lanes where the slots miss it (a turn
+                               places the car ahead beside the ego: ``snapshot.route_leader``)
     SLOWER:                    passes (the longitudinal fallback; but see the trap below)
     change lane to the side:   that lane's leader and follower, both checks each, and a gap
                                >= min_gap + lane_change_headway_s * the rear one's speed, plus
@@ -41,6 +43,7 @@ import math
 import numpy as np
 
 from drive_rl.config import ObservationConfig, SafetyConfig
+from drive_rl.env.ego_frame import ego_frame
 from drive_rl.env.observation import Neighbour, lane_neighbours
 from drive_rl.types import N_MANEUVERS, JunctionFoe, Maneuver, SignalAhead, TrafficSnapshot
 
@@ -107,10 +110,13 @@ def safe_mask(
     slots = lane_neighbours(snapshot, observation.lane_width_m, observation.range_m)
     speed = snapshot.ego.speed_mps
     own = slots[_OWN]
+    leaders = (own, _route_leader_missed(snapshot, observation.lane_width_m))
 
     def keep_lane_at(v: float) -> bool:
-        return _clear_ahead(own, v, config) and (
-            own is None or own.gap_m >= config.min_gap_m + config.headway_s * v
+        return all(
+            _clear_ahead(leader, v, config)
+            and (leader is None or leader.gap_m >= config.min_gap_m + config.headway_s * v)
+            for leader in leaders
         )
 
     passes = [False] * N_MANEUVERS
@@ -162,6 +168,24 @@ def safe_mask(
         else:
             mask = available
     return np.array(mask, dtype=bool)
+
+
+def _route_leader_missed(snapshot: TrafficSnapshot, lane_width_m: float) -> Neighbour | None:
+    """The leader along the ego's route lanes (``snapshot.route_leader``) where the lane slots
+    miss it, else None. The slots tell lanes apart in the ego's heading frame, so in a turn a
+    car ahead on the same path (25-43 degrees into a left turn at ``sumo-arterial``'s junction)
+    sits a lane or more to the side: beside the ego, and IDLE passed 6 m behind it. Where the
+    slots place it ahead in the own lane, the own slot holds it or a nearer car: nothing to add."""
+    leader = snapshot.route_leader
+    if leader is None:
+        return None
+    frame = ego_frame(snapshot)
+    for index, other in enumerate(snapshot.others):
+        if other.vehicle_id == leader.vehicle_id:
+            if frame.dx[index] > 0 and round(-frame.dy[index] / lane_width_m) == 0:
+                return None
+            break
+    return Neighbour(max(leader.gap_m, 0.0), leader.speed_mps)
 
 
 def _trap_ahead(

@@ -39,6 +39,8 @@ What the snapshot reports (``env/outcomes.py`` turns it into an episode's outcom
 - The road ahead along the route: per lane (left, own, right) whether it continues to the route's
   end and how far the ego can drive in it (``vehicle.getBestLanes``); the next signal
   (``vehicle.getNextTLS``, ``trafficlight.getNextSwitch``); the distance to the next junction.
+- ``route_leader`` (for the shield only): the vehicle ahead along the ego's route lanes
+  (``vehicle.getLeader``), read only in a junction or within the observation's range of one.
 
 Conventions (the snapshot contract): SUMO's x, y as is (right-handed); heading =
 radians(90 - SUMO angle) (SUMO's angle is degrees clockwise from north); ``lane_index`` 0 is the
@@ -94,6 +96,7 @@ from drive_rl.types import (
     LaneAhead,
     Maneuver,
     RoadGeometry,
+    RouteLeader,
     SignalAhead,
     SignalLight,
     TrafficSnapshot,
@@ -227,6 +230,9 @@ class SumoBackend:
         # ...and with ``yield_green = "give_way"`` also the oncoming traffic of a green that
         # gives way, which ``getJunctionFoes`` does not list (``_yield_foes``).
         self._wants_yield_foes = self._wants_foes and scenario.safety.yield_green == "give_way"
+        # ...and the leader along the route's lanes, where a junction may bend them: within the
+        # lane slots' range, read only in a junction or that near one (``_route_leader``).
+        self._leader_reach_m = scenario.observation.range_m if self._wants_foes else 0.0
         kept = self._map_facts.get(scenario.path)
         if kept is not None and kept[0] == scenario:
             # Back on a map driven before (a generated family, a mix): its checked inputs and
@@ -556,6 +562,7 @@ class SumoBackend:
                 )
             ls.simulation.step()
         self._depart_time_s = ls.simulation.getTime()
+        self._ego_min_gap_m = float(ls.vehicletype.getMinGap(EGO_TYPE_ID))
         last_edge = edges[-1]
         if last_edge not in self._route_edge_lengths:
             self._route_edge_lengths[last_edge] = float(ls.lane.getLength(f"{last_edge}_0"))
@@ -892,6 +899,8 @@ class SumoBackend:
                 signal_id=signal[0],
                 red_in_s=self._red_in_s(ls, signal, switch_in_s),
             )
+        reach_m = self._leader_reach_m  # (0: no shield reads it)
+        reads_leader = reach_m > 0 and (in_junction or length_m - position_m < reach_m)
         return TrafficSnapshot(
             time_s=round(now_s - self._depart_time_s, 3),  # as ``_episode_time_s``
             ego=ego_state,
@@ -911,11 +920,23 @@ class SumoBackend:
             signal=signal_ahead,
             junction_distance_m=0.0 if in_junction else max(0.0, length_m - position_m),
             junction_foes=self._junction_foes(ls, signal_ahead) if self._wants_foes else (),
+            route_leader=self._route_leader(native, found, speed_v) if reads_leader else None,
             route_length_m=self._route_length_m,
             ran_red_light=period.ran_red_light,
             emergency_brake=period.emergency_brake,
             signals=self._signal_lights(ls, x, y) if drawn else (),
         )
+
+    def _route_leader(self, native: Any, found: dict[str, Any], speed_v: int) -> RouteLeader | None:
+        """The vehicle ahead along the ego's route lanes within ``_leader_reach_m``
+        (``vehicle.getLeader``: through the junction, on the internal lane the ego will take),
+        or None. SUMO measures its gap from the ego's front bumper plus its minGap."""
+        leader_id, gap_m = native.vehicle_getLeader(EGO_ID, self._leader_reach_m)
+        if not leader_id or not -_SENTINEL < gap_m < _SENTINEL:
+            return None
+        values = found.get(leader_id)  # the context's reading, where it is that near
+        speed = values[speed_v] if values is not None else native.vehicle_getSpeed(leader_id)
+        return RouteLeader(leader_id, gap_m + self._ego_min_gap_m, speed)
 
     def _lanes_ahead(
         self, ls: Any, lane_id: str, road: str, position_m: float
