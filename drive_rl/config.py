@@ -188,6 +188,12 @@ class SafetyConfig:
     (RSS's safe distance, Shalev-Shwartz et al. 2017); 0: not checked [m/s^2]."""
     leader_decel_mps2: float = field(default=8.0, metadata=_range(0.1, 20.0))
     """How hard the vehicle ahead may brake, in the braking-leader check [m/s^2]."""
+    watch_lane_beyond: bool = False
+    """A lane change also needs the nearest leader and follower in the lane beyond the target
+    lane (two lanes over) to pass the target lane's checks, as if they were in it already: a
+    driver there may change into the same lane at the same time (highway-env's drivers give way
+    only to a car changing into it ahead of them, not to an ego coming up from behind), and the
+    ego meets it in the middle lane."""
     junction_gap_s: float = field(default=0.0, metadata=_range(0.0, 30.0))
     """Crossing and merging traffic in the junctions ahead (with ``signal_decel_mps2`` > 0): a
     maneuver passes if the ego, at the speed it leads to, leaves the conflict area this long

@@ -186,3 +186,22 @@ def test_why_highway_crashes_counts_the_collisions_eval_counts(
     assert len([line for line in lines if " seed " in line]) == collisions
     marked = json.loads(lines[-2].split(" picks: ")[1])  # the approach (--approach 10)
     assert sum(marked.values()) <= collisions and lines[-3].endswith(" decisions")
+
+
+def test_why_highway_crashes_tells_a_car_from_the_lane_beyond() -> None:
+    """The car the ego hit was two lanes over, on the far side of its lane change, at the
+    pick: it changed into the same lane (the judge's ``watch_lane_beyond``); one lane over, or
+    on the other side, is another lane change."""
+    from drive_rl.types import Maneuver, TrafficSnapshot, VehicleState
+
+    beyond = runpy.run_path(str(TOOLS / "why_highway_crashes.py"))["_from_the_lane_beyond"]
+    ego = VehicleState("ego", 0.0, 0.0, 0.0, 25.0, lane_index=1)
+    hit = VehicleState("v3", 2.0, -1.0, 0.0, 17.0, lane_index=1)
+    far = VehicleState("v4", 60.0, 0.0, 0.0, 25.0, lane_index=1)
+    crash = TrafficSnapshot(10.0, ego, (far, hit), tuple(Maneuver), lane_count=3)
+    right = [(int(Maneuver.IDLE), False, 25.0), (int(Maneuver.LANE_RIGHT), False, 25.0)]
+    assert beyond(crash, right, [{"v3": 1, "v4": 0}, {"v3": 2, "v4": 0}])
+    assert not beyond(crash, right, [{"v3": 2, "v4": 0}, {"v3": 1, "v4": 0}])  # at the IDLE
+    assert not beyond(crash, right, [{"v3": 1}, {"v3": -2}])  # the wrong side
+    left = [(int(Maneuver.LANE_LEFT), False, 25.0)]
+    assert beyond(crash, left, [{"v3": -2}])

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -57,6 +58,12 @@ def test_lane_change_needs_room_ahead_and_behind_in_the_target_lane() -> None:
     # The same follower at our speed, 30 m back, leaves room.
     steady = VehicleState("rear", -35.0, -4.0, 0.0, 25.0, lane_index=2)
     assert passing(snapshot(steady)) == set(ALL)
+    # Two lanes to the right, alongside: only a judge watching the lane beyond refuses.
+    beyond = VehicleState("beyond", 3.0, -8.0, 0.0, 25.0, lane_index=3)
+    watching = dataclasses.replace(SAFETY, watch_lane_beyond=True)
+    assert passing(snapshot(beyond)) == set(ALL)
+    assert passing(snapshot(beyond), watching) == set(ALL) - {Maneuver.LANE_RIGHT}
+    assert passing(snapshot(dataclasses.replace(beyond, x_m=60.0)), watching) == set(ALL)
 
 
 def test_nothing_passing_keeps_the_longitudinal_fallback() -> None:
@@ -117,16 +124,24 @@ def _drive_into_the_trap(trap_horizon_s: float) -> tuple[bool, list[Maneuver]]:
             backend,
             lambda car: [car(2, 135.0, 17.0), *(car(1, 70.0 - 12.0 * k, 23.0) for k in range(8))],
         )
-        snapshot, picks = backend._snapshot(lane_changed=False), []
-        for _ in range(20):
-            mask = safe_mask(snapshot, safety, scenario.observation)
-            picks.append(Maneuver.IDLE if mask[Maneuver.IDLE] else fallback(mask))
-            snapshot = backend.step(picks[-1])
-            if snapshot.crashed:
-                break
-        return snapshot.crashed, picks
+        return _keep_to_the_judge(backend, safety, scenario.observation, [Maneuver.IDLE] * 20)
     finally:
         backend.close()
+
+
+def _keep_to_the_judge(
+    backend: Any, safety: SafetyConfig, observation: ObservationConfig, wishes: list[Maneuver]
+) -> tuple[bool, list[Maneuver]]:
+    """Drive a scene placed on a real backend: at each decision the wished maneuver where the
+    judge passes it, else the shield's fallback, until a collision. Crashed, and the picks."""
+    snapshot, picks = backend._snapshot(lane_changed=False), []
+    for wished in wishes:
+        mask = safe_mask(snapshot, safety, observation)
+        picks.append(wished if mask[wished] else fallback(mask))
+        snapshot = backend.step(picks[-1])
+        if snapshot.crashed:
+            break
+    return snapshot.crashed, picks
 
 
 def test_the_trap_judge_leaves_the_lane_before_it_closes_on_highway_env() -> None:
@@ -134,6 +149,43 @@ def test_the_trap_judge_leaves_the_lane_before_it_closes_on_highway_env() -> Non
     assert before and set(picks) == {Maneuver.IDLE}  # the old judge passes IDLE into the crash
     after, picks = _drive_into_the_trap(10.0)
     assert not after and picks[0] == Maneuver.LANE_LEFT and len(picks) == 20
+
+
+def _change_lanes_beside_a_merging_car(watch_lane_beyond: bool) -> tuple[bool, list[Maneuver]]:
+    """Real highway-env (highway-teacher's road and judge): the ego at 30 m/s in the left lane,
+    the middle lane free; in the right lane a car 12 m ahead at 17 m/s changing into the middle
+    lane now (the weave the trap inputs' held-out collisions showed). The driver asks for
+    LANE_RIGHT where the judge passes it, then IDLE where it passes, else the shield's fallback,
+    for 6 decisions: crashed, and its picks."""
+    from drive_rl.traffic.highway import HighwayBackend
+
+    scenario = load_scenario("highway-teacher")
+    safety = dataclasses.replace(scenario.safety, watch_lane_beyond=watch_lane_beyond)
+    backend = HighwayBackend(scenario)
+    try:
+        backend.reset(seed=0)
+
+        def merging(car):  # conftest.place_in_the_trap's car(lane, s_m, speed)
+            other = car(2, 112.0, 17.0)
+            other.target_lane_index = ("0", "1", 1)
+            return [other]
+
+        place_in_the_trap(backend, merging)
+        ego, left = backend._core.vehicle, backend._core.road.network.get_lane(("0", "1", 0))
+        ego.lane_index = ego.target_lane_index = ("0", "1", 0)
+        ego.lane, ego.position = left, left.position(100.0, 0.0)
+        ego.speed, ego.speed_index, ego.target_speed = 30.0, 2, float(ego.target_speeds[2])
+        wishes = [Maneuver.LANE_RIGHT] + [Maneuver.IDLE] * 5
+        return _keep_to_the_judge(backend, safety, scenario.observation, wishes)
+    finally:
+        backend.close()
+
+
+def test_a_lane_change_watches_the_lane_beyond_for_a_car_changing_into_it_on_highway_env() -> None:
+    before, picks = _change_lanes_beside_a_merging_car(False)
+    assert before and picks == [Maneuver.LANE_RIGHT]  # the old judge passes it into the crash
+    after, picks = _change_lanes_beside_a_merging_car(True)
+    assert not after and Maneuver.LANE_RIGHT not in picks and len(picks) == 6
 
 
 def test_shield_replaces_what_an_unmasked_policy_picks_on_highway_env() -> None:

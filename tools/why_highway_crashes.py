@@ -9,6 +9,11 @@ judge failed one of the last two picks (docs/generalisation.md, "Steadier learni
   because nothing else is left;
 - in lane otherwise.
 
+Each lane change is also split by where the car the ego hit (the nearest one at the collision)
+was when the ego picked a lane change among the last three decisions: two lanes over, on the far
+side of the lane the ego moved to ("the lane beyond": it changed into the same lane at the same
+time; the judge's ``watch_lane_beyond`` checks it), or elsewhere.
+
 ``--approach K`` also counts the collisions where the judge failed one of the last K picks
 (the approach: a judge with ``trap_horizon_s`` fails keeping the lane while a lane is still
 open), and at how many decisions of all the episodes the judge passed only lane changes
@@ -26,6 +31,7 @@ from __future__ import annotations
 import argparse
 import json
 from collections import Counter
+from typing import Any
 
 _NAMES = ("LL", "ID", "LR", "FA", "SL")
 _LANE_CHANGES = (0, 2)  # Maneuver.LANE_LEFT, Maneuver.LANE_RIGHT
@@ -60,6 +66,7 @@ def main(argv: list[str] | None = None) -> int:
             for seed in range(args.seed, args.seed + args.episodes):
                 obs, info = env.reset(seed=seed)
                 picks: list[tuple[int, bool, float]] = []  # (maneuver, judged unsafe, speed)
+                lanes: list[dict[str, int]] = []  # per decision: vehicle -> lane - the ego's
                 boxed = False
                 done = False
                 while not done:
@@ -86,6 +93,9 @@ def main(argv: list[str] | None = None) -> int:
                     picks.append(
                         (action, bool(unsafe is not None and unsafe[action]), ego.speed_mps)
                     )
+                    lanes.append(
+                        {v.vehicle_id: v.lane_index - ego.lane_index for v in snapshot.others}
+                    )
                     obs, _, terminated, truncated, info = env.step(action)
                     done = terminated or truncated
                 if info["outcome"] != "collision":
@@ -93,6 +103,8 @@ def main(argv: list[str] | None = None) -> int:
                 last_two = picks[-2:]
                 if any(a in _LANE_CHANGES for a, _, _ in last_two):
                     kind = "lane change"
+                    if _from_the_lane_beyond(env._snapshot, picks[-3:], lanes[-3:]):
+                        kind += " (a car from the lane beyond)"
                 elif boxed:
                     kind = "boxed in at the lowest target speed"
                 else:
@@ -111,6 +123,27 @@ def main(argv: list[str] | None = None) -> int:
     print(f"judge failed one of the last {args.approach} picks:", json.dumps(approach))
     print("all", sum(total.values()), "collisions:", json.dumps(total))
     return 0
+
+
+def _from_the_lane_beyond(
+    crash: Any, picks: list[tuple[int, bool, float]], lanes: list[dict[str, int]]
+) -> bool:
+    """Whether the car the ego hit (the nearest to it in the collision's snapshot) was two lanes
+    over, on the far side of the lane the ego moved to, at one of these lane-change picks
+    (highway-env's lane 0 is the leftmost: LANE_LEFT moves to the lane index one lower)."""
+    ego = crash.ego
+    partner = min(
+        crash.others,
+        key=lambda v: (v.x_m - ego.x_m) ** 2 + (v.y_m - ego.y_m) ** 2,
+        default=None,
+    )
+    if partner is None:
+        return False
+    beyond = {_LANE_CHANGES[0]: -2, _LANE_CHANGES[1]: 2}
+    return any(
+        a in beyond and seen.get(partner.vehicle_id) == beyond[a]
+        for (a, _, _), seen in zip(picks, lanes, strict=True)
+    )
 
 
 if __name__ == "__main__":

@@ -194,13 +194,33 @@ _last_slots: list[tuple[TrafficSnapshot, tuple[float, float], tuple[Neighbour | 
 """The last snapshot's lane slots: the observation and the shield read the same ones."""
 
 
+def lanes_beyond(
+    snapshot: TrafficSnapshot, lane_width_m: float, range_m: float
+) -> tuple[Neighbour | None, ...]:
+    """Leader and follower two lanes to the left and two lanes to the right, in that order (4
+    slots, as :func:`lane_neighbours`): the vehicles that may change into the lane beside the
+    ego at the same time as the ego does (the shield's ``watch_lane_beyond``)."""
+    if not snapshot.others:
+        return (None,) * 4
+    return _neighbours(
+        ego_frame(snapshot), snapshot.ego.length_m, lane_width_m, range_m, _BEYOND_SLOTS
+    )
+
+
+_BESIDE_SLOTS = {-1.0: 0, 0.0: 2, 1.0: 4}  # lane offset: -1 left, 0 own, +1 right; + 1 behind
+_BEYOND_SLOTS = {-2.0: 0, 2.0: 2}  # two lanes to the left, two to the right; + 1 behind
+
+
 def _neighbours(
-    frame: EgoFrame, ego_length_m: float, lane_width_m: float, range_m: float
+    frame: EgoFrame,
+    ego_length_m: float,
+    lane_width_m: float,
+    range_m: float,
+    slot_of: dict[float, int] = _BESIDE_SLOTS,
 ) -> tuple[Neighbour | None, ...]:
     # In plain Python over the few vehicles around (the same arithmetic as numpy's: the lane is
     # rounded half to even as np.rint, ties in distance go to the first vehicle as np.argmin).
-    best: list[tuple[float, float, float] | None] = [None] * LANE_SLOTS  # (|dx|, gap, forward)
-    slot_of = {-1.0: 0, 0.0: 2, 1.0: 4}  # -1 left, 0 own lane, +1 right; + 1 behind
+    best: list[tuple[float, float, float] | None] = [None] * (2 * len(slot_of))  # (|dx|, gap, v)
     for dx, dy, length, forward in zip(
         frame.dx, frame.dy, frame.length_m, frame.forward_mps, strict=True
     ):

@@ -13,7 +13,10 @@ gap and time-to-collision check per maneuver, on the lane slots of ``env/observa
     SLOWER:                    passes (the longitudinal fallback; but see the trap below)
     change lane to the side:   that lane's leader and follower, both checks each, and a gap
                                >= min_gap + lane_change_headway_s * the rear one's speed, plus
-                               (``brake_decel_mps2`` > 0) the braking-leader distance of RSS
+                               (``brake_decel_mps2`` > 0) the braking-leader distance of RSS;
+                               with ``watch_lane_beyond`` the leader and follower two lanes
+                               over too, as if already in the target lane (they may change
+                               into it at the same time, as highway-env's drivers do)
     stop lines (``signal_decel_mps2`` > 0), for every maneuver but SLOWER: at the speed it
                                leads to, kept for ``signal_reaction_s``, the ego can still stop
                                before a red stop line (a yellow one: if it can stop for it now,
@@ -44,7 +47,7 @@ import numpy as np
 
 from drive_rl.config import ObservationConfig, SafetyConfig
 from drive_rl.env.ego_frame import ego_frame
-from drive_rl.env.observation import Neighbour, lane_neighbours
+from drive_rl.env.observation import Neighbour, lane_neighbours, lanes_beyond
 from drive_rl.types import N_MANEUVERS, JunctionFoe, Maneuver, SignalAhead, TrafficSnapshot
 
 _LEFT, _OWN, _RIGHT = 0, 2, 4  # slot index of each lane's leader; its follower is the next one
@@ -125,6 +128,11 @@ def safe_mask(
     passes[Maneuver.SLOWER] = True
     for maneuver, lead in ((Maneuver.LANE_LEFT, _LEFT), (Maneuver.LANE_RIGHT, _RIGHT)):
         passes[maneuver] = _clear_to_change(slots[lead], slots[lead + 1], speed, config)
+    if config.watch_lane_beyond:  # they may change into the same lane now: judged as if there
+        beyond = lanes_beyond(snapshot, observation.lane_width_m, observation.range_m)
+        for maneuver, lead in ((Maneuver.LANE_LEFT, 0), (Maneuver.LANE_RIGHT, 2)):
+            if passes[maneuver]:
+                passes[maneuver] = _clear_to_change(beyond[lead], beyond[lead + 1], speed, config)
     if config.lane_end_m > 0:
         for maneuver, lane in ((Maneuver.LANE_LEFT, 0), (Maneuver.LANE_RIGHT, 2)):
             target = snapshot.lanes_ahead[lane]
