@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import errno
 import sys
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -64,6 +65,7 @@ def train_command(args: argparse.Namespace) -> int:
     from drive_rl.training.train import (
         Interrupted,
         TrainSettings,
+        final_evaluation_pending,
         settings_from_checkpoint,
         train,
         unstarted_run,
@@ -127,6 +129,14 @@ def train_command(args: argparse.Namespace) -> int:
             )
             truncate_metrics(run_dir / "metrics.jsonl", 0)  # lines of the lost attempt
             resume = None
+        elif final_evaluation_pending(state, settings):  # stopped during it: it, and no more
+            done = int(state["loop"]["decisions"])
+            settings = replace(settings, steps=done)
+            print(
+                f"{run_dir}: trained {done} decisions; its final evaluation was stopped before "
+                "it was done: running it",
+                file=sys.stderr,
+            )
         else:
             done = int(state["loop"]["decisions"])
             if settings.steps <= done:

@@ -6,7 +6,7 @@ Evaluation seeds start at 10,000 by default; training episodes reset with seeds 
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -21,6 +21,10 @@ from drive_rl.training.pool_interface import Pool
 from drive_rl.training.seeds import TRAIN_SEED_BASE, evaluation_seeds
 
 DEFAULT_EVAL_SEED = 10_000
+
+
+class EvaluationStopped(Exception):
+    """A stop signal ended an evaluation before its last episode: it has no result."""
 
 
 @dataclass
@@ -53,13 +57,18 @@ def evaluate(
     first_seed: int = DEFAULT_EVAL_SEED,
     hooks: Sequence[EpisodeHook] = (),
     name: str = "",
+    stopped: Callable[[], bool] | None = None,
 ) -> EvalResult:
-    """``episodes`` greedy episodes on seeds ``first_seed ..``; the agent learns nothing."""
+    """``episodes`` greedy episodes on seeds ``first_seed ..``; the agent learns nothing.
+    :class:`EvaluationStopped` where ``stopped`` (asked before each step) said stop before the
+    last was done: a partial evaluation is no evaluation."""
     check_eval_seeds(first_seed, episodes)
     seeds = evaluation_seeds(first_seed, episodes, pool.n_envs)
     loop = EpisodeLoop(pool, agent, seeds, explore=False, learn=False, hooks=hooks)
     loop.start()
-    done = run_episodes(loop, episodes)
+    done = run_episodes(loop, episodes, stopped=stopped)
+    if len(done) < episodes:
+        raise EvaluationStopped(f"stopped after {len(done)} of {episodes} episodes")
     return EvalResult(
         name or getattr(agent, "name", "policy"), [{"seed": f.seed, **f.summary} for f in done]
     )

@@ -335,11 +335,17 @@ def _slot_from_state(state: dict[str, Any]) -> EpisodeSlot:
 
 
 def run_episodes(
-    loop: EpisodeLoop, episodes: int, on_finished: Callable[[Finished], None] | None = None
+    loop: EpisodeLoop,
+    episodes: int,
+    on_finished: Callable[[Finished], None] | None = None,
+    stopped: Callable[[], bool] | None = None,
 ) -> list[Finished]:
-    """Step until ``episodes`` counted episodes are done; them, in the order of their seeds."""
+    """Step until ``episodes`` counted episodes are done; them, in the order of their seeds.
+    ``stopped`` is asked before each step: true, and the episodes done so far are returned."""
     done: list[Finished] = []
     while len(done) < episodes:
+        if stopped is not None and stopped():
+            break
         for f in loop.step().finished:
             if f.counted:
                 done.append(f)

@@ -8,7 +8,11 @@ processes (``a3c.A3CStepper``); it supplies only its stepping and its state. Whi
 gets is chosen once, in ``train.train``.
 
 Ctrl-C and SIGTERM (``stops.py``) set a flag checked after each step (each batch of A3C's
-reports): the run writes a checkpoint and stops cleanly (a second Ctrl-C aborts at once).
+reports) and before each step of an evaluation: the run writes a checkpoint and stops cleanly
+(a second Ctrl-C aborts at once); an evaluation a stop cut short writes nothing, and the resume
+runs it. The budget's checkpoint is written before the final evaluation, so that a stop, or a
+scheduler's SIGKILL after its SIGTERM, during that evaluation loses no training; ``--resume``
+of such a run evaluates and trains nothing more (``train.SpentStepper``).
 """
 
 from __future__ import annotations
@@ -27,7 +31,7 @@ import numpy as np
 from drive_rl.agents.base import config_dict
 from drive_rl.config import Scenario
 from drive_rl.training.checkpoint import WallClockDue, save_checkpoint
-from drive_rl.training.evaluate import evaluate, summary_line
+from drive_rl.training.evaluate import EvaluationStopped, evaluate, summary_line
 from drive_rl.training.hooks import EpisodeHook, MetricsSink, RunOutputs
 from drive_rl.training.local_pool import LocalPoolMaker
 from drive_rl.training.pool_interface import Pool, PoolMaker
@@ -191,45 +195,69 @@ class Run:
             self.sinks.append(curves)
         self.bar = Progress(settings.steps, start=stepper.decisions, enabled=self.progress)
         self.wall_clock = WallClockDue()  # a slow run checkpoints every few minutes too
-        while stepper.decisions < settings.steps and not self.stop:
+        # a resume of a run stopped during a periodic evaluation: that evaluation, first
+        evaluated = not self._evaluation_due(stepper.decisions) or self._evaluate_paused(stepper)
+        while evaluated and stepper.decisions < settings.steps and not self.stop:
             self._take(stepper, stepper.advance())
             decisions = stepper.decisions
             if decisions >= counters["next_log"]:
                 self._write_window(decisions)
                 while counters["next_log"] <= decisions:
                     counters["next_log"] += settings.log_every
-            if (
-                settings.eval_every
-                and settings.eval_episodes
-                and decisions >= counters["next_eval"]
-                and decisions < settings.steps
-            ):
-                with stepper.paused():
-                    self._evaluate(stepper)
-                self._catch_up("next_eval", settings.eval_every, decisions)
+            if self._evaluation_due(decisions) and not self._evaluate_paused(stepper):
+                break  # stopped during it: the checkpoint below, the evaluation left to come
             if decisions >= counters["next_checkpoint"] or self.wall_clock.due():
                 self._catch_up("next_checkpoint", settings.checkpoint_every, decisions)
                 with stepper.paused():
                     self._checkpoint(stepper, step_file=True)
             self.bar.update(decisions)
         if self.stop:
+            # (a periodic checkpoint due where a stop ended the evaluation before it: this one)
+            due = stepper.decisions >= counters["next_checkpoint"]
+            self._catch_up("next_checkpoint", settings.checkpoint_every, stepper.decisions)
             with stepper.paused():
-                latest = self._checkpoint(stepper, step_file=False)
+                latest = self._checkpoint(stepper, step_file=due)
             self._finish_outputs(stepper.decisions)
             raise Interrupted(self.stop[0], latest)
         self._take(stepper, stepper.finish())
         decisions = stepper.decisions
         self._write_window(decisions)  # the last, partial update window
-        final_eval = None
-        if settings.eval_episodes and counters["last_eval"] != decisions:
-            final_eval = self._evaluate(stepper)
         # a later --resume with more steps goes on with the schedule, not a catch-up
         if settings.eval_every:
             self._catch_up("next_eval", settings.eval_every, decisions)
         self._catch_up("next_checkpoint", settings.checkpoint_every, decisions)
-        self._checkpoint(stepper, step_file=True)
+        # the budget's checkpoint before the final evaluation: a stop (or a kill) during that
+        # loses no training; --resume then runs the evaluation alone (``last_eval`` says so)
+        latest = self._checkpoint(stepper, step_file=True)
+        final_eval = None
+        if settings.eval_episodes and counters["last_eval"] != decisions:
+            final_eval = self._evaluate(stepper)
+            if final_eval is None:
+                self._finish_outputs(decisions)
+                raise Interrupted(self.stop[0], latest)
+            self._checkpoint(stepper, step_file=False)  # the same, with its evaluation done
         self._finish_outputs(decisions)
         return TrainResult(self.run_dir, decisions, stepper.episodes, final_eval)
+
+    def _evaluation_due(self, decisions: int) -> bool:
+        """A periodic evaluation is due at ``decisions`` (the final one is not periodic)."""
+        settings = self.settings
+        return bool(
+            settings.eval_every
+            and settings.eval_episodes
+            and decisions >= self.counters["next_eval"]
+            and decisions < settings.steps
+            and decisions != self.counters["last_eval"]
+        )
+
+    def _evaluate_paused(self, stepper: Stepper) -> bool:
+        """The periodic evaluation, the stepper paused; False where a stop signal ended it
+        first (nothing of it written, the schedule not moved on: a resume runs it)."""
+        with stepper.paused():
+            if self._evaluate(stepper) is None:
+                return False
+        self._catch_up("next_eval", self.settings.eval_every, stepper.decisions)
+        return True
 
     def _take(self, stepper: Stepper, advance: Advance) -> None:
         """Restarts, episodes and learning statistics of one advance, to the sinks and window."""
@@ -286,7 +314,9 @@ class Run:
         self.wall_clock.written()
         return latest
 
-    def _evaluate(self, stepper: Stepper) -> dict[str, Any]:
+    def _evaluate(self, stepper: Stepper) -> dict[str, Any] | None:
+        """An evaluation at the stepper's decisions, written to the sinks and ``eval/``; None
+        where a stop signal came first (asked before each of its steps): nothing written."""
         settings, decisions = self.settings, stepper.decisions
         if self.eval_pool is None:  # its own workers: a SUMO eval needs its own process too
             n_eval = max(1, min(settings.envs, settings.eval_episodes))
@@ -301,7 +331,10 @@ class Run:
                 settings.eval_seed,
                 hooks,
                 name=settings.agent,
+                stopped=lambda: bool(self.stop),
             )
+        except EvaluationStopped:
+            return None
         finally:
             for hook in hooks:
                 hook.close()

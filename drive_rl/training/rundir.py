@@ -213,15 +213,21 @@ def metrics_records(path: Path) -> list[int]:
     return steps
 
 
-def truncate_metrics(path: Path, step: int) -> None:
-    """On resume: drop lines written after the checkpoint (a killed run may have left some)."""
+def truncate_metrics(path: Path, step: int, evaluated_to: int | None = None) -> None:
+    """On resume: drop lines written after the checkpoint (a killed run may have left some),
+    and ``eval`` lines after ``evaluated_to``, its last evaluation (the final one's line
+    written, then a kill before the checkpoint that records it: the resume evaluates again)."""
     if not path.is_file():
         return
     lines = path.read_text(encoding="utf-8").splitlines(keepends=True)
     kept = []
     for line in lines:
         try:
-            if json.loads(line).get("step", 0) <= step:
+            record = json.loads(line)
+            at = record.get("step", 0)
+            if at <= step and not (
+                evaluated_to is not None and record.get("kind") == "eval" and at > evaluated_to
+            ):
                 kept.append(line)
         except json.JSONDecodeError:
             continue  # a line cut by a kill

@@ -40,6 +40,7 @@ __all__ = [  # what the command layer and the tests have always imported from he
     "Interrupted",
     "TrainResult",
     "TrainSettings",
+    "final_evaluation_pending",
     "load_run",
     "run_config_tables",
     "settings_from_checkpoint",
@@ -71,7 +72,9 @@ def train(
         scenario = load_scenario(settings.scenario)
         _, agent_cls = get_agent(settings.agent)
         start: Callable[[Run], Stepper] = _start_loop
-        if isinstance(agent_cls, AsynchronousAgent):  # A3C: its own actor-learner processes
+        if resume is not None and int(resume["loop"]["decisions"]) >= settings.steps:
+            start = SpentStepper.start  # its final evaluation still to do: nothing to step
+        elif isinstance(agent_cls, AsynchronousAgent):  # A3C: its own actor-learner processes
             from drive_rl.training.a3c import start_asynchronous
 
             start = start_asynchronous
@@ -80,8 +83,13 @@ def train(
             plan = schedule_plan(agent_cls, settings.envs, workers)
             _refuse_another_schedule(run_dir, resume, plan)
         write_config(run_dir / "config.toml", run_config_tables(settings, agent_config))
-        if resume is not None:
-            truncate_metrics(run_dir / "metrics.jsonl", int(resume["loop"]["decisions"]))
+        if resume is not None:  # (and an evaluation the checkpoint does not know of: redone)
+            counters = resume["train"]["counters"]
+            truncate_metrics(
+                run_dir / "metrics.jsonl",
+                int(resume["loop"]["decisions"]),
+                evaluated_to=int(counters.get("last_eval", -1)),
+            )
         run = Run(
             settings,
             agent_config,
@@ -133,6 +141,61 @@ class LoopStepper:
 
     def close(self) -> None:
         self.loop.pool.close()
+
+
+class SpentStepper:
+    """A resumed run whose budget its checkpoint had already spent, stopped before its final
+    evaluation was done: the checkpoint's agent for that evaluation, and nothing to step (no
+    pool, no workers); its checkpoint state is the one it was restored from."""
+
+    def __init__(self, agent: Any, resume: dict[str, Any]) -> None:
+        self.agent = agent
+        self.resume = resume
+        self.schedule = str(resume["schedule"])
+
+    @classmethod
+    def start(cls, run: Run) -> Stepper:
+        from drive_rl.agents.registry import get_agent
+
+        _, agent_cls = get_agent(run.settings.agent)
+        agent = agent_cls(*env_spaces(run.scenario), run.agent_config, run.settings.seed)
+        assert run.resume is not None
+        agent.load_state_dict(run.resume["agent_state"])
+        return cls(agent, run.resume)
+
+    @property
+    def decisions(self) -> int:
+        return int(self.resume["loop"]["decisions"])
+
+    @property
+    def episodes(self) -> int:
+        return int(self.resume["loop"]["episodes"])
+
+    def advance(self) -> Advance:
+        raise RuntimeError("a spent run has nothing to step")
+
+    def finish(self) -> Advance:
+        return Advance()
+
+    def paused(self) -> nullcontext[None]:
+        return nullcontext()
+
+    def checkpoint_state(self) -> tuple[dict[str, Any], dict[str, Any]]:
+        return self.resume["agent_state"], self.resume["loop"]
+
+    def take_restarts(self) -> list[dict[str, Any]]:
+        return []
+
+    def close(self) -> None:
+        pass
+
+
+def final_evaluation_pending(state: dict[str, Any], settings: TrainSettings) -> bool:
+    """The checkpoint ``state`` spent the budget ``settings.steps`` (or more), but the run was
+    stopped before its final evaluation was done (the budget's checkpoint is written first)."""
+    done = int(state["loop"]["decisions"])
+    last_eval = int(state["train"]["counters"].get("last_eval", -1))
+    return bool(settings.eval_episodes) and settings.steps <= done and last_eval != done
 
 
 def _start_loop(run: Run) -> Stepper:
