@@ -151,3 +151,21 @@ def test_a_viewer_that_misses_its_deadline_is_asked_again_then_named(
         assert done.returncode == 2 and len(lines) == 1, done.stderr
         assert lines[0].startswith(f"drive-rl: error: {path}: Rerun's headless viewer did not")
         assert not out.exists()
+
+
+def test_the_viewer_leaves_nothing_in_the_temporary_folder(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The viewer process made a ``rerun-data-<pid>-*`` folder in $TMPDIR and left it when it
+    was stopped: one empty folder in the user's /tmp per screenshot (28 after a test run)."""
+    import tempfile
+
+    from drive_rl.viz.screenshot import HeadlessViewer
+
+    scratch = tmp_path / "tmp"
+    scratch.mkdir()
+    monkeypatch.setenv("TMPDIR", str(scratch))
+    monkeypatch.setattr(tempfile, "tempdir", str(scratch))
+    with HeadlessViewer() as headless:
+        assert headless.process.poll() is None
+    assert sorted(p.name for p in scratch.iterdir()) == []

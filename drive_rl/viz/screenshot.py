@@ -84,7 +84,10 @@ class HeadlessViewer:
 
         self.port = _free_port()
         self._runtime_dir = tempfile.TemporaryDirectory(prefix="drive-rl-rerun-")
-        env = dict(os.environ, XDG_RUNTIME_DIR=self._runtime_dir.name)
+        # its temporary folder too: the viewer makes a rerun-data-<pid>-* folder in $TMPDIR and
+        # leaves it when it is stopped (one per screenshot, in the user's /tmp, before)
+        folder = self._runtime_dir.name
+        env = dict(os.environ, XDG_RUNTIME_DIR=folder, TMPDIR=folder)
         self._log = tempfile.TemporaryFile()  # noqa: SIM115  (lives as long as the viewer)
         self.process = subprocess.Popen(
             [str(viewer_binary()), "--headless", "--port", str(self.port)],
