@@ -173,6 +173,8 @@ def test_bad_input_is_refused_in_one_line(
     assert len(lines) == 1, stderr
     assert lines[0].startswith("drive-rl: error: "), stderr
     assert case["expect"] in lines[0], (case["expect"], lines[0])
+    for text in case.get("once", []):  # a prefix said twice (a wrapped error wrapped again)
+        assert lines[0].count(text) == 1, (text, lines[0])
     # nothing left behind: no run directory, no output, the run and the corpus as they were
     assert list(work.iterdir()) == [], list(work.iterdir())
     assert _tree(run) == before

@@ -53,8 +53,8 @@ class A3CConfig(A2CConfig):
     normalize_advantages: bool = True
     """Scale advantages to zero mean and unit std within each worker's rollout."""
 
-    def _checks(self) -> dict[str, bool]:
-        return {**super()._checks(), "workers": 1 <= self.workers <= 64}
+    def _checks(self) -> dict[str, tuple[bool, str]]:
+        return {**super()._checks(), "workers": (1 <= self.workers <= 64, "in 1 to 64")}
 
 
 def shared_adam(net: nn.Module, config: A3CConfig) -> torch.optim.Adam:

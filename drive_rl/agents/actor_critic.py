@@ -36,7 +36,7 @@ from gymnasium import spaces
 from torch import nn
 
 from drive_rl.agents.actor import NumpyActor, NumpyEgoAttention, NumpyMLP, sample_inverse_cdf
-from drive_rl.agents.base import ActOutput, Transition, earlier_checkpoint
+from drive_rl.agents.base import ActOutput, Transition, check_ranges, earlier_checkpoint
 from drive_rl.agents.networks import (
     DECODER,
     NETWORKS,
@@ -81,20 +81,21 @@ class _PolicyGradientConfig:
     def __post_init__(self) -> None:
         # TOML gives arrays as lists; the frozen config keeps a tuple so it stays hashable
         object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
-        for key, ok in self._checks().items():
-            if not ok:
-                raise UserError(f"{self.agent}: {key} = {getattr(self, key)!r} is out of range")
+        check_ranges(self.agent, self, self._checks())
 
-    def _checks(self) -> dict[str, bool]:
+    def _checks(self) -> dict[str, tuple[bool, str]]:
         return {
-            "network": self.network in NETWORKS,
-            "hidden": len(self.hidden) > 0 and min(self.hidden) > 0,
-            "lr": self.lr > 0,
-            "lr_decay_decisions": self.lr_decay_decisions >= 0,
-            "gamma": 0.0 <= self.gamma <= 1.0,
-            "value_coef": self.value_coef >= 0,
-            "entropy_coef": self.entropy_coef >= 0,
-            "max_grad_norm": self.max_grad_norm > 0,
+            "network": (self.network in NETWORKS, f"one of {', '.join(NETWORKS)}"),
+            "hidden": (
+                len(self.hidden) > 0 and min(self.hidden) > 0,
+                "a non-empty list of widths above 0",
+            ),
+            "lr": (self.lr > 0, "above 0"),
+            "lr_decay_decisions": (self.lr_decay_decisions >= 0, "0 or above"),
+            "gamma": (0.0 <= self.gamma <= 1.0, "in [0, 1]"),
+            "value_coef": (self.value_coef >= 0, "0 or above"),
+            "entropy_coef": (self.entropy_coef >= 0, "0 or above"),
+            "max_grad_norm": (self.max_grad_norm > 0, "above 0"),
         }
 
 
@@ -111,11 +112,11 @@ class A2CConfig(_PolicyGradientConfig):
     normalize_advantages: bool = False
     """Scale advantages to zero mean and unit std within each rollout (off in A2C's paper)."""
 
-    def _checks(self) -> dict[str, bool]:
+    def _checks(self) -> dict[str, tuple[bool, str]]:
         return {
             **super()._checks(),
-            "n_steps": self.n_steps >= 1,
-            "gae_lambda": 0.0 <= self.gae_lambda <= 1.0,
+            "n_steps": (self.n_steps >= 1, "1 or above"),
+            "gae_lambda": (0.0 <= self.gae_lambda <= 1.0, "in [0, 1]"),
         }
 
 
@@ -143,17 +144,17 @@ class PPOConfig(_PolicyGradientConfig):
     not. Driving it to 0 puts the policy's mass on what the shield allows even where no shield
     is (train on ``highway-shielded``, drive ``highway``). 0: off."""
 
-    def _checks(self) -> dict[str, bool]:
+    def _checks(self) -> dict[str, tuple[bool, str]]:
         return {
             **super()._checks(),
-            "n_steps": self.n_steps >= 1,
-            "gae_lambda": 0.0 <= self.gae_lambda <= 1.0,
-            "n_epochs": self.n_epochs >= 1,
-            "minibatch_size": self.minibatch_size >= 1,
-            "clip_range": self.clip_range > 0,
-            "value_clip": self.value_clip >= 0,
-            "target_kl": self.target_kl >= 0,
-            "shield_coef": self.shield_coef >= 0,
+            "n_steps": (self.n_steps >= 1, "1 or above"),
+            "gae_lambda": (0.0 <= self.gae_lambda <= 1.0, "in [0, 1]"),
+            "n_epochs": (self.n_epochs >= 1, "1 or above"),
+            "minibatch_size": (self.minibatch_size >= 1, "1 or above"),
+            "clip_range": (self.clip_range > 0, "above 0"),
+            "value_clip": (self.value_clip >= 0, "0 or above"),
+            "target_kl": (self.target_kl >= 0, "0 or above"),
+            "shield_coef": (self.shield_coef >= 0, "0 or above"),
         }
 
 
@@ -166,8 +167,11 @@ class ReinforceConfig(_PolicyGradientConfig):
     lr: float = 1e-3
     """Adam step size."""
 
-    def _checks(self) -> dict[str, bool]:
-        return {**super()._checks(), "episodes_per_update": self.episodes_per_update >= 1}
+    def _checks(self) -> dict[str, tuple[bool, str]]:
+        return {
+            **super()._checks(),
+            "episodes_per_update": (self.episodes_per_update >= 1, "1 or above"),
+        }
 
 
 # --- the policy and value networks -------------------------------------------------------------

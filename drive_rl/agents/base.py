@@ -171,3 +171,13 @@ class RolloutAgent(Agent, Protocol):
     def rollout_noise(self, n_envs: int) -> np.ndarray:
         """The next rollout's sampling uniforms, (rollout_length, n_envs) in [0, 1)."""
         ...
+
+
+def check_ranges(agent: str, config: Any, checks: dict[str, tuple[bool, str]]) -> None:
+    """An agent configuration's ranges: per key, (its value is in range, the range in words);
+    the first out of range as one line naming the value and what it must be."""
+    for key, (ok, allowed) in checks.items():
+        if not ok:
+            raise UserError(
+                f"{agent}: {key} = {getattr(config, key)!r} is out of range: must be {allowed}"
+            )

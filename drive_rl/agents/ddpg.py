@@ -37,7 +37,7 @@ import torch
 from gymnasium import spaces
 from torch import nn
 
-from drive_rl.agents.base import ActOutput, Transition, earlier_checkpoint
+from drive_rl.agents.base import ActOutput, Transition, check_ranges, earlier_checkpoint
 from drive_rl.agents.dqn import available_memory_bytes
 from drive_rl.errors import UserError
 
@@ -86,28 +86,30 @@ class DDPGConfig:
 
     def __post_init__(self) -> None:
         checks = {
-            "hidden": len(self.hidden) > 0 and all(w > 0 for w in self.hidden),
-            "actor_lr": self.actor_lr > 0,
-            "critic_lr": self.critic_lr > 0,
-            "gamma": 0.0 <= self.gamma <= 1.0,
-            "tau": 0.0 < self.tau <= 1.0,
-            "batch_size": self.batch_size > 0,
-            "buffer_size": self.buffer_size >= self.batch_size,
-            "learning_starts": self.learning_starts >= 0,
-            "train_every": self.train_every > 0,
-            "gradient_steps": self.gradient_steps >= 0,
-            "noise": self.noise in NOISE_KINDS,
-            "noise_std": self.noise_std >= 0,
-            "ou_theta": 0.0 <= self.ou_theta <= 1.0,
-            "policy_delay": self.policy_delay >= 1,
-            "target_noise": self.target_noise >= 0,
-            "target_noise_clip": self.target_noise_clip >= 0,
+            "hidden": (
+                len(self.hidden) > 0 and all(w > 0 for w in self.hidden),
+                "a non-empty list of widths above 0",
+            ),
+            "actor_lr": (self.actor_lr > 0, "above 0"),
+            "critic_lr": (self.critic_lr > 0, "above 0"),
+            "gamma": (0.0 <= self.gamma <= 1.0, "in [0, 1]"),
+            "tau": (0.0 < self.tau <= 1.0, "in (0, 1]"),
+            "batch_size": (self.batch_size > 0, "above 0"),
+            "buffer_size": (
+                self.buffer_size >= self.batch_size,
+                f"at least batch_size ({self.batch_size})",
+            ),
+            "learning_starts": (self.learning_starts >= 0, "0 or above"),
+            "train_every": (self.train_every > 0, "above 0"),
+            "gradient_steps": (self.gradient_steps >= 0, "0 or above"),
+            "noise": (self.noise in NOISE_KINDS, f"one of {', '.join(NOISE_KINDS)}"),
+            "noise_std": (self.noise_std >= 0, "0 or above"),
+            "ou_theta": (0.0 <= self.ou_theta <= 1.0, "in [0, 1]"),
+            "policy_delay": (self.policy_delay >= 1, "1 or above"),
+            "target_noise": (self.target_noise >= 0, "0 or above"),
+            "target_noise_clip": (self.target_noise_clip >= 0, "0 or above"),
         }
-        for key, ok in checks.items():
-            if not ok:
-                raise UserError(
-                    f"{self.agent_name}: {key} = {getattr(self, key)!r} is out of range"
-                )
+        check_ranges(self.agent_name, self, checks)
 
     @property
     def agent_name(self) -> str:

@@ -37,6 +37,7 @@ from drive_rl.agents.base import (
     SAVED_IF_SET,
     ActOutput,
     Transition,
+    check_ranges,
     config_dict,
     earlier_checkpoint,
 )
@@ -120,35 +121,39 @@ class DQNConfig:
 
     def __post_init__(self) -> None:
         checks = {
-            "network": self.network in NETWORKS,
-            "hidden": all(w > 0 for w in self.hidden) and len(self.hidden) > 0,
-            "lr": self.lr > 0,
-            "lr_decay_steps": self.lr_decay_steps >= 0,
-            "lr_decay_start": self.lr_decay_start >= 0,
-            "lr_end": self.lr_end > 0,
-            "gamma": 0.0 <= self.gamma <= 1.0,
-            "batch_size": self.batch_size > 0,
-            "buffer_size": self.buffer_size >= self.batch_size,
-            "learning_starts": self.learning_starts >= 0,
-            "train_every": self.train_every > 0,
-            "gradient_steps": self.gradient_steps >= 0,
-            "target_update_every": self.target_update_every > 0,
-            "tau": 0.0 < self.tau <= 1.0,
-            "epsilon_start": 0.0 <= self.epsilon_start <= 1.0,
-            "epsilon_end": 0.0 <= self.epsilon_end <= 1.0,
-            "epsilon_decay_steps": self.epsilon_decay_steps >= 0,
-            "n_step": self.n_step >= 1,
-            "max_grad_norm": self.max_grad_norm > 0,
-            "huber_delta": self.huber_delta > 0,
-            "priority_alpha": 0.0 <= self.priority_alpha <= 1.0,
-            "priority_beta_start": 0.0 <= self.priority_beta_start <= 1.0,
-            "priority_beta_steps": self.priority_beta_steps >= 0,
-            "priority_eps": self.priority_eps > 0,
-            "shield_margin": self.shield_margin >= 0,
+            "network": (self.network in NETWORKS, f"one of {', '.join(NETWORKS)}"),
+            "hidden": (
+                all(w > 0 for w in self.hidden) and len(self.hidden) > 0,
+                "a non-empty list of widths above 0",
+            ),
+            "lr": (self.lr > 0, "above 0"),
+            "lr_decay_steps": (self.lr_decay_steps >= 0, "0 or above"),
+            "lr_decay_start": (self.lr_decay_start >= 0, "0 or above"),
+            "lr_end": (self.lr_end > 0, "above 0"),
+            "gamma": (0.0 <= self.gamma <= 1.0, "in [0, 1]"),
+            "batch_size": (self.batch_size > 0, "above 0"),
+            "buffer_size": (
+                self.buffer_size >= self.batch_size,
+                f"at least batch_size ({self.batch_size})",
+            ),
+            "learning_starts": (self.learning_starts >= 0, "0 or above"),
+            "train_every": (self.train_every > 0, "above 0"),
+            "gradient_steps": (self.gradient_steps >= 0, "0 or above"),
+            "target_update_every": (self.target_update_every > 0, "above 0"),
+            "tau": (0.0 < self.tau <= 1.0, "in (0, 1]"),
+            "epsilon_start": (0.0 <= self.epsilon_start <= 1.0, "in [0, 1]"),
+            "epsilon_end": (0.0 <= self.epsilon_end <= 1.0, "in [0, 1]"),
+            "epsilon_decay_steps": (self.epsilon_decay_steps >= 0, "0 or above"),
+            "n_step": (self.n_step >= 1, "1 or above"),
+            "max_grad_norm": (self.max_grad_norm > 0, "above 0"),
+            "huber_delta": (self.huber_delta > 0, "above 0"),
+            "priority_alpha": (0.0 <= self.priority_alpha <= 1.0, "in [0, 1]"),
+            "priority_beta_start": (0.0 <= self.priority_beta_start <= 1.0, "in [0, 1]"),
+            "priority_beta_steps": (self.priority_beta_steps >= 0, "0 or above"),
+            "priority_eps": (self.priority_eps > 0, "above 0"),
+            "shield_margin": (self.shield_margin >= 0, "0 or above"),
         }
-        for key, ok in checks.items():
-            if not ok:
-                raise UserError(f"dqn: {key} = {getattr(self, key)!r} is out of range")
+        check_ranges("dqn", self, checks)
 
 
 class QNetwork(nn.Module):

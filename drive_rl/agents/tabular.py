@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
-from drive_rl.agents.base import ActOutput, Transition
+from drive_rl.agents.base import ActOutput, Transition, check_ranges
 from drive_rl.agents.exploration import explore_masked, linear_epsilon
 from drive_rl.errors import UserError
 
@@ -62,19 +62,18 @@ class TabularConfig:
 
     def __post_init__(self) -> None:
         checks = {
-            "gamma": 0.0 <= self.gamma <= 1.0,
-            "alpha": 0.0 < self.alpha <= 1.0,
-            "alpha_decay": 0.0 <= self.alpha_decay <= 1.0,
-            "alpha_min": 0.0 <= self.alpha_min <= self.alpha,
-            "epsilon_start": 0.0 <= self.epsilon_start <= 1.0,
-            "epsilon_end": 0.0 <= self.epsilon_end <= 1.0,
-            "epsilon_decay_steps": self.epsilon_decay_steps >= 0,
+            "gamma": (0.0 <= self.gamma <= 1.0, "in [0, 1]"),
+            "alpha": (0.0 < self.alpha <= 1.0, "in (0, 1]"),
+            "alpha_decay": (0.0 <= self.alpha_decay <= 1.0, "in [0, 1]"),
+            "alpha_min": (
+                0.0 <= self.alpha_min <= self.alpha,
+                f"in [0, alpha] ([0, {self.alpha}])",
+            ),
+            "epsilon_start": (0.0 <= self.epsilon_start <= 1.0, "in [0, 1]"),
+            "epsilon_end": (0.0 <= self.epsilon_end <= 1.0, "in [0, 1]"),
+            "epsilon_decay_steps": (self.epsilon_decay_steps >= 0, "0 or above"),
         }
-        for key, ok in checks.items():
-            if not ok:
-                raise UserError(
-                    f"{type(self).__name__}: {key} = {getattr(self, key)!r} is out of range"
-                )
+        check_ranges(type(self).__name__, self, checks)
 
 
 @dataclass(frozen=True)

@@ -33,10 +33,9 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
-from drive_rl.agents.base import ActOutput, Transition
+from drive_rl.agents.base import ActOutput, Transition, check_ranges
 from drive_rl.agents.exploration import explore_masked, linear_epsilon
 from drive_rl.agents.tabular import masked_greedy, state_indices, table_shape
-from drive_rl.errors import UserError
 
 
 @dataclass(frozen=True)
@@ -58,17 +57,15 @@ class ModelBasedConfig:
 
     def __post_init__(self) -> None:
         checks = {
-            "gamma": 0.0 <= self.gamma < 1.0,
-            "solve_every": self.solve_every > 0,
-            "tolerance": self.tolerance > 0,
-            "max_sweeps": self.max_sweeps > 0,
-            "epsilon_start": 0.0 <= self.epsilon_start <= 1.0,
-            "epsilon_end": 0.0 <= self.epsilon_end <= 1.0,
-            "epsilon_decay_steps": self.epsilon_decay_steps >= 0,
+            "gamma": (0.0 <= self.gamma < 1.0, "in [0, 1)"),
+            "solve_every": (self.solve_every > 0, "above 0"),
+            "tolerance": (self.tolerance > 0, "above 0"),
+            "max_sweeps": (self.max_sweeps > 0, "above 0"),
+            "epsilon_start": (0.0 <= self.epsilon_start <= 1.0, "in [0, 1]"),
+            "epsilon_end": (0.0 <= self.epsilon_end <= 1.0, "in [0, 1]"),
+            "epsilon_decay_steps": (self.epsilon_decay_steps >= 0, "0 or above"),
         }
-        for key, ok in checks.items():
-            if not ok:
-                raise UserError(f"model-based: {key} = {getattr(self, key)!r} is out of range")
+        check_ranges("model-based", self, checks)
 
 
 class FiniteModel:

@@ -60,11 +60,18 @@ def _mix_member(entry: str, mix_file: Path) -> Scenario:
         path = scenario_file(beside)
     else:
         path = scenario_file(entry)
-    return load_scenario_file(path, _nested_mix)
+    try:
+        return load_scenario_file(path, _nested_mix)
+    except _NestedMix:  # (not a ScenarioError: the inner file's prefix is not added to it)
+        raise ScenarioError(f"{path} is itself a mix: a mix lists plain scenarios") from None
+
+
+class _NestedMix(Exception):
+    """A mix's scenario is a mix file too."""
 
 
 def _nested_mix(entry: str, mix_file: Path) -> Scenario:
-    raise ScenarioError(f"{mix_file} is itself a mix: a mix lists plain scenarios")
+    raise _NestedMix
 
 
 def scenario_file(name_or_path: str | Path) -> Path:
