@@ -73,7 +73,21 @@ def _stop(node: subprocess.Popen) -> None:
         while time.monotonic() < deadline and _group_alive(node.pid):
             node.poll()
             time.sleep(0.2)
-    node.wait(timeout=10)
+    with contextlib.suppress(subprocess.TimeoutExpired):  # (a teardown that raised here left
+        node.wait(timeout=10)  # the second node running and the cluster's folder in /tmp)
+
+
+def _remove(folder: Path, nodes: list[subprocess.Popen]) -> None:
+    """The cluster's folder, removed again until it stays gone and no process of the nodes'
+    groups is left to write in it (at most 30 s; before: one ``rmtree`` while a GCS still
+    wrote its logs under load, and a ``drive-rl-ray-*`` folder stayed in /tmp)."""
+    deadline = time.monotonic() + 30
+    while True:
+        shutil.rmtree(folder, ignore_errors=True)
+        alive = any(_group_alive(node.pid) for node in nodes)
+        if (not alive and not folder.exists()) or time.monotonic() > deadline:
+            return
+        time.sleep(0.5)
 
 
 def _group_alive(pgid: int) -> bool:
@@ -137,10 +151,11 @@ def ray_cluster() -> Iterator[str]:
         ray.init(address=address, log_to_driver=False)
         yield address
     finally:
-        ray.shutdown()
+        with contextlib.suppress(Exception):  # the nodes and the folder go whatever it says
+            ray.shutdown()
         for node in reversed(nodes):
             _stop(node)
-        shutil.rmtree(folder, ignore_errors=True)
+        _remove(folder, nodes)
         for key, value in saved.items():
             if value is None:
                 os.environ.pop(key, None)
@@ -435,7 +450,7 @@ def test_a_head_lost_mid_run_stops_it_in_one_line_and_it_resumes(tmp_path: Path)
         if train is not None and train.poll() is None:
             train.kill()
         _stop(head)
-        shutil.rmtree(folder, ignore_errors=True)
+        _remove(folder, [head])
     done = run_cli("train", "--resume", str(run), cwd=tmp_path)  # on local workers
     assert done.returncode == 0, done.stderr[-2000:]
     records = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
