@@ -79,8 +79,9 @@ def test_a_stop_during_the_final_evaluation_keeps_the_budget_and_resume_only_eva
 ) -> None:
     """The budget's checkpoint is on disk before the final evaluation begins; a SIGTERM during
     it stops the run at once (exit 130); ``--resume`` runs that evaluation alone (no decision
-    more, one ``eval`` record) and a second says the run is done. One run driver for the
-    episode loop, its two-env schedule and A3C's workers."""
+    more, one ``eval`` record) and a second says the run is done; a kill before the final
+    latest.pt does not double the record. One run driver for the episode loop, its two-env
+    schedule and A3C's workers."""
     run_dir = tmp_path / "run"
     proc = _train(short_scenario, run_dir, agent, envs, "--eval-every", "0")
     _stop_once_evaluating(proc, run_dir, "eval-step-")
@@ -104,24 +105,14 @@ def test_a_stop_during_the_final_evaluation_keeps_the_budget_and_resume_only_eva
     assert again.returncode == 0 and "already trained" in again.stdout, again
     assert len(_records(run_dir, "eval")) == 1
 
-
-def test_a_kill_after_the_final_evaluation_s_record_before_its_checkpoint_is_not_doubled(
-    short_scenario: Path, tmp_path: Path
-) -> None:
-    """The final evaluation's ``eval`` line is written, then a SIGKILL before ``latest.pt``
-    records it (left: the budget's checkpoint written before the evaluation): ``--resume``
-    evaluates again, and metrics.jsonl holds one ``eval`` record at the budget, not two."""
-    run_dir = tmp_path / "run"
-    args = ["--scenario", str(short_scenario), "--steps", "12", "--eval-episodes", "1"]
-    args += ["--eval-every", "0", "--record-every", "0", "--out", str(run_dir), "--no-progress"]
-    first = main_cli("train", *args, *SMALL, "--set", "learning_starts=5")
-    assert first.returncode == 0, first.stderr
+    # a SIGKILL after the evaluation's eval line, before latest.pt recorded it, leaves the
+    # budget's checkpoint written before it: the resume evaluates again, one eval record stays
     folder = run_dir / "checkpoints"
-    assert load_checkpoint(folder / "step-12.pt")["train"]["counters"]["last_eval"] != 12
-    shutil.copy(folder / "step-12.pt", folder / "latest.pt")  # what the kill left
-    resumed = main_cli("train", "--resume", str(run_dir), "--no-progress")
-    assert resumed.returncode == 0, resumed.stderr
-    assert [r["step"] for r in _records(run_dir, "eval")] == [12]
+    assert load_checkpoint(folder / f"step-{done}.pt")["train"]["counters"]["last_eval"] != done
+    shutil.copy(folder / f"step-{done}.pt", latest)
+    killed = main_cli("train", "--resume", str(run_dir), "--no-progress")
+    assert killed.returncode == 0, killed.stderr
+    assert [r["step"] for r in _records(run_dir, "eval")] == [done]
 
 
 def test_a_stop_during_a_periodic_evaluation_is_prompt_and_resume_ends_as_unbroken(
