@@ -10,7 +10,7 @@ import math
 import operator
 from dataclasses import dataclass, field, fields
 from enum import IntEnum
-from typing import Protocol, TypeVar
+from typing import NamedTuple, Protocol, TypeVar
 
 import numpy as np
 
@@ -52,10 +52,14 @@ EGO_DRIVERS = ("policy", "simulator")
 baseline: IDM + MOBIL in highway-env, SUMO's car-following and lane-change models)."""
 
 
-@_pickled_by_values
-@dataclass(frozen=True, slots=True)
-class VehicleState:
-    """One vehicle in the world frame."""
+class VehicleState(NamedTuple):
+    """One vehicle in the world frame.
+
+    A named tuple, not a frozen dataclass like the other records: a backend makes one per
+    vehicle near the ego every decision, and a frozen dataclass sets each of its nine fields
+    through ``object.__setattr__`` (about 3.5 times a tuple's cost). The fields, defaults,
+    keyword construction, repr, immutability and pickling by values are the same; unlike the
+    dataclass it also compares equal to a plain tuple of the same values."""
 
     vehicle_id: str
     x_m: float

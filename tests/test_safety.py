@@ -63,7 +63,7 @@ def test_lane_change_needs_room_ahead_and_behind_in_the_target_lane() -> None:
     watching = dataclasses.replace(SAFETY, watch_lane_beyond=True)
     assert passing(snapshot(beyond)) == set(ALL)
     assert passing(snapshot(beyond), watching) == set(ALL) - {Maneuver.LANE_RIGHT}
-    assert passing(snapshot(dataclasses.replace(beyond, x_m=60.0)), watching) == set(ALL)
+    assert passing(snapshot(beyond._replace(x_m=60.0)), watching) == set(ALL)
 
 
 def test_nothing_passing_keeps_the_longitudinal_fallback() -> None:
@@ -98,11 +98,11 @@ def test_the_slow_leader_trap_leaves_only_the_open_lane() -> None:
     beside = (VehicleState("l", 0.5, 4.0, 0.0, 20.0, 0), VehicleState("r", 0.5, -4.0, 0.0, 20.0, 2))
     boxed = dataclasses.replace(trapped, others=(lead, *beside))
     assert passing(boxed, horizon) == passing(boxed) == set(ALL) - {0, 2}
-    far = dataclasses.replace(trapped, others=(dataclasses.replace(lead, x_m=40.0),))
+    far = dataclasses.replace(trapped, others=(lead._replace(x_m=40.0),))
     assert passing(far, horizon) == set(ALL)
     # Still at 30 m/s, 60 m behind it (4.6 s at 30 m/s; 20 s at 20 m/s): already the trap.
-    approach = dataclasses.replace(lead, x_m=65.0)
-    fast = dataclasses.replace(trapped, ego=dataclasses.replace(trapped.ego, speed_mps=30.0))
+    approach = lead._replace(x_m=65.0)
+    fast = dataclasses.replace(trapped, ego=trapped.ego._replace(speed_mps=30.0))
     fast = dataclasses.replace(fast, others=(approach,))
     assert passing(fast, horizon) == {Maneuver.LANE_LEFT, Maneuver.LANE_RIGHT}
     assert passing(dataclasses.replace(trapped, lowest_speed_mps=0.0), horizon) == set(ALL)
