@@ -116,12 +116,10 @@ def _unit(value: float) -> float:
 
 
 def total_reward(terms: dict[str, float], config: RewardConfig, *, on_road: bool) -> float:
-    weights = {name: getattr(config, name) for name in TERMS}
-    reward = sum(weights[name] * terms[name] for name in TERMS)
-    if config.normalize:
-        worst, best = _normalisation_range(weights)
-        if best > worst:
-            reward = (reward - worst) / (best - worst)
+    weights, worst, best = _weighting(config)
+    reward = sum(weight * terms[name] for name, weight in weights)
+    if config.normalize and best > worst:
+        reward = (reward - worst) / (best - worst)
     return float(reward) * float(on_road)
 
 
@@ -131,17 +129,27 @@ def weighted_terms(
     """Each term as the scenario weighs it: its share of the total, w_i * term_i, divided by
     (best - worst) where the reward is normalised (the total adds the constant -worst / (best -
     worst) to their sum), times on_road. What a recording shows: a term weighted 0 reads 0."""
-    weights = {name: getattr(config, name) for name in TERMS}
+    weights, worst, best = _weighting(config)
     scale = float(on_road)
-    if config.normalize:
-        worst, best = _normalisation_range(weights)
-        if best > worst:
-            scale /= best - worst
-    return {name: weights[name] * terms[name] * scale for name in TERMS}
+    if config.normalize and best > worst:
+        scale /= best - worst
+    return {name: weight * terms[name] * scale for name, weight in weights}
 
 
-def _normalisation_range(weights: dict[str, float]) -> tuple[float, float]:
-    return _range_of(tuple(weights.items()))
+_WEIGHTINGS: dict[int, tuple[RewardConfig, tuple[tuple[str, float], ...], float, float]] = {}
+"""``_weighting``'s answers by the config's identity (the config kept, so its id stays its own):
+a scenario's config is one object, and hashing its fields each decision would cost as much as
+working the weights out again."""
+
+
+def _weighting(config: RewardConfig) -> tuple[tuple[tuple[str, float], ...], float, float]:
+    """(each term's weight, in ``TERMS``' order; the worst and the best step reward) of a config,
+    worked out once per config object: the reward is computed every decision."""
+    known = _WEIGHTINGS.get(id(config))
+    if known is None or known[0] is not config:
+        weights = tuple((name, getattr(config, name)) for name in TERMS)
+        known = _WEIGHTINGS[id(config)] = (config, weights, *_range_of(weights))
+    return known[1], known[2], known[3]
 
 
 @functools.cache
