@@ -148,26 +148,31 @@ def test_each_rollout_is_acted_by_its_own_policy_in_full_width_steps(short_scena
 
 
 @pytest.mark.parametrize(
-    "name, stop",
+    "name, stops",
     [
-        ("ppo", 10),  # 5 steps into a rollout of 8
-        ("ppo", 16),  # at a rollout's end: updated, the next rollout's uniforms drawn
-        ("ppo", 9),  # a budget no multiple of 2 envs: whole steps, 10 decisions
-        ("a2c", 7),
+        # a budget no multiple of 2 envs: whole steps, 10 decisions, 5 steps into a rollout of
+        # 8; then at a rollout's end (16): updated, the next rollout's uniforms drawn
+        pytest.param("ppo", (9, 16), id="ppo-9-16"),
+        pytest.param("a2c", (7,), id="a2c-7"),
     ],
 )
 def test_resume_anywhere_equals_an_unbroken_run(
-    short_scenario: Path, tmp_path: Path, name: str, stop: int
+    short_scenario: Path, tmp_path: Path, name: str, stops: tuple[int, ...]
 ) -> None:
+    """One split run stopped at each of ``stops`` and resumed (each stop once a run of its
+    own before: the same checkpoints, twice the trainings) ends as the unbroken run."""
     total = 40
     straight, split = tmp_path / "straight", tmp_path / "split"
     straight.mkdir()
     split.mkdir()
     config = SMALL[name][1]
     train(_settings(short_scenario, name, total), config, straight, progress=False)
-    train(_settings(short_scenario, name, stop), config, split, progress=False)
-    middle = load_checkpoint(split / "checkpoints" / "latest.pt")
-    assert middle["loop"]["decisions"] == stop + stop % 2 and "rollout" in middle["loop"]
+    middle = None
+    for stop in stops:
+        settings = _settings(short_scenario, name, stop)
+        train(settings, config, split, resume=middle, progress=False)
+        middle = load_checkpoint(split / "checkpoints" / "latest.pt")
+        assert middle["loop"]["decisions"] == stop + stop % 2 and "rollout" in middle["loop"]
     train(_settings(short_scenario, name, total), config, split, resume=middle, progress=False)
     assert_same_run(straight, split)
 

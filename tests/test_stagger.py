@@ -70,19 +70,21 @@ def test_two_groups_step_like_one_vector(short_scenario: Path) -> None:
     np.testing.assert_array_equal(results[0], results[1])
 
 
-@pytest.mark.parametrize("stop", [23, 24])  # group 0 collected, group 1 in flight; both in flight
-def test_staggered_resume_equals_an_unbroken_run(
-    short_scenario: Path, tmp_path: Path, stop: int
-) -> None:
+def test_staggered_resume_equals_an_unbroken_run(short_scenario: Path, tmp_path: Path) -> None:
+    """One split run stopped at 23 (group 0 collected, group 1 in flight), resumed and stopped
+    at 24 (both in flight), resumed to the end: the unbroken run (each stop a run of its own
+    before: the same checkpoints, twice the trainings)."""
     agent, total = "dqn", 40
     straight, split = tmp_path / "straight", tmp_path / "split"
     straight.mkdir()
     split.mkdir()
     config = SMALL[agent]
     train(_settings(short_scenario, agent, total), config, straight, progress=False)
-    train(_settings(short_scenario, agent, stop), config, split, progress=False)
-    middle = load_checkpoint(split / "checkpoints" / "latest.pt")
-    assert middle["loop"]["decisions"] == stop and "in_flight" in middle["loop"]
+    middle = None
+    for stop in (23, 24):
+        train(_settings(short_scenario, agent, stop), config, split, resume=middle, progress=False)
+        middle = load_checkpoint(split / "checkpoints" / "latest.pt")
+        assert middle["loop"]["decisions"] == stop and "in_flight" in middle["loop"]
     train(_settings(short_scenario, agent, total), config, split, resume=middle, progress=False)
     assert_same_run(straight, split)
 

@@ -92,7 +92,7 @@ def test_a_stop_during_the_final_evaluation_keeps_the_budget_and_resume_only_eva
     assert _records(run_dir, "eval") == [] and not (run_dir / "eval").exists()
     episodes = _records(run_dir, "episode")
 
-    resumed = main_cli("train", "--resume", str(run_dir), "--eval-episodes", "2", "--no-progress")
+    resumed = main_cli("train", "--resume", str(run_dir), "--eval-episodes", "1", "--no-progress")
     assert resumed.returncode == 0, resumed.stderr
     assert "final evaluation was stopped before it was done: running it" in resumed.stderr
     assert [r["step"] for r in _records(run_dir, "eval")] == [done]

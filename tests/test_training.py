@@ -69,13 +69,12 @@ def _episode_lines(run_dir: Path) -> list[dict]:
     return [line for line in lines if line["kind"] == "episode"]
 
 
-# the last: DQN's opt-in learning-rate decay (its keys in the checkpoint and config.toml only then)
+# the second: DQN's opt-in learning-rate decay (its keys in the checkpoint and config.toml only
+# then), on 2 envs (a case of 2 envs without the decay checked nothing these two do not)
 DECAYING_DQN = replace(SMALL_DQN, lr_decay_start=16, lr_decay_steps=24, lr_end=1e-5)
 
 
-@pytest.mark.parametrize(
-    ("envs", "config"), [(1, SMALL_DQN), (2, SMALL_DQN), (2, DECAYING_DQN)], ids=["1", "2", "2-lr"]
-)
+@pytest.mark.parametrize(("envs", "config"), [(1, SMALL_DQN), (2, DECAYING_DQN)], ids=["1", "2-lr"])
 def test_train_2k_straight_equals_k_then_resume_k(
     short_scenario: Path, tmp_path: Path, envs: int, config: DQNConfig
 ) -> None:
