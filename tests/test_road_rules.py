@@ -439,7 +439,7 @@ def test_the_judge_sees_the_oncoming_traffic_a_green_that_gives_way_yields_to(ma
     """``yield_green = "give_way"`` leaves a green that gives way (``g``) to the junction check,
     but at ``sumo-arterial``'s left turn ``vehicle.getJunctionFoes`` lists no oncoming car (the
     connection has an internal waiting position): the teacher let the ego turn into the
-    oncoming stream (4 of the 7 arterial collisions classified, docs/generalisation.md). Now
+    oncoming stream (4 of the 7 arterial collisions classified, docs/generalisation-log.md). Now
     the cars on and entering the internal lanes that cross the turn are foes the ego gives way
     to, and the shielded ego, as fast as the shield lets it, completes its route."""
     import math

@@ -202,7 +202,7 @@ def test_bench_classic_trains_our_agents_on_the_classic_tasks_tiny(tmp_path: Pat
 def test_why_episodes_fail_counts_oncoming_cars_at_greens_that_give_way() -> None:
     """``--yield-greens``: a decision within M metres of a ``g`` counts; a car ahead heading the
     other way is oncoming (one behind, or going the ego's way, is not); a junction foe the ego
-    must give way to is what the judge would act on (docs/generalisation.md)."""
+    must give way to is what the judge would act on (docs/generalisation-log.md)."""
     from collections import Counter
 
     from drive_rl.types import JunctionFoe, Maneuver, SignalAhead, TrafficSnapshot, VehicleState

@@ -1,7 +1,7 @@
 """Why do a checkpoint's episodes fail? Drive it greedily with the scenario's shield only judging
 (it replaces nothing, so the traffic is that of ``--shield off``) and print, for every episode
 that did not complete its route, its signal timeline, its maneuvers and its last decisions with
-what the judge said of each (docs/generalisation.md, "Why the episodes fail").
+what the judge said of each (docs/generalisation-log.md, "Why the episodes fail").
 
     .venv/bin/python tools/why_episodes_fail.py RUN --scenario sumo-arterial --episodes 25
 
@@ -17,7 +17,7 @@ the ego is a green that gives way (SUMO's ``g``, a left turn across oncoming tra
 junction foes the snapshot lists (``vehicle.getJunctionFoes``, what ``yield_green =
 "give_way"`` leaves the decision to), those the ego must give way to, and oncoming vehicles
 (heading within 30 degrees of the opposite of the ego's, ahead of it, within the neighbour
-radius) such a green yields to (docs/generalisation.md, "The arterial's collisions").
+radius) such a green yields to (docs/generalisation-log.md, "The arterial's collisions").
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """What kind of collisions does a checkpoint drive into on a highway-env scenario? Drive it
 greedily with the scenario's shield only judging (it replaces nothing, so the traffic is that of
 ``--shield off``) and sort every collision into one of three kinds, each split by whether the
-judge failed one of the last two picks (docs/generalisation.md, "Steadier learning"):
+judge failed one of the last two picks (docs/generalisation-log.md, "Steadier learning"):
 
 - a lane change (LANE_LEFT or LANE_RIGHT) among the last two picks;
 - boxed in: SLOWER unavailable (the ego at its lowest target speed, 20 m/s on highway-fast-v0)

@@ -87,7 +87,7 @@ def _short_headway(snapshot: TrafficSnapshot, headway_s: float, half_lane_m: flo
 def _standing(snapshot: TrafficSnapshot, standing_mps: float, free_m: float) -> float:
     """``1 - speed / standing_mps`` clipped to [0, 1] where the way ahead is free: no red or
     yellow signal ahead at any distance (a cost 33 m before a red taught creeping into it:
-    docs/generalisation.md), and for ``free_m`` no vehicle ahead in the ego's lane
+    docs/generalisation-log.md), and for ``free_m`` no vehicle ahead in the ego's lane
     (``metrics.ahead_in_lane``), no give-way stop line, no listed junction foe the ego gives way
     to, its own lane not ending (a lane change to wait for); else 0, since waiting there may be
     what the rules ask."""

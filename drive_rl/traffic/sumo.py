@@ -1046,7 +1046,7 @@ class SumoBackend:
     def _yield_foes(self, ls: Any, line_m: float) -> list[JunctionFoe]:
         """The traffic a green that gives way (``g``, ``line_m`` ahead) yields to, which
         ``vehicle.getJunctionFoes`` does not list (SUMO 1.28: at a left turn with an internal
-        waiting position, not one oncoming car, docs/generalisation.md): the vehicles on the
+        waiting position, not one oncoming car, docs/generalisation-log.md): the vehicles on the
         internal lanes that cross the ego's connection (``lane.getInternalFoes``) and those about
         to enter one from its incoming lane on a prioritised green (``G``). The conflict area is
         taken whole: for the ego its connection's internal lanes, from the stop line on; for a
