@@ -138,18 +138,7 @@ def count_window(tree: Path, scenario: str, resets: int, out: Path, *extra: str)
                 run.stdin.flush()
         if run.wait() != 0 or not played:
             sys.exit(f"{tree}: the counted resets failed (exit {run.returncode})")
-    report = subprocess.run(
-        ["callgrind_annotate", "--inclusive=yes", str(out)],
-        capture_output=True,
-        text=True,
-        check=True,
-    ).stdout
-    return {
-        "total": _instructions(report, "PROGRAM TOTALS"),
-        "step": _instructions(report, f"???:{_STEP} ", missing=0),
-        "load": _instructions(report, f"???:{_LOAD} ", missing=0),
-        "played": played,
-    }
+    return {**_totals(out, step_missing=0), "played": played}
 
 
 def _instrument(pid: int, state: str) -> None:
@@ -171,6 +160,12 @@ def count(tree: Path, scenario: str, decisions: int, out: Path, *extra: str) -> 
     played = re.search(r"^played (.+)$", done.stdout, re.MULTILINE)
     if done.returncode != 0 or played is None:
         sys.exit(f"{tree}: the counted run failed:\n{done.stderr[-2000:]}")
+    return {**_totals(out), "played": played.group(1)}
+
+
+def _totals(out: Path, step_missing: int | None = None) -> dict[str, int]:
+    """Instructions of callgrind's output file ``out``: in all, inside SUMO's step and load
+    (a run with no step, ``step_missing`` for it; none: a missing step is an error)."""
     report = subprocess.run(
         ["callgrind_annotate", "--inclusive=yes", str(out)],
         capture_output=True,
@@ -179,9 +174,8 @@ def count(tree: Path, scenario: str, decisions: int, out: Path, *extra: str) -> 
     ).stdout
     return {
         "total": _instructions(report, "PROGRAM TOTALS"),
-        "step": _instructions(report, f"???:{_STEP} "),
+        "step": _instructions(report, f"???:{_STEP} ", missing=step_missing),
         "load": _instructions(report, f"???:{_LOAD} ", missing=0),
-        "played": played.group(1),
     }
 
 
