@@ -173,6 +173,21 @@ class RolloutAgent(Agent, Protocol):
         ...
 
 
+def replay_checks(config: Any) -> dict[str, tuple[bool, str]]:
+    """The ranges of an off-policy agent's replay keys (DQN, DDPG / TD3), for ``check_ranges``."""
+    return {
+        "gamma": (0.0 <= config.gamma <= 1.0, "in [0, 1]"),
+        "batch_size": (config.batch_size > 0, "above 0"),
+        "buffer_size": (
+            config.buffer_size >= config.batch_size,
+            f"at least batch_size ({config.batch_size})",
+        ),
+        "learning_starts": (config.learning_starts >= 0, "0 or above"),
+        "train_every": (config.train_every > 0, "above 0"),
+        "gradient_steps": (config.gradient_steps >= 0, "0 or above"),
+    }
+
+
 def check_ranges(agent: str, config: Any, checks: dict[str, tuple[bool, str]]) -> None:
     """An agent configuration's ranges: per key, (its value is in range, the range in words);
     the first out of range as one line naming the value and what it must be."""

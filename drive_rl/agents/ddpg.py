@@ -37,7 +37,13 @@ import torch
 from gymnasium import spaces
 from torch import nn
 
-from drive_rl.agents.base import ActOutput, Transition, check_ranges, earlier_checkpoint
+from drive_rl.agents.base import (
+    ActOutput,
+    Transition,
+    check_ranges,
+    earlier_checkpoint,
+    replay_checks,
+)
 from drive_rl.agents.dqn import available_memory_bytes
 from drive_rl.errors import UserError
 
@@ -92,16 +98,8 @@ class DDPGConfig:
             ),
             "actor_lr": (self.actor_lr > 0, "above 0"),
             "critic_lr": (self.critic_lr > 0, "above 0"),
-            "gamma": (0.0 <= self.gamma <= 1.0, "in [0, 1]"),
+            **replay_checks(self),
             "tau": (0.0 < self.tau <= 1.0, "in (0, 1]"),
-            "batch_size": (self.batch_size > 0, "above 0"),
-            "buffer_size": (
-                self.buffer_size >= self.batch_size,
-                f"at least batch_size ({self.batch_size})",
-            ),
-            "learning_starts": (self.learning_starts >= 0, "0 or above"),
-            "train_every": (self.train_every > 0, "above 0"),
-            "gradient_steps": (self.gradient_steps >= 0, "0 or above"),
             "noise": (self.noise in NOISE_KINDS, f"one of {', '.join(NOISE_KINDS)}"),
             "noise_std": (self.noise_std >= 0, "0 or above"),
             "ou_theta": (0.0 <= self.ou_theta <= 1.0, "in [0, 1]"),

@@ -40,6 +40,7 @@ from drive_rl.agents.base import (
     check_ranges,
     config_dict,
     earlier_checkpoint,
+    replay_checks,
 )
 from drive_rl.agents.exploration import explore_masked, linear_epsilon
 from drive_rl.agents.networks import NETWORKS, attention_rows, body
@@ -130,15 +131,7 @@ class DQNConfig:
             "lr_decay_steps": (self.lr_decay_steps >= 0, "0 or above"),
             "lr_decay_start": (self.lr_decay_start >= 0, "0 or above"),
             "lr_end": (self.lr_end > 0, "above 0"),
-            "gamma": (0.0 <= self.gamma <= 1.0, "in [0, 1]"),
-            "batch_size": (self.batch_size > 0, "above 0"),
-            "buffer_size": (
-                self.buffer_size >= self.batch_size,
-                f"at least batch_size ({self.batch_size})",
-            ),
-            "learning_starts": (self.learning_starts >= 0, "0 or above"),
-            "train_every": (self.train_every > 0, "above 0"),
-            "gradient_steps": (self.gradient_steps >= 0, "0 or above"),
+            **replay_checks(self),
             "target_update_every": (self.target_update_every > 0, "above 0"),
             "tau": (0.0 < self.tau <= 1.0, "in (0, 1]"),
             "epsilon_start": (0.0 <= self.epsilon_start <= 1.0, "in [0, 1]"),
