@@ -155,13 +155,8 @@ class SpentStepper:
 
     @classmethod
     def start(cls, run: Run) -> Stepper:
-        from drive_rl.agents.registry import get_agent
-
-        _, agent_cls = get_agent(run.settings.agent)
-        agent = agent_cls(*env_spaces(run.scenario), run.agent_config, run.settings.seed)
         assert run.resume is not None
-        agent.load_state_dict(run.resume["agent_state"])
-        return cls(agent, run.resume)
+        return cls(_restored_agent(run)[1], run.resume)
 
     @property
     def decisions(self) -> int:
@@ -198,16 +193,22 @@ def final_evaluation_pending(state: dict[str, Any], settings: TrainSettings) -> 
     return bool(settings.eval_episodes) and settings.steps <= done and last_eval != done
 
 
-def _start_loop(run: Run) -> Stepper:
-    """The training pool and the loop, started fresh or rebuilt from the checkpoint."""
+def _restored_agent(run: Run) -> tuple[Any, Any]:
+    """The run's agent class and agent, restored from its checkpoint where it resumes."""
     from drive_rl.agents.registry import get_agent
 
-    settings, scenario = run.settings, run.scenario
-    _, agent_cls = get_agent(settings.agent)
-    start_workers_early(scenario, settings.envs)  # they start while the agent is built
-    agent = agent_cls(*env_spaces(scenario), run.agent_config, settings.seed)
+    _, agent_cls = get_agent(run.settings.agent)
+    agent = agent_cls(*env_spaces(run.scenario), run.agent_config, run.settings.seed)
     if run.resume is not None:
         agent.load_state_dict(run.resume["agent_state"])
+    return agent_cls, agent
+
+
+def _start_loop(run: Run) -> Stepper:
+    """The training pool and the loop, started fresh or rebuilt from the checkpoint."""
+    settings, scenario = run.settings, run.scenario
+    start_workers_early(scenario, settings.envs)  # they start while the agent is built
+    agent_cls, agent = _restored_agent(run)
     if not isinstance(run.pools, LocalPoolMaker) or uses_workers(scenario, settings.envs):
         run.warm_up_outputs()  # while the workers start (the forkserver imports the simulator)
     pool = run.pools.training_pool(scenario, settings.envs, agent_cls)
