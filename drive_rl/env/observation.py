@@ -207,6 +207,12 @@ def lanes_beyond(
     )
 
 
+def lane_offset(dy_m: float, lane_width_m: float) -> int:
+    """The lane a vehicle ``dy_m`` to the ego's left (ego frame) is in, counted from the ego's:
+    -1 the lane to the left, 0 its own, +1 to the right (rounded half to even, as np.rint)."""
+    return round(-dy_m / lane_width_m)
+
+
 _BESIDE_SLOTS = {-1.0: 0, 0.0: 2, 1.0: 4}  # lane offset: -1 left, 0 own, +1 right; + 1 behind
 _BEYOND_SLOTS = {-2.0: 0, 2.0: 2}  # two lanes to the left, two to the right; + 1 behind
 
@@ -228,7 +234,7 @@ def _neighbours(
         gap = abs(dx) - 0.5 * (length + ego_length_m)  # bumper to bumper
         if not (math.isfinite(offset) and math.isfinite(gap) and gap < range_m):
             continue
-        lane = round(offset)
+        lane = lane_offset(dy, lane_width_m)
         if lane not in slot_of:
             continue
         slot = slot_of[lane] + (0 if dx > 0 else 1)

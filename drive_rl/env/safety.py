@@ -47,7 +47,7 @@ import numpy as np
 
 from drive_rl.config import ObservationConfig, SafetyConfig
 from drive_rl.env.ego_frame import ego_frame
-from drive_rl.env.observation import Neighbour, lane_neighbours, lanes_beyond
+from drive_rl.env.observation import Neighbour, lane_neighbours, lane_offset, lanes_beyond
 from drive_rl.types import N_MANEUVERS, JunctionFoe, Maneuver, SignalAhead, TrafficSnapshot
 
 _LEFT, _OWN, _RIGHT = 0, 2, 4  # slot index of each lane's leader; its follower is the next one
@@ -190,7 +190,7 @@ def _route_leader_missed(snapshot: TrafficSnapshot, lane_width_m: float) -> Neig
     frame = ego_frame(snapshot)
     for index, other in enumerate(snapshot.others):
         if other.vehicle_id == leader.vehicle_id:
-            if frame.dx[index] > 0 and round(-frame.dy[index] / lane_width_m) == 0:
+            if frame.dx[index] > 0 and lane_offset(frame.dy[index], lane_width_m) == 0:
                 return None
             break
     return Neighbour(max(leader.gap_m, 0.0), leader.speed_mps)
