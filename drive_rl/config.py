@@ -209,6 +209,13 @@ class SafetyConfig:
     lane_end_m: float = field(default=0.0, metadata=_range(0.0, 5000.0))
     """A lane change into a lane that does not continue on the ego's route and ends within this
     distance fails (it leads to a lane-ended outcome); 0: not checked [m]."""
+    lane_keep_s: float = field(default=1.0, metadata=_range(0.1, 10.0))
+    """With ``lane_end_m`` > 0: in an own lane that does not continue on the route, beside a
+    lane the ego may change to that does, keeping the lane (IDLE, FASTER, SLOWER) fails once
+    the lane left is shorter than twice this long at the speed the maneuver leads to, plus
+    ``min_gap_m``: one more period in the lane, then one for the lane change, so the last
+    chance to change is not missed (the lane-change check alone passed IDLE to the lane's end);
+    a decision period [s]."""
     trap_horizon_s: float = field(default=0.0, metadata=_range(0.0, 60.0))
     """Look ahead for the slow-leader trap: an own-lane leader slower than the lowest speed the
     ego keeps by choice (highway-env: its lowest target speed; SLOWER goes no lower), whose gap

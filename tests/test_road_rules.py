@@ -513,3 +513,34 @@ def test_the_shield_keeps_behind_a_car_that_turns_ahead_of_the_ego(make_env):
         _obs, _r, terminated, truncated, info = env.step(action)
     assert info["outcome"] == "route_completed", info["snapshot"].events
     assert missed_by_the_slots >= 1
+
+
+def test_the_shield_changes_out_of_a_lane_that_ends_at_the_last_chance(make_env):
+    """The ego starts in the middle of three lanes; its route turns right at j, which only the
+    right lane does (``tests/data/sumo_turn``). A driver that keeps its lane whenever the shield
+    lets it (the fastest keep first) ran out of lane at j: the lane-end check only refused lane
+    changes into a lane that ends, and passed IDLE to the lane's end (seed 1 of the shipped
+    setting missed its lane change so before the left turn at ``sumo-arterial``'s j3). Now a
+    keep fails once the lane left is too short to change after one more period: the same driver
+    changes right near j (not before), and completes its route."""
+    scenario = load_scenario(DATA / "sumo_turn")
+    assert scenario.sumo is not None
+    scenario = dataclasses.replace(
+        scenario,
+        sumo=dataclasses.replace(scenario.sumo, ego_depart_lane=1),
+        safety=dataclasses.replace(scenario.safety, shield=True, lane_end_m=200.0),
+        outcomes=dataclasses.replace(scenario.outcomes, success="route"),
+    )
+    env = make_env(scenario)
+    _obs, info = env.reset(seed=0)
+    changed_with_m_left = []
+    terminated = truncated = False
+    while not (terminated or truncated):
+        mask = info["action_mask"]
+        action = next((a for a in (FASTER, IDLE, SLOWER) if mask[a]), int(np.flatnonzero(mask)[0]))
+        own = info["snapshot"].lanes_ahead[1]
+        if action == Maneuver.LANE_RIGHT:
+            changed_with_m_left.append(own.distance_m)
+        _obs, _r, terminated, truncated, info = env.step(action)
+    assert info["outcome"] == "route_completed", info["snapshot"].events
+    assert len(changed_with_m_left) == 1 and 0.0 < changed_with_m_left[0] < 40.0

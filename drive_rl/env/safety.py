@@ -23,7 +23,10 @@ gap and time-to-collision check per maneuver, on the lane slots of ``env/observa
                                else it must cross before red; a green that must give way counts
                                as red unless ``yield_green = "give_way"``; a green that turns
                                red before the ego would cross: it must still be able to stop)
-    lane ends (``lane_end_m`` > 0): no lane change into a lane that ends on the route within it
+    lane ends (``lane_end_m`` > 0): no lane change into a lane that ends on the route within it;
+                               in an own lane that ends, beside one that continues, no keep
+                               (IDLE, FASTER, SLOWER) once less than min_gap + 2 x
+                               ``lane_keep_s`` at its speed is left (the last chance to change)
     slow-leader trap (``trap_horizon_s`` > 0): an own-lane leader slower than the ego's lowest
                                speed (``snapshot.lowest_speed_mps``), reached within that time
                                at the ego's speed (at least that lowest one): only the passing
@@ -138,6 +141,8 @@ def safe_mask(
             target = snapshot.lanes_ahead[lane]
             if not (target.continues or target.distance_m > config.lane_end_m):
                 passes[maneuver] = False
+        for maneuver in _keeps_past_the_last_change(snapshot, available, config):
+            passes[maneuver] = False
     # Every maneuver but SLOWER keeps the target speed (FASTER raises it): the ego gets there,
     # so that is the speed it must be able to stop from, or clear a line or a junction at.
     keep_mps = snapshot.target_speed_mps
@@ -176,6 +181,34 @@ def safe_mask(
         else:
             mask = available
     return np.array(mask, dtype=bool)
+
+
+def _keeps_past_the_last_change(
+    snapshot: TrafficSnapshot, available: list[bool], config: SafetyConfig
+) -> tuple[Maneuver, ...]:
+    """The keeps (IDLE, FASTER, SLOWER) that leave too little of an own lane that does not
+    continue on the route to change into a lane beside it that does (one the ego may change to):
+    the lane left is shorter than ``min_gap_m`` plus twice ``lane_keep_s`` at the speed the
+    keep leads to (one more period in the lane, then one to change). The lane-change check
+    alone passed IDLE to the lane's end: a lane's end was the policy's to avoid."""
+    left, own, right = snapshot.lanes_ahead
+    if not own.present or own.continues:
+        return ()
+    ways_out = ((Maneuver.LANE_LEFT, left), (Maneuver.LANE_RIGHT, right))
+    if not any(available[m] and lane.present and lane.continues for m, lane in ways_out):
+        return ()
+    speed = snapshot.ego.speed_mps
+    keep = max(speed, snapshot.target_speed_mps)
+    leads_to = (
+        (Maneuver.IDLE, keep),
+        (Maneuver.FASTER, keep + config.faster_gain_mps),
+        (Maneuver.SLOWER, speed),
+    )
+    return tuple(
+        maneuver
+        for maneuver, mps in leads_to
+        if own.distance_m < config.min_gap_m + 2.0 * mps * config.lane_keep_s
+    )
 
 
 def _route_leader_missed(snapshot: TrafficSnapshot, lane_width_m: float) -> Neighbour | None:
