@@ -86,11 +86,13 @@ def test_bench_sumo_train_runs_the_command_and_compares_its_metrics() -> None:
 def test_bench_sumo_resets_pairs_the_same_episodes() -> None:
     out = _run(
         str(TOOLS / "bench_sumo_resets.py"),
-        *("--warmup-s", "20", "--runs", "1", "--resets", "2"),
+        *("--warmup-s", "20", "--runs", "2", "--resets", "2"),
         *("--decisions", "20", "--episode-decisions", "8"),
     )
-    # both sides played the env's episodes (20 decisions, reset after 8: 2 resets), paired
+    # both sides played the env's episodes (20 decisions, reset after 8: 2 resets), paired,
+    # the second run with the raw loop first in each pair (its episodes known from the first)
     assert "the same 2 resets and 20 decisions on both sides" in out and "per CPU-second" in out
+    assert "the raw loop in 2, 4, ...: " in out
 
 
 def test_profile_sumo_names_where_a_decision_goes() -> None:

@@ -23,9 +23,13 @@ changes less), and the load average before and after each run:
 5. a raw libsumo loop playing the very same episodes: per episode the same reload as part 2
    with that seed, then as many decision periods of SUMO steps, a context subscription read
    per decision. Parts 4 and 5 run paired: two fresh processes taking turns episode by
-   episode (the env plays one, then the raw loop the same one), so the machine's other load
-   hits both alike; both sides play the same resets and decisions, in every run (the env part
-   is seeded, and its episodes are checked to be the same in each run).
+   episode (the env plays one, then the raw loop the same one; from the second run on, every
+   other run the raw loop first, the episodes being known), so the machine's other load hits
+   both alike; both sides play the same resets and decisions, in every run (the env part is
+   seeded, and its episodes are checked to be the same in each run). The ratio is printed run
+   by run in order beside its median: the headline is the median of many runs (``--runs 7``
+   or more), not one. ``tools/count_sumo_instructions.py --with-resets`` counts the same
+   work's instructions on both sides: the ratio without the machine in it.
 
 Not a test: figures depend on the machine and on what else runs on it.
 """
@@ -276,12 +280,17 @@ def raw_decisions(scenario_name: str, decisions: int) -> None:
     raw.close()
 
 
-def _paired_decisions(args: argparse.Namespace) -> tuple[dict, dict]:
+def _paired_decisions(
+    args: argparse.Namespace, known: list[list[int]] | None = None
+) -> tuple[dict, dict]:
     """The env's and the raw loop's decisions with resets, in two fresh processes taking turns
     episode by episode: the env plays one, then the raw loop the very same one (its seed, as
     many decisions), so what else runs on the machine hits both sides alike, at the scale of
     an episode (before, each side ran whole in its own process, seconds apart, and a run's
-    ratio moved with the load in between: 0.35x-0.91x on the same tree)."""
+    ratio moved with the load in between: 0.35x-0.91x on the same tree). ``known``: the
+    episodes an earlier run played (the env's are the same in every run): then the raw loop
+    plays each first and the env after it, so that neither side always follows the other
+    (whose caches it finds cold); the env must play the same episode."""
 
     def start(part: str) -> subprocess.Popen:
         return subprocess.Popen(
@@ -297,12 +306,20 @@ def _paired_decisions(args: argparse.Namespace) -> tuple[dict, dict]:
     totals = {"env": [0.0, 0.0], "raw": [0.0, 0.0]}
     left = args.decisions
     while left > 0:
+        if known is not None:  # the raw loop first, the env after it
+            expected = known[len(episodes)]
+            _seed, _played, wall, cpu = ask(raw, json.dumps(expected))
+            totals["raw"][0] += wall
+            totals["raw"][1] += cpu
         seed, played, wall, cpu = ask(env, str(left))
         totals["env"][0] += wall
         totals["env"][1] += cpu
-        _seed, _played, wall, cpu = ask(raw, json.dumps([seed, played]))
-        totals["raw"][0] += wall
-        totals["raw"][1] += cpu
+        if known is None:
+            _seed, _played, wall, cpu = ask(raw, json.dumps([seed, played]))
+            totals["raw"][0] += wall
+            totals["raw"][1] += cpu
+        elif [seed, played] != expected:
+            sys.exit("the env played another episode than in the first run: not deterministic")
         episodes.append([seed, played])
         left -= played
     for side in (env, raw):
@@ -362,7 +379,7 @@ def main() -> None:
         return
     loads = [_load()]
     results: dict[str, list[dict]] = {part: [] for part in PARTS}
-    for _run in range(args.runs):
+    for run in range(args.runs):
         for part in () if args.decisions_only else _RESET_PARTS:
             done = subprocess.run(
                 [sys.executable, __file__, "--part", part, "--scenario", args.scenario,
@@ -372,7 +389,8 @@ def main() -> None:
                 capture_output=True, text=True, check=True,
             )  # fmt: skip
             results[part].append(json.loads(done.stdout.strip().splitlines()[-1]))
-        env, raw = _paired_decisions(args)
+        first = results["env_decisions"][0]["episodes"] if run % 2 else None
+        env, raw = _paired_decisions(args, known=first)  # odd runs: the raw loop first
         results["env_decisions"].append(env)
         results["raw_decisions"].append(raw)
         loads.append(_load())
@@ -386,11 +404,16 @@ def main() -> None:
 
     def ratios(key: str) -> str:
         """Median and range of the run-by-run ratio env / raw (each run's pair ran back to back)."""
-        paired = sorted(
+        in_order = [
             e[key] / r[key]
             for e, r in zip(results["env_decisions"], results["raw_decisions"], strict=True)
+        ]
+        paired = sorted(in_order)
+        runs = " ".join(f"{x:.2f}" for x in in_order)
+        return (
+            f"{statistics.median(paired):.2f}x ({paired[0]:.2f}-{paired[-1]:.2f}; in order, "
+            f"the env first in runs 1, 3, ..., the raw loop in 2, 4, ...: {runs})"
         )
-        return f"{statistics.median(paired):.2f}x ({paired[0]:.2f}-{paired[-1]:.2f})"
 
     warmup = f", warm-up {args.warmup_s:g} s" if args.warmup_s is not None else ""
     print(

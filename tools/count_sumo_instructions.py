@@ -5,6 +5,10 @@ CPU time 20-60 % from run to run on a shared machine; an instruction count does 
         [--decisions 300] [--tree PATH ...]
     .venv/bin/python tools/count_sumo_instructions.py --resets 6 [--scenario sumo-grid]
         [--tree PATH ...]
+    .venv/bin/python tools/count_sumo_instructions.py --raw --functions 25 [--scenario S]
+        [--decisions 120]
+    .venv/bin/python tools/count_sumo_instructions.py --with-resets 600 [--scenario sumo-grid]
+        [--tree PATH ...]
 
 For each tree (this checkout unless ``--tree`` names others: another checkout to compare with,
 in the same run), two fresh processes under ``valgrind --tool=callgrind`` (``PYTHONHASHSEED=0``):
@@ -15,12 +19,30 @@ decision: all of them, those inside SUMO's ``simulation.step`` (its compiled wra
 and the rest (the backend's reads of libsumo, its snapshot, the observation, shield, reward and
 info). A step info carries its snapshot (as in ``tools/bench_sumo.py``'s env loop).
 
+``--raw``: the raw libsumo loop of ``tools/bench_sumo.py`` (its part 1) counted beside the trees
+the same way, replaying the maneuvers the first tree's env carried out (after its shield: a
+plain run of it first), so that both egos drive alike and SUMO's steps cost the same.
+``--cache-sim``: callgrind also simulates the caches and branch predictors (slower): per
+decision, the misses in all and inside SUMO's step, and valgrind's estimate of cycles from them:
+whether the env's Python makes SUMO's own step slower (its data evicted) beyond its count.
+``--functions N``: per decision, the N costliest of libsumo's compiled calls (``_wrap_*``,
+inclusive: SUMO's work for that call and its conversion to Python), for each side, and what
+is outside all of them (the interpreter running drive-rl's or the loop's Python, numpy): which
+reads the raw loop does not make, and what each costs.
+
 ``--resets K``: resets instead of decisions, from saved warm-ups (made first, as a worker
 does), each tree's ``DrivingEnv.reset`` against the floor of ``tools/bench_sumo_resets.py``
 (raw libsumo's reload of the same saved state with the same backend seeds, more traffic and
 ego: its part 2), counted for 1 and 1 + K resets; per reset: all, inside SUMO's
 ``simulation.load``, inside its ``simulation.step`` (the more traffic, the ego's insertion) and
 the rest: what drive-rl adds to SUMO's own work beside what the floor adds.
+
+``--with-resets D``: ``tools/bench_sumo_resets.py``'s decisions with resets (its parts 4 and 5):
+each tree's env playing ``D`` seeded decisions, episodes reset as they end or after 100
+decisions, against the raw loop replaying the very same episodes (the same reloads of saved
+warm-ups, as many decision periods of SUMO steps, a context subscription read each), counted
+from after the first reset to the end; per decision (its resets included), and per reset and
+per decision apart, for each side: that tool's ratio without the machine's load in it.
 
 Instructions are not time: a cache miss costs more than an addition, and SUMO's own code has
 another mix than Python's. Take the count as the load-independent A/B of one change in the same
@@ -44,6 +66,8 @@ from pathlib import Path
 from typing import Any
 
 REPO = Path(__file__).resolve().parents[1]
+CACHE_SIM = False  # --cache-sim: callgrind simulates the caches and branch predictors too
+_CACHE_EVENTS = ("I1mr", "D1mr", "D1mw", "ILmr", "DLmr", "DLmw", "Bcm", "Bim")
 _STEP = "_wrap_simulation_step"  # libsumo's compiled simulation.step, SUMO's whole step in it
 _LOAD = "_wrap_simulation_load"  # ... and its simulation.load (a reset's reload)
 
@@ -66,6 +90,42 @@ def play(scenario: str, decisions: int) -> None:
             break
     env.close()
     print(f"played {played}")
+
+
+def play_raw(scenario: str, decisions: int, maneuvers: str) -> None:
+    """The raw loop's counted workload, in this process: its start (warm-up, ego), then the
+    first ``decisions`` of ``maneuvers`` (comma-separated), as the env carried them out."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import bench_sumo as bench
+
+    loop = bench.RawLoop(scenario, 0)
+    chosen = [int(m) for m in maneuvers.split(",")][:decisions]
+    loop.play(chosen)
+    loop.ls.close()
+    print(f"played {len(chosen)}")
+
+
+def carried_out(tree: Path, scenario: str, decisions: int) -> str:
+    """The maneuvers ``play`` carries out in ``tree`` (after the shield), from a plain run."""
+    code = (
+        "import numpy as np\n"
+        "from drive_rl.env.driving_env import DrivingEnv\n"
+        f"env = DrivingEnv({scenario!r}); rng = np.random.default_rng(0); env.reset(seed=0)\n"
+        "done = []\n"
+        f"for _ in range({decisions}):\n"
+        "    _o, _r, term, trunc, info = env.step(int(rng.integers(0, 5)))\n"
+        "    done.append(str(info['maneuver']))\n"
+        "    if term or trunc: break\n"
+        "print('carried ' + ','.join(done))\n"
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, cwd=tree, check=False,
+        env={**os.environ, "PYTHONHASHSEED": "0", "PYTHONPATH": str(tree)},
+    )  # fmt: skip
+    found = re.search(r"^carried (.+)$", done.stdout, re.MULTILINE)
+    if done.returncode != 0 or found is None:
+        sys.exit(f"{tree}: the env's plain run failed:\n{done.stderr[-2000:]}")
+    return found.group(1)
 
 
 def play_resets(side: str, scenario: str, resets: int, seeds: list[int]) -> None:
@@ -91,6 +151,16 @@ def play_resets(side: str, scenario: str, resets: int, seeds: list[int]) -> None
         sys.stdin.readline()
         raw.close()
         return
+    env, noted = _env_noting_seeds(bench, scenario)
+    counted(lambda seed: env.reset(seed=seed), range(100, 100 + resets + 1))
+    print(f"played env {','.join(map(str, noted))}", flush=True)
+    sys.stdin.readline()
+    env.close()
+
+
+def _env_noting_seeds(bench: Any, scenario: str) -> tuple[Any, list[int]]:
+    """A SUMO DrivingEnv with its saved warm-ups made (as a worker does), and the list its
+    backend's resets append their seeds to (for the floor to replay)."""
     from drive_rl.env.driving_env import DrivingEnv
 
     env = DrivingEnv(bench._scenario(scenario))
@@ -105,8 +175,54 @@ def play_resets(side: str, scenario: str, resets: int, seeds: list[int]) -> None
         return backend_reset(seed)
 
     env.backend.reset = reset_and_note  # type: ignore[method-assign]
-    counted(lambda seed: env.reset(seed=seed), range(100, 100 + resets + 1))
-    print(f"played env {','.join(map(str, noted))}", flush=True)
+    return env, noted
+
+
+def play_episodes(side: str, scenario: str, decisions: int, episodes: str) -> None:
+    """The counted decisions with resets, in this process, as ``tools/bench_sumo_resets.py``'s
+    paired sides play them: the saved warm-ups made and the first reset done first (not
+    counted), then between a "ready" and a "played" line the episodes (each but the first
+    reset first). The env plays ``decisions`` seeded decisions and prints its episodes (backend
+    seed, decisions); the raw loop replays ``episodes`` (that JSON)."""
+    import json
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import bench_sumo_resets as bench
+
+    if side == "raw-episodes":
+        raw = bench._RawReload(scenario)
+        played = json.loads(episodes)
+        raw.reset(played[0][0])
+        print("ready", flush=True)
+        sys.stdin.readline()
+        for i, (seed, count) in enumerate(played):
+            if i:
+                raw.reset(seed)
+            for _ in range(count):
+                raw.decide()
+        print("played raw", flush=True)
+        sys.stdin.readline()
+        raw.close()
+        return
+    import numpy as np
+
+    env, seeds = _env_noting_seeds(bench, scenario)
+    rng = np.random.default_rng(0)
+    env.reset(seed=0)
+    print("ready", flush=True)
+    sys.stdin.readline()
+    found: list[list[int]] = []
+    while sum(count for _seed, count in found) < decisions:
+        if found:
+            env.reset()
+        played = 0
+        while played < decisions - sum(count for _seed, count in found):
+            _obs, _r, terminated, truncated, _info = env.step(int(rng.integers(0, 5)))
+            played += 1
+            if terminated or truncated or played >= bench.EPISODE_DECISIONS:
+                break
+        found.append([seeds[-1], played])
+    print(f"played env {json.dumps(found, separators=(',', ':'))}", flush=True)
     sys.stdin.readline()
     env.close()
 
@@ -151,6 +267,7 @@ def count(tree: Path, scenario: str, decisions: int, out: Path, *extra: str) -> 
     the run printed last (``played ...``)."""
     command = [
         "valgrind", "--tool=callgrind", f"--callgrind-out-file={out}",
+        *(["--cache-sim=yes", "--branch-sim=yes"] if CACHE_SIM else []),
         sys.executable, __file__, "--one", scenario, "--decisions", str(decisions), *extra,
     ]  # fmt: skip
     environment = {**os.environ, "PYTHONHASHSEED": "0", "PYTHONPATH": str(tree)}
@@ -167,16 +284,33 @@ def _totals(out: Path, step_missing: int | None = None) -> dict[str, int]:
     """Instructions of callgrind's output file ``out``: in all, inside SUMO's step and load
     (a run with no step, ``step_missing`` for it; none: a missing step is an error)."""
     report = subprocess.run(
-        ["callgrind_annotate", "--inclusive=yes", str(out)],
+        ["callgrind_annotate", "--inclusive=yes", "--threshold=100", str(out)],
         capture_output=True,
         text=True,
         check=True,
     ).stdout
-    return {
+    found = {
         "total": _instructions(report, "PROGRAM TOTALS"),
         "step": _instructions(report, f"???:{_STEP} ", missing=step_missing),
         "load": _instructions(report, f"???:{_LOAD} ", missing=0),
+        **{f"call {name}": int(n.replace(",", "")) for n, name in _WRAPPED.findall(report)},
     }
+    if CACHE_SIM:  # the simulated misses, in all and inside SUMO's step
+        events = re.search(r"^Events shown:\s+(.+)$", report, re.MULTILINE)
+        assert events is not None, "callgrind_annotate's report names no events"
+        names = events.group(1).split()
+        for where, label in (("total", "PROGRAM TOTALS"), ("step", f"???:{_STEP} ")):
+            line = next((x for x in report.splitlines() if label in x), "")
+            values = re.sub(r"\([^)]*\)", "", line.split(label.split()[0])[0]).split()
+            counts = dict(zip(names, values, strict=False))
+            for name in _CACHE_EVENTS:
+                found[f"{where} {name}"] = int(counts.get(name, "0").replace(",", "").strip("."))
+    return found
+
+
+_WRAPPED = re.compile(r"^\s*([\d,]+) \([^)]*\)[^?\n]*\?\?\?:_wrap_(\w+) ", re.MULTILINE)
+"""A line of callgrind_annotate's inclusive report for one of libsumo's compiled calls (its
+first column: instructions)."""
 
 
 def _instructions(report: str, label: str, missing: int | None = None) -> int:
@@ -194,13 +328,27 @@ def main() -> None:
     parser.add_argument("--decisions", type=int, default=300)
     parser.add_argument("--resets", type=int, default=0, help="count K resets instead")
     parser.add_argument("--tree", type=Path, nargs="+", default=[REPO])
+    parser.add_argument("--raw", action="store_true", help="count the raw libsumo loop too")
+    parser.add_argument("--functions", type=int, default=0, help="the N costliest libsumo calls")
+    parser.add_argument("--cache-sim", action="store_true", help="simulated cache misses too")
+    parser.add_argument("--with-resets", type=int, default=0, help="count D decisions, resets in")
+    parser.add_argument("--maneuvers", default="", help=argparse.SUPPRESS)
+    parser.add_argument("--episodes", default="", help=argparse.SUPPRESS)
     parser.add_argument("--one", default=None, help=argparse.SUPPRESS)
     parser.add_argument("--side", default=None, help=argparse.SUPPRESS)
     parser.add_argument("--seeds", default="", help=argparse.SUPPRESS)
     args = parser.parse_args()
-    scenario = args.scenario or ("sumo-grid" if args.resets else "sumo-arterial")
+    global CACHE_SIM
+    CACHE_SIM = args.cache_sim
+    scenario = args.scenario or (
+        "sumo-grid" if args.resets or args.with_resets else "sumo-arterial"
+    )
     if args.one is not None:
-        if args.side is None:
+        if args.side == "raw-loop":
+            play_raw(args.one, args.decisions, args.maneuvers)
+        elif args.side in ("env-episodes", "raw-episodes"):
+            play_episodes(args.side, args.one, args.decisions, args.episodes)
+        elif args.side is None:
             play(args.one, args.decisions)
         else:
             seeds = [int(s) for s in args.seeds.split(",") if s]
@@ -212,24 +360,103 @@ def main() -> None:
     if args.resets:
         count_resets(args.tree, scenario, args.resets)
         return
+    if args.with_resets:
+        count_episodes(args.tree, scenario, args.with_resets)
+        return
+    sides: list[tuple[str, Path, tuple[str, ...]]] = [(str(t), t.resolve(), ()) for t in args.tree]
+    if args.raw:
+        maneuvers = carried_out(args.tree[0].resolve(), scenario, args.decisions)
+        replay = ("--side", "raw-loop", "--maneuvers", maneuvers)
+        sides.append(("the raw loop, replaying", args.tree[0].resolve(), replay))
     with tempfile.TemporaryDirectory() as folder, ThreadPoolExecutor() as runs:
         jobs = {
-            (tree, n): runs.submit(
-                count, tree.resolve(), scenario, n, Path(folder) / f"{i}-{n}.out"
-            )
-            for i, tree in enumerate(args.tree)
+            (i, n): runs.submit(count, tree, scenario, n, Path(folder) / f"{i}-{n}.out", *extra)
+            for i, (_name, tree, extra) in enumerate(sides)
             for n in (0, args.decisions)
         }
-        for tree in args.tree:
-            before, after = jobs[(tree, 0)].result(), jobs[(tree, args.decisions)].result()
+        for i, (name, _tree, _extra) in enumerate(sides):
+            before, after = jobs[(i, 0)].result(), jobs[(i, args.decisions)].result()
             played = int(after["played"])
-            all_m = (after["total"] - before["total"]) / played / 1e6
-            step_m = (after["step"] - before["step"]) / played / 1e6
+            per = {k: (after[k] - before.get(k, 0)) / played / 1e6 for k in after if k != "played"}
             print(
-                f"{tree}: {scenario}, {played} decisions (no reset): per decision "
-                f"{all_m:.3f} M instructions = {step_m:.3f} M in SUMO's simulation.step + "
-                f"{all_m - step_m:.3f} M the rest"
+                f"{name}: {scenario}, {played} decisions (no reset): per decision "
+                f"{per['total']:.3f} M instructions = {per['step']:.3f} M in SUMO's "
+                f"simulation.step + {per['total'] - per['step']:.3f} M the rest"
             )
+            if args.functions:
+                _print_calls(per, args.functions)
+            if CACHE_SIM:
+                _print_misses(per)
+
+
+def _print_misses(per: dict[str, float]) -> None:
+    """A side's simulated misses per decision (``per``: millions), in all and in SUMO's step,
+    and valgrind's estimate of cycles from them (KCachegrind's: instructions + 10 per L1 miss
+    and per mispredicted branch + 100 per last-level miss)."""
+    for where, name in (("total", "in all"), ("step", "in SUMO's simulation.step")):
+        l1 = sum(per[f"{where} {e}"] for e in ("I1mr", "D1mr", "D1mw"))
+        ll = sum(per[f"{where} {e}"] for e in ("ILmr", "DLmr", "DLmw"))
+        branches = per[f"{where} Bcm"] + per[f"{where} Bim"]
+        cycles = per[where] + 10 * (l1 + branches) + 100 * ll
+        print(
+            f"    {name}: L1 misses {l1 * 1e3:.1f} k, last-level {ll * 1e3:.1f} k, "
+            f"mispredicted branches {branches * 1e3:.1f} k; estimated {cycles:.3f} M cycles"
+        )
+
+
+def _print_calls(per: dict[str, float], top: int) -> None:
+    """The ``top`` costliest libsumo calls of a side's decision (``per``: M instructions)."""
+    calls = {k[len("call ") :]: v for k, v in per.items() if k.startswith("call ")}
+    outside = per["total"] - sum(calls.values())  # the calls do not nest: libsumo's own API
+    ranked = sorted(calls.items(), key=lambda kv: -kv[1])
+    for name, m in ranked[:top]:
+        print(f"    {m * 1e3:9.1f} k  {name}")
+    rest = sum(m for _name, m in ranked[top:])
+    print(f"    {rest * 1e3:9.1f} k  the other {max(0, len(ranked) - top)} calls")
+    print(f"    {outside * 1e3:9.1f} k  outside libsumo's calls (Python, numpy)")
+
+
+def count_episodes(trees: list[Path], scenario: str, decisions: int) -> None:
+    """``--with-resets``: each tree's env and the raw loop on the same episodes (docstring)."""
+    import json
+
+    first = trees[0].resolve()
+    probe = subprocess.run(
+        [sys.executable, __file__, "--one", scenario, "--side", "env-episodes",
+         "--decisions", str(decisions)],
+        capture_output=True, text=True, cwd=first, check=False, input="\n\n",
+        env={**os.environ, "PYTHONHASHSEED": "0", "PYTHONPATH": str(first)},
+    )  # fmt: skip
+    noted = re.search(r"^played env (.+)$", probe.stdout, re.MULTILINE)
+    if probe.returncode != 0 or noted is None:
+        sys.exit(f"{first}: the env's episodes failed:\n{probe.stderr[-2000:]}")
+    episodes = noted.group(1)
+    resets = len(json.loads(episodes)) - 1
+    sides = [(tree.resolve(), "env-episodes") for tree in trees] + [(first, "raw-episodes")]
+    with tempfile.TemporaryDirectory() as folder, ThreadPoolExecutor() as runs:
+        jobs = []
+        for i, (tree, side) in enumerate(sides):
+            out = Path(folder) / f"{i}.out"
+            extra = ("--side", side, "--episodes", episodes)
+            jobs.append(runs.submit(count_window, tree, scenario, decisions, out, *extra))
+        found = [job.result() for job in jobs]
+    for (tree, side), got in zip(sides, found, strict=True):
+        if side == "env-episodes" and got["played"] != f"played env {episodes}":
+            sys.exit(f"{tree}: the env played other episodes than the first tree's")
+    raw = found[-1]
+    print(
+        f"{scenario}: {decisions} decisions, {resets} resets (episodes of at most 100 "
+        f"decisions), the same on every side; M instructions"
+    )
+    for (tree, side), got in zip(sides, found, strict=True):
+        who = f"{tree}: DrivingEnv" if side == "env-episodes" else "raw libsumo, the same episodes"
+        per_decision = got["total"] / decisions / 1e6
+        print(
+            f"{who}: {per_decision:.3f} a decision, resets in ({raw['total'] / got['total']:.3f}x "
+            f"the raw loop's rate); in SUMO's simulation.load {got['load'] / resets / 1e6:.1f} a "
+            f"reset, in its simulation.step {got['step'] / decisions / 1e6:.3f} a decision, the "
+            f"rest {(got['total'] - got['load'] - got['step']) / decisions / 1e6:.3f} a decision"
+        )
 
 
 def count_resets(trees: list[Path], scenario: str, resets: int) -> None:
