@@ -476,14 +476,17 @@ def test_sigterm_to_sweep_stops_its_running_trials(short_scenario: Path, tmp_pat
 
 def test_workers_of_a_killed_trainer_end_quietly(short_scenario: Path, tmp_path: Path) -> None:
     """SIGKILL to the trainer: its workers printed two BrokenPipe tracebacks each before; now
-    they end without a word, and none outlives it."""
+    they end without a word, and none outlives it. (A trainer killed so leaves the folder of
+    its forkserver's socket, multiprocessing's ``pymp-*``, in $TMPDIR: here the test's own, not
+    the machine's /tmp, where each run of the suite left one.)"""
     import time
 
-    run = tmp_path / "run"
+    run, scratch = tmp_path / "run", tmp_path / "tmp"
+    scratch.mkdir()
     trainer = _start(
         "train", "--scenario", str(short_scenario), "--envs", "2", "--steps", "100000",
         "--eval-episodes", "0", "--record-every", "0", "--no-progress", "--out", str(run),
-        cwd=tmp_path,
+        cwd=tmp_path, env={"TMPDIR": str(scratch)},
     )  # fmt: skip
     try:
         _wait_for(lambda: (run / "metrics.jsonl").is_file() or trainer.poll() is not None)
