@@ -9,6 +9,8 @@ CPU time 20-60 % from run to run on a shared machine; an instruction count does 
         [--decisions 120]
     .venv/bin/python tools/count_sumo_instructions.py --with-resets 600 [--scenario sumo-grid]
         [--tree PATH ...]
+    .venv/bin/python tools/count_sumo_instructions.py --parts [--scenario sumo-arterial]
+        [--decisions 120] [--tree PATH ...]
 
 For each tree (this checkout unless ``--tree`` names others: another checkout to compare with,
 in the same run), two fresh processes under ``valgrind --tool=callgrind`` (``PYTHONHASHSEED=0``):
@@ -43,6 +45,15 @@ decisions, against the raw loop replaying the very same episodes (the same reloa
 warm-ups, as many decision periods of SUMO steps, a context subscription read each), counted
 from after the first reset to the end; per decision (its resets included), and per reset and
 per decision apart, for each side: that tool's ratio without the machine's load in it.
+
+``--parts``: where a decision's instructions go, part by part, in one process per tree: the
+seeded decisions (``env.step``), the backend alone replaying the maneuvers the env carried out
+from the same reset (``backend.step``: the same episode), then each of the env's per-decision
+functions called on the decisions' snapshots (observation, shield, reward, time to collision,
+outcomes, ego frame, lane slots, mask, the step info, building a snapshot), their per-snapshot
+caches cleared before each call as ``tools/profile_sumo.py --parts`` does (so the ego frame and
+lane slots, shared within a decision, count in each part that uses them); callgrind counts only
+inside each part (switched on and off around it, a dump each).
 
 Instructions are not time: a cache miss costs more than an addition, and SUMO's own code has
 another mix than Python's. Take the count as the load-independent A/B of one change in the same
@@ -227,6 +238,129 @@ def play_episodes(side: str, scenario: str, decisions: int, episodes: str) -> No
     env.close()
 
 
+def play_parts(scenario: str, decisions: int) -> None:
+    """``--parts``' counted workload, in this process: each part between a "start NAME" and an
+    "end" line on stdout, each line answered on stdin (the parent switches callgrind on and off
+    there)."""
+    import dataclasses
+
+    import numpy as np
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import profile_sumo
+
+    from drive_rl.env import outcomes
+    from drive_rl.env.driving_env import DrivingEnv
+    from drive_rl.types import Maneuver, TrafficSnapshot
+
+    def counted(name: str, call: Callable[[], object]) -> None:
+        print(f"start {name}", flush=True)
+        sys.stdin.readline()
+        call()
+        print("end", flush=True)
+        sys.stdin.readline()
+
+    env = DrivingEnv(scenario)
+    rng = np.random.default_rng(0)
+    env.reset(seed=0)
+    snapshots: list[TrafficSnapshot] = []
+    carried: list[Maneuver] = []
+
+    def decide() -> None:
+        for _ in range(decisions):
+            _obs, _r, terminated, truncated, info = env.step(int(rng.integers(0, 5)))
+            snapshots.append(info["snapshot"])
+            carried.append(Maneuver(info["maneuver"]))
+            if terminated or truncated:
+                break
+
+    counted("env.step", decide)
+    env.reset(seed=0)  # the same episode again, for the backend alone
+    backend = env.backend
+    assert backend is not None
+    counted("backend.step", lambda: [backend.step(m) for m in carried])
+    caches = profile_sumo.snapshot_caches()
+    first = snapshots[0]
+    if dataclasses.is_dataclass(first):
+        values = {f.name: getattr(first, f.name) for f in dataclasses.fields(first)}
+    else:  # a tree where it is a named tuple
+        values = first._asdict()  # type: ignore[attr-defined]
+    calls = {
+        **profile_sumo.part_calls(env.scenario, first),
+        "infractions": lambda s: outcomes.infractions(s, stalled=False),
+        "action_mask": lambda s: s.action_mask(),
+        "the step info (with safe_mask, time_to_collision_s)": lambda s: env._info(
+            s, {}, with_snapshot=False
+        ),
+        "TrafficSnapshot(...) (built)": lambda _s: TrafficSnapshot(**values),
+    }
+
+    def each(call: Callable[[TrafficSnapshot], object]) -> Callable[[], None]:
+        def run() -> None:
+            for snapshot in snapshots:
+                for cache in caches:
+                    cache.clear()
+                call(snapshot)
+
+        return run
+
+    for name, call in calls.items():
+        each(call)()  # once uncounted: the interpreter's specialised code, as in a decision
+        counted(name, each(call))
+    print(f"played {len(snapshots)}", flush=True)
+    sys.stdin.readline()
+    env.close()
+
+
+def count_parts(tree: Path, scenario: str, decisions: int, folder: Path) -> list[str]:
+    """``--parts`` for one tree: its report's lines."""
+    out = folder / "parts.out"
+    command = [
+        "valgrind", "--tool=callgrind", "--instr-atstart=no", f"--callgrind-out-file={out}",
+        sys.executable, __file__, "--one", scenario, "--decisions", str(decisions),
+        "--side", "parts",
+    ]  # fmt: skip
+    environment = {**os.environ, "PYTHONHASHSEED": "0", "PYTHONPATH": str(tree)}
+    names: list[str] = []
+    played = 0
+    with subprocess.Popen(
+        command, cwd=tree, env=environment, text=True, stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+    ) as run:  # fmt: skip
+        assert run.stdin is not None and run.stdout is not None
+        for line in run.stdout:
+            if line.startswith("start "):
+                names.append(line.split(" ", 1)[1].strip())
+                _instrument(run.pid, "on")
+            elif line.startswith("end"):
+                _instrument(run.pid, "off")
+                subprocess.run(["callgrind_control", "-d", str(run.pid)], capture_output=True)
+            elif line.startswith("played "):
+                played = int(line.split()[1])
+            else:
+                continue
+            run.stdin.write("\n")
+            run.stdin.flush()
+        if run.wait() != 0 or not played:
+            sys.exit(f"{tree}: the counted parts failed (exit {run.returncode})")
+    dumps = sorted(folder.glob("parts.out.*"), key=lambda f: int(f.suffix[1:]))
+    if len(dumps) != len(names):
+        sys.exit(f"{tree}: {len(names)} parts but {len(dumps)} callgrind dumps")
+    lines = [f"{tree}: {scenario}, {played} decisions; k instructions a decision (a call)"]
+    for name, dump in zip(names, dumps, strict=True):
+        found = _totals(dump, step_missing=0)
+        lines.append(
+            f"  {name:52s} {found['total'] / played / 1e3:8.1f}"
+            + (
+                f"  = {found['step'] / played / 1e3:.1f} in SUMO's simulation.step + "
+                f"{(found['total'] - found['step']) / played / 1e3:.1f} the rest"
+                if found["step"]
+                else ""
+            )
+        )
+    return lines
+
+
 def count_window(tree: Path, scenario: str, resets: int, out: Path, *extra: str) -> dict[str, Any]:
     """Instructions of ``play_resets``' counted resets alone: callgrind started with its
     instrumentation off (the warm-ups are simulated at valgrind's plain speed), switched on
@@ -331,6 +465,7 @@ def main() -> None:
     parser.add_argument("--raw", action="store_true", help="count the raw libsumo loop too")
     parser.add_argument("--functions", type=int, default=0, help="the N costliest libsumo calls")
     parser.add_argument("--cache-sim", action="store_true", help="simulated cache misses too")
+    parser.add_argument("--parts", action="store_true", help="count a decision part by part")
     parser.add_argument("--with-resets", type=int, default=0, help="count D decisions, resets in")
     parser.add_argument("--maneuvers", default="", help=argparse.SUPPRESS)
     parser.add_argument("--episodes", default="", help=argparse.SUPPRESS)
@@ -346,6 +481,8 @@ def main() -> None:
     if args.one is not None:
         if args.side == "raw-loop":
             play_raw(args.one, args.decisions, args.maneuvers)
+        elif args.side == "parts":
+            play_parts(args.one, args.decisions)
         elif args.side in ("env-episodes", "raw-episodes"):
             play_episodes(args.side, args.one, args.decisions, args.episodes)
         elif args.side is None:
@@ -362,6 +499,17 @@ def main() -> None:
         return
     if args.with_resets:
         count_episodes(args.tree, scenario, args.with_resets)
+        return
+    if args.parts:
+        with ThreadPoolExecutor() as runs:
+            folders = [Path(tempfile.mkdtemp(prefix="count-parts-")) for _ in args.tree]
+            jobs = [
+                runs.submit(count_parts, tree.resolve(), scenario, args.decisions, folder)
+                for tree, folder in zip(args.tree, folders, strict=True)
+            ]
+            for job, folder in zip(jobs, folders, strict=True):
+                print("\n".join(job.result()))
+                shutil.rmtree(folder, ignore_errors=True)
         return
     sides: list[tuple[str, Path, tuple[str, ...]]] = [(str(t), t.resolve(), ()) for t in args.tree]
     if args.raw:

@@ -32,6 +32,7 @@ import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
@@ -81,11 +82,45 @@ def split(scenario: str, decisions: int, seed: int) -> tuple[float, float, float
     return cpu / decisions, sumo / decisions, wall / decisions
 
 
+def snapshot_caches() -> list[list]:
+    """The env's per-snapshot caches (where the tree has them: an older one may lack some),
+    to clear before each call of a part, so that each call does its whole work."""
+    from drive_rl.env import ego_frame, metrics, observation
+
+    return [
+        getattr(module, name, [])
+        for module, name in (
+            (ego_frame, "_last"),
+            (observation, "_last_slots"),
+            (metrics, "_last_ahead"),
+        )
+    ]
+
+
+def part_calls(config: Any, before: Any) -> dict[str, Callable[[Any], object]]:
+    """The env's pure per-decision functions of a snapshot, by label, for scenario ``config``
+    (the reward's previous snapshot: ``before``)."""
+    from drive_rl.env import ego_frame, metrics, observation, reward, safety
+
+    obs, period_s = config.observation, config.episode.decision_period_s
+    return {
+        "observe (with the ego frame, lane slots)": lambda s: observation.observe(s, obs),
+        "safe_mask (with the ego frame, lane slots)": lambda s: safety.safe_mask(
+            s, config.safety, obs
+        ),
+        "ego_frame": ego_frame.ego_frame,
+        "lane_neighbours (with the ego frame)": lambda s: observation.lane_neighbours(
+            s, obs.lane_width_m, obs.range_m
+        ),
+        "reward_terms": lambda s: reward.reward_terms(s, before, period_s, config.reward),
+        "time_to_collision_s": metrics.time_to_collision_s,
+    }
+
+
 def parts(scenario: str, decisions: int, seed: int) -> None:
     """``--parts``: CPU microseconds per call of the env's pure per-decision functions."""
     import numpy as np
 
-    from drive_rl.env import ego_frame, metrics, observation, reward, safety
     from drive_rl.env.driving_env import DrivingEnv
 
     env = DrivingEnv(scenario)
@@ -98,17 +133,7 @@ def parts(scenario: str, decisions: int, seed: int) -> None:
         if terminated or truncated:
             env.reset()
     env.close()
-    config = env.scenario
-    obs, period_s = config.observation, config.episode.decision_period_s
-    # (the per-snapshot caches, where the tree has them: an older one may lack some)
-    caches = [
-        getattr(module, name, [])
-        for module, name in (
-            (ego_frame, "_last"),
-            (observation, "_last_slots"),
-            (metrics, "_last_ahead"),
-        )
-    ]
+    caches = snapshot_caches()
 
     def timed(call: Callable[..., object]) -> float:
         best = math.inf
@@ -123,18 +148,7 @@ def parts(scenario: str, decisions: int, seed: int) -> None:
             best = min(best, spent)
         return 1e6 * best / len(snapshots)
 
-    rows = {
-        "observe (with the ego frame, lane slots)": lambda s: observation.observe(s, obs),
-        "safe_mask (with the ego frame, lane slots)": lambda s: safety.safe_mask(
-            s, config.safety, obs
-        ),
-        "ego_frame": ego_frame.ego_frame,
-        "lane_neighbours (with the ego frame)": lambda s: observation.lane_neighbours(
-            s, obs.lane_width_m, obs.range_m
-        ),
-        "reward_terms": lambda s: reward.reward_terms(s, snapshots[0], period_s, config.reward),
-        "time_to_collision_s": metrics.time_to_collision_s,
-    }
+    rows = part_calls(env.scenario, snapshots[0])
     others = sum(len(s.others) for s in snapshots) / len(snapshots)
     print(
         f"scenario {scenario}: {len(snapshots)} snapshots, {others:.1f} other vehicles each; "
