@@ -75,6 +75,13 @@ class ObservationConfig:
     road_range_m: float = field(default=200.0, metadata=_range(0.0, 5000.0, open_lo=True))
     """Normalisation of the distances to a lane's end, a stop line, a junction [m]; farther
     reads 1."""
+    slot_frame: str = "ego"
+    """The frame the lane slots, the lanes beyond, the trap inputs and what reads them (the
+    shield, a continuous command's limit) measure the other vehicles in: ``ego``, the ego's
+    heading (a heading of 0.034 rad during a lane change puts a car 70 m ahead in the ego's lane
+    2.4 m to the side, in the next lane's slot); ``lane``, the heading of the ego's lane where
+    the ego is, lateral offsets from that lane's centre line. The per-vehicle rows stay in the
+    ego's heading frame either way."""
     kind: str = "kinematics"
     """``kinematics``: the vector above (env/observation.py). ``ttc_grid``: a finite state for
     tabular agents (env/ttc_grid.py), one-hot: the time-to-collision bin of the lane to the left,
@@ -266,6 +273,7 @@ class SafetyConfig:
 INFRACTION_ACTIONS = ("terminate", "penalty")
 TEACHER_FADES = ("none", "linear", "exponential")
 YIELD_GREENS = ("stop", "give_way")
+SLOT_FRAMES = ("ego", "lane")
 SUCCESS_RULES = ("distance", "route")
 
 
@@ -789,6 +797,12 @@ def parse_scenario(data: dict[str, Any], path: Path) -> Scenario:
         raise ScenarioError(
             f"{path}: safety.yield_green: 'give_way' needs the junction check "
             "(safety.junction_gap_s > 0 and safety.signal_decel_mps2 > 0) to judge who goes first"
+        )
+    slot_frame = sections.get("observation", ObservationConfig()).slot_frame
+    if slot_frame not in SLOT_FRAMES:
+        raise ScenarioError(
+            f"{path}: observation.slot_frame: {slot_frame!r} is not one of "
+            + ", ".join(SLOT_FRAMES)
         )
     action = sections.get("action", ActionConfig())
     if action.kind not in ACTION_KINDS:

@@ -167,6 +167,9 @@ class TrafficSnapshot:
     speed_limit_mps: float = 30.0
     lowest_speed_mps: float = 0.0  # the lowest speed the ego keeps by choice; 0: it can stop
     lane_heading_rad: float = 0.0  # heading of the ego's lane where the ego is
+    ego_lane_offset_m: float = 0.0
+    """The ego's lateral offset to the left of its lane's centre line [m], read by a backend only
+    where ``[observation] slot_frame = "lane"`` measures from it (0.0 otherwise)."""
     lane_changed: bool = False  # the ego completed or started a lane change this period
     events: tuple[str, ...] = field(default=())  # e.g. "teleported", "removed"
     # --- the road ahead along the ego's route (neutral values where a backend has none) ---

@@ -406,7 +406,7 @@ def test_no_sentinel_reaches_the_snapshot_or_observation(name, sumo_env):
             obs, info = env.reset()
 
 
-_ADDED_SINCE = {"lowest_speed_mps": 0.0}
+_ADDED_SINCE = {"lowest_speed_mps": 0.0, "ego_lane_offset_m": 0.0}
 """Snapshot fields added after the digests were recorded, and the value a SUMO backend gives
 them: at that value a field says nothing the recorded episodes lacked, so it is left out of
 the repr hashed (any other value changes the digest)."""

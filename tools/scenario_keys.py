@@ -115,6 +115,7 @@ def render() -> str:
         GENERATED_KINDS,
         INFRACTION_ACTIONS,
         SIGNAL_TYPES,
+        SLOT_FRAMES,
         SUCCESS_RULES,
         GenerateConfig,
     )
@@ -125,6 +126,7 @@ def render() -> str:
         ("outcomes", "stalled"): INFRACTION_ACTIONS,
         ("outcomes", "success"): SUCCESS_RULES,
         ("observation", "kind"): ("kinematics", "ttc_grid"),
+        ("observation", "slot_frame"): SLOT_FRAMES,
         ("sumo.generate", "kinds"): GENERATED_KINDS,
         ("sumo.generate", "signal_types"): SIGNAL_TYPES,
     }

@@ -98,7 +98,9 @@ def acceleration_limit(
     leader and (with ``signal_decel_mps2``) the stop line at the end of the period; -max_decel
     where even that does not (braking hardest is what is left)."""
     speed = snapshot.ego.speed_mps
-    leader = lane_neighbours(snapshot, observation.lane_width_m, observation.range_m)[_OWN_LEADER]
+    leader = lane_neighbours(
+        snapshot, observation.lane_width_m, observation.range_m, observation.slot_frame
+    )[_OWN_LEADER]
     signal = snapshot.signal
     # a green that must give way stops the ego as a red does unless ``yield_green = "give_way"``,
     # where the junction check below judges the traffic it gives way to (as the maneuver shield)

@@ -9,6 +9,9 @@ Layout (flat, float32, every entry in [-1, 1]):
                        to the left, the ego's lane and the lane to the right, in that order; each
                        presence, bumper-to-bumper gap, relative speed, closing rate (1 / time to
                        collision, 1 at 1 s or less). An empty slot reads 0, 1, 0, 0 (free road).
+                       Measured in ``slot_frame``: the ego's heading frame (``"ego"``), or the
+                       ego lane's heading from its centre line (``"lane"``); the rows above
+                       stay in the ego's heading frame either way (what the ego sees).
     road ahead (each part with its ``[observation]`` key, all on by default), along the ego's route:
       route_lanes (3 x 3):  for the lane to the left, the ego's own and the one to the right:
                             present, continues to the route's end, distance the ego can still
@@ -46,7 +49,7 @@ import numpy as np
 
 from drive_rl.config import ObservationConfig
 from drive_rl.env import ttc_grid
-from drive_rl.env.ego_frame import EgoFrame, ego_frame
+from drive_rl.env.ego_frame import EgoFrame, ego_frame, slot_frame
 from drive_rl.spaces import VehicleRows
 from drive_rl.types import Maneuver, TrafficSnapshot
 
@@ -141,7 +144,9 @@ def observe(snapshot: TrafficSnapshot, config: ObservationConfig) -> np.ndarray:
             )
         kept = len(nearest)
         if config.lane_slots or config.trap_inputs:
-            neighbours = lane_neighbours(snapshot, config.lane_width_m, config.range_m)
+            neighbours = lane_neighbours(
+                snapshot, config.lane_width_m, config.range_m, config.slot_frame
+            )
         if config.lane_slots:
             slots = _lane_slots(neighbours, ego.speed_mps, config)
     if kept < config.vehicles:
@@ -172,43 +177,45 @@ class Neighbour(NamedTuple):
 
 
 def lane_neighbours(
-    snapshot: TrafficSnapshot, lane_width_m: float, range_m: float
+    snapshot: TrafficSnapshot, lane_width_m: float, range_m: float, frame: str = "ego"
 ) -> tuple[Neighbour | None, ...]:
     """Leader and follower in the lanes to the left, the ego's own and to the right, in that
     order (6 slots, ``None`` where free within ``range_m``). Lanes are told apart by lateral
-    offset in the ego's heading frame, so this means the same on every backend."""
+    offset in ``frame`` (``[observation] slot_frame``: the ego's heading, or its lane's from
+    the lane's centre line; :func:`~drive_rl.env.ego_frame.slot_frame`), so this means the same
+    on every backend."""
     if not snapshot.others:
         return (None,) * LANE_SLOTS
-    if (
-        _last_slots
-        and _last_slots[0][0] is snapshot
-        and _last_slots[0][1] == (lane_width_m, range_m)
-    ):
+    key = (lane_width_m, range_m, frame)
+    if _last_slots and _last_slots[0][0] is snapshot and _last_slots[0][1] == key:
         return _last_slots[0][2]
-    found = _neighbours(ego_frame(snapshot), snapshot.ego.length_m, lane_width_m, range_m)
-    _last_slots[:] = [(snapshot, (lane_width_m, range_m), found)]
+    found = _neighbours(slot_frame(snapshot, frame), snapshot.ego.length_m, lane_width_m, range_m)
+    _last_slots[:] = [(snapshot, key, found)]
     return found
 
 
-_last_slots: list[tuple[TrafficSnapshot, tuple[float, float], tuple[Neighbour | None, ...]]] = []
+_last_slots: list[
+    tuple[TrafficSnapshot, tuple[float, float, str], tuple[Neighbour | None, ...]]
+] = []
 """The last snapshot's lane slots: the observation and the shield read the same ones."""
 
 
 def lanes_beyond(
-    snapshot: TrafficSnapshot, lane_width_m: float, range_m: float
+    snapshot: TrafficSnapshot, lane_width_m: float, range_m: float, frame: str = "ego"
 ) -> tuple[Neighbour | None, ...]:
     """Leader and follower two lanes to the left and two lanes to the right, in that order (4
-    slots, as :func:`lane_neighbours`): the vehicles that may change into the lane beside the
-    ego at the same time as the ego does (the shield's ``watch_lane_beyond``)."""
+    slots, as :func:`lane_neighbours`, in the same ``frame``): the vehicles that may change into
+    the lane beside the ego at the same time as the ego does (the shield's
+    ``watch_lane_beyond``)."""
     if not snapshot.others:
         return (None,) * 4
     return _neighbours(
-        ego_frame(snapshot), snapshot.ego.length_m, lane_width_m, range_m, _BEYOND_SLOTS
+        slot_frame(snapshot, frame), snapshot.ego.length_m, lane_width_m, range_m, _BEYOND_SLOTS
     )
 
 
 def lane_offset(dy_m: float, lane_width_m: float) -> int:
-    """The lane a vehicle ``dy_m`` to the ego's left (ego frame) is in, counted from the ego's:
+    """The lane a vehicle ``dy_m`` to the ego's left (its slot frame) is in, counted from the ego's:
     -1 the lane to the left, 0 its own, +1 to the right (rounded half to even, as np.rint)."""
     return round(-dy_m / lane_width_m)
 

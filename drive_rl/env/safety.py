@@ -49,7 +49,7 @@ import math
 import numpy as np
 
 from drive_rl.config import ObservationConfig, SafetyConfig
-from drive_rl.env.ego_frame import ego_frame
+from drive_rl.env.ego_frame import slot_frame
 from drive_rl.env.observation import Neighbour, lane_neighbours, lane_offset, lanes_beyond
 from drive_rl.types import N_MANEUVERS, JunctionFoe, Maneuver, SignalAhead, TrafficSnapshot
 
@@ -113,10 +113,11 @@ def safe_mask(
     available = [False] * N_MANEUVERS
     for m in snapshot.available:
         available[m] = True
-    slots = lane_neighbours(snapshot, observation.lane_width_m, observation.range_m)
+    frame = observation.slot_frame
+    slots = lane_neighbours(snapshot, observation.lane_width_m, observation.range_m, frame)
     speed = snapshot.ego.speed_mps
     own = slots[_OWN]
-    leaders = (own, _route_leader_missed(snapshot, observation.lane_width_m))
+    leaders = (own, _route_leader_missed(snapshot, observation.lane_width_m, frame))
 
     def keep_lane_at(v: float) -> bool:
         return all(
@@ -132,7 +133,7 @@ def safe_mask(
     for maneuver, lead in ((Maneuver.LANE_LEFT, _LEFT), (Maneuver.LANE_RIGHT, _RIGHT)):
         passes[maneuver] = _clear_to_change(slots[lead], slots[lead + 1], speed, config)
     if config.watch_lane_beyond:  # they may change into the same lane now: judged as if there
-        beyond = lanes_beyond(snapshot, observation.lane_width_m, observation.range_m)
+        beyond = lanes_beyond(snapshot, observation.lane_width_m, observation.range_m, frame)
         for maneuver, lead in ((Maneuver.LANE_LEFT, 0), (Maneuver.LANE_RIGHT, 2)):
             if passes[maneuver]:
                 passes[maneuver] = _clear_to_change(beyond[lead], beyond[lead + 1], speed, config)
@@ -211,16 +212,19 @@ def _keeps_past_the_last_change(
     )
 
 
-def _route_leader_missed(snapshot: TrafficSnapshot, lane_width_m: float) -> Neighbour | None:
+def _route_leader_missed(
+    snapshot: TrafficSnapshot, lane_width_m: float, slot_frame_kind: str
+) -> Neighbour | None:
     """The leader along the ego's route lanes (``snapshot.route_leader``) where the lane slots
-    miss it, else None. The slots tell lanes apart in the ego's heading frame, so in a turn a
-    car ahead on the same path (25-43 degrees into a left turn at ``sumo-arterial``'s junction)
-    sits a lane or more to the side: beside the ego, and IDLE passed 6 m behind it. Where the
-    slots place it ahead in the own lane, the own slot holds it or a nearer car: nothing to add."""
+    miss it, else None. The slots tell lanes apart in their frame (the ego's heading by
+    default), so in a turn a car ahead on the same path (25-43 degrees into a left turn at
+    ``sumo-arterial``'s junction) sits a lane or more to the side: beside the ego, and IDLE
+    passed 6 m behind it. Where the slots place it ahead in the own lane, the own slot holds it
+    or a nearer car: nothing to add."""
     leader = snapshot.route_leader
     if leader is None:
         return None
-    frame = ego_frame(snapshot)
+    frame = slot_frame(snapshot, slot_frame_kind)
     for index, other in enumerate(snapshot.others):
         if other.vehicle_id == leader.vehicle_id:
             if frame.dx[index] > 0 and lane_offset(frame.dy[index], lane_width_m) == 0:

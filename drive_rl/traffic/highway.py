@@ -102,6 +102,7 @@ class HighwayBackend:
             raise ValueError(f"ego_driver must be one of {EGO_DRIVERS}, not {ego_driver!r}")
         self.scenario = scenario
         self.ego_driver = ego_driver
+        self._reads_lane_offset = scenario.observation.slot_frame == "lane"
         config = validate_highway_config(scenario.highway, scenario)
         gym = import_highway_env()
         # No env checker: it would refuse the empty observation space that drive-rl never reads.
@@ -219,6 +220,9 @@ class HighwayBackend:
         others = tuple(
             _vehicle_state(v, self._vehicle_id(v)) for v in core.road.vehicles if v is not ego
         )
+        # highway-env's lateral coordinate grows to the right of the lane (its y points down);
+        # ours to the left, as the backend's negated y and heading
+        along_m, lateral_m = (float(c) for c in ego.lane.local_coordinates(ego.position))
         available = (
             (Maneuver.IDLE,)
             if self.ego_driver == "simulator"
@@ -237,9 +241,8 @@ class HighwayBackend:
             target_speed_mps=float(ego.target_speed),
             speed_limit_mps=float(ego.lane.speed_limit or ego.target_speeds[-1]),
             lowest_speed_mps=self._lowest_speed_mps(ego),
-            lane_heading_rad=-float(
-                ego.lane.heading_at(ego.lane.local_coordinates(ego.position)[0])
-            ),
+            lane_heading_rad=-float(ego.lane.heading_at(along_m)),
+            ego_lane_offset_m=-lateral_m if self._reads_lane_offset else 0.0,
             lane_changed=lane_changed,
             lanes_ahead=_lanes_ahead(core.road.network, ego),
         )

@@ -233,6 +233,8 @@ class SumoBackend:
         # ...and the leader along the route's lanes, where a junction may bend them: within the
         # lane slots' range, read only in a junction or that near one (``_route_leader``).
         self._leader_reach_m = scenario.observation.range_m if self._wants_foes else 0.0
+        # The ego's offset from its lane's centre only where the lane slots measure from it.
+        self._reads_lane_offset = scenario.observation.slot_frame == "lane"
         kept = self._map_facts.get(scenario.path)
         if kept is not None and kept[0] == scenario:
             # Back on a map driven before (a generated family, a mix): its checked inputs and
@@ -914,6 +916,11 @@ class SumoBackend:
             target_speed_mps=target_speed,
             speed_limit_mps=speed_limit_mps,
             lane_heading_rad=self._lane_heading_rad(ls, lane_id, position_m),
+            ego_lane_offset_m=(
+                float(native.vehicle_getLateralLanePosition(EGO_ID))
+                if self._reads_lane_offset
+                else 0.0
+            ),
             lane_changed=period.lane_changed,
             events=events,
             lanes_ahead=self._lanes_ahead(ls, lane_id, road, position_m),
