@@ -544,3 +544,41 @@ def test_the_shield_changes_out_of_a_lane_that_ends_at_the_last_chance(make_env)
         _obs, _r, terminated, truncated, info = env.step(action)
     assert info["outcome"] == "route_completed", info["snapshot"].events
     assert len(changed_with_m_left) == 1 and 0.0 < changed_with_m_left[0] < 40.0
+
+
+def test_the_shield_changes_a_standing_ego_out_of_a_lane_that_ends(make_env):
+    """The ego in the middle of three lanes, its route turning right at j (only the right lane
+    does, ``tests/data/sumo_turn``), the right lane free, a target speed of 0 m/s. A driver that
+    keeps its lane, braking to a stand once 40 m are left, stood 27 m before the lane's end to
+    the time limit: standing, the last chance at its own speed needs only ``min_gap_m`` (seed 1
+    retrained with that judge stood 16 m before the end of a lane beside a free one, then ran
+    out of lane once it filled). Now, while the change into the lane that continues passes, a
+    keep fails within the last chance at the speed limit (2 + 2 x 13.89 m): the driver changes
+    right there as it comes to a stand (1 m/s, 27 m left) and completes its route."""
+    scenario = load_scenario(DATA / "sumo_turn")
+    assert scenario.sumo is not None
+    scenario = dataclasses.replace(
+        scenario,
+        sumo=dataclasses.replace(
+            scenario.sumo, ego_depart_lane=1, target_speeds_mps=(0.0, 5.0, 10.0)
+        ),
+        safety=dataclasses.replace(scenario.safety, shield=True, lane_end_m=200.0),
+        outcomes=dataclasses.replace(scenario.outcomes, success="route"),
+    )
+    env = make_env(scenario)
+    _obs, info = env.reset(seed=0)
+    changed_standing_with_m_left = []
+    terminated = truncated = False
+    while not (terminated or truncated):
+        mask = info["action_mask"]
+        snapshot = info["snapshot"]
+        own = snapshot.lanes_ahead[1]
+        keeps = (SLOWER, IDLE, FASTER) if own.distance_m < 40.0 else (FASTER, IDLE, SLOWER)
+        action = next((a for a in keeps if mask[a]), int(np.flatnonzero(mask)[0]))
+        if action == Maneuver.LANE_RIGHT:
+            assert snapshot.ego.speed_mps < 2.0
+            changed_standing_with_m_left.append(own.distance_m)
+        _obs, _r, terminated, truncated, info = env.step(action)
+    assert info["outcome"] == "route_completed", info["snapshot"].events
+    assert len(changed_standing_with_m_left) == 1
+    assert 2.0 < changed_standing_with_m_left[0] < 2.0 + 2 * 13.89

@@ -26,7 +26,10 @@ gap and time-to-collision check per maneuver, on the lane slots of ``env/observa
     lane ends (``lane_end_m`` > 0): no lane change into a lane that ends on the route within it;
                                in an own lane that ends, beside one that continues, no keep
                                (IDLE, FASTER, SLOWER) once less than min_gap + 2 x
-                               ``lane_keep_s`` at its speed is left (the last chance to change)
+                               ``lane_keep_s`` at its speed is left (the last chance to change),
+                               nor, while the change into the lane that continues passes
+                               every check, once less than that at the lane's speed limit
+                               is left (a standing ego's missed gap)
     slow-leader trap (``trap_horizon_s`` > 0): an own-lane leader slower than the ego's lowest
                                speed (``snapshot.lowest_speed_mps``), reached within that time
                                at the ego's speed (at least that lowest one): only the passing
@@ -161,6 +164,9 @@ def safe_mask(
         for maneuver, target_mps in heading_for:
             if not all(gives_way(foe, speed, target_mps, config) for foe in snapshot.junction_foes):
                 passes[maneuver] = False
+    if config.lane_end_m > 0 and _way_out_open(snapshot, available, passes, config):
+        for maneuver in (Maneuver.IDLE, Maneuver.FASTER, Maneuver.SLOWER):
+            passes[maneuver] = False
     lowest = snapshot.lowest_speed_mps
     if config.trap_horizon_s > 0 and _trap_ahead(own, max(speed, lowest), lowest, config):
         changes = ((Maneuver.LANE_LEFT, _LEFT), (Maneuver.LANE_RIGHT, _RIGHT))
@@ -209,6 +215,27 @@ def _keeps_past_the_last_change(
         maneuver
         for maneuver, mps in leads_to
         if own.distance_m < config.min_gap_m + 2.0 * mps * config.lane_keep_s
+    )
+
+
+def _way_out_open(
+    snapshot: TrafficSnapshot, available: list[bool], passes: list[bool], config: SafetyConfig
+) -> bool:
+    """Whether the ego, in an own lane that does not continue on the route, is nearer its end
+    than the last chance at the lane's speed limit (``min_gap_m`` plus twice ``lane_keep_s``
+    at ``speed_limit_mps``) while a change into a lane beside it that continues passes every
+    check (gaps, stop line, junction): then no keep passes. The last chance at the ego's own
+    speed (:func:`_keeps_past_the_last_change`) asks a standing ego for ``min_gap_m`` only: it
+    stood 16 m before a lane's end beside a free lane until that lane filled. A change that
+    fails a check leaves the keeps alone (no change into an unsafe gap, or off a red line)."""
+    left, own, right = snapshot.lanes_ahead
+    if not own.present or own.continues:
+        return False
+    if own.distance_m >= config.min_gap_m + 2.0 * snapshot.speed_limit_mps * config.lane_keep_s:
+        return False
+    ways_out = ((Maneuver.LANE_LEFT, left), (Maneuver.LANE_RIGHT, right))
+    return any(
+        available[m] and passes[m] and lane.present and lane.continues for m, lane in ways_out
     )
 
 
