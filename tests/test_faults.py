@@ -477,12 +477,15 @@ def test_sigterm_to_sweep_stops_its_running_trials(short_scenario: Path, tmp_pat
 def test_workers_of_a_killed_trainer_end_quietly(short_scenario: Path, tmp_path: Path) -> None:
     """SIGKILL to the trainer: its workers printed two BrokenPipe tracebacks each before; now
     they end without a word, and none outlives it. (A trainer killed so leaves the folder of
-    its forkserver's socket, multiprocessing's ``pymp-*``, in $TMPDIR: here the test's own, not
-    the machine's /tmp, where each run of the suite left one.)"""
+    its forkserver's socket, multiprocessing's ``pymp-*``, in $TMPDIR: here a folder of the
+    test's own, removed after it, not the machine's /tmp, where each run of the suite left one.
+    It is made directly in the system's temporary folder: under tmp_path the socket's path can
+    pass AF_UNIX's 107 characters.)"""
+    import shutil
+    import tempfile
     import time
 
-    run, scratch = tmp_path / "run", tmp_path / "tmp"
-    scratch.mkdir()
+    run, scratch = tmp_path / "run", Path(tempfile.mkdtemp(prefix="drive-rl-test-"))
     trainer = _start(
         "train", "--scenario", str(short_scenario), "--envs", "2", "--steps", "100000",
         "--eval-episodes", "0", "--record-every", "0", "--no-progress", "--out", str(run),
@@ -498,6 +501,7 @@ def test_workers_of_a_killed_trainer_end_quietly(short_scenario: Path, tmp_path:
     finally:
         for pid, _ in _group(trainer.pid):
             os.kill(pid, signal.SIGKILL)
+        shutil.rmtree(scratch, ignore_errors=True)
 
 
 _LIBSUMO_FAILS_IN_THE_WORKER = """
