@@ -223,7 +223,9 @@ class SafetyConfig:
     ``min_gap_m``: one more period in the lane, then one for the lane change, so the last
     chance to change is not missed (the lane-change check alone passed IDLE to the lane's end);
     and, while the change into the lane that continues passes every check, once it is shorter
-    than that at the lane's speed limit (a standing ego needed only ``min_gap_m``);
+    than that at the lane's speed limit (a standing ego needed only ``min_gap_m``); three
+    times, not twice, where two changes are needed (an outer lane of three, the route turning
+    off on the far side: the change into the middle lane passes the lane-end check then);
     a decision period [s]."""
     trap_horizon_s: float = field(default=0.0, metadata=_range(0.0, 60.0))
     """Look ahead for the slow-leader trap: an own-lane leader slower than the lowest speed the

@@ -582,3 +582,34 @@ def test_the_shield_changes_a_standing_ego_out_of_a_lane_that_ends(make_env):
     assert info["outcome"] == "route_completed", info["snapshot"].events
     assert len(changed_standing_with_m_left) == 1
     assert 2.0 < changed_standing_with_m_left[0] < 2.0 + 2 * 13.89
+
+
+def test_the_shield_changes_twice_out_of_the_outer_lane_of_three(make_env):
+    """The ego in the left lane of three, its route turning right at j, which only the right
+    lane does (``tests/data/sumo_turn``): two changes are needed. A driver that keeps its lane
+    whenever the shield lets it ran out of lane at j: the lane-end check refused the change into
+    the middle lane (it ends at j too), so neither change came. Now a change into a lane that
+    ends passes where the own lane ends no later and no lane lies on the other side (the lanes
+    that continue lie beyond it), and the last chance for the first of two changes comes a
+    period earlier: the same driver changes right twice near j and completes its route."""
+    scenario = load_scenario(DATA / "sumo_turn")
+    assert scenario.sumo is not None
+    scenario = dataclasses.replace(
+        scenario,
+        sumo=dataclasses.replace(scenario.sumo, ego_depart_lane=0),
+        safety=dataclasses.replace(scenario.safety, shield=True, lane_end_m=200.0),
+        outcomes=dataclasses.replace(scenario.outcomes, success="route"),
+    )
+    env = make_env(scenario)
+    _obs, info = env.reset(seed=0)
+    changed_with_m_left = []
+    terminated = truncated = False
+    while not (terminated or truncated):
+        mask = info["action_mask"]
+        action = next((a for a in (FASTER, IDLE, SLOWER) if mask[a]), int(np.flatnonzero(mask)[0]))
+        if action == Maneuver.LANE_RIGHT:
+            changed_with_m_left.append(info["snapshot"].lanes_ahead[1].distance_m)
+        _obs, _r, terminated, truncated, info = env.step(action)
+    assert info["outcome"] == "route_completed", info["snapshot"].events
+    assert len(changed_with_m_left) == 2 and 0.0 < changed_with_m_left[1] < changed_with_m_left[0]
+    assert changed_with_m_left[0] < 60.0

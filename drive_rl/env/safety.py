@@ -29,7 +29,10 @@ gap and time-to-collision check per maneuver, on the lane slots of ``env/observa
                                ``lane_keep_s`` at its speed is left (the last chance to change),
                                nor, while the change into the lane that continues passes
                                every check, once less than that at the lane's speed limit
-                               is left (a standing ego's missed gap)
+                               is left (a standing ego's missed gap); where two changes are
+                               needed (an outer lane of three, the route off the far side),
+                               the change into the middle lane passes and each chance comes
+                               one ``lane_keep_s`` earlier
     slow-leader trap (``trap_horizon_s`` > 0): an own-lane leader slower than the ego's lowest
                                speed (``snapshot.lowest_speed_mps``), reached within that time
                                at the ego's speed (at least that lowest one): only the passing
@@ -54,7 +57,14 @@ import numpy as np
 from drive_rl.config import ObservationConfig, SafetyConfig
 from drive_rl.env.ego_frame import slot_frame
 from drive_rl.env.observation import Neighbour, lane_neighbours, lane_offset, lanes_beyond
-from drive_rl.types import N_MANEUVERS, JunctionFoe, Maneuver, SignalAhead, TrafficSnapshot
+from drive_rl.types import (
+    N_MANEUVERS,
+    JunctionFoe,
+    LaneAhead,
+    Maneuver,
+    SignalAhead,
+    TrafficSnapshot,
+)
 
 _LEFT, _OWN, _RIGHT = 0, 2, 4  # slot index of each lane's leader; its follower is the next one
 
@@ -141,9 +151,16 @@ def safe_mask(
             if passes[maneuver]:
                 passes[maneuver] = _clear_to_change(beyond[lead], beyond[lead + 1], speed, config)
     if config.lane_end_m > 0:
-        for maneuver, lane in ((Maneuver.LANE_LEFT, 0), (Maneuver.LANE_RIGHT, 2)):
-            target = snapshot.lanes_ahead[lane]
-            if not (target.continues or target.distance_m > config.lane_end_m):
+        left, own_lane, right = snapshot.lanes_ahead
+        for maneuver, target, other in (
+            (Maneuver.LANE_LEFT, left, right),
+            (Maneuver.LANE_RIGHT, right, left),
+        ):
+            if not (
+                target.continues
+                or target.distance_m > config.lane_end_m
+                or _toward_the_route(own_lane, target, other)
+            ):
                 passes[maneuver] = False
         for maneuver in _keeps_past_the_last_change(snapshot, available, config):
             passes[maneuver] = False
@@ -196,13 +213,12 @@ def _keeps_past_the_last_change(
     """The keeps (IDLE, FASTER, SLOWER) that leave too little of an own lane that does not
     continue on the route to change into a lane beside it that does (one the ego may change to):
     the lane left is shorter than ``min_gap_m`` plus twice ``lane_keep_s`` at the speed the
-    keep leads to (one more period in the lane, then one to change). The lane-change check
-    alone passed IDLE to the lane's end: a lane's end was the policy's to avoid."""
-    left, own, right = snapshot.lanes_ahead
-    if not own.present or own.continues:
-        return ()
-    ways_out = ((Maneuver.LANE_LEFT, left), (Maneuver.LANE_RIGHT, right))
-    if not any(available[m] and lane.present and lane.continues for m, lane in ways_out):
+    keep leads to (one more period in the lane, then one to change; three times where two
+    changes are needed, :func:`_ways_out`). The lane-change check alone passed IDLE to the
+    lane's end: a lane's end was the policy's to avoid."""
+    own = snapshot.lanes_ahead[1]
+    changes = min((n for m, n in _ways_out(snapshot) if available[m]), default=0)
+    if changes == 0:
         return ()
     speed = snapshot.ego.speed_mps
     keep = max(speed, snapshot.target_speed_mps)
@@ -214,7 +230,7 @@ def _keeps_past_the_last_change(
     return tuple(
         maneuver
         for maneuver, mps in leads_to
-        if own.distance_m < config.min_gap_m + 2.0 * mps * config.lane_keep_s
+        if own.distance_m < config.min_gap_m + (1 + changes) * mps * config.lane_keep_s
     )
 
 
@@ -228,14 +244,45 @@ def _way_out_open(
     speed (:func:`_keeps_past_the_last_change`) asks a standing ego for ``min_gap_m`` only: it
     stood 16 m before a lane's end beside a free lane until that lane filled. A change that
     fails a check leaves the keeps alone (no change into an unsafe gap, or off a red line)."""
+    own = snapshot.lanes_ahead[1]
+    limit_m = snapshot.speed_limit_mps * config.lane_keep_s
+    return any(
+        available[m] and passes[m] and own.distance_m < config.min_gap_m + (1 + changes) * limit_m
+        for m, changes in _ways_out(snapshot)
+    )
+
+
+def _ways_out(snapshot: TrafficSnapshot) -> tuple[tuple[Maneuver, int], ...]:
+    """Out of an own lane that does not continue on the route: each lane change toward a lane
+    that does, with the lane changes it takes to get there (1 into a lane that continues, 2
+    into one that leads toward the route, :func:`_toward_the_route`)."""
     left, own, right = snapshot.lanes_ahead
     if not own.present or own.continues:
-        return False
-    if own.distance_m >= config.min_gap_m + 2.0 * snapshot.speed_limit_mps * config.lane_keep_s:
-        return False
-    ways_out = ((Maneuver.LANE_LEFT, left), (Maneuver.LANE_RIGHT, right))
-    return any(
-        available[m] and passes[m] and lane.present and lane.continues for m, lane in ways_out
+        return ()
+    found = []
+    for maneuver, target, other in (
+        (Maneuver.LANE_LEFT, left, right),
+        (Maneuver.LANE_RIGHT, right, left),
+    ):
+        if target.present and target.continues:
+            found.append((maneuver, 1))
+        elif _toward_the_route(own, target, other):
+            found.append((maneuver, 2))
+    return tuple(found)
+
+
+def _toward_the_route(own: LaneAhead, target: LaneAhead, other: LaneAhead) -> bool:
+    """A lane that ends, the way to the route all the same: the own lane does not continue
+    either and ends no later, and no lane lies on the other side, so the lanes that continue (a
+    valid route has one) lie beyond the target. The outer lane of three whose route turns off
+    on the far side needs two changes: refusing the middle lane (it ends too) left the ego in
+    the outer lane to its end."""
+    return (
+        own.present
+        and not own.continues
+        and target.present
+        and not other.present
+        and target.distance_m >= own.distance_m
     )
 
 
