@@ -515,6 +515,40 @@ def test_the_shield_keeps_behind_a_car_that_turns_ahead_of_the_ego(make_env):
     assert missed_by_the_slots >= 1
 
 
+def _turn_right_at_j(make_env, depart_lane: int, **sumo: object):
+    """``tests/data/sumo_turn`` with the ego in lane ``depart_lane`` of three (0 the left), its
+    route turning right at j, which only the right lane does; the shield on, judging lane ends
+    within 200 m; success is the route completed."""
+    scenario = load_scenario(DATA / "sumo_turn")
+    assert scenario.sumo is not None
+    return make_env(
+        dataclasses.replace(
+            scenario,
+            sumo=dataclasses.replace(scenario.sumo, ego_depart_lane=depart_lane, **sumo),
+            safety=dataclasses.replace(scenario.safety, shield=True, lane_end_m=200.0),
+            outcomes=dataclasses.replace(scenario.outcomes, success="route"),
+        )
+    )
+
+
+def _changes_right_keeping_when_allowed(env, keeps=lambda snapshot: (FASTER, IDLE, SLOWER)):
+    """Drive an episode keeping the lane whenever the shield lets it (the first of ``keeps``
+    that passes, else the first maneuver it allows): the snapshots at which it changed right.
+    The episode must end with the route completed."""
+    _obs, info = env.reset(seed=0)
+    changed = []
+    terminated = truncated = False
+    while not (terminated or truncated):
+        mask, snapshot = info["action_mask"], info["snapshot"]
+        choices = keeps(snapshot)
+        action = next((a for a in choices if mask[a]), int(np.flatnonzero(mask)[0]))
+        if action == Maneuver.LANE_RIGHT:
+            changed.append(snapshot)
+        _obs, _r, terminated, truncated, info = env.step(action)
+    assert info["outcome"] == "route_completed", info["snapshot"].events
+    return changed
+
+
 def test_the_shield_changes_out_of_a_lane_that_ends_at_the_last_chance(make_env):
     """The ego starts in the middle of three lanes; its route turns right at j, which only the
     right lane does (``tests/data/sumo_turn``). A driver that keeps its lane whenever the shield
@@ -523,27 +557,9 @@ def test_the_shield_changes_out_of_a_lane_that_ends_at_the_last_chance(make_env)
     setting missed its lane change so before the left turn at ``sumo-arterial``'s j3). Now a
     keep fails once the lane left is too short to change after one more period: the same driver
     changes right near j (not before), and completes its route."""
-    scenario = load_scenario(DATA / "sumo_turn")
-    assert scenario.sumo is not None
-    scenario = dataclasses.replace(
-        scenario,
-        sumo=dataclasses.replace(scenario.sumo, ego_depart_lane=1),
-        safety=dataclasses.replace(scenario.safety, shield=True, lane_end_m=200.0),
-        outcomes=dataclasses.replace(scenario.outcomes, success="route"),
-    )
-    env = make_env(scenario)
-    _obs, info = env.reset(seed=0)
-    changed_with_m_left = []
-    terminated = truncated = False
-    while not (terminated or truncated):
-        mask = info["action_mask"]
-        action = next((a for a in (FASTER, IDLE, SLOWER) if mask[a]), int(np.flatnonzero(mask)[0]))
-        own = info["snapshot"].lanes_ahead[1]
-        if action == Maneuver.LANE_RIGHT:
-            changed_with_m_left.append(own.distance_m)
-        _obs, _r, terminated, truncated, info = env.step(action)
-    assert info["outcome"] == "route_completed", info["snapshot"].events
-    assert len(changed_with_m_left) == 1 and 0.0 < changed_with_m_left[0] < 40.0
+    changed = _changes_right_keeping_when_allowed(_turn_right_at_j(make_env, 1))
+    left_m = [snapshot.lanes_ahead[1].distance_m for snapshot in changed]
+    assert len(left_m) == 1 and 0.0 < left_m[0] < 40.0
 
 
 def test_the_shield_changes_a_standing_ego_out_of_a_lane_that_ends(make_env):
@@ -555,33 +571,15 @@ def test_the_shield_changes_a_standing_ego_out_of_a_lane_that_ends(make_env):
     out of lane once it filled). Now, while the change into the lane that continues passes, a
     keep fails within the last chance at the speed limit (2 + 2 x 13.89 m): the driver changes
     right there as it comes to a stand (1 m/s, 27 m left) and completes its route."""
-    scenario = load_scenario(DATA / "sumo_turn")
-    assert scenario.sumo is not None
-    scenario = dataclasses.replace(
-        scenario,
-        sumo=dataclasses.replace(
-            scenario.sumo, ego_depart_lane=1, target_speeds_mps=(0.0, 5.0, 10.0)
-        ),
-        safety=dataclasses.replace(scenario.safety, shield=True, lane_end_m=200.0),
-        outcomes=dataclasses.replace(scenario.outcomes, success="route"),
-    )
-    env = make_env(scenario)
-    _obs, info = env.reset(seed=0)
-    changed_standing_with_m_left = []
-    terminated = truncated = False
-    while not (terminated or truncated):
-        mask = info["action_mask"]
-        snapshot = info["snapshot"]
-        own = snapshot.lanes_ahead[1]
-        keeps = (SLOWER, IDLE, FASTER) if own.distance_m < 40.0 else (FASTER, IDLE, SLOWER)
-        action = next((a for a in keeps if mask[a]), int(np.flatnonzero(mask)[0]))
-        if action == Maneuver.LANE_RIGHT:
-            assert snapshot.ego.speed_mps < 2.0
-            changed_standing_with_m_left.append(own.distance_m)
-        _obs, _r, terminated, truncated, info = env.step(action)
-    assert info["outcome"] == "route_completed", info["snapshot"].events
-    assert len(changed_standing_with_m_left) == 1
-    assert 2.0 < changed_standing_with_m_left[0] < 2.0 + 2 * 13.89
+    env = _turn_right_at_j(make_env, 1, target_speeds_mps=(0.0, 5.0, 10.0))
+
+    def brake_near_the_end(snapshot):
+        near = snapshot.lanes_ahead[1].distance_m < 40.0
+        return (SLOWER, IDLE, FASTER) if near else (FASTER, IDLE, SLOWER)
+
+    changed = _changes_right_keeping_when_allowed(env, brake_near_the_end)
+    assert len(changed) == 1 and changed[0].ego.speed_mps < 2.0
+    assert 2.0 < changed[0].lanes_ahead[1].distance_m < 2.0 + 2 * 13.89
 
 
 def test_the_shield_changes_twice_out_of_the_outer_lane_of_three(make_env):
@@ -592,24 +590,6 @@ def test_the_shield_changes_twice_out_of_the_outer_lane_of_three(make_env):
     ends passes where the own lane ends no later and no lane lies on the other side (the lanes
     that continue lie beyond it), and the last chance for the first of two changes comes a
     period earlier: the same driver changes right twice near j and completes its route."""
-    scenario = load_scenario(DATA / "sumo_turn")
-    assert scenario.sumo is not None
-    scenario = dataclasses.replace(
-        scenario,
-        sumo=dataclasses.replace(scenario.sumo, ego_depart_lane=0),
-        safety=dataclasses.replace(scenario.safety, shield=True, lane_end_m=200.0),
-        outcomes=dataclasses.replace(scenario.outcomes, success="route"),
-    )
-    env = make_env(scenario)
-    _obs, info = env.reset(seed=0)
-    changed_with_m_left = []
-    terminated = truncated = False
-    while not (terminated or truncated):
-        mask = info["action_mask"]
-        action = next((a for a in (FASTER, IDLE, SLOWER) if mask[a]), int(np.flatnonzero(mask)[0]))
-        if action == Maneuver.LANE_RIGHT:
-            changed_with_m_left.append(info["snapshot"].lanes_ahead[1].distance_m)
-        _obs, _r, terminated, truncated, info = env.step(action)
-    assert info["outcome"] == "route_completed", info["snapshot"].events
-    assert len(changed_with_m_left) == 2 and 0.0 < changed_with_m_left[1] < changed_with_m_left[0]
-    assert changed_with_m_left[0] < 60.0
+    changed = _changes_right_keeping_when_allowed(_turn_right_at_j(make_env, 0))
+    left_m = [snapshot.lanes_ahead[1].distance_m for snapshot in changed]
+    assert len(left_m) == 2 and 0.0 < left_m[1] < left_m[0] < 60.0
