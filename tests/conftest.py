@@ -94,6 +94,22 @@ def cli():
     return run_cli
 
 
+def eval_refused_with_observation(
+    trained_run: tuple[Path, Path], tmp_path: Path, setting: str
+) -> str:
+    """``drive-rl eval`` of :func:`trained_run`'s checkpoint on a copy of its scenario with the
+    ``[observation]`` line ``setting`` added: refused (exit 2) in one line; that line."""
+    scenario, run_dir = trained_run
+    other = tmp_path / "other.toml"
+    other.write_text(
+        scenario.read_text().replace("[highway]", f"[observation]\n{setting}\n\n[highway]")
+    )
+    done = main_cli("eval", str(run_dir), "--scenario", str(other), "--episodes", "1")
+    assert done.returncode == 2, done.stderr
+    assert len(done.stderr.strip().splitlines()) == 1, done.stderr
+    return done.stderr
+
+
 @pytest.fixture(scope="session")
 def trained_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     """One small DQN run on the short scenario, shared by every eval and replay test (they

@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from conftest import main_cli, place_in_the_trap
+from conftest import eval_refused_with_observation, main_cli, place_in_the_trap
 
 from drive_rl.env.observation import lane_neighbours, observe
 from drive_rl.traffic.scenario import load_scenario
@@ -117,15 +117,8 @@ def test_eval_refuses_a_scenario_that_differs_in_slot_frame(
 ) -> None:
     """The checkpoint trained in the ego frame (the default), a scenario in the lane frame:
     refused in one line naming the key (the observation check compares every key)."""
-    scenario, run_dir = trained_run
-    other = tmp_path / "lane.toml"
-    other.write_text(
-        scenario.read_text().replace("[highway]", '[observation]\nslot_frame = "lane"\n\n[highway]')
-    )
-    done = main_cli("eval", str(run_dir), "--scenario", str(other), "--episodes", "1")
-    assert done.returncode == 2, done.stderr
-    assert len(done.stderr.strip().splitlines()) == 1, done.stderr
-    assert f"observation.slot_frame: 'lane' here, 'ego' in {scenario}" in done.stderr, done.stderr
+    err = eval_refused_with_observation(trained_run, tmp_path, 'slot_frame = "lane"')
+    assert f"observation.slot_frame: 'lane' here, 'ego' in {trained_run[0]}" in err, err
 
 
 def test_a_car_turning_ahead_on_sumo_reads_as_the_leader_in_the_lane_frame() -> None:

@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from conftest import main_cli, place_in_the_trap
+from conftest import eval_refused_with_observation, place_in_the_trap
 
 from drive_rl.env.driving_env import DrivingEnv
 from drive_rl.env.observation import TRAP_FEATURES, observation_size, observe
@@ -84,12 +84,5 @@ def test_eval_refuses_a_scenario_that_differs_in_trap_inputs(
 ) -> None:
     """The checkpoint trained without trap inputs, a scenario with them: refused in one line
     naming the key (the existing observation check covers it)."""
-    scenario, run_dir = trained_run
-    other = tmp_path / "trap.toml"
-    other.write_text(
-        scenario.read_text().replace("[highway]", "[observation]\ntrap_inputs = true\n\n[highway]")
-    )
-    done = main_cli("eval", str(run_dir), "--scenario", str(other), "--episodes", "1")
-    assert done.returncode == 2, done.stderr
-    assert len(done.stderr.strip().splitlines()) == 1, done.stderr
-    assert f"observation.trap_inputs: True here, False in {scenario}" in done.stderr, done.stderr
+    err = eval_refused_with_observation(trained_run, tmp_path, "trap_inputs = true")
+    assert f"observation.trap_inputs: True here, False in {trained_run[0]}" in err, err
