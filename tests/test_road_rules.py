@@ -593,3 +593,40 @@ def test_the_shield_changes_twice_out_of_the_outer_lane_of_three(make_env):
     changed = _changes_right_keeping_when_allowed(_turn_right_at_j(make_env, 0))
     left_m = [snapshot.lanes_ahead[1].distance_m for snapshot in changed]
     assert len(left_m) == 2 and 0.0 < left_m[1] < left_m[0] < 60.0
+
+
+def test_a_lane_change_is_offered_only_into_a_lane_the_ego_may_use(make_env):
+    """A road with a sidewalk as SUMO's lane 0, a bus lane as 1, three car lanes, and a marking
+    that lets only buses change right out of the leftmost (``tests/data/sumo_restricted_lanes``).
+    LANE_RIGHT was offered wherever a lane lay to the right: into the bus lane and across the
+    marking SUMO refused the change without a word (the decision wasted, the policy taught that
+    a change happened), and the lane index and count (the observation's lane feature, the
+    right-lane reward) counted five lanes. Now the ego sees the three it may drive on, and a
+    change is available only into a lane it may enter where the lane it leaves lets it change
+    that way: each one offered and taken happens."""
+    ls = _libsumo()
+    env = make_env(str(DATA / "sumo_restricted_lanes"))
+    _obs, info = env.reset(seed=0)
+    left, right = int(Maneuver.LANE_LEFT), int(Maneuver.LANE_RIGHT)
+    seen = []
+    for action in (right, right, left, left, left, right, IDLE):
+        snapshot = info["snapshot"]
+        changes = {m.name for m in snapshot.available} & {"LANE_LEFT", "LANE_RIGHT"}
+        seen.append((ls.vehicle.getLaneIndex(EGO_ID), snapshot.ego.lane_index, sorted(changes)))
+        assert snapshot.lane_count == 3  # the bus lane beside is no lane of the ego's
+        assert snapshot.lanes_ahead[2].present == (snapshot.ego.lane_index < 2)
+        if ls.vehicle.getLaneIndex(EGO_ID) == 2:  # the rightmost car lane is the right lane
+            assert info["rewards"]["right_lane"] == 1.0
+        _obs, _r, terminated, truncated, info = env.step(action)
+        assert not (terminated or truncated)
+        offered = Maneuver(action) in snapshot.available and action != IDLE
+        assert info["snapshot"].lane_changed == offered
+    assert seen == [
+        (3, 1, ["LANE_LEFT", "LANE_RIGHT"]),  # the middle car lane
+        (2, 2, ["LANE_LEFT"]),  # the bus lane to the right: no change there
+        (2, 2, ["LANE_LEFT"]),
+        (3, 1, ["LANE_LEFT", "LANE_RIGHT"]),
+        (4, 0, []),  # the leftmost: only buses may change right
+        (4, 0, []),
+        (4, 0, []),
+    ]

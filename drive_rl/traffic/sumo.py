@@ -44,7 +44,9 @@ What the snapshot reports (``env/outcomes.py`` turns it into an episode's outcom
 
 Conventions (the snapshot contract): SUMO's x, y as is (right-handed); heading =
 radians(90 - SUMO angle) (SUMO's angle is degrees clockwise from north); ``lane_index`` 0 is the
-leftmost lane (SUMO's lane 0 is the rightmost); ``distance_m`` is SUMO's odometer of the ego.
+leftmost lane (SUMO's lane 0 is the rightmost), and index and ``lane_count`` are over the lanes
+the ego's vehicle class may drive on (no sidewalk, no bus lane: ``_EdgeLanes``); ``distance_m``
+is SUMO's odometer of the ego.
 SUMO's sentinel values (-1073741824.0 for "no value") are filtered out here.
 
 libsumo runs one simulation per process and a second ``start()`` silently replaces the first, so
@@ -131,7 +133,7 @@ _MAP_FACTS = (
     "_warmup_files",
     "_net",
     "_road",
-    "_lane_counts",
+    "_edge_lanes",
     "_lanes",
     "_dead_end",
     "_after_junction",
@@ -194,6 +196,8 @@ class SumoBackend:
         self._closed = False
         self._started = False
         self._pid = os.getpid()
+        self._ego_class = "passenger"  # the ego's vehicle class (its type's, read on insertion)
+        self._decision_lane = 0  # the SUMO lane the last snapshot's lane index is of
         self._set_scenario(scenario)
         self._reset_episode_state()
 
@@ -252,7 +256,7 @@ class SumoBackend:
         self._net: Any = None
         self._road: RoadGeometry | None = None
         # Static facts of the network, looked up once through libsumo and kept.
-        self._lane_counts: dict[str, int] = {}
+        self._edge_lanes: dict[str, _EdgeLanes] = {}  # (``_lanes_of``)
         self._lanes: dict[str, tuple[float, list[tuple[float, float]], float]] = {}
         self._dead_end: dict[tuple[str, str], bool] = {}
         self._after_junction: dict[str, str | None] = {}
@@ -527,19 +531,26 @@ class SumoBackend:
         ls.vehicletype.setSpeedFactor(EGO_TYPE_ID, 1.0)
         ls.vehicletype.setSpeedDeviation(EGO_TYPE_ID, 0.0)
         ls.vehicletype.setColor(EGO_TYPE_ID, (230, 30, 30, 255))
+        self._ego_class = str(ls.vehicletype.getVehicleClass(EGO_TYPE_ID))
         if EGO_ROUTE_ID not in ls.route.getIDList():
             ls.route.add(EGO_ROUTE_ID, list(edges))
         if section.ego_depart_lane is None:
             depart_lane = "best"
         else:
-            count = self._lane_count(ls, edges[0])
-            if section.ego_depart_lane >= count:
+            lanes = self._lanes_of(ls, edges[0])
+            if section.ego_depart_lane >= lanes.count:
                 raise ScenarioError(
                     f"{self.scenario.path}: sumo.ego_depart_lane: "
                     f"{section.ego_depart_lane} but edge {edges[0]!r} has "
-                    f"{count} lanes"
+                    f"{lanes.count} lanes the ego may drive on"
                 )
-            depart_lane = str(count - 1 - section.ego_depart_lane)
+            depart_lane = str(
+                next(
+                    sumo_index
+                    for sumo_index, index in enumerate(lanes.index)
+                    if lanes.enters[sumo_index] and index == section.ego_depart_lane
+                )
+            )
         # SUMO refuses a departure above the first edge's limit (even at it: "max" is the limit).
         limit = float(ls.lane.getMaxSpeed(f"{edges[0]}_0"))
         depart_speed = min(section.ego_depart_speed_mps, limit)
@@ -583,8 +594,8 @@ class SumoBackend:
         if maneuver not in last.available or maneuver == Maneuver.IDLE:
             return
         if maneuver in (Maneuver.LANE_LEFT, Maneuver.LANE_RIGHT):
-            sumo_lane = last.lane_count - 1 - last.ego.lane_index
-            target = sumo_lane + (1 if maneuver == Maneuver.LANE_LEFT else -1)
+            # (the SUMO lane the snapshot's lane index is of: in a junction, the next edge's)
+            target = self._decision_lane + (1 if maneuver == Maneuver.LANE_LEFT else -1)
             ls.vehicle.changeLane(EGO_ID, target, self.scenario.episode.decision_period_s)
             return
         step = 1 if maneuver == Maneuver.FASTER else -1
@@ -682,11 +693,13 @@ class SumoBackend:
         """Time since the ego was inserted, rounded to SUMO's millisecond clock."""
         return round(ls.simulation.getTime() - self._depart_time_s, 3)
 
-    def _lane_count(self, ls: Any, edge: str) -> int:
-        count = self._lane_counts.get(edge)
-        if count is None:
-            count = self._lane_counts[edge] = int(ls.edge.getLaneNumber(edge))
-        return count
+    def _lanes_of(self, ls: Any, edge: str) -> _EdgeLanes:
+        """The edge's lanes as the ego's vehicle class may use them, looked up once
+        (``lane.getAllowed`` / ``getDisallowed``, ``lane.getChangePermissions``)."""
+        found = self._edge_lanes.get(edge)
+        if found is None:
+            found = self._edge_lanes[edge] = _edge_lanes(ls, edge, self._ego_class)
+        return found
 
     def _lane(self, ls: Any, lane_id: str) -> tuple[float, list[tuple[float, float]], float]:
         """(length, shape, speed limit) of a lane, looked up once."""
@@ -795,7 +808,7 @@ class SumoBackend:
         ego_values = found.pop(EGO_ID, None)
         if ego_values is None:
             raise RuntimeError("the ego is missing from its own context subscription")
-        lane_counts = self._lane_counts
+        edge_lanes = self._edge_lanes
         others = []
         for vehicle_id, values in found.items():
             x, y = values[pos_v]
@@ -808,10 +821,11 @@ class SumoBackend:
             ):
                 continue
             road = values[road_v]
-            count = lane_counts.get(road)
-            if count is None:
-                count = self._lane_count(ls, road)
-            lane_index = count - 1 - values[lane_v]
+            lanes = edge_lanes.get(road)
+            if lanes is None:
+                lanes = self._lanes_of(ls, road)
+            sumo_index = values[lane_v]
+            lane_index = lanes.index[sumo_index] if 0 <= sumo_index < len(lanes.index) else 0
             others.append(
                 VehicleState(
                     vehicle_id,
@@ -831,8 +845,7 @@ class SumoBackend:
         road = ego_values[road_v]
         sumo_lane = ego_values[lane_v]
         lane_id = f"{road}_{sumo_lane}"
-        lane_count = self._lane_count(ls, road)
-        lane_index = max(0, lane_count - 1 - sumo_lane)
+        lanes_road, decision_lane = road, sumo_lane
         in_junction = road.startswith(":")
         if in_junction:
             # Inside a junction the lane is a one-off connector; report the lane it leads to,
@@ -840,8 +853,16 @@ class SumoBackend:
             leads_to = self._lane_after_junction(ls, lane_id)
             if leads_to is not None:
                 next_road, _, next_index = leads_to.rpartition("_")
-                lane_count = self._lane_count(ls, next_road)
-                lane_index = max(0, lane_count - 1 - int(next_index))
+                lanes_road, decision_lane = next_road, int(next_index)
+        # Lane index and count are over the lanes the ego's vehicle class may drive on (a
+        # sidewalk or a bus lane beside the road is none of them); a change is available into
+        # a lane beside that it may drive on, where the lane it leaves lets it change that way.
+        lanes = self._lanes_of(ls, lanes_road)
+        if not 0 <= decision_lane < len(lanes.index):
+            decision_lane = 0
+        self._decision_lane = decision_lane
+        lane_count = lanes.count
+        lane_index = lanes.index[decision_lane]
         ego_now = period.ego_now
         distance = ego_now[3] if ego_now is not None else native.vehicle_getDistance(EGO_ID)
         # (the context's road, lane and speed are what the getters read: the same functions)
@@ -877,9 +898,9 @@ class SumoBackend:
             available = tuple(
                 m
                 for m, ok in (
-                    (Maneuver.LANE_LEFT, lane_index > 0),
+                    (Maneuver.LANE_LEFT, lanes.to_left[decision_lane]),
                     (Maneuver.IDLE, True),
-                    (Maneuver.LANE_RIGHT, lane_index < lane_count - 1),
+                    (Maneuver.LANE_RIGHT, lanes.to_right[decision_lane]),
                     (Maneuver.FASTER, target < len(speeds) - 1),
                     (Maneuver.SLOWER, target > 0),
                 )
@@ -1002,10 +1023,12 @@ class SumoBackend:
         best = self._best_lanes_of(ls, lane_id)
         edge, _, index_text = lane_id.rpartition("_")
         farthest_m = max((float(entry[1]) for entry in best.values()), default=0.0)
+        enters = self._lanes_of(ls, edge).enters
         plan: list[LaneAhead | float] = []
         for offset in (1, 0, -1):  # SUMO's lane index grows to the left
-            entry = best.get(f"{edge}_{int(index_text) + offset}")
-            if entry is None:
+            index = int(index_text) + offset
+            entry = best.get(f"{edge}_{index}")
+            if entry is None or not enters[index]:  # none, or none the ego may drive on
                 plan.append(NO_LANE)
             elif float(entry[1]) >= farthest_m - 1.0:
                 plan.append(LaneAhead(True, True, math.inf))
@@ -1123,7 +1146,8 @@ class SumoBackend:
         """A lane of the edge after the junction the ego is in: absent, or whether it leads on
         to the route's edge after that one (else it must be left within its length)."""
         index = int(lane_id.rpartition("_")[2])
-        if not 0 <= index < self._lane_count(ls, edge):
+        lanes = self._lanes_of(ls, edge)
+        if not 0 <= index < len(lanes.index) or not lanes.enters[index]:
             return NO_LANE
         edges = self.inputs.ego_edges
         before = ls.vehicle.getRouteIndex(EGO_ID)  # in a junction, still the edge before it
@@ -1231,6 +1255,58 @@ def _alive(pid: int) -> bool:
 
 _PRIORITY_LINK_STATES = ("G", "M")
 """Link states that give way to no one: priority green, and a major link without a signal."""
+
+
+@dataclasses.dataclass(frozen=True, slots=True)
+class _EdgeLanes:
+    """An edge's lanes as the ego's vehicle class may use them, by SUMO lane index (0 the
+    rightmost). Lane index and count in a snapshot are over the lanes it may drive on: where
+    it may drive on none, over all of them."""
+
+    count: int
+    """Lanes the ego may drive on (all the edge's, where it may drive on none)."""
+    index: tuple[int, ...]
+    """drive-rl's lane index of each SUMO lane: how many lanes the ego may drive on lie to its
+    left (0 the leftmost; a lane it may not drive on gets that of the first one to its right
+    the ego may drive on, else the rightmost's)."""
+    enters: tuple[bool, ...]
+    """The ego may drive on it (``lane.getAllowed`` / ``getDisallowed``)."""
+    to_left: tuple[bool, ...]
+    """A change to the left from it is possible: a lane there the ego may drive on, and the
+    lane lets the ego's class change left (``lane.getChangePermissions``: SUMO checks the lane
+    changed from; a ``changeLeft`` marking)."""
+    to_right: tuple[bool, ...]
+
+
+def _edge_lanes(ls: Any, edge: str, vehicle_class: str) -> _EdgeLanes:
+    """What ``_EdgeLanes`` says of ``edge``, read through libsumo."""
+    lanes = [f"{edge}_{i}" for i in range(int(ls.edge.getLaneNumber(edge)))]
+
+    def may_enter(lane: str) -> bool:
+        allowed = ls.lane.getAllowed(lane)
+        if allowed:
+            return vehicle_class in allowed
+        return vehicle_class not in ls.lane.getDisallowed(lane)
+
+    enters = tuple(may_enter(lane) for lane in lanes)
+    if not any(enters):  # not the ego's road (a bus road, a tram line): every lane counts
+        enters = (True,) * len(lanes)
+        to_left = tuple(i + 1 < len(lanes) for i in range(len(lanes)))
+        to_right = tuple(i > 0 for i in range(len(lanes)))
+    else:
+        to_left = tuple(
+            i + 1 < len(lanes)
+            and enters[i + 1]
+            and vehicle_class in ls.lane.getChangePermissions(lane, 1)
+            for i, lane in enumerate(lanes)
+        )
+        to_right = tuple(
+            i > 0 and enters[i - 1] and vehicle_class in ls.lane.getChangePermissions(lane, -1)
+            for i, lane in enumerate(lanes)
+        )
+    count = sum(enters)
+    index = tuple(min(count - 1, sum(enters[i + 1 :])) for i in range(len(lanes)))
+    return _EdgeLanes(count, index, enters, to_left, to_right)
 
 
 @dataclasses.dataclass
