@@ -89,6 +89,10 @@ class LaneAhead:
     """It runs along the ego's route to the route's end (no lane drop, no turn it cannot make)."""
     distance_m: float = math.inf
     """How far the ego can drive on in it along its route before it must have left it [m]."""
+    changes_beyond: int = 0
+    """A lane beside the ego that does not continue: the lane changes from it, on away from the
+    ego, to the nearest lane beyond it that does (0: it continues, none beyond does, or not
+    known: highway-env, and inside a SUMO junction)."""
 
 
 NO_LANE = LaneAhead()

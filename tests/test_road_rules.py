@@ -515,11 +515,12 @@ def test_the_shield_keeps_behind_a_car_that_turns_ahead_of_the_ego(make_env):
     assert missed_by_the_slots >= 1
 
 
-def _turn_right_at_j(make_env, depart_lane: int, **sumo: object):
-    """``tests/data/sumo_turn`` with the ego in lane ``depart_lane`` of three (0 the left), its
-    route turning right at j, which only the right lane does; the shield on, judging lane ends
-    within 200 m; success is the route completed."""
-    scenario = load_scenario(DATA / "sumo_turn")
+def _turn_right_at_j(make_env, depart_lane: int, *, net: str = "sumo_turn", **sumo: object):
+    """``tests/data/sumo_turn`` (or ``net``: ``sumo_turn_four``) with the ego in lane
+    ``depart_lane`` of three (four; 0 the left), its route turning right at j, which only the
+    right lane does; the shield on, judging lane ends within 200 m; success is the route
+    completed."""
+    scenario = load_scenario(DATA / net)
     assert scenario.sumo is not None
     return make_env(
         dataclasses.replace(
@@ -630,3 +631,61 @@ def test_a_lane_change_is_offered_only_into_a_lane_the_ego_may_use(make_env):
         (4, 0, []),
         (4, 0, []),
     ]
+
+
+@pytest.mark.parametrize(("depart_lane", "changes"), [(0, 3), (1, 2)])
+def test_the_shield_changes_as_often_as_needed_out_of_an_inner_lane_of_four(
+    make_env, depart_lane, changes
+):
+    """Four lanes, the route turning right at j, which only the right lane does
+    (``tests/data/sumo_turn_four``): from the left lane three changes are needed, from the
+    second two. The lane-end judge knew only the outer lane of three ("no lane lies on the other
+    side"): in the second lane, beside a lane on each side, the change right into a lane that
+    ends was refused and no keep was; a driver that keeps its lane whenever the shield lets it ran
+    out of lane at j (from the left lane after one change). Now the backend counts the changes
+    from each lane beside to the nearest lane that continues beyond it (``getBestLanes``), a
+    change toward it passes the lane-end check, and the last chance comes one ``lane_keep_s``
+    earlier per change: the driver changes right as often as needed near j and completes its
+    route."""
+    env = _turn_right_at_j(make_env, depart_lane, net="sumo_turn_four")
+    changed = _changes_right_keeping_when_allowed(env)
+    left_m = [snapshot.lanes_ahead[1].distance_m for snapshot in changed]
+    assert len(left_m) == changes
+    assert left_m[-1] > 0.0 and left_m == sorted(left_m, reverse=True)
+    # near j, at its last chance (at the speed limit: 13.89 m a period), not a period before
+    assert 2.0 + changes * 13.89 < left_m[0] < 2.0 + (1 + changes) * 13.89
+
+
+def test_two_changes_out_of_an_inner_lane_of_four_never_go_into_an_unsafe_gap():
+    """The judge of the test above from a snapshot: the second lane of four ends in 20 m at
+    10 m/s, the lanes on both sides end too, and the one beyond the right lane continues
+    (``changes_beyond`` 1). With the right lane free only the change right passes; with a car
+    beside the ego there, the change fails its gap check and the keeps stay refused, so the
+    fallback brakes (never a change into the gap)."""
+    from drive_rl.config import ObservationConfig, SafetyConfig
+    from drive_rl.env.safety import safe_mask
+    from drive_rl.types import LaneAhead, TrafficSnapshot, VehicleState
+
+    config = SafetyConfig(shield=True, lane_end_m=200.0)
+    lanes = (
+        LaneAhead(True, False, 20.0),
+        LaneAhead(True, False, 20.0),
+        LaneAhead(True, False, 20.0, 1),
+    )
+
+    def mask(*others: VehicleState) -> set[Maneuver]:
+        snapshot = TrafficSnapshot(
+            0.0,
+            VehicleState("ego", 0.0, 0.0, 0.0, 10.0, lane_index=1),
+            others,
+            tuple(Maneuver),
+            lane_count=4,
+            target_speed_mps=10.0,
+            lanes_ahead=lanes,
+        )
+        found = safe_mask(snapshot, config, ObservationConfig())
+        return {Maneuver(i) for i in np.flatnonzero(found)}
+
+    assert mask() == {Maneuver.LANE_RIGHT}
+    beside = VehicleState("car", 1.0, -ObservationConfig().lane_width_m, 0.0, 10.0, lane_index=2)
+    assert mask(beside) == {Maneuver.SLOWER}

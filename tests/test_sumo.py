@@ -418,9 +418,15 @@ route's lanes, for the shield), left out of the repr hashed whatever it holds: w
 made of it shows in every later snapshot, hashed all the same."""
 
 
+_LANE_ADDED_SINCE = ", changes_beyond=0)"
+"""A ``LaneAhead`` field added since, at the value that says nothing the recorded episodes lacked
+(no lane beyond a lane beside is known to continue): left out of every lane's repr hashed; any
+other value is hashed (the recorded episodes meet none)."""
+
+
 def _as_recorded(snapshot) -> str:
     """The snapshot's repr as it was when the digests were recorded (floats to the last bit)."""
-    text = repr(snapshot)
+    text = repr(snapshot).replace(_LANE_ADDED_SINCE, ")")
     for name, value in _ADDED_SINCE.items():
         text = text.replace(f", {name}={value!r}", "", 1)
     return _READ_SINCE.sub("", text, count=1)

@@ -29,10 +29,11 @@ gap and time-to-collision check per maneuver, on the lane slots of ``env/observa
                                ``lane_keep_s`` at its speed is left (the last chance to change),
                                nor, while the change into the lane that continues passes
                                every check, once less than that at the lane's speed limit
-                               is left (a standing ego's missed gap); where two changes are
-                               needed (an outer lane of three, the route off the far side),
-                               the change into the middle lane passes and each chance comes
-                               one ``lane_keep_s`` earlier
+                               is left (a standing ego's missed gap); where more changes are
+                               needed (an outer lane of three, an inner one of four, the route
+                               off the far side), the change toward the lane that continues
+                               passes and each chance comes one ``lane_keep_s`` earlier per
+                               further change
     slow-leader trap (``trap_horizon_s`` > 0): an own-lane leader slower than the ego's lowest
                                speed (``snapshot.lowest_speed_mps``), reached within that time
                                at the ego's speed (at least that lowest one): only the passing
@@ -214,8 +215,8 @@ def _keeps_past_the_last_change(
     continue on the route to change into a lane beside it that does (one the ego may change to):
     the lane left is shorter than ``min_gap_m`` plus twice ``lane_keep_s`` at the speed the
     keep leads to (one more period in the lane, then one to change; three times where two
-    changes are needed, :func:`_ways_out`). The lane-change check alone passed IDLE to the
-    lane's end: a lane's end was the policy's to avoid."""
+    changes are needed, and so on, :func:`_ways_out`). The lane-change check alone passed IDLE
+    to the lane's end: a lane's end was the policy's to avoid."""
     own = snapshot.lanes_ahead[1]
     changes = min((n for m, n in _ways_out(snapshot) if available[m]), default=0)
     if changes == 0:
@@ -254,8 +255,9 @@ def _way_out_open(
 
 def _ways_out(snapshot: TrafficSnapshot) -> tuple[tuple[Maneuver, int], ...]:
     """Out of an own lane that does not continue on the route: each lane change toward a lane
-    that does, with the lane changes it takes to get there (1 into a lane that continues, 2
-    into one that leads toward the route, :func:`_toward_the_route`)."""
+    that does, with the lane changes it takes to get there (1 into a lane that continues, 1 +
+    its ``changes_beyond`` into one that leads toward the route, :func:`_toward_the_route`;
+    2 where that is not known)."""
     left, own, right = snapshot.lanes_ahead
     if not own.present or own.continues:
         return ()
@@ -267,21 +269,23 @@ def _ways_out(snapshot: TrafficSnapshot) -> tuple[tuple[Maneuver, int], ...]:
         if target.present and target.continues:
             found.append((maneuver, 1))
         elif _toward_the_route(own, target, other):
-            found.append((maneuver, 2))
+            found.append((maneuver, 1 + max(1, target.changes_beyond)))
     return tuple(found)
 
 
 def _toward_the_route(own: LaneAhead, target: LaneAhead, other: LaneAhead) -> bool:
     """A lane that ends, the way to the route all the same: the own lane does not continue
-    either and ends no later, and no lane lies on the other side, so the lanes that continue (a
+    either and ends no later, and a lane beyond the target continues (its ``changes_beyond``),
+    or, where that is not known, no lane lies on the other side, so the lanes that continue (a
     valid route has one) lie beyond the target. The outer lane of three whose route turns off
     on the far side needs two changes: refusing the middle lane (it ends too) left the ego in
-    the outer lane to its end."""
+    the outer lane to its end; on four lanes the second lane, with a lane on either side, was
+    left so."""
     return (
         own.present
         and not own.continues
         and target.present
-        and not other.present
+        and (target.changes_beyond > 0 or not other.present)
         and target.distance_m >= own.distance_m
     )
 

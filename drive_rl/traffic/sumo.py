@@ -293,7 +293,7 @@ class SumoBackend:
         # that edge reaches along the route is fixed by the network and the route (SUMO
         # recomputes it only when the ego's edge changes); only its occupancy moves.
         self._best_lanes: dict[str, dict[str, Any]] = {}
-        self._lane_plans: dict[str, tuple[LaneAhead | float, ...]] = {}  # (``_lane_plan``)
+        self._lane_plans: dict[str, tuple[LaneAhead | tuple[float, int], ...]] = {}
 
     # --- the TrafficBackend contract ---------------------------------------------------------
     def reset(self, seed: int) -> TrafficSnapshot:
@@ -980,7 +980,9 @@ class SumoBackend:
             if plan is None:
                 plan = self._lane_plans[lane_id] = self._lane_plan(ls, lane_id)
             left, own, right = (
-                LaneAhead(True, False, max(0.0, p - position_m)) if isinstance(p, float) else p
+                p
+                if isinstance(p, LaneAhead)
+                else LaneAhead(True, False, max(0.0, p[0] - position_m), p[1])
                 for p in plan
             )
             return left, own, right
@@ -1016,24 +1018,38 @@ class SumoBackend:
             self._best_lanes[lane_id] = best
         return best
 
-    def _lane_plan(self, ls: Any, lane_id: str) -> tuple[LaneAhead | float, ...]:
+    def _lane_plan(self, ls: Any, lane_id: str) -> tuple[LaneAhead | tuple[float, int], ...]:
         """Left, own and right lane of ``lane_id`` (not a junction's) as ``_lanes_ahead`` gives
         them: a ``LaneAhead`` where it is the same wherever the ego is on the lane (absent,
-        or continuing), else how far that lane reaches along the route [m]."""
+        or continuing), else how far that lane reaches along the route [m] and its
+        ``changes_beyond`` (how many lanes on, away from the ego, one continues)."""
         best = self._best_lanes_of(ls, lane_id)
         edge, _, index_text = lane_id.rpartition("_")
         farthest_m = max((float(entry[1]) for entry in best.values()), default=0.0)
         enters = self._lanes_of(ls, edge).enters
-        plan: list[LaneAhead | float] = []
+
+        def reach_m(index: int) -> float | None:  # None: no lane there the ego may drive on
+            entry = best.get(f"{edge}_{index}")
+            return None if entry is None or not enters[index] else float(entry[1])
+
+        plan: list[LaneAhead | tuple[float, int]] = []
         for offset in (1, 0, -1):  # SUMO's lane index grows to the left
             index = int(index_text) + offset
-            entry = best.get(f"{edge}_{index}")
-            if entry is None or not enters[index]:  # none, or none the ego may drive on
+            here = reach_m(index)
+            if here is None:
                 plan.append(NO_LANE)
-            elif float(entry[1]) >= farthest_m - 1.0:
+            elif here >= farthest_m - 1.0:
                 plan.append(LaneAhead(True, True, math.inf))
             else:
-                plan.append(float(entry[1]))
+                beyond = 0
+                for step in itertools.count(1) if offset else ():
+                    further = reach_m(index + step * offset)
+                    if further is None:
+                        break
+                    if further >= farthest_m - 1.0:
+                        beyond = step
+                        break
+                plan.append((here, beyond))
         return tuple(plan)
 
     def _junction_foes(self, ls: Any, signal: SignalAhead | None) -> tuple[JunctionFoe, ...]:
