@@ -689,3 +689,30 @@ def test_two_changes_out_of_an_inner_lane_of_four_never_go_into_an_unsafe_gap():
     assert mask() == {Maneuver.LANE_RIGHT}
     beside = VehicleState("car", 1.0, -ObservationConfig().lane_width_m, 0.0, 10.0, lane_index=2)
     assert mask(beside) == {Maneuver.SLOWER}
+
+
+def test_a_lane_change_asked_for_inside_a_junction_before_a_sidewalk_happens(make_env):
+    """Two roads with a sidewalk as SUMO's lane 0 and two car lanes, through a wide junction
+    (``tests/data/sumo_sidewalk_junction``); the ego in the left car lane asks for LANE_RIGHT
+    once inside the junction. The junction's car lanes are its 0 and 1 (no connection leads to
+    the sidewalk), the next edge's 1 and 2: the backend asked SUMO for the next edge's index,
+    which inside the junction named the ego's own lane, and the change never came (on SUMO's own
+    OpenStreetMap import, 59 of 61 changes asked for inside a junction). Now it asks for the
+    junction's lane beside the ego: the change happens, and the ego leaves the junction in the
+    right car lane."""
+    ls = _libsumo()
+    env = make_env(str(DATA / "sumo_sidewalk_junction"))
+    _obs, info = env.reset(seed=0)
+    asked = None
+    terminated = truncated = False
+    while not (terminated or truncated):
+        in_junction = ls.vehicle.getLaneID(EGO_ID).startswith(":")
+        action = int(Maneuver.LANE_RIGHT) if in_junction and asked is None else IDLE
+        if action != IDLE:
+            assert Maneuver.LANE_RIGHT in info["snapshot"].available
+        _obs, _r, terminated, truncated, info = env.step(action)
+        if action != IDLE:
+            asked = info["snapshot"].lane_changed
+            assert ls.vehicle.getLaneID(EGO_ID) == ":j_0_0"  # the junction's right car lane
+    assert asked is True
+    assert info["outcome"] == "route_completed" and info["snapshot"].ego.lane_index == 1

@@ -595,7 +595,19 @@ class SumoBackend:
             return
         if maneuver in (Maneuver.LANE_LEFT, Maneuver.LANE_RIGHT):
             # (the SUMO lane the snapshot's lane index is of: in a junction, the next edge's)
-            target = self._decision_lane + (1 if maneuver == Maneuver.LANE_LEFT else -1)
+            side = 1 if maneuver == Maneuver.LANE_LEFT else -1
+            target = self._decision_lane + side
+            road, sumo_lane = self._ego_now[0], self._ego_now[1]
+            if road.startswith(":") and sumo_lane != self._decision_lane:
+                # SUMO takes the index on the edge the ego is on. A junction's lanes are
+                # numbered apart from the next edge's where that has lanes no connection
+                # leads to (a sidewalk as its lane 0): the next edge's index there named the
+                # ego's own junction lane, and the change never came. Where the junction has
+                # a lane beside the ego's, that one; else the next edge's (SUMO changes there).
+                lanes = self._lanes_of(ls, road)
+                beside = sumo_lane + side
+                if 0 <= beside < len(lanes.index) and lanes.enters[beside]:
+                    target = beside
             ls.vehicle.changeLane(EGO_ID, target, self.scenario.episode.decision_period_s)
             return
         step = 1 if maneuver == Maneuver.FASTER else -1
