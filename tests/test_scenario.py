@@ -142,3 +142,25 @@ def test_path_leaving_the_folder_is_refused(tmp_path: Path) -> None:
 def test_unknown_scenario_name_lists_the_shipped_ones() -> None:
     with pytest.raises(ScenarioError, match=r"shipped: .*highway"):
         load_scenario("no-such-scenario")
+
+
+def test_the_100k_teacher_is_highway_teacher_with_a_third_and_a_learning_rate_decay() -> None:
+    """``highway-teacher-100k`` and its preset are the measured 100k setting (docs/
+    generalisation-log.md, "The 100k budget"): highway-teacher's scenario but for the fade's
+    share, and dqn-highway-teacher's preset plus the decay, applied by the scenario's name."""
+    import dataclasses
+
+    from drive_rl.agents.dqn import DQNConfig
+    from drive_rl.training.presets import resolve_config
+
+    base, long = load_scenario("highway-teacher"), load_scenario("highway-teacher-100k")
+    assert long.safety.teacher_fade_share == 0.3333 and base.safety.teacher_fade_share == 0.5
+    same_safety = dataclasses.replace(long.safety, teacher_fade_share=0.5)
+    assert same_safety == base.safety
+    for part in ("episode", "observation", "reward", "highway", "outcomes"):
+        assert getattr(long, part) == getattr(base, part), part
+    teacher = resolve_config(DQNConfig, "dqn", "highway-teacher")
+    config = resolve_config(DQNConfig, "dqn", "highway-teacher-100k")
+    assert (config.lr_decay_start, config.lr_decay_steps, config.lr_end) == (33333, 66667, 5e-5)
+    decay = {"lr_decay_start": 0, "lr_decay_steps": 0, "lr_end": teacher.lr_end}
+    assert dataclasses.replace(config, **decay) == dataclasses.replace(teacher, **decay)
