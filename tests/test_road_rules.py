@@ -106,6 +106,42 @@ def test_stopping_before_a_red_is_no_infraction_and_the_ego_pulls_away_on_green(
     assert not info["emergency_brake"]
 
 
+def test_a_lane_change_standing_at_a_red_stop_line_is_not_running_it(make_env):
+    """Two lanes up to a red: the ego stopped just before the stop line changes lanes. Its
+    front never crosses the line (it stays on the approach), so no red light is run; the next
+    signal's link index changes with the lane, which alone counted as crossing the line (two of
+    the shipped SUMO policy's three red lights on sumo-grid)."""
+    env = make_env(str(DATA / "sumo_signal_two"))
+    _obs, info = env.reset(seed=0)
+    _force_signal("r")
+    _obs, _r, _te, _tr, info = env.step(SLOWER)
+    while info["snapshot"].signal.distance_m > 8.0:
+        _obs, _r, terminated, _tr, info = env.step(IDLE)
+        assert not terminated
+    for _ in range(6):
+        _obs, _r, terminated, _tr, info = env.step(SLOWER)
+        assert not terminated
+    # the last few decimetres, where the policy's ego stood (SUMO's speed mode lets the ego run
+    # a red, so no command of the policy's stops it that close): moved up, still standing
+    ls = _libsumo()
+    lane = ls.vehicle.getLaneID(EGO_ID)
+    ls.vehicle.moveTo(EGO_ID, lane, ls.lane.getLength(lane) - 0.3)
+    _obs, _r, terminated, _tr, info = env.step(IDLE)
+    snapshot = info["snapshot"]
+    assert not terminated and snapshot.ego.speed_mps == 0.0
+    assert 0.0 < snapshot.signal.distance_m < 0.5, snapshot.signal
+    change = Maneuver.LANE_LEFT if Maneuver.LANE_LEFT in snapshot.available else Maneuver.LANE_RIGHT
+    _obs, _r, terminated, _tr, info = env.step(int(change))
+    assert info["lane_changed"] and info["snapshot"].ego.lane_index != snapshot.ego.lane_index
+    assert not terminated and not info["ran_red_light"] and info["infractions"] == []
+    _force_signal("G")
+    for _ in range(40):
+        _obs, _r, terminated, truncated, info = env.step(FASTER)
+        if terminated or truncated:
+            break
+    assert terminated and info["outcome"] == "route_completed"
+
+
 def test_a_red_light_set_to_penalty_is_counted_and_the_episode_goes_on(make_env):
     env = make_env(_signal_scenario(red_light="penalty"))
     _obs, info = env.reset(seed=0)

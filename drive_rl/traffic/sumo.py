@@ -677,19 +677,26 @@ class SumoBackend:
                 period.events.append("arrived" if arrived else "removed")
                 self._ego_gone = True
                 break
-            if new_road == road and new_lane != lane:
+            left_road = new_road != road
+            if not left_road and new_lane != lane:
                 period.lane_changed = True
             road, lane = new_road, new_lane
             if speed - new_speed > max_drop:
                 period.emergency_brake = True
             driven_m = new_odometer - odometer
             speed, odometer = new_speed, new_odometer
-            # A stop line crossed: the signal ahead is another one now, and the last one was
-            # nearer than this step's travel. Its state is the one the ego drove up to.
+            # A stop line crossed: the signal ahead is another one now, the last one was
+            # nearer than this step's travel, and the ego's front left the lane it ends (the
+            # line is at the lane's end). Its state is the one the ego drove up to. A lane
+            # change at the line changes the link, not the side of the line the ego is on.
             if not watch_signal:
                 continue
             upcoming = _next_signal(vehicle.getNextTLS(EGO_ID))
-            passed = signal is not None and (upcoming is None or upcoming[:2] != signal[:2])
+            passed = (
+                left_road
+                and signal is not None
+                and (upcoming is None or upcoming[:2] != signal[:2])
+            )
             if passed and signal is not None and signal[2] <= driven_m + 0.5 and signal[3] in "ru":
                 period.ran_red_light = True
                 period.events.append(f"red light {signal[0]}")
