@@ -77,22 +77,32 @@ def test_running_a_forced_red_is_a_red_light_outcome(make_env):
     assert [s.distance_m for s in seen] == sorted((s.distance_m for s in seen), reverse=True)
 
 
+def _stop_before_the_red(env: DrivingEnv) -> list[dict]:
+    """From the reset: SLOWER (10 -> 5 m/s), IDLE to 8 m before the stop line, then SLOWER six
+    times (the stop target: 0 m/s, within max_decel_mps2); each step's info, none ending the
+    episode from the IDLE on."""
+    _obs, _r, _te, _tr, info = env.step(SLOWER)
+    infos = [info]
+    while info["snapshot"].signal.distance_m > 8.0:
+        _obs, _r, terminated, _tr, info = env.step(IDLE)
+        assert not terminated
+        infos.append(info)
+    for _ in range(6):
+        _obs, _r, terminated, _tr, info = env.step(SLOWER)
+        assert not terminated
+        infos.append(info)
+    return infos
+
+
 def test_stopping_before_a_red_is_no_infraction_and_the_ego_pulls_away_on_green(make_env):
     env = make_env(str(SIGNAL))
     _obs, info = env.reset(seed=0)
     _force_signal("r")
-    speeds = [info["speed_mps"]]
     decel_bound = env.scenario.sumo.max_decel_mps2 * env.scenario.episode.decision_period_s
-    _obs, _r, _te, _tr, info = env.step(SLOWER)  # 10 -> 5 m/s
-    speeds.append(info["speed_mps"])
-    while info["snapshot"].signal.distance_m > 8.0:
-        _obs, _r, terminated, _tr, info = env.step(IDLE)
-        assert not terminated
-        speeds.append(info["speed_mps"])
-    for _ in range(6):  # the stop target: 0 m/s, within max_decel_mps2
-        _obs, _r, terminated, _tr, info = env.step(SLOWER)
-        assert not terminated and info["infractions"] == []
-        speeds.append(info["speed_mps"])
+    infos = _stop_before_the_red(env)
+    speeds = [info["speed_mps"]] + [i["speed_mps"] for i in infos]
+    assert all(i["infractions"] == [] for i in infos[-6:])
+    info = infos[-1]
     assert info["speed_mps"] == 0.0 and info["snapshot"].target_speed_mps == 0.0
     assert 0.0 < info["snapshot"].signal.distance_m < 8.0  # before the stop line
     drops = [a - b for a, b in itertools.pairwise(speeds)]
@@ -114,13 +124,7 @@ def test_a_lane_change_standing_at_a_red_stop_line_is_not_running_it(make_env):
     env = make_env(str(DATA / "sumo_signal_two"))
     _obs, info = env.reset(seed=0)
     _force_signal("r")
-    _obs, _r, _te, _tr, info = env.step(SLOWER)
-    while info["snapshot"].signal.distance_m > 8.0:
-        _obs, _r, terminated, _tr, info = env.step(IDLE)
-        assert not terminated
-    for _ in range(6):
-        _obs, _r, terminated, _tr, info = env.step(SLOWER)
-        assert not terminated
+    _stop_before_the_red(env)
     # the last few decimetres, where the policy's ego stood (SUMO's speed mode lets the ego run
     # a red, so no command of the policy's stops it that close): moved up, still standing
     ls = _libsumo()
