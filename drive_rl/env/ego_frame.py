@@ -22,6 +22,8 @@ class EgoFrame(NamedTuple):
     heading: list[float]  # world heading [rad]
     speed: list[float]  # [m/s]
     length_m: list[float]
+    cos_dh: list[float]  # cos of the heading relative to the frame's (numpy's cos)
+    sin_dh: list[float]  # ... and its sin (the observation's rows, in the ego's frame)
 
 
 _last: dict[str, tuple[TrafficSnapshot, EgoFrame]] = {}
@@ -49,24 +51,34 @@ def slot_frame(snapshot: TrafficSnapshot, frame: str) -> EgoFrame:
     along = frame == "lane"
     heading_f = snapshot.lane_heading_rad if along else ego.heading_rad
     # The rotation in plain Python floats (the same operations, one by one, as numpy's on
-    # arrays: IEEE doubles); cos and sin stay numpy's, on the frame's heading and on the array
-    # of the others' (numpy's vector cos need not round as the scalar one does).
-    cos_f, sin_f = float(np.cos(heading_f)), float(np.sin(heading_f))
+    # arrays: IEEE doubles); cos and sin stay numpy's, one call each over the frame's heading
+    # and the others' headings relative to it (numpy's cos need not round as math.cos does;
+    # a ufunc's value of an element does not depend on the array it sits in).
+    others = snapshot.others
+    heading = [other.heading_rad for other in others]
+    angles = np.array([heading_f, *[h - heading_f for h in heading]])  # converted once
+    cos_all = np.cos(angles).tolist()
+    sin_all = np.sin(angles).tolist()
+    cos_f, sin_f = cos_all[0], sin_all[0]
     ex, ey = ego.x_m, ego.y_m
-    dx, dy, heading, speed, length = [], [], [], [], []
-    for other in snapshot.others:
-        rx, ry = other.x_m - ex, other.y_m - ey
-        dx.append(rx * cos_f + ry * sin_f)
-        dy.append(-rx * sin_f + ry * cos_f)
-        heading.append(other.heading_rad)
-        speed.append(other.speed_mps)
-        length.append(other.length_m)
+    dx, dy, speed, length = [], [], [], []
     if along:  # from the lane's centre line: the ego sits ego_lane_offset_m to its left
         shift = snapshot.ego_lane_offset_m
-        dy = [d + shift for d in dy]
-    forward = np.array(speed, dtype=np.float64) * np.cos(
-        np.array(heading, dtype=np.float64) - heading_f
-    )
-    found = EgoFrame(dx, dy, forward.tolist(), heading, speed, length)
+        for other in others:
+            rx, ry = other.x_m - ex, other.y_m - ey
+            dx.append(rx * cos_f + ry * sin_f)
+            dy.append((-rx * sin_f + ry * cos_f) + shift)
+            speed.append(other.speed_mps)
+            length.append(other.length_m)
+    else:
+        for other in others:
+            rx, ry = other.x_m - ex, other.y_m - ey
+            dx.append(rx * cos_f + ry * sin_f)
+            dy.append(-rx * sin_f + ry * cos_f)
+            speed.append(other.speed_mps)
+            length.append(other.length_m)
+    cos_dh, sin_dh = cos_all[1:], sin_all[1:]
+    forward = [v * c for v, c in zip(speed, cos_dh, strict=True)]
+    found = EgoFrame(dx, dy, forward, heading, speed, length, cos_dh, sin_dh)
     _last[frame] = (snapshot, found)
     return found

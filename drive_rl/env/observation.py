@@ -43,6 +43,7 @@ from __future__ import annotations
 
 import functools
 import math
+import struct
 from typing import NamedTuple
 
 import numpy as np
@@ -59,6 +60,8 @@ LANE_SLOTS = 6  # (left, own, right) x (ahead, behind)
 SLOT_FEATURES = 4
 _FREE_SLOT = (0.0, 1.0, 0.0, 0.0)  # presence, gap, relative speed, closing rate
 _FREE_SLOTS = _FREE_SLOT * LANE_SLOTS
+_LANE_LEFT, _LANE_RIGHT = Maneuver.LANE_LEFT, Maneuver.LANE_RIGHT  # (an enum class's attribute
+# lookup goes through its metaclass's __getattr__ hook: read once, not every decision)
 
 
 ROUTE_LANE_FEATURES = 9  # (left, own, right) x (present, continues, distance)
@@ -105,13 +108,13 @@ def observe(snapshot: TrafficSnapshot, config: ObservationConfig) -> np.ndarray:
     # (IEEE doubles, operation by operation); cos, sin and hypot stay numpy's, on arrays.
     ego = snapshot.ego
     v_max = config.max_speed_mps
-    lanes = max(snapshot.lane_count - 1, 1)
+    lane_count, available = snapshot.lane_count, snapshot.available
     values: list[float] = [
         ego.speed_mps / v_max,
         snapshot.target_speed_mps / v_max,
-        ego.lane_index / lanes if snapshot.lane_count > 1 else 0.0,
-        float(Maneuver.LANE_LEFT in snapshot.available),
-        float(Maneuver.LANE_RIGHT in snapshot.available),
+        ego.lane_index / (lane_count - 1) if lane_count > 1 else 0.0,
+        1.0 if _LANE_LEFT in available else 0.0,
+        1.0 if _LANE_RIGHT in available else 0.0,
     ]
     slots: list[float] | tuple[float, ...] = _FREE_SLOTS if config.lane_slots else ()
     neighbours: tuple[Neighbour | None, ...] = (None,) * LANE_SLOTS
@@ -123,16 +126,13 @@ def observe(snapshot: TrafficSnapshot, config: ObservationConfig) -> np.ndarray:
         distance = np.hypot(dx, dy).tolist()
         range_m = config.range_m
         nearest = sorted(
-            (i for i, d in enumerate(distance) if math.isfinite(d) and d <= range_m),
+            [i for i, d in enumerate(distance) if math.isfinite(d) and d <= range_m],
             key=distance.__getitem__,
         )[: config.vehicles]
-        speeds, headings = frame.speed, frame.heading
-        dh = np.array([headings[i] for i in nearest]) - ego.heading_rad
+        speeds, cos_of, sin_of = frame.speed, frame.cos_dh, frame.sin_dh
         ego_speed, lateral_m = ego.speed_mps, config.lateral_range_m
-        for i, cos_dh, sin_dh in zip(
-            nearest, np.cos(dh).tolist(), np.sin(dh).tolist(), strict=True
-        ):
-            speed = speeds[i]
+        for i in nearest:
+            speed, cos_dh, sin_dh = speeds[i], cos_of[i], sin_of[i]
             values += (
                 1.0,
                 dx[i] / range_m,
@@ -157,9 +157,12 @@ def observe(snapshot: TrafficSnapshot, config: ObservationConfig) -> np.ndarray:
         values += _trap(snapshot, neighbours, config)
     # Never let a simulator's sentinel or a NaN reach the policy: +-inf clip to +-1, NaN is 0.
     # (Rounded to float32 first, then clipped: the same values as clipping the doubles first,
-    # rounding being monotonic and +-1 exact in float32.)
-    obs = np.array(values, dtype=np.float32)
-    np.minimum(np.maximum(obs, -1.0, out=obs), 1.0, out=obs)  # np.clip, without its wrapper
+    # rounding being monotonic and +-1 exact in float32.) The rounding is struct's native "f",
+    # C's cast of each double to float as np.array(values, dtype=np.float32) does, at half the
+    # cost of numpy's per-element conversion of a list.
+    obs = np.empty(len(values), dtype=np.float32)
+    _packer(len(values)).pack_into(obs, 0, *values)  # type: ignore[arg-type]
+    np.minimum(np.maximum(obs, _LOW, out=obs), _HIGH, out=obs)  # np.clip, without its wrapper
     total = sum(values)  # NaN only where one is among them (or both infinities): then look
     if total != total:
         obs[np.isnan(obs)] = 0.0
@@ -167,6 +170,13 @@ def observe(snapshot: TrafficSnapshot, config: ObservationConfig) -> np.ndarray:
 
 
 _ABSENT_ROW = (0.0,) * VEHICLE_FEATURES
+_LOW, _HIGH = np.float32(-1.0), np.float32(1.0)
+
+
+@functools.cache
+def _packer(size: int) -> struct.Struct:
+    """Packs ``size`` Python floats as native float32 (an observation's length)."""
+    return struct.Struct(f"{size}f")
 
 
 class Neighbour(NamedTuple):
@@ -174,6 +184,10 @@ class Neighbour(NamedTuple):
 
     gap_m: float  # bumper to bumper, >= 0
     forward_mps: float  # its speed along the ego's heading
+
+
+_neighbour = functools.partial(tuple.__new__, Neighbour)
+"""``Neighbour`` of a (gap, forward speed) tuple, as its ``__new__`` makes it (less the call)."""
 
 
 def lane_neighbours(
@@ -234,21 +248,32 @@ def _neighbours(
     # In plain Python over the few vehicles around (the same arithmetic as numpy's: the lane is
     # rounded half to even as np.rint, ties in distance go to the first vehicle as np.argmin).
     best: list[tuple[float, float, float] | None] = [None] * (2 * len(slot_of))  # (|dx|, gap, v)
-    for dx, dy, length, forward in zip(
-        frame.dx, frame.dy, frame.length_m, frame.forward_mps, strict=True
-    ):
+    isfinite, find_slot = math.isfinite, slot_of.get
+    columns = (frame.dx, frame.dy, frame.length_m, frame.forward_mps)  # (M,) each
+    for dx, dy, length, forward in zip(*columns, strict=True):
         offset = -dy / lane_width_m
-        gap = abs(dx) - 0.5 * (length + ego_length_m)  # bumper to bumper
-        if not (math.isfinite(offset) and math.isfinite(gap) and gap < range_m):
+        distance = abs(dx)
+        gap = distance - 0.5 * (length + ego_length_m)  # bumper to bumper
+        if not (isfinite(offset) and isfinite(gap) and gap < range_m):
             continue
-        lane = lane_offset(dy, lane_width_m)
-        if lane not in slot_of:
+        slot = find_slot(round(offset))  # the lane: lane_offset(dy, lane_width_m)
+        if slot is None:
             continue
-        slot = slot_of[lane] + (0 if dx > 0 else 1)
+        if not dx > 0:
+            slot += 1
         held = best[slot]
-        if held is None or abs(dx) < held[0]:
-            best[slot] = (abs(dx), gap, forward)
-    return tuple(None if b is None else Neighbour(max(b[1], 0.0), b[2]) for b in best)
+        if held is None or distance < held[0]:
+            best[slot] = (distance, gap, forward)
+    # (max(gap, 0.0) written out, and the tuple made as Neighbour's __new__ makes it: the
+    # builtins' and a Python-level __new__'s call costs were most of this loop's)
+    found: list[Neighbour | None] = []
+    for held in best:
+        if held is None:
+            found.append(None)
+        else:
+            gap = held[1]
+            found.append(_neighbour((0.0 if gap < 0.0 else gap, held[2])))
+    return tuple(found)
 
 
 def _lane_slots(
@@ -261,43 +286,53 @@ def _lane_slots(
             out += _FREE_SLOT
             continue
         ahead = slot % 2 == 0
-        relative = neighbour.forward_mps - ego_speed_mps  # > 0: it pulls away / comes up
+        gap, forward = neighbour
+        relative = forward - ego_speed_mps  # > 0: it pulls away / comes up
         closing = -relative if ahead else relative
         out += (
             1.0,
-            neighbour.gap_m / config.range_m,
+            gap / config.range_m,
             relative / config.max_speed_mps,
-            max(closing, 0.0) / max(neighbour.gap_m, 1.0),  # 1/s: 1 = a collision within 1 s
+            # 1/s: 1 = a collision within 1 s (max(closing, 0) / max(gap, 1), written out)
+            (0.0 if closing < 0.0 else closing) / (1.0 if gap < 1.0 else gap),
         )
     return out
 
 
 def _road_ahead(snapshot: TrafficSnapshot, config: ObservationConfig) -> list[float]:
     """The road-ahead block (route lanes, signal, junction, speed limit), as configured."""
+    # (min(x, 1.0), max(x, 0.0) and float(flag) written out as conditionals, with the builtins'
+    # own choices: min keeps x unless 1.0 < x, max keeps x unless 0.0 > x, NaN stays; their
+    # call costs were most of this block's)
     far = config.road_range_m
     parts: list[float] = []
     if config.route_lanes:
         for lane in snapshot.lanes_ahead:
-            parts += (
-                float(lane.present),
-                float(lane.present and lane.continues),
-                min(lane.distance_m / far, 1.0) if lane.present else 0.0,
-            )
+            if lane.present:
+                near = lane.distance_m / far
+                parts += (1.0, 1.0 if lane.continues else 0.0, 1.0 if near > 1.0 else near)
+            else:
+                parts += (0.0, 0.0, 0.0)
     if config.traffic_signal:
         signal = snapshot.signal
         if signal is None:
             parts += (0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
         else:
+            state, distance_m, switch_in_s = signal.state, signal.distance_m, signal.switch_in_s
+            near = (0.0 if distance_m < 0.0 else distance_m) / far
+            switch = (0.0 if switch_in_s < 0.0 else switch_in_s) / _SWITCH_SCALE_S
             parts += (
                 1.0,
-                min(max(signal.distance_m, 0.0) / far, 1.0),
-                float(signal.state == "red"),
-                float(signal.state == "yellow"),
-                _GREEN_FEATURE.get(signal.state, 0.0),
-                min(max(signal.switch_in_s, 0.0) / _SWITCH_SCALE_S, 1.0),
+                1.0 if near > 1.0 else near,
+                1.0 if state == "red" else 0.0,
+                1.0 if state == "yellow" else 0.0,
+                _GREEN_FEATURE.get(state, 0.0),
+                1.0 if switch > 1.0 else switch,
             )
     if config.junction:
-        parts.append(min(max(snapshot.junction_distance_m, 0.0) / far, 1.0))
+        junction_m = snapshot.junction_distance_m
+        near = (0.0 if junction_m < 0.0 else junction_m) / far
+        parts.append(1.0 if near > 1.0 else near)
     if config.speed_limit:
         parts.append(snapshot.speed_limit_mps / config.max_speed_mps)
     return parts
