@@ -22,6 +22,7 @@ what a backend carries out. Pure functions of the command and a snapshot, shared
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import gymnasium as gym
@@ -65,7 +66,9 @@ class IntentLatch:
 
     armed: bool = True
 
-    def lateral(self, intent: float, config: ActionConfig, allowed: np.ndarray) -> Maneuver:
+    def lateral(
+        self, intent: float, config: ActionConfig, allowed: np.ndarray | Sequence[bool]
+    ) -> Maneuver:
         """The lateral maneuver for ``intent``: a lane change where armed, past the threshold
         and ``allowed`` (the env's (5,) mask of available, shield-passing maneuvers), else IDLE."""
         if abs(intent) < config.lane_change_release:

@@ -24,7 +24,7 @@ from drive_rl.env.outcomes import (
     infractions,
 )
 from drive_rl.env.reward import TERMS, reward_terms, total_reward, weighted_terms
-from drive_rl.env.safety import fallback, safe_mask
+from drive_rl.env.safety import available_flags, fallback, safe_maneuvers
 from drive_rl.env.teacher import intervene_probability, split_seed
 from drive_rl.spaces import ObservationBox
 from drive_rl.traffic.maps import EpisodeMap, episode_map, has_maps
@@ -32,6 +32,31 @@ from drive_rl.traffic.scenario import load_scenario
 from drive_rl.types import N_MANEUVERS, Maneuver, RoadGeometry, TrafficBackend, TrafficSnapshot
 
 _MANEUVERS = tuple(Maneuver)
+_ALL, _NONE = (True,) * N_MANEUVERS, (False,) * N_MANEUVERS
+
+
+def _failing(available: tuple[bool, ...], safe: tuple[bool, ...]) -> tuple[bool, ...]:
+    """The available maneuvers that fail the shield (``available & ~safe``), made once per pair."""
+    found = _FAILING.get((available, safe))
+    if found is None:
+        found = _FAILING[(available, safe)] = tuple(
+            a and not s for a, s in zip(available, safe, strict=True)
+        )
+    return found
+
+
+_FAILING: dict[tuple[tuple[bool, ...], tuple[bool, ...]], tuple[bool, ...]] = {}
+
+
+def _array(flags: tuple[bool, ...]) -> np.ndarray:
+    """``flags`` as a (5,) bool array, made once per tuple: the caller hands out copies."""
+    found = _ARRAYS.get(flags)
+    if found is None:
+        found = _ARRAYS[flags] = np.array(flags, dtype=bool)
+    return found
+
+
+_ARRAYS: dict[tuple[bool, ...], np.ndarray] = {}
 
 
 def _maneuver(index: int) -> Maneuver:
@@ -84,9 +109,10 @@ class DrivingEnv(gym.Env[np.ndarray, Any]):
         self.backend: TrafficBackend | None = backend
         self.observation_space, self.action_space = env_spaces(self.scenario)
         self._snapshot: TrafficSnapshot | None = None
-        self._mask = np.ones(N_MANEUVERS, dtype=bool)  # the maneuvers offered in the last info
+        # (5,) tuples of bools: read maneuver by maneuver, made arrays only for the info
+        self._mask = _ALL  # the maneuvers offered in the last info
         self._safe = self._mask  # those of them that pass the shield (all, without one)
-        self._unsafe = ~self._mask  # those available that fail it (none, without one)
+        self._unsafe = _NONE  # those available that fail it (none, without one)
         self._intervening = self.scenario.safety.intervenes  # the shield acts at this step
         self._intervene_p = 1.0  # how likely it is to, at each step of this episode
         self._teacher_rng = np.random.default_rng(0)
@@ -204,12 +230,14 @@ class DrivingEnv(gym.Env[np.ndarray, Any]):
         found = infractions(snapshot, stalled=self._stall_clock.stalled(snapshot))
         config = scenario.reward
         terms = reward_terms(snapshot, previous, scenario.episode.decision_period_s, config)
-        terms["infraction"] = float(any(o not in NOT_INFRACTIONS for o in found))
+        terms["infraction"] = float(any(o not in NOT_INFRACTIONS for o in found)) if found else 0.0
         self._infraction_steps += int(terms["infraction"])
         reward = total_reward(terms, config, on_road=not snapshot.off_road)
         if shielded:
             reward -= safety.intervention_penalty
-        outcome = next((o for o in found if ends_episode(o, scenario.outcomes)), None)
+        outcome = (
+            next((o for o in found if ends_episode(o, scenario.outcomes)), None) if found else None
+        )
         if outcome is None and snapshot.route_finished:
             outcome = Outcome.ROUTE_COMPLETED
         terminated = outcome is not None
@@ -218,7 +246,7 @@ class DrivingEnv(gym.Env[np.ndarray, Any]):
             outcome = Outcome.TIME_LIMIT
         info = self._info(snapshot, terms, with_snapshot=self._info_snapshot)
         info["outcome"] = None if outcome is None else outcome.value  # set on the last step only
-        info["infractions"] = [o.value for o in found]  # this step's, ending it or not
+        info["infractions"] = [o.value for o in found] if found else []  # ending it or not
         if outcome is not None:
             info["success"] = episode_success(
                 outcome, snapshot.distance_m, self._infraction_steps, scenario.outcomes
@@ -226,10 +254,10 @@ class DrivingEnv(gym.Env[np.ndarray, Any]):
         info["maneuver"] = int(maneuver)  # what was carried out
         info["shield_intervened"] = shielded
         info["shield_active"] = active  # it could intervene at this pick (a teacher may not)
-        info["rewards_weighted"] = {  # the terms as the scenario weighs them (recordings)
-            **weighted_terms(terms, config, on_road=not snapshot.off_road),
-            "shield": -safety.intervention_penalty if shielded else 0.0,
-        }
+        # the terms as the scenario weighs them (recordings); a new dict each call
+        weighted = weighted_terms(terms, config, on_road=not snapshot.off_road)
+        weighted["shield"] = -safety.intervention_penalty if shielded else 0.0
+        info["rewards_weighted"] = weighted
         info["unsafe_pick"] = unsafe_pick  # the pick failed the checks, replaced or not
         if command is not None:
             info["command"] = command  # the (acceleration [m/s2], intent) carried out
@@ -245,8 +273,10 @@ class DrivingEnv(gym.Env[np.ndarray, Any]):
         config = scenario.action
         acceleration, intent = read_command(action, config, scenario.name)
         safety = scenario.safety
-        allowed = self._safe & self._mask if active else self._mask
-        wanted = IntentLatch(self._latch.armed).lateral(intent, config, self._mask | self._unsafe)
+        mask, failing = self._mask, self._unsafe
+        allowed = tuple(s and m for s, m in zip(self._safe, mask, strict=True)) if active else mask
+        offered = tuple(m or u for m, u in zip(mask, failing, strict=True))
+        wanted = IntentLatch(self._latch.armed).lateral(intent, config, offered)
         maneuver = self._latch.lateral(intent, config, allowed)
         unsafe_lateral = wanted != maneuver and bool(self._unsafe[wanted])
         unsafe_speed = False
@@ -279,16 +309,19 @@ class DrivingEnv(gym.Env[np.ndarray, Any]):
         self, snapshot: TrafficSnapshot, terms: dict[str, float], *, with_snapshot: bool
     ) -> dict[str, Any]:
         safety = self.episode_scenario.safety
-        available = snapshot.action_mask()
+        available = available_flags(snapshot.available)
         self._safe = (
-            safe_mask(snapshot, safety, self.scenario.observation) if safety.shield else available
+            safe_maneuvers(snapshot, safety, self.scenario.observation)
+            if safety.shield
+            else available
         )
         # The next pick's shield: a fading teacher intervenes with the episode's probability.
         self._intervening = safety.intervenes and (
             self._intervene_p >= 1.0 or self._teacher_rng.random() < self._intervene_p
         )
         self._mask = self._safe if safety.mask and self._intervening else available
-        self._unsafe = available & ~self._safe
+        self._unsafe = _failing(available, self._safe)
+        mask = _array(self._mask)
         info = {
             "speed_mps": snapshot.ego.speed_mps,
             "lane_index": snapshot.ego.lane_index,
@@ -306,17 +339,15 @@ class DrivingEnv(gym.Env[np.ndarray, Any]):
             "time_s": snapshot.time_s,
             # the policy's mask: none for a continuous command (its env keeps it to what is
             # offered); the maneuvers offered stay in ``maneuver_mask`` for recordings
-            "action_mask": np.zeros(0, bool)
-            if self.scenario.action.continuous
-            else self._mask.copy(),
-            "maneuver_mask": self._mask.copy(),
+            "action_mask": np.zeros(0, bool) if self.scenario.action.continuous else mask.copy(),
+            "maneuver_mask": mask.copy(),
             "rewards": terms,
         }
         if safety.shield:
             # what the shield judged unsafe, for a learner that is to respect it where no shield
             # is (DQN's ``shield_margin``, PPO's ``shield_coef``): available maneuvers that
             # fail its checks, whether the shield masks or replaces them or only judges
-            info["unsafe_mask"] = self._unsafe.copy()
+            info["unsafe_mask"] = _array(self._unsafe).copy()
         if with_snapshot:
             info["snapshot"] = snapshot
         return info

@@ -52,6 +52,7 @@ unmasked policy (random, Stable-Baselines3) picks by :func:`fallback`, the post-
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -92,11 +93,15 @@ def _keeps_distance(gap_m: float, rear_mps: float, front_mps: float, config: Saf
     """The lane-change gap rule: ``lane_change_headway_s`` of time gap at the rear vehicle's
     speed, and with ``brake_decel_mps2`` RSS's safe distance: the rear one reacts for that
     headway, then brakes; the front one brakes at once, harder (``leader_decel_mps2``)."""
-    rear, front = max(rear_mps, 0.0), max(front_mps, 0.0)
+    # (max() written out here and below: the builtin's call cost more than these checks; each
+    # conditional makes max's own choice, the first argument unless the second is larger)
+    rear = 0.0 if rear_mps < 0.0 else rear_mps
+    front = 0.0 if front_mps < 0.0 else front_mps
     needed = config.min_gap_m + rear * config.lane_change_headway_s
     if config.brake_decel_mps2 > 0:
         stopping = rear**2 / (2.0 * config.brake_decel_mps2)
-        needed += max(0.0, stopping - front**2 / (2.0 * config.leader_decel_mps2))
+        margin = stopping - front**2 / (2.0 * config.leader_decel_mps2)
+        needed += margin if margin > 0.0 else 0.0  # max(0.0, margin)
     return gap_m >= needed
 
 
@@ -122,75 +127,87 @@ def safe_mask(
 
     Never empty: where nothing passes, the available longitudinal fallback stays (SLOWER,
     else IDLE), since braking is the best a behaviour planner can still ask for."""
-    # (plain Python bools over the five maneuvers, one array at the end: numpy's per-element
-    # reads and writes on a (5,) array cost more than the checks themselves)
-    available = [False] * N_MANEUVERS
-    for m in snapshot.available:
-        available[m] = True
+    return np.array(safe_maneuvers(snapshot, config, observation), dtype=bool)
+
+
+def available_flags(available: tuple[Maneuver, ...]) -> tuple[bool, ...]:
+    """Whether each of the five maneuvers is in ``available``, as a (5,) tuple (made once per
+    tuple of maneuvers: a snapshot offers one of a few)."""
+    flags = _FLAGS.get(available)
+    if flags is None:
+        flags = _FLAGS[available] = tuple(m in available for m in range(N_MANEUVERS))
+    return flags
+
+
+_FLAGS: dict[tuple[Maneuver, ...], tuple[bool, ...]] = {}
+
+_LANE_LEFT, _IDLE, _LANE_RIGHT, _FASTER, _SLOWER = Maneuver  # (an enum class's attribute lookup
+# goes through its metaclass's __getattr__ hook: read once, not in every check)
+_CHANGES = ((_LANE_LEFT, _LEFT), (_LANE_RIGHT, _RIGHT))  # each lane change and its leader's slot
+_KEEPS = (_IDLE, _FASTER, _SLOWER)
+
+
+def safe_maneuvers(
+    snapshot: TrafficSnapshot, config: SafetyConfig, observation: ObservationConfig
+) -> tuple[bool, ...]:
+    """:func:`safe_mask` as a (5,) tuple of bools (what the env keeps between decisions)."""
+    # (plain Python bools over the five maneuvers: numpy's per-element reads and writes on a
+    # (5,) array cost more than the checks themselves)
+    available = available_flags(snapshot.available)
     frame = observation.slot_frame
     slots = lane_neighbours(snapshot, observation.lane_width_m, observation.range_m, frame)
     speed = snapshot.ego.speed_mps
     own = slots[_OWN]
     leaders = (own, _route_leader_missed(snapshot, observation.lane_width_m, frame))
-
-    def keep_lane_at(v: float) -> bool:
-        return all(
-            _clear_ahead(leader, v, config)
-            and (leader is None or leader.gap_m >= config.min_gap_m + config.headway_s * v)
-            for leader in leaders
-        )
-
     passes = [False] * N_MANEUVERS
-    passes[Maneuver.IDLE] = keep_lane_at(speed)
-    passes[Maneuver.FASTER] = keep_lane_at(speed + config.faster_gain_mps)
-    passes[Maneuver.SLOWER] = True
-    for maneuver, lead in ((Maneuver.LANE_LEFT, _LEFT), (Maneuver.LANE_RIGHT, _RIGHT)):
+    passes[_IDLE] = _keeps_lane(leaders, speed, config)
+    passes[_FASTER] = _keeps_lane(leaders, speed + config.faster_gain_mps, config)
+    passes[_SLOWER] = True
+    for maneuver, lead in _CHANGES:
         passes[maneuver] = _clear_to_change(slots[lead], slots[lead + 1], speed, config)
     if config.watch_lane_beyond:  # they may change into the same lane now: judged as if there
         beyond = lanes_beyond(snapshot, observation.lane_width_m, observation.range_m, frame)
-        for maneuver, lead in ((Maneuver.LANE_LEFT, 0), (Maneuver.LANE_RIGHT, 2)):
+        for maneuver, lead in ((_LANE_LEFT, 0), (_LANE_RIGHT, 2)):
             if passes[maneuver]:
                 passes[maneuver] = _clear_to_change(beyond[lead], beyond[lead + 1], speed, config)
+    ways_out: tuple[tuple[Maneuver, int], ...] = ()
     if config.lane_end_m > 0:
         left, own_lane, right = snapshot.lanes_ahead
-        for maneuver, target, other in (
-            (Maneuver.LANE_LEFT, left, right),
-            (Maneuver.LANE_RIGHT, right, left),
-        ):
+        for maneuver, target, other in ((_LANE_LEFT, left, right), (_LANE_RIGHT, right, left)):
             if not (
                 target.continues
                 or target.distance_m > config.lane_end_m
                 or _toward_the_route(own_lane, target, other)
             ):
                 passes[maneuver] = False
-        for maneuver in _keeps_past_the_last_change(snapshot, available, config):
+        ways_out = _ways_out(snapshot)
+        for maneuver in _keeps_past_the_last_change(snapshot, available, config, ways_out):
             passes[maneuver] = False
     # Every maneuver but SLOWER keeps the target speed (FASTER raises it): the ego gets there,
-    # so that is the speed it must be able to stop from, or clear a line or a junction at.
+    # so that is the speed it must be able to stop from, or clear a line or a junction at. (The
+    # checks are pure functions of that speed: worked out once for the three that keep it.)
     keep_mps = snapshot.target_speed_mps
-    heading_for = (
-        (Maneuver.IDLE, keep_mps),
-        (Maneuver.LANE_LEFT, keep_mps),
-        (Maneuver.LANE_RIGHT, keep_mps),
-        (Maneuver.FASTER, keep_mps + config.faster_gain_mps),
-    )
-    if config.signal_decel_mps2 > 0 and snapshot.signal is not None:
-        for maneuver, target_mps in heading_for:
-            if not _signal_allows(snapshot.signal, speed, target_mps, config):
-                passes[maneuver] = False
-    if config.junction_gap_s > 0 and config.signal_decel_mps2 > 0 and snapshot.junction_foes:
-        for maneuver, target_mps in heading_for:
-            if not all(gives_way(foe, speed, target_mps, config) for foe in snapshot.junction_foes):
-                passes[maneuver] = False
-    if config.lane_end_m > 0 and _way_out_open(snapshot, available, passes, config):
-        for maneuver in (Maneuver.IDLE, Maneuver.FASTER, Maneuver.SLOWER):
+    faster_mps = keep_mps + config.faster_gain_mps
+    signal = snapshot.signal
+    if config.signal_decel_mps2 > 0 and signal is not None:
+        if not _signal_allows(signal, speed, keep_mps, config):
+            passes[_IDLE] = passes[_LANE_LEFT] = passes[_LANE_RIGHT] = False
+        if not _signal_allows(signal, speed, faster_mps, config):
+            passes[_FASTER] = False
+    foes = snapshot.junction_foes
+    if config.junction_gap_s > 0 and config.signal_decel_mps2 > 0 and foes:
+        if not _gives_way_to_all(foes, speed, keep_mps, config):
+            passes[_IDLE] = passes[_LANE_LEFT] = passes[_LANE_RIGHT] = False
+        if not _gives_way_to_all(foes, speed, faster_mps, config):
+            passes[_FASTER] = False
+    if ways_out and _way_out_open(snapshot, available, passes, config, ways_out):
+        for maneuver in _KEEPS:
             passes[maneuver] = False
     lowest = snapshot.lowest_speed_mps
     if config.trap_horizon_s > 0 and _trap_ahead(own, max(speed, lowest), lowest, config):
-        changes = ((Maneuver.LANE_LEFT, _LEFT), (Maneuver.LANE_RIGHT, _RIGHT))
         escapes = [
             maneuver
-            for maneuver, lead in changes
+            for maneuver, lead in _CHANGES
             if available[maneuver]
             and passes[maneuver]
             and not _trap_ahead(slots[lead], lowest, lowest, config)
@@ -199,17 +216,44 @@ def safe_mask(
             passes = [m in escapes for m in range(N_MANEUVERS)]
     mask = [a and p for a, p in zip(available, passes, strict=True)]
     if not any(mask):
-        for maneuver in (Maneuver.SLOWER, Maneuver.IDLE):
+        for maneuver in (_SLOWER, _IDLE):
             if available[maneuver]:
                 mask[maneuver] = True
                 break
         else:
-            mask = available
-    return np.array(mask, dtype=bool)
+            return available
+    return tuple(mask)
+
+
+def _gives_way_to_all(
+    foes: tuple[JunctionFoe, ...], speed_mps: float, target_mps: float, config: SafetyConfig
+) -> bool:
+    """``gives_way`` to each of ``foes`` (a loop: all() of a generator costs more)."""
+    for foe in foes:  # noqa: SIM110
+        if not gives_way(foe, speed_mps, target_mps, config):
+            return False
+    return True
+
+
+def _keeps_lane(
+    leaders: tuple[Neighbour | None, ...], speed_mps: float, config: SafetyConfig
+) -> bool:
+    """IDLE's and FASTER's check at ``speed_mps``: gap and time to collision to each leader, and
+    ``min_gap_m`` plus ``headway_s`` at that speed."""
+    for leader in leaders:
+        if leader is not None and not (
+            _clear_ahead(leader, speed_mps, config)
+            and leader.gap_m >= config.min_gap_m + config.headway_s * speed_mps
+        ):
+            return False
+    return True
 
 
 def _keeps_past_the_last_change(
-    snapshot: TrafficSnapshot, available: list[bool], config: SafetyConfig
+    snapshot: TrafficSnapshot,
+    available: tuple[bool, ...],
+    config: SafetyConfig,
+    ways_out: tuple[tuple[Maneuver, int], ...],
 ) -> tuple[Maneuver, ...]:
     """The keeps (IDLE, FASTER, SLOWER) that leave too little of an own lane that does not
     continue on the route to change into a lane beside it that does (one the ego may change to):
@@ -217,17 +261,14 @@ def _keeps_past_the_last_change(
     keep leads to (one more period in the lane, then one to change; three times where two
     changes are needed, and so on, :func:`_ways_out`). The lane-change check alone passed IDLE
     to the lane's end: a lane's end was the policy's to avoid."""
-    own = snapshot.lanes_ahead[1]
-    changes = min((n for m, n in _ways_out(snapshot) if available[m]), default=0)
+    changes = min([n for m, n in ways_out if available[m]], default=0)  # (ways_out: _ways_out's)
     if changes == 0:
         return ()
+    own = snapshot.lanes_ahead[1]
     speed = snapshot.ego.speed_mps
-    keep = max(speed, snapshot.target_speed_mps)
-    leads_to = (
-        (Maneuver.IDLE, keep),
-        (Maneuver.FASTER, keep + config.faster_gain_mps),
-        (Maneuver.SLOWER, speed),
-    )
+    target = snapshot.target_speed_mps
+    keep = target if target > speed else speed  # max(speed, target)
+    leads_to = ((_IDLE, keep), (_FASTER, keep + config.faster_gain_mps), (_SLOWER, speed))
     return tuple(
         maneuver
         for maneuver, mps in leads_to
@@ -236,7 +277,11 @@ def _keeps_past_the_last_change(
 
 
 def _way_out_open(
-    snapshot: TrafficSnapshot, available: list[bool], passes: list[bool], config: SafetyConfig
+    snapshot: TrafficSnapshot,
+    available: tuple[bool, ...],
+    passes: list[bool],
+    config: SafetyConfig,
+    ways_out: tuple[tuple[Maneuver, int], ...],
 ) -> bool:
     """Whether the ego, in an own lane that does not continue on the route, is nearer its end
     than the last chance at the lane's speed limit (``min_gap_m`` plus twice ``lane_keep_s``
@@ -247,9 +292,9 @@ def _way_out_open(
     fails a check leaves the keeps alone (no change into an unsafe gap, or off a red line)."""
     own = snapshot.lanes_ahead[1]
     limit_m = snapshot.speed_limit_mps * config.lane_keep_s
-    return any(
+    return any(  # (ways_out: _ways_out's)
         available[m] and passes[m] and own.distance_m < config.min_gap_m + (1 + changes) * limit_m
-        for m, changes in _ways_out(snapshot)
+        for m, changes in ways_out
     )
 
 
@@ -262,10 +307,7 @@ def _ways_out(snapshot: TrafficSnapshot) -> tuple[tuple[Maneuver, int], ...]:
     if not own.present or own.continues:
         return ()
     found = []
-    for maneuver, target, other in (
-        (Maneuver.LANE_LEFT, left, right),
-        (Maneuver.LANE_RIGHT, right, left),
-    ):
+    for maneuver, target, other in ((_LANE_LEFT, left, right), (_LANE_RIGHT, right, left)):
         if target.present and target.continues:
             found.append((maneuver, 1))
         elif _toward_the_route(own, target, other):
@@ -308,7 +350,8 @@ def _route_leader_missed(
             if frame.dx[index] > 0 and lane_offset(frame.dy[index], lane_width_m) == 0:
                 return None
             break
-    return Neighbour(max(leader.gap_m, 0.0), leader.speed_mps)
+    gap = leader.gap_m
+    return Neighbour(0.0 if gap < 0.0 else gap, leader.speed_mps)  # max(gap, 0.0)
 
 
 def _trap_ahead(
@@ -343,9 +386,10 @@ def _signal_allows(
     the line before red (``red_in_s``). Green with a red to come: it must cross before that
     red, or else still be able to stop; so the ego does not drive into the yellow's dilemma
     (too near to stop, too far to cross in time)."""
-    if max(speed_mps, target_mps) <= 1e-6:
+    top_mps = target_mps if target_mps > speed_mps else speed_mps  # max(speed_mps, target_mps)
+    if top_mps <= 1e-6:
         return True  # standing, and staying: it crosses nothing (even within the margin)
-    can_stop_later = signal.distance_m >= _stopping_m(max(speed_mps, target_mps), config)
+    can_stop_later = signal.distance_m >= _stopping_m(top_mps, config)
     if signal.state == "red" or (signal.state == "yield" and config.yield_green == "stop"):
         return can_stop_later
     if signal.state == "yellow":
@@ -368,10 +412,12 @@ def gives_way(foe: JunctionFoe, speed_mps: float, target_mps: float, config: Saf
         return True  # it gives way to the ego (or neither must: a merge it has not reached)
     if foe.ego_distance_m <= 0:
         return True  # the ego is in the conflict area (or past it): braking there helps nobody
-    if max(speed_mps, target_mps) <= 1e-6:
+    top_mps = target_mps if target_mps > speed_mps else speed_mps  # max(speed_mps, target_mps)
+    if top_mps <= 1e-6:
         return True  # standing, and staying
-    foe_mps = max(foe.foe_speed_mps, 0.0)
-    foe_arrives_s = max(foe.foe_distance_m, 0.0) / foe_mps if foe_mps > 1e-6 else math.inf
+    foe_mps = 0.0 if foe.foe_speed_mps < 0.0 else foe.foe_speed_mps  # max(..., 0.0)
+    foe_m = 0.0 if foe.foe_distance_m < 0.0 else foe.foe_distance_m
+    foe_arrives_s = foe_m / foe_mps if foe_mps > 1e-6 else math.inf
     if foe.foe_distance_m <= 0 or foe_mps > 1e-6:
         foe_leaves_s = foe.foe_exit_m / foe_mps if foe_mps > 1e-6 else math.inf
     else:
@@ -381,7 +427,7 @@ def gives_way(foe: JunctionFoe, speed_mps: float, target_mps: float, config: Saf
     ego_arrives_s = _time_to_line_s(foe.ego_distance_m, speed_mps, target_mps, config)
     if ego_leaves_s + gap <= foe_arrives_s or ego_arrives_s >= foe_leaves_s + gap:
         return True
-    return foe.ego_distance_m >= _stopping_m(max(speed_mps, target_mps), config)
+    return foe.ego_distance_m >= _stopping_m(top_mps, config)
 
 
 def _time_to_line_s(
@@ -392,7 +438,8 @@ def _time_to_line_s(
     would stop first)."""
     if distance_m <= 0:
         return 0.0  # there already (the ego's front is past the line or in the area)
-    v0, v1 = max(speed_mps, 0.0), max(target_mps, 0.0)
+    v0 = 0.0 if speed_mps < 0.0 else speed_mps  # max(speed_mps, 0.0)
+    v1 = 0.0 if target_mps < 0.0 else target_mps
     if v1 <= v0:
         return distance_m / v1 if v1 > 1e-6 else math.inf
     accel = config.signal_accel_mps2
@@ -402,10 +449,10 @@ def _time_to_line_s(
     return (v1 - v0) / accel + (distance_m - ramp_m) / v1
 
 
-def fallback(mask: np.ndarray) -> Maneuver:
+def fallback(mask: np.ndarray | Sequence[bool]) -> Maneuver:
     """What the shield does instead of a maneuver outside ``mask``: brake, else keep going,
     else the first passing lane change."""
-    for maneuver in (Maneuver.SLOWER, Maneuver.IDLE, Maneuver.LANE_LEFT, Maneuver.LANE_RIGHT):
+    for maneuver in (_SLOWER, _IDLE, _LANE_LEFT, _LANE_RIGHT):
         if mask[maneuver]:
             return maneuver
     return Maneuver(int(np.flatnonzero(mask)[0]))
