@@ -90,14 +90,16 @@ def ahead_in_lane(
         return _last_ahead[0][2]
     ego = snapshot.ego
     cos_e, sin_e = math.cos(ego.heading_rad), math.sin(ego.heading_rad)
+    ex, ey, ego_length_m = ego.x_m, ego.y_m, ego.length_m
     found = []
     for other in snapshot.others:
-        rx, ry = other.x_m - ego.x_m, other.y_m - ego.y_m
+        rx, ry = other.x_m - ex, other.y_m - ey
         dx = rx * cos_e + ry * sin_e
         dy = -rx * sin_e + ry * cos_e
         if dx <= 0.0 or abs(dy) > half_lane_m:
             continue
-        found.append((max(dx - (ego.length_m + other.length_m) / 2.0, 0.0), other))
+        gap = dx - (ego_length_m + other.length_m) / 2.0
+        found.append((0.0 if gap < 0.0 else gap, other))  # max(gap, 0.0), written out
     ahead = tuple(found)
     _last_ahead[:] = [(snapshot, half_lane_m, ahead)]
     return ahead
@@ -113,7 +115,9 @@ def time_to_collision_s(snapshot: TrafficSnapshot, half_lane_m: float = 2.0) -> 
     for gap, other in ahead_in_lane(snapshot, half_lane_m):
         closing = ego.speed_mps - other.speed_mps * math.cos(other.heading_rad - ego.heading_rad)
         if closing > 1e-6:
-            best = min(best, gap / closing)
+            ttc_s = gap / closing
+            if ttc_s < best:  # min(best, ttc_s), written out
+                best = ttc_s
     return best
 
 

@@ -58,6 +58,8 @@ NOT_INFRACTIONS = (Outcome.COLLISION, Outcome.JUNCTION_CONTACT)
 
 def infractions(snapshot: TrafficSnapshot, stalled: bool) -> tuple[Outcome, ...]:
     """Everything that went wrong in the period that led to ``snapshot``, worst first."""
+    if not (snapshot.crashed or snapshot.events or snapshot.ran_red_light or snapshot.off_road):
+        return (Outcome.STALLED,) if stalled else ()  # (most periods: nothing to look through)
     found = []
     if snapshot.crashed:
         found.append(Outcome.COLLISION)

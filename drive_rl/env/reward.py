@@ -42,18 +42,21 @@ def reward_terms(
     outcomes), 0 here."""
     ego = snapshot.ego
     lo, hi = config.speed_range_mps
-    forward_speed = ego.speed_mps * np.cos(ego.heading_rad - snapshot.lane_heading_rad)
-    progress = (snapshot.distance_m - previous.distance_m) / max(hi * decision_period_s, 1e-9)
+    # (numpy's cos, the arithmetic on Python floats: the same IEEE operations as on its scalar)
+    forward_speed = ego.speed_mps * float(np.cos(ego.heading_rad - snapshot.lane_heading_rad))
+    # (max() written out: the first argument unless the second is larger, as the builtin picks)
+    period_m = hi * decision_period_s
+    progress = (snapshot.distance_m - previous.distance_m) / (1e-9 if period_m < 1e-9 else period_m)
+    lanes = snapshot.lane_count - 1
+    over_mps = ego.speed_mps - snapshot.speed_limit_mps
     return {
         "collision": float(snapshot.crashed),
-        "high_speed": _unit(float((forward_speed - lo) / (hi - lo))),
-        "right_lane": ego.lane_index / max(snapshot.lane_count - 1, 1),
+        "high_speed": _unit((forward_speed - lo) / (hi - lo)),
+        "right_lane": ego.lane_index / (1 if lanes < 1 else lanes),
         "lane_change": float(snapshot.lane_changed),
         "progress": _unit(progress),
         "infraction": 0.0,
-        "overspeed": _unit(
-            max(ego.speed_mps - snapshot.speed_limit_mps, 0.0) / config.overspeed_mps
-        ),
+        "overspeed": _unit((0.0 if over_mps < 0.0 else over_mps) / config.overspeed_mps),
         "short_headway": _short_headway(snapshot, config.short_headway_s),
         "discomfort": _discomfort(ego.acceleration_mps2, previous, decision_period_s),
         "standing": _standing(snapshot, config.standing_mps, config.standing_free_m),
@@ -78,7 +81,13 @@ def _short_headway(snapshot: TrafficSnapshot, headway_s: float, half_lane_m: flo
     ego = snapshot.ego
     if ego.speed_mps <= 0.1:
         return 0.0
-    nearest = min((gap for gap, _ in ahead_in_lane(snapshot, half_lane_m)), default=math.inf)
+    ahead = ahead_in_lane(snapshot, half_lane_m)
+    if not ahead:
+        return 0.0
+    nearest = ahead[0][0]
+    for gap, _ in ahead:
+        if gap < nearest:  # (min() written out: the first of the smallest, NaN kept as it keeps it)
+            nearest = gap
     if not math.isfinite(nearest):
         return 0.0
     return _unit(1.0 - nearest / (ego.speed_mps * headway_s))
@@ -112,12 +121,15 @@ def _standing(snapshot: TrafficSnapshot, standing_mps: float, free_m: float) -> 
 
 def _unit(value: float) -> float:
     """``value`` clipped to [0, 1] (NaN stays NaN, as with np.clip)."""
-    return min(max(value, 0.0), 1.0)
+    value = 0.0 if value < 0.0 else value  # min(max(value, 0.0), 1.0), without the builtins' calls
+    return 1.0 if value > 1.0 else value
 
 
 def total_reward(terms: dict[str, float], config: RewardConfig, *, on_road: bool) -> float:
     weights, worst, best = _weighting(config)
-    reward = sum(weight * terms[name] for name, weight in weights)
+    reward: float = 0  # sum() of the weighted terms, written out (the same additions, in order)
+    for name, weight in weights:
+        reward += weight * terms[name]
     if config.normalize and best > worst:
         reward = (reward - worst) / (best - worst)
     return float(reward) * float(on_road)
