@@ -88,6 +88,39 @@ def main_cli(
     return subprocess.CompletedProcess(["drive-rl", *args], code, out.getvalue(), err.getvalue())
 
 
+# About the seconds each file's tests take (default run, slow run; from the CPU seconds and wall
+# times of 2026-12-21's runs), for the order below: only the order matters. Under ``--dist
+# loadfile`` (with ``--no-loadscope-reorder``, pyproject.toml) a worker takes the next file in
+# the collection's order when it is done with one: the longest files first leave the short ones
+# to fill the end, where pytest-xdist's own order (by number of tests) left the longest for last.
+# A file not listed runs after these, in its usual order.
+FILE_SECONDS = {
+    "test_ray.py": (35, 50), "test_training.py": (35, 27), "test_viz_screenshot.py": (29, 0),
+    "test_highway_env.py": (29, 33), "test_a3c.py": (29, 0), "test_bad_inputs.py": (20, 0),
+    "test_sumo_cli.py": (17, 0), "test_actor_critic.py": (17, 0), "test_faults.py": (16, 15),
+    "test_stagger.py": (15, 5), "test_sumo.py": (15, 0), "test_benchmark.py": (13, 0),
+    "test_rollouts.py": (13, 5), "test_tools.py": (12, 60), "test_generated.py": (11, 0),
+    "test_stop_during_eval.py": (11, 20), "test_safety.py": (10, 0), "test_viz_train.py": (8, 0),
+    "test_viz_recording.py": (7, 0), "test_dqn.py": (7, 0), "test_ddpg.py": (6, 6),
+    "test_tools_sumo.py": (0, 50), "test_score.py": (0, 69), "test_sweep.py": (1, 36),
+}  # fmt: skip
+
+
+@pytest.hookimpl(trylast=True)  # after ``-m`` has deselected
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """The selected tests' files, longest first (:data:`FILE_SECONDS`); a file's own order kept."""
+    slow: dict[str, set[bool]] = {}
+    for item in items:
+        slow.setdefault(item.path.name, set()).add(item.get_closest_marker("slow") is not None)
+
+    def seconds(item: pytest.Item) -> float:
+        default_s, slow_s = FILE_SECONDS.get(item.path.name, (0, 0))
+        kinds = slow[item.path.name]
+        return default_s * (False in kinds) + slow_s * (True in kinds)
+
+    items.sort(key=lambda item: -seconds(item))
+
+
 @pytest.fixture
 def cli():
     """The CLI in a subprocess (:func:`run_cli`)."""

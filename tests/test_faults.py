@@ -93,7 +93,10 @@ def straight_dqn(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list[d
     return root / "run", _train(str(scenario), "dqn", AGENTS["dqn"], root / "run", 2, None)
 
 
-@pytest.mark.parametrize("agent", ["dqn", "ppo"])
+@pytest.mark.parametrize(
+    "agent",
+    ["dqn", pytest.param("ppo", marks=pytest.mark.slow)],  # ppo: two runs of its own
+)
 def test_a_killed_worker_is_replaced_and_the_run_is_unchanged(
     agent: str,
     short_scenario: Path,

@@ -120,9 +120,11 @@ def _head_command(port: int, common: list[str]) -> list[str]:
     return [*head, "--include-dashboard", "false", *common]
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def ray_cluster() -> Iterator[str]:
-    """A head and a second node on 127.0.0.1, one CPU each; the driver connected.
+    """A head and a second node on 127.0.0.1, one CPU each; the driver connected. This module's
+    (its tests that start no cluster of their own come before the ones that use it): stopped at
+    the module's end, not left idling beside every later file of the worker (as a session's was).
 
     As on a fresh machine (docs/cluster.md): ``ray get-auth-token --generate`` makes the token,
     here under a temporary HOME, never the user's; the nodes and this driver read it through
@@ -161,6 +163,142 @@ def ray_cluster() -> Iterator[str]:
                 os.environ.pop(key, None)
             else:
                 os.environ[key] = value
+
+
+_HELD_UP = """
+import socket, sys, time
+from drive_rl.training import ray_cluster
+ray_cluster.HEAD_WATCH_S, ray_cluster.HEAD_STOP_WITHIN_S = 0.2, 1.0
+head = socket.create_server(("127.0.0.1", 0))
+address = f"127.0.0.1:{head.getsockname()[1]}"
+ray_cluster.start_head_watch(address, connected=lambda: True)
+time.sleep(0.6)  # the head answers: nothing happens
+print("answered", flush=True)
+head.close()  # the head lost
+if sys.argv[1] == "printed":  # the main thread stops the run in its line, as train does
+    time.sleep(1.0)
+    try:
+        ray_cluster.raise_if_head_lost()
+    except Exception as error:
+        print(f"drive-rl: error: {error}", file=sys.stderr, flush=True)
+        from drive_rl.errors import ONE_LINE_PRINTED
+        ONE_LINE_PRINTED.set()
+    time.sleep(2.0)  # past the watch's 1 s: it must not end the process
+    sys.exit(5)
+time.sleep(60)  # held up where no check of the pool runs (a call into Ray, say)
+"""
+
+
+@pytest.mark.parametrize("main_thread", ["held_up", "printed"])
+def test_the_head_watch_ends_a_held_up_run_in_one_line(main_thread: str) -> None:
+    """The head's watch thread (``ray_cluster._watch_head``) against a real TCP listener that
+    stops listening, as a killed head's GCS port does: a main thread held up anywhere is ended
+    within ``HEAD_STOP_WITHIN_S`` with the one line and exit code 2 (Ray's core worker would end
+    it 60 s after the loss with exit code 1: once seen in CI); a main thread that stops the run
+    in its line itself is left to exit as it does, and the line is not printed twice."""
+    done = subprocess.run(
+        [sys.executable, "-c", _HELD_UP, main_thread], capture_output=True, text=True, timeout=50
+    )
+    lines = done.stderr.strip().splitlines()
+    assert done.stdout.split() == ["answered"], done.stdout
+    assert len(lines) == 1 and lines[0].startswith(
+        "drive-rl: error: --ray: the Ray head 127.0.0.1:"
+    )
+    assert "does not answer" in lines[0], done.stderr
+    assert done.returncode == (2 if main_thread == "held_up" else 5)
+
+
+_PRIVATE = """
+import json, os, pathlib
+from drive_rl.training import ray_cluster
+ray_cluster.connect(None)
+import ray
+
+@ray.remote(num_cpus=0)
+def where():
+    return ray.util.get_node_ip_address()
+
+node = ray.nodes()[0]
+ports = {
+    int(ray.get_runtime_context().gcs_address.rpartition(":")[2]),
+    node["NodeManagerPort"], node["ObjectManagerPort"],
+}
+listening = {}
+for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+    for row in pathlib.Path(table).read_text().splitlines()[1:]:
+        local, state = row.split()[1], row.split()[3]
+        host, port = local.split(":")
+        if state == "0A" and int(port, 16) in ports:
+            listening.setdefault(int(port, 16), []).append(host)
+print(json.dumps({
+    "gcs": ray.get_runtime_context().gcs_address, "task": ray.get(where.remote()),
+    "listening": listening, "folder": str(pathlib.Path(os.environ["RAY_AUTH_TOKEN_PATH"]).parent),
+}))
+"""
+_LOOPBACK = {"0100007F", "0000000000000000FFFF00000100007F", "00000000000000000000000001000000"}
+
+
+def test_a_private_cluster_is_on_loopback_only_and_leaves_nothing(tmp_path: Path) -> None:
+    """``--ray`` with no address (``ray_cluster.connect(None)``) on a fresh machine: Ray's own
+    servers (GCS, raylet, object manager) listen on 127.0.0.1 only and a task runs on a node
+    named 127.0.0.1 (before, the machine's own address, listening on every interface); no token
+    is written into the home, and the cluster's folder is gone after the process exits."""
+    home = tmp_path / "home"
+    home.mkdir()
+    env = {k: v for k, v in os.environ.items() if not k.startswith("RAY_")} | {"HOME": str(home)}
+    done = subprocess.run(
+        [sys.executable, "-c", _PRIVATE], capture_output=True, text=True, timeout=120, env=env
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    seen = json.loads(done.stdout.strip().splitlines()[-1])
+    assert seen["gcs"].startswith("127.0.0.1:") and seen["task"] == "127.0.0.1", seen
+    assert len(seen["listening"]) == 3, seen
+    assert all(set(hosts) <= _LOOPBACK for hosts in seen["listening"].values()), seen
+    assert not (home / ".ray").exists() and not Path(seen["folder"]).exists()
+
+
+@pytest.mark.slow  # 50-70 s: a head of its own started, killed under a run, the run resumed
+def test_a_head_lost_mid_run_stops_it_in_one_line_and_it_resumes(tmp_path: Path) -> None:
+    """``drive-rl train --ray HOST:PORT``, then the head's whole node killed (GCS, raylet, the
+    actors). Before, Ray's core worker ended the trainer 60 s later with a C++ log line and
+    exit code 1; now the pool sees the head gone (an actor lost, or a wait past 5 s), the run
+    stops in one line, and its last checkpoint resumes on local workers."""
+    from conftest import run_cli, write_short_scenario
+
+    scenario = write_short_scenario(tmp_path)
+    folder = Path(tempfile.mkdtemp(prefix="drive-rl-ray-"))
+    env = _token_env(folder)
+    port = _free_port()
+    common = ["--num-cpus", "2", "--disable-usage-stats", "--temp-dir", str(folder)]
+    head = _ray_node(_head_command(port, common), env, folder / "head.log")
+    run = tmp_path / "run"
+    train = None
+    try:
+        args = ["train", "--scenario", str(scenario), "--agent", "dqn", "--envs", "2"]
+        args += ["--steps", "400", "--checkpoint-every", "50", "--eval-every", "0"]
+        args += ["--record-every", "0", "--ray", f"127.0.0.1:{port}", "--out", str(run)]
+        train = subprocess.Popen(
+            [sys.executable, "-m", "drive_rl", *args], env=env, stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE, text=True,
+        )  # fmt: skip
+        deadline = time.monotonic() + 120
+        while not (run / "checkpoints" / "step-100.pt").exists():
+            assert train.poll() is None and time.monotonic() < deadline, "no checkpoint"
+            time.sleep(0.2)
+        os.killpg(head.pid, signal.SIGKILL)
+        _, err = train.communicate(timeout=90)
+        lines = err.strip().splitlines()
+        assert train.returncode == 2 and "Traceback" not in err, err[-2000:]
+        assert lines[-1].startswith(f"drive-rl: error: --ray: the Ray head 127.0.0.1:{port} "), err
+    finally:
+        if train is not None and train.poll() is None:
+            train.kill()
+        _stop(head)
+        _remove(folder, [head])
+    done = run_cli("train", "--resume", str(run), cwd=tmp_path)  # on local workers
+    assert done.returncode == 0, done.stderr[-2000:]
+    records = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    assert max(r["step"] for r in records if r["kind"] == "episode") >= 395
 
 
 class KillActor:
@@ -411,139 +549,3 @@ def test_a_hung_actor_is_replaced_after_the_wait_limit_and_a_back_off(
     finally:
         local.close()
     assert np.array_equal(obs, local_obs) and np.array_equal(rewards, local_rewards)
-
-
-@pytest.mark.slow  # 50-70 s: a head of its own started, killed under a run, the run resumed
-def test_a_head_lost_mid_run_stops_it_in_one_line_and_it_resumes(tmp_path: Path) -> None:
-    """``drive-rl train --ray HOST:PORT``, then the head's whole node killed (GCS, raylet, the
-    actors). Before, Ray's core worker ended the trainer 60 s later with a C++ log line and
-    exit code 1; now the pool sees the head gone (an actor lost, or a wait past 5 s), the run
-    stops in one line, and its last checkpoint resumes on local workers."""
-    from conftest import run_cli, write_short_scenario
-
-    scenario = write_short_scenario(tmp_path)
-    folder = Path(tempfile.mkdtemp(prefix="drive-rl-ray-"))
-    env = _token_env(folder)
-    port = _free_port()
-    common = ["--num-cpus", "2", "--disable-usage-stats", "--temp-dir", str(folder)]
-    head = _ray_node(_head_command(port, common), env, folder / "head.log")
-    run = tmp_path / "run"
-    train = None
-    try:
-        args = ["train", "--scenario", str(scenario), "--agent", "dqn", "--envs", "2"]
-        args += ["--steps", "400", "--checkpoint-every", "50", "--eval-every", "0"]
-        args += ["--record-every", "0", "--ray", f"127.0.0.1:{port}", "--out", str(run)]
-        train = subprocess.Popen(
-            [sys.executable, "-m", "drive_rl", *args], env=env, stdout=subprocess.DEVNULL,
-            stderr=subprocess.PIPE, text=True,
-        )  # fmt: skip
-        deadline = time.monotonic() + 120
-        while not (run / "checkpoints" / "step-100.pt").exists():
-            assert train.poll() is None and time.monotonic() < deadline, "no checkpoint"
-            time.sleep(0.2)
-        os.killpg(head.pid, signal.SIGKILL)
-        _, err = train.communicate(timeout=90)
-        lines = err.strip().splitlines()
-        assert train.returncode == 2 and "Traceback" not in err, err[-2000:]
-        assert lines[-1].startswith(f"drive-rl: error: --ray: the Ray head 127.0.0.1:{port} "), err
-    finally:
-        if train is not None and train.poll() is None:
-            train.kill()
-        _stop(head)
-        _remove(folder, [head])
-    done = run_cli("train", "--resume", str(run), cwd=tmp_path)  # on local workers
-    assert done.returncode == 0, done.stderr[-2000:]
-    records = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
-    assert max(r["step"] for r in records if r["kind"] == "episode") >= 395
-
-
-_HELD_UP = """
-import socket, sys, time
-from drive_rl.training import ray_cluster
-ray_cluster.HEAD_WATCH_S, ray_cluster.HEAD_STOP_WITHIN_S = 0.2, 1.0
-head = socket.create_server(("127.0.0.1", 0))
-address = f"127.0.0.1:{head.getsockname()[1]}"
-ray_cluster.start_head_watch(address, connected=lambda: True)
-time.sleep(0.6)  # the head answers: nothing happens
-print("answered", flush=True)
-head.close()  # the head lost
-if sys.argv[1] == "printed":  # the main thread stops the run in its line, as train does
-    time.sleep(1.0)
-    try:
-        ray_cluster.raise_if_head_lost()
-    except Exception as error:
-        print(f"drive-rl: error: {error}", file=sys.stderr, flush=True)
-        from drive_rl.errors import ONE_LINE_PRINTED
-        ONE_LINE_PRINTED.set()
-    time.sleep(2.0)  # past the watch's 1 s: it must not end the process
-    sys.exit(5)
-time.sleep(60)  # held up where no check of the pool runs (a call into Ray, say)
-"""
-
-
-@pytest.mark.parametrize("main_thread", ["held_up", "printed"])
-def test_the_head_watch_ends_a_held_up_run_in_one_line(main_thread: str) -> None:
-    """The head's watch thread (``ray_cluster._watch_head``) against a real TCP listener that
-    stops listening, as a killed head's GCS port does: a main thread held up anywhere is ended
-    within ``HEAD_STOP_WITHIN_S`` with the one line and exit code 2 (Ray's core worker would end
-    it 60 s after the loss with exit code 1: once seen in CI); a main thread that stops the run
-    in its line itself is left to exit as it does, and the line is not printed twice."""
-    done = subprocess.run(
-        [sys.executable, "-c", _HELD_UP, main_thread], capture_output=True, text=True, timeout=50
-    )
-    lines = done.stderr.strip().splitlines()
-    assert done.stdout.split() == ["answered"], done.stdout
-    assert len(lines) == 1 and lines[0].startswith(
-        "drive-rl: error: --ray: the Ray head 127.0.0.1:"
-    )
-    assert "does not answer" in lines[0], done.stderr
-    assert done.returncode == (2 if main_thread == "held_up" else 5)
-
-
-_PRIVATE = """
-import json, os, pathlib
-from drive_rl.training import ray_cluster
-ray_cluster.connect(None)
-import ray
-
-@ray.remote(num_cpus=0)
-def where():
-    return ray.util.get_node_ip_address()
-
-node = ray.nodes()[0]
-ports = {
-    int(ray.get_runtime_context().gcs_address.rpartition(":")[2]),
-    node["NodeManagerPort"], node["ObjectManagerPort"],
-}
-listening = {}
-for table in ("/proc/net/tcp", "/proc/net/tcp6"):
-    for row in pathlib.Path(table).read_text().splitlines()[1:]:
-        local, state = row.split()[1], row.split()[3]
-        host, port = local.split(":")
-        if state == "0A" and int(port, 16) in ports:
-            listening.setdefault(int(port, 16), []).append(host)
-print(json.dumps({
-    "gcs": ray.get_runtime_context().gcs_address, "task": ray.get(where.remote()),
-    "listening": listening, "folder": str(pathlib.Path(os.environ["RAY_AUTH_TOKEN_PATH"]).parent),
-}))
-"""
-_LOOPBACK = {"0100007F", "0000000000000000FFFF00000100007F", "00000000000000000000000001000000"}
-
-
-def test_a_private_cluster_is_on_loopback_only_and_leaves_nothing(tmp_path: Path) -> None:
-    """``--ray`` with no address (``ray_cluster.connect(None)``) on a fresh machine: Ray's own
-    servers (GCS, raylet, object manager) listen on 127.0.0.1 only and a task runs on a node
-    named 127.0.0.1 (before, the machine's own address, listening on every interface); no token
-    is written into the home, and the cluster's folder is gone after the process exits."""
-    home = tmp_path / "home"
-    home.mkdir()
-    env = {k: v for k, v in os.environ.items() if not k.startswith("RAY_")} | {"HOME": str(home)}
-    done = subprocess.run(
-        [sys.executable, "-c", _PRIVATE], capture_output=True, text=True, timeout=120, env=env
-    )
-    assert done.returncode == 0, done.stderr[-2000:]
-    seen = json.loads(done.stdout.strip().splitlines()[-1])
-    assert seen["gcs"].startswith("127.0.0.1:") and seen["task"] == "127.0.0.1", seen
-    assert len(seen["listening"]) == 3, seen
-    assert all(set(hosts) <= _LOOPBACK for hosts in seen["listening"].values()), seen
-    assert not (home / ".ray").exists() and not Path(seen["folder"]).exists()

@@ -153,7 +153,7 @@ def test_each_rollout_is_acted_by_its_own_policy_in_full_width_steps(short_scena
         # a budget no multiple of 2 envs: whole steps, 10 decisions, 5 steps into a rollout of
         # 8; then at a rollout's end (16): updated, the next rollout's uniforms drawn
         pytest.param("ppo", (9, 16), id="ppo-9-16"),
-        pytest.param("a2c", (7,), id="a2c-7"),
+        pytest.param("a2c", (7,), id="a2c-7", marks=pytest.mark.slow),  # ppo-9-16 stops more
     ],
 )
 def test_resume_anywhere_equals_an_unbroken_run(

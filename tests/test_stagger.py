@@ -202,6 +202,7 @@ def test_resets_sent_with_the_steps_change_nothing(
     _assert_same_recordings(planned, awaited)
 
 
+@pytest.mark.slow  # the same on a mix: the case above is in the default run
 def test_resets_sent_with_the_steps_on_maps_change_nothing(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:

@@ -73,7 +73,16 @@ def _records(run_dir: Path, kind: str) -> list[dict[str, Any]]:
     return [r for r in map(json.loads, lines) if r["kind"] == kind]
 
 
-@pytest.mark.parametrize("agent, envs", [("dqn", 1), ("dqn", 2), ("a3c", 1)])
+@pytest.mark.parametrize(
+    "agent, envs",
+    # the two-env schedule's and A3C's drivers in the slow run (a process and a training each):
+    # the one loop's in the default run
+    [
+        ("dqn", 1),
+        pytest.param("dqn", 2, marks=pytest.mark.slow),
+        pytest.param("a3c", 1, marks=pytest.mark.slow),
+    ],
+)
 def test_a_stop_during_the_final_evaluation_keeps_the_budget_and_resume_only_evaluates(
     short_scenario: Path, tmp_path: Path, agent: str, envs: int
 ) -> None:

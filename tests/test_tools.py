@@ -1,8 +1,8 @@
 """The benchmarks in tools/ still run (not their timings: those belong in closing notes).
 
 Each runs as its ``__main__`` with the command line a user gives it and the smallest budget it
-accepts, in this process (``runpy``: no process start and imports per tool); bench_sumo, which
-compares processes, as a subprocess."""
+accepts, in this process (``runpy``: no process start and imports per tool); the SUMO ones,
+which compare processes, as subprocesses (tests/test_tools_sumo.py)."""
 
 from __future__ import annotations
 
@@ -53,46 +53,6 @@ def test_bench_env_runs() -> None:
 def test_bench_recording_runs() -> None:
     out = _run(str(TOOLS / "bench_recording.py"), "--episodes", "1", "--rounds", "1")
     assert "every=1" in out and "sumo-highway" in out
-
-
-@pytest.mark.slow  # 9 s
-def test_bench_sumo_runs() -> None:
-    out = _run(
-        str(TOOLS / "bench_sumo.py"),
-        "--decisions",
-        "10",
-        "--runs",
-        "1",
-        "--scenario",
-        "sumo-highway",
-        "--replay",
-    )
-    assert "DrivingEnv" in out and "AsyncVectorEnv 2 envs" in out and "training pool" in out
-    assert "replaying the env's maneuvers" in out and "the chunks' lockstep allows" in out
-    assert "the same work as the 1 worker's" in out and "beside a second such process" in out
-
-
-@pytest.mark.slow  # a whole training command, three times
-def test_bench_sumo_train_runs_the_command_and_compares_its_metrics() -> None:
-    out = _run(
-        str(TOOLS / "bench_sumo_train.py"),
-        *("--scenario", "sumo-highway", "--envs", "1", "--steps", "20"),
-    )
-    assert "decisions/s" in out and "metrics.jsonl identical across the runs" in out
-    assert "ms a decision: the parent" in out and "workers" in out
-
-
-@pytest.mark.slow  # 27 s at load 10
-def test_bench_sumo_resets_pairs_the_same_episodes() -> None:
-    out = _run(
-        str(TOOLS / "bench_sumo_resets.py"),
-        *("--warmup-s", "20", "--runs", "2", "--resets", "2"),
-        *("--decisions", "20", "--episode-decisions", "8"),
-    )
-    # both sides played the env's episodes (20 decisions, reset after 8: 2 resets), paired,
-    # the second run with the raw loop first in each pair (its episodes known from the first)
-    assert "the same 2 resets and 20 decisions on both sides" in out and "per CPU-second" in out
-    assert "the raw loop in 2, 4, ...: " in out
 
 
 def test_profile_sumo_names_where_a_decision_goes() -> None:

@@ -235,7 +235,8 @@ def _resume_in_process(run_dir: Path, steps: int) -> None:
     "sig, envs, group",
     # the cases that differ: SIGTERM to the process alone (one handler serves both signals),
     # and Ctrl-C in a terminal, which reaches the workers too (group)
-    [(signal.SIGTERM, 1, False), (signal.SIGINT, 2, True)],
+    # (the group's case slow: a group's SIGTERM to 2 envs is also in the default run, below)
+    [(signal.SIGTERM, 1, False), pytest.param(signal.SIGINT, 2, True, marks=pytest.mark.slow)],
 )
 def test_signal_during_cli_train_leaves_a_checkpoint_that_resumes(
     short_scenario: Path, tmp_path: Path, sig: signal.Signals, envs: int, group: bool

@@ -1,0 +1,49 @@
+"""The SUMO benchmarks in tools/ still run (not their timings), each as the subprocess a user
+starts: they compare fresh processes. A file of their own beside tests/test_tools.py, so that
+the two run side by side under ``--dist loadfile`` (together they were the slow run's longest
+file)."""
+
+from __future__ import annotations
+
+import pytest
+from test_tools import TOOLS, _run
+
+
+@pytest.mark.slow  # 9 s
+def test_bench_sumo_runs() -> None:
+    out = _run(
+        str(TOOLS / "bench_sumo.py"),
+        "--decisions",
+        "10",
+        "--runs",
+        "1",
+        "--scenario",
+        "sumo-highway",
+        "--replay",
+    )
+    assert "DrivingEnv" in out and "AsyncVectorEnv 2 envs" in out and "training pool" in out
+    assert "replaying the env's maneuvers" in out and "the chunks' lockstep allows" in out
+    assert "the same work as the 1 worker's" in out and "beside a second such process" in out
+
+
+@pytest.mark.slow  # a whole training command, three times
+def test_bench_sumo_train_runs_the_command_and_compares_its_metrics() -> None:
+    out = _run(
+        str(TOOLS / "bench_sumo_train.py"),
+        *("--scenario", "sumo-highway", "--envs", "1", "--steps", "20"),
+    )
+    assert "decisions/s" in out and "metrics.jsonl identical across the runs" in out
+    assert "ms a decision: the parent" in out and "workers" in out
+
+
+@pytest.mark.slow  # 27 s at load 10
+def test_bench_sumo_resets_pairs_the_same_episodes() -> None:
+    out = _run(
+        str(TOOLS / "bench_sumo_resets.py"),
+        *("--warmup-s", "20", "--runs", "2", "--resets", "2"),
+        *("--decisions", "20", "--episode-decisions", "8"),
+    )
+    # both sides played the env's episodes (20 decisions, reset after 8: 2 resets), paired,
+    # the second run with the raw loop first in each pair (its episodes known from the first)
+    assert "the same 2 resets and 20 decisions on both sides" in out and "per CPU-second" in out
+    assert "the raw loop in 2, 4, ...: " in out
