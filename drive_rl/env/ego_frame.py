@@ -62,21 +62,15 @@ def slot_frame(snapshot: TrafficSnapshot, frame: str) -> EgoFrame:
     cos_f, sin_f = cos_all[0], sin_all[0]
     ex, ey = ego.x_m, ego.y_m
     dx, dy, speed, length = [], [], [], []
+    for other in others:
+        rx, ry = other.x_m - ex, other.y_m - ey
+        dx.append(rx * cos_f + ry * sin_f)
+        dy.append(-rx * sin_f + ry * cos_f)
+        speed.append(other.speed_mps)
+        length.append(other.length_m)
     if along:  # from the lane's centre line: the ego sits ego_lane_offset_m to its left
         shift = snapshot.ego_lane_offset_m
-        for other in others:
-            rx, ry = other.x_m - ex, other.y_m - ey
-            dx.append(rx * cos_f + ry * sin_f)
-            dy.append((-rx * sin_f + ry * cos_f) + shift)
-            speed.append(other.speed_mps)
-            length.append(other.length_m)
-    else:
-        for other in others:
-            rx, ry = other.x_m - ex, other.y_m - ey
-            dx.append(rx * cos_f + ry * sin_f)
-            dy.append(-rx * sin_f + ry * cos_f)
-            speed.append(other.speed_mps)
-            length.append(other.length_m)
+        dy = [d + shift for d in dy]
     cos_dh, sin_dh = cos_all[1:], sin_all[1:]
     forward = [v * c for v, c in zip(speed, cos_dh, strict=True)]
     found = EgoFrame(dx, dy, forward, heading, speed, length, cos_dh, sin_dh)
