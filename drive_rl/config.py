@@ -63,7 +63,13 @@ class ObservationConfig:
     left it (a lane drop, a turn lane the route does not take)."""
     traffic_signal: bool = True
     """Add the next traffic signal on the route: present, distance to its stop line, red, yellow,
-    green, and time to its next switch."""
+    green, and a countdown (``signal_countdown``)."""
+    signal_countdown: str = "next_switch"
+    """What the signal block's countdown (its 6th input, / 60 s, clipped to 1) counts down to:
+    ``next_switch``, the signal program's next switch, whichever approach it changes (from a
+    red it often leads to red again); ``link``, the next change of the ego's own link between
+    stop and go: from a red or yellow until it shows green, from a green (or a green that gives
+    way) until it shows red, along the program's phases."""
     junction: bool = True
     """Add the distance to the next junction on the route."""
     speed_limit: bool = True
@@ -278,6 +284,7 @@ INFRACTION_ACTIONS = ("terminate", "penalty")
 TEACHER_FADES = ("none", "linear", "exponential")
 YIELD_GREENS = ("stop", "give_way")
 SLOT_FRAMES = ("ego", "lane")
+SIGNAL_COUNTDOWNS = ("next_switch", "link")
 SUCCESS_RULES = ("distance", "route")
 
 
@@ -802,12 +809,13 @@ def parse_scenario(data: dict[str, Any], path: Path) -> Scenario:
             f"{path}: safety.yield_green: 'give_way' needs the junction check "
             "(safety.junction_gap_s > 0 and safety.signal_decel_mps2 > 0) to judge who goes first"
         )
-    slot_frame = sections.get("observation", ObservationConfig()).slot_frame
-    if slot_frame not in SLOT_FRAMES:
-        raise ScenarioError(
-            f"{path}: observation.slot_frame: {slot_frame!r} is not one of "
-            + ", ".join(SLOT_FRAMES)
-        )
+    observation = sections.get("observation", ObservationConfig())
+    for key, allowed in (("slot_frame", SLOT_FRAMES), ("signal_countdown", SIGNAL_COUNTDOWNS)):
+        value = getattr(observation, key)
+        if value not in allowed:
+            raise ScenarioError(
+                f"{path}: observation.{key}: {value!r} is not one of " + ", ".join(allowed)
+            )
     action = sections.get("action", ActionConfig())
     if action.kind not in ACTION_KINDS:
         raise ScenarioError(

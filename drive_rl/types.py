@@ -112,6 +112,10 @@ class SignalAhead:
     """Until the ego's link shows red, along the signal's program: the rest of this phase plus
     the phases before red, a yellow's length included (0: red now; inf: not known, or no red
     in the program) [s]."""
+    green_in_s: float = math.inf
+    """Until the ego's link shows green ("g" or "G"), along the signal's program as
+    ``red_in_s`` (0: green now; inf: not known, no program, or no green in it) [s]. From a red
+    this is not the program's next switch (``switch_in_s``), which is often another approach's."""
 
 
 @_pickled_by_values

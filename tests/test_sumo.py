@@ -424,12 +424,18 @@ _LANE_ADDED_SINCE = ", changes_beyond=0)"
 other value is hashed (the recorded episodes meet none)."""
 
 
+_SIGNAL_READ_SINCE = re.compile(r", green_in_s=[^,)]*")
+"""A ``SignalAhead`` field added since (until the ego's link shows green, along the program),
+read from the same program as ``red_in_s``: left out of the repr hashed whatever it holds; what
+a policy made of it (``signal_countdown = "link"``) shows in every later snapshot."""
+
+
 def _as_recorded(snapshot) -> str:
     """The snapshot's repr as it was when the digests were recorded (floats to the last bit)."""
     text = repr(snapshot).replace(_LANE_ADDED_SINCE, ")")
     for name, value in _ADDED_SINCE.items():
         text = text.replace(f", {name}={value!r}", "", 1)
-    return _READ_SINCE.sub("", text, count=1)
+    return _SIGNAL_READ_SINCE.sub("", _READ_SINCE.sub("", text, count=1), count=1)
 
 
 def _episode_digest(env: DrivingEnv, seed: int, decisions: int) -> str:

@@ -18,8 +18,11 @@ Layout (flat, float32, every entry in [-1, 1]):
                             drive in it before it must have left it (1 = far or no end)
       traffic_signal (6):   next signal on the route: present, distance to its stop line,
                             red, yellow, green (1; 0.5: green that must give way, e.g. a left
-                            turn across oncoming traffic), time to its next switch (/ 60 s;
-                            1 = unknown)
+                            turn across oncoming traffic), a countdown (/ 60 s; 1 = unknown):
+                            with ``signal_countdown = "next_switch"`` (the default) to the
+                            program's next switch, with ``"link"`` to the next change of the
+                            ego's own link between stop and go (red/yellow: until green;
+                            green/yield: until red)
       junction (1):         distance to the next junction (1 = none within range)
       speed_limit (1):      the speed limit where the ego is
     trap (4, with ``trap_inputs``, off by default): the slow-leader trap of a lowest target speed
@@ -319,6 +322,9 @@ def _road_ahead(snapshot: TrafficSnapshot, config: ObservationConfig) -> list[fl
             parts += (0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
         else:
             state, distance_m, switch_in_s = signal.state, signal.distance_m, signal.switch_in_s
+            if config.signal_countdown == "link":
+                stops = state == "red" or state == "yellow"
+                switch_in_s = signal.green_in_s if stops else signal.red_in_s
             near = (0.0 if distance_m < 0.0 else distance_m) / far
             switch = (0.0 if switch_in_s < 0.0 else switch_in_s) / _SWITCH_SCALE_S
             parts += (

@@ -934,12 +934,14 @@ class SumoBackend:
         now_s = native.simulation_getTime()
         if signal is not None:
             switch_in_s = max(0.0, native.trafficlight_getNextSwitch(signal[0]) - now_s)
+            red_in_s, green_in_s = self._link_changes_s(ls, signal, switch_in_s)
             signal_ahead = SignalAhead(
                 distance_m=max(0.0, signal[2]),
                 state=_SIGNAL_STATES.get(signal[3], "off"),
                 switch_in_s=switch_in_s,
                 signal_id=signal[0],
-                red_in_s=self._red_in_s(ls, signal, switch_in_s),
+                red_in_s=red_in_s,
+                green_in_s=green_in_s,
             )
         reach_m = self._leader_reach_m  # (0: no shield reads it)
         reads_leader = reach_m > 0 and (in_junction or length_m - position_m < reach_m)
@@ -1191,24 +1193,33 @@ class SumoBackend:
             return LaneAhead(present=True)  # it leads on (or the route ends on this edge)
         return LaneAhead(True, False, self._lane(ls, lane_id)[0])
 
-    def _red_in_s(self, ls: Any, signal: tuple[str, int, float, str], switch_in_s: float) -> float:
-        """Until the ego's link of ``signal`` turns red: the rest of the running phase, then
-        the program's phases in order (their default durations: an actuated program's may
-        differ) until one is red for the link; inf where none is."""
+    def _link_changes_s(
+        self, ls: Any, signal: tuple[str, int, float, str], switch_in_s: float
+    ) -> tuple[float, float]:
+        """Until the ego's link of ``signal`` turns red, and until it shows green ("g" or "G"):
+        the rest of the running phase, then the program's phases in order (their default
+        durations: an actuated program's may differ) until one is red (green) for the link;
+        0 where it is now, inf where no phase is (or there is no program). One pass for both:
+        from a red, the program's next switch is often another approach's, to red again."""
         tls, index, _distance, state = signal
-        if state in "ru":
-            return 0.0
+        red_in_s = 0.0 if state in "ru" else math.inf
+        green_in_s = 0.0 if state in "gG" else math.inf
         phases = self._program_phases(ls, tls)
         current = ls.libsumo._libsumo.trafficlight_getPhase(tls)  # (as _snapshot's calls)
         if not phases or not 0 <= current < len(phases):
-            return math.inf  # a state set from outside (``setRedYellowGreenState``): no program
-        red_in_s = switch_in_s
+            return red_in_s, green_in_s  # a state set from outside (``setRedYellowGreenState``)
+        until_s = switch_in_s
         for step in range(1, len(phases)):
             duration_s, states = phases[(current + step) % len(phases)]
-            if index < len(states) and states[index] in "ru":
-                return red_in_s
-            red_in_s += duration_s
-        return math.inf
+            link = states[index] if index < len(states) else ""
+            if link and link in "ru" and red_in_s == math.inf:
+                red_in_s = until_s
+            elif link and link in "gG" and green_in_s == math.inf:
+                green_in_s = until_s
+            if red_in_s != math.inf and green_in_s != math.inf:
+                break
+            until_s += duration_s
+        return red_in_s, green_in_s
 
     def _program_phases(self, ls: Any, tls: str) -> list[tuple[float, str]]:
         """(default duration, state) of each phase of the signal's running program, looked up
