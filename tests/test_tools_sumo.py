@@ -26,6 +26,31 @@ def test_bench_sumo_runs() -> None:
     assert "the same work as the 1 worker's" in out and "beside a second such process" in out
 
 
+REPLAY_ARGS = ("--one", "replay", "--scenario", "sumo-arterial", "--decisions", "4", "--seed", "0")
+
+
+@pytest.mark.slow  # 3 s
+def test_bench_sumo_replay_resets_where_the_env_reset() -> None:
+    """The replaying raw loop plays each of the env's episodes from the state the env's
+    started from: it resets where the env did (untimed, as the env's), not only re-adding its
+    ego where it arrived in a simulation going on from the first episode."""
+    import json
+    import subprocess
+    import sys
+
+    side = subprocess.run(
+        [sys.executable, str(TOOLS / "bench_sumo.py"), *REPLAY_ARGS],
+        input="0 4 1 1 1 1 ; 2\n",  # four IDLE decisions, the env's reset after the second
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=True,
+    )
+    answers = [json.loads(line[7:]) for line in side.stdout.splitlines() if line[:7] == "answer "]
+    (_wall, _cpu, resets_s, _carried, _resets), counts = answers
+    assert resets_s > 0 and counts["episodes"] == 2
+
+
 @pytest.mark.slow  # a whole training command, three times
 def test_bench_sumo_train_runs_the_command_and_compares_its_metrics() -> None:
     out = _run(

@@ -17,7 +17,8 @@ the load average:
    at a time, so the machine's other load hits both alike.
 1b. with ``--replay``, beside them: the raw loop replaying in each turn the maneuvers the env
    carried out in it (after its shield: on a road with signals its ego stops at red lights,
-   which the seeded raw ego runs), so that both drive alike; an extra row.
+   which the seeded raw ego runs), so that both drive alike, each episode from the state the
+   env's started from (the env's resets, untimed as the env's: ``ReplayLoop``); an extra row.
 3. gymnasium ``AsyncVectorEnv`` with 1 and with 2 workers on the SUMO scenario, in lockstep
    (every step waits for both; a reset in one stalls the other): step infos without the
    snapshot (``info_snapshot`` off: only an env whose episode is recorded sends it, which the
@@ -59,7 +60,7 @@ def _actions(n: int, seed: int) -> list[int]:
 class RawLoop:
     """The raw libsumo loop (part 1), played chunk by chunk (``play``)."""
 
-    def __init__(self, scenario_name: str, seed: int) -> None:
+    def __init__(self, scenario_name: str, seed: int, start: bool = True) -> None:
         import libsumo as ls
 
         from drive_rl.traffic.scenario import load_scenario
@@ -69,8 +70,23 @@ class RawLoop:
         section = scenario.sumo
         assert section is not None
         self.ls, self.section = ls, section
-        inputs = prepare(scenario)
         self.steps = round(scenario.episode.decision_period_s / section.step_length_s)
+        c = ls.constants
+        self.variables = [
+            c.VAR_POSITION,
+            c.VAR_ANGLE,
+            c.VAR_SPEED,
+            c.VAR_LANE_INDEX,
+            c.VAR_ROAD_ID,
+            c.VAR_LENGTH,
+            c.VAR_WIDTH,
+        ]
+        self.target = 1
+        self.vehicles: list[int] = []
+        self.seen = 0
+        if not start:  # the replay's: its env starts SUMO (``ReplayLoop``)
+            return
+        inputs = prepare(scenario)
         ls.start(inputs.sumo_args(seed, section.step_length_s))
         ls.simulation.step(section.warmup_s)
         ls.vehicletype.copy("DEFAULT_VEHTYPE", EGO_TYPE_ID)
@@ -86,19 +102,6 @@ class RawLoop:
             ls.simulation.step()
         ls.vehicle.setLaneChangeMode(EGO_ID, 0)
         ls.vehicle.setSpeedMode(EGO_ID, 6)
-        c = ls.constants
-        self.variables = [
-            c.VAR_POSITION,
-            c.VAR_ANGLE,
-            c.VAR_SPEED,
-            c.VAR_LANE_INDEX,
-            c.VAR_ROAD_ID,
-            c.VAR_LENGTH,
-            c.VAR_WIDTH,
-        ]
-        self.target = 1
-        self.vehicles: list[int] = []
-        self.seen = 0
 
     def play(self, actions: list[int]) -> tuple[float, float]:
         """The chunk's decisions (a new ego where one arrived, timed with them): no resets."""
@@ -156,6 +159,7 @@ class EnvLoop:
         self.reset_s = [time.perf_counter() - t0]
         self.neighbours: list[int] = []
         self.carried_out: list[int] = []  # the maneuvers the env carried out, in order
+        self.reset_after: list[int] = []  # how many decisions it had played at each reset
 
     def play(self, actions: list[int]) -> tuple[float, float]:
         """The chunk's decisions; returns the wall and CPU seconds its resets took in it."""
@@ -165,6 +169,7 @@ class EnvLoop:
             self.neighbours.append(len(info["snapshot"].others))
             self.carried_out.append(info["maneuver"])  # after the shield, for a replay
             if terminated or truncated:
+                self.reset_after.append(len(self.carried_out))
                 t0, c0 = time.perf_counter(), time.process_time()
                 self.env.reset()
                 self.reset_s.append(time.perf_counter() - t0)
@@ -179,6 +184,55 @@ class EnvLoop:
             "reset_s": statistics.median(self.reset_s),
             "episodes": len(self.reset_s),
             "resets_s": sum(self.reset_s[1:]),
+        }
+
+
+class ReplayLoop(RawLoop):
+    """The raw loop replaying the env's episodes (part 1b): the maneuvers the env carried out,
+    each episode from the state the env's started from. Its resets are the env's own, in a
+    DrivingEnv of its own reset as the env side's is (the same seed, the same resets in the
+    same order: the same backend seeds, saved warm-up, more traffic, signal shift and ego),
+    timed apart as the env's are; between them only the raw loop's calls run (``play``).
+    Before 2026-12-22 the replaying ego was only re-added where it arrived, in a simulation
+    going on from the first episode's: from the env's first reset on, the two sides drove
+    other traffic."""
+
+    def __init__(self, scenario_name: str, seed: int) -> None:
+        from drive_rl.env.driving_env import DrivingEnv
+
+        super().__init__(scenario_name, seed, start=False)
+        self.env = DrivingEnv(scenario_name)
+        self.env.reset(seed=seed)
+        self.episodes = 0
+        self._episode_started()
+
+    def _episode_started(self) -> None:
+        self.episodes += 1
+        backend = self.env.backend
+        self.target = backend._target_index  # type: ignore[union-attr]  # the ego's first speed
+
+    def replay(self, actions: list[int], reset_after: list[int]) -> tuple[float, float]:
+        """The chunk's decisions, with the env's resets after so many of them (timed apart);
+        returns the wall and CPU seconds the resets took."""
+        resets_s = resets_cpu_s = 0.0
+        done = 0
+        for end in reset_after:
+            self.play(actions[done:end])
+            done = end
+            t0, c0 = time.perf_counter(), time.process_time()
+            self.env.reset()
+            self._episode_started()
+            resets_s += time.perf_counter() - t0
+            resets_cpu_s += time.process_time() - c0
+        self.play(actions[done:])
+        return resets_s, resets_cpu_s
+
+    def close(self) -> dict:
+        self.env.close()
+        return {
+            "vehicles": statistics.mean(self.vehicles) if self.vehicles else 0.0,
+            "neighbours": self.seen / max(len(self.vehicles), 1),
+            "episodes": self.episodes,
         }
 
 
@@ -199,19 +253,33 @@ CHUNK = 25
 def serve_side(kind: str, scenario_name: str, decisions: int, seed: int) -> None:
     """One side of ``bench_paired`` in this process: per line on stdin (a chunk's first and
     last decision), those decisions of the seeded action sequence, then a line with the wall and
-    CPU seconds they took (an env's resets in it not counted) and its resets' wall seconds; at
-    the end the side's counts."""
-    side = EnvLoop(scenario_name, seed) if kind == "env" else RawLoop(scenario_name, seed)
+    CPU seconds they took (resets in it not counted), its resets' wall seconds and, from the
+    env, the maneuvers it carried out and after how many of the chunk's decisions it reset; at
+    the end the side's counts. The replay's lines (``"first last m m ... ; r r"``) give it the
+    maneuvers to play and the resets."""
+    side: RawLoop | EnvLoop
+    if kind == "env":
+        side = EnvLoop(scenario_name, seed)
+    elif kind == "replay":
+        side = ReplayLoop(scenario_name, seed)
+    else:
+        side = RawLoop(scenario_name, seed)
     actions = _actions(decisions, seed)
     for line in sys.stdin:
-        # "first last": those of the seeded actions; "first last m m ...": these (a replay)
-        first, last, *given = (int(x) for x in line.split())
-        chunk = given if given else actions[first:last]
+        head, _, tail = line.partition(";")
+        first, last, *given = (int(x) for x in head.split())
         start, cpu_start = time.perf_counter(), time.process_time()
-        resets = side.play(chunk)
+        if isinstance(side, ReplayLoop):
+            resets = side.replay(given, [int(x) for x in tail.split()])
+        else:
+            resets = side.play(actions[first:last])
         wall, cpu = time.perf_counter() - start, time.process_time() - cpu_start
-        carried = side.carried_out[first:last] if isinstance(side, EnvLoop) else []
-        answer([wall - resets[0], cpu - resets[1], resets[0], carried])
+        carried: list[int] = []
+        reset_after: list[int] = []
+        if isinstance(side, EnvLoop):
+            carried = side.carried_out[first:last]
+            reset_after = [n - first for n in side.reset_after if first < n <= last]
+        answer([wall - resets[0], cpu - resets[1], resets[0], carried, reset_after])
     answer(side.close())
 
 
@@ -240,10 +308,14 @@ def bench_paired(
     for first in range(0, args.decisions, CHUNK):
         span = f"{first} {min(first + CHUNK, args.decisions)}"
         carried: list[int] = []
-        for kind, side in sides.items():  # the env before the replay of its maneuvers
-            request = f"{span} {' '.join(map(str, carried))}" if kind == "replay" else span
-            wall, cpu, _resets_s, got = ask(side, request)
-            carried = got or carried
+        reset_after: list[int] = []
+        for kind, side in sides.items():  # the env before the replay of its episodes
+            request = span
+            if kind == "replay":
+                request += f" {' '.join(map(str, carried))} ; {' '.join(map(str, reset_after))}"
+            wall, cpu, _resets_s, got, resets = ask(side, request)
+            if kind == "env":
+                carried, reset_after = got, resets
             totals[kind][0] += wall
             totals[kind][1] += cpu
     found = {}
