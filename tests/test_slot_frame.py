@@ -156,3 +156,27 @@ def test_a_car_turning_ahead_on_sumo_reads_as_the_leader_in_the_lane_frame() -> 
         env.close()
     assert info["outcome"] == "route_completed"
     assert (beside_in_ego_frame, own_in_lane_frame) == (2, 1)
+
+
+def test_the_frames_cos_and_sin_are_numpys() -> None:
+    """The ego frame and the reward take numpy's cos and sin of Python floats without numpy's
+    call (``ego_frame.cos``, ``ego_frame.sin``: numpy's float64 cos and sin are the C
+    library's, as ``math``'s are); should a numpy build compute its own, this says so before
+    an episode changes. Infinities give NaN, as numpy's do."""
+    import math
+
+    from drive_rl.env import ego_frame
+
+    rng = np.random.default_rng(0)
+    xs = np.concatenate(
+        [
+            rng.uniform(-10.0, 10.0, 20_000),  # headings, differences of headings
+            rng.normal(0.0, 0.05, 20_000),  # small relative headings
+            [0.0, -0.0, math.pi, -math.pi, math.pi / 2, 1e-300, 1e6],
+        ]
+    )
+    values = xs.tolist()
+    assert [ego_frame.cos(x) for x in values] == np.cos(xs).tolist()
+    assert [ego_frame.sin(x) for x in values] == np.sin(xs).tolist()
+    for odd in (math.inf, -math.inf, math.nan):
+        assert math.isnan(ego_frame.cos(odd)) and math.isnan(ego_frame.sin(odd))

@@ -4,9 +4,8 @@ all measure from."""
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
-
-import numpy as np
 
 from drive_rl.types import TrafficSnapshot
 
@@ -22,8 +21,21 @@ class EgoFrame(NamedTuple):
     heading: list[float]  # world heading [rad]
     speed: list[float]  # [m/s]
     length_m: list[float]
-    cos_dh: list[float]  # cos of the heading relative to the frame's (numpy's cos)
+    cos_dh: list[float]  # cos of the heading relative to the frame's (numpy's: ``cos``)
     sin_dh: list[float]  # ... and its sin (the observation's rows, in the ego's frame)
+
+
+def cos(x: float) -> float:
+    """``float(np.cos(x))`` of a Python float without numpy: numpy's float64 cos is the C
+    library's, as ``math.cos`` is (``tests/test_slot_frame.py`` checks they agree), and an
+    infinity gives NaN as numpy's does (``math.cos`` raises). Called cold, after SUMO's steps,
+    a numpy call costs 10-60 us where this costs 1-2 us (docs/benchmarks.md)."""
+    return math.cos(x) if x - x == 0.0 else math.nan
+
+
+def sin(x: float) -> float:
+    """``float(np.sin(x))``, as :func:`cos`."""
+    return math.sin(x) if x - x == 0.0 else math.nan
 
 
 _last: dict[str, tuple[TrafficSnapshot, EgoFrame]] = {}
@@ -51,15 +63,12 @@ def slot_frame(snapshot: TrafficSnapshot, frame: str) -> EgoFrame:
     along = frame == "lane"
     heading_f = snapshot.lane_heading_rad if along else ego.heading_rad
     # The rotation in plain Python floats (the same operations, one by one, as numpy's on
-    # arrays: IEEE doubles); cos and sin stay numpy's, one call each over the frame's heading
-    # and the others' headings relative to it (numpy's cos need not round as math.cos does;
-    # a ufunc's value of an element does not depend on the array it sits in).
+    # arrays: IEEE doubles); cos and sin numpy's values (``cos``, ``sin``), of the frame's
+    # heading and of the others' headings relative to it.
     others = snapshot.others
     heading = [other.heading_rad for other in others]
-    angles = np.array([heading_f, *[h - heading_f for h in heading]])  # converted once
-    cos_all = np.cos(angles).tolist()
-    sin_all = np.sin(angles).tolist()
-    cos_f, sin_f = cos_all[0], sin_all[0]
+    relative = [h - heading_f for h in heading]
+    cos_f, sin_f = cos(heading_f), sin(heading_f)
     ex, ey = ego.x_m, ego.y_m
     dx, dy, speed, length = [], [], [], []
     for other in others:
@@ -71,7 +80,7 @@ def slot_frame(snapshot: TrafficSnapshot, frame: str) -> EgoFrame:
     if along:  # from the lane's centre line: the ego sits ego_lane_offset_m to its left
         shift = snapshot.ego_lane_offset_m
         dy = [d + shift for d in dy]
-    cos_dh, sin_dh = cos_all[1:], sin_all[1:]
+    cos_dh, sin_dh = [cos(h) for h in relative], [sin(h) for h in relative]
     forward = [v * c for v, c in zip(speed, cos_dh, strict=True)]
     found = EgoFrame(dx, dy, forward, heading, speed, length, cos_dh, sin_dh)
     _last[frame] = (snapshot, found)

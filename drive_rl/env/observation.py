@@ -159,21 +159,19 @@ def observe(snapshot: TrafficSnapshot, config: ObservationConfig) -> np.ndarray:
     if config.trap_inputs:
         values += _trap(snapshot, neighbours, config)
     # Never let a simulator's sentinel or a NaN reach the policy: +-inf clip to +-1, NaN is 0.
-    # (Rounded to float32 first, then clipped: the same values as clipping the doubles first,
-    # rounding being monotonic and +-1 exact in float32.) The rounding is struct's native "f",
-    # C's cast of each double to float as np.array(values, dtype=np.float32) does, at half the
-    # cost of numpy's per-element conversion of a list.
-    obs = np.empty(len(values), dtype=np.float32)
-    _packer(len(values)).pack_into(obs, 0, *values)  # type: ignore[arg-type]
-    np.minimum(np.maximum(obs, _LOW, out=obs), _HIGH, out=obs)  # np.clip, without its wrapper
-    total = sum(values)  # NaN only where one is among them (or both infinities): then look
-    if total != total:
-        obs[np.isnan(obs)] = 0.0
+    # (The doubles clipped, then rounded to float32: the same values as rounding first and
+    # clipping, as this did with np.maximum and np.minimum, rounding being monotonic and +-1
+    # exact in float32; NaN fails every comparison. Two numpy calls fewer: called cold, after
+    # SUMO's steps, each cost 10-30 us, more than this loop.) The rounding is struct's native
+    # "f", C's cast of each double to float as np.array(values, dtype=np.float32) does, at
+    # half the cost of numpy's per-element conversion of a list.
+    clipped = [1.0 if v > 1.0 else v if v >= -1.0 else -1.0 if v < -1.0 else 0.0 for v in values]
+    obs = np.empty(len(clipped), dtype=np.float32)
+    _packer(len(clipped)).pack_into(obs, 0, *clipped)  # type: ignore[arg-type]
     return obs
 
 
 _ABSENT_ROW = (0.0,) * VEHICLE_FEATURES
-_LOW, _HIGH = np.float32(-1.0), np.float32(1.0)
 
 
 @functools.cache

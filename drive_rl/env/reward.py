@@ -10,9 +10,8 @@ from __future__ import annotations
 import functools
 import math
 
-import numpy as np
-
 from drive_rl.config import RewardConfig
+from drive_rl.env.ego_frame import cos
 from drive_rl.env.metrics import ahead_in_lane
 from drive_rl.env.score import DEFAULT_SCORE
 from drive_rl.types import TrafficSnapshot
@@ -42,8 +41,9 @@ def reward_terms(
     outcomes), 0 here."""
     ego = snapshot.ego
     lo, hi = config.speed_range_mps
-    # (numpy's cos, the arithmetic on Python floats: the same IEEE operations as on its scalar)
-    forward_speed = ego.speed_mps * float(np.cos(ego.heading_rad - snapshot.lane_heading_rad))
+    # (numpy's cos, without numpy's call: ``ego_frame.cos``; the arithmetic on Python floats,
+    # the same IEEE operations as on its scalar)
+    forward_speed = ego.speed_mps * cos(ego.heading_rad - snapshot.lane_heading_rad)
     # (max() written out: the first argument unless the second is larger, as the builtin picks)
     period_m = hi * decision_period_s
     progress = (snapshot.distance_m - previous.distance_m) / (1e-9 if period_m < 1e-9 else period_m)
