@@ -20,9 +20,11 @@ def test_bench_sumo_runs() -> None:
         "--scenario",
         "sumo-highway",
         "--replay",
+        "--split",
     )
     assert "DrivingEnv" in out and "AsyncVectorEnv 2 envs" in out and "training pool" in out
     assert "replaying the env's maneuvers" in out and "the chunks' lockstep allows" in out
+    assert "CPU a decision (--split), SUMO's step + the rest: raw loop" in out
     assert "the same work as the 1 worker's" in out and "beside a second such process" in out
 
 
@@ -47,7 +49,7 @@ def test_bench_sumo_replay_resets_where_the_env_reset() -> None:
         check=True,
     )
     answers = [json.loads(line[7:]) for line in side.stdout.splitlines() if line[:7] == "answer "]
-    (_wall, _cpu, resets_s, _carried, _resets), counts = answers
+    (_wall, _cpu, resets_s, _carried, _resets, _sumo_s), counts = answers
     assert resets_s > 0 and counts["episodes"] == 2
 
 

@@ -1,7 +1,7 @@
 """Benchmark: SUMO DrivingEnv against a raw libsumo loop doing the same work, and more.
 
     .venv/bin/python tools/bench_sumo.py [--scenario sumo-highway sumo-arterial] [--decisions 300]
-        [--runs 5] [--replay] [--only-paired]
+        [--runs 5] [--replay] [--only-paired] [--split]
 
 Prints, per scenario, as medians of ``--runs`` runs (each in a fresh process, so libsumo starts
 clean; the parts interleaved run by run, so drift in the machine's load hits all alike), with
@@ -19,6 +19,9 @@ the load average:
    carried out in it (after its shield: on a road with signals its ego stops at red lights,
    which the seeded raw ego runs), so that both drive alike, each episode from the state the
    env's started from (the env's resets, untimed as the env's: ``ReplayLoop``); an extra row.
+   With ``--split``, each side's CPU a decision as SUMO's steps (thread CPU around each
+   ``simulation.step``) and the rest: where a gap between them is (docs/benchmarks.md, "Why
+   the timed ratio is below the instruction ratio").
 3. gymnasium ``AsyncVectorEnv`` with 1 and with 2 workers on the SUMO scenario, in lockstep
    (every step waits for both; a reset in one stalls the other): step infos without the
    snapshot (``info_snapshot`` off: only an env whose episode is recorded sends it, which the
@@ -55,6 +58,41 @@ def _actions(n: int, seed: int) -> list[int]:
     import numpy as np
 
     return [int(a) for a in np.random.default_rng(seed).integers(0, 5, size=n)]
+
+
+_SUMO_STEP_S = [0.0]
+"""``--split``: the thread CPU seconds of SUMO's steps so far, resets' steps not counted."""
+_IN_RESET = [False]
+
+
+def _time_sumo_steps() -> None:
+    """``--split``: count the thread CPU time of every ``simulation.step`` of this process
+    (libsumo's compiled call, which the raw loop's ``simulation.step`` and the backend both
+    reach) outside resets. Two clock reads a step: about 3 us, on every side alike."""
+    import libsumo
+
+    native = libsumo.libsumo._libsumo
+    step, clock, total, in_reset = native.simulation_step, time.thread_time, _SUMO_STEP_S, _IN_RESET
+
+    def timed_step(*args: float) -> object:
+        if in_reset[0]:
+            return step(*args)
+        start = clock()
+        result = step(*args)
+        total[0] += clock() - start
+        return result
+
+    native.simulation_step = timed_step
+
+
+def _reset(env: object) -> tuple[float, float]:
+    """``env.reset()``, untimed by the benchmark: its wall and CPU seconds, to take out."""
+    _IN_RESET[0] = True
+    start, cpu_start = time.perf_counter(), time.process_time()
+    env.reset()  # type: ignore[attr-defined]
+    found = time.perf_counter() - start, time.process_time() - cpu_start
+    _IN_RESET[0] = False
+    return found
 
 
 class RawLoop:
@@ -170,11 +208,10 @@ class EnvLoop:
             self.carried_out.append(info["maneuver"])  # after the shield, for a replay
             if terminated or truncated:
                 self.reset_after.append(len(self.carried_out))
-                t0, c0 = time.perf_counter(), time.process_time()
-                self.env.reset()
-                self.reset_s.append(time.perf_counter() - t0)
-                resets_s += self.reset_s[-1]
-                resets_cpu_s += time.process_time() - c0
+                wall, cpu = _reset(self.env)
+                self.reset_s.append(wall)
+                resets_s += wall
+                resets_cpu_s += cpu
         return resets_s, resets_cpu_s
 
     def close(self) -> dict:
@@ -219,11 +256,10 @@ class ReplayLoop(RawLoop):
         for end in reset_after:
             self.play(actions[done:end])
             done = end
-            t0, c0 = time.perf_counter(), time.process_time()
-            self.env.reset()
+            wall, cpu = _reset(self.env)
             self._episode_started()
-            resets_s += time.perf_counter() - t0
-            resets_cpu_s += time.process_time() - c0
+            resets_s += wall
+            resets_cpu_s += cpu
         self.play(actions[done:])
         return resets_s, resets_cpu_s
 
@@ -250,13 +286,17 @@ CHUNK = 25
 """Decisions per turn of the paired raw loop and env (``bench_paired``)."""
 
 
-def serve_side(kind: str, scenario_name: str, decisions: int, seed: int) -> None:
+def serve_side(
+    kind: str, scenario_name: str, decisions: int, seed: int, split: bool = False
+) -> None:
     """One side of ``bench_paired`` in this process: per line on stdin (a chunk's first and
     last decision), those decisions of the seeded action sequence, then a line with the wall and
     CPU seconds they took (resets in it not counted), its resets' wall seconds and, from the
     env, the maneuvers it carried out and after how many of the chunk's decisions it reset; at
     the end the side's counts. The replay's lines (``"first last m m ... ; r r"``) give it the
-    maneuvers to play and the resets."""
+    maneuvers to play and the resets. ``split``: also SUMO's steps' CPU seconds in the chunk."""
+    if split:
+        _time_sumo_steps()
     side: RawLoop | EnvLoop
     if kind == "env":
         side = EnvLoop(scenario_name, seed)
@@ -268,7 +308,7 @@ def serve_side(kind: str, scenario_name: str, decisions: int, seed: int) -> None
     for line in sys.stdin:
         head, _, tail = line.partition(";")
         first, last, *given = (int(x) for x in head.split())
-        start, cpu_start = time.perf_counter(), time.process_time()
+        start, cpu_start, sumo_start = time.perf_counter(), time.process_time(), _SUMO_STEP_S[0]
         if isinstance(side, ReplayLoop):
             resets = side.replay(given, [int(x) for x in tail.split()])
         else:
@@ -279,7 +319,8 @@ def serve_side(kind: str, scenario_name: str, decisions: int, seed: int) -> None
         if isinstance(side, EnvLoop):
             carried = side.carried_out[first:last]
             reset_after = [n - first for n in side.reset_after if first < n <= last]
-        answer([wall - resets[0], cpu - resets[1], resets[0], carried, reset_after])
+        sumo_s = _SUMO_STEP_S[0] - sumo_start
+        answer([wall - resets[0], cpu - resets[1], resets[0], carried, reset_after, sumo_s])
     answer(side.close())
 
 
@@ -297,6 +338,8 @@ def bench_paired(
     def start(kind: str) -> subprocess.Popen:
         command = [sys.executable, __file__, "--one", kind, "--scenario", scenario,
                    "--decisions", str(args.decisions), "--seed", str(seed)]  # fmt: skip
+        if args.split:
+            command.append("--split")
         return subprocess.Popen(
             command, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, cwd=REPO
         )
@@ -304,7 +347,7 @@ def bench_paired(
     sides = {"raw": start("raw"), "env": start("env")}
     if replay:
         sides["replay"] = start("replay")
-    totals = {kind: [0.0, 0.0] for kind in sides}
+    totals = {kind: [0.0, 0.0, 0.0] for kind in sides}
     for first in range(0, args.decisions, CHUNK):
         span = f"{first} {min(first + CHUNK, args.decisions)}"
         carried: list[int] = []
@@ -313,19 +356,23 @@ def bench_paired(
             request = span
             if kind == "replay":
                 request += f" {' '.join(map(str, carried))} ; {' '.join(map(str, reset_after))}"
-            wall, cpu, _resets_s, got, resets = ask(side, request)
+            wall, cpu, _resets_s, got, resets, sumo_s = ask(side, request)
             if kind == "env":
                 carried, reset_after = got, resets
             totals[kind][0] += wall
             totals[kind][1] += cpu
+            totals[kind][2] += sumo_s
     found = {}
     for kind, side in sides.items():
         found[kind] = ask(side, None)
         if side.wait() != 0:
             sys.exit(f"the {kind} side of the paired run failed")
-        wall, cpu = totals[kind]
+        wall, cpu, sumo_s = totals[kind]
         found[kind].update(
-            decisions_per_s=args.decisions / wall, decisions_per_cpu_s=args.decisions / cpu
+            decisions_per_s=args.decisions / wall,
+            decisions_per_cpu_s=args.decisions / cpu,
+            sumo_step_ms=1000 * sumo_s / args.decisions,  # (--split: else 0)
+            rest_ms=1000 * (cpu - sumo_s) / args.decisions,
         )
     env = found["env"]
     env["with_resets_per_s"] = args.decisions / (totals["env"][0] + env["resets_s"])
@@ -524,13 +571,19 @@ def main() -> None:
         help="also pair the env with a raw loop replaying the maneuvers it carried out",
     )
     parser.add_argument("--only-paired", action="store_true", help="skip parts 3-5")
+    parser.add_argument(
+        "--split",
+        action="store_true",
+        help="time SUMO's steps apart on each paired side (CPU a decision: SUMO's step, the "
+        "rest; about 30 us a decision more on every side)",
+    )
     parser.add_argument("--one", default=None, help=argparse.SUPPRESS)
     args = parser.parse_args()
 
     if args.one is not None:
         (scenario,) = args.scenario
         if args.one in ("raw", "env", "replay"):
-            serve_side(args.one, scenario, args.decisions, args.seed)
+            serve_side(args.one, scenario, args.decisions, args.seed, args.split)
             return
         if args.one == "twin":
             serve_twin(scenario, args.decisions, args.seed)
@@ -613,6 +666,17 @@ def _report(scenario: str, args: argparse.Namespace) -> None:
             f"  raw loop replaying the env's maneuvers (--replay, part 1b) {replay:.0f} "
             f"decisions/s: DrivingEnv = {env / replay:.2f}x it; per CPU-second {replay_cpu:.0f}: "
             f"DrivingEnv = {env_cpu / replay_cpu:.2f}x it"
+        )
+    if args.split:
+        parts = [("raw", "raw loop"), ("env", "DrivingEnv")]
+        if rows["replay"]:
+            parts.append(("replay", "replaying loop"))
+        print(
+            "  CPU a decision (--split), SUMO's step + the rest: "
+            + "; ".join(
+                f"{label} {median(kind, 'sumo_step_ms'):.2f} + {median(kind, 'rest_ms'):.2f} ms"
+                for kind, label in parts
+            )
         )
     if args.only_paired:
         return
