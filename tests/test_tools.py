@@ -60,6 +60,10 @@ def test_profile_sumo_names_where_a_decision_goes() -> None:
     assert "ms per decision" in out and "simulation_step" in out and "by cumulative" in out
     parts = _run(str(TOOLS / "profile_sumo.py"), "--parts", "--decisions", "5")
     assert "CPU us a call" in parts and "safe_mask" in parts and "time_to_collision_s" in parts
+    cold = _run(
+        str(TOOLS / "profile_sumo.py"), "--cold", "--scenario", "sumo-arterial", "--decisions", "5"
+    )
+    assert "in env.step (cold)" in cold and "safe_maneuvers   cold" in cold and "warm" in cold
 
 
 def test_profile_highway_names_where_a_decision_goes() -> None:

@@ -2,6 +2,7 @@
 
     .venv/bin/python tools/profile_sumo.py [--scenario sumo-highway] [--decisions 500]
         [--top 25] [--sort tottime|cumulative] [--resets] [--out profile.pstats] [--parts]
+        [--cold]
 
 First, unprofiled, the split of a decision's CPU time: inside SUMO's ``simulation.step`` and
 everything else (the backend's reads and Python, observation, reward, info), per decision.
@@ -16,6 +17,13 @@ the time spent inside SUMO.
 lane slots, reward terms, time to collision) timed one by one on the snapshots of ``--decisions``
 seeded decisions, their per-snapshot caches cleared before each call: CPU microseconds a call,
 the best of 9 passes (run it with ``PYTHONPATH`` on two trees to compare them).
+
+``--cold``: instead, the env's reward terms, shield checks and observation timed as they run in
+``env.step``, right after SUMO's steps (cold: SUMO's data and code in the caches), and the same
+calls on the same arguments again right after the step (warm), the snapshot's caches cleared
+first, in the step's order: the median microseconds of each and their ratio. What an
+instruction count does not show (docs/benchmarks.md, "Why the timed ratio is below the
+instruction ratio").
 
 Not a test: figures depend on the machine and on what else runs on it.
 """
@@ -117,6 +125,70 @@ def part_calls(config: Any, before: Any) -> dict[str, Callable[[Any], object]]:
     }
 
 
+def cold(scenario: str, decisions: int, seed: int) -> None:
+    """``--cold``: the env's per-decision functions timed in the step and again warm."""
+    import statistics
+
+    import numpy as np
+
+    from drive_rl.env import driving_env
+    from drive_rl.env.driving_env import DrivingEnv
+
+    names = ("reward_terms", "safe_maneuvers", "observe")  # in the order env.step calls them
+    originals = {name: getattr(driving_env, name) for name in names}
+    in_step: dict[str, list[float]] = {name: [] for name in names}
+    warm: dict[str, list[float]] = {name: [] for name in names}
+    last_call: dict[str, tuple[Any, ...]] = {}
+    clock = time.perf_counter
+
+    def timed(name: str) -> Callable[..., Any]:
+        function = originals[name]
+
+        def call(*args: Any) -> Any:
+            start = clock()
+            found = function(*args)
+            in_step[name].append(clock() - start)
+            last_call[name] = args
+            return found
+
+        return call
+
+    env = DrivingEnv(scenario)
+    rng = np.random.default_rng(seed)
+    env.reset(seed=seed)
+    caches = snapshot_caches()
+    for name in names:
+        setattr(driving_env, name, timed(name))
+    try:
+        for _ in range(decisions):
+            last_call.clear()
+            _obs, _r, terminated, truncated, _info = env.step(int(rng.integers(0, 5)))
+            for cache in caches:
+                cache.clear()
+            for name in names:
+                if name in last_call:
+                    start = clock()
+                    originals[name](*last_call[name])
+                    warm[name].append(clock() - start)
+            if terminated or truncated:
+                env.reset()
+    finally:
+        for name, function in originals.items():
+            setattr(driving_env, name, function)
+        env.close()
+    print(
+        f"scenario {scenario}: {decisions} decisions, wall us a call (median): in env.step "
+        f"(cold) and again right after it (warm); load average {_load()}"
+    )
+    for name in names:
+        if in_step[name] and warm[name]:
+            cold_us, warm_us = statistics.median(in_step[name]), statistics.median(warm[name])
+            print(
+                f"  {name:16s} cold {1e6 * cold_us:8.1f}  warm {1e6 * warm_us:8.1f}  "
+                f"= {cold_us / warm_us:.1f}x"
+            )
+
+
 def parts(scenario: str, decisions: int, seed: int) -> None:
     """``--parts``: CPU microseconds per call of the env's pure per-decision functions."""
     import numpy as np
@@ -170,9 +242,17 @@ def main() -> None:
     parser.add_argument(
         "--parts", action="store_true", help="time the env's own functions one by one instead"
     )
+    parser.add_argument(
+        "--cold",
+        action="store_true",
+        help="time the env's functions as they run in the step and again warm, instead",
+    )
     args = parser.parse_args()
     if args.parts:
         parts(args.scenario, args.decisions, args.seed)
+        return
+    if args.cold:
+        cold(args.scenario, args.decisions, args.seed)
         return
 
     import numpy as np
