@@ -64,12 +64,13 @@ class ObservationConfig:
     traffic_signal: bool = True
     """Add the next traffic signal on the route: present, distance to its stop line, red, yellow,
     green, and a countdown (``signal_countdown``)."""
-    signal_countdown: str = "next_switch"
+    signal_countdown: str = "link"
     """What the signal block's countdown (its 6th input, / 60 s, clipped to 1) counts down to:
-    ``next_switch``, the signal program's next switch, whichever approach it changes (from a
-    red it often leads to red again); ``link``, the next change of the ego's own link between
-    stop and go: from a red or yellow until it shows green, from a green (or a green that gives
-    way) until it shows red, along the program's phases."""
+    ``link`` (the default), the next change of the ego's own link between stop and go: from a
+    red or yellow until it shows green, from a green (or a green that gives way) until it shows
+    red, along the program's phases; ``next_switch``, the signal program's next switch,
+    whichever approach it changes (from a red it often leads to red again: checkpoints trained
+    before the default changed)."""
     junction: bool = True
     """Add the distance to the next junction on the route."""
     speed_limit: bool = True

@@ -1,6 +1,6 @@
-"""``[observation] signal_countdown``: the signal block's countdown to the program's next switch
-(``"next_switch"``, the default) or to the next change of the ego's own link between stop and go
-(``"link"``: ``SignalAhead.green_in_s`` from a red, ``red_in_s`` from a green), on real libsumo.
+"""``[observation] signal_countdown``: the signal block's countdown to the next change of the ego's
+own link between stop and go (``"link"``, the default: ``SignalAhead.green_in_s`` from a red,
+``red_in_s`` from a green) or to the program's next switch (``"next_switch"``), on real libsumo.
 
 The backend runs in this process, so the tests force the signal's phase through libsumo
 (``trafficlight.setPhase`` / ``setPhaseDuration``) the way a test bench would.
@@ -59,10 +59,11 @@ def test_at_a_red_whose_next_switch_leads_to_red_the_link_countdown_runs_to_gree
     assert signal.switch_in_s == pytest.approx(6.0)
     assert signal.green_in_s == pytest.approx(6.0 + 3.0 + 2.0)
     assert obs[_COUNTDOWN] == pytest.approx(11.0 / 60.0)
-    # the same snapshot by the default: the program's next switch, as before
+    # the default is the link's; "next_switch" reads the program's next switch, as before
     default = load_scenario(RED_TWICE).observation
-    assert default.signal_countdown == "next_switch"
-    assert observe(snapshot, default)[_COUNTDOWN] == pytest.approx(6.0 / 60.0)
+    assert default.signal_countdown == "link"
+    switch = dataclasses.replace(default, signal_countdown="next_switch")
+    assert observe(snapshot, switch)[_COUNTDOWN] == pytest.approx(6.0 / 60.0)
 
 
 def test_at_a_green_the_link_countdown_runs_to_red() -> None:
@@ -116,10 +117,11 @@ def test_a_bad_signal_countdown_is_refused_in_one_line(tmp_path: Path) -> None:
 def test_eval_refuses_a_scenario_that_differs_in_signal_countdown(
     trained_run: tuple[Path, Path], tmp_path: Path
 ) -> None:
-    """The checkpoint trained with the default countdown, a scenario with the link's: refused in
-    one line naming the key (its sixth signal input would count down to something else)."""
-    err = eval_refused_with_observation(trained_run, tmp_path, 'signal_countdown = "link"')
-    assert f"observation.signal_countdown: 'link' here, 'next_switch' in {trained_run[0]}" in err
+    """The checkpoint trained with the default countdown (the link's), a scenario with the
+    program's next switch: refused in one line naming the key (its sixth signal input would count
+    down to something else)."""
+    err = eval_refused_with_observation(trained_run, tmp_path, 'signal_countdown = "next_switch"')
+    assert f"observation.signal_countdown: 'next_switch' here, 'link' in {trained_run[0]}" in err
 
 
 def test_a_mix_of_two_signal_countdowns_is_refused_in_one_line(
@@ -128,12 +130,32 @@ def test_a_mix_of_two_signal_countdowns_is_refused_in_one_line(
     """One policy cannot read both: a mix whose members count down to different things."""
     scenario, _run_dir = trained_run
     text = scenario.read_text()
-    (tmp_path / "switch.toml").write_text(text)
-    link = text.replace("[highway]", '[observation]\nsignal_countdown = "link"\n\n[highway]')
-    (tmp_path / "link.toml").write_text(link.replace('name = "', 'name = "link-', 1))
+    switch = text.replace(
+        "[highway]", '[observation]\nsignal_countdown = "next_switch"\n\n[highway]'
+    )
+    (tmp_path / "switch.toml").write_text(switch.replace('name = "', 'name = "switch-', 1))
+    (tmp_path / "link.toml").write_text(text)
     mix = tmp_path / "mix.toml"
-    mix.write_text('name = "both"\n[mix]\nscenarios = ["switch.toml", "link.toml"]\n')
+    mix.write_text('name = "both"\n[mix]\nscenarios = ["link.toml", "switch.toml"]\n')
     done = main_cli("scenario", "check", str(mix))
     assert done.returncode != 0
+    assert len(done.stderr.strip().splitlines()) == 1, done.stderr
+    assert "observation.signal_countdown: 'next_switch' here, 'link' in " in done.stderr
+
+
+def test_a_checkpoint_from_before_the_key_is_refused_where_the_default_differs(
+    trained_run: tuple[Path, Path], tmp_path: Path
+) -> None:
+    """A checkpoint that does not record ``signal_countdown`` was trained before the key existed,
+    on the program's next switch: judged so, not by today's default (the link's), and refused."""
+    import torch
+
+    scenario, run_dir = trained_run
+    state = torch.load(run_dir / "checkpoints" / "latest.pt", weights_only=False)
+    del state["observation"]["signal_countdown"]
+    old = tmp_path / "old.pt"
+    torch.save(state, old)
+    done = main_cli("eval", str(old), "--scenario", str(scenario), "--episodes", "1")
+    assert done.returncode == 2, done.stderr
     assert len(done.stderr.strip().splitlines()) == 1, done.stderr
     assert "observation.signal_countdown: 'link' here, 'next_switch' in " in done.stderr

@@ -471,6 +471,8 @@ _RECORDED_ACCEL_MPS2 = 2.6
 """The ego's ``max_accel_mps2`` when the digests were recorded: ``sumo-arterial`` and
 ``sumo-grid`` have accelerated within the driving score's comfort bound since (2.39), so the
 digest drives them at the recorded value, a guard of the backend, not of the scenario's value."""
+_RECORDED_COUNTDOWN = "next_switch"
+"""The observation's ``signal_countdown`` when the digests were recorded."""
 
 
 @pytest.mark.parametrize("name", sorted(_DIGESTS))
@@ -484,6 +486,10 @@ def test_episodes_are_the_recorded_ones_bit_for_bit(name, sumo_env):
     if scenario.sumo.max_accel_mps2 != _RECORDED_ACCEL_MPS2:
         sumo = replace(scenario.sumo, max_accel_mps2=_RECORDED_ACCEL_MPS2)
         scenario = replace(scenario, sumo=sumo)
+    # the observation's countdown as recorded (the program's next switch; the default is the
+    # ego link's since issue 27's 90k retraining): a guard of the backend, as the accel above
+    observation = replace(scenario.observation, signal_countdown=_RECORDED_COUNTDOWN)
+    scenario = replace(scenario, observation=observation)
     assert _episode_digest(sumo_env(scenario), 3, 120) == _DIGESTS[name]
 
 

@@ -114,6 +114,7 @@ def render() -> str:
         _SECTIONS,
         GENERATED_KINDS,
         INFRACTION_ACTIONS,
+        SIGNAL_COUNTDOWNS,
         SIGNAL_TYPES,
         SLOT_FRAMES,
         SUCCESS_RULES,
@@ -127,6 +128,7 @@ def render() -> str:
         ("outcomes", "success"): SUCCESS_RULES,
         ("observation", "kind"): ("kinematics", "ttc_grid"),
         ("observation", "slot_frame"): SLOT_FRAMES,
+        ("observation", "signal_countdown"): SIGNAL_COUNTDOWNS,
         ("sumo.generate", "kinds"): GENERATED_KINDS,
         ("sumo.generate", "signal_types"): SIGNAL_TYPES,
     }

@@ -19,10 +19,10 @@ Layout (flat, float32, every entry in [-1, 1]):
       traffic_signal (6):   next signal on the route: present, distance to its stop line,
                             red, yellow, green (1; 0.5: green that must give way, e.g. a left
                             turn across oncoming traffic), a countdown (/ 60 s; 1 = unknown):
-                            with ``signal_countdown = "next_switch"`` (the default) to the
-                            program's next switch, with ``"link"`` to the next change of the
-                            ego's own link between stop and go (red/yellow: until green;
-                            green/yield: until red)
+                            with ``signal_countdown = "link"`` (the default) to the next
+                            change of the ego's own link between stop and go (red/yellow:
+                            until green; green/yield: until red), with ``"next_switch"`` to
+                            the program's next switch
       junction (1):         distance to the next junction (1 = none within range)
       speed_limit (1):      the speed limit where the ego is
     trap (4, with ``trap_inputs``, off by default): the slow-leader trap of a lowest target speed

@@ -253,10 +253,17 @@ def recorded_observation(state: dict[str, Any]) -> Any:
     if not isinstance(recorded, dict):
         return None
     known = {f.name for f in dataclasses.fields(ObservationConfig)}
-    values: dict[str, Any] = {
-        k: tuple(v) if isinstance(v, list) else v for k, v in recorded.items() if k in known
-    }
+    values: dict[str, Any] = dict(OBSERVED_BEFORE_RECORDED)
+    values.update(
+        (k, tuple(v) if isinstance(v, list) else v) for k, v in recorded.items() if k in known
+    )
     return ObservationConfig(**values)
+
+
+OBSERVED_BEFORE_RECORDED = {"signal_countdown": "next_switch"}
+"""Observation keys whose default changed after checkpoints began recording their settings: the
+value a checkpoint that does not record the key was trained with (not today's default, or an
+old SUMO checkpoint would be evaluated silently on inputs that mean something else)."""
 
 
 def recorded_decision(state: dict[str, Any]) -> tuple[float, Any] | None:
