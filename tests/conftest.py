@@ -143,6 +143,20 @@ def eval_refused_with_observation(
     return done.stderr
 
 
+def check_refuses_observation_line(tmp_path: Path, line: str) -> str:
+    """``drive-rl scenario check`` of ``highway-teacher`` with the ``[observation]`` line
+    ``line`` added: refused (non-zero exit) in one line; that line."""
+    from drive_rl.traffic.scenario import load_scenario
+
+    bad = tmp_path / "bad.toml"
+    text = load_scenario("highway-teacher").path.read_text()
+    bad.write_text(text.replace("range_m = 100.0", f"range_m = 100.0\n{line}"))
+    done = main_cli("scenario", "check", str(bad))
+    assert done.returncode != 0
+    assert len(done.stderr.strip().splitlines()) == 1, done.stderr
+    return done.stderr
+
+
 @pytest.fixture(scope="session")
 def trained_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     """One small DQN run on the short scenario, shared by every eval and replay test (they

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import eval_refused_with_observation, main_cli
+from conftest import check_refuses_observation_line, eval_refused_with_observation, main_cli
 
 from drive_rl.env.driving_env import DrivingEnv
 from drive_rl.env.observation import observe
@@ -102,16 +102,9 @@ def test_a_state_set_from_outside_the_program_reads_unknown() -> None:
 
 
 def test_a_bad_signal_countdown_is_refused_in_one_line(tmp_path: Path) -> None:
+    err = check_refuses_observation_line(tmp_path, 'signal_countdown = "phase"')
     bad = tmp_path / "bad.toml"
-    text = load_scenario("highway-teacher").path.read_text()
-    bad.write_text(text.replace("range_m = 100.0", 'range_m = 100.0\nsignal_countdown = "phase"'))
-    done = main_cli("scenario", "check", str(bad))
-    assert done.returncode != 0
-    assert len(done.stderr.strip().splitlines()) == 1, done.stderr
-    assert (
-        f"{bad}: observation.signal_countdown: 'phase' is not one of next_switch, link"
-        in done.stderr
-    ), done.stderr
+    assert f"{bad}: observation.signal_countdown: 'phase' is not one of next_switch, link" in err, err
 
 
 def test_eval_refuses_a_scenario_that_differs_in_signal_countdown(

@@ -8,7 +8,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from conftest import eval_refused_with_observation, main_cli, place_in_the_trap
+from conftest import (
+    check_refuses_observation_line,
+    eval_refused_with_observation,
+    place_in_the_trap,
+)
 
 from drive_rl.env.observation import lane_neighbours, observe
 from drive_rl.traffic.scenario import load_scenario
@@ -103,13 +107,8 @@ def test_the_shield_and_the_command_read_the_same_slots() -> None:
 
 
 def test_a_bad_slot_frame_is_refused_in_one_line(tmp_path: Path) -> None:
-    bad = tmp_path / "bad.toml"
-    text = load_scenario("highway-teacher").path.read_text()
-    bad.write_text(text.replace("range_m = 100.0", 'range_m = 100.0\nslot_frame = "road"'))
-    done = main_cli("scenario", "check", str(bad))
-    assert done.returncode != 0
-    assert len(done.stderr.strip().splitlines()) == 1, done.stderr
-    assert "observation.slot_frame: 'road' is not one of ego, lane" in done.stderr, done.stderr
+    err = check_refuses_observation_line(tmp_path, 'slot_frame = "road"')
+    assert "observation.slot_frame: 'road' is not one of ego, lane" in err, err
 
 
 def test_eval_refuses_a_scenario_that_differs_in_slot_frame(
