@@ -104,7 +104,8 @@ def test_a_state_set_from_outside_the_program_reads_unknown() -> None:
 def test_a_bad_signal_countdown_is_refused_in_one_line(tmp_path: Path) -> None:
     err = check_refuses_observation_line(tmp_path, 'signal_countdown = "phase"')
     bad = tmp_path / "bad.toml"
-    assert f"{bad}: observation.signal_countdown: 'phase' is not one of next_switch, link" in err, err
+    expected = f"{bad}: observation.signal_countdown: 'phase' is not one of next_switch, link"
+    assert expected in err, err
 
 
 def test_eval_refuses_a_scenario_that_differs_in_signal_countdown(
