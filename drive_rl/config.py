@@ -355,6 +355,7 @@ class HighwaySection:
 
 GENERATED_KINDS = ("grid", "spider", "rand")
 SIGNAL_TYPES = ("static", "actuated", "delay_based")
+TLS_LAYOUTS = ("opposites", "incoming")
 
 
 @dataclass(frozen=True)
@@ -396,6 +397,15 @@ class GenerateConfig:
     log-uniformly from this range: lower is denser [s]."""
     route_signals: int = field(default=3, metadata=_range(1, 64))
     """The ego's route crosses at least this many signalised junctions."""
+    green_s: tuple[int, int] | None = None
+    """Signal green time, drawn from this range per map (netgenerate's ``--tls.green.time``,
+    in place of ``cycle_s``: the cycle is then what the program's phases add up to) [s];
+    unset, the greens fill the drawn ``cycle_s``."""
+    tls_layouts: tuple[str, ...] = ()
+    """Signal phase layouts, one drawn per map (netgenerate's ``--tls.layout``): ``opposites``
+    (opposite approaches go together, with a left-turn phase where there are turn lanes),
+    ``incoming`` (each approach has a phase of its own); empty: netgenerate's default
+    (``opposites``)."""
 
 
 @dataclass(frozen=True)
@@ -895,9 +905,13 @@ def _check_generate(sumo: SumoSection, path: Path) -> None:
                 f"{path}: sumo.{key}: not with [sumo.generate] (each generated map has its own "
                 "traffic and ego route)"
             )
-    for key, allowed in (("kinds", GENERATED_KINDS), ("signal_types", SIGNAL_TYPES)):
+    for key, allowed in (
+        ("kinds", GENERATED_KINDS),
+        ("signal_types", SIGNAL_TYPES),
+        ("tls_layouts", TLS_LAYOUTS),
+    ):
         values = getattr(generate, key)
-        if not values:
+        if not values and key != "tls_layouts":  # (no layout drawn: netgenerate's default)
             raise ScenarioError(f"{path}: sumo.generate.{key}: give at least one")
         for i, value in enumerate(values):
             if value not in allowed:
@@ -912,8 +926,11 @@ def _check_generate(sumo: SumoSection, path: Path) -> None:
         "block_m": (50.0, 1000.0),
         "cycle_s": (20, 300),
         "trip_period_s": (0.1, 60.0),
+        "green_s": (4, 180),
     }
     for key, (lo, hi) in limits.items():
+        if getattr(generate, key) is None:
+            continue  # an optional range not given (green_s)
         low, high = getattr(generate, key)
         if not lo <= low <= high <= hi:
             raise ScenarioError(

@@ -118,6 +118,7 @@ def render() -> str:
         SIGNAL_TYPES,
         SLOT_FRAMES,
         SUCCESS_RULES,
+        TLS_LAYOUTS,
         GenerateConfig,
     )
 
@@ -131,6 +132,7 @@ def render() -> str:
         ("observation", "signal_countdown"): SIGNAL_COUNTDOWNS,
         ("sumo.generate", "kinds"): GENERATED_KINDS,
         ("sumo.generate", "signal_types"): SIGNAL_TYPES,
+        ("sumo.generate", "tls_layouts"): TLS_LAYOUTS,
     }
     lines = [HEADER]
     sections: list[tuple[str, type]] = [*_SECTIONS.items(), ("sumo.generate", GenerateConfig)]

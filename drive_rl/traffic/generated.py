@@ -81,6 +81,22 @@ class MapRecipe:
     attempt: int = 0
     """A map seed whose first recipe gives no usable map (no ego route across enough signals,
     or a failed check) is drawn again: the next attempt's recipe, from the same seed."""
+    green_s: int | None = dataclasses.field(default=None, repr=False)
+    """The signals' green time (``--tls.green.time``, in place of ``cycle_s``) [s]; None: the
+    greens fill the cycle."""
+    tls_layout: str | None = dataclasses.field(default=None, repr=False)
+    """netgenerate's ``--tls.layout``; None: its default (``opposites``)."""
+
+    def key_text(self) -> str:
+        """What the map's cache folder is named by (with the generator's and SUMO's versions):
+        the recipe's repr, and the signal keys only where they are set, so a recipe without
+        them keeps the folder (and the files) it had before they existed."""
+        extra = "".join(
+            f", {name}={getattr(self, name)!r}"
+            for name in ("green_s", "tls_layout")
+            if getattr(self, name) is not None
+        )
+        return repr(self)[:-1] + extra + ")"
 
     @property
     def tool_seed(self) -> int:
@@ -147,8 +163,12 @@ class MapRecipe:
             "true",
             "--tls.default-type",
             self.signal_type,
-            "--tls.cycle.time",
-            str(self.cycle_s),
+            *(
+                ["--tls.cycle.time", str(self.cycle_s)]
+                if self.green_s is None
+                else ["--tls.green.time", str(self.green_s)]
+            ),
+            *([] if self.tls_layout is None else ["--tls.layout", self.tls_layout]),
             "--seed",
             str(self.tool_seed),
             "--no-warnings",
@@ -188,10 +208,12 @@ class MapRecipe:
     def describe(self) -> str:
         turns = f", {self.turn_lanes} turn lane" if self.turn_lanes else ""
         again = f" (attempt {self.attempt + 1})" if self.attempt else ""
+        timing = f"{self.cycle_s} s" if self.green_s is None else f"{self.green_s} s greens"
+        layout = "" if self.tls_layout is None else f" ({self.tls_layout})"
         return (
             f"map seed {self.map_seed}{again}: {self.kind} of {self.junctions}, "
             f"{self.lanes} lane(s){turns}, {self.speed_mps:.1f} m/s, "
-            f"{self.signal_type} signals {self.cycle_s} s, "
+            f"{self.signal_type} signals {timing}{layout}, "
             f"a departure every {self.trip_period_s:.1f} s"
         )
 
@@ -226,6 +248,13 @@ def recipe(
         demand_end_s=demand_end_s,
         route_budget_s=route_budget_s,
         attempt=attempt,
+        # drawn after every other key, and only where asked: a recipe without them stays
+        green_s=(
+            None
+            if generate.green_s is None
+            else int(rng.integers(generate.green_s[0], generate.green_s[1] + 1))
+        ),
+        tls_layout=str(rng.choice(list(generate.tls_layouts))) if generate.tls_layouts else None,
     )
 
 
@@ -268,7 +297,7 @@ def _settings(concrete: Scenario) -> str:
 def _checked_map(family: Scenario, plan: MapRecipe) -> Scenario:
     sumo = family.sumo
     assert sumo is not None
-    key = _digest([GENERATOR_VERSION, _sumo_version().encode(), repr(plan).encode()])
+    key = _digest([GENERATOR_VERSION, _sumo_version().encode(), plan.key_text().encode()])
     folder = cache_dir() / "generated" / key
     where = f"{family.path}: {plan.describe()}"
     failed = folder.parent / f"{key}.failed"
@@ -353,15 +382,22 @@ def _strip_header(path: Path) -> None:
 
 
 _TL_LOGIC = re.compile(rb'(<tlLogic id=")([^"]+)("[^>]*?offset=")[^"]*(")')
+_PROGRAM = re.compile(rb'<tlLogic id="([^"]+)".*?</tlLogic>', re.DOTALL)
+_DURATION = re.compile(rb'<phase duration="([0-9.]+)"')
 
 
 def _offset_signals(net: Path, plan: MapRecipe) -> None:
     """Signal offsets drawn per map: a half cycle for about half the signals, a quarter for a
-    quarter of them, none for the rest (netgenerate writes every offset as 0)."""
+    quarter of them, none for the rest (netgenerate writes every offset as 0). The cycle is
+    the drawn ``cycle_s``, or with a drawn green time each program's own."""
     rng = plan.rng(0x6F6666)  # "off"
     text = net.read_bytes()
     ids = sorted({m.group(2).decode() for m in _TL_LOGIC.finditer(text)})
-    shift = {tls: float(rng.choice([0.0, 0.5, 0.5, 0.25])) * plan.cycle_s for tls in ids}
+    cycle = dict.fromkeys(ids, float(plan.cycle_s))
+    if plan.green_s is not None:
+        for m in _PROGRAM.finditer(text):
+            cycle[m.group(1).decode()] = sum(float(d) for d in _DURATION.findall(m.group(0)))
+    shift = {tls: float(rng.choice([0.0, 0.5, 0.5, 0.25])) * cycle[tls] for tls in ids}
     net.write_bytes(
         _TL_LOGIC.sub(
             lambda m: (
