@@ -473,6 +473,9 @@ _RECORDED_ACCEL_MPS2 = 2.6
 digest drives them at the recorded value, a guard of the backend, not of the scenario's value."""
 _RECORDED_COUNTDOWN = "next_switch"
 """The observation's ``signal_countdown`` when the digests were recorded."""
+_RECORDED_ROAD_RANGE_M = 200.0
+"""The observation's ``road_range_m`` when the digests were recorded (the city scenarios read
+50 m since issue 27's H90 retraining)."""
 
 
 @pytest.mark.parametrize("name", sorted(_DIGESTS))
@@ -486,9 +489,14 @@ def test_episodes_are_the_recorded_ones_bit_for_bit(name, sumo_env):
     if scenario.sumo.max_accel_mps2 != _RECORDED_ACCEL_MPS2:
         sumo = replace(scenario.sumo, max_accel_mps2=_RECORDED_ACCEL_MPS2)
         scenario = replace(scenario, sumo=sumo)
-    # the observation's countdown as recorded (the program's next switch; the default is the
-    # ego link's since issue 27's 90k retraining): a guard of the backend, as the accel above
-    observation = replace(scenario.observation, signal_countdown=_RECORDED_COUNTDOWN)
+    # the observation's countdown and road range as recorded (the program's next switch and 200 m;
+    # the ego link's and 50 m on the city scenarios since issue 27's retrainings): a guard of the
+    # backend, as the accel above
+    observation = replace(
+        scenario.observation,
+        signal_countdown=_RECORDED_COUNTDOWN,
+        road_range_m=_RECORDED_ROAD_RANGE_M,
+    )
     scenario = replace(scenario, observation=observation)
     assert _episode_digest(sumo_env(scenario), 3, 120) == _DIGESTS[name]
 
