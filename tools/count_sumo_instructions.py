@@ -55,6 +55,9 @@ caches cleared before each call as ``tools/profile_sumo.py --parts`` does (so th
 lane slots, shared within a decision, count in each part that uses them); callgrind counts only
 inside each part (switched on and off around it, a dump each).
 
+``--jobs N``: how many valgrind processes run at once (1 unless asked: each takes a core for
+minutes, and this machine is shared); the counts do not depend on it.
+
 Instructions are not time: a cache miss costs more than an addition, and SUMO's own code has
 another mix than Python's. Take the count as the load-independent A/B of one change in the same
 run (the same episodes on both trees: ``tools/schedule_fingerprint.py``, the digest tests), and
@@ -78,6 +81,7 @@ from typing import Any
 
 REPO = Path(__file__).resolve().parents[1]
 CACHE_SIM = False  # --cache-sim: callgrind simulates the caches and branch predictors too
+JOBS = 1  # --jobs: valgrind processes at once (each one takes a core; the machine is shared)
 _CACHE_EVENTS = ("I1mr", "D1mr", "D1mw", "ILmr", "DLmr", "DLmw", "Bcm", "Bim")
 _STEP = "_wrap_simulation_step"  # libsumo's compiled simulation.step, SUMO's whole step in it
 _LOAD = "_wrap_simulation_load"  # ... and its simulation.load (a reset's reload)
@@ -467,14 +471,15 @@ def main() -> None:
     parser.add_argument("--cache-sim", action="store_true", help="simulated cache misses too")
     parser.add_argument("--parts", action="store_true", help="count a decision part by part")
     parser.add_argument("--with-resets", type=int, default=0, help="count D decisions, resets in")
+    parser.add_argument("--jobs", type=int, default=1, help="valgrind processes at once (1)")
     parser.add_argument("--maneuvers", default="", help=argparse.SUPPRESS)
     parser.add_argument("--episodes", default="", help=argparse.SUPPRESS)
     parser.add_argument("--one", default=None, help=argparse.SUPPRESS)
     parser.add_argument("--side", default=None, help=argparse.SUPPRESS)
     parser.add_argument("--seeds", default="", help=argparse.SUPPRESS)
     args = parser.parse_args()
-    global CACHE_SIM
-    CACHE_SIM = args.cache_sim
+    global CACHE_SIM, JOBS
+    CACHE_SIM, JOBS = args.cache_sim, max(1, args.jobs)
     scenario = args.scenario or (
         "sumo-grid" if args.resets or args.with_resets else "sumo-arterial"
     )
@@ -501,7 +506,7 @@ def main() -> None:
         count_episodes(args.tree, scenario, args.with_resets)
         return
     if args.parts:
-        with ThreadPoolExecutor() as runs:
+        with ThreadPoolExecutor(JOBS) as runs:
             folders = [Path(tempfile.mkdtemp(prefix="count-parts-")) for _ in args.tree]
             jobs = [
                 runs.submit(count_parts, tree.resolve(), scenario, args.decisions, folder)
@@ -516,7 +521,7 @@ def main() -> None:
         maneuvers = carried_out(args.tree[0].resolve(), scenario, args.decisions)
         replay = ("--side", "raw-loop", "--maneuvers", maneuvers)
         sides.append(("the raw loop, replaying", args.tree[0].resolve(), replay))
-    with tempfile.TemporaryDirectory() as folder, ThreadPoolExecutor() as runs:
+    with tempfile.TemporaryDirectory() as folder, ThreadPoolExecutor(JOBS) as runs:
         jobs = {
             (i, n): runs.submit(count, tree, scenario, n, Path(folder) / f"{i}-{n}.out", *extra)
             for i, (_name, tree, extra) in enumerate(sides)
@@ -581,7 +586,7 @@ def count_episodes(trees: list[Path], scenario: str, decisions: int) -> None:
     episodes = noted.group(1)
     resets = len(json.loads(episodes)) - 1
     sides = [(tree.resolve(), "env-episodes") for tree in trees] + [(first, "raw-episodes")]
-    with tempfile.TemporaryDirectory() as folder, ThreadPoolExecutor() as runs:
+    with tempfile.TemporaryDirectory() as folder, ThreadPoolExecutor(JOBS) as runs:
         jobs = []
         for i, (tree, side) in enumerate(sides):
             out = Path(folder) / f"{i}.out"
@@ -620,7 +625,7 @@ def count_resets(trees: list[Path], scenario: str, resets: int) -> None:
         sys.exit(f"{trees[0]}: the env's resets failed:\n{probe.stderr[-2000:]}")
     seeds = noted.group(1)
     sides = [(tree.resolve(), "env") for tree in trees] + [(trees[0].resolve(), "raw")]
-    with tempfile.TemporaryDirectory() as folder, ThreadPoolExecutor() as runs:
+    with tempfile.TemporaryDirectory() as folder, ThreadPoolExecutor(JOBS) as runs:
         jobs = [
             runs.submit(
                 count_window,

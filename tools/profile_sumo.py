@@ -2,7 +2,7 @@
 
     .venv/bin/python tools/profile_sumo.py [--scenario sumo-highway] [--decisions 500]
         [--top 25] [--sort tottime|cumulative] [--resets] [--out profile.pstats] [--parts]
-        [--cold]
+        [--cold [--tree PATH ... [--rounds 3]]]
 
 First, unprofiled, the split of a decision's CPU time: inside SUMO's ``simulation.step`` and
 everything else (the backend's reads and Python, observation, reward, info), per decision.
@@ -23,7 +23,11 @@ the best of 9 passes (run it with ``PYTHONPATH`` on two trees to compare them).
 calls on the same arguments again right after the step (warm), the snapshot's caches cleared
 first, in the step's order: the median microseconds of each and their ratio. What an
 instruction count does not show (docs/benchmarks.md, "Why the timed ratio is below the
-instruction ratio").
+instruction ratio"). Also, in the step only: the whole step, the backend's step and the step
+info, each less the time inside SUMO's ``simulation.step`` (what the env adds to SUMO's work, as
+it runs). ``--tree A B ...`` with ``--cold``: a fresh process per checkout and round
+(``--rounds``, seeds 0, 1, ...), the checkouts taking turns, and the median over rounds of each
+row: two trees compared in one run, under the same load.
 
 Not a test: figures depend on the machine and on what else runs on it.
 """
@@ -125,14 +129,17 @@ def part_calls(config: Any, before: Any) -> dict[str, Callable[[Any], object]]:
     }
 
 
-def cold(scenario: str, decisions: int, seed: int) -> None:
-    """``--cold``: the env's per-decision functions timed in the step and again warm."""
+def cold(scenario: str, decisions: int, seed: int) -> dict[str, list[float]]:
+    """``--cold``: the env's per-decision functions timed in the step and again warm; and, in
+    the step only, the whole step, the backend's step and the step info, each less the time
+    inside SUMO's ``simulation.step``. Medians [us] by row, as (cold, warm or NaN)."""
     import statistics
 
     import numpy as np
 
     from drive_rl.env import driving_env
     from drive_rl.env.driving_env import DrivingEnv
+    from drive_rl.traffic.sumo import _libsumo
 
     names = ("reward_terms", "safe_maneuvers", "observe")  # in the order env.step calls them
     originals = {name: getattr(driving_env, name) for name in names}
@@ -140,6 +147,15 @@ def cold(scenario: str, decisions: int, seed: int) -> None:
     warm: dict[str, list[float]] = {name: [] for name in names}
     last_call: dict[str, tuple[Any, ...]] = {}
     clock = time.perf_counter
+    whole = {STEP_REST: [], BACKEND_REST: [], INFO: []}  # in the step only
+    native = _libsumo().libsumo._libsumo
+    native_step = native.simulation_step
+    in_sumo = [0.0]
+
+    def sumo_step(*args: float) -> None:
+        start = clock()
+        native_step(*args)
+        in_sumo[0] += clock() - start
 
     def timed(name: str) -> Callable[..., Any]:
         function = originals[name]
@@ -156,13 +172,37 @@ def cold(scenario: str, decisions: int, seed: int) -> None:
     env = DrivingEnv(scenario)
     rng = np.random.default_rng(seed)
     env.reset(seed=seed)
+    assert env.backend is not None
+    backend_step, info = env.backend.step, env._info
+    backend_spent, info_spent = [0.0], [0.0]
+
+    def timed_backend(*args: Any, **kwargs: Any) -> Any:
+        start = clock()
+        found = backend_step(*args, **kwargs)
+        backend_spent[0] += clock() - start
+        return found
+
+    def timed_info(*args: Any, **kwargs: Any) -> Any:
+        start = clock()
+        found = info(*args, **kwargs)
+        info_spent[0] += clock() - start
+        return found
+
     caches = snapshot_caches()
     for name in names:
         setattr(driving_env, name, timed(name))
+    native.simulation_step = sumo_step
+    env.backend.step, env._info = timed_backend, timed_info  # type: ignore[method-assign]
     try:
         for _ in range(decisions):
             last_call.clear()
+            in_sumo[0] = backend_spent[0] = info_spent[0] = 0.0
+            start = clock()
             _obs, _r, terminated, truncated, _info = env.step(int(rng.integers(0, 5)))
+            spent = clock() - start
+            whole[STEP_REST].append(spent - in_sumo[0])
+            whole[BACKEND_REST].append(backend_spent[0] - in_sumo[0])
+            whole[INFO].append(info_spent[0])
             for cache in caches:
                 cache.clear()
             for name in names:
@@ -175,18 +215,72 @@ def cold(scenario: str, decisions: int, seed: int) -> None:
     finally:
         for name, function in originals.items():
             setattr(driving_env, name, function)
+        native.simulation_step = native_step
+        del env.backend.step, env._info
         env.close()
+    found = {
+        name: [1e6 * statistics.median(in_step[name]), 1e6 * statistics.median(warm[name])]
+        for name in names
+        if in_step[name] and warm[name]
+    }
+    found.update({name: [1e6 * statistics.median(v), math.nan] for name, v in whole.items()})
+    return found
+
+
+STEP_REST = "env.step less SUMO's steps"
+BACKEND_REST = "backend.step less SUMO's steps"
+INFO = "the step info (_info)"
+
+
+def print_cold(scenario: str, decisions: int, found: dict[str, list[float]]) -> None:
     print(
         f"scenario {scenario}: {decisions} decisions, wall us a call (median): in env.step "
         f"(cold) and again right after it (warm); load average {_load()}"
     )
-    for name in names:
-        if in_step[name] and warm[name]:
-            cold_us, warm_us = statistics.median(in_step[name]), statistics.median(warm[name])
+    for name, (cold_us, warm_us) in found.items():
+        if math.isnan(warm_us):
+            print(f"  {name:32s} cold {cold_us:8.1f}")
+        else:
             print(
-                f"  {name:16s} cold {1e6 * cold_us:8.1f}  warm {1e6 * warm_us:8.1f}  "
-                f"= {cold_us / warm_us:.1f}x"
+                f"  {name:32s} cold {cold_us:8.1f}  warm {warm_us:8.1f}  = {cold_us / warm_us:.1f}x"
             )
+
+
+def cold_trees(trees: list[Path], scenario: str, decisions: int, rounds: int) -> None:
+    """``--cold --tree A B ...``: a fresh process per tree and round (seeds 0, 1, ...), the
+    trees taking turns in each round; per tree, the median over rounds of each row's median."""
+    import json
+    import statistics
+    import subprocess
+
+    rows: dict[Path, list[dict[str, list[float]]]] = {tree: [] for tree in trees}
+    for round_ in range(rounds):
+        order = trees if round_ % 2 == 0 else trees[::-1]
+        for tree in order:
+            done = subprocess.run(
+                [sys.executable, __file__, "--cold", "--json", "--scenario", scenario,
+                 "--decisions", str(decisions), "--seed", str(round_)],
+                capture_output=True, text=True, check=False,
+                env={**os.environ, "PYTHONPATH": str(tree.resolve())}, cwd=tree,
+            )  # fmt: skip
+            if done.returncode != 0:
+                sys.exit(f"{tree}: --cold failed:\n{done.stderr[-2000:]}")
+            rows[tree].append(json.loads(done.stdout.strip().splitlines()[-1]))
+    print(
+        f"scenario {scenario}: {rounds} rounds x {decisions} decisions (seeds 0..{rounds - 1}), "
+        f"the trees in turns; medians over rounds of the wall us a call; load average {_load()}"
+    )
+    names = list(rows[trees[0]][0])
+    print(f"  {'':32s} " + "  ".join(f"{str(t)[-24:]:>24s}" for t in trees))
+    for name in names:
+        cells = []
+        for tree in trees:
+            cold_us = statistics.median(r[name][0] for r in rows[tree] if name in r)
+            warm = [r[name][1] for r in rows[tree] if name in r]
+            warm_us = statistics.median(warm) if warm else math.nan
+            text = f"{cold_us:.1f}" + ("" if math.isnan(warm_us) else f" (warm {warm_us:.1f})")
+            cells.append(f"{text:>24s}")
+        print(f"  {name:32s} " + "  ".join(cells))
 
 
 def parts(scenario: str, decisions: int, seed: int) -> None:
@@ -247,12 +341,26 @@ def main() -> None:
         action="store_true",
         help="time the env's functions as they run in the step and again warm, instead",
     )
+    parser.add_argument(
+        "--tree", type=Path, nargs="+", help="with --cold: these checkouts, in turns (fresh each)"
+    )
+    parser.add_argument("--rounds", type=int, default=3, help="with --cold --tree: rounds")
+    parser.add_argument("--json", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.parts:
         parts(args.scenario, args.decisions, args.seed)
         return
+    if args.cold and args.tree:
+        cold_trees(args.tree, args.scenario, args.decisions, args.rounds)
+        return
     if args.cold:
-        cold(args.scenario, args.decisions, args.seed)
+        found = cold(args.scenario, args.decisions, args.seed)
+        if args.json:
+            import json
+
+            print(json.dumps(found))
+        else:
+            print_cold(args.scenario, args.decisions, found)
         return
 
     import numpy as np
