@@ -60,6 +60,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 import gc
 import io
 import itertools
@@ -123,6 +124,9 @@ _SIGNAL_STATES = {"r": "red", "u": "red", "y": "yellow", "Y": "yellow", "g": "yi
 # "s": green turn arrow after a stop, "o"/"O": signal off: the ego's link has no red to run)
 _DECEL_TOLERANCE_MPS = 1e-3  # rounding of SUMO's speeds within one step
 _RADIANS_PER_DEGREE = math.pi / 180.0  # the factor of math.radians (CPython's degToRad)
+_vehicle = functools.partial(tuple.__new__, VehicleState)
+"""``VehicleState`` of its nine values, as its ``__new__`` makes it (less that Python-level call,
+about half the cost: one per vehicle near the ego, every decision)."""
 
 _EgoNow = tuple[str, int, float, float]
 """The ego's road, SUMO lane index, speed [m/s] and odometer [m] after a SUMO step."""
@@ -846,15 +850,18 @@ class SumoBackend:
             sumo_index = values[lane_v]
             lane_index = lanes.index[sumo_index] if 0 <= sumo_index < len(lanes.index) else 0
             others.append(
-                VehicleState(
-                    vehicle_id,
-                    x,
-                    y,
-                    (90.0 - values[angle_v]) * _RADIANS_PER_DEGREE,  # math.radians' own product
-                    speed,
-                    lane_index if lane_index > 0 else 0,
-                    values[length_v],
-                    values[width_v],
+                _vehicle(
+                    (
+                        vehicle_id,
+                        x,
+                        y,
+                        (90.0 - values[angle_v]) * _RADIANS_PER_DEGREE,  # math.radians' product
+                        speed,
+                        lane_index if lane_index > 0 else 0,
+                        values[length_v],
+                        values[width_v],
+                        0.0,  # acceleration_mps2: VehicleState's default
+                    )
                 )
             )
         x, y = ego_values[pos_v]
@@ -892,16 +899,18 @@ class SumoBackend:
         acceleration = (speed - self._speed_before_mps) / (
             self.steps_per_decision * self.section.step_length_s
         )
-        ego_state = VehicleState(
-            vehicle_id="ego",
-            x_m=x,
-            y_m=y,
-            heading_rad=math.radians(90.0 - ego_values[angle_v]),
-            speed_mps=speed,
-            lane_index=lane_index,
-            length_m=ego_values[length_v],
-            width_m=ego_values[width_v],
-            acceleration_mps2=acceleration if abs(acceleration) < _SENTINEL else 0.0,
+        ego_state = _vehicle(
+            (
+                "ego",  # vehicle_id
+                x,
+                y,
+                math.radians(90.0 - ego_values[angle_v]),  # heading_rad
+                speed,
+                lane_index,
+                ego_values[length_v],
+                ego_values[width_v],
+                acceleration if abs(acceleration) < _SENTINEL else 0.0,  # acceleration_mps2
+            )
         )
         if not in_junction and length_m - position_m < _LANE_END_M:
             edges = self.inputs.ego_edges
