@@ -124,16 +124,10 @@ def observe(snapshot: TrafficSnapshot, config: ObservationConfig) -> np.ndarray:
     kept = 0
     if snapshot.others:
         frame = ego_frame(snapshot)
-        # the nearest first, ties in the others' order (numpy's stable argsort, as before)
         dx, dy = frame.dx, frame.dy
-        distance = np.hypot(dx, dy).tolist()
-        range_m = config.range_m
-        nearest = sorted(
-            [i for i, d in enumerate(distance) if math.isfinite(d) and d <= range_m],
-            key=distance.__getitem__,
-        )[: config.vehicles]
+        nearest = nearest_within(dx, dy, config.range_m)[: config.vehicles]
         speeds, cos_of, sin_of = frame.speed, frame.cos_dh, frame.sin_dh
-        ego_speed, lateral_m = ego.speed_mps, config.lateral_range_m
+        ego_speed, lateral_m, range_m = ego.speed_mps, config.lateral_range_m, config.range_m
         for i in nearest:
             speed, cos_dh, sin_dh = speeds[i], cos_of[i], sin_of[i]
             values += (
@@ -172,6 +166,46 @@ def observe(snapshot: TrafficSnapshot, config: ObservationConfig) -> np.ndarray:
 
 
 _ABSENT_ROW = (0.0,) * VEHICLE_FEATURES
+_NEAR_TIE = 1e-12  # relative: two distances this close may order otherwise by numpy's hypot
+
+
+def nearest_within(dx: list[float], dy: list[float], range_m: float) -> list[int]:
+    """The indices of the vehicles at (``dx``, ``dy``) no farther than ``range_m`` (finite),
+    the nearest first, ties in the given order: the order of their ``np.hypot`` distances,
+    stably sorted.
+
+    ``math.hypot`` and numpy's (the C library's) differ in the last bit for some pairs, each
+    within an ulp of the exact distance, so they order two distances alike unless the two lie
+    within a few ulps of each other (or one of them of ``range_m``): only then, or with a NaN,
+    are the distances numpy's (an infinite one is infinite in both). Called right after SUMO's
+    steps, ``np.hypot`` on two lists cost 17-21 us, more than this loop (docs/benchmarks.md)."""
+    hypot = math.hypot
+    distance = [hypot(x, y) for x, y in zip(dx, dy, strict=True)]
+    near = range_m * (1.0 - _NEAR_TIE)
+    far = range_m * (1.0 + _NEAR_TIE)
+    kept = []
+    for index, d in enumerate(distance):
+        if d <= near:
+            kept.append(index)
+        elif not d > far:  # at the range's edge, or NaN
+            return _nearest_by_numpy(dx, dy, range_m)
+    kept.sort(key=distance.__getitem__)
+    last = -1.0
+    for index in kept:
+        d = distance[index]
+        if d - last <= d * _NEAR_TIE:  # a near tie (d is finite here: d <= near)
+            return _nearest_by_numpy(dx, dy, range_m)
+        last = d
+    return kept
+
+
+def _nearest_by_numpy(dx: list[float], dy: list[float], range_m: float) -> list[int]:
+    """:func:`nearest_within` with numpy's distances throughout."""
+    distance = np.hypot(dx, dy).tolist()
+    return sorted(
+        [i for i, d in enumerate(distance) if math.isfinite(d) and d <= range_m],
+        key=distance.__getitem__,
+    )
 
 
 @functools.cache

@@ -1,0 +1,50 @@
+"""The per-decision shortcuts taken for speed give what the numpy calls they replace gave
+(issue 29: the same episodes bit for bit), on the values they meet and at their edges."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from drive_rl.env.observation import nearest_within
+
+
+def _numpy_nearest(dx: list[float], dy: list[float], range_m: float) -> list[int]:
+    """The observation's order before: numpy's distances, stably sorted, within the range."""
+    distance = np.hypot(dx, dy).tolist()
+    return sorted(
+        [i for i, d in enumerate(distance) if math.isfinite(d) and d <= range_m],
+        key=distance.__getitem__,
+    )
+
+
+def test_the_nearest_vehicles_are_in_numpys_order() -> None:
+    """``math.hypot`` differs from ``np.hypot`` in the last bit for some pairs; the order and
+    the range test must not: random neighbourhoods, exact ties (mirrored and rotated points),
+    a vehicle exactly at the range, ones at the range's next doubles, NaN and infinities."""
+    rng = np.random.default_rng(0)
+    range_m = 100.0
+    edges = [range_m, math.nextafter(range_m, 0.0), math.nextafter(range_m, math.inf)]
+    for trial in range(3000):
+        count = int(rng.integers(0, 30))
+        dx = rng.normal(0.0, 60.0, count).tolist()
+        dy = rng.normal(0.0, 8.0, count).tolist()
+        if count > 3 and trial % 3 == 0:
+            dx[1], dy[1] = dx[0], -dy[0]  # the same distance
+            dx[2], dy[2] = -dy[0], dx[0]
+        if count > 1 and trial % 5 == 0:
+            dx[0], dy[0] = edges[trial % 3], 0.0
+        if count > 1 and trial % 7 == 0:
+            dx[-1] = (math.nan, math.inf, -math.inf)[trial % 3]
+        assert nearest_within(dx, dy, range_m) == _numpy_nearest(dx, dy, range_m)
+    # where the two hypots differ (0.3 % of random pairs): each alone, and two of them together
+    a, b = rng.normal(0.0, 60.0, 20_000), rng.normal(0.0, 8.0, 20_000)
+    differ = np.flatnonzero(np.hypot(a, b) != [math.hypot(x, y) for x, y in zip(a, b, strict=True)])
+    assert differ.size > 0
+    for i in differ[:200].tolist():
+        x, y = float(a[i]), float(b[i])
+        at_numpys = float(np.hypot(x, y))  # a range at numpy's distance: inside by numpy's
+        assert nearest_within([x], [y], at_numpys) == [0]
+        pairs = ([x, -x, y, 0.5 * x], [y, y, x, 0.5 * y])
+        assert nearest_within(*pairs, range_m) == _numpy_nearest(*pairs, range_m)
