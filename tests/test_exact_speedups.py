@@ -6,7 +6,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
+from drive_rl.env.driving_env import DrivingEnv
 from drive_rl.env.observation import nearest_within
 
 
@@ -48,3 +50,22 @@ def test_the_nearest_vehicles_are_in_numpys_order() -> None:
         assert nearest_within([x], [y], at_numpys) == [0]
         pairs = ([x, -x, y, 0.5 * x], [y, y, x, 0.5 * y])
         assert nearest_within(*pairs, range_m) == _numpy_nearest(*pairs, range_m)
+
+
+@pytest.mark.parametrize("scenario", ["highway-shielded", "sumo-arterial"])
+def test_the_step_infos_masks_are_shared_and_read_only(scenario: str) -> None:
+    """The info's masks are one cached array per set of flags, handed out without a copy: read
+    only, so no reader can change what the next steps hand out."""
+    env = DrivingEnv(scenario)
+    try:
+        _obs, info = env.reset(seed=0)
+        for _ in range(3):
+            for key in ("action_mask", "maneuver_mask", "unsafe_mask"):
+                mask = info[key]
+                assert mask.dtype == bool and mask.shape == (5,)
+                with pytest.raises(ValueError, match="read-only"):
+                    mask[0] = not mask[0]
+            offered = info["action_mask"]
+            _obs, _r, _te, _tr, info = env.step(int(np.flatnonzero(offered)[0]))
+    finally:
+        env.close()

@@ -49,14 +49,20 @@ _FAILING: dict[tuple[tuple[bool, ...], tuple[bool, ...]], tuple[bool, ...]] = {}
 
 
 def _array(flags: tuple[bool, ...]) -> np.ndarray:
-    """``flags`` as a (5,) bool array, made once per tuple: the caller hands out copies."""
+    """``flags`` as a (5,) bool array, made once per tuple and read-only: the step infos hand
+    out this one array (a write into it raises; ``.copy()`` for one to change). Three copies a
+    decision were three numpy calls, each 10-15 us right after SUMO's steps
+    (docs/benchmarks.md), for arrays that every reader only reads or copies."""
     found = _ARRAYS.get(flags)
     if found is None:
         found = _ARRAYS[flags] = np.array(flags, dtype=bool)
+        found.flags.writeable = False
     return found
 
 
 _ARRAYS: dict[tuple[bool, ...], np.ndarray] = {}
+_NO_MASK = np.zeros(0, bool)  # a continuous command's action mask (read-only, as the others)
+_NO_MASK.flags.writeable = False
 
 
 def _maneuver(index: int) -> Maneuver:
@@ -339,15 +345,15 @@ class DrivingEnv(gym.Env[np.ndarray, Any]):
             "time_s": snapshot.time_s,
             # the policy's mask: none for a continuous command (its env keeps it to what is
             # offered); the maneuvers offered stay in ``maneuver_mask`` for recordings
-            "action_mask": np.zeros(0, bool) if self.scenario.action.continuous else mask.copy(),
-            "maneuver_mask": mask.copy(),
+            "action_mask": _NO_MASK if self.scenario.action.continuous else mask,
+            "maneuver_mask": mask,
             "rewards": terms,
         }
         if safety.shield:
             # what the shield judged unsafe, for a learner that is to respect it where no shield
             # is (DQN's ``shield_margin``, PPO's ``shield_coef``): available maneuvers that
             # fail its checks, whether the shield masks or replaces them or only judges
-            info["unsafe_mask"] = _array(self._unsafe).copy()
+            info["unsafe_mask"] = _array(self._unsafe)
         if with_snapshot:
             info["snapshot"] = snapshot
         return info
