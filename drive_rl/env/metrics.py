@@ -15,6 +15,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from drive_rl.env.ego_frame import ego_frame
 from drive_rl.env.outcomes import NOT_INFRACTIONS, OUTCOMES
 from drive_rl.env.score import DEFAULT_SPEED_LIMIT_MPS, SCORE_KEYS, driving_score
 from drive_rl.types import TrafficSnapshot, VehicleState
@@ -88,14 +89,12 @@ def ahead_in_lane(
     the reward's short headway (worked out once per snapshot: both read the same)."""
     if _last_ahead and _last_ahead[0][0] is snapshot and _last_ahead[0][1] == half_lane_m:
         return _last_ahead[0][2]
-    ego = snapshot.ego
-    cos_e, sin_e = math.cos(ego.heading_rad), math.sin(ego.heading_rad)
-    ex, ey, ego_length_m = ego.x_m, ego.y_m, ego.length_m
+    ego_length_m = snapshot.ego.length_m
+    # the others in the ego's heading frame: the same rotation as the observation's, made once
+    # per snapshot (``ego_frame``: ego-frame x ahead, y to the left)
+    frame = ego_frame(snapshot)
     found = []
-    for other in snapshot.others:
-        rx, ry = other.x_m - ex, other.y_m - ey
-        dx = rx * cos_e + ry * sin_e
-        dy = -rx * sin_e + ry * cos_e
+    for dx, dy, other in zip(frame.dx, frame.dy, snapshot.others, strict=True):
         if dx <= 0.0 or abs(dy) > half_lane_m:
             continue
         gap = dx - (ego_length_m + other.length_m) / 2.0
