@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from drive_rl.env.driving_env import DrivingEnv
-from drive_rl.env.observation import nearest_within
+from drive_rl.env.ego_frame import EgoFrame
+from drive_rl.env.observation import Neighbour, _neighbours, nearest_within
 
 
 def _numpy_nearest(dx: list[float], dy: list[float], range_m: float) -> list[int]:
@@ -69,3 +70,54 @@ def test_the_step_infos_masks_are_shared_and_read_only(scenario: str) -> None:
             _obs, _r, _te, _tr, info = env.step(int(np.flatnonzero(offered)[0]))
     finally:
         env.close()
+
+
+def _rounded_slots(
+    frame: EgoFrame, ego_length_m: float, lane_width_m: float, range_m: float
+) -> tuple[Neighbour | None, ...]:
+    """The lane slots as ``_neighbours`` found them before: each lane by ``round()``."""
+    slot_of = {-1.0: 0, 0.0: 2, 1.0: 4}
+    best: list[tuple[float, float, float] | None] = [None] * 6
+    columns = (frame.dx, frame.dy, frame.length_m, frame.forward_mps)
+    for dx, dy, length, forward in zip(*columns, strict=True):
+        offset = -dy / lane_width_m
+        gap = abs(dx) - 0.5 * (length + ego_length_m)
+        if not (math.isfinite(offset) and math.isfinite(gap) and gap < range_m):
+            continue
+        slot = slot_of.get(round(offset))
+        if slot is None:
+            continue
+        if not dx > 0:
+            slot += 1
+        held = best[slot]
+        if held is None or abs(dx) < held[0]:
+            best[slot] = (abs(dx), gap, forward)
+    return tuple(None if b is None else Neighbour(max(b[1], 0.0), b[2]) for b in best)
+
+
+def test_the_lane_slots_are_the_rounded_lanes() -> None:
+    """The slots beside the ego tell lanes apart by comparisons, not ``round()``: the same
+    slots on random frames and on the offsets where rounding turns (+-0.5, +-1.5, half to
+    even), their next doubles, NaN and infinities."""
+    rng = np.random.default_rng(1)
+    width = 4.0
+    turns = [0.5, 1.5, 2.5]
+    edges = [t * width for t in turns] + [-t * width for t in turns]
+    edges += [math.nextafter(e, math.inf) for e in edges] + [
+        math.nextafter(e, -math.inf) for e in edges
+    ]
+    odd = [math.nan, math.inf, -math.inf, 0.0, -0.0]
+    for _ in range(3000):
+        count = int(rng.integers(1, 25))
+        dy = rng.normal(0.0, 6.0, count).tolist()
+        for i in range(count):
+            if rng.random() < 0.3:
+                dy[i] = edges[int(rng.integers(len(edges)))]
+            elif rng.random() < 0.05:
+                dy[i] = odd[int(rng.integers(len(odd)))]
+        dx = rng.normal(0.0, 60.0, count).tolist()
+        lengths = rng.uniform(3.0, 12.0, count).tolist()
+        forward = rng.uniform(0.0, 30.0, count).tolist()
+        frame = EgoFrame(dx, dy, forward, [0.0] * count, forward, lengths, [1.0] * count,
+                         [0.0] * count)  # fmt: skip
+        assert _neighbours(frame, 5.0, width, 100.0) == _rounded_slots(frame, 5.0, width, 100.0)

@@ -284,16 +284,34 @@ def _neighbours(
     # rounded half to even as np.rint, ties in distance go to the first vehicle as np.argmin).
     best: list[tuple[float, float, float] | None] = [None] * (2 * len(slot_of))  # (|dx|, gap, v)
     isfinite, find_slot = math.isfinite, slot_of.get
+    beside = slot_of is _BESIDE_SLOTS
     columns = (frame.dx, frame.dy, frame.length_m, frame.forward_mps)  # (M,) each
     for dx, dy, length, forward in zip(*columns, strict=True):
         offset = -dy / lane_width_m
         distance = abs(dx)
         gap = distance - 0.5 * (length + ego_length_m)  # bumper to bumper
-        if not (isfinite(offset) and isfinite(gap) and gap < range_m):
+        if not (isfinite(gap) and gap < range_m):
             continue
-        slot = find_slot(round(offset))  # the lane: lane_offset(dy, lane_width_m)
-        if slot is None:
-            continue
+        # the lane: lane_offset(dy, lane_width_m), round() half to even; beside the ego by
+        # comparisons, round()'s own lanes (-1 below -0.5 and above -1.5; 0 from -0.5 to 0.5,
+        # both rounding to 0; +1 above 0.5 and below 1.5), which a NaN or an infinite offset
+        # fails (round() was never called on those); a builtin's call fewer per vehicle
+        if beside:
+            if offset < -0.5:
+                if not offset > -1.5:
+                    continue
+                slot = 0
+            elif offset <= 0.5:
+                slot = 2
+            elif offset < 1.5:
+                slot = 4
+            else:
+                continue
+        else:
+            found_slot = find_slot(round(offset)) if isfinite(offset) else None
+            if found_slot is None:
+                continue
+            slot = found_slot
         if not dx > 0:
             slot += 1
         held = best[slot]
