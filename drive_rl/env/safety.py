@@ -181,8 +181,9 @@ def safe_maneuvers(
             ):
                 passes[maneuver] = False
         ways_out = _ways_out(snapshot)
-        for maneuver in _keeps_past_the_last_change(snapshot, available, config, ways_out):
-            passes[maneuver] = False
+        if ways_out:  # (none: an own lane that continues, most decisions; nothing to check)
+            for maneuver in _keeps_past_the_last_change(snapshot, available, config, ways_out):
+                passes[maneuver] = False
     # Every maneuver but SLOWER keeps the target speed (FASTER raises it): the ego gets there,
     # so that is the speed it must be able to stop from, or clear a line or a junction at. (The
     # checks are pure functions of that speed: worked out once for the three that keep it.)
