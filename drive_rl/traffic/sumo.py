@@ -124,6 +124,9 @@ _SIGNAL_STATES = {"r": "red", "u": "red", "y": "yellow", "Y": "yellow", "g": "yi
 # "s": green turn arrow after a stop, "o"/"O": signal off: the ego's link has no red to run)
 _DECEL_TOLERANCE_MPS = 1e-3  # rounding of SUMO's speeds within one step
 _RADIANS_PER_DEGREE = math.pi / 180.0  # the factor of math.radians (CPython's degToRad)
+_LANE_LEFT, _IDLE, _LANE_RIGHT, _FASTER, _SLOWER = Maneuver  # (an enum class's attribute lookup
+# goes through its metaclass's __getattr__ hook: read once, not in every decision)
+_LANE_CHANGES = (_LANE_LEFT, _LANE_RIGHT)
 _vehicle = functools.partial(tuple.__new__, VehicleState)
 """``VehicleState`` of its nine values, as its ``__new__`` makes it (less that Python-level call,
 about half the cost: one per vehicle near the ego, every decision)."""
@@ -595,11 +598,11 @@ class SumoBackend:
 
     def _apply(self, ls: Any, maneuver: Maneuver, last: TrafficSnapshot) -> None:
         """Issue one maneuver; an unavailable one is IDLE (as in highway-env)."""
-        if maneuver not in last.available or maneuver == Maneuver.IDLE:
+        if maneuver not in last.available or maneuver == _IDLE:
             return
-        if maneuver in (Maneuver.LANE_LEFT, Maneuver.LANE_RIGHT):
+        if maneuver in _LANE_CHANGES:
             # (the SUMO lane the snapshot's lane index is of: in a junction, the next edge's)
-            side = 1 if maneuver == Maneuver.LANE_LEFT else -1
+            side = 1 if maneuver == _LANE_LEFT else -1
             target = self._decision_lane + side
             road, sumo_lane = self._ego_now[0], self._ego_now[1]
             if road.startswith(":") and sumo_lane != self._decision_lane:
@@ -614,7 +617,7 @@ class SumoBackend:
                     target = beside
             ls.vehicle.changeLane(EGO_ID, target, self.scenario.episode.decision_period_s)
             return
-        step = 1 if maneuver == Maneuver.FASTER else -1
+        step = 1 if maneuver == _FASTER else -1
         speeds = self.target_speeds_mps
         self._target_index = max(0, min(len(speeds) - 1, self._target_index + step))
         ls.vehicle.setSpeed(EGO_ID, speeds[self._target_index])
@@ -919,20 +922,15 @@ class SumoBackend:
                 events = (*events, "lane_ended")
         speeds = self.target_speeds_mps
         if self.ego_driver == "simulator":
-            available: tuple[Maneuver, ...] = (Maneuver.IDLE,)
+            available: tuple[Maneuver, ...] = (_IDLE,)
             target_speed = min(speeds[-1], speed_limit_mps)
         else:
             target = self._target_index
-            available = tuple(
-                m
-                for m, ok in (
-                    (Maneuver.LANE_LEFT, lanes.to_left[decision_lane]),
-                    (Maneuver.IDLE, True),
-                    (Maneuver.LANE_RIGHT, lanes.to_right[decision_lane]),
-                    (Maneuver.FASTER, target < len(speeds) - 1),
-                    (Maneuver.SLOWER, target > 0),
-                )
-                if ok
+            available = _available(
+                lanes.to_left[decision_lane],
+                lanes.to_right[decision_lane],
+                target < len(speeds) - 1,
+                target > 0,
             )
             target_speed = speeds[target]
         signal = period.next_tls
@@ -1389,6 +1387,20 @@ def _context_variables(c: Any) -> list[int]:
         names = ("POSITION", "ANGLE", "SPEED", "LANE_INDEX", "ROAD_ID", "LENGTH", "WIDTH")
         _CONTEXT.extend(getattr(c, f"VAR_{name}") for name in names)
     return _CONTEXT
+
+
+def _available(left: bool, right: bool, faster: bool, slower: bool) -> tuple[Maneuver, ...]:
+    """The maneuvers a snapshot offers, in ``Maneuver``'s order (IDLE always): one tuple per
+    combination, made once."""
+    key = (left, right, faster, slower)
+    found = _AVAILABLE.get(key)
+    if found is None:
+        offered = (left, True, right, faster, slower)
+        found = _AVAILABLE[key] = tuple(m for m, ok in zip(Maneuver, offered, strict=True) if ok)
+    return found
+
+
+_AVAILABLE: dict[tuple[bool, bool, bool, bool], tuple[Maneuver, ...]] = {}
 
 
 def _next_signal(upcoming: Any) -> tuple[str, int, float, str] | None:
