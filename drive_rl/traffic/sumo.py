@@ -835,30 +835,31 @@ class SumoBackend:
         if ego_values is None:
             raise RuntimeError("the ego is missing from its own context subscription")
         edge_lanes = self._edge_lanes
-        others = []
+        others: list[VehicleState] = []
+        # (the loop's globals and methods bound once: it runs for every vehicle around)
+        keep, vehicle, per_degree = others.append, _vehicle, _RADIANS_PER_DEGREE
+        high = _SENTINEL
+        low = -high
         for vehicle_id, values in found.items():
             x, y = values[pos_v]
             speed = values[speed_v]
             # (chained comparisons: abs(v) < _SENTINEL without the calls; NaN fails both)
-            if not (
-                -_SENTINEL < x < _SENTINEL
-                and -_SENTINEL < y < _SENTINEL
-                and -_SENTINEL < speed < _SENTINEL
-            ):
+            if not (low < x < high and low < y < high and low < speed < high):
                 continue
             road = values[road_v]
             lanes = edge_lanes.get(road)
             if lanes is None:
                 lanes = self._lanes_of(ls, road)
+            index = lanes.index
             sumo_index = values[lane_v]
-            lane_index = lanes.index[sumo_index] if 0 <= sumo_index < len(lanes.index) else 0
-            others.append(
-                _vehicle(
+            lane_index = index[sumo_index] if 0 <= sumo_index < len(index) else 0
+            keep(
+                vehicle(
                     (
                         vehicle_id,
                         x,
                         y,
-                        (90.0 - values[angle_v]) * _RADIANS_PER_DEGREE,  # math.radians' product
+                        (90.0 - values[angle_v]) * per_degree,  # math.radians' own product
                         speed,
                         lane_index if lane_index > 0 else 0,
                         values[length_v],
@@ -1007,12 +1008,14 @@ class SumoBackend:
             plan = self._lane_plans.get(lane_id)
             if plan is None:
                 plan = self._lane_plans[lane_id] = self._lane_plan(ls, lane_id)
-            left, own, right = (
-                p
-                if isinstance(p, LaneAhead)
-                else LaneAhead(True, False, max(0.0, p[0] - position_m), p[1])
-                for p in plan
-            )
+            left, own, right = plan
+            # (each written out, not a generator: most plans are three lanes that continue)
+            if not isinstance(left, LaneAhead):
+                left = LaneAhead(True, False, max(0.0, left[0] - position_m), left[1])
+            if not isinstance(own, LaneAhead):
+                own = LaneAhead(True, False, max(0.0, own[0] - position_m), own[1])
+            if not isinstance(right, LaneAhead):
+                right = LaneAhead(True, False, max(0.0, right[0] - position_m), right[1])
             return left, own, right
         best = self._best_lanes_of(ls, lane_id)
         lane_id = self._lane_after_junction(ls, lane_id) or lane_id
