@@ -659,7 +659,8 @@ class SumoBackend:
         teleporting = native.simulation_getStartingTeleportIDList
         road_of, lane_of = native.vehicle_getRoadID, native.vehicle_getLaneIndex
         speed_of, odometer_of = native.vehicle_getSpeed, native.vehicle_getDistance
-        for _ in range(self.steps_per_decision):
+        last_step = self.steps_per_decision - 1
+        for step in range(self.steps_per_decision):
             sumo_step()
             if EGO_ID in colliding():
                 hits = [h for h in simulation.getCollisions() if EGO_ID in (h.collider, h.victim)]
@@ -677,8 +678,9 @@ class SumoBackend:
                 self._ego_gone = True
                 break
             try:
-                new_road, new_lane = road_of(EGO_ID), lane_of(EGO_ID)
-                new_speed, new_odometer = speed_of(EGO_ID), odometer_of(EGO_ID)
+                new_road, new_lane, new_speed = road_of(EGO_ID), lane_of(EGO_ID), speed_of(EGO_ID)
+                # (the odometer only where a stop line may be crossed, and after the last step)
+                new_odometer = odometer_of(EGO_ID) if watch_signal or step == last_step else 0.0
             except ls.TraCIException:  # SUMO knows no ego any more: it left; arrived?
                 arrived = EGO_ID in simulation.getArrivedIDList()
                 period.events.append("arrived" if arrived else "removed")
@@ -690,14 +692,16 @@ class SumoBackend:
             road, lane = new_road, new_lane
             if speed - new_speed > max_drop:
                 period.emergency_brake = True
+            speed = new_speed
+            if not watch_signal:
+                odometer = new_odometer
+                continue
             driven_m = new_odometer - odometer
-            speed, odometer = new_speed, new_odometer
+            odometer = new_odometer
             # A stop line crossed: the signal ahead is another one now, the last one was
             # nearer than this step's travel, and the ego's front left the lane it ends (the
             # line is at the lane's end). Its state is the one the ego drove up to. A lane
             # change at the line changes the link, not the side of the line the ego is on.
-            if not watch_signal:
-                continue
             upcoming = _next_signal(vehicle.getNextTLS(EGO_ID))
             passed = (
                 left_road
