@@ -13,13 +13,13 @@ CPU time 20-60 % from run to run on a shared machine; an instruction count does 
         [--decisions 120] [--tree PATH ...]
 
 For each tree (this checkout unless ``--tree`` names others: another checkout to compare with,
-in the same run), two fresh processes under ``valgrind --tool=callgrind`` (``PYTHONHASHSEED=0``):
-one starts the env and resets it with seed 0, the other does the same and then plays the
-seeded random maneuvers of ``--decisions`` decisions, stopping early where the first episode
-ends (no reset is counted). Their difference is the decisions' instructions; printed per
-decision: all of them, those inside SUMO's ``simulation.step`` (its compiled wrapper, inclusive),
-and the rest (the backend's reads of libsumo, its snapshot, the observation, shield, reward and
-info). A step info carries its snapshot (as in ``tools/bench_sumo.py``'s env loop).
+in the same run), a fresh process under ``valgrind --tool=callgrind`` (``PYTHONHASHSEED=0``)
+starts the env, resets it with seed 0 and then plays the seeded random maneuvers of
+``--decisions`` decisions, stopping early where the first episode ends (no reset is counted),
+callgrind's instrumentation switched on for those decisions only; printed per decision: all
+of them, those inside SUMO's ``simulation.step`` (its compiled wrapper, inclusive), and the
+rest (the backend's reads of libsumo, its snapshot, the observation, shield, reward and info).
+A step info carries its snapshot (as in ``tools/bench_sumo.py``'s env loop).
 
 ``--raw``: the raw libsumo loop of ``tools/bench_sumo.py`` (its part 1) counted beside the trees
 the same way, replaying the maneuvers the first tree's env carried out (after its shield: a
@@ -97,14 +97,17 @@ def play(scenario: str, decisions: int) -> None:
     env = DrivingEnv(scenario)
     rng = np.random.default_rng(0)
     env.reset(seed=0)
+    print("ready", flush=True)  # the counting parent switches the instrumentation on
+    sys.stdin.readline()
     played = 0
     for _ in range(decisions):
         _obs, _r, terminated, truncated, _info = env.step(int(rng.integers(0, 5)))
         played += 1
         if terminated or truncated:
             break
+    print(f"played {played}", flush=True)  # ... and off
+    sys.stdin.readline()
     env.close()
-    print(f"played {played}")
 
 
 def play_raw(scenario: str, decisions: int, maneuvers: str) -> None:
@@ -115,9 +118,12 @@ def play_raw(scenario: str, decisions: int, maneuvers: str) -> None:
 
     loop = bench.RawLoop(scenario, 0)
     chosen = [int(m) for m in maneuvers.split(",")][:decisions]
+    print("ready", flush=True)  # (as ``play``)
+    sys.stdin.readline()
     loop.play(chosen)
+    print(f"played {len(chosen)}", flush=True)
+    sys.stdin.readline()
     loop.ls.close()
-    print(f"played {len(chosen)}")
 
 
 def carried_out(tree: Path, scenario: str, decisions: int) -> str:
@@ -401,21 +407,38 @@ def _instrument(pid: int, state: str) -> None:
 
 
 def count(tree: Path, scenario: str, decisions: int, out: Path, *extra: str) -> dict[str, Any]:
-    """Instructions of one run under callgrind: in all, inside SUMO's step and load, and what
-    the run printed last (``played ...``)."""
+    """Instructions of one run's decisions under callgrind (``play`` or ``play_raw``, between
+    their "ready" and "played" lines: the instrumentation switched on there only): in all,
+    inside SUMO's step and load, and the number played. Before, the count was the difference
+    of two whole processes (with and without the decisions), and their starts, resets and
+    exits differed from run to run by up to 140 k instructions a decision of 120 on the same
+    tree."""
     command = [
-        "valgrind", "--tool=callgrind", f"--callgrind-out-file={out}",
+        "valgrind", "--tool=callgrind", "--instr-atstart=no", f"--callgrind-out-file={out}",
         *(["--cache-sim=yes", "--branch-sim=yes"] if CACHE_SIM else []),
         sys.executable, __file__, "--one", scenario, "--decisions", str(decisions), *extra,
     ]  # fmt: skip
     environment = {**os.environ, "PYTHONHASHSEED": "0", "PYTHONPATH": str(tree)}
-    done = subprocess.run(
-        command, capture_output=True, text=True, cwd=tree, env=environment, check=False
-    )
-    played = re.search(r"^played (.+)$", done.stdout, re.MULTILINE)
-    if done.returncode != 0 or played is None:
-        sys.exit(f"{tree}: the counted run failed:\n{done.stderr[-2000:]}")
-    return {**_totals(out), "played": played.group(1)}
+    with subprocess.Popen(
+        command, cwd=tree, env=environment, text=True, stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+    ) as run:  # fmt: skip
+        assert run.stdin is not None and run.stdout is not None and run.stderr is not None
+        played = None
+        for line in run.stdout:
+            if line.startswith("ready"):
+                _instrument(run.pid, "on")
+            elif line.startswith("played"):
+                _instrument(run.pid, "off")
+                played = int(line.split()[1])
+            else:
+                continue
+            run.stdin.write("\n")
+            run.stdin.flush()
+        errors = run.stderr.read()
+        if run.wait() != 0 or played is None:
+            sys.exit(f"{tree}: the counted run failed:\n{errors[-2000:]}")
+    return {**_totals(out), "played": played}
 
 
 def _totals(out: Path, step_missing: int | None = None) -> dict[str, int]:
@@ -484,6 +507,11 @@ def main() -> None:
         "sumo-grid" if args.resets or args.with_resets else "sumo-arterial"
     )
     if args.one is not None:
+        # The counted tree's drive_rl (PYTHONPATH) imported first: the tool modules imported
+        # below (bench_sumo, profile_sumo) put their own checkout first on sys.path, and the
+        # parts of every tree were counted on that checkout's code.
+        import drive_rl  # noqa: F401
+
         if args.side == "raw-loop":
             play_raw(args.one, args.decisions, args.maneuvers)
         elif args.side == "parts":
@@ -522,15 +550,14 @@ def main() -> None:
         replay = ("--side", "raw-loop", "--maneuvers", maneuvers)
         sides.append(("the raw loop, replaying", args.tree[0].resolve(), replay))
     with tempfile.TemporaryDirectory() as folder, ThreadPoolExecutor(JOBS) as runs:
-        jobs = {
-            (i, n): runs.submit(count, tree, scenario, n, Path(folder) / f"{i}-{n}.out", *extra)
+        jobs = [
+            runs.submit(count, tree, scenario, args.decisions, Path(folder) / f"{i}.out", *extra)
             for i, (_name, tree, extra) in enumerate(sides)
-            for n in (0, args.decisions)
-        }
-        for i, (name, _tree, _extra) in enumerate(sides):
-            before, after = jobs[(i, 0)].result(), jobs[(i, args.decisions)].result()
-            played = int(after["played"])
-            per = {k: (after[k] - before.get(k, 0)) / played / 1e6 for k in after if k != "played"}
+        ]
+        for (name, _tree, _extra), job in zip(sides, jobs, strict=True):
+            found = job.result()
+            played = found["played"]
+            per = {k: found[k] / played / 1e6 for k in found if k != "played"}
             print(
                 f"{name}: {scenario}, {played} decisions (no reset): per decision "
                 f"{per['total']:.3f} M instructions = {per['step']:.3f} M in SUMO's "

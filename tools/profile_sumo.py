@@ -239,10 +239,10 @@ def print_cold(scenario: str, decisions: int, found: dict[str, list[float]]) -> 
     )
     for name, (cold_us, warm_us) in found.items():
         if math.isnan(warm_us):
-            print(f"  {name:32s} cold {cold_us:8.1f}")
+            print(f"  {name} (in the step only) {cold_us:8.1f}")
         else:
             print(
-                f"  {name:32s} cold {cold_us:8.1f}  warm {warm_us:8.1f}  = {cold_us / warm_us:.1f}x"
+                f"  {name:16s} cold {cold_us:8.1f}  warm {warm_us:8.1f}  = {cold_us / warm_us:.1f}x"
             )
 
 
@@ -259,13 +259,17 @@ def cold_trees(trees: list[Path], scenario: str, decisions: int, rounds: int) ->
         for tree in order:
             done = subprocess.run(
                 [sys.executable, __file__, "--cold", "--json", "--scenario", scenario,
-                 "--decisions", str(decisions), "--seed", str(round_)],
-                capture_output=True, text=True, check=False,
-                env={**os.environ, "PYTHONPATH": str(tree.resolve())}, cwd=tree,
+                 "--decisions", str(decisions), "--seed", str(round_),
+                 "--checkout", str(tree.resolve())],
+                capture_output=True, text=True, check=False, cwd=tree,
             )  # fmt: skip
             if done.returncode != 0:
                 sys.exit(f"{tree}: --cold failed:\n{done.stderr[-2000:]}")
-            rows[tree].append(json.loads(done.stdout.strip().splitlines()[-1]))
+            found = json.loads(done.stdout.strip().splitlines()[-1])
+            where = found.pop("drive_rl")
+            if not where[0].startswith(str(tree.resolve())):
+                sys.exit(f"{tree}: the run imported another checkout's drive_rl: {where[0]}")
+            rows[tree].append(found)
     print(
         f"scenario {scenario}: {rounds} rounds x {decisions} decisions (seeds 0..{rounds - 1}), "
         f"the trees in turns; medians over rounds of the wall us a call; load average {_load()}"
@@ -346,7 +350,10 @@ def main() -> None:
     )
     parser.add_argument("--rounds", type=int, default=3, help="with --cold --tree: rounds")
     parser.add_argument("--json", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--checkout", type=Path, help=argparse.SUPPRESS)  # --tree's runs
     args = parser.parse_args()
+    if args.checkout is not None:  # before drive_rl's first import: that checkout's
+        sys.path.insert(0, str(args.checkout))
     if args.parts:
         parts(args.scenario, args.decisions, args.seed)
         return
@@ -358,7 +365,9 @@ def main() -> None:
         if args.json:
             import json
 
-            print(json.dumps(found))
+            import drive_rl
+
+            print(json.dumps({**found, "drive_rl": [drive_rl.__file__, math.nan]}))
         else:
             print_cold(args.scenario, args.decisions, found)
         return
