@@ -71,6 +71,7 @@ def test_bench_sumo_resets_pairs_the_same_episodes() -> None:
         *("--decisions", "20", "--episode-decisions", "8"),
     )
     # both sides played the env's episodes (20 decisions, reset after 8: 2 resets), paired,
-    # the second run with the raw loop first in each pair (its episodes known from the first)
+    # the order alternating episode by episode (the episodes planned first); ratios run by run
+    # and pooled
     assert "the same 2 resets and 20 decisions on both sides" in out and "per CPU-second" in out
-    assert "the raw loop in 2, 4, ...: " in out
+    assert "in order: " in out and "pooled over the runs" in out

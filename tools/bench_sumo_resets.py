@@ -23,13 +23,15 @@ changes less), and the load average before and after each run:
 5. a raw libsumo loop playing the very same episodes: per episode the same reload as part 2
    with that seed, then as many decision periods of SUMO steps, a context subscription read
    per decision. Parts 4 and 5 run paired: two fresh processes taking turns episode by
-   episode (the env plays one, then the raw loop the same one; from the second run on, every
-   other run the raw loop first, the episodes being known), so the machine's other load hits
-   both alike; both sides play the same resets and decisions, in every run (the env part is
-   seeded, and its episodes are checked to be the same in each run). The ratio is printed run
-   by run in order beside its median: the headline is the median of many runs (``--runs 7``
-   or more), not one. ``tools/count_sumo_instructions.py --with-resets`` counts the same
-   work's instructions on both sides: the ratio without the machine in it.
+   episode (the episodes planned first by one untimed run of the env's side; which side plays
+   an episode first alternates episode by episode and run by run), so the machine's other
+   load hits both alike and neither side always follows the other; both sides play the same
+   resets and decisions, in every run (the env part is seeded, and its episodes are checked
+   to be the same in each run). The ratio is printed run by run in order beside its median,
+   and pooled over the runs (all decisions over all seconds, each side): the headline is the
+   pooled ratio of many runs (``--runs 7`` or more), not one run's.
+   ``tools/count_sumo_instructions.py --with-resets`` counts the same work's instructions on
+   both sides: the ratio without the machine in it.
 
 Not a test: figures depend on the machine and on what else runs on it.
 """
@@ -280,57 +282,74 @@ def raw_decisions(scenario_name: str, decisions: int) -> None:
     raw.close()
 
 
-def _paired_decisions(
-    args: argparse.Namespace, known: list[list[int]] | None = None
-) -> tuple[dict, dict]:
-    """The env's and the raw loop's decisions with resets, in two fresh processes taking turns
-    episode by episode: the env plays one, then the raw loop the very same one (its seed, as
-    many decisions), so what else runs on the machine hits both sides alike, at the scale of
-    an episode (before, each side ran whole in its own process, seconds apart, and a run's
-    ratio moved with the load in between: 0.35x-0.91x on the same tree). ``known``: the
-    episodes an earlier run played (the env's are the same in every run): then the raw loop
-    plays each first and the env after it, so that neither side always follows the other
-    (whose caches it finds cold); the env must play the same episode."""
+def _start_side(args: argparse.Namespace, part: str) -> subprocess.Popen:
+    """A fresh process playing one side of the paired decisions (``env_decisions`` or
+    ``raw_decisions``), answering episode by episode."""
+    return subprocess.Popen(
+        [sys.executable, __file__, "--part", part, "--scenario", args.scenario,
+         "--decisions", str(args.decisions), "--episode-decisions",
+         str(args.episode_decisions),
+         *(["--warmup-s", str(args.warmup_s)] if args.warmup_s is not None else [])],
+        stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, bufsize=1,
+    )  # fmt: skip
 
-    def start(part: str) -> subprocess.Popen:
-        return subprocess.Popen(
-            [sys.executable, __file__, "--part", part, "--scenario", args.scenario,
-             "--decisions", str(args.decisions), "--episode-decisions",
-             str(args.episode_decisions),
-             *(["--warmup-s", str(args.warmup_s)] if args.warmup_s is not None else [])],
-            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, bufsize=1,
-        )  # fmt: skip
 
-    env, raw = start("env_decisions"), start("raw_decisions")
+def _planned_episodes(args: argparse.Namespace) -> list[list[int]]:
+    """The episodes the env plays (its backend seed and decisions, each), from one untimed
+    run of its side alone: they are the same in every run (the env part is seeded), and
+    knowing them first lets either side play each episode first."""
+    env = _start_side(args, "env_decisions")
     episodes: list[list[int]] = []
-    totals = {"env": [0.0, 0.0], "raw": [0.0, 0.0]}
     left = args.decisions
     while left > 0:
-        if known is not None:  # the raw loop first, the env after it
-            expected = known[len(episodes)]
-            _seed, _played, wall, cpu = ask(raw, json.dumps(expected))
-            totals["raw"][0] += wall
-            totals["raw"][1] += cpu
-        seed, played, wall, cpu = ask(env, str(left))
-        totals["env"][0] += wall
-        totals["env"][1] += cpu
-        if known is None:
-            _seed, _played, wall, cpu = ask(raw, json.dumps([seed, played]))
-            totals["raw"][0] += wall
-            totals["raw"][1] += cpu
-        elif [seed, played] != expected:
-            sys.exit("the env played another episode than in the first run: not deterministic")
+        seed, played, _wall, _cpu = ask(env, str(left))
         episodes.append([seed, played])
         left -= played
-    for side in (env, raw):
-        assert side.stdin is not None
-        side.stdin.close()
-        if side.wait() != 0:
+    assert env.stdin is not None
+    env.stdin.close()
+    if env.wait() != 0:
+        sys.exit("the env's side failed while planning the episodes")
+    return episodes
+
+
+def _paired_decisions(
+    args: argparse.Namespace, episodes: list[list[int]], run: int
+) -> tuple[dict, dict]:
+    """The env's and the raw loop's decisions with resets, in two fresh processes taking turns
+    episode by episode: the env plays one, the raw loop the very same one (its seed, as many
+    decisions), so what else runs on the machine hits both sides alike, at the scale of an
+    episode (before, each side ran whole in its own process, seconds apart, and a run's
+    ratio moved with the load in between: 0.35x-0.91x on the same tree). Which side plays an
+    episode first alternates episode by episode (and run by run: episode k of run r has the
+    env first where k + r is even), so neither side always follows the other, whose caches
+    it finds cold, in any run (before, whole runs took one order: 0.80-0.85x with the env
+    first, 0.88-1.35x with the raw loop first, and a median of runs fell on either side)."""
+    env, raw = _start_side(args, "env_decisions"), _start_side(args, "raw_decisions")
+    totals = {"env": [0.0, 0.0], "raw": [0.0, 0.0]}
+    left = args.decisions
+    for index, expected in enumerate(episodes):
+        env_first = (index + run) % 2 == 0
+        for side in ("env", "raw") if env_first else ("raw", "env"):
+            if side == "env":
+                seed, played, wall, cpu = ask(env, str(left))
+                if [seed, played] != expected:
+                    sys.exit("the env played another episode than planned: not deterministic")
+            else:
+                _seed, _played, wall, cpu = ask(raw, json.dumps(expected))
+            totals[side][0] += wall
+            totals[side][1] += cpu
+        left -= expected[1]
+    for process in (env, raw):
+        assert process.stdin is not None
+        process.stdin.close()
+        if process.wait() != 0:
             sys.exit("a side of the paired decisions failed")
     results = tuple(
         {
             "decisions_per_s": args.decisions / totals[name][0],
             "decisions_per_cpu_s": args.decisions / totals[name][1],
+            "wall_s": totals[name][0],
+            "cpu_s": totals[name][1],
             "resets": len(episodes) - 1,
             "episodes": episodes,
         }
@@ -379,6 +398,7 @@ def main() -> None:
         return
     loads = [_load()]
     results: dict[str, list[dict]] = {part: [] for part in PARTS}
+    episodes: list[list[int]] | None = None
     for run in range(args.runs):
         for part in () if args.decisions_only else _RESET_PARTS:
             done = subprocess.run(
@@ -389,8 +409,9 @@ def main() -> None:
                 capture_output=True, text=True, check=True,
             )  # fmt: skip
             results[part].append(json.loads(done.stdout.strip().splitlines()[-1]))
-        first = results["env_decisions"][0]["episodes"] if run % 2 else None
-        env, raw = _paired_decisions(args, known=first)  # odd runs: the raw loop first
+        if episodes is None:
+            episodes = _planned_episodes(args)
+        env, raw = _paired_decisions(args, episodes, run)
         results["env_decisions"].append(env)
         results["raw_decisions"].append(raw)
         loads.append(_load())
@@ -403,16 +424,17 @@ def main() -> None:
     median, spread = _summaries(results)
 
     def ratios(key: str) -> str:
-        """Median and range of the run-by-run ratio env / raw (each run's pair ran back to back)."""
-        in_order = [
-            e[key] / r[key]
-            for e, r in zip(results["env_decisions"], results["raw_decisions"], strict=True)
-        ]
+        """Median and range of the run-by-run ratio env / raw (each run's pair ran back to back)
+        and the pooled one: all runs' decisions over all their time, each side."""
+        pairs = list(zip(results["env_decisions"], results["raw_decisions"], strict=True))
+        in_order = [e[key] / r[key] for e, r in pairs]
         paired = sorted(in_order)
         runs = " ".join(f"{x:.2f}" for x in in_order)
+        seconds = "wall_s" if key == "decisions_per_s" else "cpu_s"
+        pooled = sum(r[seconds] for _e, r in pairs) / sum(e[seconds] for e, _r in pairs)
         return (
-            f"{statistics.median(paired):.2f}x ({paired[0]:.2f}-{paired[-1]:.2f}; in order, "
-            f"the env first in runs 1, 3, ..., the raw loop in 2, 4, ...: {runs})"
+            f"{statistics.median(paired):.2f}x ({paired[0]:.2f}-{paired[-1]:.2f}; in order: "
+            f"{runs}); pooled over the runs {pooled:.3f}x"
         )
 
     warmup = f", warm-up {args.warmup_s:g} s" if args.warmup_s is not None else ""
@@ -431,7 +453,7 @@ def main() -> None:
         f"({spread('env_decisions', 'decisions_per_s')}), raw libsumo "
         f"{median('raw_decisions', 'decisions_per_s'):.0f} "
         f"({spread('raw_decisions', 'decisions_per_s')}) "
-        f"= {ratios('decisions_per_s')} run by run"
+        f"= {ratios('decisions_per_s')}"
     )
     print(
         f"  per CPU-second: DrivingEnv {median('env_decisions', 'decisions_per_cpu_s'):.0f} "
