@@ -23,7 +23,7 @@ from drive_rl.env.outcomes import (
     episode_success,
     infractions,
 )
-from drive_rl.env.reward import TERMS, reward_terms, total_reward, weighted_terms
+from drive_rl.env.reward import TERMS, reward_terms, weighed_reward
 from drive_rl.env.safety import available_flags, fallback, safe_maneuvers
 from drive_rl.env.teacher import intervene_probability, split_seed
 from drive_rl.spaces import ObservationBox
@@ -238,7 +238,8 @@ class DrivingEnv(gym.Env[np.ndarray, Any]):
         terms = reward_terms(snapshot, previous, scenario.episode.decision_period_s, config)
         terms["infraction"] = float(any(o not in NOT_INFRACTIONS for o in found)) if found else 0.0
         self._infraction_steps += int(terms["infraction"])
-        reward = total_reward(terms, config, on_road=not snapshot.off_road)
+        # the total and the terms as the scenario weighs them (recordings; a new dict each call)
+        reward, weighted = weighed_reward(terms, config, on_road=not snapshot.off_road)
         if shielded:
             reward -= safety.intervention_penalty
         outcome = (
@@ -260,8 +261,6 @@ class DrivingEnv(gym.Env[np.ndarray, Any]):
         info["maneuver"] = int(maneuver)  # what was carried out
         info["shield_intervened"] = shielded
         info["shield_active"] = active  # it could intervene at this pick (a teacher may not)
-        # the terms as the scenario weighs them (recordings); a new dict each call
-        weighted = weighted_terms(terms, config, on_road=not snapshot.off_road)
         weighted["shield"] = -safety.intervention_penalty if shielded else 0.0
         info["rewards_weighted"] = weighted
         info["unsafe_pick"] = unsafe_pick  # the pick failed the checks, replaced or not

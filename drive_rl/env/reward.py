@@ -126,13 +126,7 @@ def _unit(value: float) -> float:
 
 
 def total_reward(terms: dict[str, float], config: RewardConfig, *, on_road: bool) -> float:
-    weights, worst, best = _weighting(config)
-    reward: float = 0  # sum() of the weighted terms, written out (the same additions, in order)
-    for name, weight in weights:
-        reward += weight * terms[name]
-    if config.normalize and best > worst:
-        reward = (reward - worst) / (best - worst)
-    return float(reward) * float(on_road)
+    return weighed_reward(terms, config, on_road=on_road)[0]
 
 
 def weighted_terms(
@@ -141,11 +135,28 @@ def weighted_terms(
     """Each term as the scenario weighs it: its share of the total, w_i * term_i, divided by
     (best - worst) where the reward is normalised (the total adds the constant -worst / (best -
     worst) to their sum), times on_road. What a recording shows: a term weighted 0 reads 0."""
+    return weighed_reward(terms, config, on_road=on_road)[1]
+
+
+def weighed_reward(
+    terms: dict[str, float], config: RewardConfig, *, on_road: bool
+) -> tuple[float, dict[str, float]]:
+    """(:func:`total_reward`, :func:`weighted_terms`) in one pass over the weights (the env
+    needs both every decision)."""
     weights, worst, best = _weighting(config)
+    normalized = config.normalize and best > worst
     scale = float(on_road)
-    if config.normalize and best > worst:
+    if normalized:
         scale /= best - worst
-    return {name: weight * terms[name] * scale for name, weight in weights}
+    reward: float = 0  # sum() of the weighted terms, written out (the same additions, in order)
+    weighted = {}
+    for name, weight in weights:
+        term = weight * terms[name]
+        reward += term
+        weighted[name] = term * scale
+    if normalized:
+        reward = (reward - worst) / (best - worst)
+    return float(reward) * float(on_road), weighted
 
 
 _WEIGHTINGS: dict[int, tuple[RewardConfig, tuple[tuple[str, float], ...], float, float]] = {}
