@@ -120,6 +120,11 @@ class DrivingEnv(gym.Env[np.ndarray, Any]):
         self._safe = self._mask  # those of them that pass the shield (all, without one)
         self._unsafe = _NONE  # those available that fail it (none, without one)
         self._intervening = self.scenario.safety.intervenes  # the shield acts at this step
+        # the episode scenario's properties each decision reads, read at each reset (a
+        # property's call, and max_decisions' max() and round(), every decision cost more)
+        self._max_decisions = self.scenario.episode.max_decisions
+        self._intervenes = self._intervening
+        self._episode_continuous = self._continuous = self.scenario.action.continuous
         self._intervene_p = 1.0  # how likely it is to, at each step of this episode
         self._teacher_rng = np.random.default_rng(0)
         self._decisions = 0
@@ -160,6 +165,10 @@ class DrivingEnv(gym.Env[np.ndarray, Any]):
             map_from = seed if seed is not None else int(self.np_random.integers(2**31, 2**32))
             self._drive_on(episode_map(self.scenario, map_from))
         assert self.backend is not None
+        episode = self.episode_scenario
+        self._max_decisions = episode.episode.max_decisions
+        self._intervenes = episode.safety.intervenes
+        self._episode_continuous = episode.action.continuous
         # The backend's seed comes from the env's generator: reset(seed=s) pins the episode,
         # and later resets without a seed continue deterministically from it.
         backend_seed = int(self.np_random.integers(2**31 - 1))
@@ -214,7 +223,7 @@ class DrivingEnv(gym.Env[np.ndarray, Any]):
         safety = scenario.safety
         active = self._intervening  # drawn with the last info, for this pick
         command: list[float] | None = None
-        if scenario.action.continuous:
+        if self._episode_continuous:
             maneuver, acceleration, shielded, unsafe_pick = self._command(
                 action, previous, scenario, active
             )
@@ -248,7 +257,7 @@ class DrivingEnv(gym.Env[np.ndarray, Any]):
         if outcome is None and snapshot.route_finished:
             outcome = Outcome.ROUTE_COMPLETED
         terminated = outcome is not None
-        truncated = not terminated and self._decisions >= scenario.episode.max_decisions
+        truncated = not terminated and self._decisions >= self._max_decisions
         if truncated:
             outcome = Outcome.TIME_LIMIT
         info = self._info(snapshot, terms, with_snapshot=self._info_snapshot)
@@ -321,7 +330,7 @@ class DrivingEnv(gym.Env[np.ndarray, Any]):
             else available
         )
         # The next pick's shield: a fading teacher intervenes with the episode's probability.
-        self._intervening = safety.intervenes and (
+        self._intervening = self._intervenes and (
             self._intervene_p >= 1.0 or self._teacher_rng.random() < self._intervene_p
         )
         self._mask = self._safe if safety.mask and self._intervening else available
@@ -344,7 +353,7 @@ class DrivingEnv(gym.Env[np.ndarray, Any]):
             "time_s": snapshot.time_s,
             # the policy's mask: none for a continuous command (its env keeps it to what is
             # offered); the maneuvers offered stay in ``maneuver_mask`` for recordings
-            "action_mask": _NO_MASK if self.scenario.action.continuous else mask,
+            "action_mask": _NO_MASK if self._continuous else mask,
             "maneuver_mask": mask,
             "rewards": terms,
         }
