@@ -121,3 +121,67 @@ def test_the_lane_slots_are_the_rounded_lanes() -> None:
         frame = EgoFrame(dx, dy, forward, [0.0] * count, forward, lengths, [1.0] * count,
                          [0.0] * count)  # fmt: skip
         assert _neighbours(frame, 5.0, width, 100.0) == _rounded_slots(frame, 5.0, width, 100.0)
+
+
+def _walked_link_changes_s(
+    phases: list[tuple[float, str]], current: int, index: int, state: str, switch_in_s: float
+) -> tuple[float, float]:
+    """``SumoBackend._link_changes_s``' walk as it was, phase by phase every decision."""
+    red_in_s = 0.0 if state in "ru" else math.inf
+    green_in_s = 0.0 if state in "gG" else math.inf
+    until_s = switch_in_s
+    for step in range(1, len(phases)):
+        duration_s, states = phases[(current + step) % len(phases)]
+        link = states[index] if index < len(states) else ""
+        if link and link in "ru" and red_in_s == math.inf:
+            red_in_s = until_s
+        elif link and link in "gG" and green_in_s == math.inf:
+            green_in_s = until_s
+        if red_in_s != math.inf and green_in_s != math.inf:
+            break
+        until_s += duration_s
+    return red_in_s, green_in_s
+
+
+def test_the_signal_walk_kept_gives_the_walked_countdowns() -> None:
+    """The walk through a signal's program is kept per (signal, phase, link, state) and only the
+    sums are made again from the running phase's rest: the same red and green countdowns,
+    bit for bit, as walking the phases every decision, on random programs (links that never
+    turn red or green, states shorter than the link index), phases and rests. The program is
+    a stand-in for libsumo's (its phases and the running phase), as SUMO's signals cannot be
+    made to show every case."""
+    from types import SimpleNamespace
+
+    from drive_rl.traffic.sumo import SumoBackend
+
+    rng = np.random.default_rng(2)
+    backend = object.__new__(SumoBackend)
+    backend._link_walks = {}
+    running = [0]
+    native = SimpleNamespace(trafficlight_getPhase=lambda _tls: running[0])
+    ls = SimpleNamespace(libsumo=SimpleNamespace(_libsumo=native))
+
+    def program() -> list[tuple[float, str]]:
+        links = int(rng.integers(1, 6))
+        return [
+            (
+                float(rng.choice([3.0, 4.5, 11.0, 34.0, 50.0, 0.1, 7.3])),
+                "".join(rng.choice(list("rRuyYgGo"), int(rng.integers(1, links + 1)))),
+            )
+            for _ in range(int(rng.integers(1, 8)))
+        ]
+
+    programs = [program() for _ in range(40)]
+    for turn in range(4000):
+        if turn % 400 == 0:  # another program under a known signal's name (a map's, a switch)
+            programs[0] = program()
+        tls = int(rng.integers(len(programs)))
+        phases = programs[tls]
+        backend._program_phases = lambda _ls, _tls, phases=phases: phases  # type: ignore[method-assign]
+        running[0] = int(rng.integers(len(phases)))
+        index = int(rng.integers(6))
+        state = str(rng.choice(list("ruyYgGo")))
+        switch_in_s = float(rng.uniform(0.0, 60.0))
+        signal = (f"tls{tls}", index, 50.0, state)
+        got = backend._link_changes_s(ls, signal, switch_in_s)
+        assert got == _walked_link_changes_s(phases, running[0], index, state, switch_in_s)

@@ -200,6 +200,12 @@ class SumoBackend:
         # The signal heads around the ego are for drawing only: a step's are looked up only
         # where its snapshot may be drawn (a reset's always: its info always carries it).
         self.drawn_steps = True
+        # ``_link_changes_s``' walks by (signal, phase, link, state), each with the phases it
+        # walked (a map's program: another map's signal of that name walks its own)
+        self._link_walks: dict[
+            tuple[str, int, int, str],
+            tuple[list[tuple[float, str]], tuple[float, ...], int | None, int | None],
+        ] = {}
         self._closed = False
         self._started = False
         self._pid = os.getpid()
@@ -1222,17 +1228,25 @@ class SumoBackend:
         current = ls.libsumo._libsumo.trafficlight_getPhase(tls)  # (as _snapshot's calls)
         if not phases or not 0 <= current < len(phases):
             return red_in_s, green_in_s  # a state set from outside (``setRedYellowGreenState``)
+        # The walk's course is the program's, the phase's, the link's and its state's: worked
+        # out once each (``_walk``); only the running phase's rest (``switch_in_s``) moves, and
+        # the sums start from it, the durations added one by one in the walk's order.
+        key = (tls, current, index, state)
+        walk = self._link_walks.get(key)
+        if walk is None or walk[0] is not phases:
+            walk = self._link_walks[key] = (phases, *_walk(phases, current, index, state))
+        _phases, durations, red_after, green_after = walk
         until_s = switch_in_s
-        for step in range(1, len(phases)):
-            duration_s, states = phases[(current + step) % len(phases)]
-            link = states[index] if index < len(states) else ""
-            if link and link in "ru" and red_in_s == math.inf:
-                red_in_s = until_s
-            elif link and link in "gG" and green_in_s == math.inf:
-                green_in_s = until_s
-            if red_in_s != math.inf and green_in_s != math.inf:
-                break
+        if red_after == 0:
+            red_in_s = until_s
+        elif green_after == 0:
+            green_in_s = until_s
+        for added, duration_s in enumerate(durations, 1):
             until_s += duration_s
+            if added == red_after:
+                red_in_s = until_s
+            elif added == green_after:
+                green_in_s = until_s
         return red_in_s, green_in_s
 
     def _program_phases(self, ls: Any, tls: str) -> list[tuple[float, str]]:
@@ -1408,6 +1422,30 @@ def _available(left: bool, right: bool, faster: bool, slower: bool) -> tuple[Man
 
 
 _AVAILABLE: dict[tuple[bool, bool, bool, bool], tuple[Maneuver, ...]] = {}
+
+
+def _walk(
+    phases: list[tuple[float, str]], current: int, index: int, state: str
+) -> tuple[tuple[float, ...], int | None, int | None]:
+    """``_link_changes_s``' walk through the program from phase ``current`` for link ``index``
+    (now ``state``): the durations it adds, in order, up to the last that counts, and after how
+    many of them the link's red and its green come (None: now, or never)."""
+    red_set, green_set = state in "ru", state in "gG"
+    red_after: int | None = None
+    green_after: int | None = None
+    added: list[float] = []
+    for step in range(1, len(phases)):
+        duration_s, states = phases[(current + step) % len(phases)]
+        link = states[index] if index < len(states) else ""
+        if link and link in "ru" and not red_set:
+            red_set, red_after = True, len(added)
+        elif link and link in "gG" and not green_set:
+            green_set, green_after = True, len(added)
+        if red_set and green_set:
+            break
+        added.append(duration_s)
+    last = max(n for n in (red_after, green_after, 0) if n is not None)
+    return tuple(added[:last]), red_after, green_after
 
 
 def _next_signal(upcoming: Any) -> tuple[str, int, float, str] | None:
