@@ -1,7 +1,7 @@
 """Benchmark: episode resets and decisions/s on a signalised SUMO network, against raw libsumo.
 
     .venv/bin/python tools/bench_sumo_resets.py [--scenario sumo-grid] [--warmup-s 300]
-        [--resets 40] [--decisions 1000] [--episode-decisions 100] [--runs 5]
+        [--resets 40] [--decisions 1000] [--episode-decisions 100] [--runs 6]
 
 Side by side, each part in a fresh process (libsumo starts clean), ``--runs`` times with the
 parts interleaved run by run (drift in the machine's load hits all alike); printed: the median
@@ -24,12 +24,14 @@ changes less), and the load average before and after each run:
    with that seed, then as many decision periods of SUMO steps, a context subscription read
    per decision. Parts 4 and 5 run paired: two fresh processes taking turns episode by
    episode (the episodes planned first by one untimed run of the env's side; which side plays
-   an episode first alternates episode by episode and run by run), so the machine's other
-   load hits both alike and neither side always follows the other; both sides play the same
+   an episode first goes env, raw, raw, env over each four, and the other way round in every
+   other run), so the machine's other load hits both alike and each side plays first, second
+   and after itself as often as the other; both sides play the same
    resets and decisions, in every run (the env part is seeded, and its episodes are checked
    to be the same in each run). The ratio is printed run by run in order beside its median,
    and pooled over the runs (all decisions over all seconds, each side): the headline is the
-   pooled ratio of many runs (``--runs 7`` or more), not one run's.
+   pooled ratio of many runs (``--runs 6`` or more, an even number: each order and its
+   reverse as often; and episodes enough in each, ``--decisions 1200``), not one run's.
    ``tools/count_sumo_instructions.py --with-resets`` counts the same work's instructions on
    both sides: the ratio without the machine in it.
 
@@ -320,15 +322,19 @@ def _paired_decisions(
     decisions), so what else runs on the machine hits both sides alike, at the scale of an
     episode (before, each side ran whole in its own process, seconds apart, and a run's
     ratio moved with the load in between: 0.35x-0.91x on the same tree). Which side plays an
-    episode first alternates episode by episode (and run by run: episode k of run r has the
-    env first where k + r is even), so neither side always follows the other, whose caches
-    it finds cold, in any run (before, whole runs took one order: 0.80-0.85x with the env
-    first, 0.88-1.35x with the raw loop first, and a median of runs fell on either side)."""
+    episode first goes env, raw, raw, env over each four episodes (the other way round in
+    every other run): each side plays first and second as often, and follows its own turn
+    (its data still in the caches) as often, in every run. Before, whole runs took one order
+    (8a577c7 against main 1a9b1ce, docs/benchmarks.md: the runs with the env first read
+    0.80-0.85x, those with the raw loop first 0.88-1.35x), and a median of runs fell on either
+    side; alternating plainly (env, raw, then raw, env, ...) let one side follow itself once
+    more than the other in each run, and the runs' ratios still alternated (0.94, 1.10, 0.84,
+    1.15, 0.86)."""
     env, raw = _start_side(args, "env_decisions"), _start_side(args, "raw_decisions")
     totals = {"env": [0.0, 0.0], "raw": [0.0, 0.0]}
     left = args.decisions
     for index, expected in enumerate(episodes):
-        env_first = (index + run) % 2 == 0
+        env_first = (index + 2 * run) % 4 in (0, 3)  # env, raw, raw, env; then the other way
         for side in ("env", "raw") if env_first else ("raw", "env"):
             if side == "env":
                 seed, played, wall, cpu = ask(env, str(left))
@@ -374,7 +380,7 @@ def main() -> None:
     parser.add_argument("--warmup-s", type=float, help="replace the scenario's warm-up [s]")
     parser.add_argument("--resets", type=int, default=40)
     parser.add_argument("--decisions", type=int, default=1000)
-    parser.add_argument("--runs", type=int, default=5)
+    parser.add_argument("--runs", type=int, default=6, help="an even number (default 6)")
     parser.add_argument(
         "--episode-decisions",
         type=int,
