@@ -663,6 +663,8 @@ class SumoBackend:
             sumo_step = simulation.step
         colliding = native.simulation_getCollidingVehiclesIDList
         teleporting = native.simulation_getStartingTeleportIDList
+        # (the count first: an empty list's conversion cost four times the count's call)
+        teleports = native.simulation_getStartingTeleportNumber
         road_of, lane_of = native.vehicle_getRoadID, native.vehicle_getLaneIndex
         speed_of, odometer_of = native.vehicle_getSpeed, native.vehicle_getDistance
         last_step = self.steps_per_decision - 1
@@ -679,7 +681,7 @@ class SumoBackend:
                 period.crashed = not geometry
                 period.events.append(kind + (f" with {others[0]}" if others else ""))
                 break
-            if EGO_ID in teleporting():
+            if teleports() and EGO_ID in teleporting():
                 period.events.append("teleported")
                 self._ego_gone = True
                 break
