@@ -882,7 +882,7 @@ class SumoBackend:
             )
         x, y = ego_values[pos_v]
         speed = ego_values[speed_v]
-        if not (abs(x) < _SENTINEL and abs(y) < _SENTINEL and abs(speed) < _SENTINEL):
+        if not (low < x < high and low < y < high and low < speed < high):  # (abs(v) < _SENTINEL)
             raise RuntimeError("the ego is missing from its own context subscription")
         road = ego_values[road_v]
         sumo_lane = ego_values[lane_v]
@@ -911,6 +911,7 @@ class SumoBackend:
         self._ego_now = (road, sumo_lane, speed, distance)
         position_m = native.vehicle_getLanePosition(EGO_ID)
         length_m, _shape, speed_limit_mps = self._lane(ls, lane_id)
+        left_m = length_m - position_m  # of the ego's lane
         # The period's mean acceleration: SUMO's own value is only its last step's.
         acceleration = (speed - self._speed_before_mps) / (
             self.steps_per_decision * self.section.step_length_s
@@ -920,15 +921,15 @@ class SumoBackend:
                 "ego",  # vehicle_id
                 x,
                 y,
-                math.radians(90.0 - ego_values[angle_v]),  # heading_rad
+                (90.0 - ego_values[angle_v]) * per_degree,  # heading_rad (math.radians)
                 speed,
                 lane_index,
                 ego_values[length_v],
                 ego_values[width_v],
-                acceleration if abs(acceleration) < _SENTINEL else 0.0,  # acceleration_mps2
+                acceleration if low < acceleration < high else 0.0,  # acceleration_mps2
             )
         )
-        if not in_junction and length_m - position_m < _LANE_END_M:
+        if not in_junction and left_m < _LANE_END_M:
             edges = self.inputs.ego_edges
             index = native.vehicle_getRouteIndex(EGO_ID)
             if 0 <= index < len(edges) - 1 and self._is_dead_end(ls, lane_id, edges[index + 1]):
@@ -964,7 +965,7 @@ class SumoBackend:
                 green_in_s=green_in_s,
             )
         reach_m = self._leader_reach_m  # (0: no shield reads it)
-        reads_leader = reach_m > 0 and (in_junction or length_m - position_m < reach_m)
+        reads_leader = reach_m > 0 and (in_junction or left_m < reach_m)
         return TrafficSnapshot(
             time_s=round(now_s - self._depart_time_s, 3),  # as ``_episode_time_s``
             ego=ego_state,
@@ -974,7 +975,7 @@ class SumoBackend:
             off_road=False,
             route_finished=False,
             lane_count=lane_count,
-            distance_m=distance if abs(distance) < _SENTINEL else 0.0,
+            distance_m=distance if low < distance < high else 0.0,
             target_speed_mps=target_speed,
             speed_limit_mps=speed_limit_mps,
             lane_heading_rad=self._lane_heading_rad(ls, lane_id, position_m),
@@ -987,7 +988,8 @@ class SumoBackend:
             events=events,
             lanes_ahead=self._lanes_ahead(ls, lane_id, road, position_m),
             signal=signal_ahead,
-            junction_distance_m=0.0 if in_junction else max(0.0, length_m - position_m),
+            # (max(0.0, left_m) written out: the first unless the second is larger)
+            junction_distance_m=left_m if not in_junction and left_m > 0.0 else 0.0,
             junction_foes=self._junction_foes(ls, signal_ahead) if self._wants_foes else (),
             route_leader=self._route_leader(native, found, speed_v) if reads_leader else None,
             route_length_m=self._route_length_m,
