@@ -308,3 +308,33 @@ def test_the_sb3_peer_takes_our_dqn_hyperparameters() -> None:
         "target_update_interval": 50,
     }
     assert sb3_dqn_kwargs(DQNConfig(gamma=0.9, hidden=(64,)))["policy_kwargs"] == {"net_arch": [64]}
+
+
+def test_agents_act_on_the_envs_read_only_masks_without_a_warning() -> None:
+    """The env's info hands its masks out as read-only arrays (one cached array per set of
+    flags); an agent acting on one as ``agent.act(obs[None], info["action_mask"][None])`` must
+    not make torch warn about a non-writable array. In a fresh process with warnings as errors:
+    torch warns once per process, so an earlier test could hide it here."""
+    import subprocess
+    import sys
+
+    code = """
+import numpy as np
+from drive_rl.agents.actor_critic import PPO, PPOConfig
+from drive_rl.agents.dqn import DQN, DQNConfig
+from drive_rl.env.driving_env import DrivingEnv
+from drive_rl.traffic.checks import validate_scenario
+
+env = DrivingEnv(validate_scenario("highway"))
+obs, info = env.reset(seed=0)
+mask = info["action_mask"]
+assert not mask.flags.writeable
+for agent in (DQN(env.observation_space, env.action_space, DQNConfig(), 0),
+              PPO(env.observation_space, env.action_space, PPOConfig(), 0)):
+    agent.act(obs[None], mask[None], explore=False)
+env.close()
+"""
+    done = subprocess.run(
+        [sys.executable, "-W", "error", "-c", code], capture_output=True, text=True, timeout=120
+    )
+    assert done.returncode == 0, done.stderr[-2000:]

@@ -390,7 +390,8 @@ class _ActorCriticAgent:
 
     @staticmethod
     def _inputs(obs: np.ndarray, mask: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
-        mask_t = torch.as_tensor(np.asarray(mask, dtype=bool))
+        # a copy: the env's info hands its masks out read-only, which torch warns about
+        mask_t = torch.tensor(np.asarray(mask, dtype=bool))
         if not bool(mask_t.any(-1).all()):
             raise ValueError("every row of the action mask needs at least one available maneuver")
         return torch.as_tensor(np.asarray(obs, dtype=np.float32)), mask_t

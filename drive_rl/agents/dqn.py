@@ -400,7 +400,8 @@ class DQN:
     def act(self, obs: np.ndarray, mask: np.ndarray, *, explore: bool) -> ActOutput:
         with torch.no_grad():
             q = self.q(torch.as_tensor(obs, dtype=torch.float32))  # (B, A)
-        greedy = masked_argmax(q, torch.as_tensor(mask, dtype=torch.bool)).numpy()
+        # a copy: the env's info hands its masks out read-only, which torch warns about
+        greedy = masked_argmax(q, torch.tensor(mask, dtype=torch.bool)).numpy()
         actions = greedy.astype(np.int64)
         if explore:
             explore_masked(actions, mask, self.epsilon(), self.rng)
